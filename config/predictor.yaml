@@ -1,0 +1,43 @@
+# flash_ros predictor: ROS 2 params file, also read by the ROS-free tools (flash_ros.config.load_config).
+# Defaults are the paper's values (Antonello, Dobre et al., Flash).
+predictor:
+  ros__parameters:
+    site: us101            # bundled map (us101 | i80) unless map_path is set
+    map_path: ""           # OpenDRIVE file; empty = share/flash_ros/config/maps/<site>.xodr
+    model_dir: ""          # expert weights; empty = the bundled weights
+    method: flash          # flash | cv | da
+    drop_after: 1.0        # s: forget agents unseen for this long
+    max_gap: 2.0           # s: a longer gap (or time going backwards) resets all state
+    output_dt: 0.1         # s: step of the published trajectories
+    qos_depth: 10          # node only: depth of the input and output queues
+    publish_markers: true  # node only: publish the RViz/Foxglove MarkerArray
+    trajectory:
+      lookahead: 10.0
+      k_speed: 2.0
+      k_steer: 2.0
+      tau: 5
+      dt: 0.1
+      horizon: 5.0
+      max_accel: 6.0
+      max_jerk: 10.0
+      max_steer: 0.6
+      wheelbase_ratio: 0.6
+      rear_ratio: 0.5
+      lateral_sigma0: 0.3
+      lateral_sigma_rate: 0.25
+    inference:
+      sigma_x: 0.4
+      sigma_y: 0.4
+      sigma_phi: 0.15
+      lam: 0.5
+      max_alpha: 0.0
+      gamma: 0.1
+    goals:
+      depth: 3
+      path_length: 220.0
+      path_spacing: 1.0
+      offset_min: 0.0
+    features:
+      radius: 60.0
+      max_front: 3
+      max_side: 3

@@ -1,0 +1,1 @@
+"""Console scripts: thin argument parsing around the library."""

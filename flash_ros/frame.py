@@ -1,0 +1,131 @@
+"""The tables every layer exchanges: one frame of tracked objects in, weighted trajectories out.
+
+Both are numpy structured arrays so that the codec can map them onto PointCloud2
+tables without per-row Python loops, and so that the core, the node and the
+evaluator see exactly the same numbers (float32 on the wire, float32 here).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Frame id of the project's map frame (metres, REP-103, x along travel).
+MAP_FRAME = 'map'
+
+#: One row per tracked object. Positions are the vehicle centre in the map frame.
+OBJECT_DTYPE = np.dtype([
+    ('id', '<u4'),
+    ('x', '<f4'), ('y', '<f4'), ('z', '<f4'),
+    ('yaw', '<f4'),
+    ('vx', '<f4'), ('vy', '<f4'),
+    ('length', '<f4'), ('width', '<f4'),
+    ('class', 'u1'),
+])
+
+#: One row per agent x goal x output step. `t` is seconds after the frame stamp.
+PREDICTION_DTYPE = np.dtype([
+    ('id', '<u4'),
+    ('goal', '<u4'),
+    ('goal_type', 'u1'),
+    ('probability', '<f4'),
+    ('t', '<f4'),
+    ('x', '<f4'), ('y', '<f4'),
+    ('yaw', '<f4'),
+    ('speed', '<f4'),
+    ('cov_xx', '<f4'), ('cov_xy', '<f4'), ('cov_yy', '<f4'),
+])
+
+
+class GoalType(enum.IntEnum):
+    """Hypothesised manoeuvres (paper, "Goal and Path Extraction")."""
+
+    FOLLOW_LANE = 0
+    FOLLOW_OFFSET = 1
+    CHANGE_LEFT = 2
+    CHANGE_RIGHT = 3
+    ENTER = 4
+    EXIT = 5
+
+
+class ObjectClass(enum.IntEnum):
+    """NGSIM v_Class codes, kept as the wire value of the `class` field."""
+
+    UNKNOWN = 0
+    MOTORCYCLE = 1
+    CAR = 2
+    TRUCK = 3
+
+
+@dataclass
+class Frame:
+    """Tracked objects observed at one instant."""
+
+    stamp: float  # seconds (ROS time of the observation)
+    objects: np.ndarray  # OBJECT_DTYPE, shape (n,)
+    frame_id: str = MAP_FRAME
+
+
+@dataclass
+class Predictions:
+    """Weighted trajectories of every agent of one frame."""
+
+    stamp: float
+    table: np.ndarray  # PREDICTION_DTYPE, rows ordered by (id, goal, t)
+    frame_id: str = MAP_FRAME
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    def most_likely(self) -> np.ndarray:
+        """Rows of the highest-probability goal of each agent (ties: lowest goal id)."""
+        return most_likely_rows(self.table)
+
+
+def empty_objects(n: int = 0) -> np.ndarray:
+    return np.zeros(n, dtype=OBJECT_DTYPE)
+
+
+def empty_predictions(n: int = 0) -> np.ndarray:
+    return np.zeros(n, dtype=PREDICTION_DTYPE)
+
+
+def most_likely_rows(table: np.ndarray) -> np.ndarray:
+    """Select, per agent id, the rows of its most probable goal, vectorised."""
+    if table.size == 0:
+        return table
+    # rank goals per id: highest probability first, then lowest goal id
+    order = np.lexsort((table['t'], table['goal'], -table['probability'].astype(np.float64), table['id']))
+    ranked = table[order]
+    first = np.r_[True, ranked['id'][1:] != ranked['id'][:-1]]
+    best_goal = np.repeat(ranked['goal'][first], np.diff(np.r_[np.flatnonzero(first), ranked.size]))
+    keep = ranked['goal'] == best_goal
+    out = ranked[keep]
+    return out[np.lexsort((out['t'], out['id']))]
+
+
+@dataclass
+class AgentState:
+    """Per-agent kinematic state the core works on (float64, one entry per agent).
+
+    Built by the predictor from a Frame plus its short per-agent history (the
+    acceleration is not on the wire); built by training from NGSIM tracks.
+    `lane` is the RoadMap lane index from `RoadMap.lane_at` (-1 off the map).
+    """
+
+    id: np.ndarray  # uint32
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray  # heading of the velocity [rad]
+    speed: np.ndarray  # [m/s]
+    accel: np.ndarray  # longitudinal [m/s^2]
+    length: np.ndarray
+    width: np.ndarray
+    cls: np.ndarray  # uint8 ObjectClass
+    lane: np.ndarray  # int64 RoadMap lane index, -1 if off the map
+
+    def __len__(self) -> int:
+        return len(self.id)
+
+    def take(self, index) -> AgentState:
+        return AgentState(**{k: v[index] for k, v in self.__dict__.items()})
