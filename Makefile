@@ -29,7 +29,7 @@ $(VENV)/.installed: requirements.txt
 # colcon builds the ament_python package into install/ (ament index + lib/flash_ros/<tools>)
 build: venv
 	@mkdir -p log
-	@$(BIN)/colcon build --paths . --event-handlers console_cohesion- status- summary- > /dev/null 2>log/colcon-build.err \
+	@$(BIN)/colcon build --merge-install --paths . > /dev/null 2>log/colcon-build.err \
 	  || { cat log/colcon-build.err; exit 1; }
 	@test -f install/share/ament_index/resource_index/packages/flash_ros \
 	  || { echo "colcon did not build flash_ros as ament_python (no ament index entry)"; exit 1; }
