@@ -20,7 +20,7 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'benchmarks']),
-    package_data={PACKAGE: ['models/*.pt', 'models/*.json', 'maps/*.xodr']},
+    package_data={PACKAGE: ['models/*']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
