@@ -238,39 +238,62 @@ def behaviour_labels(rows: np.ndarray, site: str) -> np.ndarray:
     return (lane[lo] != lane) | (lane[hi] != lane)
 
 
-def horizon_metrics(pred, true, valid) -> dict[str, np.ndarray]:
-    """RMSE and FDE of one trajectory per sample at 1..5 s, over the samples reaching each horizon.
+def horizon_errors(pred, true, valid) -> np.ndarray:
+    """Euclidean error (n, 5) of one trajectory per sample at 1..5 s; NaN where the sample ends earlier.
 
-    `pred`, `true`: (n, 25, 2); `valid`: (n, 25). Returns `rmse (5,)`, `fde (5,)` (NaN
-    where no sample reaches the horizon), `counts (5,)` and `sq_sum`/`abs_sum` (5,), the
-    sums behind them, so strata and batches can be merged exactly.
+    `pred`, `true`: (n, 25, 2); `valid`: (n, 25). Per-sample errors let strata and
+    batches be aggregated later with `aggregate`.
     """
-    pred, true, valid = _check_scored(pred, true, valid, 'horizon_metrics')
+    pred, true, valid = _check_scored(pred, true, valid, 'horizon_errors')
     h = HORIZON_INDEX
     err = np.linalg.norm(pred[:, h] - true[:, h], axis=-1)
     ok = valid[:, h]
     if np.any(ok & ~np.isfinite(err)):
-        raise ProtocolError('horizon_metrics: non-finite predicted position at a valid scored point')
-    err = np.where(ok, err, 0.0)
+        raise ProtocolError('horizon_errors: non-finite predicted position at a valid scored point')
+    return np.where(ok, err, np.nan)
+
+
+def aggregate(err: np.ndarray, how: str = 'mean') -> tuple[np.ndarray, np.ndarray]:
+    """Per-horizon aggregate of per-sample values (n, 5) over the samples that reach it (not NaN).
+
+    `how='rmse'` gives sqrt(mean(e^2)), `how='mean'` the mean. Returns `(value (5,), counts (5,))`;
+    value is NaN where no sample reaches the horizon.
+    """
+    err = np.asarray(err, dtype=np.float64).reshape(-1, 5)
+    ok = np.isfinite(err)
     counts = ok.sum(axis=0)
-    sq_sum = (err ** 2).sum(axis=0)
-    abs_sum = err.sum(axis=0)
-    return {'rmse': _safe_div(sq_sum, counts, np.sqrt), 'fde': _safe_div(abs_sum, counts),
-            'counts': counts, 'sq_sum': sq_sum, 'abs_sum': abs_sum}
+    e = np.where(ok, err, 0.0)
+    if how == 'rmse':
+        return _safe_div((e ** 2).sum(axis=0), counts, np.sqrt), counts
+    if how == 'mean':
+        return _safe_div(e.sum(axis=0), counts), counts
+    raise ProtocolError(f"aggregate: how must be 'rmse' or 'mean', got {how!r}")
 
 
-def multimodal_metrics(pred, prob, cov, goal_valid, true, valid, cov_floor: float = COV_FLOOR) -> dict[str, np.ndarray]:
-    """minADE, minFDE and NLL over all goals of each sample, at 1..5 s.
+def horizon_metrics(pred, true, valid) -> dict[str, np.ndarray]:
+    """RMSE and FDE of one trajectory per sample at 1..5 s, over the samples reaching each horizon.
+
+    `pred`, `true`: (n, 25, 2); `valid`: (n, 25). Returns `rmse (5,)`, `fde (5,)` (NaN
+    where no sample reaches the horizon) and `counts (5,)`.
+    """
+    err = horizon_errors(pred, true, valid)
+    rmse, counts = aggregate(err, 'rmse')
+    fde, _ = aggregate(err, 'mean')
+    return {'rmse': rmse, 'fde': fde, 'counts': counts}
+
+
+def multimodal_errors(pred, prob, cov, goal_valid, true, valid, cov_floor: float = COV_FLOOR) -> dict[str, np.ndarray]:
+    """Per-sample minADE, minFDE and NLL (each (n, 5), NaN where not reached) over all goals.
 
     Shapes: `pred (n, G, 25, 2)`, `prob (n, G)`, `cov (n, G, 25, 2, 2)`, `goal_valid (n, G)`
     (padding goals are False), `true (n, 25, 2)`, `valid (n, 25)`.
-    - minADE(h): mean over the samples reaching h of min over goals of the mean error over
-      the scored points up to h (0.2 s ... h).
-    - minFDE(h): mean over the samples reaching h of min over goals of the error at h.
-    - NLL(h): mean over the samples reaching h of -log sum_g p_g N(true_h; mu_g, S_g + floor I),
-      with the probabilities renormalised over the valid goals (uniform if they sum to 0) and
-      `cov_floor` [m^2] added to the diagonal so that deterministic predictions stay finite.
-    Returns `min_ade`, `min_fde`, `nll` (5,), `counts (5,)` and the matching `*_sum` arrays.
+    - minADE(h): min over goals of the mean error over the scored points up to h (0.2 s ... h).
+    - minFDE(h): min over goals of the error at h.
+    - NLL(h): -log sum_g p_g N(true_h; mu_g, S_g + floor I), the probabilities renormalised over
+      the valid goals (uniform if they sum to 0), `cov_floor` [m^2] added to the diagonal so that
+      deterministic predictions (zero covariance) stay finite.
+    A sample without any valid goal is NaN everywhere. Also returns `ml_goal (n,)`, the column of the
+    most likely goal (highest probability, first column among ties; -1 without goals).
     """
     pred = np.asarray(pred, dtype=np.float64)
     prob = np.asarray(prob, dtype=np.float64)
@@ -278,24 +301,31 @@ def multimodal_metrics(pred, prob, cov, goal_valid, true, valid, cov_floor: floa
     goal_valid = np.asarray(goal_valid, dtype=bool)
     n = pred.shape[0]
     if pred.ndim != 4 or pred.shape[2:] != (25, 2):
-        raise ProtocolError(f'multimodal_metrics: pred must be (n, G, 25, 2), got {pred.shape}')
+        raise ProtocolError(f'multimodal_errors: pred must be (n, G, 25, 2), got {pred.shape}')
     g = pred.shape[1]
     if prob.shape != (n, g) or goal_valid.shape != (n, g) or cov.shape != (n, g, 25, 2, 2):
-        raise ProtocolError(f'multimodal_metrics: prob/goal_valid must be ({n}, {g}) and cov ({n}, {g}, 25, 2, 2); '
+        raise ProtocolError(f'multimodal_errors: prob/goal_valid must be ({n}, {g}) and cov ({n}, {g}, 25, 2, 2); '
                             f'got {prob.shape}, {goal_valid.shape}, {cov.shape}')
-    _, true, valid = _check_scored(pred[:, 0] if g else np.zeros((n, 25, 2)), true, valid, 'multimodal_metrics')
+    _, true, valid = _check_scored(np.zeros((n, 25, 2)), true, valid, 'multimodal_errors')
     h = HORIZON_INDEX
-    ok = valid[:, h] & goal_valid.any(axis=1)[:, None]
-    counts = ok.sum(axis=0)
+    any_goal = goal_valid.any(axis=1)
+    ok = valid[:, h] & any_goal[:, None]
+    nan5 = np.full((n, 5), np.nan)
+    if g == 0 or n == 0:
+        return {'min_ade': nan5, 'min_fde': nan5.copy(), 'nll': nan5.copy(), 'ml_goal': np.full(n, -1)}
     d = pred - true[:, None]  # (n, G, 25, 2)
     err = np.linalg.norm(d, axis=-1)  # (n, G, 25)
+    scored = goal_valid[:, :, None] & valid[:, None, :]
+    if np.any(scored & ~np.isfinite(err)):
+        raise ProtocolError('multimodal_errors: non-finite predicted position at a valid scored point')
     big = np.where(goal_valid[:, :, None], err, np.inf)
     # ADE up to each horizon: a sample reaching h has every earlier point (futures only end early)
-    cum = np.cumsum(np.where(valid[:, None, :], big, 0.0), axis=-1)[:, :, h] / (h + 1)
-    ade = np.where(ok, cum.min(axis=1), 0.0) if g else np.zeros((n, 5))
-    fde = np.where(ok, big[:, :, h].min(axis=1), 0.0) if g else np.zeros((n, 5))
-    # NLL of the truth under the Gaussian mixture at each horizon
+    cum = np.cumsum(np.where(scored, err, 0.0), axis=-1)[:, :, h] / (h + 1)
+    cum = np.where(goal_valid[:, :, None], cum, np.inf)
+    ade = np.where(ok, cum.min(axis=1), np.nan)
+    fde = np.where(ok, big[:, :, h].min(axis=1), np.nan)
     w = np.where(goal_valid, np.clip(prob, 0.0, None), 0.0)
+    ml_goal = np.where(any_goal, np.argmax(np.where(goal_valid, prob, -np.inf), axis=1), -1)
     tot = w.sum(axis=1, keepdims=True)
     uniform = goal_valid / np.maximum(goal_valid.sum(axis=1, keepdims=True), 1)
     w = np.where(tot > 0, w / np.where(tot > 0, tot, 1.0), uniform)
@@ -303,20 +333,29 @@ def multimodal_metrics(pred, prob, cov, goal_valid, true, valid, cov_floor: floa
     a, b, c = s[..., 0, 0], 0.5 * (s[..., 0, 1] + s[..., 1, 0]), s[..., 1, 1]
     det = a * c - b * b
     dx, dy = d[:, :, h, 0], d[:, :, h, 1]
-    with np.errstate(invalid='ignore', divide='ignore'):
+    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
         maha = (c * dx * dx - 2 * b * dx * dy + a * dy * dy) / det
         logn = -0.5 * maha - np.log(2 * np.pi) - 0.5 * np.log(det)
         logw = np.log(w)[:, :, None]
-    terms = np.where(goal_valid[:, :, None] & (w[:, :, None] > 0), logw + logn, -np.inf)
-    m = terms.max(axis=1) if g else np.full((n, 5), -np.inf)
-    m_safe = np.where(np.isfinite(m), m, 0.0)
-    lse = m_safe + np.log(np.exp(terms - m_safe[:, None]).sum(axis=1)) if g else m
-    nll = np.where(ok, -lse, 0.0)
+        terms = np.where(goal_valid[:, :, None] & (w[:, :, None] > 0), logw + logn, -np.inf)
+        m = terms.max(axis=1)
+        m_safe = np.where(np.isfinite(m), m, 0.0)
+        lse = m_safe + np.log(np.exp(terms - m_safe[:, None]).sum(axis=1))
+    nll = np.where(ok, -lse, np.nan)
     if np.any(ok & ~np.isfinite(nll)):
-        raise ProtocolError('multimodal_metrics: non-finite NLL (bad covariance or position) at a scored point')
-    sums = {'min_ade_sum': ade.sum(axis=0), 'min_fde_sum': fde.sum(axis=0), 'nll_sum': nll.sum(axis=0)}
-    return {'min_ade': _safe_div(sums['min_ade_sum'], counts), 'min_fde': _safe_div(sums['min_fde_sum'], counts),
-            'nll': _safe_div(sums['nll_sum'], counts), 'counts': counts, **sums}
+        raise ProtocolError('multimodal_errors: non-finite NLL (covariance not positive definite?) at a scored point')
+    return {'min_ade': ade, 'min_fde': fde, 'nll': nll, 'ml_goal': ml_goal}
+
+
+def multimodal_metrics(pred, prob, cov, goal_valid, true, valid, cov_floor: float = COV_FLOOR) -> dict[str, np.ndarray]:
+    """minADE, minFDE and NLL at 1..5 s, averaged over the samples reaching each horizon.
+
+    Arguments as `multimodal_errors`. Returns `min_ade`, `min_fde`, `nll` (5,) and `counts (5,)`.
+    """
+    e = multimodal_errors(pred, prob, cov, goal_valid, true, valid, cov_floor)
+    out = {k: aggregate(e[k], 'mean')[0] for k in ('min_ade', 'min_fde', 'nll')}
+    out['counts'] = aggregate(e['min_fde'], 'mean')[1]
+    return out
 
 
 def _check_scored(pred, true, valid, where: str):

@@ -162,3 +162,20 @@ def test_multimodal_nll_finite_for_zero_covariance_with_floor():
     m = P.multimodal_metrics(pred, np.ones((1, 1)), np.zeros((1, 1, 25, 2, 2)), np.ones((1, 1), bool),
                              true, np.ones((1, 25), bool))
     assert np.allclose(m['nll'], np.log(2 * np.pi * P.COV_FLOOR))
+
+
+def test_aggregate_merges_strata_exactly_and_ml_goal_breaks_ties_by_column():
+    rng = np.random.default_rng(1)
+    err = rng.uniform(0, 3, size=(10, 5))
+    err[3, 2:] = np.nan
+    whole, counts = P.aggregate(err, 'rmse')
+    a, ca = P.aggregate(err[:4], 'rmse')
+    b, cb = P.aggregate(err[4:], 'rmse')
+    merged = np.sqrt((a ** 2 * ca + b ** 2 * cb) / (ca + cb))
+    assert np.allclose(whole, merged) and counts.tolist() == [10, 10, 9, 9, 9]
+    with pytest.raises(P.ProtocolError, match='how'):
+        P.aggregate(err, 'median')
+    pred = np.zeros((1, 3, 25, 2))
+    e = P.multimodal_errors(pred, np.array([[0.4, 0.4, 0.2]]), np.zeros((1, 3, 25, 2, 2)),
+                            np.array([[True, True, True]]), np.zeros((1, 25, 2)), np.ones((1, 25), bool))
+    assert e['ml_goal'].tolist() == [0]
