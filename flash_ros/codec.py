@@ -1,0 +1,339 @@
+"""The one message codec: object and prediction tables <-> sensor_msgs/PointCloud2 CDR (rosbags, ROS 2 Jazzy).
+
+Why PointCloud2: it is a common_interfaces message that carries a typed table (named fields
+with offsets and datatypes) as one byte blob, so a whole frame of objects or predictions is
+encoded and decoded with one `np.frombuffer` / `tobytes`, no per-row Python, and any ROS tool
+(ros2 topic echo, Foxglove, RViz's point display) can still inspect it.
+
+Layout of both tables (see docs/data.md): height 1, width n rows, one PointField per dtype
+field (count 1) with the dtype's offset and PointField datatype, point_step = itemsize,
+row_step = n * itemsize, little endian, is_dense true, header.stamp = observation time,
+header.frame_id = the map frame.
+
+The node, the converter, the replayer and the evaluator all go through this module, so the
+wire format has exactly one definition. `decode_*` are defensive (a node must survive any
+sender): structural problems raise `CodecError`; compatible field types (float64 x, int32 id,
+big endian, padding, extra fields) are converted; rows with non-finite values or repeated ids
+are dropped and counted in the optional `stats` dict.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore
+
+from .frame import MAP_FRAME, OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+POINTCLOUD2 = 'sensor_msgs/msg/PointCloud2'
+MARKER_ARRAY = 'visualization_msgs/msg/MarkerArray'
+STRING = 'std_msgs/msg/String'
+CLOCK = 'rosgraph_msgs/msg/Clock'
+FLOAT64 = 'std_msgs/msg/Float64'
+
+_T = TYPESTORE.types
+PointCloud2 = _T[POINTCLOUD2]
+PointField = _T['sensor_msgs/msg/PointField']
+Header = _T['std_msgs/msg/Header']
+Time = _T['builtin_interfaces/msg/Time']
+Duration = _T['builtin_interfaces/msg/Duration']
+Marker = _T['visualization_msgs/msg/Marker']
+MarkerArray = _T[MARKER_ARRAY]
+Point = _T['geometry_msgs/msg/Point']
+Pose = _T['geometry_msgs/msg/Pose']
+Quaternion = _T['geometry_msgs/msg/Quaternion']
+Vector3 = _T['geometry_msgs/msg/Vector3']
+ColorRGBA = _T['std_msgs/msg/ColorRGBA']
+CompressedImage = _T['sensor_msgs/msg/CompressedImage']
+MeshFile = _T['visualization_msgs/msg/MeshFile']
+String = _T[STRING]
+Clock = _T[CLOCK]
+
+#: PointField datatype codes (sensor_msgs/PointField) <-> numpy base types.
+DATATYPES = {1: 'i1', 2: 'u1', 3: 'i2', 4: 'u2', 5: 'i4', 6: 'u4', 7: 'f4', 8: 'f8'}
+_CODES = {np.dtype(v).str[1:]: k for k, v in DATATYPES.items()}
+
+#: Object fields a sender must provide; the others take these defaults when absent.
+OBJECT_REQUIRED = ('id', 'x', 'y', 'yaw', 'vx', 'vy')
+OBJECT_DEFAULTS = {'z': 0.0, 'length': 4.6, 'width': 1.8, 'class': 0}
+PREDICTION_REQUIRED = tuple(PREDICTION_DTYPE.names)
+
+
+class CodecError(ValueError):
+    """A message that cannot be read as the expected table (what is wrong and where)."""
+
+
+# --------------------------------------------------------------------------- time
+
+def stamp_to_ns(stamp: float) -> int:
+    """Seconds -> integer nanoseconds, rounded to the microsecond (float64 epoch seconds hold no more)."""
+    return int(round(stamp * 1e6)) * 1000
+
+
+def time_msg(stamp: float):
+    ns = stamp_to_ns(stamp)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def ns_to_stamp(sec: int, nanosec: int) -> float:
+    return sec + nanosec * 1e-9
+
+
+def header(stamp: float, frame_id: str = MAP_FRAME):
+    return Header(stamp=time_msg(stamp), frame_id=frame_id)
+
+
+# --------------------------------------------------------------------------- tables
+
+def table_msg(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME):
+    """A structured array as a PointCloud2 message object (for rosbags writers)."""
+    dt = table.dtype
+    fields = []
+    for name in dt.names:
+        base, offset = dt.fields[name][:2]
+        code = _CODES.get(base.str[1:])
+        if code is None or base.shape:
+            raise CodecError(f'field {name!r}: dtype {base} has no PointField datatype')
+        fields.append(PointField(name=name, offset=offset, datatype=code, count=1))
+    le = np.ascontiguousarray(table, dtype=dt.newbyteorder('<'))
+    data = np.frombuffer(le.tobytes(), dtype=np.uint8)
+    return PointCloud2(header=header(stamp, frame_id), height=1, width=len(table), fields=fields,
+                       is_bigendian=False, point_step=dt.itemsize, row_step=dt.itemsize * len(table),
+                       data=data, is_dense=True)
+
+
+def _view(msg, what: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """Structured view of a PointCloud2's data with its declared fields; checks the structure."""
+    fields = {}
+    n = int(msg.width) * int(msg.height)
+    step = int(msg.point_step)
+    for f in msg.fields:
+        if f.datatype not in DATATYPES:
+            raise CodecError(f'{what}: field {f.name!r} has unknown PointField datatype {f.datatype}')
+        if f.count != 1:
+            raise CodecError(f'{what}: field {f.name!r} has count {f.count}, expected 1')
+        base = np.dtype(DATATYPES[f.datatype]).newbyteorder('>' if msg.is_bigendian else '<')
+        if f.offset + base.itemsize > step:
+            raise CodecError(f'{what}: field {f.name!r} (offset {f.offset}, {base.itemsize} bytes) '
+                             f'does not fit in point_step {step}')
+        if f.name in fields:
+            raise CodecError(f'{what}: field {f.name!r} is declared twice')
+        fields[f.name] = (base, int(f.offset))
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if n and step == 0:
+        raise CodecError(f'{what}: point_step is 0 for {n} points')
+    if int(msg.row_step) != step * int(msg.width):
+        raise CodecError(f'{what}: row_step {msg.row_step} != point_step {step} * width {msg.width}')
+    if data.size != n * step:
+        raise CodecError(f'{what}: data has {data.size} bytes, expected {n} points * {step} = {n * step}')
+    if not fields:
+        raise CodecError(f'{what}: no fields')
+    dt = np.dtype({'names': list(fields), 'formats': [b for b, _ in fields.values()],
+                   'offsets': [o for _, o in fields.values()], 'itemsize': max(step, 1)})
+    view = np.frombuffer(data.tobytes() if n else b'', dtype=dt, count=n)
+    return view, {'stamp': ns_to_stamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                  'frame_id': msg.header.frame_id}
+
+
+def _convert(view: np.ndarray, target: np.dtype, required: tuple[str, ...], defaults: dict[str, Any],
+             what: str) -> np.ndarray:
+    names = view.dtype.names or ()
+    missing = [r for r in required if r not in names]
+    if missing:
+        raise CodecError(f'{what}: missing required field(s) {", ".join(missing)} (has {", ".join(names)})')
+    out = np.zeros(view.size, target)
+    for name in target.names:
+        want = target.fields[name][0]
+        if name in names:
+            src = view[name]
+            if want.kind in 'ui' and src.dtype.kind == 'f':
+                raise CodecError(f'{what}: field {name!r} must be an integer type, got {src.dtype.name}')
+            out[name] = src  # numpy casts (byte order, width); negative ids are dropped by _clean
+        else:
+            out[name] = defaults.get(name, 0)
+    return out
+
+
+def _clean(view: np.ndarray, out: np.ndarray, key: str | None, stats: dict | None) -> np.ndarray:
+    """Drop rows with non-finite floats, negative integer ids, or (if `key`) repeated keys (keep the first)."""
+    ok = np.ones(out.size, bool)
+    for name in out.dtype.names:
+        col = view[name] if name in view.dtype.names else out[name]
+        if col.dtype.kind == 'f':
+            ok &= np.isfinite(col)
+    n_nonfinite = int((~ok).sum())
+    bad_id = np.zeros(out.size, bool)
+    if key is not None and view[key].dtype.kind == 'i':
+        bad_id = view[key] < 0
+    ok &= ~bad_id
+    n_dup = 0
+    if key is not None:
+        idx = np.flatnonzero(ok)
+        _, first = np.unique(out[key][idx], return_index=True)
+        keep = np.zeros(idx.size, bool)
+        keep[first] = True
+        n_dup = int((~keep).sum())
+        ok[idx[~keep]] = False
+    if stats is not None:
+        stats.update(received=int(out.size), nonfinite=n_nonfinite, bad_id=int(bad_id.sum()), duplicates=n_dup,
+                     rejected=int(out.size - ok.sum()))
+    return out if ok.all() else out[ok]
+
+
+def deserialize(data: bytes | memoryview, msgtype: str, what: str = 'message'):
+    try:
+        return TYPESTORE.deserialize_cdr(data, msgtype)
+    except Exception as exc:  # rosbags raises several types for malformed CDR
+        raise CodecError(f'{what}: not a valid {msgtype} CDR message: {exc}') from None
+
+
+def serialize(msg, msgtype: str) -> bytes:
+    return bytes(TYPESTORE.serialize_cdr(msg, msgtype))
+
+
+# --------------------------------------------------------------------------- objects
+
+def objects_msg(frame: Frame):
+    """Frame -> PointCloud2 message object (OBJECT_DTYPE table)."""
+    return table_msg(np.asarray(frame.objects, dtype=OBJECT_DTYPE), frame.stamp, frame.frame_id)
+
+
+def encode_objects(frame: Frame) -> bytes:
+    """Frame -> CDR bytes of a PointCloud2 object table."""
+    return serialize(objects_msg(frame), POINTCLOUD2)
+
+
+def decode_objects_msg(msg, *, stats: dict | None = None, what: str = 'objects') -> Frame:
+    """PointCloud2 message object -> Frame; see `decode_objects`."""
+    view, head = _view(msg, what)
+    out = _convert(view, OBJECT_DTYPE, OBJECT_REQUIRED, OBJECT_DEFAULTS, what)
+    out = _clean(view, out, 'id', stats)
+    return Frame(stamp=head['stamp'], objects=out, frame_id=head['frame_id'])
+
+
+def decode_objects(data: bytes | memoryview, *, stats: dict | None = None, what: str = 'objects') -> Frame:
+    """CDR bytes -> Frame (OBJECT_DTYPE rows in the sender's order).
+
+    Raises CodecError for bytes that are not a PointCloud2, missing required fields
+    (OBJECT_REQUIRED), unknown or float-for-integer datatypes, or a point_step / row_step /
+    data length that disagree. Converts compatible types. Drops rows with any non-finite
+    float, a negative id, or an id already seen in the message (the first is kept); if
+    `stats` is a dict it receives received / nonfinite / bad_id / duplicates / rejected counts.
+    """
+    return decode_objects_msg(deserialize(data, POINTCLOUD2, what), stats=stats, what=what)
+
+
+# --------------------------------------------------------------------------- predictions
+
+def predictions_msg(pred: Predictions):
+    return table_msg(np.asarray(pred.table, dtype=PREDICTION_DTYPE), pred.stamp, pred.frame_id)
+
+
+def encode_predictions(pred: Predictions) -> bytes:
+    """Predictions -> CDR bytes of a PointCloud2 prediction table (rows as given: (id, goal, t))."""
+    return serialize(predictions_msg(pred), POINTCLOUD2)
+
+
+def decode_predictions_msg(msg, *, stats: dict | None = None, what: str = 'predictions') -> Predictions:
+    view, head = _view(msg, what)
+    out = _convert(view, PREDICTION_DTYPE, PREDICTION_REQUIRED, {}, what)
+    out = _clean(view, out, None, stats)
+    return Predictions(stamp=head['stamp'], table=out, frame_id=head['frame_id'])
+
+
+def decode_predictions(data: bytes | memoryview, *, stats: dict | None = None,
+                       what: str = 'predictions') -> Predictions:
+    """CDR bytes -> Predictions; every PREDICTION_DTYPE field is required; non-finite rows dropped."""
+    return decode_predictions_msg(deserialize(data, POINTCLOUD2, what), stats=stats, what=what)
+
+
+# --------------------------------------------------------------------------- markers
+
+_IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+LINE_STRIP, DELETEALL = 4, 3
+
+
+def _marker(stamp: float, frame_id: str, ns: str, mid: int, xy: np.ndarray, color, width: float,
+            lifetime: float = 0.0, action: int = 0):
+    pts = [Point(x=float(x), y=float(y), z=0.0) for x, y in np.asarray(xy, dtype=np.float64)]
+    life_ns = stamp_to_ns(lifetime)
+    return Marker(
+        header=header(stamp, frame_id), ns=ns, id=int(mid), type=LINE_STRIP, action=action,
+        pose=Pose(position=Point(x=0.0, y=0.0, z=0.0), orientation=_IDENTITY),
+        scale=Vector3(x=float(width), y=0.0, z=0.0), color=ColorRGBA(r=color[0], g=color[1], b=color[2], a=color[3]),
+        lifetime=Duration(sec=life_ns // 1_000_000_000, nanosec=life_ns % 1_000_000_000), frame_locked=False,
+        points=pts, colors=[], texture_resource='',
+        texture=CompressedImage(header=header(0.0, ''), format='', data=np.zeros(0, np.uint8)),
+        uv_coordinates=[], text='', mesh_resource='',
+        mesh_file=MeshFile(filename='', data=np.zeros(0, np.uint8)), mesh_use_embedded_materials=False)
+
+
+def _delete_all(stamp: float, frame_id: str, ns: str):
+    m = _marker(stamp, frame_id, ns, 0, np.zeros((0, 2)), (0.0, 0.0, 0.0, 0.0), 0.0)
+    m.action = DELETEALL
+    return m
+
+
+def markers_msg(pred: Predictions, ns: str = 'predictions', lifetime: float = 0.5):
+    """One LINE_STRIP per (agent, goal), alpha = probability; preceded by a DELETEALL of `ns`."""
+    tab = np.asarray(pred.table, dtype=PREDICTION_DTYPE)
+    markers = [_delete_all(pred.stamp, pred.frame_id, ns)]
+    if tab.size:
+        key = tab['id'].astype(np.uint64) << np.uint64(32) | tab['goal'].astype(np.uint64)
+        order = np.lexsort((tab['t'], key))
+        tab, key = tab[order], key[order]
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        ends = np.r_[starts[1:], tab.size]
+        for k, (s, e) in enumerate(zip(starts, ends, strict=True)):
+            p = float(tab['probability'][s])
+            xy = np.stack([tab['x'][s:e], tab['y'][s:e]], 1)
+            markers.append(_marker(pred.stamp, pred.frame_id, ns, k, xy, (1.0 - p, p, 0.2, 0.3 + 0.7 * p), 0.3,
+                                   lifetime))
+    return MarkerArray(markers=markers)
+
+
+def encode_markers(pred: Predictions, ns: str = 'predictions', lifetime: float = 0.5) -> bytes:
+    """Predictions -> CDR bytes of a visualization_msgs/MarkerArray (RViz, Foxglove)."""
+    return serialize(markers_msg(pred, ns, lifetime), MARKER_ARRAY)
+
+
+def map_markers_msg(roadmap, stamp: float = 0.0, frame_id: str = MAP_FRAME, ns: str = 'lanes'):
+    """Lane centre lines of a RoadMap as a MarkerArray (one LINE_STRIP per lane, id = lane index)."""
+    markers = []
+    for lane in roadmap.lanes:
+        colour = (0.6, 0.6, 0.6, 1.0) if getattr(lane, 'type', 'driving') == 'driving' else (0.3, 0.5, 0.9, 1.0)
+        markers.append(_marker(stamp, frame_id, ns, int(lane.index), np.asarray(lane.centre)[:, :2], colour, 0.15))
+    return MarkerArray(markers=markers)
+
+
+def decode_marker_lines(data: bytes | memoryview) -> list[tuple[str, int, np.ndarray]]:
+    """MarkerArray CDR -> [(ns, id, points (k,2))], for tests and tools."""
+    msg = deserialize(data, MARKER_ARRAY, 'markers')
+    return [(m.ns, m.id, np.array([[p.x, p.y] for p in m.points]).reshape(-1, 2)) for m in msg.markers]
+
+
+# --------------------------------------------------------------------------- small messages
+
+def string_msg(text: str):
+    return String(data=text)
+
+
+def encode_string(text: str) -> bytes:
+    return serialize(String(data=text), STRING)
+
+
+def decode_string(data: bytes | memoryview) -> str:
+    return deserialize(data, STRING, 'string').data
+
+
+def clock_msg(stamp: float):
+    return Clock(clock=time_msg(stamp))
+
+
+def encode_clock(stamp: float) -> bytes:
+    return serialize(clock_msg(stamp), CLOCK)
+
+

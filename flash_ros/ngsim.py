@@ -1,0 +1,665 @@
+"""NGSIM trajectory reader: raw 18-column text, the US DOT portal CSV and partial CSVs, to SI map-frame tracks.
+
+Why one reader: the converter, training, evaluation and tests all start from NGSIM rows, and
+every one of them must see the same numbers (same frame, same reference point, same smoothing).
+
+What it does, in order:
+1. Streams the file (plain or gzip) in chunks of complete lines, so memory stays bounded by the
+   compact parsed columns (about 50 bytes a row), never by the text. Each chunk is parsed by
+   numpy's C `loadtxt`; a chunk that fails falls back to a line-by-line parse that names the
+   exact `file:line: reason` (strict mode raises at the first bad row, lenient mode skips it).
+2. Checks every row: column count, numbers, integral ids, finite positions, frames strictly
+   increasing per (period, vehicle) in file order (a repeat is a duplicated (vehicle, frame),
+   a smaller one goes backwards). These checks are vectorised over the chunk and carried
+   across chunks with one entry per vehicle.
+3. Converts to the project's map frame (metres, REP-103): x = 0.3048 Local_Y,
+   y = -0.3048 Local_X, and moves NGSIM's front centre half a length back along the heading.
+4. Derives heading, velocity and acceleration from positions with a centred Savitzky-Golay
+   filter per contiguous track segment (see `smooth`), because NGSIM's v_Vel / v_Acc are noisy
+   or clipped and the replica adds 0.3 ft iid position noise. x, y stay the *measured* centre
+   (only the heading used to move front -> centre is smoothed), so ground truth is the data.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import re
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .frame import OBJECT_DTYPE, Frame, ObjectClass
+
+FT = 0.3048  #: metres per foot
+FRAME_DT = 0.1  #: NGSIM frame period [s]
+
+#: Reader output: one row per (period, vehicle, frame), SI units, map frame, vehicle centre.
+TRACK_DTYPE = np.dtype([
+    ('period', '<i4'), ('vehicle', '<i4'), ('frame', '<i4'),
+    ('t', '<f8'),
+    ('x', '<f8'), ('y', '<f8'),
+    ('yaw', '<f8'),
+    ('vx', '<f8'), ('vy', '<f8'),
+    ('speed', '<f8'), ('accel', '<f8'),
+    ('length', '<f4'), ('width', '<f4'),
+    ('cls', 'u1'),
+    ('lane', '<i2'),
+])
+
+#: The 18 columns of the raw US DOT text files (no header, whitespace separated).
+RAW_COLUMNS = (
+    'Vehicle_ID', 'Frame_ID', 'Total_Frames', 'Global_Time', 'Local_X', 'Local_Y', 'Global_X', 'Global_Y',
+    'v_Length', 'v_Width', 'v_Class', 'v_Vel', 'v_Acc', 'Lane_ID', 'Preceding', 'Following',
+    'Space_Headway', 'Time_Headway',
+)
+
+#: Columns every file must have.
+REQUIRED = ('Vehicle_ID', 'Frame_ID', 'Local_X', 'Local_Y')
+#: Optional numeric columns the reader uses.
+OPTIONAL = ('Global_Time', 'v_Length', 'v_Width', 'v_Class', 'Lane_ID')
+#: Text columns: Period splits recordings; Location (portal CSV) names the site of a row.
+TEXT_COLUMNS = ('Period', 'Location')
+
+#: Defaults for a file without vehicle size or class (an NGSIM auto: median length and width).
+DEFAULT_LENGTH_M = 4.6
+DEFAULT_WIDTH_M = 1.8
+DEFAULT_CLASS = int(ObjectClass.CAR)
+
+#: Portal CSV `Location` value of each site.
+LOCATIONS = {'us101': 'us-101', 'i80': 'i-80'}
+
+#: Smoothing: half-widths (frames) and polynomial order of the Savitzky-Golay filters.
+VEL_HALF = 5  #: 1.1 s window for velocity / heading
+ACC_HALF = 10  #: 2.1 s window for acceleration
+SG_ORDER = 2
+#: Below this speed [m/s] the heading of the velocity is noise: the last reliable one is held.
+HEADING_MIN_SPEED = 0.5
+
+CHUNK_BYTES = 8 << 20
+
+
+class NgsimError(ValueError):
+    """A bad NGSIM file or row; the message starts with `file:line:`."""
+
+
+@dataclass
+class Tracks:
+    """Everything read from one file.
+
+    `rows` are TRACK_DTYPE sorted by (period, vehicle, frame). `periods[i]` names period i
+    (the Period column's text, or '' for a file without one). `skipped` counts rows lenient
+    mode dropped, `errors` keeps the first messages. `lane_source` says where `lane` came
+    from: 'file' (Lane_ID), 'map' (RoadMap.lane_at) or 'none' (0 everywhere: no map given).
+    """
+
+    rows: np.ndarray
+    source: str
+    site: str | None = None
+    periods: list[str] = field(default_factory=lambda: [''])
+    skipped: int = 0
+    errors: list[str] = field(default_factory=list)
+    lane_source: str = 'file'
+    columns: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def vehicles(self) -> np.ndarray:
+        """Distinct (period, vehicle) keys as a structured array."""
+        return np.unique(self.rows[['period', 'vehicle']])
+
+
+# --------------------------------------------------------------------------- parsing
+
+_NUMERIC = REQUIRED + OPTIONAL
+
+
+def _canon(name: str) -> str:
+    return re.sub(r'[^a-z0-9]', '', name.strip().strip('"').lower())
+
+
+_CANON = {_canon(c): c for c in RAW_COLUMNS + OPTIONAL + TEXT_COLUMNS}
+
+
+@dataclass
+class _Layout:
+    """Where each used column sits in a row, and how rows are delimited."""
+
+    delimiter: str | None  # None = whitespace
+    ncols: int
+    numeric: dict[str, int]  # column name -> index
+    text: dict[str, int]
+    names: tuple[str, ...]
+    header_lines: int
+
+
+def _open(path: Path):
+    if not path.exists():
+        raise NgsimError(f'{path}:0: file not found')
+    if path.is_dir():
+        raise NgsimError(f'{path}:0: is a directory, not an NGSIM file')
+    with open(path, 'rb') as fh:
+        magic = fh.read(2)
+    return gzip.open(path, 'rb') if magic == b'\x1f\x8b' else open(path, 'rb')
+
+
+def _layout(path: Path, first: bytes) -> _Layout:
+    """Recognise the format from the first line: a header names the columns, else raw 18 columns."""
+    line = first.decode('utf-8', 'replace').strip().lstrip('\ufeff')
+    if not line:
+        raise NgsimError(f'{path}:1: empty first line (expected a header or an 18-column row)')
+    delimiter = ',' if ',' in line else None
+    cells = line.split(delimiter)
+    has_header = any(_canon(c) in _CANON for c in cells)
+    if has_header:
+        names = tuple(_CANON.get(_canon(c), c.strip()) for c in cells)
+        missing = [c for c in REQUIRED if c not in names]
+        if missing:
+            raise NgsimError(f'{path}:1: header lacks required column(s) {", ".join(missing)} (has {", ".join(names)})')
+        dup = {n for n in names if names.count(n) > 1 and n in _CANON.values()}
+        if dup:
+            raise NgsimError(f'{path}:1: header names column(s) {", ".join(sorted(dup))} twice')
+        numeric = {n: i for i, n in enumerate(names) if n in _NUMERIC}
+        text = {n: i for i, n in enumerate(names) if n in TEXT_COLUMNS}
+        return _Layout(delimiter, len(names), numeric, text, names, 1)
+    if delimiter == ',':
+        raise NgsimError(f'{path}:1: a CSV needs a header naming its columns (got {line[:60]!r})')
+    if len(cells) != len(RAW_COLUMNS):
+        raise NgsimError(f'{path}:1: expected {len(RAW_COLUMNS)} whitespace-separated columns '
+                         f'(raw NGSIM format) or a header, got {len(cells)}')
+    numeric = {n: RAW_COLUMNS.index(n) for n in _NUMERIC}
+    return _Layout(None, len(RAW_COLUMNS), numeric, {}, RAW_COLUMNS, 0)
+
+
+def _looks_numeric(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+def _chunks(fh, size: int = CHUNK_BYTES) -> Iterator[bytes]:
+    """Yield blocks of complete lines (the last one may lack its newline)."""
+    rest = b''
+    while True:
+        block = fh.read(size)
+        if not block:
+            if rest:
+                yield rest
+            return
+        block = rest + block
+        cut = block.rfind(b'\n') + 1
+        if cut == 0:
+            rest = block
+            continue
+        rest = block[cut:]
+        yield block[:cut]
+
+
+class _Parser:
+    """Turns chunks of text into columns, with exact line numbers for every rejected row."""
+
+    def __init__(self, path: Path, layout: _Layout, strict: bool, site: str | None):
+        self.path = path
+        self.layout = layout
+        self.strict = strict
+        self.site = site
+        self.skipped = 0
+        self.errors: list[str] = []
+        self.num_names = list(layout.numeric)
+        self.usecols = [layout.numeric[n] for n in self.num_names]
+        self.text_names = list(layout.text)
+
+    def fail(self, line: int, reason: str) -> None:
+        msg = f'{self.path}:{line}: {reason}'
+        if self.strict:
+            raise NgsimError(msg)
+        self.skipped += 1
+        if len(self.errors) < 20:
+            self.errors.append(msg)
+
+    def parse(self, chunk: bytes, first_line: int) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+        """Numeric (n, k) float64, text columns, and the file line number of each row."""
+        lay = self.layout
+        n_lines = chunk.count(b'\n') + (0 if chunk.endswith(b'\n') else 1)
+        if lay.delimiter == ',':
+            ok = self._comma_counts_ok(chunk, n_lines)
+        else:
+            ok = True
+        if ok:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter('error')
+                    num = np.loadtxt(io.BytesIO(chunk), delimiter=lay.delimiter, usecols=self.usecols,
+                                     comments=None, ndmin=2, dtype=np.float64, quotechar='"')
+                    text = {n: np.loadtxt(io.BytesIO(chunk), delimiter=lay.delimiter, usecols=[lay.text[n]],
+                                          comments=None, ndmin=1, dtype='U32', quotechar='"')
+                            for n in self.text_names}
+            except (ValueError, UserWarning):
+                ok = False
+            else:
+                if lay.delimiter is None:
+                    ok = num.shape[0] == n_lines and self._ws_counts_ok(chunk, n_lines)
+                else:
+                    ok = num.shape[0] == n_lines
+        if ok:
+            lines = np.arange(first_line, first_line + n_lines, dtype=np.int64)
+            return num, {k: np.char.strip(v) for k, v in text.items()}, lines
+        return self._slow(chunk, first_line)
+
+    def _comma_counts_ok(self, chunk: bytes, n_lines: int) -> bool:
+        b = np.frombuffer(chunk, np.uint8)
+        nl = np.flatnonzero(b == 10)
+        commas = np.cumsum(b == 44)
+        ends = np.r_[nl, b.size - 1] if not chunk.endswith(b'\n') else nl
+        per_line = np.diff(np.r_[0, commas[ends]])
+        return per_line.size == n_lines and bool(np.all(per_line == self.layout.ncols - 1)) and b'""' not in chunk
+
+    def _ws_counts_ok(self, chunk: bytes, n_lines: int) -> bool:
+        b = np.frombuffer(chunk, np.uint8)
+        space = (b == 32) | (b == 9) | (b == 10) | (b == 13)
+        starts = np.flatnonzero(~space & np.r_[True, space[:-1]])
+        nl = np.flatnonzero(b == 10)
+        if not chunk.endswith(b'\n'):
+            nl = np.r_[nl, b.size]
+        per_line = np.diff(np.r_[0, np.searchsorted(starts, nl)])
+        return per_line.size == n_lines and bool(np.all(per_line == self.layout.ncols))
+
+    def _slow(self, chunk: bytes, first_line: int):
+        """Line-by-line parse of a chunk that failed the fast path: names each bad line."""
+        lay = self.layout
+        rows, texts, lines = [], {n: [] for n in self.text_names}, []
+        for k, raw in enumerate(chunk.split(b'\n')):
+            lineno = first_line + k
+            if k == chunk.count(b'\n') and not raw:
+                break  # after the final newline
+            s = raw.decode('utf-8', 'replace').strip()
+            if not s:
+                self.fail(lineno, 'empty line')
+                continue
+            cells = [c.strip().strip('"') for c in s.split(lay.delimiter)]
+            if len(cells) != lay.ncols:
+                self.fail(lineno, f'expected {lay.ncols} columns, got {len(cells)} (truncated or malformed row)')
+                continue
+            vals = []
+            for name, j in zip(self.num_names, self.usecols, strict=True):
+                try:
+                    vals.append(float(cells[j]))
+                except ValueError:
+                    what = repr(cells[j]) if cells[j] else 'an empty field'
+                    self.fail(lineno, f'column {j + 1} ({name}) is not a number: {what}')
+                    break
+            else:
+                rows.append(vals)
+                for n in self.text_names:
+                    texts[n].append(cells[lay.text[n]])
+                lines.append(lineno)
+        num = np.array(rows, dtype=np.float64).reshape(-1, len(self.num_names))
+        return num, {n: np.array(v, dtype='U32') for n, v in texts.items()}, np.array(lines, dtype=np.int64)
+
+
+def _check_values(p: _Parser, cols: dict[str, np.ndarray], lines: np.ndarray) -> np.ndarray:
+    """Row validity mask: integral ids / frames, finite positions and sizes (vectorised)."""
+    bad_reason = np.full(lines.size, '', dtype=object)
+    for name in ('Vehicle_ID', 'Frame_ID', 'v_Class', 'Lane_ID'):
+        if name in cols:
+            v = cols[name]
+            bad = ~np.isfinite(v) | (v != np.round(v)) | (v < 0) | (np.abs(v) > 2 ** 31 - 1)
+            if name == 'Frame_ID':
+                bad |= v < 0
+            bad_reason[bad & (bad_reason == '')] = f'{name} must be a non-negative integer'
+    for name in ('Local_X', 'Local_Y', 'Global_Time'):
+        if name in cols:
+            bad = ~np.isfinite(cols[name])
+            bad_reason[bad & (bad_reason == '')] = f'{name} is not finite'
+    for name in ('v_Length', 'v_Width'):
+        if name in cols:
+            v = cols[name]
+            bad = ~np.isfinite(v) | (v <= 0)
+            bad_reason[bad & (bad_reason == '')] = f'{name} must be a positive length'
+    bad_idx = np.flatnonzero(bad_reason != '')
+    for i in bad_idx:  # only bad rows: strict stops at the first
+        p.fail(int(lines[i]), f'{bad_reason[i]}: {cols_repr(cols, i)}')
+    return bad_reason == ''
+
+
+def cols_repr(cols: dict[str, np.ndarray], i: int) -> str:
+    return ', '.join(f'{k}={cols[k][i]:g}' for k in ('Vehicle_ID', 'Frame_ID') if k in cols)
+
+
+class _OrderCheck:
+    """Frames must strictly increase per (period, vehicle) in file order, across chunks.
+
+    A row is accepted iff its frame exceeds every earlier frame of its key, which is the
+    same as "exceeds the last accepted one" (accepted frames are increasing), so lenient
+    mode can drop rows without a sequential loop: a running maximum per key does it.
+    """
+
+    def __init__(self, parser: _Parser):
+        self.p = parser
+        self.last: dict[tuple[int, int], tuple[int, int]] = {}  # key -> (max frame, its line)
+
+    def __call__(self, period: np.ndarray, vehicle: np.ndarray, frame: np.ndarray, lines: np.ndarray) -> np.ndarray:
+        n = frame.size
+        if n == 0:
+            return np.ones(0, bool)
+        keys = np.unique(np.stack([period, vehicle], 1), axis=0)
+        prev_keys = [(int(a), int(b)) for a, b in keys if (int(a), int(b)) in self.last]
+        # pseudo rows carrying the previous chunks' maximum of each key
+        pp = np.array([k[0] for k in prev_keys], np.int64)
+        pv = np.array([k[1] for k in prev_keys], np.int64)
+        pf = np.array([self.last[k][0] for k in prev_keys], np.int64)
+        pl = np.array([self.last[k][1] for k in prev_keys], np.int64)
+        all_p = np.r_[pp, period].astype(np.int64)
+        all_v = np.r_[pv, vehicle].astype(np.int64)
+        all_f = np.r_[pf, frame].astype(np.int64)
+        all_l = np.r_[pl, lines]
+        pos = np.r_[np.full(pp.size, -1), np.arange(n)]  # pseudo rows first in file order
+        order = np.lexsort((pos, all_v, all_p))
+        sp, sv, sf = all_p[order], all_v[order], all_f[order]
+        group_start = np.r_[True, (sp[1:] != sp[:-1]) | (sv[1:] != sv[:-1])]
+        gid = np.cumsum(group_start) - 1
+        span = int(all_f.max() - all_f.min()) + 2
+        shifted = gid * span + (sf - all_f.min())
+        runmax = np.maximum.accumulate(shifted)
+        prev_max = np.r_[-1, runmax[:-1]]
+        prev_max = np.where(group_start, -1, prev_max)
+        ok_sorted = shifted > prev_max
+        # line of the row holding the previous maximum, for the message
+        holder = np.where(shifted == runmax, np.arange(order.size), -1)
+        holder = np.maximum.accumulate(holder)
+        prev_holder = np.r_[-1, holder[:-1]]
+        ok = np.empty(order.size, bool)
+        ok[order] = ok_sorted
+        ok_rows = ok[pp.size:]
+        if not ok_rows.all():
+            prev_line = np.empty(order.size, np.int64)
+            prev_line[order] = np.where(prev_holder >= 0, all_l[order][np.maximum(prev_holder, 0)], 0)
+            prev_frame = np.empty(order.size, np.int64)
+            prev_frame[order] = np.where(group_start, -1, prev_max - gid * span + all_f.min())
+            bad = np.flatnonzero(~ok_rows)
+            bad = bad[np.argsort(lines[bad], kind='stable')]
+            for i in bad:
+                j = i + pp.size
+                what = 'duplicated (vehicle, frame)' if prev_frame[j] == frame[i] else 'frame goes backwards'
+                self.p.fail(int(lines[i]), f'{what}: vehicle {vehicle[i]} frame {frame[i]} after frame '
+                                           f'{prev_frame[j]} at line {prev_line[j]}')
+        # carry the maximum of each key to the next chunk
+        last_in_group = np.r_[group_start[1:], True]
+        for k in np.flatnonzero(last_in_group):
+            key = (int(sp[k]), int(sv[k]))
+            h = holder[k]
+            self.last[key] = (int(runmax[k] - gid[k] * span + all_f.min()), int(all_l[order][h]))
+        return ok_rows
+
+
+# --------------------------------------------------------------------------- smoothing
+
+def _sg_matrix(w: int, order: int, deriv: int, dt: float) -> np.ndarray:
+    """(w, w) Savitzky-Golay matrix: row p = weights giving the `deriv`-th derivative at sample p."""
+    deg = min(order, w - 1)
+    if deriv > deg:
+        return np.zeros((w, w))
+    pos = np.arange(w, dtype=np.float64) - (w - 1) / 2
+    vander = pos[:, None] ** np.arange(deg + 1)[None, :]
+    pinv = np.linalg.pinv(vander)  # (deg+1, w): coefficients from samples
+    # d^k/dt^k of sum c_j s^j at s = pos[p]
+    j = np.arange(deg + 1)
+    fact = np.ones(deg + 1)
+    for _ in range(deriv):
+        fact = fact * np.maximum(j - _, 0)
+    powers = np.maximum(j - deriv, 0)
+    evalm = np.where(j[None, :] >= deriv, fact[None, :] * pos[:, None] ** powers[None, :], 0.0)
+    return evalm @ pinv / dt ** deriv
+
+
+def smooth(values: np.ndarray, seg_start: np.ndarray, seg_len: np.ndarray, half: int, deriv: int,
+           order: int = SG_ORDER, dt: float = FRAME_DT) -> np.ndarray:
+    """Centred Savitzky-Golay value or derivative of every contiguous segment, vectorised.
+
+    Inside a segment the centred window of 2*half+1 samples is used (zero lag); the first and
+    last `half` samples use the polynomial fitted on the segment's first / last window, and a
+    segment shorter than the window is fitted whole with a lower degree if needed. Segments
+    never mix: a frame gap or a new vehicle starts a new one.
+    """
+    w = 2 * half + 1
+    out = np.empty_like(values, dtype=np.float64)
+    mat = _sg_matrix(w, order, deriv, dt)
+    long_ = seg_len >= w
+    if long_.any():
+        kernel = mat[half][::-1]
+        conv = np.convolve(values, kernel, mode='same')
+        out[:] = conv
+        s, ln = seg_start[long_], seg_len[long_]
+        idx = s[:, None] + np.arange(w)[None, :]  # first windows
+        out[s[:, None] + np.arange(half)[None, :]] = values[idx] @ mat[:half].T
+        e = s + ln - w
+        idx = e[:, None] + np.arange(w)[None, :]
+        out[e[:, None] + np.arange(half + 1, w)[None, :]] = values[idx] @ mat[half + 1:].T
+    for n in np.unique(seg_len[~long_]):  # at most w-1 distinct short lengths
+        s = seg_start[seg_len == n]
+        idx = s[:, None] + np.arange(n)[None, :]
+        out[idx] = values[idx] @ _sg_matrix(int(n), order, deriv, dt).T
+    return out
+
+
+def segments(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start index and length of every run of consecutive frames of one (period, vehicle)."""
+    n = rows.size
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    brk = np.r_[True, (rows['period'][1:] != rows['period'][:-1]) | (rows['vehicle'][1:] != rows['vehicle'][:-1])
+                | (rows['frame'][1:] - rows['frame'][:-1] != 1)]
+    start = np.flatnonzero(brk)
+    return start, np.diff(np.r_[start, n])
+
+
+def _hold_heading(yaw: np.ndarray, valid: np.ndarray, seg_start: np.ndarray, seg_len: np.ndarray) -> np.ndarray:
+    """Replace unreliable headings (slow vehicles) by the last reliable one of the segment, else the next one."""
+    n = yaw.size
+    seg_of = np.repeat(np.arange(seg_start.size), seg_len)
+    first = seg_start[seg_of]
+    idx = np.arange(n)
+    fwd = np.maximum.accumulate(np.where(valid, idx, -1))
+    bwd = np.minimum.accumulate(np.where(valid, idx, n)[::-1])[::-1]
+    last = first + seg_len[seg_of] - 1
+    use = np.where(fwd >= first, fwd, np.where(bwd <= last, bwd, -1))
+    return np.where(use >= 0, yaw[np.maximum(use, 0)], 0.0)
+
+
+def derive_kinematics(rows: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> None:
+    """Fill yaw, vx, vy, speed, accel and the centre x, y of `rows` from the measured front centre (fx, fy)."""
+    start, length = segments(rows)
+    vx = smooth(fx, start, length, VEL_HALF, 1)
+    vy = smooth(fy, start, length, VEL_HALF, 1)
+    ax = smooth(fx, start, length, ACC_HALF, 2)
+    ay = smooth(fy, start, length, ACC_HALF, 2)
+    speed = np.hypot(vx, vy)
+    yaw = _hold_heading(np.arctan2(vy, vx), speed >= HEADING_MIN_SPEED, start, length)
+    c, s = np.cos(yaw), np.sin(yaw)
+    half = 0.5 * rows['length'].astype(np.float64)
+    rows['x'] = fx - half * c
+    rows['y'] = fy - half * s
+    rows['yaw'] = yaw
+    rows['vx'] = vx
+    rows['vy'] = vy
+    rows['speed'] = speed
+    rows['accel'] = ax * c + ay * s
+
+
+# --------------------------------------------------------------------------- reader
+
+def read_ngsim(path: str | Path, *, site: str | None = None, strict: bool = True, roadmap=None,
+               chunk_bytes: int = CHUNK_BYTES) -> Tracks:
+    """Read one NGSIM file into SI map-frame tracks; see the module docstring.
+
+    `site` ('us101' or 'i80') keeps only that site's rows of a portal CSV (Location column)
+    and, when Lane_ID is missing, loads `RoadMap.for_site(site)` to derive lanes; `roadmap`
+    overrides that map. Strict mode raises `NgsimError` at the first bad row; lenient mode
+    skips bad rows and reports them in `Tracks.skipped` / `Tracks.errors`.
+    """
+    path = Path(path)
+    if site is not None and site not in LOCATIONS:
+        raise NgsimError(f'{path}:0: unknown site {site!r} (expected one of {", ".join(LOCATIONS)})')
+    parts: list[dict[str, np.ndarray]] = []
+    period_names: dict[str, int] = {}
+    with _open(path) as fh:
+        try:
+            first = fh.readline()
+        except (OSError, EOFError) as exc:
+            raise NgsimError(f'{path}:1: cannot read: {exc}') from None
+        if not first.strip():
+            raise NgsimError(f'{path}:1: empty file (no header and no rows)')
+        layout = _layout(path, first)
+        parser = _Parser(path, layout, strict, site)
+        order = _OrderCheck(parser)
+        line = 1 if layout.header_lines else 0
+        stream = _chunks(fh, chunk_bytes)
+        if not layout.header_lines:
+            stream = _prepend(first, stream)
+        try:
+            for chunk in stream:
+                num, text, lines = parser.parse(chunk, line + 1)
+                line += chunk.count(b'\n') + (0 if chunk.endswith(b'\n') else 1)
+                part = _accept(parser, order, layout, num, text, lines, period_names)
+                if part is not None:
+                    parts.append(part)
+        except (OSError, EOFError, gzip.BadGzipFile) as exc:
+            raise NgsimError(f'{path}:{line}: cannot read (corrupt or truncated file?): {exc}') from None
+    if not parts or sum(p['vehicle'].size for p in parts) == 0:
+        raise NgsimError(f'{path}:{line}: no valid rows' + (f' (skipped {parser.skipped})' if parser.skipped else ''))
+    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    rows, lane_source = _to_rows(cols, layout, site, roadmap, path)
+    names = sorted(period_names, key=period_names.get) or ['']
+    return Tracks(rows=rows, source=str(path), site=site, periods=names, skipped=parser.skipped,
+                  errors=parser.errors, lane_source=lane_source, columns=layout.names)
+
+
+def _prepend(first: bytes, stream: Iterator[bytes]) -> Iterator[bytes]:
+    """Put the first (already read) data line back in front of the chunk stream."""
+    buffered = first
+    for chunk in stream:
+        if buffered is not None:
+            chunk = buffered + chunk
+            buffered = None
+        yield chunk
+    if buffered is not None:
+        yield buffered
+
+
+def _accept(parser: _Parser, order: _OrderCheck, layout: _Layout, num: np.ndarray, text: dict[str, np.ndarray],
+            lines: np.ndarray, period_names: dict[str, int]) -> dict[str, np.ndarray] | None:
+    """Validate one parsed chunk and keep its accepted rows as compact columns."""
+    if num.shape[0] == 0:
+        return None
+    cols = {n: num[:, i] for i, n in enumerate(parser.num_names)}
+    keep = np.ones(lines.size, bool)
+    if 'Location' in text and parser.site is not None:
+        keep &= np.char.lower(text['Location']) == LOCATIONS[parser.site]
+    sub = {k: v[keep] for k, v in cols.items()}
+    ok = _check_values(parser, sub, lines[keep])
+    keep[np.flatnonzero(keep)[~ok]] = False
+    if 'Period' in text:
+        labels = text['Period']
+    elif 'Location' in text and 'Global_Time' in cols:
+        # the portal CSV concatenates a site's recordings and reuses vehicle ids: the recording
+        # start (Global_Time of frame 1, to the minute) tells them apart
+        start = cols['Global_Time'] - 100.0 * (cols['Frame_ID'] - 1)
+        labels = np.char.add(np.char.lower(text['Location']),
+                             np.char.add('@', np.round(start / 60000.0).astype(np.int64).astype(str)))
+    else:
+        labels = None
+    if labels is not None:
+        uniq, inv = np.unique(labels, return_inverse=True)
+        for u in uniq:
+            period_names.setdefault(str(u), len(period_names))
+        period = np.array([period_names[str(u)] for u in uniq], np.int32)[inv]
+    else:
+        period = np.zeros(lines.size, np.int32)
+    idx = np.flatnonzero(keep)
+    vehicle = cols['Vehicle_ID'][idx].astype(np.int64)
+    frame = cols['Frame_ID'][idx].astype(np.int64)
+    ok = order(period[idx].astype(np.int64), vehicle, frame, lines[idx])
+    idx = idx[ok]
+    out = {'period': period[idx], 'vehicle': cols['Vehicle_ID'][idx].astype(np.int32),
+           'frame': cols['Frame_ID'][idx].astype(np.int32),
+           'local_x': cols['Local_X'][idx], 'local_y': cols['Local_Y'][idx]}
+    for name in OPTIONAL:
+        if name in cols:
+            out[name] = cols[name][idx]
+    return out
+
+
+def _to_rows(cols: dict[str, np.ndarray], layout: _Layout, site: str | None, roadmap, path: Path):
+    order = np.lexsort((cols['frame'], cols['vehicle'], cols['period']))
+    n = order.size
+    rows = np.zeros(n, TRACK_DTYPE)
+    rows['period'] = cols['period'][order]
+    rows['vehicle'] = cols['vehicle'][order]
+    rows['frame'] = cols['frame'][order]
+    if 'Global_Time' in cols:
+        rows['t'] = cols['Global_Time'][order] / 1000.0
+    else:
+        rows['t'] = (rows['frame'].astype(np.float64) - 1.0) * FRAME_DT
+    rows['length'] = cols['v_Length'][order] * FT if 'v_Length' in cols else DEFAULT_LENGTH_M
+    rows['width'] = cols['v_Width'][order] * FT if 'v_Width' in cols else DEFAULT_WIDTH_M
+    rows['cls'] = cols['v_Class'][order].astype(np.uint8) if 'v_Class' in cols else DEFAULT_CLASS
+    fx = FT * cols['local_y'][order]
+    fy = -FT * cols['local_x'][order]
+    derive_kinematics(rows, fx, fy)
+    if 'Lane_ID' in cols:
+        rows['lane'] = cols['Lane_ID'][order].astype(np.int16)
+        return rows, 'file'
+    if roadmap is None and site is not None:
+        try:
+            from .roadmap import RoadMap
+        except ImportError as exc:
+            raise NgsimError(f'{path}:0: no Lane_ID column and the site map cannot be loaded: {exc}') from None
+        roadmap = RoadMap.for_site(site)
+    if roadmap is None:
+        rows['lane'] = 0
+        return rows, 'none'
+    rows['lane'] = lanes_from_map(roadmap, rows)
+    return rows, 'map'
+
+
+def lanes_from_map(roadmap, rows: np.ndarray) -> np.ndarray:
+    """NGSIM lane number of each row's centre from `roadmap.lane_at` (0 where off the map)."""
+    idx = np.asarray(roadmap.lane_at(rows['x'], rows['y'], rows['yaw']), dtype=np.int64)
+    numbers = np.array([lane.number for lane in roadmap.lanes] + [0], dtype=np.int16)
+    return numbers[np.where(idx >= 0, idx, len(roadmap.lanes))]
+
+
+# --------------------------------------------------------------------------- frames
+
+def objects_of(rows: np.ndarray) -> np.ndarray:
+    """TRACK_DTYPE rows -> OBJECT_DTYPE rows (float32 wire precision)."""
+    out = np.zeros(rows.size, OBJECT_DTYPE)
+    out['id'] = rows['vehicle']
+    for k in ('x', 'y', 'yaw', 'vx', 'vy', 'length', 'width'):
+        out[k] = rows[k]
+    out['class'] = rows['cls']
+    return out
+
+
+def frame_groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row order by (period, frame, vehicle) and the start of each frame group in that order."""
+    order = np.lexsort((rows['vehicle'], rows['frame'], rows['period']))
+    p, f = rows['period'][order], rows['frame'][order]
+    starts = np.flatnonzero(np.r_[True, (p[1:] != p[:-1]) | (f[1:] != f[:-1])]) if order.size else np.zeros(0, int)
+    return order, starts
+
+
+def frames(rows: np.ndarray) -> Iterator[Frame]:
+    """One Frame per (period, frame), in time order; stamp = t, objects sorted by id."""
+    order, starts = frame_groups(rows)
+    objects = objects_of(rows[order])
+    t = rows['t'][order]
+    ends = np.r_[starts[1:], order.size]
+    for s, e in zip(starts, ends, strict=True):
+        yield Frame(stamp=float(t[s]), objects=objects[s:e])
