@@ -277,27 +277,16 @@ def _delete_all(stamp: float, frame_id: str, ns: str):
     return m
 
 
-def markers_msg(pred: Predictions, ns: str = 'predictions', lifetime: float = 0.5):
-    """One LINE_STRIP per (agent, goal), alpha = probability; preceded by a DELETEALL of `ns`."""
-    tab = np.asarray(pred.table, dtype=PREDICTION_DTYPE)
-    markers = [_delete_all(pred.stamp, pred.frame_id, ns)]
-    if tab.size:
-        key = tab['id'].astype(np.uint64) << np.uint64(32) | tab['goal'].astype(np.uint64)
-        order = np.lexsort((tab['t'], key))
-        tab, key = tab[order], key[order]
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-        ends = np.r_[starts[1:], tab.size]
-        for k, (s, e) in enumerate(zip(starts, ends, strict=True)):
-            p = float(tab['probability'][s])
-            xy = np.stack([tab['x'][s:e], tab['y'][s:e]], 1)
-            markers.append(_marker(pred.stamp, pred.frame_id, ns, k, xy, (1.0 - p, p, 0.2, 0.3 + 0.7 * p), 0.3,
-                                   lifetime))
-    return MarkerArray(markers=markers)
+def encode_markers(pred: Predictions, ns: str | None = None, lifetime: float | None = None) -> bytes:
+    """Predictions -> CDR bytes of a visualization_msgs/MarkerArray (RViz, Foxglove).
 
+    Delegates to `flash_ros.markers` (the NODE engineer's vectorised CDR writer), so there is
+    one picture of a prediction; `ns` / `lifetime` are accepted for the ARCHITECTURE signature
+    and ignored (the namespaces and the DELETEALL-per-message scheme are fixed there).
+    """
+    from .markers import encode_markers as _encode
 
-def encode_markers(pred: Predictions, ns: str = 'predictions', lifetime: float = 0.5) -> bytes:
-    """Predictions -> CDR bytes of a visualization_msgs/MarkerArray (RViz, Foxglove)."""
-    return serialize(markers_msg(pred, ns, lifetime), MARKER_ARRAY)
+    return _encode(pred)
 
 
 def map_markers_msg(roadmap, stamp: float = 0.0, frame_id: str = MAP_FRAME, ns: str = 'lanes'):

@@ -1,0 +1,166 @@
+"""`ngsim_to_bag`: NGSIM trajectory file(s) -> one rosbag2 MCAP bag of object tables.
+
+Example: ngsim_to_bag --site i80 --split test --start 60 --duration 30 -o out/i80_test \
+    data/replica/trajectories-0400-0415.txt.gz
+
+Every input is read whole (read_ngsim validates each row; --lenient skips bad ones), its
+vehicles get the protocol's split from the *full* file (so a time window never moves a
+vehicle across splits), then the split and time-window filters apply, and the frames are
+written in time order. The bag is built in a temporary folder and renamed at the end: on
+any error no output is left behind and the exit status is 1 (2 for bad arguments).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import bag as bagio
+from ..ngsim import NgsimError, Tracks, frame_groups, frames, read_ngsim
+
+SPLIT_CHOICES = ('train', 'val', 'test', 'all')
+
+
+def split_labels(tracks: Tracks) -> np.ndarray:
+    """Protocol split name of every row, with max_id the largest vehicle id of the row's period in the file."""
+    from ..protocol import split_of
+
+    rows = tracks.rows
+    period = rows['period']
+    max_id = np.zeros(len(tracks.periods), np.int64)
+    np.maximum.at(max_id, period, rows['vehicle'].astype(np.int64))
+    return split_of(rows['vehicle'], max_id[period])
+
+
+def select(tracks: Tracks, split: str, start: float | None, duration: float | None):
+    """Rows kept by the split and time-window filters, plus per-recording metadata (with every vehicle's split)."""
+    rows = tracks.rows
+    labels = split_labels(tracks)
+    keep = np.ones(rows.size, bool) if split == 'all' else labels == split
+    recordings = []
+    for p, name in enumerate(tracks.periods):
+        in_p = rows['period'] == p
+        if not in_p.any():
+            continue
+        t0 = float(rows['t'][in_p].min())
+        lo = t0 + (start or 0.0)
+        hi = lo + duration if duration is not None else np.inf
+        win = in_p & (rows['t'] >= lo - 1e-6) & (rows['t'] < hi - 1e-6)
+        keep &= ~in_p | win
+        sel = keep & in_p
+        vids, first = np.unique(rows['vehicle'][sel], return_index=True)
+        vlabels = labels[sel][first]
+        recordings.append({
+            'source': tracks.source, 'period': name, 'file_start': t0,
+            'max_vehicle_id': int(rows['vehicle'][in_p].max()),
+            'start': float(rows['t'][sel].min()) if sel.any() else None,
+            'end': float(rows['t'][sel].max()) if sel.any() else None,
+            'rows': int(sel.sum()), 'lane_source': tracks.lane_source, 'skipped_rows': tracks.skipped,
+            'split': {s: vids[vlabels == s].astype(int).tolist() for s in ('train', 'val', 'test')},
+        })
+    return rows[keep], recordings
+
+
+def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', start: float | None = None,
+            duration: float | None = None, strict: bool = True, overwrite: bool = False, label: str = '',
+            roadmap=None, progress: bool = True, log=print) -> dict:
+    """Library form of the CLI; returns the bag's metadata dict (plus 'counts' and 'seconds')."""
+    t_start = time.perf_counter()
+    parts, recordings, sources = [], [], []
+    for path in inputs:
+        log(f'reading {path}')
+        tracks = read_ngsim(path, site=site, strict=strict, roadmap=roadmap)
+        if tracks.skipped:
+            log(f'  lenient: skipped {tracks.skipped} bad row(s); first: {tracks.errors[0]}')
+        rows, recs = select(tracks, split, start, duration)
+        sources.append({'path': str(path), 'rows_read': len(tracks), 'skipped_rows': tracks.skipped,
+                        'periods': tracks.periods, 'lane_source': tracks.lane_source})
+        recordings.extend(recs)
+        if rows.size:
+            parts.append(rows)
+    if not parts:
+        raise NgsimError(f'{inputs[0]}:0: no rows left after --split {split} and the time window')
+    parts.sort(key=lambda r: float(r['t'].min()))
+    for a, b in zip(parts, parts[1:], strict=False):
+        if b['t'].min() <= a['t'].max():
+            raise NgsimError(f'inputs overlap in time ({a["t"].min():.1f}-{a["t"].max():.1f} s and '
+                             f'{b["t"].min():.1f}-{b["t"].max():.1f} s): convert them into separate bags')
+    n_frames = sum(frame_groups(r)[1].size for r in parts)
+    n_rows = sum(r.size for r in parts)
+    if roadmap is None:
+        roadmap = _load_map(site, log)
+    meta = {'site': site, 'split': split, 'window': {'start': start, 'duration': duration}, 'data': label,
+            'sources': sources, 'recordings': recordings, 'frame_id': 'map', 'units': 'SI, map frame, vehicle centre',
+            'converter': 'flash_ros ngsim_to_bag'}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=n_frames, unit='frame', desc=f'writing {out.name}', file=sys.stderr, mininterval=0.5)
+
+    def all_frames():
+        for r in parts:
+            yield from frames(r)
+
+    try:
+        counts = bagio.write_bag(out, all_frames(), site=site, metadata=meta, roadmap=roadmap, overwrite=overwrite,
+                                 on_frame=(lambda _f: bar.update(1)) if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    meta['counts'] = counts
+    meta['rows'] = n_rows
+    meta['seconds'] = time.perf_counter() - t_start
+    return meta
+
+
+def _load_map(site: str, log):
+    """The site's RoadMap for the latched /map/markers topic (skipped, with a note, if it cannot be loaded)."""
+    try:
+        from ..roadmap import RoadMap
+
+        return RoadMap.for_site(site)
+    except Exception as exc:  # the map is an extra for viewers; the objects are the contract
+        log(f'note: no /map/markers topic: cannot load the {site} map ({type(exc).__name__}: {exc})')
+        return None
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='ngsim_to_bag', description=__doc__.split('\n\n')[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('inputs', nargs='+', type=Path, metavar='INPUT',
+                   help='NGSIM file(s): raw 18-column text, portal CSV or partial CSV with header; plain or .gz')
+    p.add_argument('-o', '--output', required=True, type=Path, metavar='OUT_BAG', help='output bag folder')
+    p.add_argument('--site', required=True, choices=('i80', 'us101'), help='NGSIM site (map, portal Location filter)')
+    p.add_argument('--split', default='all', choices=SPLIT_CHOICES, help='keep one protocol split (default all)')
+    p.add_argument('--start', type=float, default=None, metavar='S', help='window start, s after the first frame')
+    p.add_argument('--duration', type=float, default=None, metavar='S', help='window length [s]')
+    p.add_argument('--lenient', action='store_true', help='skip bad rows (count them) instead of failing')
+    p.add_argument('--overwrite', action='store_true', help='replace an existing output bag')
+    p.add_argument('--label', default='', help='free text stored in the metadata, e.g. "real NGSIM"')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    if args.start is not None and args.start < 0 or args.duration is not None and args.duration <= 0:
+        parser().error('--start must be >= 0 and --duration > 0')
+    try:
+        meta = convert(args.inputs, args.output, site=args.site, split=args.split, start=args.start,
+                       duration=args.duration, strict=not args.lenient, overwrite=args.overwrite, label=args.label,
+                       progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr))
+    except (NgsimError, bagio.BagError) as exc:
+        print(f'ngsim_to_bag: error: {exc}', file=sys.stderr)
+        return 1
+    n = meta['rows']
+    print(f'wrote {args.output}: {meta["counts"]} ({n} rows in {meta["seconds"]:.1f} s, '
+          f'{n / meta["seconds"]:.0f} rows/s)', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
