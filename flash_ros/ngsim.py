@@ -624,13 +624,17 @@ def _to_rows(cols: dict[str, np.ndarray], layout: _Layout, site: str | None, roa
     if roadmap is None:
         rows['lane'] = 0
         return rows, 'none'
-    rows['lane'] = lanes_from_map(roadmap, rows)
+    rows['lane'] = lanes_from_map(roadmap, fx, fy, rows['yaw'])
     return rows, 'map'
 
 
-def lanes_from_map(roadmap, rows: np.ndarray) -> np.ndarray:
-    """NGSIM lane number of each row's centre from `roadmap.lane_at` (0 where off the map)."""
-    idx = np.asarray(roadmap.lane_at(rows['x'], rows['y'], rows['yaw']), dtype=np.int64)
+def lanes_from_map(roadmap, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """NGSIM lane number at each pose from `roadmap.lane_at` (0 where off the map).
+
+    The reader passes the *front* centre, as NGSIM assigns Lane_ID by the front centre
+    (a lane change switches Lane_ID when the front crosses the line).
+    """
+    idx = np.asarray(roadmap.lane_at(x, y, yaw), dtype=np.int64)
     numbers = np.array([lane.number for lane in roadmap.lanes] + [0], dtype=np.int16)
     return numbers[np.where(idx >= 0, idx, len(roadmap.lanes))]
 
