@@ -1,0 +1,212 @@
+"""`evaluate`: score Flash, CV and DA on NGSIM bags (or NGSIM files) with the benchmark protocol.
+
+    evaluate BAG [BAG ...] [--predictions PRED_BAG | --run] [--mode {protocol,stream}]
+             [--split {test,val,train,all}] [--stride N] [--json OUT] [--markdown OUT] [--plots DIR]
+
+An input ending in .txt, .txt.gz, .csv or .csv.gz is read as an NGSIM file (`read_ngsim`),
+anything else as a rosbag2 bag. See docs/evaluation.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .. import protocol as P
+from ..evaluation import (
+    METHODS,
+    EvaluationError,
+    Scene,
+    Windows,
+    evaluate_scenes,
+    is_ngsim_file,
+    scene_from_bag,
+    scenes_from_ngsim,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='evaluate', description=__doc__.split('\n\n')[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('inputs', nargs='+', help='bag(s) with /objects, or NGSIM file(s)')
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument('--predictions', metavar='PRED_BAG', help='bag of recorded predictions of the first input '
+                     '(scored as --recorded-method; the other methods are run offline)')
+    src.add_argument('--run', action='store_true', help='run the Predictor core offline (the default)')
+    ap.add_argument('--predictions-topic', default=None, help='topic of the recorded predictions '
+                    '(default: the only PointCloud2 topic other than /objects)')
+    ap.add_argument('--recorded-method', default='flash', choices=METHODS)
+    ap.add_argument('--mode', choices=('protocol', 'stream'), default='protocol',
+                    help='protocol: every window from an empty posterior 3 s before t; stream: continuous state')
+    ap.add_argument('--split', choices=('test', 'val', 'train', 'all'), default='test')
+    ap.add_argument('--stride', type=int, default=10, help='one prediction time every N frames (default 10 = 1 s)')
+    ap.add_argument('--methods', default=','.join(METHODS), help='comma-separated subset of flash,cv,da')
+    ap.add_argument('--full-horizon', action='store_true', help='keep only windows whose future reaches 5 s')
+    ap.add_argument('--isolate', action='store_true', help='predict each vehicle alone (no neighbours)')
+    ap.add_argument('--site', choices=('us101', 'i80'), help='site of NGSIM-file inputs (default: from the name)')
+    ap.add_argument('--config', help='predictor params file (default: the built-in defaults = config/predictor.yaml)')
+    ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                    help='override a predictor parameter, e.g. --set inference.gamma=0.2')
+    ap.add_argument('--jobs', type=int, default=2, help='worker processes (default 2)')
+    ap.add_argument('--data', help='data label for the report (default: from metadata / file name)')
+    ap.add_argument('--json', metavar='OUT', help='write the JSON report')
+    ap.add_argument('--markdown', metavar='OUT', help='write the Markdown report')
+    ap.add_argument('--plots', metavar='DIR', help='write eval_rmse.png, eval_runtime.png, eval_scene.png')
+    ap.add_argument('--scene-frame', type=int, default=None,
+                    help='frame number of the qualitative scene picture (default: the busiest prediction time)')
+    ap.add_argument('--title', default='Evaluation')
+    ap.add_argument('--quiet', action='store_true', help='no progress bar, no table')
+    return ap
+
+
+def _config(args):
+    from ..config import PredictorConfig, from_flat, load_config
+    overrides = {}
+    for item in args.set:
+        if '=' not in item:
+            raise EvaluationError(f'--set {item!r}: expected NAME=VALUE')
+        k, v = item.split('=', 1)
+        overrides[k] = _parse_value(v)
+    if args.config:
+        return load_config(args.config, overrides)
+    return from_flat(overrides, '--set') if overrides else PredictorConfig()
+
+
+def _parse_value(v: str):
+    for cast in (int, float):
+        try:
+            return cast(v)
+        except ValueError:
+            pass
+    return {'true': True, 'false': False}.get(v.lower(), v)
+
+
+def load_scenes(args) -> list[Scene]:
+    scenes = []
+    for path in args.inputs:
+        if is_ngsim_file(path):
+            scenes += scenes_from_ngsim(path, site=args.site, data=args.data)
+        else:
+            scenes.append(scene_from_bag(path, data=args.data))
+    return scenes
+
+
+def _prediction_topic(bag: str, topic: str | None) -> str:
+    from ..bag import OBJECTS_TOPIC, topics
+    if topic:
+        return topic
+    have = topics(bag)
+    cands = [t for t, (ty, _) in have.items() if ty.endswith('PointCloud2') and t != OBJECTS_TOPIC]
+    if len(cands) != 1:
+        raise EvaluationError(f'{bag}: cannot tell the predictions topic (PointCloud2 topics: {sorted(cands)}); '
+                              'pass --predictions-topic')
+    return cands[0]
+
+
+def busiest(frame_no: int | None):
+    """keep-callback: the prediction time with the most windows (or the given frame number)."""
+    def keep(scene: Scene, wins: Windows) -> set[int]:
+        if len(wins) == 0:
+            return set()
+        if frame_no is not None:
+            pos = np.flatnonzero(scene.frame_no == frame_no)
+            if pos.size == 0 or pos[0] not in set(wins.pos.tolist()):
+                raise EvaluationError(f'{scene.name}: --scene-frame {frame_no} is not a prediction time of the '
+                                      f'windows (stride / split)')
+            return {int(pos[0])}
+        u, c = np.unique(wins.pos, return_counts=True)
+        return {int(u[np.argmax(c)])}
+    return keep
+
+
+def write_plots(ev, doc: dict, out: Path, title: str) -> list[Path]:
+    from .. import plots
+    written = [plots.plot_rmse(doc, out / 'eval_rmse.png', title), plots.plot_runtime(doc, out / 'eval_runtime.png')]
+    for (i, pos), tables in sorted(ev.kept.items()):
+        if 'flash' not in tables:
+            continue
+        scene = ev.scenes[i]
+        frame = scene.frames[pos]
+        truth = scene_truth(scene, pos)
+        roadmap = _roadmap(scene.site)
+        t_rel = scene.frame_no[pos] - scene.frame_no[0]
+        written.append(plots.plot_scene(
+            frame, tables['flash'], truth, out / 'eval_scene.png', roadmap=roadmap,
+            title=f'{scene.name} ({scene.data}), Flash at frame {scene.frame_no[pos]} ({t_rel / 10:.1f} s into the '
+                  f'input), {frame.objects.size} vehicles, {doc["settings"]["mode"]} mode'))
+        break
+    return written
+
+
+def scene_truth(scene: Scene, pos: int) -> dict[int, np.ndarray]:
+    """id -> true centre positions of the next 5 s of every vehicle present at frame position `pos`."""
+    rows = scene.rows
+    f = scene.frame_no[pos]
+    sel = (rows['frame'] > f) & (rows['frame'] <= f + P.FUTURE)
+    out = {}
+    for v in scene.frames[pos].objects['id']:
+        r = rows[sel & (rows['vehicle'] == v)]
+        out[int(v)] = np.stack([r['x'], r['y']], axis=1)
+    return out
+
+
+def _roadmap(site: str):
+    try:
+        from ..roadmap import RoadMap
+        return RoadMap.for_site(site)
+    except Exception as exc:  # a missing map only costs the lane lines of the picture
+        print(f'evaluate: no lane lines in the scene picture ({exc})', file=sys.stderr)
+        return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        methods = [m.strip() for m in args.methods.split(',') if m.strip()]
+        bad = [m for m in methods if m not in METHODS]
+        if bad or not methods:
+            raise EvaluationError(f'--methods: unknown {bad} (choose from {", ".join(METHODS)})')
+        cfg = _config(args)
+        scenes = load_scenes(args)
+        recorded = None
+        if args.predictions:
+            from ..bag import read_predictions
+            mode = args.mode
+            if mode != 'stream':
+                raise EvaluationError('--predictions are a continuous recording: use --mode stream')
+            if len(scenes) != 1:
+                raise EvaluationError('--predictions needs exactly one input bag')
+            recorded = {0: read_predictions(args.predictions, _prediction_topic(args.predictions,
+                                                                                args.predictions_topic))}
+        ev = evaluate_scenes(scenes, methods=methods, cfg=cfg, mode=args.mode, split=args.split, stride=args.stride,
+                             isolate=args.isolate, full_horizon=args.full_horizon, jobs=args.jobs, recorded=recorded,
+                             recorded_method=args.recorded_method,
+                             keep=busiest(args.scene_frame) if args.plots else None, progress=not args.quiet)
+    except (EvaluationError, P.ProtocolError) as exc:
+        print(f'evaluate: {exc}', file=sys.stderr)
+        return 2
+    doc = ev.report()
+    command = 'evaluate ' + ' '.join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    doc['command'] = command
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(doc, indent=1, sort_keys=False) + '\n')
+    if args.markdown:
+        from ..report import markdown
+        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.markdown).write_text(markdown(doc, args.title, command))
+    if args.plots:
+        write_plots(ev, doc, Path(args.plots), args.title)
+    if not args.quiet:
+        from ..report import console
+        print(console(doc))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Markdown and console tables of an evaluation report (the JSON of `Evaluation.report`).
+
+Kept apart from the evaluator so that the README tables, the demo's console output
+and `evaluate --markdown` come from one formatter.
+"""
+
+from __future__ import annotations
+
+METRICS = (('rmse', 'RMSE of the most likely trajectory [m]'), ('fde', 'FDE of the most likely trajectory [m]'),
+           ('min_ade', 'minADE over all goals [m]'), ('min_fde', 'minFDE over all goals [m]'),
+           ('nll', 'NLL of the truth under the predicted mixture [nats]'))
+
+
+def _f(v, nd=2) -> str:
+    return '-' if v is None else f'{v:.{nd}f}'
+
+
+def metric_table(methods: dict, key: str, counts: bool = False) -> list[str]:
+    """One metric, one row per method, columns 1..5 s (+ RMSE@5s ratio to CV for RMSE)."""
+    ratio = key == 'rmse' and any('rmse_ratio_cv' in r for r in methods.values())
+    head = '| method | 1 s | 2 s | 3 s | 4 s | 5 s |' + (' ratio to CV @5 s |' if ratio else '')
+    lines = [head, '|---' * (6 + ratio) + '|']
+    for m, r in methods.items():
+        row = f'| {m} | ' + ' | '.join(_f(v) for v in r[key]) + ' |'
+        if ratio:
+            row += f' {_f((r.get("rmse_ratio_cv") or [None] * 5)[4], 3)} |'
+        lines.append(row)
+    if counts and methods:
+        first = next(iter(methods.values()))
+        lines.append('| samples | ' + ' | '.join(str(c) for c in first['counts']) + ' |' + (' |' if ratio else ''))
+    return lines
+
+
+def settings_line(doc: dict) -> str:
+    s = doc['settings']
+    mode = ('protocol (each window from an empty posterior 3 s before t)' if s['mode'] == 'protocol'
+            else 'stream (continuous state, as deployed)')
+    parts = [f'data: **{", ".join(doc["data"])}**', f'mode: {mode}', f'split: {s["split"]}', f'stride: {s["stride"]}']
+    if s.get('full_horizon'):
+        parts.append('only windows reaching 5 s')
+    if s.get('isolate'):
+        parts.append('each vehicle predicted alone (no neighbours)')
+    if s.get('recorded'):
+        parts.append(f'{s["recorded"]}: recorded predictions')
+    return '; '.join(parts)
+
+
+def markdown(doc: dict, title: str = 'Evaluation', command: str | None = None) -> str:
+    """The full Markdown report."""
+    out = [f'# {title}', '', settings_line(doc) + '.', '',
+           f'Inputs: {", ".join(doc["inputs"])}. Windows scored: **{doc["windows"]}** (every method on the same '
+           f'windows; {doc["windows_full_horizon"]} reach 5 s; of {doc["windows_total"]} protocol windows, '
+           f'missing predictions: {", ".join(f"{m} {n}" for m, n in doc["missing"].items())}).', '']
+    if command:
+        out += ['```', command, '```', '']
+    for key, label in METRICS:
+        out += [f'## {label}', ''] + metric_table(doc['methods'], key, counts=key == 'rmse') + ['']
+    out += ['## Strata (RMSE of the most likely trajectory [m])', '']
+    for name, st in doc['strata'].items():
+        out += [f'### {name.replace("_", " ")} ({st["windows"]} windows)', ''] + metric_table(st['methods'], 'rmse',
+                                                                                             counts=True) + ['']
+    st = doc['full_horizon']
+    out += [f'### full horizon only ({st["windows"]} windows reaching 5 s)', ''] + metric_table(st['methods'], 'rmse') \
+        + ['']
+    if len(doc['by_site']) > 1:
+        for site, st in doc['by_site'].items():
+            out += [f'### site {site} ({st["windows"]} windows)', ''] + metric_table(st['methods'], 'rmse') + ['']
+    if len(doc['by_input']) > 1:
+        for name, st in doc['by_input'].items():
+            out += [f'### {name} ({st["windows"]} windows)', ''] + metric_table(st['methods'], 'rmse') + ['']
+    out += ['## Runtime (this machine)', '', '| method | steps | wall s | ms / step | agents / step | components '
+            '(ms / step) |', '|---|---|---|---|---|---|']
+    for m, r in doc['runtime'].items():
+        comp = ', '.join(f'{k} {v:.2f}' for k, v in r['components_ms_per_step'].items())
+        out.append(f'| {m} | {r["steps"]} | {r["wall_s"]:.1f} | {r["ms_per_step"]:.2f} | {r["agents_per_step"]:.1f} '
+                   f'| {comp} |')
+    if doc.get('notes'):
+        out += ['', 'Notes: ' + '; '.join(doc['notes']) + '.']
+    return '\n'.join(out) + '\n'
+
+
+def console(doc: dict) -> str:
+    """Compact text table for the terminal: RMSE / FDE per method and the ratio to CV."""
+    lines = [settings_line(doc).replace('**', ''),
+             f'windows: {doc["windows"]} ({doc["windows_full_horizon"]} reach 5 s)',
+             f'{"method":8s} {"RMSE 1s":>8s} {"2s":>6s} {"3s":>6s} {"4s":>6s} {"5s":>6s}   {"FDE 5s":>6s} '
+             f'{"minFDE5":>7s} {"NLL5":>6s} {"RMSE5/CV":>8s}']
+    for m, r in doc['methods'].items():
+        ratio = (r.get('rmse_ratio_cv') or [None] * 5)[4]
+        lines.append(f'{m:8s} ' + ' '.join(f'{_f(v):>6s}' for v in r['rmse']).rjust(38)
+                     + f'   {_f(r["fde"][4]):>6s} {_f(r["min_fde"][4]):>7s} {_f(r["nll"][4]):>6s} {_f(ratio, 3):>8s}')
+    for name, st in doc['strata'].items():
+        lines.append(f'  {name} ({st["windows"]}): ' + ', '.join(
+            f'{m} RMSE5 {_f(r["rmse"][4])}' for m, r in st['methods'].items()))
+    return '\n'.join(lines)
