@@ -1,0 +1,351 @@
+"""Predictions -> visualization_msgs/MarkerArray as CDR bytes, for RViz and Foxglove.
+
+What a viewer shows, per agent: one line strip per goal trajectory whose alpha is the
+goal's probability (the likely manoeuvre stands out, unlikely ones fade), the 95 %
+position ellipse of the most likely goal's covariance at 1, 2, 3, 4 and 5 s (alpha =
+that goal's probability), and the agent id as text. The array starts with a DELETEALL
+marker so every message replaces the previous picture: agents that left never linger,
+and marker ids simply count up within one message.
+
+Why a hand-written CDR writer rather than rosbags message objects: with 150 agents the
+array has about 1 200 markers and 15 000 points; building rosbags dataclasses and
+serializing them took 270 ms + 170 ms per frame on this machine (measured, see
+docs/node.md), far above the 100 ms cycle. Here the geometry is computed vectorised
+with numpy and each marker is appended as bytes (points as one `tobytes`), a few
+microseconds per marker. The output is standard little-endian CDR of the Jazzy
+message definition: the tests read it back with the rosbags typestore deserializer and
+check that rosbags re-serializes the decoded message to the very same bytes.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore
+
+from flash_ros.frame import GoalType, Predictions
+
+_TS = get_typestore(Stores.ROS2_JAZZY)
+
+MARKER_ARRAY_TYPE = 'visualization_msgs/msg/MarkerArray'
+
+# visualization_msgs/msg/Marker constants (Jazzy)
+LINE_STRIP = 4
+TEXT_VIEW_FACING = 9
+ADD = 0
+DELETEALL = 3
+
+#: Namespaces of the three kinds of marker (RViz can toggle each).
+NS_TRAJECTORY = 'trajectory'
+NS_COVARIANCE = 'covariance'
+NS_LABEL = 'agent_id'
+
+#: Horizons [s] at which covariance ellipses are drawn.
+ELLIPSE_TIMES = (1, 2, 3, 4, 5)
+#: Scale of the 1-sigma ellipse that encloses 95 % of a 2-D Gaussian: sqrt(chi2_2(0.95)).
+ELLIPSE_SCALE = float(np.sqrt(-2.0 * np.log(0.05)))
+#: Segments of one ellipse outline (the strip has one more point, closing it).
+ELLIPSE_SEGMENTS = 16
+#: Trajectory points are drawn every this many seconds (plus the last point).
+STRIP_STEP = 0.2
+
+#: RGB per goal type, readable on dark and light backgrounds.
+GOAL_COLOURS = {
+    GoalType.FOLLOW_LANE: (0.12, 0.47, 0.71),
+    GoalType.FOLLOW_OFFSET: (0.17, 0.63, 0.17),
+    GoalType.CHANGE_LEFT: (1.00, 0.50, 0.05),
+    GoalType.CHANGE_RIGHT: (0.84, 0.15, 0.16),
+    GoalType.ENTER: (0.58, 0.40, 0.74),
+    GoalType.EXIT: (0.55, 0.34, 0.29),
+}
+UNKNOWN_COLOUR = (0.5, 0.5, 0.5)
+_PALETTE = np.array([GOAL_COLOURS.get(g, UNKNOWN_COLOUR) for g in range(256)], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class MarkerStyle:
+    """Line widths and text size in metres."""
+
+    line_width: float = 0.3
+    ellipse_width: float = 0.1
+    text_size: float = 2.0
+    text_height: float = 2.5  # z of the id label above the road
+
+
+def stamp_parts(stamp: float) -> tuple[int, int]:
+    """Float seconds -> (sec, nanosec) with nanosec in [0, 1e9)."""
+    sec = int(np.floor(stamp))
+    nanosec = int(round((stamp - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return sec, nanosec
+
+
+class _CdrWriter:
+    """Little-endian CDR (XCDR1, as ROS 2 uses): alignment is relative to the payload after the 4-byte header."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray(b'\x00\x01\x00\x00')
+
+    def align(self, n: int) -> None:
+        pad = -(len(self.buf) - 4) % n
+        if pad:
+            self.buf += bytes(pad)
+
+    def u8(self, value: int) -> None:
+        self.buf.append(value)
+
+    def i32(self, *values: int) -> None:
+        self.align(4)
+        self.buf += struct.pack(f'<{len(values)}i', *values)
+
+    def u32(self, *values: int) -> None:
+        self.align(4)
+        self.buf += struct.pack(f'<{len(values)}I', *values)
+
+    def f32(self, *values: float) -> None:
+        self.align(4)
+        self.buf += struct.pack(f'<{len(values)}f', *values)
+
+    def f64(self, *values: float) -> None:
+        self.align(8)
+        self.buf += struct.pack(f'<{len(values)}d', *values)
+
+    def string(self, text: str) -> None:
+        data = text.encode() + b'\x00'
+        self.u32(len(data))
+        self.buf += data
+
+    def raw_sequence(self, count: int, data: bytes, alignment: int) -> None:
+        """A sequence whose elements are already packed (aligned only when non-empty, like rosbags)."""
+        self.u32(count)
+        if count:
+            self.align(alignment)
+            self.buf += data
+
+
+@dataclass(frozen=True)
+class _Template:
+    """Bytes of one marker at a given start alignment, and where its variable fields sit."""
+
+    data: bytes
+    ident: int  # offset of the int32 id
+    position: int  # offset of pose.position (3 float64)
+    colour: int  # offset of the colour (4 float32)
+    points: int  # offset of the first point (n x 3 float64)
+    text: int  # offset of the text characters (length fixed by the template)
+
+
+def _marker_template(start: int, stamp: tuple[int, int], frame_id: str, ns: str, kind: int, action: int,
+                     n_points: int, scale: tuple, text: str) -> _Template:
+    """Serialize a visualization_msgs/Marker with placeholder id, position, colour and points.
+
+    CDR padding depends on the offset (mod 8) at which the marker starts, so a template
+    is made per start alignment; `encode_markers` copies it and patches the fields.
+    """
+    w = _CdrWriter()
+    w.buf += bytes(start)
+    base = len(w.buf)
+    w.i32(stamp[0])
+    w.u32(stamp[1])
+    w.string(frame_id)
+    w.string(ns)
+    w.align(4)
+    ident = len(w.buf) - base
+    w.i32(0, kind, action)
+    w.align(8)
+    position = len(w.buf) - base
+    w.f64(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # pose: position, identity orientation
+    w.f64(*scale)
+    w.align(4)
+    colour = len(w.buf) - base
+    w.f32(0.0, 0.0, 0.0, 0.0)
+    w.i32(0)  # lifetime.sec: 0 = forever (the next message's DELETEALL removes it)
+    w.u32(0)
+    w.u8(0)  # frame_locked
+    w.raw_sequence(n_points, bytes(24 * n_points), 8)
+    points = len(w.buf) - base - 24 * n_points
+    w.u32(0)  # colors (per vertex): none, the marker colour applies
+    w.string('')  # texture_resource
+    w.i32(stamp[0])  # texture: an empty sensor_msgs/CompressedImage
+    w.u32(stamp[1])
+    w.string(frame_id)
+    w.string('')
+    w.u32(0)
+    w.u32(0)  # uv_coordinates
+    w.string(text)
+    text_at = len(w.buf) - base - len(text.encode()) - 1
+    w.string('')  # mesh_resource
+    w.string('')  # mesh_file.filename
+    w.u32(0)  # mesh_file.data
+    w.u8(0)  # mesh_use_embedded_materials
+    return _Template(bytes(w.buf[base:]), ident, position, colour, points, text_at)
+
+
+class _MarkerWriter:
+    """Appends markers to one MarkerArray buffer from cached templates (a few microseconds each)."""
+
+    _I32 = struct.Struct('<i')
+    _POS = struct.Struct('<3d')
+    _COL = struct.Struct('<4f')
+
+    def __init__(self, stamp: tuple[int, int], frame_id: str, count: int) -> None:
+        self.stamp, self.frame_id = stamp, frame_id
+        self.w = _CdrWriter()
+        self.w.u32(count)
+        self.cache: dict[tuple, _Template] = {}
+
+    def add(self, ns: str, ident: int, kind: int, action: int, points: np.ndarray, colour: tuple, scale: tuple,
+            text: str = '', position: tuple = (0.0, 0.0, 0.0)) -> None:
+        buf = self.w.buf
+        start = (len(buf) - 4) % 8
+        encoded = text.encode()
+        key = (start, ns, kind, action, len(points), scale, len(encoded))
+        tpl = self.cache.get(key)
+        if tpl is None:
+            tpl = self.cache[key] = _marker_template(start, self.stamp, self.frame_id, ns, kind, action,
+                                                     len(points), scale, text)
+        base = len(buf)
+        buf += tpl.data
+        self._I32.pack_into(buf, base + tpl.ident, ident)
+        self._POS.pack_into(buf, base + tpl.position, *position)
+        self._COL.pack_into(buf, base + tpl.colour, *colour)
+        if encoded:
+            buf[base + tpl.text:base + tpl.text + len(encoded)] = encoded
+        if len(points):
+            at = base + tpl.points
+            buf[at:at + 24 * len(points)] = np.ascontiguousarray(points, dtype='<f8').tobytes()
+
+
+def _on_grid(t: np.ndarray, step: float) -> np.ndarray:
+    """True where t is a multiple of `step` (to a millisecond: t is float32 on the wire)."""
+    k = t.astype(np.float64) / step
+    return np.abs(k - np.round(k)) * step < 1e-3
+
+
+def _group_bounds(keys: np.ndarray) -> np.ndarray:
+    """[start_0, start_1, ..., n] of the runs of equal consecutive keys (rows are sorted)."""
+    if keys.size == 0:
+        return np.zeros(1, dtype=np.int64)
+    return np.r_[np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]]), keys.size]
+
+
+def ellipse_outlines(cov_xx: np.ndarray, cov_xy: np.ndarray, cov_yy: np.ndarray,
+                     segments: int = ELLIPSE_SEGMENTS, scale: float = ELLIPSE_SCALE) -> np.ndarray:
+    """Closed outlines (n, segments + 1, 2) of the ellipses x^T C^-1 x = scale^2, centred at 0.
+
+    Maps the unit circle through the closed-form Cholesky factor L of each 2x2 C
+    (C = L L^T, so x = L u has x^T C^-1 x = u^T u), vectorised over all ellipses.
+    Non-finite or negative entries are treated as zero and a singular C draws as a
+    line or a point instead of failing.
+    """
+    a = np.nan_to_num(np.asarray(cov_xx, np.float64), nan=0.0, posinf=0.0, neginf=0.0).clip(0.0, None)
+    b = np.nan_to_num(np.asarray(cov_xy, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    c = np.nan_to_num(np.asarray(cov_yy, np.float64), nan=0.0, posinf=0.0, neginf=0.0).clip(0.0, None)
+    l11 = np.sqrt(a)
+    l21 = np.divide(b, l11, out=np.zeros_like(b), where=l11 > 0.0)
+    l22 = np.sqrt(np.clip(c - l21 * l21, 0.0, None))
+    angle = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    cos, sin = scale * np.cos(angle), scale * np.sin(angle)
+    x = l11[:, None] * cos
+    y = l21[:, None] * cos + l22[:, None] * sin
+    return np.stack([x, y], -1)
+
+
+def encode_markers(pred: Predictions, stamp: tuple[int, int] | None = None,
+                   style: MarkerStyle = MarkerStyle()) -> bytes:
+    """CDR bytes of the MarkerArray of one Predictions (see the module doc for the picture).
+
+    `stamp` (sec, nanosec) overrides `pred.stamp`, so the node can echo the input's
+    header exactly (a float64 epoch stamp is only good to about 0.2 microseconds).
+    """
+    stamp = stamp if stamp is not None else stamp_parts(pred.stamp)
+    frame_id = pred.frame_id
+    table = _sorted(pred.table)
+    prob = np.clip(np.nan_to_num(table['probability'].astype(np.float64), nan=0.0), 0.0, 1.0)
+    rgb = _PALETTE[table['goal_type']]
+    key = table['id'].astype(np.uint64) << np.uint64(32) | table['goal'].astype(np.uint64)
+    goal_bounds = _group_bounds(key)
+
+    # trajectories: the rows on the STRIP_STEP grid and the last row of each (id, goal)
+    last = np.zeros(table.size, dtype=bool)
+    last[goal_bounds[1:] - 1] = True
+    on_strip = _on_grid(table['t'], STRIP_STEP) | last
+    strip_rows = np.flatnonzero(on_strip)
+    strip_bounds = _group_bounds(key[strip_rows])
+    strip_xyz = np.zeros((strip_rows.size, 3))
+    strip_xyz[:, 0], strip_xyz[:, 1] = table['x'][strip_rows], table['y'][strip_rows]
+
+    # ellipses: the most likely goal of each agent (highest probability, then lowest goal id) at 1..5 s
+    best = _most_likely_mask(table, prob, goal_bounds)
+    k_time = np.round(table['t'].astype(np.float64)).astype(np.int64)
+    at = best & _on_grid(table['t'], 1.0) & np.isin(k_time, ELLIPSE_TIMES)
+    ell = table[at]
+    outline = ellipse_outlines(ell['cov_xx'], ell['cov_xy'], ell['cov_yy'])
+    ell_xyz = np.zeros(outline.shape[:2] + (3,))
+    ell_xyz[..., :2] = outline + np.stack([ell['x'], ell['y']], -1).astype(np.float64)[:, None, :]
+    ell_colour = np.concatenate([rgb[at], prob[at, None]], 1).tolist()
+
+    # labels: the agent id at its first predicted point
+    agent_bounds = _group_bounds(table['id'])
+    first = agent_bounds[:-1]
+    ids = table['id'][first].tolist()
+    label_x, label_y = table['x'][first].astype(float).tolist(), table['y'][first].astype(float).tolist()
+
+    n_strips, n_ell, n_labels = len(strip_bounds) - 1, ell.size, len(ids)
+    mw = _MarkerWriter(stamp, frame_id, 1 + n_strips + n_ell + n_labels)
+    mw.add('', 0, LINE_STRIP, DELETEALL, np.zeros((0, 3)), (0.0, 0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    ident = 1
+    sb = strip_bounds.tolist()
+    strip_colour = np.concatenate([rgb[strip_rows], prob[strip_rows, None]], 1).tolist()
+    strip_scale = (style.line_width, 0.0, 0.0)
+    for k in range(n_strips):
+        mw.add(NS_TRAJECTORY, ident, LINE_STRIP, ADD, strip_xyz[sb[k]:sb[k + 1]], strip_colour[sb[k]], strip_scale)
+        ident += 1
+    ell_scale = (style.ellipse_width, 0.0, 0.0)
+    for k in range(n_ell):
+        mw.add(NS_COVARIANCE, ident, LINE_STRIP, ADD, ell_xyz[k], ell_colour[k], ell_scale)
+        ident += 1
+    label_scale = (0.0, 0.0, style.text_size)
+    no_points = np.zeros((0, 3))
+    for k in range(n_labels):
+        mw.add(NS_LABEL, ident, TEXT_VIEW_FACING, ADD, no_points, (1.0, 1.0, 1.0, 1.0), label_scale,
+               text=str(ids[k]), position=(label_x[k], label_y[k], style.text_height))
+        ident += 1
+    return bytes(mw.w.buf)
+
+
+def _sorted(table: np.ndarray) -> np.ndarray:
+    """The table in (id, goal, t) order; the Predictions contract already promises it, so check first."""
+    if table.size < 2:
+        return table
+    i, g, t = table['id'], table['goal'], table['t']
+    step_ok = (i[1:] > i[:-1]) | ((i[1:] == i[:-1]) & ((g[1:] > g[:-1]) | ((g[1:] == g[:-1]) & (t[1:] >= t[:-1]))))
+    if step_ok.all():
+        return table
+    return table[np.lexsort((t, g, i))]
+
+
+def _most_likely_mask(table: np.ndarray, prob: np.ndarray, goal_bounds: np.ndarray) -> np.ndarray:
+    """Rows of each agent's most probable goal (ties: lowest goal id); `table` sorted by (id, goal, t)."""
+    if table.size == 0:
+        return np.zeros(0, dtype=bool)
+    starts = goal_bounds[:-1]
+    goal_prob, goal_agent, goal_id = prob[starts], table['id'][starts], table['goal'][starts]
+    order = np.lexsort((goal_id, -goal_prob, goal_agent))  # per agent: best goal first
+    first = np.r_[True, goal_agent[order][1:] != goal_agent[order][:-1]]
+    chosen = np.zeros(starts.size, dtype=bool)
+    chosen[order[first]] = True
+    return np.repeat(chosen, np.diff(goal_bounds))
+
+
+def decode_markers(raw: bytes):
+    """The rosbags MarkerArray of CDR bytes (tests and tools read published markers back)."""
+    return _TS.deserialize_cdr(raw, MARKER_ARRAY_TYPE)
+
+
+def reserialize(msg) -> bytes:
+    """rosbags' own CDR of a decoded MarkerArray: equal to our bytes iff our writer is canonical."""
+    return bytes(_TS.serialize_cdr(msg, MARKER_ARRAY_TYPE))

@@ -1,0 +1,398 @@
+"""The `predictor` ROS 2 node: object tables in, weighted trajectories with covariances out, every frame.
+
+Topics (relative to the node, default name `predictor`):
+  in   ~/input/objects              sensor_msgs/PointCloud2  object table (flash_ros.codec)
+  out  ~/output/predictions         sensor_msgs/PointCloud2  prediction table, input's stamp and frame_id
+  out  ~/output/markers             visualization_msgs/MarkerArray (flash_ros.markers), when subscribed
+  out  ~/debug/processing_time_ms   std_msgs/Float64  decode + predict + encode + publish of one frame
+  out  ~/debug/input_age_ms         std_msgs/Float64  node clock minus input stamp (sim time check)
+  out  ~/debug/counters             std_msgs/String   JSON counters, latched (transient local)
+
+Design, and why:
+- Raw CDR in and out through `flash_ros.codec`: the same one definition of the wire format as
+  the bag tools and the evaluator, and no per-row Python to build ROS messages.
+- The subscription callback only queues the bytes (executor thread); the main thread decodes,
+  predicts and publishes in arrival order. So a slow frame never makes DDS drop later input,
+  and SIGINT / SIGTERM (delivered to the main thread) stop the node promptly at any moment.
+- A frame that fails (CodecError, or an exception in the predictor) is logged (throttled),
+  counted and skipped; after a predictor exception its state is reset.
+- Map and weights are loaded before any I/O exists: a missing or corrupt file ends the process
+  with exit status 1 and a message naming the file. A plain node, not a lifecycle node: see
+  docs/node.md for the reasoning.
+- The output header stamp is copied byte-exact from the input message (float seconds cannot
+  hold a nanosecond epoch stamp).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import signal
+import struct
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from flash_ros.config import NODE_PARAMS, ConfigError, PredictorConfig, field_specs, from_flat
+
+NODE_NAME = 'predictor'
+INPUT_TOPIC = '~/input/objects'
+PREDICTIONS_TOPIC = '~/output/predictions'
+MARKERS_TOPIC = '~/output/markers'
+PROCESSING_TOPIC = '~/debug/processing_time_ms'
+AGE_TOPIC = '~/debug/input_age_ms'
+COUNTERS_TOPIC = '~/debug/counters'
+
+#: Frames kept waiting for the main thread; beyond this the oldest is dropped and counted
+#: (the node is then permanently slower than its input, and old frames are worthless).
+BACKLOG_LIMIT = 1000
+#: Warn when the node clock and the input stamps disagree by more than this [s].
+AGE_WARNING = 5.0
+#: Minimum seconds between two log lines of the same kind of problem.
+LOG_THROTTLE = 2.0
+
+#: Node-only parameters: (default, description, integer range or None).
+NODE_PARAM_SPECS: dict[str, tuple[Any, str, tuple[int, int] | None]] = {
+    'qos_depth': (10, 'history depth of the reliable input and output queues', (1, 1000)),
+    'publish_markers': (True, 'publish the MarkerArray on ~/output/markers (only built when subscribed)', None),
+}
+assert set(NODE_PARAM_SPECS) | {'use_sim_time'} == set(NODE_PARAMS), 'node parameters out of step with config.py'
+
+
+class StartupError(RuntimeError):
+    """The node cannot start: bad parameter, or a map / model file missing or corrupt."""
+
+
+class _Stop(BaseException):
+    """Raised in the main thread by the SIGINT / SIGTERM handler (BaseException: nothing swallows it)."""
+
+
+# --------------------------------------------------------------------------- header stamp
+
+def header_stamp(raw: bytes | memoryview) -> tuple[int, int]:
+    """(sec, nanosec) of a serialized message that starts with a std_msgs/Header (CDR, either endianness)."""
+    if len(raw) < 12:
+        raise ValueError(f'message of {len(raw)} bytes is too short for a header')
+    little = raw[1] & 1  # encapsulation 0x0000 = CDR_BE, 0x0001 = CDR_LE
+    return struct.unpack_from('<iI' if little else '>iI', raw, 4)
+
+
+def with_stamp(raw: bytes, stamp: tuple[int, int]) -> bytes:
+    """`raw` (little-endian CDR starting with a Header, as the codec writes) with its stamp replaced."""
+    if raw[1] != 1:
+        raise ValueError('with_stamp expects little-endian CDR')
+    out = bytearray(raw)
+    struct.pack_into('<iI', out, 4, *stamp)
+    return bytes(out)
+
+
+# --------------------------------------------------------------------------- counters
+
+@dataclass
+class Counters:
+    """What the node did with its input; published as JSON on ~/debug/counters and logged at exit."""
+
+    received: int = 0  # messages taken from DDS
+    answered: int = 0  # predictions published (one per valid frame)
+    rejected: int = 0  # frames skipped (rejected_decode + rejected_predict)
+    rejected_decode: int = 0  # CodecError: not an object table (missing / mistyped fields, bad layout)
+    rejected_predict: int = 0  # the predictor raised; its state was reset
+    dropped_backlog: int = 0  # oldest queued frames dropped because BACKLOG_LIMIT was reached
+    rows_rejected: int = 0  # object rows dropped by the codec inside answered frames (sum of the next two + bad ids)
+    rows_nonfinite: int = 0  # ... rows with NaN / inf
+    rows_duplicate: int = 0  # ... rows repeating an id already in the frame (the first is kept)
+    time_backwards: int = 0  # frames stamped earlier than the previous one
+    last_error: str = ''
+    extra: dict[str, int] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        doc = {k: v for k, v in self.__dict__.items() if k != 'extra'}
+        doc.update(self.extra)
+        return json.dumps(doc, sort_keys=True)
+
+
+# --------------------------------------------------------------------------- parameters
+
+def _descriptor(name: str, default: Any, doc: str, lo: Any, hi: Any):
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    desc = ParameterDescriptor(description=doc or name, read_only=True)
+    if isinstance(default, bool):
+        return desc
+    if isinstance(default, float) and lo is not None and hi is not None:
+        desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+    elif isinstance(default, int) and lo is not None and hi is not None:
+        desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+    if lo is not None and hi is not None:
+        desc.additional_constraints = f'{lo} <= {name} <= {hi}'
+    return desc
+
+
+def declare_parameters(node) -> tuple[PredictorConfig, dict[str, Any]]:
+    """Declare every config field and node parameter with a descriptor; validate; return (cfg, node params).
+
+    Defaults come from the config dataclasses (the paper's values); the params file
+    overrides them. Any bad value stops the start-up with the parameter's name.
+    """
+    from rclpy.exceptions import ParameterException
+
+    def declare(name: str, default: Any, desc) -> Any:
+        try:
+            return node.declare_parameter(name, default, desc).value
+        except ParameterException as exc:
+            raise StartupError(f'parameter {name}: {exc}') from None
+
+    flat = {}
+    for name, spec in field_specs().items():
+        meta = spec.metadata
+        flat[name] = declare(name, spec.default, _descriptor(name, spec.default, meta.get('doc', ''),
+                                                                meta.get('min'), meta.get('max')))
+    node_values = {}
+    for name, (default, doc, bounds) in NODE_PARAM_SPECS.items():
+        lo, hi = bounds if bounds else (None, None)
+        node_values[name] = declare(name, default, _descriptor(name, default, doc, lo, hi))
+    # rclpy keeps the params-file values it was given in _parameter_overrides (no public accessor);
+    # a name we did not declare is a typo or a stale setting, and silently ignoring it hides a bug.
+    declared = set(flat) | set(node_values) | {'use_sim_time', 'start_type_description_service'}
+    unknown = sorted(set(getattr(node, '_parameter_overrides', {})) - declared)
+    if unknown:
+        raise StartupError(f'unknown parameter(s) for node {node.get_name()!r}: {", ".join(unknown)} '
+                           f'(known: see config/predictor.yaml)')
+    try:
+        cfg = from_flat(flat, f'node {node.get_name()!r} parameters')
+    except ConfigError as exc:
+        raise StartupError(str(exc)) from None
+    return cfg, node_values
+
+
+# --------------------------------------------------------------------------- predictor
+
+def load_predictor(cfg: PredictorConfig):
+    """Load map and weights, then build the Predictor; every failure names the file.
+
+    Done before the node creates any publisher or subscription, so a bad install or
+    a wrong path ends the process at once instead of a node that never answers.
+    """
+    from flash_ros.predictor import Predictor
+
+    roadmap = _load_roadmap(cfg)
+    model = _load_model(cfg) if cfg.method == 'flash' else None
+    try:
+        return Predictor(cfg, roadmap=roadmap, model=model)
+    except (OSError, ValueError, RuntimeError) as exc:
+        raise StartupError(f'cannot build the predictor: {exc}') from None
+
+
+def _load_roadmap(cfg: PredictorConfig):
+    from flash_ros.roadmap import RoadMap
+
+    what = cfg.map_path or f'bundled map of site {cfg.site!r}'
+    if cfg.map_path and not Path(cfg.map_path).is_file():
+        raise StartupError(f'map file not found: {cfg.map_path} (parameter map_path)')
+    try:
+        return RoadMap.load(cfg.map_path) if cfg.map_path else RoadMap.for_site(cfg.site)
+    except Exception as exc:  # parsers raise many types for a corrupt file; all mean "unusable map"
+        raise StartupError(f'cannot load map {what}: {type(exc).__name__}: {exc}') from None
+
+
+def _load_model(cfg: PredictorConfig):
+    from flash_ros.experts import ProfileModel
+
+    what = cfg.model_dir or 'the bundled weights'
+    if cfg.model_dir and not Path(cfg.model_dir).is_dir():
+        raise StartupError(f'model folder not found: {cfg.model_dir} (parameter model_dir)')
+    try:
+        return ProfileModel.load(cfg.model_dir or None)
+    except Exception as exc:  # ModelError names the file; anything else is still a broken model
+        raise StartupError(f'cannot load model {what}: {exc}') from None
+
+
+# --------------------------------------------------------------------------- the node
+
+class PredictorNode:
+    """rclpy plumbing around a Predictor: queue in the executor thread, process in `run`."""
+
+    def __init__(self, node, predictor, cfg: PredictorConfig, params: dict[str, Any]) -> None:
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import PointCloud2
+        from std_msgs.msg import Float64, String
+        from visualization_msgs.msg import MarkerArray
+
+        from flash_ros import codec, markers
+
+        self.node, self.predictor, self.cfg = node, predictor, cfg
+        self.codec, self.markers = codec, markers
+        self._Float64, self._String = Float64, String
+        self.log = node.get_logger()
+        self.publish_markers = bool(params['publish_markers'])
+        depth = int(params['qos_depth'])
+        reliable = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
+        self.counters = Counters()
+        self.inbox: queue.Queue[bytes] = queue.Queue()
+        self._last_stamp: float | None = None
+        self.pub_predictions = node.create_publisher(PointCloud2, PREDICTIONS_TOPIC, reliable)
+        self.pub_markers = node.create_publisher(MarkerArray, MARKERS_TOPIC, reliable)
+        self.pub_processing = node.create_publisher(Float64, PROCESSING_TOPIC, reliable)
+        self.pub_age = node.create_publisher(Float64, AGE_TOPIC, reliable)
+        self.pub_counters = node.create_publisher(String, COUNTERS_TOPIC, latched)
+        self.sub = node.create_subscription(PointCloud2, INPUT_TOPIC, self._on_objects, reliable, raw=True)
+        self._publish_counters()
+
+    # executor thread: keep it short, the main thread does the work
+    def _on_objects(self, raw: bytes) -> None:
+        if self.inbox.qsize() >= BACKLOG_LIMIT:
+            try:
+                self.inbox.get_nowait()
+                self.counters.dropped_backlog += 1
+            except queue.Empty:
+                pass
+        self.inbox.put(raw)
+
+    def run(self, stop: threading.Event) -> None:
+        """Process queued frames in order until `stop` is set (or _Stop is raised by a signal)."""
+        while not stop.is_set():
+            try:
+                raw = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.process(raw)
+
+    def process(self, raw: bytes) -> bool:
+        """Decode, predict, publish one frame; False (and counted) if it was rejected."""
+        c = self.counters
+        c.received += 1
+        t0 = time.perf_counter()
+        stats: dict[str, int] = {}
+        try:
+            frame = self.codec.decode_objects(raw, stats=stats, what='~/input/objects')
+            stamp = header_stamp(raw)
+        except (self.codec.CodecError, ValueError) as exc:
+            c.rejected += 1
+            c.rejected_decode += 1
+            return self._reject(f'frame {c.received} rejected: {exc}')
+        c.rows_rejected += stats.get('rejected', 0)
+        c.rows_nonfinite += stats.get('nonfinite', 0)
+        c.rows_duplicate += stats.get('duplicates', 0)
+        if stats.get('rejected'):
+            self.log.warning(f'stamp {frame.stamp:.3f}: dropped {stats["rejected"]} of {stats["received"]} rows '
+                             f'({stats.get("nonfinite", 0)} non-finite, {stats.get("duplicates", 0)} duplicate ids, '
+                             f'{stats.get("bad_id", 0)} negative ids)', throttle_duration_sec=LOG_THROTTLE)
+        if self._last_stamp is not None and frame.stamp < self._last_stamp:
+            c.time_backwards += 1
+            self.log.warning(f'time went backwards: {frame.stamp:.3f} after {self._last_stamp:.3f} '
+                             f'(the predictor resets its agent history)', throttle_duration_sec=LOG_THROTTLE)
+        self._last_stamp = frame.stamp
+        try:
+            pred = self.predictor.step(frame)
+            pred.frame_id = frame.frame_id
+            out = with_stamp(self.codec.encode_predictions(pred), stamp)
+        except Exception as exc:  # a bug or an unforeseen input must not take the node down
+            c.rejected += 1
+            c.rejected_predict += 1
+            self.predictor.reset()
+            return self._reject(f'frame {c.received} (stamp {frame.stamp:.3f}, {frame.objects.size} objects) '
+                                f'failed in the predictor, state reset: {type(exc).__name__}: {exc}')
+        self.pub_predictions.publish(out)
+        c.answered += 1
+        self.pub_processing.publish(self._Float64(data=(time.perf_counter() - t0) * 1e3))
+        now = self.node.get_clock().now().nanoseconds
+        age_ms = (now - (stamp[0] * 1_000_000_000 + stamp[1])) * 1e-6
+        self.pub_age.publish(self._Float64(data=age_ms))
+        if abs(age_ms) > AGE_WARNING * 1e3:
+            self.log.warning(f'input stamps are {age_ms / 1e3:.1f} s from the node clock: replaying a bag? '
+                             f'run with use_sim_time:=true and `replay --clock`', throttle_duration_sec=60.0)
+        if self.publish_markers and self.inbox.empty() and self.pub_markers.get_subscription_count():
+            # visualisation is best effort: skipped while frames are waiting, never delays predictions
+            self.pub_markers.publish(self.markers.encode_markers(pred, stamp))
+        self._publish_counters()
+        return True
+
+    def _reject(self, message: str) -> bool:
+        self.counters.last_error = message[:500]
+        self.log.error(message, throttle_duration_sec=LOG_THROTTLE)
+        self._publish_counters()
+        return False
+
+    def _publish_counters(self) -> None:
+        self.pub_counters.publish(self._String(data=self.counters.to_json()))
+
+
+# --------------------------------------------------------------------------- main
+
+def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog='predictor',
+        description='Flash motion predictor node: ~/input/objects (PointCloud2) -> ~/output/predictions. '
+                    'Parameters: --ros-args --params-file config/predictor.yaml [-p name:=value]. See docs/node.md.')
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script `predictor`: 0 on SIGINT / SIGTERM, 1 if it cannot start (message names the cause)."""
+    args = list(sys.argv if argv is None else argv)
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        if not stop.is_set():
+            stop.set()
+            raise _Stop()  # interrupts start-up (imports, map, weights) or a long frame at once
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    node = executor = spinner = app = None
+    rclpy = None
+    try:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from rclpy.utilities import remove_ros_args
+
+        _parse_args(remove_ros_args(args)[1:])
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node(NODE_NAME)
+        cfg, params = declare_parameters(node)
+        predictor = load_predictor(cfg)
+        app = PredictorNode(node, predictor, cfg, params)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spinner = threading.Thread(target=executor.spin, name='executor', daemon=True)
+        spinner.start()
+        node.get_logger().info(
+            f'ready: method={cfg.method} site={cfg.site} map={cfg.map_path or "bundled"} '
+            f'model={cfg.model_dir or "bundled"} qos_depth={params["qos_depth"]} '
+            f'use_sim_time={node.get_parameter("use_sim_time").value}')
+        app.run(stop)
+        return 0
+    except _Stop:
+        if app is not None:
+            node.get_logger().info(f'stopping on signal; counters {app.counters.to_json()}')
+        return 0
+    except StartupError as exc:
+        msg = f'predictor: cannot start: {exc}'
+        if node is not None:
+            node.get_logger().fatal(msg)
+        print(msg, file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second signal must not interrupt the clean-up
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        if rclpy is not None:
+            rclpy.try_shutdown()
+        if spinner is not None:
+            spinner.join(timeout=1.0)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
