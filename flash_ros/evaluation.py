@@ -49,7 +49,7 @@ from .frame import Frame, Predictions
 #: Truth rows built from frames: what the scorer needs of a track.
 TRUTH_DTYPE = np.dtype([
     ('period', '<i4'), ('vehicle', '<i4'), ('frame', '<i4'), ('t', '<f8'),
-    ('x', '<f8'), ('y', '<f8'), ('yaw', '<f8'), ('lane', '<i2'),
+    ('x', '<f8'), ('y', '<f8'), ('yaw', '<f8'), ('length', '<f4'), ('lane', '<i2'),
 ])
 
 #: Every method `Predictor` offers; the report lists them in this order.
@@ -118,7 +118,7 @@ def truth_rows(frames: Sequence[Frame], frame_no: np.ndarray) -> np.ndarray:
     rows['vehicle'] = objs['id']
     rows['frame'] = np.repeat(frame_no, sizes)
     rows['t'] = np.repeat([f.stamp for f in frames], sizes)
-    for k in ('x', 'y', 'yaw'):
+    for k in ('x', 'y', 'yaw', 'length'):
         rows[k] = objs[k]
     rows = rows[np.lexsort((rows['frame'], rows['vehicle']))]
     dup = (rows['vehicle'][1:] == rows['vehicle'][:-1]) & (rows['frame'][1:] == rows['frame'][:-1])
@@ -129,12 +129,17 @@ def truth_rows(frames: Sequence[Frame], frame_no: np.ndarray) -> np.ndarray:
 
 
 def map_lanes(rows: np.ndarray, site: str, roadmap=None) -> np.ndarray:
-    """NGSIM lane numbers of truth rows from the site map (for inputs without Lane_ID)."""
+    """NGSIM lane numbers of truth rows from the site map (for inputs without Lane_ID).
+
+    Taken at the front centre, as NGSIM assigns Lane_ID and as `read_ngsim` derives it.
+    """
     from .ngsim import lanes_from_map
     if roadmap is None:
         from .roadmap import RoadMap
         roadmap = RoadMap.for_site(site)
-    return lanes_from_map(roadmap, rows)
+    half = 0.5 * rows['length'].astype(np.float64)
+    return lanes_from_map(roadmap, rows['x'] + half * np.cos(rows['yaw']), rows['y'] + half * np.sin(rows['yaw']),
+                          rows['yaw'])
 
 
 def scene_from_frames(frames: Sequence[Frame], *, name: str, site: str, data: str,
@@ -213,7 +218,7 @@ def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None,
         frames = list(ngsim_frames(rows))
         no = rows['frame'].min() + frame_numbers(np.array([f.stamp for f in frames]), str(path))
         truth = np.zeros(rows.size, TRUTH_DTYPE)
-        for k in ('period', 'vehicle', 'frame', 't', 'x', 'y', 'yaw', 'lane'):
+        for k in ('period', 'vehicle', 'frame', 't', 'x', 'y', 'yaw', 'length', 'lane'):
             truth[k] = rows[k]
         # the same float32 numbers the predictor sees (a bag carries float32 too)
         for k in ('x', 'y', 'yaw'):

@@ -1,0 +1,182 @@
+"""`make demo`: replay the bundled real I-80 bag through the installed predictor node, record, evaluate.
+
+Steps (each prints what it does):
+1. start the INSTALLED `predictor` executable (install/lib/flash_ros/predictor, found through
+   `ament_index_python.get_package_prefix('flash_ros')`) with the bag's site;
+2. subscribe to its `~/output/predictions` and keep every message (raw CDR);
+3. play the bag into `~/input/objects` with the data engineer's `replay` tool, which waits for
+   the node's subscription and for every message to be acknowledged;
+4. wait for one prediction per frame, stop the node (SIGINT to its pid), write the predictions
+   into a bag (out/demo/predictions);
+5. print the evaluation of those recorded predictions (`evaluate BAG --predictions ... --mode
+   stream`; CV and DA are run offline on the same windows).
+
+When the node cannot be run (not installed, not built yet), the demo says so and falls
+back to `evaluate BAG --run` so that it still shows the numbers of the shared core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+NODE = 'predictor'
+INPUT = f'/{NODE}/input/objects'
+OUTPUT = f'/{NODE}/output/predictions'
+
+
+def bundled_bag() -> Path:
+    """The bundled real I-80 scene bag (bags/*i80*real*, else any bag of bags/)."""
+    bags = sorted(p for p in (ROOT / 'bags').glob('*') if (p / 'metadata.yaml').exists())
+    for p in bags:
+        n = p.name.lower()
+        if 'i80' in n and ('real' in n or 'scene' in n):
+            return p
+    if not bags:
+        raise SystemExit(f'demo: no bag in {ROOT / "bags"} (make bags)')
+    return bags[0]
+
+
+def installed(tool: str) -> Path | None:
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    except ImportError:
+        return None
+    try:
+        exe = Path(get_package_prefix('flash_ros')) / 'lib' / 'flash_ros' / tool
+    except PackageNotFoundError:
+        return None
+    return exe if exe.exists() else None
+
+
+class Recorder:
+    """An rclpy subscriber that keeps every raw prediction message, spun in a thread."""
+
+    def __init__(self, topic: str):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import PointCloud2
+        rclpy.init()
+        self.rclpy = rclpy
+        self.node = rclpy.create_node('flash_demo_recorder')
+        self.messages: list[bytes] = []
+        self.lock = threading.Lock()
+        qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
+        self.sub = self.node.create_subscription(PointCloud2, topic, self._on, qos, raw=True)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on(self, data: bytes) -> None:
+        with self.lock:
+            self.messages.append(bytes(data))
+
+    def count(self) -> int:
+        with self.lock:
+            return len(self.messages)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+        self.thread.join(timeout=2.0)
+
+
+def write_predictions(messages: list[bytes], out: Path, topic: str = '/predictions') -> None:
+    from .. import codec
+    from ..bag import BagWriter
+    with BagWriter(out, overwrite=True) as bag:
+        bag.add_topic(topic, codec.POINTCLOUD2)
+        for data in messages:
+            pred = codec.decode_predictions(data)
+            bag.write(topic, codec.stamp_to_ns(pred.stamp), data)
+
+
+def run_node_demo(bag: Path, site: str, n_frames: int, out: Path, rate: float) -> Path | None:
+    """Steps 1-4; returns the predictions bag, or None if the node cannot be run."""
+    exe = installed('predictor')
+    if exe is None:
+        print('demo: the predictor node is not installed (install/lib/flash_ros/predictor); '
+              'falling back to evaluate --run', flush=True)
+        return None
+    replay = installed('replay')
+    replay_cmd = [str(replay)] if replay else [sys.executable, '-m', 'flash_ros.cli.replay']
+    print(f'demo: starting {exe} (site {site})', flush=True)
+    node = subprocess.Popen([str(exe), '--ros-args', '-p', f'site:={site}', '-p', 'publish_markers:=false'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log_lines: list[str] = []
+    threading.Thread(target=lambda: log_lines.extend(iter(node.stdout.readline, '')), daemon=True).start()
+    rec = Recorder(OUTPUT)
+    try:
+        cmd = replay_cmd + [str(bag), '--topic-remap', f'/objects:={INPUT}', '--wait-for-subscribers', '1',
+                            '--wait-timeout', '60', '--rate', str(rate)]
+        print(f'demo: {" ".join(cmd)}', flush=True)
+        t0 = time.time()
+        r = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if r.returncode != 0:
+            print(r.stdout[-2000:], file=sys.stderr)
+            print(''.join(log_lines[-30:]), file=sys.stderr)
+            raise SystemExit(f'demo: replay failed with status {r.returncode}')
+        deadline = time.time() + 60
+        while rec.count() < n_frames and time.time() < deadline and node.poll() is None:
+            time.sleep(0.1)
+        print(f'demo: replayed {n_frames} frames in {time.time() - t0:.1f} s, recorded {rec.count()} predictions',
+              flush=True)
+        if node.poll() is not None:
+            print(''.join(log_lines[-30:]), file=sys.stderr)
+            raise SystemExit(f'demo: the predictor exited with status {node.returncode}')
+    finally:
+        if node.poll() is None:
+            node.send_signal(signal.SIGINT)
+            try:
+                node.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                node.kill()
+        rec.close()
+    if rec.count() < n_frames:
+        print(f'demo: warning: {n_frames - rec.count()} frames got no prediction', file=sys.stderr)
+    pred_bag = out / 'predictions'
+    write_predictions(rec.messages, pred_bag)
+    print(f'demo: wrote {pred_bag}', flush=True)
+    return pred_bag
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog='demo', description=__doc__.split('\n\n')[0])
+    ap.add_argument('--bag', type=Path, default=None, help='bag to replay (default: the bundled real I-80 scene)')
+    ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'demo')
+    ap.add_argument('--rate', type=float, default=1.0)
+    args = ap.parse_args(argv)
+    from ..bag import read_metadata, topics
+    from . import evaluate
+    bag = args.bag or bundled_bag()
+    meta = read_metadata(bag)
+    n_frames = topics(bag)['/objects'][1]
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(f'demo: bag {bag} ({meta.get("site")}, {meta.get("data") or "see metadata"}, {n_frames} frames)', flush=True)
+    pred = run_node_demo(bag, meta['site'], n_frames, args.out, args.rate)
+    common = [str(bag), '--split', 'all', '--json', str(args.out / 'report.json'), '--markdown',
+              str(args.out / 'report.md'), '--title', f'Demo: {bag.name}']
+    if pred is not None:
+        cmd = common + ['--predictions', str(pred), '--mode', 'stream', '--quiet']
+    else:
+        cmd = common + ['--run', '--mode', 'stream', '--quiet']
+    print('demo: evaluate ' + ' '.join(cmd), flush=True)
+    status = evaluate.main(cmd)
+    if status == 0:
+        print((args.out / 'report.md').read_text())
+    return status
+
+
+if __name__ == '__main__':
+    os.environ.setdefault('PYTHONUNBUFFERED', '1')
+    sys.exit(main())
