@@ -1,0 +1,102 @@
+"""`train`: build motion-profile samples from NGSIM files and train the 20 experts and the baselines.
+
+    python -m flash_ros.cli.train --replica data/replica \\
+        --us101 ../shared/ngsim/us101/us101_subset_0750am-0805am.csv.gz --out flash_ros/models
+
+Samples are cached per file in `--cache` (data/profiles), so a second run only trains.
+Sources: every `trajectories-*.txt.gz` (or `sample-*.txt.gz`) in `--replica` (simulated,
+with neighbours) and the real US-101 subset (`--us101`, no neighbours: its follow
+samples feed the 0-front follow expert). Training uses the protocol's train split,
+the validation NLL in each card its val split; the test split is left to `eval_profiles`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..layout import EXPERTS, N_EXPERTS
+from ..profile_data import Samples, load_sources
+
+DEFAULT_CACHE = Path('data/profiles')
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog='train', description=__doc__.split('\n')[0])
+    p.add_argument('--replica', type=Path, help='folder of replica files (trajectories-*.txt.gz or sample-*.txt.gz)')
+    p.add_argument('--us101', type=Path, help='real US-101 subset CSV (no neighbours)')
+    p.add_argument('--out', type=Path, required=True, help='model folder to write')
+    p.add_argument('--cache', type=Path, default=DEFAULT_CACHE, help='sample cache folder (git-ignored)')
+    p.add_argument('--rebuild', action='store_true', help='rebuild cached samples')
+    p.add_argument('--follow-stride', type=int, default=10, help='frame stride of follow-lane samples')
+    p.add_argument('--change-stride', type=int, default=5, help='frame stride of change-lane samples')
+    p.add_argument('--follow-batch', type=int, default=1024)
+    p.add_argument('--follow-epochs', type=int, default=10)
+    p.add_argument('--change-batch', type=int, default=32)
+    p.add_argument('--change-epochs', type=int, default=20)
+    p.add_argument('--lr', type=float, default=1e-3)
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--jobs', type=int, default=2, help='parallel training processes')
+    p.add_argument('--real-weight', type=int, default=1,
+                   help='repeat the real US-101 training samples this many times')
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.replica is None and args.us101 is None:
+        print('train: give --replica and/or --us101', file=sys.stderr)
+        return 2
+    from ..experts import ProfileModel
+    from ..training import TrainSettings, fit_baselines, train_collection
+
+    t0 = time.perf_counter()
+    sources = load_sources(args.replica, args.us101, args.cache, follow_stride=args.follow_stride,
+                           change_stride=args.change_stride, rebuild=args.rebuild)
+    t_data = time.perf_counter() - t0
+    train = Samples.concat([s.of_split('train') for s in sources.values()])
+    val = Samples.concat([s.of_split('val') for s in sources.values()])
+    real = [k for k in sources if k.startswith('real')]
+    if args.real_weight > 1 and real:
+        extra = [sources[k].of_split('train') for k in real] * (args.real_weight - 1)
+        train = Samples.concat([train] + extra)
+    print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
+          f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
+    baselines = fit_baselines(train.inputs.speed, train.inputs.accel, train.dist,
+                              {'data': sorted(sources), 'split': 'train'})
+    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed)
+    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed)
+    t1 = time.perf_counter()
+    ti, vi = train.inputs, val.inputs
+    with tqdm(total=N_EXPERTS, desc='experts', unit='expert', file=sys.stderr) as bar:
+        experts = train_collection(ti.x, train.dist, ti.change, ti.n_front, ti.n_side,
+                                   vi.x, val.dist, vi.change, vi.n_front, vi.n_side,
+                                   follow, change, jobs=args.jobs, progress=bar)
+    t_train = time.perf_counter() - t1
+    per_source = {k: {'samples': int(len(s.of_split('train'))),
+                      'change_samples': int(s.of_split('train').inputs.change.sum())} for k, s in sources.items()}
+    sample_epochs = 0
+    for e in experts:
+        e.card['data'] = {'sources': per_source, 'split': 'train (protocol split_of by vehicle id, per file)',
+                          'follow_stride': args.follow_stride, 'change_stride': args.change_stride,
+                          'real_weight': args.real_weight}
+        if 'fallback_of' not in e.card:
+            sample_epochs += e.card['train_samples'] * e.card['epochs']
+    model = ProfileModel(experts, baselines, str(args.out))
+    model.save(args.out)
+    summary = {'train_seconds': round(t_train, 1), 'data_seconds': round(t_data, 1),
+               'sample_epochs': sample_epochs, 'sample_epochs_per_second': round(sample_epochs / t_train, 1),
+               'jobs': args.jobs, 'experts': {EXPERTS[e.index].name: e.card.get('val_nll') for e in experts}}
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    np.seterr(all='ignore')
+    sys.exit(main())

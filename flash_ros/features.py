@@ -1,0 +1,344 @@
+"""Motion-profile features of every (agent, goal) pair of a frame (paper, "Motion Profile Prediction").
+
+The same function serves the node (each cycle) and training (each sampled frame of
+a recording), so the networks see at run time exactly what they were trained on.
+
+Definitions (all vectorised over the m goal rows x n agents of the frame):
+- Neighbours: other agents whose centre is within `cfg.radius` (60 m) of the agent.
+- Lane membership uses the lane graph, not raw lane indices: a lane "line" of lane L
+  is L plus the lanes reachable from it by successor / predecessor links (up to
+  `LINE_DEPTH` steps each way), so a vehicle 40 m ahead in the next road section of
+  the same lane still counts as in that lane.
+- Front agents (up to 3, nearest first): neighbours in the *followed* lane line whose
+  centre is ahead, i.e. with a positive projection on the agent's heading. For the
+  follow family the followed lane is the goal's lane; for the change family it is the
+  agent's current lane (the lane it is leaving). Features: speed, acceleration, class
+  code, bumper-to-bumper gap along the heading [m].
+- Side agents (change family only, up to 3, nearest centre first): neighbours in the
+  lane line of the goal's target lane, i.e. only on the side the change goes to.
+  Features: +1 ahead / -1 behind, centre-to-centre distance, shortest distance between
+  the two oriented boxes (0 if they overlap), speed, acceleration, class code.
+- Routing: FOLLOW_LANE and FOLLOW_OFFSET go to the follow family; CHANGE_LEFT and
+  CHANGE_RIGHT to the change family. ENTER and EXIT are decided by the geometry:
+  a change if the target lane is not on the agent's current lane line (a merge from
+  an on-ramp, a move into an exit lane), a follow otherwise (an exit lane the agent is
+  already in). Off-map agents (lane -1) have no lane line, hence no front agents.
+
+The kinematics of the features must be causal (the node has no future), so
+`causal_kinematics` gives speed and acceleration from a short position history
+with a one-sided quadratic fit; training uses the same weights (`causal_track_kinematics`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import FeatureConfig
+from .frame import AgentState, GoalType
+from .layout import (
+    FRONT_START,
+    MAX_FRONT,
+    MAX_SIDE,
+    N_EGO,
+    N_FEATURES,
+    N_FRONT,
+    N_SIDE,
+    SIDE_START,
+    ProfileInputs,
+    class_code,
+    empty_inputs,
+    expert_index,
+)
+
+#: Successor / predecessor steps that still count as the same lane line.
+LINE_DEPTH = 3
+#: Frames of position history of the causal kinematics fit (2 s at 10 Hz, plus the current one).
+KIN_WINDOW = 21
+KIN_DT = 0.1
+#: Below this speed [m/s] the velocity direction is noise; the given yaw is kept.
+KIN_MIN_SPEED = 0.5
+
+_FOLLOW_TYPES = (int(GoalType.FOLLOW_LANE), int(GoalType.FOLLOW_OFFSET))
+_CHANGE_TYPES = (int(GoalType.CHANGE_LEFT), int(GoalType.CHANGE_RIGHT))
+_GEOMETRIC_TYPES = (int(GoalType.ENTER), int(GoalType.EXIT))
+
+
+class FeatureError(ValueError):
+    """Inputs of the feature extraction are inconsistent."""
+
+
+# --------------------------------------------------------------------------- lane lines
+
+def lane_lines(roadmap) -> np.ndarray:
+    """(L, L) bool: lane j is on lane i's line (i itself, or linked within LINE_DEPTH steps either way).
+
+    Cached on the roadmap object (lanes do not change after loading).
+    """
+    cached = getattr(roadmap, '_flash_lane_lines', None)
+    if cached is not None:
+        return cached
+    lanes = roadmap.lanes
+    n = len(lanes)
+    step = np.zeros((n, n), bool)
+    for i, lane in enumerate(lanes):
+        for j in list(getattr(lane, 'successors', ()) or ()) + list(getattr(lane, 'predecessors', ()) or ()):
+            j = int(j)
+            if 0 <= j < n:
+                step[i, j] = step[j, i] = True
+    reach = np.eye(n, dtype=bool)
+    frontier = reach.copy()
+    for _ in range(LINE_DEPTH):
+        frontier = (frontier.astype(np.int32) @ step.astype(np.int32)) > 0
+        reach |= frontier
+    # a lane line must not reach across to a parallel lane through a merge/diverge chain:
+    # keep only lanes linked along (succ/pred) paths, which the walk above does; done.
+    try:
+        roadmap._flash_lane_lines = reach
+    except AttributeError:  # slots or frozen: recompute each call
+        pass
+    return reach
+
+
+def on_line(reach: np.ndarray, line_lane: np.ndarray, lane: np.ndarray) -> np.ndarray:
+    """(m, n) bool: agent lane[j] is on the lane line of line_lane[i]; -1 on either side is never."""
+    line_lane = np.asarray(line_lane, dtype=np.int64)
+    lane = np.asarray(lane, dtype=np.int64)
+    n_l = reach.shape[0]
+    ok_i = (line_lane >= 0) & (line_lane < n_l)
+    ok_j = (lane >= 0) & (lane < n_l)
+    out = reach[np.where(ok_i, line_lane, 0)[:, None], np.where(ok_j, lane, 0)[None, :]]
+    return out & ok_i[:, None] & ok_j[None, :]
+
+
+# --------------------------------------------------------------------------- geometry
+
+def box_corners(x, y, yaw, length, width) -> np.ndarray:
+    """(k, 4, 2) corners of oriented boxes, counter-clockwise."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    hl, hw = 0.5 * np.asarray(length, np.float64), 0.5 * np.asarray(width, np.float64)
+    lx = np.array([1.0, -1.0, -1.0, 1.0])
+    ly = np.array([1.0, 1.0, -1.0, -1.0])
+    px = lx[None, :] * hl[:, None]
+    py = ly[None, :] * hw[:, None]
+    cx = np.asarray(x, np.float64)[:, None] + c[:, None] * px - s[:, None] * py
+    cy = np.asarray(y, np.float64)[:, None] + s[:, None] * px + c[:, None] * py
+    return np.stack([cx, cy], axis=-1)
+
+
+def _point_segment_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from points p (k, P, 1, 2) to segments a-b (k, 1, S, 2) -> (k, P, S)."""
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+
+
+def _overlap(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
+    """Separating-axis test of two convex quadrilaterals per pair, (k,) bool."""
+    k = ca.shape[0]
+    sep = np.zeros(k, bool)
+    for poly in (ca, cb):
+        edges = np.roll(poly, -1, axis=1) - poly  # (k, 4, 2)
+        axes = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)[:, :2]  # 2 distinct normals of a rectangle
+        pa = np.einsum('kpd,kad->kap', ca, axes)
+        pb = np.einsum('kpd,kad->kap', cb, axes)
+        sep |= ((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))).any(-1)
+    return ~sep
+
+
+def box_distance(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
+    """Shortest distance between oriented boxes given by corners (k, 4, 2) each; 0 where they overlap."""
+    if ca.shape[0] == 0:
+        return np.zeros(0)
+    ea, eb = np.roll(ca, -1, axis=1), np.roll(cb, -1, axis=1)
+    d1 = _point_segment_dist(ca[:, :, None], cb[:, None], eb[:, None]).min(axis=(1, 2))
+    d2 = _point_segment_dist(cb[:, :, None], ca[:, None], ea[:, None]).min(axis=(1, 2))
+    return np.where(_overlap(ca, cb), 0.0, np.minimum(d1, d2))
+
+
+# --------------------------------------------------------------------------- kinematics
+
+def _kin_weights(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Weights over n positions (oldest first, last = now) of a quadratic fit's 1st and 2nd derivative at now."""
+    t = (np.arange(n, dtype=np.float64) - (n - 1)) * KIN_DT
+    deg = min(2, n - 1)
+    pinv = np.linalg.pinv(t[:, None] ** np.arange(deg + 1)[None, :])
+    w1 = pinv[1] if deg >= 1 else np.zeros(n)
+    w2 = 2.0 * pinv[2] if deg >= 2 else np.zeros(n)
+    return w1, w2
+
+
+def causal_kinematics(hx: np.ndarray, hy: np.ndarray, yaw_fallback: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speed, longitudinal acceleration and velocity heading from position histories.
+
+    `hx`, `hy`: (n, K) positions at 10 Hz, oldest first, the last column now, K <= 21
+    (NaN for missing older entries: each row uses its trailing valid run, at least 2
+    points for a speed and 3 for an acceleration). A quadratic is fitted to the last
+    KIN_WINDOW frames (2 s) and differentiated at now: no future frame is used.
+    """
+    hx = np.asarray(hx, np.float64)
+    hy = np.asarray(hy, np.float64)
+    if hx.ndim != 2 or hx.shape != hy.shape:
+        raise FeatureError(f'causal_kinematics: hx, hy must be equal (n, K) arrays, got {hx.shape}, {hy.shape}')
+    hx, hy = hx[:, -KIN_WINDOW:], hy[:, -KIN_WINDOW:]
+    n, k = hx.shape
+    valid = np.isfinite(hx) & np.isfinite(hy)
+    # length of the trailing run of valid entries
+    run = np.where(valid[:, ::-1].all(axis=1), k, np.argmin(valid[:, ::-1], axis=1))
+    vx, vy, ax, ay = (np.zeros(n) for _ in range(4))
+    for r in np.unique(run):
+        if r < 2:
+            continue
+        sel = run == r
+        w1, w2 = _kin_weights(int(r))
+        px, py = hx[sel, k - r:], hy[sel, k - r:]
+        vx[sel], vy[sel] = px @ w1, py @ w1
+        ax[sel], ay[sel] = px @ w2, py @ w2
+    speed = np.hypot(vx, vy)
+    yaw = np.arctan2(vy, vx)
+    if yaw_fallback is not None:
+        yaw = np.where(speed >= KIN_MIN_SPEED, yaw, yaw_fallback)
+    accel = ax * np.cos(yaw) + ay * np.sin(yaw)
+    return speed, accel, yaw
+
+
+def causal_track_kinematics(x: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_len: np.ndarray,
+                            yaw_fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`causal_kinematics` at every row of contiguous track segments, vectorised (training side).
+
+    Row i of a segment uses rows max(start, i-20) ... i, exactly as the node does with
+    its history; equal to calling `causal_kinematics` on each row's history window.
+    """
+    n = x.size
+    pos_in_seg = np.arange(n) - np.repeat(seg_start, seg_len)
+    avail = np.minimum(pos_in_seg + 1, KIN_WINDOW)
+    vx, vy, ax, ay = (np.zeros(n) for _ in range(4))
+    full = avail == KIN_WINDOW
+    w1, w2 = _kin_weights(KIN_WINDOW)
+    if full.any():
+        # causal FIR: out[i] = sum_j w[j] * v[i - (K-1) + j]
+        for src, dst, w in ((x, vx, w1), (y, vy, w1), (x, ax, w2), (y, ay, w2)):
+            conv = np.convolve(src, w[::-1], mode='full')[KIN_WINDOW - 1:KIN_WINDOW - 1 + n]
+            dst[full] = conv[full]
+    for r in range(2, KIN_WINDOW):
+        sel = np.flatnonzero(avail == r)
+        if sel.size == 0:
+            continue
+        wr1, wr2 = _kin_weights(r)
+        idx = sel[:, None] - (r - 1) + np.arange(r)[None, :]
+        vx[sel], vy[sel] = x[idx] @ wr1, y[idx] @ wr1
+        ax[sel], ay[sel] = x[idx] @ wr2, y[idx] @ wr2
+    speed = np.hypot(vx, vy)
+    yaw = np.where(speed >= KIN_MIN_SPEED, np.arctan2(vy, vx), yaw_fallback)
+    accel = ax * np.cos(yaw) + ay * np.sin(yaw)
+    return speed, accel, yaw
+
+
+# --------------------------------------------------------------------------- features
+
+def ego_block(agents: AgentState, agent: np.ndarray) -> np.ndarray:
+    """(m, 3) ego features of the goal rows' agents."""
+    return np.stack([agents.speed[agent], agents.accel[agent], class_code(agents.cls[agent])], axis=1)
+
+
+def goal_family(goal_type: np.ndarray, agent_lane: np.ndarray, goal_lane: np.ndarray, reach: np.ndarray
+                ) -> np.ndarray:
+    """Change-lane family flag of each goal row (see the module docstring for ENTER / EXIT)."""
+    gt = np.asarray(goal_type, dtype=np.int64)
+    known = np.isin(gt, _FOLLOW_TYPES + _CHANGE_TYPES + _GEOMETRIC_TYPES)
+    if not known.all():
+        raise FeatureError(f'profile_inputs: unknown goal_type {sorted(set(gt[~known].tolist()))}')
+    n_l = reach.shape[0]
+    al, gl = np.asarray(agent_lane, np.int64), np.asarray(goal_lane, np.int64)
+    ok = (al >= 0) & (al < n_l) & (gl >= 0) & (gl < n_l)
+    same_line = ok & reach[np.where(ok, al, 0), np.where(ok, gl, 0)]
+    return np.isin(gt, _CHANGE_TYPES) | (np.isin(gt, _GEOMETRIC_TYPES) & ~same_line)
+
+
+def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
+    """Feature rows and expert routing of every goal row; see the module docstring.
+
+    `goals` needs `agent (m,)` (index into `agents`), `goal_type (m,)` and `lane (m,)`
+    (target lane index); a `GoalSet` has them. `agents.lane` must be RoadMap lane indices.
+    """
+    cfg = cfg or FeatureConfig()
+    agent = np.asarray(goals.agent, dtype=np.int64)
+    m, n = agent.size, len(agents)
+    if m == 0:
+        return empty_inputs(0)
+    if agent.min() < 0 or agent.max() >= n:
+        raise FeatureError(f'profile_inputs: goals.agent must index the {n} agents, got range '
+                           f'{agent.min()}..{agent.max()}')
+    goal_lane = np.asarray(goals.lane, dtype=np.int64)
+    if goal_lane.shape != (m,) or np.asarray(goals.goal_type).shape != (m,):
+        raise FeatureError(f'profile_inputs: goals.lane and goals.goal_type must have shape ({m},)')
+    reach = lane_lines(roadmap)
+    lane = np.asarray(agents.lane, dtype=np.int64)
+    change = goal_family(goals.goal_type, lane[agent], goal_lane, reach)
+
+    x = np.zeros((m, N_FEATURES), np.float64)
+    x[:, :N_EGO] = ego_block(agents, agent)
+
+    # pairwise geometry goal row i x agent j
+    ax_, ay_ = agents.x[agent], agents.y[agent]
+    dx = agents.x[None, :] - ax_[:, None]
+    dy = agents.y[None, :] - ay_[:, None]
+    dist = np.hypot(dx, dy)
+    c, s = np.cos(agents.yaw[agent]), np.sin(agents.yaw[agent])
+    lon = dx * c[:, None] + dy * s[:, None]
+    near = (dist <= cfg.radius) & (np.arange(n)[None, :] != agent[:, None])
+
+    # front agents: ahead on the followed lane line
+    followed = np.where(change, lane[agent], goal_lane)
+    front_ok = near & (lon > 0) & on_line(reach, followed, lane)
+    n_f = min(cfg.max_front, MAX_FRONT)
+    front_idx, front_valid = _nearest(np.where(front_ok, lon, np.inf), n_f)
+    n_front = front_valid.sum(axis=1)
+    if n_f:
+        j = front_idx
+        gap = np.take_along_axis(lon, j, axis=1) - 0.5 * (agents.length[agent][:, None] + agents.length[j])
+        block = np.stack([agents.speed[j], agents.accel[j], class_code(agents.cls[j]), gap], axis=-1)
+        block[~front_valid] = 0.0
+        x[:, FRONT_START:FRONT_START + n_f * N_FRONT] = block.reshape(m, -1)
+
+    # side agents (change family): in the target lane's line, any side, nearest centre first
+    n_s = min(cfg.max_side, MAX_SIDE)
+    side_ok = near & change[:, None] & on_line(reach, goal_lane, lane)
+    side_idx, side_valid = _nearest(np.where(side_ok, dist, np.inf), n_s)
+    n_side = side_valid.sum(axis=1)
+    if n_s:
+        j = side_idx
+        flag = np.where(np.take_along_axis(lon, j, axis=1) >= 0, 1.0, -1.0)
+        cdist = np.take_along_axis(dist, j, axis=1)
+        rows, cols = np.nonzero(side_valid)
+        bd = np.zeros((m, n_s))
+        if rows.size:
+            a_idx, b_idx = agent[rows], j[rows, cols]
+            ca = box_corners(agents.x[a_idx], agents.y[a_idx], agents.yaw[a_idx], agents.length[a_idx],
+                             agents.width[a_idx])
+            cb = box_corners(agents.x[b_idx], agents.y[b_idx], agents.yaw[b_idx], agents.length[b_idx],
+                             agents.width[b_idx])
+            bd[rows, cols] = box_distance(ca, cb)
+        block = np.stack([flag, cdist, bd, agents.speed[j], agents.accel[j], class_code(agents.cls[j])], axis=-1)
+        block[~side_valid] = 0.0
+        x[:, SIDE_START:SIDE_START + n_s * N_SIDE] = block.reshape(m, -1)
+
+    n_side = np.where(change, n_side, 0)
+    return ProfileInputs(x.astype(np.float32), expert_index(change, n_front, n_side), change,
+                         n_front.astype(np.int64), n_side.astype(np.int64))
+
+
+def _nearest(key: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Column indices (m, k) of the k smallest finite keys per row, ascending, and their validity."""
+    m, n = key.shape
+    if k == 0 or n == 0:
+        return np.zeros((m, k), np.int64), np.zeros((m, k), bool)
+    kk = min(k, n)
+    part = np.argpartition(key, kk - 1, axis=1)[:, :kk] if kk < n else np.argsort(key, axis=1)[:, :kk]
+    order = np.argsort(np.take_along_axis(key, part, axis=1), axis=1)
+    idx = np.take_along_axis(part, order, axis=1)
+    valid = np.isfinite(np.take_along_axis(key, idx, axis=1))
+    if kk < k:
+        idx = np.pad(idx, ((0, 0), (0, k - kk)))
+        valid = np.pad(valid, ((0, 0), (0, k - kk)))
+    return idx, valid

@@ -1,0 +1,285 @@
+"""Motion-profile samples (features, routing, target distances) from NGSIM tracks.
+
+A sample is one (vehicle, frame t) of a split (`protocol.windows`: 3 s of history)
+whose track also reaches t+50 (the full 5-s future: every target is known).
+
+- Behaviour (which goal the vehicle actually took): *change-lane* if its NGSIM
+  Lane_ID changes within the next 4 s (t+1 ... t+40, the protocol's label span;
+  on US-101 lanes 6, 7 and 8 count as one lane, as `protocol.behaviour_labels`),
+  with the target lane the RoadMap lane it is in 0.5 s after crossing the line
+  (CHANGE_LEFT if the new Lane_ID is smaller, else CHANGE_RIGHT); otherwise
+  *follow-lane* (FOLLOW_LANE on its current lane). A vehicle that changed lanes in
+  the past 4 s but not in the next 4 s is following its new lane: that is the goal
+  the node would route it to. (The protocol's two-sided label is used only for the
+  stratified trajectory tables of the EVAL engineer.)
+- Target: distance travelled along the path at 1..5 s, measured as the straight
+  distance from the centre at t to the centre at t + 10 k. On the straight NGSIM
+  lanes this equals the arc length along the target path to within a few cm (a
+  3.7-m lane change over 100 m adds 7 cm) and, unlike a sum of per-frame steps, it
+  does not accumulate the position noise (0.3 ft per frame in the replica).
+- Features: `features.profile_inputs` on the whole frame (every vehicle present,
+  whatever its split, is a possible neighbour), with causal kinematics
+  (`features.causal_track_kinematics`: speed and acceleration from the last 2 s of
+  positions), the same numbers the node computes from its own history.
+- `neighbours=False` (the real US-101 subset: most vehicles of the road are absent)
+  keeps the ego block only and routes every follow sample to the 0-front expert.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import protocol
+from .config import FeatureConfig
+from .features import causal_track_kinematics, profile_inputs
+from .frame import AgentState, GoalType
+from .layout import HORIZONS, N_EGO, N_FEATURES, ProfileInputs, class_code, empty_inputs, expert_index
+
+#: Frame offsets of the targets (1..5 s).
+TARGET_OFFSETS = (10 * HORIZONS).astype(np.int64)
+#: Frames after the first frame in the new lane at which the target lane is read.
+TARGET_LANE_DELAY = 5
+
+
+@dataclass
+class SampleGoals:
+    """The one goal each sample's vehicle took (the fields `profile_inputs` reads from a GoalSet)."""
+
+    agent: np.ndarray
+    goal_type: np.ndarray
+    lane: np.ndarray
+
+
+@dataclass
+class Samples:
+    """Profile samples: inputs, target distances (n, 5) [m], and where each came from."""
+
+    inputs: ProfileInputs
+    dist: np.ndarray
+    vehicle: np.ndarray
+    frame: np.ndarray
+    source: np.ndarray  # str label of the file
+    split: np.ndarray  # int8 protocol.SPLITS code (0 train, 1 val, 2 test)
+
+    def __len__(self) -> int:
+        return len(self.dist)
+
+    def take(self, index) -> Samples:
+        return Samples(self.inputs.take(index), self.dist[index], self.vehicle[index], self.frame[index],
+                       self.source[index], self.split[index])
+
+    def of_split(self, split: str) -> Samples:
+        return self.take(self.split == protocol.SPLITS.index(split))
+
+    @staticmethod
+    def concat(parts: list[Samples]) -> Samples:
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return empty_samples()
+        return Samples(ProfileInputs.concat([p.inputs for p in parts]), np.concatenate([p.dist for p in parts]),
+                       *(np.concatenate([getattr(p, k) for p in parts])
+                         for k in ('vehicle', 'frame', 'source', 'split')))
+
+    def save(self, path) -> None:
+        i = self.inputs
+        np.savez_compressed(path, x=i.x, expert=i.expert, change=i.change, n_front=i.n_front, n_side=i.n_side,
+                            dist=self.dist, vehicle=self.vehicle, frame=self.frame, source=self.source,
+                            split=self.split)
+
+    @staticmethod
+    def load(path) -> Samples:
+        with np.load(path, allow_pickle=False) as z:
+            inputs = ProfileInputs(z['x'], z['expert'], z['change'], z['n_front'], z['n_side'])
+            return Samples(inputs, z['dist'], z['vehicle'], z['frame'], z['source'], z['split'])
+
+
+def empty_samples() -> Samples:
+    return Samples(empty_inputs(0), np.zeros((0, 5)), np.zeros(0, np.int32), np.zeros(0, np.int32),
+                   np.zeros(0, '<U1'), np.zeros(0, np.int8))
+
+
+def _label_lane(lane: np.ndarray, site: str) -> np.ndarray:
+    lane = lane.astype(np.int64)
+    if site == 'us101':
+        lane = np.where(np.isin(lane, (6, 7, 8)), 6, lane)
+    return lane
+
+
+def track_kinematics(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Causal speed, acceleration and heading of every row (per contiguous track segment)."""
+    from .ngsim import segments
+
+    start, length = segments(rows)
+    return causal_track_kinematics(rows['x'].astype(np.float64), rows['y'].astype(np.float64), start, length,
+                                   rows['yaw'].astype(np.float64))
+
+
+def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None, *, follow_stride: int = 10,
+                  change_stride: int = 2, neighbours: bool = True, cfg: FeatureConfig | None = None,
+                  source: str = '', split_labels: np.ndarray | None = None, progress=None) -> Samples:
+    """Samples of one recording (one split, or all with `split=None`); see the module docstring.
+
+    `rows` are TRACK_DTYPE of one whole file (the split uses its largest vehicle id)
+    unless `split_labels` gives the split of every row (a time-cut excerpt).
+    """
+    cfg = cfg or FeatureConfig()
+    if rows.size == 0:
+        return empty_samples()
+    stride = int(np.gcd(follow_stride, change_stride))
+    idx = protocol.windows(rows, split, stride=stride, labels=split_labels)
+    if split_labels is None:
+        row_split = protocol.row_split_code(rows)
+    else:
+        lab_arr = np.asarray(split_labels)
+        row_split = protocol.split_names_to_code(lab_arr) if lab_arr.dtype.kind in 'USO' else lab_arr.astype(np.int8)
+    fut, ok = protocol.lookup(rows, idx, TARGET_OFFSETS)
+    keep = ok.all(axis=1)
+    idx, fut = idx[keep], fut[keep]
+    # behaviour: first future frame (1..40) in a new (label) lane
+    look, found = protocol.lookup(rows, idx, np.arange(1, protocol.LABEL_SPAN + 1))
+    lab = _label_lane(rows['lane'], site)
+    differs = found & (lab[look] != lab[idx][:, None])
+    change = differs.any(axis=1)
+    first = np.argmax(differs, axis=1) + 1  # frames ahead
+    f_keep = np.where(change, rows['frame'][idx] % change_stride == 0, rows['frame'][idx] % follow_stride == 0)
+    idx, fut, change, first = idx[f_keep], fut[f_keep], change[f_keep], first[f_keep]
+
+    speed, accel, yaw = track_kinematics(rows)
+    lane_idx = np.asarray(roadmap.lane_at(rows['x'], rows['y'], yaw), dtype=np.int64)
+    tgt_at = _lookup_var(rows, idx, np.minimum(first + TARGET_LANE_DELAY, protocol.FUTURE))
+    goal_lane = np.where(change, lane_idx[tgt_at], lane_idx[idx])
+    new_lab = lab[_lookup_var(rows, idx, first)]
+    goal_type = np.where(change, np.where(new_lab < lab[idx], int(GoalType.CHANGE_LEFT), int(GoalType.CHANGE_RIGHT)),
+                         int(GoalType.FOLLOW_LANE))
+    good = (lane_idx[idx] >= 0) & (goal_lane >= 0) & (~change | (goal_lane != lane_idx[idx]))
+    idx, fut, change, goal_lane, goal_type = idx[good], fut[good], change[good], goal_lane[good], goal_type[good]
+
+    p0 = np.stack([rows['x'][idx], rows['y'][idx]], axis=-1)
+    pf = np.stack([rows['x'][fut], rows['y'][fut]], axis=-1)
+    dist = np.linalg.norm(pf - p0[:, None, :], axis=-1)
+
+    if not neighbours:
+        keep = ~change
+        idx, dist = idx[keep], dist[keep]
+        x = np.zeros((idx.size, N_FEATURES), np.float32)
+        x[:, :N_EGO] = np.stack([speed[idx], accel[idx], class_code(rows['cls'][idx])], axis=1)
+        zeros = np.zeros(idx.size, np.int64)
+        inputs = ProfileInputs(x, expert_index(np.zeros(idx.size, bool), zeros, zeros), np.zeros(idx.size, bool),
+                               zeros, zeros.copy())
+        return Samples(inputs, dist, rows['vehicle'][idx], rows['frame'][idx], np.full(idx.size, source),
+                       row_split[idx])
+
+    # group the samples by frame; every vehicle of the frame is an agent
+    from .ngsim import frame_groups
+
+    order, starts = frame_groups(rows)
+    ends = np.r_[starts[1:], order.size]
+    group_of_row = np.empty(rows.size, np.int64)
+    group_of_row[order] = np.repeat(np.arange(starts.size), ends - starts)
+    pos_in_group = np.empty(rows.size, np.int64)
+    pos_in_group[order] = np.arange(order.size) - np.repeat(starts, ends - starts)
+    g = group_of_row[idx]
+    s_order = np.argsort(g, kind='stable')
+    g_sorted = g[s_order]
+    bounds = np.flatnonzero(np.r_[True, g_sorted[1:] != g_sorted[:-1], True])
+    parts, part_rows = [], []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        sel = s_order[a:b]
+        grp = g_sorted[a]
+        members = order[starts[grp]:ends[grp]]
+        agents = AgentState(id=rows['vehicle'][members].astype(np.uint32), x=rows['x'][members],
+                            y=rows['y'][members], yaw=yaw[members], speed=speed[members], accel=accel[members],
+                            length=rows['length'][members].astype(np.float64),
+                            width=rows['width'][members].astype(np.float64), cls=rows['cls'][members],
+                            lane=lane_idx[members])
+        goals = SampleGoals(pos_in_group[idx[sel]], goal_type[sel], goal_lane[sel])
+        parts.append(profile_inputs(agents, goals, roadmap, cfg))
+        part_rows.append(sel)
+        if progress is not None:
+            progress.update(1)
+    sel_all = np.concatenate(part_rows)
+    inputs = ProfileInputs.concat(parts)
+    inv = np.empty_like(sel_all)
+    inv[sel_all] = np.arange(sel_all.size)
+    inputs = inputs.take(inv)
+    return Samples(inputs, dist, rows['vehicle'][idx], rows['frame'][idx], np.full(idx.size, source),
+                   row_split[idx])
+
+
+def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Row of frame[idx] + offset (per sample) of the same track; the offsets must exist."""
+    at = np.empty(idx.size, np.int64)
+    for o in np.unique(offset):
+        sel = offset == o
+        a, f = protocol.lookup(rows, idx[sel], [int(o)])
+        if not f.all():
+            raise ValueError(f'build_samples: frame +{o} missing for {int((~f).sum())} samples')
+        at[sel] = a[:, 0]
+    return at
+
+
+# --------------------------------------------------------------------------- sources
+
+#: Bump when the sample definition changes, so stale caches are rebuilt.
+SAMPLE_VERSION = 1
+_SITE_KEYS = {'us101': ('us101', '0750am', '0805am', '0820am'), 'i80': ('i80', '0400', '0500', '0515')}
+
+
+def site_of(path: Path) -> str:
+    """NGSIM site of a file from its name (period names of BENCHMARK_PROTOCOL.md or the site name)."""
+    name = Path(path).name.lower().replace('-', '').replace('_', '')
+    for site, keys in _SITE_KEYS.items():
+        if any(k in name for k in keys):
+            return site
+    raise ValueError(f'{path}: cannot tell the site (us101 or i80) from the file name')
+
+
+def replica_files(folder: Path) -> list[Path]:
+    """The full replica files of a folder, else its committed samples."""
+    files = sorted(Path(folder).glob('trajectories-*.txt*')) or sorted(Path(folder).glob('sample-*.txt*'))
+    if not files:
+        raise FileNotFoundError(f'{folder}: no trajectories-*.txt.gz or sample-*.txt.gz replica files')
+    return files
+
+
+def samples_of_file(path: Path, *, neighbours: bool, follow_stride: int, change_stride: int,
+                    cache: Path | None = None, rebuild: bool = False, site: str | None = None) -> Samples:
+    """Samples of every split of one NGSIM file, cached as npz under `cache`."""
+    from .ngsim import read_ngsim
+    from .roadmap import RoadMap
+
+    path = Path(path)
+    site = site or site_of(path)
+    stem = path.name.split('.')[0]
+    tag = f'{stem}_v{SAMPLE_VERSION}_f{follow_stride}_c{change_stride}_{"n" if neighbours else "solo"}.npz'
+    cpath = Path(cache) / tag if cache else None
+    if cpath is not None and cpath.is_file() and not rebuild:
+        return Samples.load(cpath)
+    rows = read_ngsim(path, site=site).rows
+    label = ('replica:' if neighbours else 'real:') + stem
+    out = build_samples(rows, RoadMap.for_site(site), site, None, follow_stride=follow_stride,
+                        change_stride=change_stride, neighbours=neighbours, source=label)
+    if cpath is not None:
+        cpath.parent.mkdir(parents=True, exist_ok=True)
+        out.save(cpath)
+    return out
+
+
+def load_sources(replica: Path | None, us101: Path | None, cache: Path | None, *, follow_stride: int,
+                 change_stride: int, rebuild: bool = False) -> dict[str, Samples]:
+    """Samples of all replica files (with neighbours) and of the real US-101 subset (without)."""
+    from tqdm import tqdm
+
+    jobs = []
+    if replica is not None:
+        jobs += [(f'replica:{p.name.split(".")[0]}', p, True) for p in replica_files(replica)]
+    if us101 is not None:
+        jobs.append((f'real:{Path(us101).name.split(".")[0]}', Path(us101), False))
+    out = {}
+    for key, path, nb in tqdm(jobs, desc='samples', unit='file'):
+        out[key] = samples_of_file(path, neighbours=nb, follow_stride=follow_stride, change_stride=change_stride,
+                                   cache=cache, rebuild=rebuild, site='us101' if not nb else None)
+    return out

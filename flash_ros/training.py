@@ -1,0 +1,255 @@
+"""Training of one motion-profile expert (torch) and fitting of the CV / DA baselines.
+
+Only the `train` tool imports this module (and so torch); inference is numpy
+(`experts.py`). The loss is the MDN negative log-likelihood of the paper with
+M = 1 and a diagonal covariance, i.e. the sum over the 5 horizons of a 1-D
+Gaussian NLL, on the normalised residual over constant velocity.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .experts import LOG_SD_RANGE, Baselines, Expert, cv_mean, da_mean, gaussian_nll
+from .layout import EXPERTS, HORIZONS
+
+HIDDEN = (64, 32)
+#: Grid of decay times [s] searched for the DA baseline.
+DA_TAU_GRID = np.round(np.concatenate([np.arange(0.25, 3.0, 0.25), np.arange(3.0, 10.01, 0.5)]), 3)
+#: Normalisation sd floor (a constant column, e.g. class code 2 everywhere, must not divide by 0).
+SD_FLOOR = 1e-3
+
+
+@dataclass
+class TrainSettings:
+    batch: int
+    epochs: int
+    lr: float = 1e-3
+    seed: int = 0
+
+
+class MDN(nn.Module):
+    """Two fully connected layers (64, 32) with ReLU and an M = 1 diagonal Gaussian head over 5 outputs."""
+
+    def __init__(self, n_in: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(n_in, HIDDEN[0]), nn.ReLU(), nn.Linear(HIDDEN[0], HIDDEN[1]), nn.ReLU(),
+                                 nn.Linear(HIDDEN[1], 10))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def mdn_nll(out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Mean over samples of -log N(y; mu, diag sd^2), summed over the 5 outputs (normalised units)."""
+    mu, log_sd = out[:, :5], out[:, 5:].clamp(*LOG_SD_RANGE)
+    z = (y - mu) * torch.exp(-log_sd)
+    return (0.5 * z * z + log_sd + 0.5 * math.log(2 * math.pi)).sum(dim=1).mean()
+
+
+def residual(x: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Target of the network: distance minus the constant-velocity distance [m]."""
+    return dist - np.maximum(x[:, 0].astype(np.float64), 0.0)[:, None] * HORIZONS
+
+
+def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, dist_val: np.ndarray,
+               settings: TrainSettings, progress=None) -> Expert:
+    """Train expert `index` on raw feature rows (n, N_FEATURES) and distances (n, 5).
+
+    The weights of the epoch with the lowest validation NLL are kept (the last epoch
+    if there is no validation data); the card records the data, samples, epochs,
+    validation NLL [nats per sample, metres] and the time taken.
+    """
+    spec = EXPERTS[index]
+    if len(x) == 0:
+        raise ValueError(f'expert {index} ({spec.name}): no training samples')
+    t0 = time.perf_counter()
+    cols = spec.columns
+    xs = x[:, cols].astype(np.float64)
+    r = residual(x, dist)
+    x_mean, x_std = xs.mean(axis=0), np.maximum(xs.std(axis=0), SD_FLOOR)
+    y_mean, y_std = r.mean(axis=0), np.maximum(r.std(axis=0), SD_FLOOR)
+
+    def prep(xa, ra):
+        return (torch.as_tensor(((xa - x_mean) / x_std).astype(np.float32)),
+                torch.as_tensor(((ra - y_mean) / y_std).astype(np.float32)))
+
+    xt, yt = prep(xs, r)
+    has_val = len(x_val) > 0
+    if has_val:
+        xv, yv = prep(x_val[:, cols].astype(np.float64), residual(x_val, dist_val))
+    torch.manual_seed(settings.seed + index)
+    gen = torch.Generator().manual_seed(settings.seed + index)
+    model = MDN(len(cols))
+    opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    n = len(xt)
+    log_ys = float(np.log(y_std).sum())  # NLL in metres = normalised NLL + sum log y_std
+    best, best_state, history = math.inf, None, []
+    for _epoch in range(settings.epochs):
+        model.train()
+        perm = torch.randperm(n, generator=gen)
+        xe, ye = xt[perm], yt[perm]  # one gather per epoch; batches are then cheap slices
+        for lo in range(0, n, settings.batch):
+            loss = mdn_nll(model(xe[lo:lo + settings.batch]), ye[lo:lo + settings.batch])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        model.eval()
+        with torch.no_grad():
+            if has_val:
+                v = float(mdn_nll(model(xv), yv)) + log_ys
+            else:
+                v = float(mdn_nll(model(xt[:50000]), yt[:50000])) + log_ys
+        history.append(round(v, 4))
+        if v < best:
+            best, best_state = v, {k: t.clone() for k, t in model.state_dict().items()}
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix(expert=spec.name, nll=f'{v:.3f}')
+    model.load_state_dict(best_state)
+    layers = [m for m in model.net if isinstance(m, nn.Linear)]
+    w = [lyr.weight.detach().numpy().T.copy() for lyr in layers]
+    b = [lyr.bias.detach().numpy().copy() for lyr in layers]
+    card = {
+        'expert': index, 'name': spec.name, 'family': 'change-lane' if spec.change else 'follow-lane',
+        'front_agents': spec.n_front, 'side_agents': spec.n_side,
+        'inputs': len(cols), 'architecture': f'{len(cols)}-64-32 ReLU, MDN M=1 diagonal over 5 distances',
+        'target': 'distance travelled along the path at 1..5 s, as residual over constant velocity',
+        'train_samples': int(n), 'val_samples': int(len(x_val)), 'epochs': settings.epochs,
+        'batch': settings.batch, 'lr': settings.lr, 'seed': settings.seed + index,
+        'best_epoch': int(np.argmin(history)) + 1,
+        'val_nll' if has_val else 'train_nll': round(best, 4), 'nll_per_epoch': history,
+        'nll_unit': 'nats per sample, sum over the 5 horizons, distances in metres',
+        'train_seconds': round(time.perf_counter() - t0, 2),
+    }
+    return Expert(index, w[0], b[0], w[1], b[1], w[2], b[2], x_mean.astype(np.float32),
+                  x_std.astype(np.float32), y_mean.astype(np.float32), y_std.astype(np.float32), card)
+
+
+def fit_baselines(speed: np.ndarray, accel: np.ndarray, dist: np.ndarray, card: dict | None = None) -> Baselines:
+    """Fit the DA decay time (least squares over all horizons) and both baselines' error variances.
+
+    The uncertainty of each is the paper's: a centred Gaussian of its errors per
+    horizon, i.e. var_k = mean(e_k^2) over the given (training) samples.
+    """
+    if len(speed) == 0:
+        raise ValueError('fit_baselines: no samples')
+    cv_err = dist - cv_mean(speed)
+    sse = [float(((dist - da_mean(speed, accel, tau)) ** 2).sum()) for tau in DA_TAU_GRID]
+    tau = float(DA_TAU_GRID[int(np.argmin(sse))])
+    da_err = dist - da_mean(speed, accel, tau)
+    cv_var = np.maximum((cv_err ** 2).mean(axis=0), 1e-4)
+    da_var = np.maximum((da_err ** 2).mean(axis=0), 1e-4)
+    meta = dict(card or {})
+    meta.update({'samples': int(len(speed)), 'da_tau_grid': [float(t) for t in DA_TAU_GRID],
+                 'fit': 'da_tau by least squares over 1..5 s; variances = mean squared error per horizon',
+                 'train_nll_cv': round(float(gaussian_nll(dist, cv_mean(speed), cv_var).sum(axis=1).mean()), 4),
+                 'train_nll_da': round(float(gaussian_nll(dist, da_mean(speed, accel, tau), da_var)
+                                             .sum(axis=1).mean()), 4)})
+    return Baselines(cv_var, da_var, tau, meta)
+
+
+# --------------------------------------------------------------------------- the collection
+
+def expert_mask(spec, change: np.ndarray, n_front: np.ndarray, n_side: np.ndarray) -> np.ndarray:
+    """Samples an expert trains on: its own cell plus the cells with more agents (paper's augmentation).
+
+    A sample with more front (side) agents than the expert reads still shows the
+    expert's nearest ones in the same columns, so it is a valid sample for it.
+    """
+    if spec.change:
+        return change & (n_front >= spec.n_front) & (n_side >= spec.n_side)
+    return ~change & (n_front >= spec.n_front)
+
+
+def _fit_task(args):
+    index, x, d, xv, dv, settings = args
+    torch.set_num_threads(1)
+    return fit_expert(index, x, d, xv, dv, settings)
+
+
+def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_front_v, n_side_v,
+                     follow: TrainSettings, change_settings: TrainSettings, jobs: int = 1, progress=None,
+                     max_val: int = 20000, min_samples: int = 200) -> list[Expert]:
+    """Train all experts (largest first across `jobs` processes); returns them in index order.
+
+    An expert with fewer than `min_samples` samples is not trained: it becomes a copy
+    of the nearest expert with fewer agents that was (`widen`), and its card says so.
+    """
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    tasks, sparse = [], []
+    for spec in EXPERTS:
+        m = expert_mask(spec, change, n_front, n_side)
+        if m.sum() < min_samples:
+            sparse.append((spec, int(m.sum())))
+            continue
+        mv = np.flatnonzero(expert_mask(spec, change_v, n_front_v, n_side_v))[:max_val]
+        st = change_settings if spec.change else follow
+        cost = m.sum() * st.epochs / st.batch
+        tasks.append((cost, (spec.index, x[m], dist[m], xv[mv], dist_v[mv], st)))
+    tasks.sort(key=lambda t: -t[0])
+    out: dict[int, Expert] = {}
+    if jobs <= 1:
+        for _, args in tasks:
+            e = fit_expert(*args)
+            out[e.index] = e
+            if progress is not None:
+                progress.update(1)
+                progress.set_postfix(expert=e.card['name'], nll=e.card.get('val_nll'))
+    else:
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context('spawn')) as pool:
+            futures = [pool.submit(_fit_task, args) for _, args in tasks]
+            for f in futures:
+                e = f.result()
+                out[e.index] = e
+                if progress is not None:
+                    progress.update(1)
+                    progress.set_postfix(expert=e.card['name'], nll=e.card.get('val_nll'))
+    for spec, count in sorted(sparse, key=lambda t: (t[0].n_front + t[0].n_side, t[0].index)):
+        src = _fallback_source(spec, out)
+        out[spec.index] = widen(out[src], spec.index, count)
+    return [out[i] for i in range(len(EXPERTS))]
+
+
+def _fallback_source(spec, trained: dict[int, Expert]) -> int:
+    """Nearest expert of the same family with fewer side agents first, then fewer front agents."""
+    from .layout import expert_index
+
+    for f in range(spec.n_front, -1, -1):
+        for s in range(spec.n_side if f == spec.n_front else 3, -1, -1):
+            if (f, s) == (spec.n_front, spec.n_side):
+                continue
+            if spec.change is False and s:
+                continue
+            i = int(expert_index(spec.change, f, s if spec.change else 0))
+            if i in trained and (f <= spec.n_front and s <= spec.n_side):
+                return i
+    raise ValueError(f'expert {spec.index} ({spec.name}): too few samples and no smaller expert to copy')
+
+
+def widen(src: Expert, index: int, samples: int) -> Expert:
+    """Expert `index` that computes exactly what `src` computes, ignoring its extra columns."""
+    cols_src = list(EXPERTS[src.index].columns)
+    cols = EXPERTS[index].columns
+    pos = {c: i for i, c in enumerate(cols_src)}
+    w1 = np.zeros((len(cols), src.w1.shape[1]), np.float32)
+    x_mean = np.zeros(len(cols), np.float32)
+    x_std = np.ones(len(cols), np.float32)
+    for i, c in enumerate(cols):
+        if c in pos:
+            w1[i], x_mean[i], x_std[i] = src.w1[pos[c]], src.x_mean[pos[c]], src.x_std[pos[c]]
+    spec = EXPERTS[index]
+    card = dict(src.card)
+    card.update({'expert': index, 'name': spec.name, 'front_agents': spec.n_front, 'side_agents': spec.n_side,
+                 'inputs': len(cols), 'fallback_of': src.index, 'own_samples': samples,
+                 'note': f'fewer than the minimum samples: copy of expert {src.index} ({src.card["name"]}), '
+                         f'extra columns ignored'})
+    return Expert(index, w1, src.b1, src.w2, src.b2, src.w3, src.b3, x_mean, x_std, src.y_mean, src.y_std, card)
