@@ -186,6 +186,7 @@ def scene_from_bag(path, *, data: str | None = None, roadmap=None) -> Scene:
                               split_of_vehicle=split_map, roadmap=roadmap)
     if split_map is None:
         scene.notes.append('split from the largest object id of the bag (no split in its metadata)')
+    scene.notes.append('behaviour labels from map lanes at the front centre (a bag carries no Lane_ID)')
     return scene
 
 
