@@ -321,6 +321,9 @@ class Scores:
         for k in ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals'):
             getattr(self, k)[where] = getattr(other, k)
 
+    def take(self, index) -> Scores:
+        return Scores(*(getattr(self, k)[index] for k in ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals')))
+
     @staticmethod
     def concat(parts: Iterable[Scores]) -> Scores:
         parts = list(parts)
@@ -538,7 +541,8 @@ def _worker(task):
     if method not in cache:
         cache[method] = factory(method)
     scores, timing, _ = execute_runs(scene, wins, runs[i0:i1], cache[method], f'{scene.name} [{method}]')
-    return method, i0, i1, scores, timing
+    sel = np.flatnonzero(scores.found | np.isfinite(scores.ml).any(axis=1))
+    return method, i0, i1, sel, scores.take(sel), timing
 
 
 def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: PredictorFactory, *, mode: str,
@@ -569,11 +573,8 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
             _JOB.update(scene=scene, wins=wins, runs=runs, factory=factory)
             ctx = mp.get_context('fork')
             with ctx.Pool(jobs, initializer=_limit_threads) as pool:
-                for m, a, b, s, t in pool.imap_unordered(_worker, tasks):
-                    hit = s.found | np.isfinite(s.ml).any(axis=1)
-                    sel = np.flatnonzero(hit)
-                    scores[m].put(sel, Scores(*(getattr(s, k)[sel] for k in
-                                                ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals'))))
+                for m, a, b, sel, s, t in pool.imap_unordered(_worker, tasks):
+                    scores[m].put(sel, s)
                     timings[m].add(t)
                     bar.update(sum(r.steps for r in runs[a:b]))
             _JOB.clear()
@@ -589,11 +590,11 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
 
 
 def _limit_threads() -> None:
-    try:
-        import torch
+    """One thread per worker process (the workers already use every core); torch only if already loaded."""
+    import sys
+    torch = sys.modules.get('torch')
+    if torch is not None:
         torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is in requirements
-        pass
 
 
 # --------------------------------------------------------------------------- summaries
