@@ -1,0 +1,134 @@
+"""Recursive Bayesian goal inference (paper, "Bayesian Inference"), vectorised over all agents.
+
+The posterior of every (agent, goal) pair lives in one flat array ordered by the pair
+key `(agent id << 32) | goal id`, so every agent's goals form one contiguous segment
+and per-agent sums and maxima are `np.*.reduceat` calls, not Python loops.
+
+One step, at time t, for an agent seen before:
+1. `carry_over` maps the posterior of t-1 onto the goals of t by goal id: the mass
+   of a goal that disappeared is shared equally by the surviving ones; each new goal
+   gets exactly 1/count (count = the agent's goals at t), which the others give up in
+   proportion to their mass. An agent with no surviving goal restarts uniform.
+2. `log_likelihood`: the trajectory predicted for each goal at t-1, interpolated at
+   the elapsed time, against the observation at t:
+   N(x | x_hat, sx^2) N(y | y_hat, sy^2) N(phi | phi_hat, sphi^2) with phi the
+   velocity direction, times the lateral-acceleration bias
+   exp(-lam * max(max_alpha_g - max_alpha, 0)).
+3. `update`: Bayes' rule in log space (per-agent log-sum-exp), then forgetting, a mix
+   with the uniform: p = (1 - gamma) p + gamma / count, so no goal falls below
+   gamma / count. New goals have no t-1 trajectory: they get the agent's evidence
+   (the prior-weighted likelihood of the surviving goals) as likelihood, which leaves
+   their 1/count unchanged by the Bayes step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flash_ros.config import InferenceConfig
+
+
+class InferenceError(ValueError):
+    """Inputs of the goal inference are inconsistent (shapes, ordering)."""
+
+
+def pair_keys(agent_id: np.ndarray, goal_id: np.ndarray) -> np.ndarray:
+    """uint64 key (agent id << 32) | goal id: sorting by it orders pairs by (agent, goal)."""
+    return (np.asarray(agent_id, dtype=np.uint64) << np.uint64(32)) | np.asarray(goal_id, dtype=np.uint64)
+
+
+def key_agent(keys: np.ndarray) -> np.ndarray:
+    return (np.asarray(keys, dtype=np.uint64) >> np.uint64(32)).astype(np.uint32)
+
+
+def segments(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start index and length of each agent's run in sorted pair keys."""
+    agent = key_agent(keys)
+    if agent.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    if keys.size > 1 and (keys[1:] <= keys[:-1]).any():
+        raise InferenceError('inference: pair keys must be strictly increasing (sorted by agent, goal)')
+    starts = np.flatnonzero(np.r_[True, agent[1:] != agent[:-1]])
+    return starts, np.diff(np.r_[starts, agent.size])
+
+
+def _segment_logsumexp(logp: np.ndarray, starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """log sum exp of each segment, (n_segments,); -inf for an all -inf segment."""
+    peak = np.maximum.reduceat(logp, starts)
+    safe = np.where(np.isfinite(peak), peak, 0.0)
+    total = np.add.reduceat(np.exp(logp - np.repeat(safe, counts)), starts)
+    with np.errstate(divide='ignore'):
+        return safe + np.log(total)
+
+
+def carry_over(prev_keys: np.ndarray, prev_prob: np.ndarray, keys: np.ndarray,
+               starts: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Prior over the goals of t from the posterior of t-1, matched by pair key.
+
+    Returns (prior (m,), index into prev of each matched pair or -1). Agents absent
+    from `prev_keys` start uniform (the paper's prior at the first observation).
+    """
+    m = keys.size
+    if m == 0:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    if prev_keys.size:
+        pos = np.minimum(np.searchsorted(prev_keys, keys), prev_keys.size - 1)
+        matched = prev_keys[pos] == keys
+    else:
+        pos = np.zeros(m, dtype=np.int64)
+        matched = np.zeros(m, dtype=bool)
+    p = np.where(matched, prev_prob[pos] if prev_keys.size else 0.0, 0.0)
+    survived_mass = np.add.reduceat(p, starts)
+    n_matched = np.add.reduceat(matched.astype(np.int64), starts)
+    # vanished mass = 1 - survived: shared equally by the survivors; new goals take n_new/count
+    share = np.where(n_matched > 0, (1.0 - survived_mass) / np.maximum(n_matched, 1), 0.0)
+    scale = n_matched / counts
+    rep = np.repeat
+    uniform = rep(1.0 / counts, counts)
+    prior = np.where(matched, (p + rep(share, counts)) * rep(scale, counts), uniform)
+    return prior, np.where(matched, pos, -1)
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angle difference wrapped to [-pi, pi)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def log_likelihood(x_hat: np.ndarray, y_hat: np.ndarray, phi_hat: np.ndarray, max_lat: np.ndarray,
+                   x: np.ndarray, y: np.ndarray, phi: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
+    """Log-likelihood (up to a constant) of the observation (x, y, phi) for each predicted pair, (m,)."""
+    ex = (x - x_hat) / cfg.sigma_x
+    ey = (y - y_hat) / cfg.sigma_y
+    ephi = wrap_angle(phi - phi_hat) / cfg.sigma_phi
+    bias = cfg.lam * np.maximum(max_lat - cfg.max_alpha, 0.0)
+    return -0.5 * (ex * ex + ey * ey + ephi * ephi) - bias
+
+
+def update(prior: np.ndarray, loglik: np.ndarray, has_lik: np.ndarray, starts: np.ndarray, counts: np.ndarray,
+           cfg: InferenceConfig) -> np.ndarray:
+    """Posterior (m,) from the prior, the log-likelihoods and which pairs have one, with forgetting.
+
+    Pairs with `has_lik` False (new goals, no trajectory at t-1) take the agent's
+    evidence as likelihood; an agent with no likelihood at all keeps its prior.
+    """
+    m = prior.size
+    if m == 0:
+        return np.zeros(0)
+    if not (loglik.size == has_lik.size == m and counts.sum() == m):
+        raise InferenceError(f'inference: {m} priors, {loglik.size} likelihoods, {counts.sum()} pairs in segments')
+    with np.errstate(divide='ignore'):
+        log_prior = np.log(prior)
+    rep = np.repeat
+    lik = np.where(has_lik, loglik, -np.inf)
+    # evidence of the pairs that have a likelihood, normalised by their prior mass
+    log_ev = _segment_logsumexp(log_prior + lik, starts, counts)
+    log_mass = _segment_logsumexp(np.where(has_lik, log_prior, -np.inf), starts, counts)
+    any_lik = np.isfinite(log_mass)
+    neutral = np.where(any_lik, log_ev - np.where(any_lik, log_mass, 0.0), 0.0)
+    lik = np.where(has_lik, loglik, rep(neutral, counts))
+    log_post = log_prior + lik
+    log_post -= rep(_segment_logsumexp(log_post, starts, counts), counts)
+    post = np.exp(log_post)
+    post /= rep(np.add.reduceat(post, starts), counts)  # exact renormalisation after exp rounding
+    gamma = cfg.gamma
+    return (1.0 - gamma) * post + gamma * rep(1.0 / counts, counts)

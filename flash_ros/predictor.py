@@ -1,0 +1,340 @@
+"""The Predictor: one call per frame turns tracked objects into weighted trajectories.
+
+Both the ROS node and the offline evaluator call only `Predictor(cfg).step(frame)`, so
+what is evaluated is what runs. `cfg.method` selects:
+- 'flash': goals from the lane graph (goals.py), motion profiles from the experts
+  (features.py, experts.py), pure pursuit (trajectory.py), Bayesian goal inference
+  (inference.py);
+- 'cv': constant velocity along the heading, one goal with probability 1;
+- 'da': decaying acceleration along the heading (experts.da_profile), one goal.
+In 'flash' mode an agent off the map (no lane, hence no goal) gets the CV prediction
+with goal id `CV_GOAL_ID`; `last_fallback` counts them per frame.
+
+State kept between frames, all in flat arrays sorted by id / pair key (no per-agent
+Python objects): each agent's last 2 s of positions (speed and acceleration come from
+a causal fit of it, history.py), and per (agent, goal) pair its posterior and the
+first seconds of its last trajectory, against which the next observation is scored at
+the actual elapsed time. Agents unseen for `cfg.drop_after` are forgotten; time going
+backwards or a gap over `cfg.max_gap` resets everything (`last_reset` says why).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from flash_ros import history, inference
+from flash_ros.config import PredictorConfig
+from flash_ros.frame import PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
+from flash_ros.trajectory import Trajectories, rollout, straight_rollout, time_grid
+
+#: Goal id of the single baseline goal (CV/DA, and the Flash fallback off the map).
+CV_GOAL_ID = np.uint32(0xFFFFFFFF)
+
+
+class PredictorError(ValueError):
+    """The predictor was given an unusable frame or configuration."""
+
+
+@dataclass
+class _Pairs:
+    """Per (agent, goal) state, sorted by key; trajectory columns are the first `keep` steps."""
+
+    keys: np.ndarray  # uint64
+    prob: np.ndarray
+    stamp: np.ndarray  # time of the frame the trajectory was predicted from
+    x: np.ndarray  # (k, keep)
+    y: np.ndarray
+    course: np.ndarray
+    max_lat: np.ndarray
+
+    @staticmethod
+    def empty(keep: int) -> _Pairs:
+        z = np.zeros((0, keep))
+        return _Pairs(np.zeros(0, np.uint64), np.zeros(0), np.zeros(0), z, z, z, np.zeros(0))
+
+    def take(self, index) -> _Pairs:
+        return _Pairs(*(getattr(self, k)[index] for k in ('keys', 'prob', 'stamp', 'x', 'y', 'course', 'max_lat')))
+
+    @staticmethod
+    def merge(a: _Pairs, b: _Pairs) -> _Pairs:
+        keys = np.concatenate([a.keys, b.keys])
+        order = np.argsort(keys, kind='stable')
+        cat = {k: np.concatenate([getattr(a, k), getattr(b, k)])[order]
+               for k in ('prob', 'stamp', 'x', 'y', 'course', 'max_lat')}
+        return _Pairs(keys[order], **cat)
+
+
+@dataclass
+class _Agents:
+    """Per agent state, sorted by id."""
+
+    ids: np.ndarray  # uint32
+    last_seen: np.ndarray
+    ht: np.ndarray  # (n, HISTORY_LEN) sample times, NaN = none; last column newest
+    hx: np.ndarray
+    hy: np.ndarray
+
+    @staticmethod
+    def empty() -> _Agents:
+        z = np.zeros((0, history.HISTORY_LEN))
+        return _Agents(np.zeros(0, np.uint32), np.zeros(0), z, z, z)
+
+    def take(self, index) -> _Agents:
+        return _Agents(self.ids[index], self.last_seen[index], self.ht[index], self.hx[index], self.hy[index])
+
+
+class Predictor:
+    """Stateful multi-agent predictor; see the module docstring."""
+
+    def __init__(self, cfg: PredictorConfig | None = None, roadmap=None, model=None):
+        self.cfg = cfg or PredictorConfig()
+        if self.cfg.method not in ('flash', 'cv', 'da'):
+            raise PredictorError(f"Predictor: method must be 'flash', 'cv' or 'da', got {self.cfg.method!r}")
+        if self.cfg.output_dt < self.cfg.trajectory.dt - 1e-9:
+            raise PredictorError(f'Predictor: output_dt {self.cfg.output_dt} is finer than trajectory.dt '
+                                 f'{self.cfg.trajectory.dt}')
+        self.roadmap = roadmap
+        self.model = model
+        if self.cfg.method == 'flash' and self.roadmap is None:
+            from flash_ros.roadmap import RoadMap
+            self.roadmap = RoadMap.load(self.cfg.map_path) if self.cfg.map_path else RoadMap.for_site(self.cfg.site)
+        if self.model is None and self.cfg.method == 'flash':
+            from flash_ros.experts import ProfileModel
+            self.model = ProfileModel.load(self.cfg.model_dir or None)
+        if self.model is not None:
+            self._baselines = self.model.baselines
+        else:
+            from flash_ros.experts import load_baselines
+            self._baselines = load_baselines(self.cfg.model_dir or None)
+        self._t = time_grid(self.cfg.trajectory)
+        n_out = int(np.floor(self.cfg.trajectory.horizon / self.cfg.output_dt + 1e-9))
+        self._t_out = (np.arange(1, n_out + 1) * self.cfg.output_dt).astype(np.float64)
+        # trajectory columns kept for the next likelihood: up to the longest elapsed time that is not a reset
+        horizon_steps = len(self._t) - 1
+        need = int(np.ceil(max(self.cfg.max_gap, self.cfg.drop_after) / self.cfg.trajectory.dt)) + 2
+        self._keep = min(horizon_steps + 1, need)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget every agent (posteriors, histories, trajectories)."""
+        self._agents = _Agents.empty()
+        self._pairs = _Pairs.empty(self._keep)
+        self._stamp: float | None = None
+        self.last_reset = ''
+        self.last_fallback = 0
+
+    @property
+    def n_agents(self) -> int:
+        return len(self._agents.ids)
+
+    def posterior(self, agent_id: int) -> dict[int, float]:
+        """Goal id -> posterior of one agent after the last step (for inspection and tests)."""
+        agent = inference.key_agent(self._pairs.keys)
+        sel = agent == np.uint32(agent_id)
+        goals = (self._pairs.keys[sel] & np.uint64(0xFFFFFFFF)).astype(np.uint32)
+        return {int(g): float(p) for g, p in zip(goals, self._pairs.prob[sel], strict=True)}
+
+    # ------------------------------------------------------------------ step
+    def step(self, frame: Frame) -> Predictions:
+        """Predict every agent of `frame`; see the module docstring for the state rules."""
+        t0 = time.perf_counter()
+        stamp = float(frame.stamp)
+        if not np.isfinite(stamp):
+            raise PredictorError(f'Predictor.step: frame stamp {frame.stamp!r} is not finite')
+        self.last_reset = ''
+        if self._stamp is not None:
+            if stamp < self._stamp:
+                self.reset()
+                self.last_reset = f'time went backwards ({stamp:.3f} < {self._stamp:.3f})'
+            elif stamp - self._stamp > self.cfg.max_gap:
+                gap = stamp - self._stamp
+                self.reset()
+                self.last_reset = f'gap of {gap:.3f} s > max_gap {self.cfg.max_gap}'
+        objs = self._clean(frame.objects)
+        self._forget(stamp)
+        agents = self._observe(objs, stamp)
+        t_data = time.perf_counter()
+
+        goal_agent, goal_id, goal_type, traj, t_goals, t_prof = self._trajectories(agents)
+
+        keys = inference.pair_keys(agents.id[goal_agent], goal_id)
+        order = np.argsort(keys, kind='stable')
+        keys, goal_agent, goal_id, goal_type = keys[order], goal_agent[order], goal_id[order], goal_type[order]
+        traj = traj.take(order)
+        if keys.size > 1 and (keys[1:] == keys[:-1]).any():
+            keep = np.r_[True, keys[1:] != keys[:-1]]  # a duplicated goal id: keep the first
+            keys, goal_agent, goal_id, goal_type = keys[keep], goal_agent[keep], goal_id[keep], goal_type[keep]
+            traj = traj.take(keep)
+        prob = self._infer(keys, goal_agent, agents, stamp)
+        table = self._table(agents, goal_agent, goal_id, goal_type, prob, traj)
+        self._remember(keys, prob, traj, stamp, agents)
+        self._stamp = stamp
+        t_end = time.perf_counter()
+        ms = 1e3
+        total = t_end - t0
+        data = t_data - t0 + t_goals
+        timings = {'data': data * ms, 'profiles': t_prof * ms, 'inference': (total - data - t_prof) * ms,
+                   'total': total * ms}
+        return Predictions(stamp=stamp, table=table, frame_id=frame.frame_id, timings_ms=timings)
+
+    # ------------------------------------------------------------------ parts
+    @staticmethod
+    def _clean(objects: np.ndarray) -> np.ndarray:
+        """Finite rows only, one per id (the first), sorted by id."""
+        objs = np.asarray(objects)
+        if objs.size == 0:
+            return objs.reshape(0)
+        finite = np.ones(objs.size, bool)
+        for k in ('x', 'y', 'yaw', 'vx', 'vy', 'length', 'width'):
+            finite &= np.isfinite(objs[k])
+        objs = objs[finite]
+        _, first = np.unique(objs['id'], return_index=True)
+        return objs[np.sort(first)][np.argsort(objs['id'][np.sort(first)], kind='stable')]
+
+    def _forget(self, stamp: float) -> None:
+        """Drop agents unseen for longer than drop_after, with their pairs."""
+        a = self._agents
+        stale = stamp - a.last_seen > self.cfg.drop_after + 1e-9
+        if stale.any():
+            self._agents = a.take(~stale)
+            gone = np.isin(inference.key_agent(self._pairs.keys), a.ids[stale])
+            self._pairs = self._pairs.take(~gone)
+
+    def _observe(self, objs: np.ndarray, stamp: float) -> AgentState:
+        """Append the frame to the histories and build the AgentState of its objects."""
+        ids = objs['id'].astype(np.uint32)
+        n = ids.size
+        a = self._agents
+        pos = np.minimum(np.searchsorted(a.ids, ids), max(len(a.ids) - 1, 0))
+        seen = (a.ids[pos] == ids) if len(a.ids) else np.zeros(n, bool)
+        k = history.HISTORY_LEN
+        ht, hx, hy = (np.full((n, k), np.nan) for _ in range(3))
+        if seen.any():
+            src = pos[seen]
+            ht[seen, :-1], hx[seen, :-1], hy[seen, :-1] = a.ht[src, 1:], a.hx[src, 1:], a.hy[src, 1:]
+        x = objs['x'].astype(np.float64)
+        y = objs['y'].astype(np.float64)
+        ht[:, -1], hx[:, -1], hy[:, -1] = stamp, x, y
+        wire_yaw = objs['yaw'].astype(np.float64)
+        speed, accel, yaw = history.kinematics(ht, hx, hy, stamp, objs['vx'].astype(np.float64),
+                                               objs['vy'].astype(np.float64), wire_yaw)
+        # the new agent table: this frame's agents plus the unseen ones not yet dropped
+        others = ~np.isin(a.ids, ids)
+        merged = _Agents(np.concatenate([ids, a.ids[others]]), np.concatenate([np.full(n, stamp), a.last_seen[others]]),
+                         np.concatenate([ht, a.ht[others]]), np.concatenate([hx, a.hx[others]]),
+                         np.concatenate([hy, a.hy[others]]))
+        self._agents = merged.take(np.argsort(merged.ids, kind='stable'))
+        length = objs['length'].astype(np.float64)
+        if self.roadmap is not None and self.cfg.method == 'flash' and n:
+            lane = np.asarray(self.roadmap.lane_at(x, y, yaw), dtype=np.int64)
+        else:
+            lane = np.full(n, -1, dtype=np.int64)
+        return AgentState(id=ids, x=x, y=y, yaw=yaw, speed=speed, accel=np.clip(accel, -20.0, 20.0),
+                          length=length, width=objs['width'].astype(np.float64), cls=objs['class'].astype(np.uint8),
+                          lane=lane)
+
+    def _baseline(self, agents: AgentState) -> Trajectories:
+        from flash_ros.experts import cv_profile, da_profile
+        if self.cfg.method == 'da':
+            mean, var = da_profile(agents.speed, agents.accel, self._baselines)
+        else:
+            mean, var = cv_profile(agents.speed, self._baselines)
+        return straight_rollout(agents, mean, var, self.cfg.trajectory)
+
+    def _trajectories(self, agents: AgentState):
+        """(goal agent index, goal id, goal type, Trajectories, goal time, profile time) of all pairs."""
+        n = len(agents)
+        if self.cfg.method != 'flash' or n == 0:
+            self.last_fallback = 0
+            traj = self._baseline(agents) if n else Trajectories.empty(self._t)
+            return (np.arange(n), np.full(n, CV_GOAL_ID, np.uint32), np.full(n, GoalType.FOLLOW_LANE, np.uint8),
+                    traj, 0.0, 0.0)
+        from flash_ros import features, goals
+        tg = time.perf_counter()
+        gs = goals.extract_goals(self.roadmap, agents, self.cfg.goals)
+        inputs = features.profile_inputs(agents, gs, self.roadmap, self.cfg.features)
+        tp = time.perf_counter()
+        mean, var = self.model.predict(inputs)
+        t_prof = time.perf_counter() - tp
+        t_goals = tp - tg
+        traj = rollout(agents, gs, mean, var, self.cfg.trajectory)
+        g_agent = np.asarray(gs.agent, np.int64)
+        g_id = np.asarray(gs.goal_id, np.uint32)
+        g_type = np.asarray(gs.goal_type, np.uint8)
+        off = np.ones(n, bool)
+        off[g_agent] = False
+        self.last_fallback = int(off.sum())
+        if off.any():
+            idx = np.flatnonzero(off)
+            traj = Trajectories.concatenate([traj, self._baseline(agents.take(idx))])
+            g_agent = np.concatenate([g_agent, idx])
+            g_id = np.concatenate([g_id, np.full(idx.size, CV_GOAL_ID, np.uint32)])
+            g_type = np.concatenate([g_type, np.full(idx.size, GoalType.FOLLOW_LANE, np.uint8)])
+        return g_agent, g_id, g_type, traj, t_goals, t_prof
+
+    def _infer(self, keys: np.ndarray, goal_agent: np.ndarray, agents: AgentState, stamp: float) -> np.ndarray:
+        """Posterior of every pair: carry-over prior, likelihood of this observation, forgetting."""
+        if keys.size == 0:
+            return np.zeros(0)
+        starts, counts = inference.segments(keys)
+        prev = self._pairs
+        prior, prev_idx = inference.carry_over(prev.keys, prev.prob, keys, starts, counts)
+        matched = prev_idx >= 0
+        safe = np.where(matched, prev_idx, 0)
+        elapsed = np.where(matched, stamp - (prev.stamp[safe] if prev.keys.size else 0.0), 0.0)
+        has_lik = matched & (elapsed > 1e-9)
+        loglik = np.zeros(keys.size)
+        if has_lik.any():
+            rows = np.flatnonzero(has_lik)
+            src = prev_idx[rows]
+            f = np.minimum(elapsed[rows] / self.cfg.trajectory.dt, self._keep - 1)
+            i0 = np.minimum(np.floor(f).astype(np.int64), self._keep - 2)
+            w = f - i0
+
+            def at(arr):
+                return (1.0 - w) * arr[src, i0] + w * arr[src, i0 + 1]
+
+            ag = goal_agent[rows]
+            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), at(prev.course), prev.max_lat[src],
+                                                    agents.x[ag], agents.y[ag], agents.yaw[ag], self.cfg.inference)
+        return inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference)
+
+    def _table(self, agents: AgentState, goal_agent, goal_id, goal_type, prob, traj: Trajectories) -> np.ndarray:
+        """PREDICTION_DTYPE rows, ordered by (id, goal, t): trajectories sampled at the output times."""
+        m, k = len(goal_agent), self._t_out.size
+        table = np.zeros(m * k, dtype=PREDICTION_DTYPE)
+        if m == 0:
+            return table
+        f = self._t_out / self.cfg.trajectory.dt
+        i0 = np.minimum(np.floor(f + 1e-9).astype(np.int64), len(self._t) - 2)
+        w = f - i0
+        exact = bool(np.all(np.abs(w) < 1e-9))
+
+        def at(arr):
+            if exact:
+                return arr[:, i0].ravel()
+            return ((1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]).ravel()
+
+        table['id'] = np.repeat(agents.id[goal_agent], k)
+        table['goal'] = np.repeat(goal_id, k)
+        table['goal_type'] = np.repeat(goal_type, k)
+        table['probability'] = np.repeat(prob, k)
+        table['t'] = np.tile(self._t_out, m)
+        for name, arr in (('x', traj.x), ('y', traj.y), ('yaw', traj.yaw), ('speed', traj.speed),
+                          ('cov_xx', traj.cov_xx), ('cov_xy', traj.cov_xy), ('cov_yy', traj.cov_yy)):
+            table[name] = at(arr)
+        return table
+
+    def _remember(self, keys, prob, traj: Trajectories, stamp: float, agents: AgentState) -> None:
+        """Keep this frame's pairs, and the pairs of agents unseen this frame that are not dropped yet."""
+        keep = self._keep
+        new = _Pairs(keys, prob, np.full(keys.size, stamp), np.ascontiguousarray(traj.x[:, :keep]),
+                     np.ascontiguousarray(traj.y[:, :keep]), traj.yaw[:, :keep] + np.arctan(traj.tan_slip[:, :keep]),
+                     traj.max_abs_lat_acc)
+        old = self._pairs
+        old = old.take(~np.isin(inference.key_agent(old.keys), agents.id))
+        self._pairs = _Pairs.merge(old, new) if old.keys.size else new

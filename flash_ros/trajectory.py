@@ -1,0 +1,324 @@
+"""Pure-pursuit trajectory generator on a kinematic bicycle (paper, "Pure Pursuit Trajectory Generator").
+
+A motion profile (distance along the target path at 1..5 s) says how fast; the target
+path says where. Pure pursuit turns the pair into a physically feasible trajectory:
+steering towards a point `lookahead` metres ahead on the path, accelerating towards
+the profile's speed `tau` steps ahead, under acceleration, jerk and steering limits.
+All (agent, goal) pairs of a frame are integrated at once: every array is (m,) or
+(m, T+1), and the only Python loop is over the T = horizon / dt time steps.
+
+Geometry (the rule for L and L_r): the wheelbase is `L = wheelbase_ratio * length`
+and the centre of mass sits `L_r = rear_ratio * L` ahead of the rear axle. The
+bicycle is integrated at the rear axle (where pure pursuit is exact); positions are
+reported at the vehicle centre, which is the project's agent reference point, so the
+centre is taken to be the centre of mass.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from flash_ros.config import TrajectoryConfig
+from flash_ros.frame import AgentState
+
+#: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
+PROFILE_TIMES = np.arange(1.0, 6.0)
+
+#: Smallest length [m] used for the wheelbase rule (NGSIM has a few zero lengths).
+MIN_LENGTH = 1.5
+
+
+class TrajectoryError(ValueError):
+    """Inputs of `rollout` have inconsistent shapes or invalid values."""
+
+
+@dataclass
+class Trajectories:
+    """States of m (agent, goal) pairs at t = k * dt, k = 0..T (column 0 is the start state).
+
+    `yaw` is the body heading, `course` the direction of the centre's velocity (the
+    observable the inference compares with: yaw plus the slip angle), `lat_acc` =
+    v^2 tan(steer) / L. `cov_*` is the 2-D position covariance in the map frame.
+    Derived quantities are properties so the hot path does not pay for them.
+    """
+
+    t: np.ndarray  # (T+1,)
+    x: np.ndarray  # (m, T+1)
+    y: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    lat_acc: np.ndarray
+    tan_steer: np.ndarray
+    tan_slip: np.ndarray
+    cov_xx: np.ndarray
+    cov_xy: np.ndarray
+    cov_yy: np.ndarray
+
+    FIELDS = ('x', 'y', 'yaw', 'speed', 'accel', 'lat_acc', 'tan_steer', 'tan_slip', 'cov_xx', 'cov_xy', 'cov_yy')
+
+    def __len__(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def steer(self) -> np.ndarray:
+        return np.arctan(self.tan_steer)
+
+    @property
+    def course(self) -> np.ndarray:
+        return self.yaw + np.arctan(self.tan_slip)
+
+    @property
+    def cov(self) -> np.ndarray:
+        """(m, T+1, 2, 2) covariance matrices."""
+        return np.stack([np.stack([self.cov_xx, self.cov_xy], -1), np.stack([self.cov_xy, self.cov_yy], -1)], -2)
+
+    @property
+    def max_abs_lat_acc(self) -> np.ndarray:
+        """max over the horizon of |lateral acceleration|, (m,): the inference's bias term."""
+        return np.abs(self.lat_acc).max(axis=1) if self.lat_acc.size else np.zeros(len(self))
+
+    def take(self, index) -> Trajectories:
+        return Trajectories(self.t, *(getattr(self, k)[index] for k in self.FIELDS))
+
+    @staticmethod
+    def concatenate(parts: list[Trajectories]) -> Trajectories:
+        return Trajectories(parts[0].t, *(np.concatenate([getattr(p, k) for p in parts]) for k in Trajectories.FIELDS))
+
+    @staticmethod
+    def empty(t: np.ndarray) -> Trajectories:
+        z = np.zeros((0, len(t)))
+        return Trajectories(t, *([z] * len(Trajectories.FIELDS)))
+
+
+def time_grid(cfg: TrajectoryConfig) -> np.ndarray:
+    """t = 0, dt, ..., horizon (the horizon rounded to whole steps)."""
+    steps = int(round(cfg.horizon / cfg.dt))
+    return np.arange(steps + 1) * cfg.dt
+
+
+@functools.lru_cache(maxsize=32)
+def _interp_matrix_cached(t: tuple[float, ...], knots: tuple[float, ...]) -> np.ndarray:
+    eye = np.eye(len(knots))
+    w = np.stack([np.interp(t, knots, eye[j]) for j in range(len(knots))], axis=1)
+    w.flags.writeable = False
+    return w
+
+
+def _interp_matrix(t: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    """W (len(t), len(knots)) such that values_at_knots @ W.T linearly interpolates (held outside)."""
+    return _interp_matrix_cached(tuple(np.asarray(t, float).tolist()), tuple(np.asarray(knots, float).tolist()))
+
+
+def speed_reference(speed0: np.ndarray, mean: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Speed targets on the 10 Hz grid from 1 Hz profile distances, (m, T+1).
+
+    The profile gives distances d_1..d_5 at 1..5 s. Their differences are the mean
+    speeds of each second, placed at the middle of the second (0.5, 1.5, ... 4.5 s);
+    the current speed anchors t = 0. Speeds are linearly interpolated between these
+    knots and the last one is held, so the integral of the reference reproduces the
+    profile's distances closely while starting from the observed speed.
+    """
+    d = np.concatenate([np.zeros((mean.shape[0], 1)), mean], axis=1)
+    seg_speed = np.maximum(np.diff(d, axis=1), 0.0)  # (m, 5) mean speed of each second
+    knots_v = np.concatenate([speed0[:, None], seg_speed], axis=1)
+    knots_t = np.concatenate([[0.0], PROFILE_TIMES - 0.5])
+    return knots_v @ _interp_matrix(t, knots_t).T
+
+
+def variance_along(var: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Variance of distance along the path on the grid, (m, T+1): 0 at t=0, linear between the 1 Hz knots."""
+    knots = np.concatenate([np.zeros((var.shape[0], 1)), var], axis=1)
+    w = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES]))
+    return np.maximum(knots @ w.T, 0.0)
+
+
+def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fill trailing NaN points by extending the last segment; return the path and its point spacing (m,).
+
+    The spacing is the mean length of the first segments (paths are uniformly
+    resampled, see goals.GoalSet); only the first ones are measured to keep this
+    O(m) rather than O(m P) per frame.
+    """
+    path = np.ascontiguousarray(path, dtype=np.float64)
+    if path.ndim != 3 or path.shape[2] != 2 or path.shape[1] < 2:
+        raise TrajectoryError(f'rollout: path must be (m, P>=2, 2), got {path.shape}')
+    if not np.isfinite(path[:, -1]).all() or not np.isfinite(path[:, :2]).all():
+        valid = np.isfinite(path).all(axis=2)
+        n_valid = valid.sum(axis=1)
+        if (n_valid < 2).any() or (valid != (np.arange(path.shape[1]) < n_valid[:, None])).any():
+            raise TrajectoryError('rollout: paths need >= 2 finite leading points (NaN only as trailing padding)')
+        rows = np.arange(path.shape[0])
+        last, prev = path[rows, n_valid - 1], path[rows, n_valid - 2]
+        extra = np.arange(path.shape[1]) - (n_valid[:, None] - 1)  # steps past the last valid point
+        ext = last[:, None, :] + extra[..., None] * (last - prev)[:, None, :]
+        path = np.where(valid[..., None], path, ext)
+    head = np.diff(path[:, :min(path.shape[1], 11)], axis=1)
+    seg_len = np.hypot(head[..., 0], head[..., 1])
+    if (seg_len <= 1e-9).any():
+        raise TrajectoryError('rollout: path has repeated points (zero-length segment)')
+    return path, seg_len.mean(axis=1)
+
+
+def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarray, accel: np.ndarray,
+                  length: np.ndarray, path: np.ndarray, mean: np.ndarray, var: np.ndarray,
+                  cfg: TrajectoryConfig) -> Trajectories:
+    """Integrate pure pursuit for m (agent, goal) pairs given per-pair start states, (m,) each.
+
+    `path` (m, P, 2) is the target path with uniform spacing (trailing NaN padding
+    allowed), `mean`/`var` (m, 5) the profile's distance along the path at 1..5 s and
+    its variance.
+    """
+    m = len(x)
+    mean = np.asarray(mean, dtype=np.float64).reshape(m, -1)
+    var = np.asarray(var, dtype=np.float64).reshape(m, -1)
+    if mean.shape[1] != len(PROFILE_TIMES) or var.shape != mean.shape:
+        raise TrajectoryError(f'rollout: mean and var must be (m, 5), got {mean.shape} and {var.shape}')
+    t = time_grid(cfg)
+    n = len(t)
+    if m == 0:
+        return Trajectories.empty(t)
+    if path.shape[0] != m:
+        raise TrajectoryError(f'rollout: {path.shape[0]} paths for {m} pairs')
+    path, spacing = _prepare_paths(path)
+    wheelbase = cfg.wheelbase_ratio * np.maximum(np.asarray(length, dtype=np.float64), MIN_LENGTH)
+    l_r = cfg.rear_ratio * wheelbase
+    dt, ld = cfg.dt, cfg.lookahead
+    v0 = np.maximum(np.asarray(speed, dtype=np.float64), 0.0)
+    v_ref = speed_reference(v0, mean, t)
+
+    # complex arithmetic keeps the loop free of transcendental functions (the hot path); the
+    # (m, P, 2) float path is viewed as (m*P,) complex without a copy
+    n_pts = path.shape[1]
+    pz = path.view(np.complex128).reshape(-1)
+    last_seg = n_pts - 2
+    base = np.arange(m) * n_pts  # flat index of each path's first point
+    inv_h = 1.0 / spacing
+
+    target_idx = np.minimum(np.arange(n) + cfg.tau, n - 1)  # speed target tau steps ahead, last one held
+    v_tgt = np.ascontiguousarray(v_ref[:, target_idx].T)
+    gain_tan = cfg.k_steer / ld * wheelbase  # tan(steer) = kappa L, kappa = k_steer sin(err) / l_d
+    max_tan = np.tan(cfg.max_steer)
+    half_dt_wb = 0.5 * dt / wheelbase
+    dt_inv_h = dt * inv_h
+    lo_a, hi_a = -cfg.max_accel, cfg.max_accel
+    dj = cfg.max_jerk * dt
+    k_speed = cfg.k_speed
+
+    # rear-axle state; the observed yaw is the velocity direction, taken as the body heading at t=0
+    yaw0 = np.asarray(yaw, dtype=np.float64)
+    h = np.exp(1j * yaw0)  # unit heading
+    v = v0
+    a = np.clip(np.asarray(accel, dtype=np.float64), lo_a, hi_a)
+    q = (np.asarray(x, dtype=np.float64) + 1j * np.asarray(y, dtype=np.float64)) - l_r * h
+    # progress f along the path in units of points (arc length / spacing): start at the projection
+    # of the rear axle on the first segment's line
+    seg0 = pz[base + 1] - pz[base]
+    f = ((q - pz[base]) * seg0.conj()).real * inv_h * inv_h
+
+    out_q = np.empty((n, m), dtype=np.complex128)
+    out_h = np.empty((n, m), dtype=np.complex128)
+    out_v, out_a, out_tan = np.empty((n, m)), np.empty((n, m)), np.empty((n, m))
+    ld_pts = ld * inv_h
+    for k in range(n):
+        # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
+        g = np.maximum(f + ld_pts, 0.0)
+        i = np.minimum(g.astype(np.int64), last_seg)
+        j = base + i
+        p0 = pz[j]
+        seg = pz[j + 1] - p0
+        w = (p0 + (g - i) * seg - q) * h.conj()  # g - i > 1: extrapolated past the path's end
+        tan_d = np.minimum(np.maximum(gain_tan * w.imag / np.abs(w), -max_tan), max_tan)
+        out_q[k], out_h[k], out_v[k], out_a[k], out_tan[k] = q, h, v, a, tan_d
+        if k == n - 1:
+            break
+        # speed loop: P control towards the target tau steps ahead, jerk- then accel-limited
+        a = np.minimum(np.maximum(np.minimum(np.maximum(k_speed * (v_tgt[k] - v), a - dj), a + dj), lo_a), hi_a)
+        # bicycle step at the rear axle along the mid-step heading; the half-step rotation by its
+        # 4th-order series (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy)
+        u = v * tan_d * half_dt_wb
+        u2 = u * u
+        rot = (1.0 - u2 * (0.5 - u2 / 24.0)) + 1j * (u * (1.0 - u2 / 6.0))
+        h_mid = h * rot
+        q = q + (v * dt) * h_mid
+        h = h_mid * rot
+        # progress: speed along the path direction at the goal point (the path is smooth on that scale)
+        f = f + v * dt_inv_h * (h_mid * seg.conj()).real / np.abs(seg)
+        v = np.maximum(v + a * dt, 0.0)  # a standing vehicle stays put (brake at standstill)
+
+    h = out_h.T
+    h = h / np.abs(h)  # remove the series' tiny norm drift before the geometry below
+    tan_d, v_r = np.ascontiguousarray(out_tan.T), np.ascontiguousarray(out_v.T)
+    wb, lr = wheelbase[:, None], l_r[:, None]
+    centre = out_q.T + lr * h
+    yaw_t = np.empty((m, n))
+    yaw_t[:, 0] = yaw0
+    np.cumsum(v_r[:, :-1] * tan_d[:, :-1] * (2.0 * half_dt_wb[:, None]), axis=1, out=yaw_t[:, 1:])
+    yaw_t[:, 1:] += yaw0[:, None]
+    tan_slip = lr / wb * tan_d
+    lat_acc = v_r * v_r * tan_d / wb
+    speed_c = v_r * np.sqrt(1.0 + tan_slip * tan_slip)  # the centre moves faster than the rear axle in a turn
+
+    # covariance: along the body heading (the slip angle is a few hundredths of a radian)
+    var_lon = variance_along(var, t)
+    sd_lat = cfg.lateral_sigma0 + cfg.lateral_sigma_rate * t
+    cxx, cxy, cyy = _covariance(h.real, h.imag, var_lon, sd_lat * sd_lat)
+    return Trajectories(t, np.ascontiguousarray(centre.real), np.ascontiguousarray(centre.imag), yaw_t, speed_c,
+                        np.ascontiguousarray(out_a.T), lat_acc, tan_d, tan_slip, cxx, cxy, cyy)
+
+
+def _covariance(c: np.ndarray, s: np.ndarray, var_lon: np.ndarray,
+                var_lat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(xx, xy, yy) of R diag(var_lon, var_lat) R^T with R the rotation of direction (c, s)."""
+    c2 = c * c
+    s2 = 1.0 - c2
+    return c2 * var_lon + s2 * var_lat, c * s * (var_lon - var_lat), s2 * var_lon + c2 * var_lat
+
+
+def rotated_covariance(heading: np.ndarray, var_lon: np.ndarray,
+                       var_lat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(xx, xy, yy) of R diag(var_lon, var_lat) R^T for heading angles of any shape."""
+    return _covariance(np.cos(heading), np.sin(heading), var_lon, var_lat)
+
+
+def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:
+    """Trajectories of every goal of `goals` (a GoalSet: `.agent` index into agents, `.path`)."""
+    idx = np.asarray(goals.agent, dtype=np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() >= len(agents)):
+        raise TrajectoryError(f'rollout: goal agent index out of range [0, {len(agents)})')
+    a = agents.take(idx)
+    return rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, np.asarray(goals.path), mean, var, cfg)
+
+
+def straight_rollout(agents: AgentState, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:
+    """Baseline trajectories along each agent's heading: distances interpolated from a 1 Hz profile.
+
+    Used by the CV/DA baselines and as the fallback for agents off the map. The
+    distance profile is interpolated linearly between 0 and the 1..5 s knots (exact
+    for constant velocity); speed and acceleration are its finite differences.
+    """
+    t = time_grid(cfg)
+    m = len(agents)
+    mean = np.asarray(mean, dtype=np.float64).reshape(m, -1)
+    var = np.asarray(var, dtype=np.float64).reshape(m, -1)
+    w = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES]))
+    d = np.concatenate([np.zeros((m, 1)), mean], axis=1) @ w.T  # (m, T+1)
+    # beyond the last knot the interpolation holds: extrapolate with the last second's speed instead
+    tail = t > PROFILE_TIMES[-1]
+    if tail.any():
+        d[:, tail] = mean[:, -1:] + (mean[:, -1:] - mean[:, -2:-1]) * (t[tail] - PROFILE_TIMES[-1])
+    heading = np.repeat(np.asarray(agents.yaw, dtype=np.float64)[:, None], len(t), axis=1)
+    x = agents.x[:, None] + d * np.cos(heading)
+    y = agents.y[:, None] + d * np.sin(heading)
+    speed = np.empty_like(d)
+    speed[:, 0] = agents.speed
+    speed[:, 1:] = np.diff(d, axis=1) / cfg.dt
+    accel = np.zeros_like(d)
+    accel[:, 1:] = np.diff(speed, axis=1) / cfg.dt
+    zero = np.zeros_like(d)
+    sd_lat = cfg.lateral_sigma0 + cfg.lateral_sigma_rate * t
+    cxx, cxy, cyy = rotated_covariance(heading, variance_along(var, t), np.broadcast_to(sd_lat ** 2, d.shape))
+    return Trajectories(t, x, y, heading, speed, accel, zero, zero, zero, cxx, cxy, cyy)
