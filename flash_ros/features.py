@@ -31,6 +31,8 @@ with a one-sided quadratic fit; training uses the same weights (`causal_track_ki
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .config import FeatureConfig
@@ -218,7 +220,7 @@ def causal_track_kinematics(x: np.ndarray, y: np.ndarray, seg_start: np.ndarray,
     if full.any():
         # causal FIR: out[i] = sum_j w[j] * v[i - (K-1) + j]
         for src, dst, w in ((x, vx, w1), (y, vy, w1), (x, ax, w2), (y, ay, w2)):
-            conv = np.convolve(src, w[::-1], mode='full')[KIN_WINDOW - 1:KIN_WINDOW - 1 + n]
+            conv = np.convolve(src, w[::-1], mode='full')[:n]
             dst[full] = conv[full]
     for r in range(2, KIN_WINDOW):
         sel = np.flatnonzero(avail == r)
@@ -255,18 +257,25 @@ def goal_family(goal_type: np.ndarray, agent_lane: np.ndarray, goal_lane: np.nda
     return np.isin(gt, _CHANGE_TYPES) | (np.isin(gt, _GEOMETRIC_TYPES) & ~same_line)
 
 
-def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
-    """Feature rows and expert routing of every goal row; see the module docstring.
+@dataclass
+class Neighbours:
+    """Which agents are the front and side agents of each goal row (indices into the frame's agents)."""
 
-    `goals` needs `agent (m,)` (index into `agents`), `goal_type (m,)` and `lane (m,)`
-    (target lane index); a `GoalSet` has them. `agents.lane` must be RoadMap lane indices.
-    """
+    change: np.ndarray  # (m,) change-lane family
+    front: np.ndarray  # (m, max_front) int64, nearest ahead first
+    front_valid: np.ndarray  # (m, max_front) bool
+    side: np.ndarray  # (m, max_side) int64, nearest centre first
+    side_valid: np.ndarray  # (m, max_side) bool
+    lon: np.ndarray  # (m, n) offset of every agent along the goal row agent's heading [m]
+    dist: np.ndarray  # (m, n) centre-to-centre distance [m]
+
+
+def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> Neighbours:
+    """Front and side agents of every goal row (the selection step of `profile_inputs`)."""
     cfg = cfg or FeatureConfig()
     agent = np.asarray(goals.agent, dtype=np.int64)
     m, n = agent.size, len(agents)
-    if m == 0:
-        return empty_inputs(0)
-    if agent.min() < 0 or agent.max() >= n:
+    if m and (agent.min() < 0 or agent.max() >= n):
         raise FeatureError(f'profile_inputs: goals.agent must index the {n} agents, got range '
                            f'{agent.min()}..{agent.max()}')
     goal_lane = np.asarray(goals.lane, dtype=np.int64)
@@ -275,42 +284,50 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
     reach = lane_lines(roadmap)
     lane = np.asarray(agents.lane, dtype=np.int64)
     change = goal_family(goals.goal_type, lane[agent], goal_lane, reach)
-
-    x = np.zeros((m, N_FEATURES), np.float64)
-    x[:, :N_EGO] = ego_block(agents, agent)
-
-    # pairwise geometry goal row i x agent j
-    ax_, ay_ = agents.x[agent], agents.y[agent]
-    dx = agents.x[None, :] - ax_[:, None]
-    dy = agents.y[None, :] - ay_[:, None]
+    dx = agents.x[None, :] - agents.x[agent][:, None]
+    dy = agents.y[None, :] - agents.y[agent][:, None]
     dist = np.hypot(dx, dy)
     c, s = np.cos(agents.yaw[agent]), np.sin(agents.yaw[agent])
     lon = dx * c[:, None] + dy * s[:, None]
     near = (dist <= cfg.radius) & (np.arange(n)[None, :] != agent[:, None])
-
-    # front agents: ahead on the followed lane line
+    # front agents: ahead on the followed lane line (goal lane for follow, current lane for change)
     followed = np.where(change, lane[agent], goal_lane)
     front_ok = near & (lon > 0) & on_line(reach, followed, lane)
-    n_f = min(cfg.max_front, MAX_FRONT)
-    front_idx, front_valid = _nearest(np.where(front_ok, lon, np.inf), n_f)
-    n_front = front_valid.sum(axis=1)
+    front, front_valid = _nearest(np.where(front_ok, lon, np.inf), min(cfg.max_front, MAX_FRONT))
+    # side agents (change family): on the target lane's line, ahead or behind, nearest centre first
+    side_ok = near & change[:, None] & on_line(reach, goal_lane, lane)
+    side, side_valid = _nearest(np.where(side_ok, dist, np.inf), min(cfg.max_side, MAX_SIDE))
+    return Neighbours(change, front, front_valid, side, side_valid, lon, dist)
+
+
+def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
+    """Feature rows and expert routing of every goal row; see the module docstring.
+
+    `goals` needs `agent (m,)` (index into `agents`), `goal_type (m,)` and `lane (m,)`
+    (target lane index); a `GoalSet` has them. `agents.lane` must be RoadMap lane indices.
+    """
+    agent = np.asarray(goals.agent, dtype=np.int64)
+    m = agent.size
+    if m == 0:
+        return empty_inputs(0)
+    nb = neighbours(agents, goals, roadmap, cfg)
+    x = np.zeros((m, N_FEATURES), np.float64)
+    x[:, :N_EGO] = ego_block(agents, agent)
+
+    j, ok = nb.front, nb.front_valid
+    n_f = j.shape[1]
     if n_f:
-        j = front_idx
-        gap = np.take_along_axis(lon, j, axis=1) - 0.5 * (agents.length[agent][:, None] + agents.length[j])
+        gap = np.take_along_axis(nb.lon, j, axis=1) - 0.5 * (agents.length[agent][:, None] + agents.length[j])
         block = np.stack([agents.speed[j], agents.accel[j], class_code(agents.cls[j]), gap], axis=-1)
-        block[~front_valid] = 0.0
+        block[~ok] = 0.0
         x[:, FRONT_START:FRONT_START + n_f * N_FRONT] = block.reshape(m, -1)
 
-    # side agents (change family): in the target lane's line, any side, nearest centre first
-    n_s = min(cfg.max_side, MAX_SIDE)
-    side_ok = near & change[:, None] & on_line(reach, goal_lane, lane)
-    side_idx, side_valid = _nearest(np.where(side_ok, dist, np.inf), n_s)
-    n_side = side_valid.sum(axis=1)
+    j, ok = nb.side, nb.side_valid
+    n_s = j.shape[1]
     if n_s:
-        j = side_idx
-        flag = np.where(np.take_along_axis(lon, j, axis=1) >= 0, 1.0, -1.0)
-        cdist = np.take_along_axis(dist, j, axis=1)
-        rows, cols = np.nonzero(side_valid)
+        flag = np.where(np.take_along_axis(nb.lon, j, axis=1) >= 0, 1.0, -1.0)
+        cdist = np.take_along_axis(nb.dist, j, axis=1)
+        rows, cols = np.nonzero(ok)
         bd = np.zeros((m, n_s))
         if rows.size:
             a_idx, b_idx = agent[rows], j[rows, cols]
@@ -320,12 +337,12 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
                              agents.width[b_idx])
             bd[rows, cols] = box_distance(ca, cb)
         block = np.stack([flag, cdist, bd, agents.speed[j], agents.accel[j], class_code(agents.cls[j])], axis=-1)
-        block[~side_valid] = 0.0
+        block[~ok] = 0.0
         x[:, SIDE_START:SIDE_START + n_s * N_SIDE] = block.reshape(m, -1)
 
-    n_side = np.where(change, n_side, 0)
-    return ProfileInputs(x.astype(np.float32), expert_index(change, n_front, n_side), change,
-                         n_front.astype(np.int64), n_side.astype(np.int64))
+    n_front = nb.front_valid.sum(axis=1).astype(np.int64)
+    n_side = np.where(nb.change, nb.side_valid.sum(axis=1), 0).astype(np.int64)
+    return ProfileInputs(x.astype(np.float32), expert_index(nb.change, n_front, n_side), nb.change, n_front, n_side)
 
 
 def _nearest(key: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
