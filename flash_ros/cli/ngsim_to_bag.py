@@ -25,21 +25,31 @@ from ..ngsim import NgsimError, Tracks, frame_groups, frames, read_ngsim
 SPLIT_CHOICES = ('train', 'val', 'test', 'all')
 
 
-def split_labels(tracks: Tracks) -> np.ndarray:
-    """Protocol split name of every row, with max_id the largest vehicle id of the row's period in the file."""
+def max_ids(tracks: Tracks, override: int | None = None) -> np.ndarray:
+    """Largest Vehicle_ID of each period (the protocol's M), or `override` for an excerpt of a bigger file."""
+    rows = tracks.rows
+    max_id = np.zeros(len(tracks.periods), np.int64)
+    np.maximum.at(max_id, rows['period'], rows['vehicle'].astype(np.int64))
+    if override is not None:
+        if override < max_id.max():
+            raise NgsimError(f'{tracks.source}:0: --max-id {override} is below the largest Vehicle_ID {max_id.max()}')
+        max_id[:] = override
+    return max_id
+
+
+def split_labels(tracks: Tracks, max_id: np.ndarray) -> np.ndarray:
+    """Protocol split name of every row (split_of with the M of the row's period)."""
     from ..protocol import split_of
 
     rows = tracks.rows
-    period = rows['period']
-    max_id = np.zeros(len(tracks.periods), np.int64)
-    np.maximum.at(max_id, period, rows['vehicle'].astype(np.int64))
-    return split_of(rows['vehicle'], max_id[period])
+    return split_of(rows['vehicle'], max_id[rows['period']])
 
 
-def select(tracks: Tracks, split: str, start: float | None, duration: float | None):
+def select(tracks: Tracks, split: str, start: float | None, duration: float | None, max_id_override: int | None = None):
     """Rows kept by the split and time-window filters, plus per-recording metadata (with every vehicle's split)."""
     rows = tracks.rows
-    labels = split_labels(tracks)
+    max_id = max_ids(tracks, max_id_override)
+    labels = split_labels(tracks, max_id)
     keep = np.ones(rows.size, bool) if split == 'all' else labels == split
     recordings = []
     for p, name in enumerate(tracks.periods):
@@ -56,7 +66,7 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
         vlabels = labels[sel][first]
         recordings.append({
             'source': tracks.source, 'period': name, 'file_start': t0,
-            'max_vehicle_id': int(rows['vehicle'][in_p].max()),
+            'max_vehicle_id': int(max_id[p]),
             'start': float(rows['t'][sel].min()) if sel.any() else None,
             'end': float(rows['t'][sel].max()) if sel.any() else None,
             'rows': int(sel.sum()), 'lane_source': tracks.lane_source, 'skipped_rows': tracks.skipped,
@@ -67,7 +77,7 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
 
 def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', start: float | None = None,
             duration: float | None = None, strict: bool = True, overwrite: bool = False, label: str = '',
-            roadmap=None, progress: bool = True, log=print) -> dict:
+            roadmap=None, progress: bool = True, max_id: int | None = None, log=print) -> dict:
     """Library form of the CLI; returns the bag's metadata dict (plus 'counts' and 'seconds')."""
     t_start = time.perf_counter()
     parts, recordings, sources = [], [], []
@@ -76,7 +86,7 @@ def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', sta
         tracks = read_ngsim(path, site=site, strict=strict, roadmap=roadmap)
         if tracks.skipped:
             log(f'  lenient: skipped {tracks.skipped} bad row(s); first: {tracks.errors[0]}')
-        rows, recs = select(tracks, split, start, duration)
+        rows, recs = select(tracks, split, start, duration, max_id)
         sources.append({'path': str(path), 'rows_read': len(tracks), 'skipped_rows': tracks.skipped,
                         'periods': tracks.periods, 'lane_source': tracks.lane_source})
         recordings.extend(recs)
@@ -138,6 +148,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--split', default='all', choices=SPLIT_CHOICES, help='keep one protocol split (default all)')
     p.add_argument('--start', type=float, default=None, metavar='S', help='window start, s after the first frame')
     p.add_argument('--duration', type=float, default=None, metavar='S', help='window length [s]')
+    p.add_argument('--max-id', type=int, default=None, metavar='M',
+                   help="the full recording's largest Vehicle_ID, for the split of an excerpt (default: the input's)")
     p.add_argument('--lenient', action='store_true', help='skip bad rows (count them) instead of failing')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output bag')
     p.add_argument('--label', default='', help='free text stored in the metadata, e.g. "real NGSIM"')
@@ -152,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         meta = convert(args.inputs, args.output, site=args.site, split=args.split, start=args.start,
                        duration=args.duration, strict=not args.lenient, overwrite=args.overwrite, label=args.label,
-                       progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr))
+                       progress=not args.no_progress, max_id=args.max_id, log=lambda m: print(m, file=sys.stderr))
     except (NgsimError, bagio.BagError) as exc:
         print(f'ngsim_to_bag: error: {exc}', file=sys.stderr)
         return 1

@@ -1,0 +1,143 @@
+"""PointCloud2 codec: round trips, agreement with rclpy's own CDR, and defensive decoding."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flash_ros import codec
+from flash_ros.codec import CodecError, decode_objects, decode_predictions, encode_objects, encode_predictions
+from flash_ros.frame import OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
+
+
+def random_objects(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    obj = np.zeros(n, OBJECT_DTYPE)
+    obj['id'] = rng.permutation(10 * n + 1)[:n] + 1
+    for k in ('x', 'y', 'z', 'yaw', 'vx', 'vy', 'length', 'width'):
+        obj[k] = rng.normal(size=n) * 100
+    obj['class'] = rng.integers(0, 4, n)
+    return obj
+
+
+def random_predictions(n: int, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    tab = np.zeros(n, PREDICTION_DTYPE)
+    for k in PREDICTION_DTYPE.names:
+        kind = PREDICTION_DTYPE.fields[k][0].kind
+        tab[k] = rng.integers(0, 200, n) if kind in 'ui' else rng.normal(size=n)
+    return tab
+
+
+def test_objects_round_trip_exact():
+    frame = Frame(stamp=1113433143.2, objects=random_objects(250))
+    st = {}
+    back = decode_objects(encode_objects(frame), stats=st)
+    assert np.array_equal(back.objects, frame.objects)
+    assert abs(back.stamp - frame.stamp) < 1e-6 and back.frame_id == 'map'
+    assert st == {'received': 250, 'nonfinite': 0, 'bad_id': 0, 'duplicates': 0, 'rejected': 0}
+    empty = decode_objects(encode_objects(Frame(stamp=3.0, objects=np.zeros(0, OBJECT_DTYPE))))
+    assert empty.objects.size == 0 and empty.stamp == 3.0
+
+
+def test_predictions_round_trip_exact():
+    pred = Predictions(stamp=12.5, table=random_predictions(1000), frame_id='odom')
+    back = decode_predictions(encode_predictions(pred))
+    assert np.array_equal(back.table, pred.table) and back.frame_id == 'odom' and back.stamp == 12.5
+
+
+def test_layout_matches_rclpy_deserialisation():
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    frame = Frame(stamp=1118846985.2, objects=random_objects(17))
+    msg = deserialize_message(encode_objects(frame), PointCloud2)
+    assert (msg.height, msg.width, msg.point_step) == (1, 17, OBJECT_DTYPE.itemsize)
+    assert msg.row_step == 17 * OBJECT_DTYPE.itemsize and msg.is_dense and not msg.is_bigendian
+    assert [f.name for f in msg.fields] == list(OBJECT_DTYPE.names)
+    assert [f.datatype for f in msg.fields] == [6, 7, 7, 7, 7, 7, 7, 7, 7, 2]
+    assert [f.offset for f in msg.fields] == [OBJECT_DTYPE.fields[n][1] for n in OBJECT_DTYPE.names]
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1118846985, 200_000_000)
+    table = np.frombuffer(bytes(msg.data), OBJECT_DTYPE)
+    assert np.array_equal(table, frame.objects)
+
+
+def test_compatible_types_are_converted():
+    wide = np.dtype([('class', 'i4'), ('id', '>i4'), ('x', 'f8'), ('y', '>f8'), ('yaw', 'f4'), ('vx', 'f8'),
+                     ('vy', 'f8'), ('extra', 'f8')])
+    src = np.zeros(5, wide)
+    src['id'] = [5, 4, 3, 2, 1]
+    src['x'] = np.arange(5) * 1.5
+    src['y'] = -np.arange(5)
+    src['class'] = 3
+    src['vx'] = 2.0
+    src['extra'] = np.nan  # an unknown field never rejects a row
+    msg = codec.table_msg(src, 7.0)
+    frame = codec.decode_objects(codec.serialize(msg, codec.POINTCLOUD2))
+    out = frame.objects
+    assert out.dtype == OBJECT_DTYPE
+    assert out['id'].tolist() == [5, 4, 3, 2, 1] and np.allclose(out['x'], src['x']) and np.allclose(out['y'], src['y'])
+    assert np.all(out['class'] == 3) and np.all(out['length'] == np.float32(4.6)) and np.all(out['z'] == 0)
+
+
+def test_big_endian_sender():
+    obj = random_objects(6)
+    msg = codec.objects_msg(Frame(2.0, obj))
+    msg.data = np.frombuffer(obj.astype(OBJECT_DTYPE.newbyteorder('>')).tobytes(), np.uint8)
+    msg.is_bigendian = True
+    out = decode_objects(codec.serialize(msg, codec.POINTCLOUD2)).objects
+    assert np.array_equal(out, obj)
+
+
+def test_nonfinite_negative_and_duplicate_rows_are_dropped_and_counted():
+    obj = random_objects(10)
+    obj['x'][2] = np.nan
+    obj['vy'][5] = np.inf
+    obj['id'][7] = obj['id'][1]
+    st = {}
+    out = decode_objects(encode_objects(Frame(0.0, obj)), stats=st).objects
+    assert st == {'received': 10, 'nonfinite': 2, 'bad_id': 0, 'duplicates': 1, 'rejected': 3}
+    assert np.array_equal(out, obj[[0, 1, 3, 4, 6, 8, 9]])
+    signed = np.zeros(3, [('id', 'i4'), ('x', 'f4'), ('y', 'f4'), ('yaw', 'f4'), ('vx', 'f4'), ('vy', 'f4')])
+    signed['id'] = [1, -2, 3]
+    st = {}
+    out = codec.decode_objects_msg(codec.table_msg(signed, 0.0), stats=st).objects
+    assert out['id'].tolist() == [1, 3] and st['bad_id'] == 1
+
+
+def _msg(objects=None):
+    return codec.objects_msg(Frame(1.0, random_objects(4) if objects is None else objects))
+
+
+@pytest.mark.parametrize('mutate, reason', [
+    (lambda m: setattr(m, 'fields', [f for f in m.fields if f.name != 'vx']), r'missing required field\(s\) vx'),
+    (lambda m: setattr(m.fields[0], 'datatype', 7), "field 'id' must be an integer type"),
+    (lambda m: setattr(m.fields[1], 'datatype', 42), 'unknown PointField datatype 42'),
+    (lambda m: setattr(m.fields[1], 'count', 3), 'has count 3'),
+    (lambda m: setattr(m, 'point_step', 20), 'does not fit in point_step 20'),
+    (lambda m: setattr(m, 'data', m.data[:-1]), 'data has 147 bytes, expected 4 points'),
+    (lambda m: setattr(m, 'row_step', 1), 'row_step 1 != point_step'),
+    (lambda m: setattr(m, 'width', 5), r'row_step 148 != point_step 37 \* width 5'),
+    (lambda m: m.fields.append(m.fields[2]), "field 'y' is declared twice"),
+])
+def test_structural_errors_raise_codec_error(mutate, reason):
+    msg = _msg()
+    mutate(msg)
+    data = codec.serialize(msg, codec.POINTCLOUD2)
+    with pytest.raises(CodecError, match=reason):
+        decode_objects(data)
+
+
+def test_garbage_and_wrong_type_raise_codec_error():
+    with pytest.raises(CodecError, match='not a valid sensor_msgs/msg/PointCloud2'):
+        decode_objects(b'\x00\x01\x00\x00garbage')
+    with pytest.raises(CodecError, match='not a valid'):
+        decode_objects(codec.encode_string('hello'))
+    with pytest.raises(CodecError, match=r'missing required field\(s\) goal'):
+        decode_predictions(encode_objects(Frame(0.0, random_objects(3))))
+
+
+def test_string_and_clock_round_trip():
+    assert codec.decode_string(codec.encode_string('{"site": "i80"}')) == '{"site": "i80"}'
+    clock = codec.TYPESTORE.deserialize_cdr(codec.encode_clock(1113433143.2), codec.CLOCK)
+    assert (clock.clock.sec, clock.clock.nanosec) == (1113433143, 200_000_000)

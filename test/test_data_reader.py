@@ -1,0 +1,278 @@
+"""NGSIM reader: formats, units and frame, smoothing, validation messages, real files."""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flash_ros.frame import OBJECT_DTYPE
+from flash_ros.ngsim import (
+    DEFAULT_CLASS,
+    DEFAULT_LENGTH_M,
+    DEFAULT_WIDTH_M,
+    FT,
+    RAW_COLUMNS,
+    TRACK_DTYPE,
+    NgsimError,
+    frames,
+    read_ngsim,
+    segments,
+    smooth,
+)
+
+PORTAL_COLUMNS = ('Vehicle_ID', 'Frame_ID', 'Total_Frames', 'Global_Time', 'Local_X', 'Local_Y', 'Global_X',
+                  'Global_Y', 'v_length', 'v_Width', 'v_Class', 'v_Vel', 'v_Acc', 'Lane_ID', 'O_Zone', 'D_Zone',
+                  'Int_ID', 'Section_ID', 'Direction', 'Movement', 'Preceding', 'Following', 'Space_Headway',
+                  'Time_Headway', 'Location')
+
+
+@pytest.fixture(scope='module')
+def raw_lines(shared_ngsim) -> list[str]:
+    """The first 4000 rows of the committed I-80 replica sample (simulated, raw 18-column format)."""
+    with gzip.open(shared_ngsim / 'replica' / 'sample-i80-0400-0401.txt.gz', 'rt') as fh:
+        return [next(fh) for _ in range(4000)]
+
+
+def write(path: Path, lines: list[str]) -> Path:
+    path.write_text(''.join(lines))
+    return path
+
+
+def table(lines: list[str]) -> np.ndarray:
+    return np.array([[float(v) for v in ln.split()] for ln in lines])
+
+
+def test_raw_rows_units_frame_and_centre(tmp_path, raw_lines):
+    tracks = read_ngsim(write(tmp_path / 'raw.txt', raw_lines))
+    rows = tracks.rows
+    assert rows.dtype == TRACK_DTYPE
+    assert len(rows) == len(raw_lines)
+    order = np.lexsort((rows['frame'], rows['vehicle'], rows['period']))
+    assert np.array_equal(order, np.arange(len(rows)))
+    ref = table(raw_lines)
+    ref = ref[np.lexsort((ref[:, 1], ref[:, 0]))]
+    col = {c: ref[:, i] for i, c in enumerate(RAW_COLUMNS)}
+    assert np.array_equal(rows['vehicle'], col['Vehicle_ID'])
+    assert np.array_equal(rows['frame'], col['Frame_ID'])
+    assert np.allclose(rows['t'], col['Global_Time'] / 1000.0, rtol=0, atol=1e-6)
+    # centre = front centre (x = 0.3048 Local_Y, y = -0.3048 Local_X) half a length back along the heading
+    half = 0.5 * col['v_Length'] * FT
+    assert np.allclose(rows['x'] + half * np.cos(rows['yaw']), FT * col['Local_Y'], atol=1e-6)
+    assert np.allclose(rows['y'] + half * np.sin(rows['yaw']), -FT * col['Local_X'], atol=1e-6)
+    assert np.allclose(rows['length'], col['v_Length'] * FT, atol=1e-6)
+    assert np.array_equal(rows['lane'], col['Lane_ID'])
+    assert np.array_equal(rows['cls'], col['v_Class'])
+    # smoothed speed follows the simulator's noiseless v_Vel closely (position noise is 0.3 ft)
+    err = rows['speed'] - col['v_Vel'] * FT
+    assert np.median(np.abs(err)) < 0.15
+    assert tracks.skipped == 0 and tracks.lane_source == 'file'
+
+
+def test_same_rows_from_raw_portal_csv_and_partial_csv(tmp_path, raw_lines):
+    raw = read_ngsim(write(tmp_path / 'raw.txt', raw_lines)).rows
+    ref = table(raw_lines)
+    zeros = np.zeros(len(ref))
+    portal = np.column_stack([ref[:, :14], zeros, zeros, zeros, zeros, zeros, zeros, ref[:, 14:]])
+    lines = [','.join(PORTAL_COLUMNS) + '\n'] + [','.join(f'{v:.15g}' for v in r) + ',us-101\n' for r in portal]
+    p = tmp_path / 'portal.csv.gz'
+    with gzip.open(p, 'wt') as fh:
+        fh.writelines(lines)
+    got = read_ngsim(p).rows
+    for name in TRACK_DTYPE.names:
+        assert np.allclose(got[name], raw[name], atol=1e-9), name
+    # a partial CSV with a subset of the columns in another order
+    keep = ['Local_Y', 'Frame_ID', 'Vehicle_ID', 'Local_X', 'Lane_ID', 'v_Length', 'v_Width', 'v_Class',
+            'Global_Time']
+    idx = [RAW_COLUMNS.index(c) for c in keep]
+    lines = [','.join(keep) + '\n'] + [','.join(f'{r[i]:.15g}' for i in idx) + '\n' for r in ref]
+    got = read_ngsim(write(tmp_path / 'partial.csv', lines)).rows
+    for name in TRACK_DTYPE.names:
+        assert np.allclose(got[name], raw[name], atol=1e-9), name
+
+
+def test_partial_csv_defaults_time_from_frames_and_lane_from_map(tmp_path, raw_lines):
+    from flash_ros.roadmap import RoadMap
+
+    ref = table(raw_lines)
+    idx = [RAW_COLUMNS.index(c) for c in REQUIRED_ORDER]
+    lines = [','.join(REQUIRED_ORDER) + '\n'] + [','.join(f'{r[i]:.15g}' for i in idx) + '\n' for r in ref]
+    path = write(tmp_path / 'min.csv', lines)
+    none = read_ngsim(path)
+    assert none.lane_source == 'none' and np.all(none.rows['lane'] == 0)
+    assert np.allclose(none.rows['t'], (none.rows['frame'] - 1) * 0.1)
+    assert np.all(none.rows['length'] == np.float32(DEFAULT_LENGTH_M))
+    assert np.all(none.rows['width'] == np.float32(DEFAULT_WIDTH_M))
+    assert np.all(none.rows['cls'] == DEFAULT_CLASS)
+    mapped = read_ngsim(path, roadmap=RoadMap.for_site('i80'))
+    assert mapped.lane_source == 'map'
+    truth = ref[np.lexsort((ref[:, 1], ref[:, 0])), RAW_COLUMNS.index('Lane_ID')]
+    assert np.mean(mapped.rows['lane'] == truth) > 0.99
+
+
+REQUIRED_ORDER = ['Vehicle_ID', 'Frame_ID', 'Local_X', 'Local_Y']
+
+
+def test_period_column_keys_recordings(tmp_path):
+    lines = ['Period,Vehicle_ID,Frame_ID,Local_X,Local_Y\n']
+    for period in ('0750am-0805am', '0805am-0820am'):
+        for f in range(1, 21):
+            lines.append(f'{period},7,{f},6.0,{10.0 + 3.0 * f}\n')
+    tracks = read_ngsim(write(tmp_path / 'p.csv', lines))
+    assert tracks.periods == ['0750am-0805am', '0805am-0820am']
+    assert np.array_equal(np.bincount(tracks.rows['period']), [20, 20])
+    assert np.allclose(tracks.rows['speed'], 30.0 * FT)
+
+
+def test_smoothing_is_exact_on_quadratics_including_edges_and_short_segments():
+    rng = np.random.default_rng(3)
+    lengths = np.array([40, 3, 7, 12, 11, 25, 5])
+    start = np.r_[0, np.cumsum(lengths)[:-1]]
+    n = lengths.sum()
+    t = np.concatenate([np.arange(k) * 0.1 for k in lengths])
+    a, b, c = (np.repeat(rng.normal(size=lengths.size), lengths) for _ in range(3))
+    x = a + b * t + c * t ** 2
+    for half in (5, 10):
+        assert np.allclose(smooth(x, start, lengths, half, 0), x, atol=1e-9)
+        assert np.allclose(smooth(x, start, lengths, half, 1), b + 2 * c * t, atol=1e-7)
+        assert np.allclose(smooth(x, start, lengths, half, 2), 2 * c, atol=1e-5)
+    assert n == x.size
+
+
+def test_segments_break_at_gaps_and_vehicles():
+    rows = np.zeros(7, TRACK_DTYPE)
+    rows['vehicle'] = [1, 1, 1, 1, 2, 2, 2]
+    rows['frame'] = [1, 2, 4, 5, 5, 6, 7]
+    start, length = segments(rows)
+    assert start.tolist() == [0, 2, 4] and length.tolist() == [2, 2, 3]
+
+
+def test_heading_held_while_stopped(tmp_path):
+    # drive along +Local_X (map -y) then stop: the stopped rows keep the driving heading
+    y = np.r_[np.linspace(0, 20, 30), np.full(30, 20.0)]
+    lines = ['Vehicle_ID,Frame_ID,Local_X,Local_Y\n'] + [f'1,{i + 1},{v:.4f},100\n' for i, v in enumerate(y)]
+    rows = read_ngsim(write(tmp_path / 's.csv', lines)).rows
+    assert np.allclose(rows['yaw'], -np.pi / 2, atol=1e-3)
+    assert rows['speed'][-1] < 0.01
+
+
+def test_frames_group_by_time(tmp_path, raw_lines):
+    rows = read_ngsim(write(tmp_path / 'raw.txt', raw_lines)).rows
+    out = list(frames(rows))
+    assert sum(len(f.objects) for f in out) == len(rows)
+    stamps = np.array([f.stamp for f in out])
+    assert np.all(np.diff(stamps) > 0)
+    for f in out[:50]:
+        assert f.objects.dtype == OBJECT_DTYPE
+        assert np.all(np.diff(f.objects['id'].astype(np.int64)) > 0)
+        sel = rows[np.abs(rows['t'] - f.stamp) < 1e-3]
+        assert np.array_equal(sel['vehicle'], f.objects['id'])
+        assert np.allclose(sel['x'], f.objects['x'], atol=1e-3)
+
+
+# --------------------------------------------------------------------------- bad input
+
+BAD_CASES = {
+    'truncated': (lambda parts: parts[:12], 'expected 18 columns, got 12'),
+    'non_numeric': (lambda parts: parts[:5] + ['12.3abc'] + parts[6:], 'is not a number'),
+}
+
+
+@pytest.mark.parametrize('case', sorted(BAD_CASES))
+def test_bad_field_names_file_and_line(tmp_path, raw_lines, case):
+    edit, reason = BAD_CASES[case]
+    lines = list(raw_lines)
+    lines[2999] = ' '.join(edit(lines[2999].split())) + '\n'
+    path = write(tmp_path / 'bad.txt', lines)
+    for chunk in (1 << 20, 4096):  # one chunk, and many (the bad row deep in a later chunk)
+        with pytest.raises(NgsimError, match=rf'^{path}:3000: .*{reason}'):
+            read_ngsim(path, chunk_bytes=chunk)
+    lenient = read_ngsim(path, strict=False)
+    assert lenient.skipped == 1 and len(lenient.rows) == len(raw_lines) - 1
+    assert lenient.errors[0].startswith(f'{path}:3000:')
+
+
+def test_duplicate_and_backwards_frames(tmp_path, raw_lines):
+    lines = list(raw_lines)
+    lines.insert(1001, lines[1000])  # duplicated (vehicle, frame): new line 1002
+    path = write(tmp_path / 'dup.txt', lines)
+    with pytest.raises(NgsimError, match=rf'^{path}:1002: duplicated \(vehicle, frame\).*line 1001'):
+        read_ngsim(path, chunk_bytes=4096)
+    lenient = read_ngsim(path, strict=False, chunk_bytes=4096)
+    assert lenient.skipped == 1 and len(lenient.rows) == len(raw_lines)
+    lines = list(raw_lines)
+    a, b = lines[2000].split(), lines[2001].split()
+    assert a[0] == b[0]
+    lines[2000], lines[2001] = lines[2001], lines[2000]  # the same vehicle's frames swapped
+    path = write(tmp_path / 'back.txt', lines)
+    with pytest.raises(NgsimError, match=rf'^{path}:2002: frame goes backwards'):
+        read_ngsim(path)
+
+
+def test_duplicate_across_chunk_boundary(tmp_path, raw_lines):
+    lines = list(raw_lines) + [raw_lines[-1]]
+    path = write(tmp_path / 'tail.txt', lines)
+    with pytest.raises(NgsimError, match=rf'^{path}:{len(lines)}: duplicated'):
+        read_ngsim(path, chunk_bytes=len(''.join(lines[:-1]).encode()))
+
+
+def test_empty_missing_and_corrupt_files(tmp_path, raw_lines):
+    empty = write(tmp_path / 'empty.txt', [])
+    with pytest.raises(NgsimError, match=rf'^{empty}:1: empty file'):
+        read_ngsim(empty)
+    with pytest.raises(NgsimError, match='file not found'):
+        read_ngsim(tmp_path / 'nope.txt')
+    header_only = write(tmp_path / 'h.csv', ['Vehicle_ID,Frame_ID,Local_X,Local_Y\n'])
+    with pytest.raises(NgsimError, match=rf'^{header_only}:1: no valid rows'):
+        read_ngsim(header_only)
+    gz = tmp_path / 'cut.txt.gz'
+    gz.write_bytes(gzip.compress(''.join(raw_lines).encode())[:20000])
+    with pytest.raises(NgsimError, match=rf'^{gz}:\d+: '):
+        read_ngsim(gz)
+
+
+def test_partial_csv_bad_rows(tmp_path):
+    good = [f'5,{f},6.0,{3.0 * f:.1f}\n' for f in range(1, 40)]
+    head = ['Vehicle_ID,Frame_ID,Local_X,Local_Y\n']
+    cases = {
+        'short': (good[:10] + ['5,11,6.0\n'] + good[11:], 12, 'expected 4 columns, got 3'),
+        'text': (good[:10] + ['5,11,six,33\n'] + good[11:], 12, r'column 3 \(Local_X\) is not a number'),
+        'empty': (good[:10] + ['5,11,,33\n'] + good[11:], 12, 'column 3 .Local_X. is not a number: an empty field'),
+        'dup': (good[:10] + [good[9]] + good[10:], 12, r'duplicated \(vehicle, frame\)'),
+        'back': (good[:10] + [good[3]] + good[10:], 12, 'frame goes backwards'),
+        'id': (good[:10] + ['5.5,11,6,33\n'] + good[11:], 12, 'Vehicle_ID must be a non-negative integer'),
+    }
+    for name, (body, line, reason) in cases.items():
+        path = write(tmp_path / f'{name}.csv', head + body)
+        with pytest.raises(NgsimError, match=rf'^{path}:{line}: {reason}'):
+            read_ngsim(path)
+        assert read_ngsim(path, strict=False).skipped == 1, name
+    missing = write(tmp_path / 'cols.csv', ['Vehicle_ID,Frame_ID,Local_X\n'] + ['1,1,2\n'])
+    with pytest.raises(NgsimError, match=rf'^{missing}:1: header lacks required column\(s\) Local_Y'):
+        read_ngsim(missing)
+
+
+# --------------------------------------------------------------------------- real data
+
+def test_real_i80_scene(shared_ngsim):
+    tracks = read_ngsim(shared_ngsim / 'i80' / 'i80_0400-0415_scene_200veh_10s.csv.gz', site='i80')
+    rows = tracks.rows
+    assert len(rows) == 20200 and np.unique(rows['vehicle']).size == 200
+    assert tracks.lane_source == 'file' and set(np.unique(rows['lane'])) <= set(range(1, 8))
+    # the scene's speeds (SOURCES.md: 1/50/99 % = 1.1 / 6.9 / 16.2 m/s)
+    assert np.allclose(np.percentile(rows['speed'], [1, 50, 99]), [1.1, 6.9, 16.2], atol=0.4)
+    assert len(list(frames(rows))) == 101
+
+
+def test_real_us101_subset_lanes_from_map(shared_ngsim):
+    tracks = read_ngsim(shared_ngsim / 'us101' / 'us101_subset_0750am-0805am.csv.gz', site='us101')
+    rows = tracks.rows
+    assert len(rows) == 155604 and np.unique(rows['vehicle']).size == 290
+    assert tracks.periods == ['0750am-0805am'] and tracks.lane_source == 'map'
+    assert np.all(rows['length'] == np.float32(DEFAULT_LENGTH_M))
+    # front-centre lane band (SOURCES.md: lane = floor(Local_X / 12) + 1) agrees with the map's lanes
+    front_y = rows['y'] + 0.5 * rows['length'] * np.sin(rows['yaw'])
+    band = np.floor(-front_y / FT / 12.0) + 1
+    assert np.mean(band == rows['lane']) > 0.995
