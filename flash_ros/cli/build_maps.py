@@ -1,0 +1,35 @@
+"""Console script `build_maps`: write config/maps/<site>.xodr from the site layouts (and check the CAD facts).
+
+    python -m flash_ros.cli.build_maps --geometry ../shared/ngsim/geometry --out config/maps
+
+The maps are deterministic: the same code writes the same bytes, so the
+committed files can be checked with `git diff` after a rebuild.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from flash_ros.mapbuild import SITE_SPECS, build_site
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog='build_maps', description=__doc__.splitlines()[0])
+    ap.add_argument('--geometry', type=Path, default=None,
+                    help='NGSIM CAD geometry folder (../shared/ngsim/geometry): prints the facts the maps use')
+    ap.add_argument('--out', type=Path, default=Path('config/maps'), help='output folder')
+    ap.add_argument('--site', choices=sorted(SITE_SPECS), action='append', help='only this site (repeatable)')
+    args = ap.parse_args(argv)
+    if args.geometry is not None and not args.geometry.is_dir():
+        print(f'build_maps: geometry folder not found: {args.geometry}', file=sys.stderr)
+        return 2
+    for site in args.site or sorted(SITE_SPECS):
+        out = build_site(site, args.out)
+        print(f'wrote {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,368 @@
+"""Hypothesised goals of every agent and their target paths, from the lane graph (paper, "Goal and Path Extraction").
+
+Goals of an agent depend only on its lane and where it is along it, and the map
+is static, so every lane's goal *templates* (type, stable id, the route its
+path follows) are worked out once per map and config by walking the lane graph;
+a frame then only needs, per agent, a table lookup, one Frenet projection and a
+gather of precomputed route samples. No Python loop runs over agents or goals.
+
+Goal kinds (flash_ros.frame.GoalType):
+- FOLLOW_LANE: the current lane and its successors (main carriageway preferred at
+  a split). Where a lane ends without a successor (I-80 acceleration lane 7) the
+  route blends into the neighbour over the last `MERGE_LENGTH` metres.
+- FOLLOW_OFFSET: the same route shifted by the agent's current lateral offset.
+- CHANGE_LEFT / CHANGE_RIGHT: the neighbour lane's own follow route, from the
+  agent's projection onto that lane (pure pursuit turns the jump into a lane change).
+- ENTER: a change from a lane off the main carriageway (on-ramp, acceleration or
+  auxiliary lane) into a main lane; found at the current lane or downstream along
+  the follow route (up to `cfg.depth` lanes), where the route blends over
+  `MERGE_LENGTH` metres from the start of the lane that has the neighbour.
+- EXIT: any route that reaches an off-ramp lane (the follow route of the US-101
+  auxiliary lane, a change into it, or a downstream change found within depth).
+  Past the diverge no lane leads to the ramp, so EXIT disappears.
+
+Goal ids are `100 * goal_type + NGSIM lane number where the route ends`, so an
+agent moving from one lane (section) to its successor keeps its ids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import as_strided
+
+from .config import GoalConfig
+from .frame import AgentState, GoalType
+from .roadmap import RoadMap
+
+#: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).
+MERGE_LENGTH = 60.0
+#: Route samples kept before a lane start, for agents that project slightly upstream of it [m].
+PRE_MARGIN = 20.0
+#: Paths start within half this distance of the agent's projection [m] (route tables are sampled this finely).
+START_RESOLUTION = 0.05
+#: Dense sampling step of route construction [m].
+_DENSE = 0.5
+
+
+@dataclass
+class GoalSet:
+    """Goals of all agents of one frame, rows grouped by agent (agents in input order)."""
+
+    agent: np.ndarray  # (m,) int64 index into the AgentState
+    goal_id: np.ndarray  # (m,) uint32, stable across frames for the same agent
+    goal_type: np.ndarray  # (m,) uint8 GoalType
+    lane: np.ndarray  # (m,) int64 target lane index
+    path: np.ndarray  # (m, P, 2) float64 target path from the agent's projection
+    offset: np.ndarray  # (m,) float64 lateral offset applied to the path (FOLLOW_OFFSET), else 0
+
+    def __len__(self) -> int:
+        return len(self.agent)
+
+    def take(self, index) -> GoalSet:
+        return GoalSet(**{k: v[index] for k, v in self.__dict__.items()})
+
+
+def empty_goalset(n_points: int) -> GoalSet:
+    return GoalSet(np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8), np.zeros(0, np.int64),
+                   np.zeros((0, n_points, 2)), np.zeros(0))
+
+
+# --------------------------------------------------------------------- routes
+@dataclass(frozen=True)
+class _Piece:
+    lane: int
+    s0: float
+    s1: float
+    blend_to: int = -1  # neighbour lane the piece blends into (same lane section, same s)
+
+
+def _reaches_exit(rm: RoadMap, chain: list[int]) -> bool:
+    return any(rm.lanes[i].type == 'offRamp' for i in chain)
+
+
+class _Planner:
+    """Lane-graph walks of one map (load-time Python; results are cached tables)."""
+
+    def __init__(self, rm: RoadMap, need: float):
+        self.rm = rm
+        self.need = need  # route length wanted past the start lane's end
+
+    def chain(self, lane: int, limit: bool = True) -> list[int]:
+        """Successor chain from `lane` (main carriageway first at splits), `need` metres long unless not `limit`."""
+        rm = self.rm
+        out, total = [lane], 0.0
+        while total < self.need or not limit:
+            succ = rm.lanes[out[-1]].successors
+            if not succ:
+                break
+            main = [i for i in succ if rm.lanes[i].type != 'offRamp']
+            nxt = (main or succ)[0]
+            if nxt in out:
+                break
+            out.append(nxt)
+            total += rm.lanes[nxt].length
+        return out
+
+    def follow(self, lane: int, s_from: float = 0.0, depth_left: int = 4) -> list[_Piece]:
+        """Pieces of the follow route; a dead end merges into a neighbour (left first) when it has one."""
+        rm = self.rm
+        chain = self.chain(lane)
+        pieces = [_Piece(i, s_from if k == 0 else 0.0, rm.lanes[i].length) for k, i in enumerate(chain)]
+        last = rm.lanes[chain[-1]]
+        ahead = sum(p.s1 - p.s0 for p in pieces[1:])
+        if not last.successors and ahead < self.need and depth_left > 0:
+            # a lane that ends beside a continuing neighbour merges into it (not at the end of the map)
+            nb = next((i for i in (last.left, last.right) if i >= 0 and rm.lanes[i].successors), -1)
+            if nb >= 0:
+                start = max(pieces[-1].s0, last.length - MERGE_LENGTH)
+                pieces[-1] = _Piece(last.index, pieces[-1].s0, start)
+                pieces.append(_Piece(last.index, start, last.length, blend_to=nb))
+                pieces += self.follow(nb, last.length, depth_left - 1)
+        return [p for p in pieces if p.s1 > p.s0 + 1e-9 or p is pieces[0]]
+
+    def change_downstream(self, lane: int, at: int, target: int) -> list[_Piece]:
+        """Follow `lane` up to the start of chain lane `at`, blend into `target` over MERGE_LENGTH, follow on."""
+        rm = self.rm
+        chain = self.chain(lane)
+        k = chain.index(at)
+        pieces = [_Piece(i, 0.0, rm.lanes[i].length) for i in chain[:k]]
+        b = min(MERGE_LENGTH, rm.lanes[at].length)
+        pieces.append(_Piece(at, 0.0, b, blend_to=target))
+        return pieces + self.follow(target, b)
+
+    def chain_of(self, pieces: list[_Piece]) -> list[int]:
+        """Lanes a route visits, continued without length limit along successors (and merges) to its end."""
+        out = []
+        for p in pieces:
+            for i in (p.lane, p.blend_to):
+                if i >= 0 and i not in out:
+                    out.append(i)
+        tail = self.follow_unlimited(out[-1])
+        return out + [i for i in tail if i not in out]
+
+    def follow_unlimited(self, lane: int) -> list[int]:
+        saved, self.need = self.need, np.inf
+        try:
+            return self.chain_of_pieces(self.follow(lane))
+        finally:
+            self.need = saved
+
+    @staticmethod
+    def chain_of_pieces(pieces: list[_Piece]) -> list[int]:
+        out = []
+        for p in pieces:
+            for i in (p.lane, p.blend_to):
+                if i >= 0 and i not in out:
+                    out.append(i)
+        return out
+
+    def dense(self, pieces: list[_Piece]) -> np.ndarray:
+        """Dense (n, 2) polyline of a route (pieces sampled every _DENSE m, blends by smoothstep)."""
+        rm = self.rm
+        pts = []
+        for p in pieces:
+            n = max(int(np.ceil((p.s1 - p.s0) / _DENSE)), 1)
+            s = p.s0 + (p.s1 - p.s0) * np.arange(n) / n
+            xy, _ = rm.point_at(np.full(n, p.lane), s)
+            if p.blend_to >= 0:
+                w = (s - p.s0) / max(p.s1 - p.s0, 1e-9)
+                w = w * w * (3.0 - 2.0 * w)
+                sb, _ = rm.frenet(np.full(n, p.blend_to), xy[:, 0], xy[:, 1])
+                xb, _ = rm.point_at(np.full(n, p.blend_to), sb)
+                xy = xy + w[:, None] * (xb - xy)
+            pts.append(xy)
+        last = pieces[-1]
+        end_lane = last.blend_to if last.blend_to >= 0 else last.lane
+        if last.blend_to >= 0:
+            xy_end, _ = rm.point_at(np.array([last.lane]), np.array([last.s1]))
+            sb, _ = rm.frenet(np.array([end_lane]), xy_end[:, 0], xy_end[:, 1])
+            end, _ = rm.point_at(np.array([end_lane]), sb)
+        else:
+            end, _ = rm.point_at(np.array([end_lane]), np.array([last.s1]))
+        pts.append(end)
+        xy = np.concatenate(pts)
+        keep = np.r_[True, np.hypot(*np.diff(xy, axis=0).T) > 1e-6]
+        return xy[keep]
+
+
+def _resample(dense: np.ndarray, h: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points and left normals every h m from arc length -PRE_MARGIN, extrapolated straight past both ends."""
+    seg = np.diff(dense, axis=0)
+    ln = np.hypot(seg[:, 0], seg[:, 1])
+    cum = np.r_[0.0, np.cumsum(ln)]
+    u = -PRE_MARGIN + h * np.arange(n)
+    k = np.clip(np.searchsorted(cum, u, side='right') - 1, 0, len(seg) - 1)
+    dirs = seg / ln[:, None]
+    pts = dense[k] + (u - cum[k])[:, None] * dirs[k]
+    normals = np.stack([-dirs[k, 1], dirs[k, 0]], axis=1)
+    return pts, normals
+
+
+@dataclass
+class _Tables:
+    """Per-lane goal templates and per-route sample tables for one (map, config)."""
+
+    tmpl_start: np.ndarray  # (n_lanes,) first template of a lane
+    tmpl_count: np.ndarray  # (n_lanes,)
+    t_type: np.ndarray  # (T,) uint8
+    t_id: np.ndarray  # (T,) uint32
+    t_lane: np.ndarray  # (T,) target lane
+    t_start_lane: np.ndarray  # (T,) lane the agent is projected on (route starts at its s = 0)
+    t_offset: np.ndarray  # (T,) bool: FOLLOW_OFFSET
+    t_route: np.ndarray  # (T,) row of `samples`
+    fine: np.ndarray  # (R * Q * K, 2): row (r * Q + p) * K + i is route r at arc -PRE_MARGIN + (i + p / Q) spacing
+    fine_windows: np.ndarray  # contiguous windows: fine_windows[j] = fine[j : j + P]
+    normals: np.ndarray  # (R * K, 2) left unit normals every `spacing` metres
+    normal_windows: np.ndarray  # normal_windows[i] = normals[i : i + P]
+    k: int  # samples per route at `spacing`
+    q: int  # fine samples per `spacing`
+    n_points: int  # P
+    spacing: float
+
+
+def _goal_kind(rm: RoadMap, src: int, dst: int, src_exit: bool, dst_exit: bool, side: str) -> GoalType:
+    if not rm.lanes[src].mainline and rm.lanes[dst].mainline:
+        return GoalType.ENTER
+    if dst_exit and not src_exit:
+        return GoalType.EXIT
+    return GoalType.CHANGE_LEFT if side == 'left' else GoalType.CHANGE_RIGHT
+
+
+def _lane_goals(rm: RoadMap, plan: _Planner, li: int, depth: int) -> list[tuple]:
+    """Goal templates of lane `li`: (type, id, target lane, projection lane, offset?, route pieces), ids unique."""
+    lane = rm.lanes[li]
+    out: list[tuple] = []
+    seen: set[int] = set()
+
+    def add(gtype: GoalType, pieces: list[_Piece], target: int, start: int, offset: bool = False) -> None:
+        gid = 100 * int(gtype) + int(rm.lanes[plan.chain_of(pieces)[-1]].number)
+        if gid not in seen:
+            seen.add(gid)
+            out.append((gtype, gid, target, start, offset, pieces))
+
+    follow = plan.follow(li)
+    own_exit = _reaches_exit(rm, plan.chain_of(follow))
+    add(GoalType.EXIT if own_exit else GoalType.FOLLOW_LANE, follow, li, li)
+    add(GoalType.FOLLOW_OFFSET, follow, li, li, offset=True)
+    for side, nb in (('left', lane.left), ('right', lane.right)):
+        if nb >= 0:
+            nf = plan.follow(nb)
+            add(_goal_kind(rm, li, nb, own_exit, _reaches_exit(rm, plan.chain_of(nf)), side), nf, nb, nb)
+    # downstream lanes of the follow route (up to `depth` lanes in all): changes that enter or exit
+    for at in plan.chain(li)[1:depth]:
+        for side, nb in (('left', rm.lanes[at].left), ('right', rm.lanes[at].right)):
+            if nb < 0:
+                continue
+            at_exit = _reaches_exit(rm, plan.chain_of(plan.follow(at)))
+            nb_exit = _reaches_exit(rm, plan.chain_of(plan.follow(nb)))
+            kind = _goal_kind(rm, at, nb, at_exit, nb_exit, side)
+            if kind in (GoalType.ENTER, GoalType.EXIT):
+                add(kind, plan.change_downstream(li, at, nb), nb, li)
+    return out
+
+
+def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
+    """Walk the lane graph once: templates of every lane and the sample table of every distinct route."""
+    h = float(cfg.path_spacing)
+    n_points = int(round(cfg.path_length / h)) + 1
+    plan = _Planner(rm, cfg.path_length + 10.0)
+    routes: dict[tuple, int] = {}
+    dense_routes: list[np.ndarray] = []
+
+    def route_id(pieces: list[_Piece]) -> int:
+        key = tuple(pieces)
+        if key not in routes:
+            routes[key] = len(dense_routes)
+            dense_routes.append(plan.dense(pieces))
+        return routes[key]
+
+    rows: list[tuple[int, int, int, int, int, bool, int]] = []  # lane, type, id, target, start, offset, route
+    starts, counts = [], []
+    for lane in rm.lanes:
+        mine = _lane_goals(rm, plan, lane.index, cfg.depth)
+        starts.append(len(rows))
+        counts.append(len(mine))
+        rows += [(lane.index, int(g), gid, tgt, st, off, route_id(pieces)) for g, gid, tgt, st, off, pieces in mine]
+
+    longest = max(float(np.hypot(*np.diff(d, axis=0).T).sum()) for d in dense_routes)
+    k = int(np.ceil((PRE_MARGIN + longest) / h)) + n_points + 2
+    q = max(int(np.ceil(h / START_RESOLUTION)), 1)
+    fine = np.empty((len(dense_routes), q, k, 2))
+    normals = np.empty((len(dense_routes), k, 2))
+    for r, d in enumerate(dense_routes):
+        pts, _ = _resample(d, h / q, k * q)
+        # phase-major so that every path is one contiguous run of rows (cache-friendly gather)
+        fine[r] = pts.reshape(k, q, 2).transpose(1, 0, 2)
+        _, normals[r] = _resample(d, h, k)
+    cols = list(zip(*rows, strict=True))
+    fine = fine.reshape(-1, 2)
+    normals = normals.reshape(-1, 2)
+    item = fine.itemsize
+    fine_windows = as_strided(fine, shape=(len(fine) - (n_points - 1), n_points, 2),
+                              strides=(2 * item, 2 * item, item), writeable=False)
+    normal_windows = as_strided(normals, shape=(len(normals) - (n_points - 1), n_points, 2),
+                                strides=(2 * item, 2 * item, item), writeable=False)
+    return _Tables(
+        tmpl_start=np.array(starts, np.int64), tmpl_count=np.array(counts, np.int64),
+        t_type=np.array(cols[1], np.uint8), t_id=np.array(cols[2], np.uint32), t_lane=np.array(cols[3], np.int64),
+        t_start_lane=np.array(cols[4], np.int64), t_offset=np.array(cols[5], bool),
+        t_route=np.array(cols[6], np.int64), fine=fine, fine_windows=fine_windows, normals=normals,
+        normal_windows=normal_windows, k=k, q=q, n_points=n_points, spacing=h)
+
+
+def tables_for(rm: RoadMap, cfg: GoalConfig) -> _Tables:
+    """Cached `build_tables` (per map object and goal config values)."""
+    key = (cfg.depth, float(cfg.path_length), float(cfg.path_spacing))
+    cache = rm.__dict__.setdefault('_goal_tables', {})
+    if key not in cache:
+        cache[key] = build_tables(rm, cfg)
+    return cache[key]
+
+
+def lane_templates(rm: RoadMap, lane: int, cfg: GoalConfig | None = None) -> list[tuple[GoalType, int, int]]:
+    """(goal type, goal id, target lane) of the goals an agent in `lane` gets: for docs, tests and debugging."""
+    t = tables_for(rm, cfg or GoalConfig())
+    sl = slice(t.tmpl_start[lane], t.tmpl_start[lane] + t.tmpl_count[lane])
+    return [(GoalType(a), int(b), int(c)) for a, b, c in zip(t.t_type[sl], t.t_id[sl], t.t_lane[sl], strict=True)]
+
+
+def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig) -> GoalSet:
+    """Goals and target paths of every agent on the map (agents with lane -1 get none), vectorised."""
+    t = tables_for(roadmap, cfg)
+    lane = np.asarray(agents.lane, dtype=np.int64)
+    n_lanes = len(roadmap.lanes)
+    if lane.size and lane.max() >= n_lanes:
+        raise IndexError(f'extract_goals: agent lane {lane.max()} is not a lane of {roadmap.source} ({n_lanes})')
+    on = lane >= 0
+    safe = np.where(on, lane, 0)
+    cnt = np.where(on, t.tmpl_count[safe], 0)
+    m = int(cnt.sum())
+    if m == 0:
+        return empty_goalset(t.n_points)
+    agent = np.repeat(np.arange(len(lane)), cnt)
+    first = np.cumsum(cnt) - cnt
+    tmpl = t.tmpl_start[safe][agent] + (np.arange(m) - first[agent])
+    x = np.asarray(agents.x, np.float64)[agent]
+    y = np.asarray(agents.y, np.float64)[agent]
+    start_lane = t.t_start_lane[tmpl]
+    s0, d0 = roadmap.frenet(start_lane, x, y)
+    is_off = t.t_offset[tmpl]
+    if cfg.offset_min > 0.0:
+        keep = ~is_off | (np.abs(d0) >= cfg.offset_min)
+        agent, tmpl, s0, d0, is_off = agent[keep], tmpl[keep], s0[keep], d0[keep], is_off[keep]
+    offset = np.where(is_off, d0, 0.0)
+    h, k, q, n_points = t.spacing, t.k, t.q, t.n_points
+    u = (np.maximum(s0, -PRE_MARGIN) + PRE_MARGIN) / h  # in samples of `spacing` from the route table start
+    route = t.t_route[tmpl]
+    # Each path is every q-th fine sample from the one nearest the projection: one row-copy gather, no
+    # arithmetic over the (m, P, 2) block (fresh large temporaries cost more than the copy itself).
+    j = np.minimum(np.rint(u * q).astype(np.int64), (k - n_points) * q)
+    i0, phase = np.divmod(j, q)
+    path = t.fine_windows[(route * q + phase) * k + i0]
+    rows = np.flatnonzero(offset)
+    if rows.size:
+        path[rows] += offset[rows, None, None] * t.normal_windows[route[rows] * k + i0[rows]]
+    return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], path=path,
+                   offset=offset)

@@ -1,0 +1,423 @@
+"""Lane-level map API over an OpenDRIVE file: lanes, their graph, lane-at-pose and Frenet queries.
+
+Geometry is read with pyxodr (lane centre lines and boundaries sampled along the
+reference line). pyxodr 0.1.3 links lanes only road-to-road, not through
+junctions, so the lane graph (successors through plain links *and* direct or
+common junctions, neighbours inside a lane section) is resolved here from the
+same XML tree. Everything the per-frame queries need is precomputed at load as
+flat numpy segment tables: each lane's centre line is simplified to the fewest
+straight segments that stay within 1 mm of pyxodr's samples (the NGSIM maps
+are straight, so most lanes become a single segment), which keeps
+`lane_at` for a frame of 200 agents at a few tens of microseconds.
+
+Only drivable lanes in the direction of the reference line (negative OpenDRIVE
+ids on right-hand-traffic roads) become `Lane`s: the NGSIM sites are one-way
+carriageways; other lanes are ignored and `RoadMap.skipped` says which.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+#: OpenDRIVE lane types a vehicle may drive in.
+DRIVABLE_TYPES = frozenset({'driving', 'entry', 'exit', 'onRamp', 'offRamp', 'connectingRamp', 'HOV', 'bus', 'taxi',
+                            'bidirectional'})
+#: Lane types that are part of the main carriageway (the rest are ramps or auxiliary lanes).
+MAINLINE_TYPES = frozenset({'driving', 'HOV', 'bus', 'taxi'})
+
+SITES = ('us101', 'i80')
+_CHUNK = 16384
+
+
+class MapError(ValueError):
+    """The OpenDRIVE file cannot be used: what is wrong and where (file, road, lane)."""
+
+
+@dataclass
+class Lane:
+    """One lane of one lane section, in the direction of travel.
+
+    `centre`, `s`, `width` are the simplified centre polyline (vertices where the
+    direction or the width changes), its arc length from the lane start and the
+    lane width at each vertex; widths are linear between vertices.
+    """
+
+    index: int
+    road: str
+    section: int
+    odr_id: int
+    type: str
+    number: int  # NGSIM Lane_ID this lane models
+    centre: np.ndarray  # (N, 2) float64, map frame
+    s: np.ndarray  # (N,)
+    width: np.ndarray  # (N,)
+    left: int = -1  # drivable neighbour lane index on the left, same direction, -1 if none
+    right: int = -1
+    successors: list[int] = field(default_factory=list)
+    predecessors: list[int] = field(default_factory=list)
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    @property
+    def mainline(self) -> bool:
+        """True for lanes of the main carriageway (not a ramp, acceleration or auxiliary lane)."""
+        return self.type in MAINLINE_TYPES
+
+    def __repr__(self) -> str:
+        return (f'Lane({self.index}: road {self.road} sec {self.section} id {self.odr_id} {self.type} '
+                f'NGSIM {self.number}, {self.length:.1f} m, L {self.left} R {self.right}, '
+                f'succ {self.successors}, pred {self.predecessors})')
+
+
+def _simplify(points: np.ndarray, width: np.ndarray, tol: float = 1e-3) -> np.ndarray:
+    """Indices of the vertices kept by Douglas-Peucker on (x, y, width) with tolerance `tol` [m]."""
+    n = len(points)
+    if n <= 2:
+        return np.arange(n)
+    keep = np.zeros(n, dtype=bool)
+    keep[[0, -1]] = True
+    stack = [(0, n - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j <= i + 1:
+            continue
+        a, b = points[i], points[j]
+        ab = b - a
+        seg = float(np.hypot(*ab))
+        mid = points[i + 1:j]
+        if seg < 1e-12:
+            dist = np.hypot(*(mid - a).T)
+        else:
+            dist = np.abs(ab[0] * (mid[:, 1] - a[1]) - ab[1] * (mid[:, 0] - a[0])) / seg
+        # width error against linear interpolation along the chord
+        frac = np.clip(((mid - a) @ ab) / max(seg * seg, 1e-12), 0.0, 1.0)
+        werr = np.abs(width[i + 1:j] - (width[i] + frac * (width[j] - width[i])))
+        err = np.maximum(dist, werr)
+        k = int(np.argmax(err))
+        if err[k] > tol:
+            m = i + 1 + k
+            keep[m] = True
+            stack.extend([(i, m), (m, j)])
+    return np.flatnonzero(keep)
+
+
+def _wrap(a):
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class RoadMap:
+    """Lanes of an OpenDRIVE map with vectorised pose queries. Build with `load` or `for_site`."""
+
+    def __init__(self, lanes: list[Lane], source: str = '<memory>', skipped: list[str] | None = None):
+        if not lanes:
+            raise MapError(f'{source}: the map has no drivable lane')
+        self.lanes = lanes
+        self.source = source
+        self.skipped = skipped or []
+        self._build_tables()
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(cls, path: str | Path, resolution: float = 0.1) -> RoadMap:
+        """Read an OpenDRIVE file (pyxodr geometry sampled every `resolution` m, lane graph from the XML)."""
+        from pyxodr.road_objects.network import RoadNetwork
+
+        path = Path(path)
+        if not path.is_file():
+            raise MapError(f'{path}: OpenDRIVE file not found')
+        try:
+            network = RoadNetwork(str(path), resolution=resolution)
+            roads = network.get_roads()
+        except Exception as exc:  # lxml / pyxodr errors: say which file
+            raise MapError(f'{path}: cannot read OpenDRIVE: {exc}') from exc
+        lanes, skipped = _lanes_from_network(network, roads, str(path))
+        return cls(lanes, str(path), skipped)
+
+    @classmethod
+    def for_site(cls, site: str) -> RoadMap:
+        """The bundled map of an NGSIM site ('us101' or 'i80'), installed or in the source tree."""
+        return cls.load(site_map_path(site))
+
+    # ------------------------------------------------------------------ tables
+    def _build_tables(self) -> None:
+        a, b, lane_of, s0, w0, w1, first, last = [], [], [], [], [], [], [], []
+        for lane in self.lanes:
+            n = len(lane.centre) - 1
+            if n < 1:
+                raise MapError(f'{self.source}: lane {lane.index} (road {lane.road} id {lane.odr_id}) has one point')
+            a.append(lane.centre[:-1])
+            b.append(lane.centre[1:])
+            lane_of.append(np.full(n, lane.index))
+            s0.append(lane.s[:-1])
+            w0.append(lane.width[:-1])
+            w1.append(lane.width[1:])
+            f = np.zeros(n, bool)
+            f[0] = True
+            la = np.zeros(n, bool)
+            la[-1] = True
+            first.append(f)
+            last.append(la)
+        self._a = np.concatenate(a)
+        d = np.concatenate(b) - self._a
+        self._len = np.hypot(d[:, 0], d[:, 1])
+        self._u = d / self._len[:, None]
+        self._lane_of = np.concatenate(lane_of).astype(np.int64)
+        self._s0 = np.concatenate(s0)
+        self._w0 = np.concatenate(w0)
+        self._dw = np.concatenate(w1) - self._w0
+        self._first = np.concatenate(first)
+        self._last = np.concatenate(last)
+        self._hdg = np.arctan2(self._u[:, 1], self._u[:, 0])
+        counts = np.bincount(self._lane_of, minlength=len(self.lanes))
+        kmax = int(counts.max())
+        start = np.r_[0, np.cumsum(counts)[:-1]]
+        self._seg_table = np.full((len(self.lanes), kmax), -1, dtype=np.int64)
+        for i, (st, c) in enumerate(zip(start, counts, strict=True)):
+            self._seg_table[i, :c] = np.arange(st, st + c)
+        self.numbers = np.array([ln.number for ln in self.lanes], dtype=np.int64)
+        self.lengths = np.array([ln.length for ln in self.lanes])
+        self.left = np.array([ln.left for ln in self.lanes], dtype=np.int64)
+        self.right = np.array([ln.right for ln in self.lanes], dtype=np.int64)
+        allxy = np.concatenate([ln.centre for ln in self.lanes])
+        self.bounds = (allxy.min(axis=0) - 10.0, allxy.max(axis=0) + 10.0)
+
+    # ------------------------------------------------------------------ queries
+    def lane_at(self, x, y, yaw=None, *, margin: float = 0.6, max_heading: float = np.pi / 2) -> np.ndarray:
+        """Best lane index at each pose, -1 off the map, vectorised over agents.
+
+        A lane fits a point when the point projects inside it (|d| <= width/2) and
+        the heading differs from the lane's by less than `max_heading`; among
+        fitting lanes the one whose centre is nearest (relative to its half
+        width) wins. Points up to `margin` metres outside every lane still get
+        the nearest lane (noise and half-out vehicles at the road edge).
+        `yaw` may be None or NaN (no heading check).
+        """
+        x = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        if yaw is None:
+            yaw = np.full(x.shape, np.nan)
+        yaw = np.broadcast_to(np.atleast_1d(np.asarray(yaw, dtype=np.float64)), x.shape)
+        if x.shape != y.shape:
+            raise ValueError(f'lane_at: x {x.shape} and y {y.shape} differ in shape')
+        out = np.empty(x.shape, dtype=np.int64)
+        fx, fy, fyaw, fo = x.ravel(), y.ravel(), yaw.ravel(), out.reshape(-1)
+        for i in range(0, fx.size, _CHUNK):
+            fo[i:i + _CHUNK] = self._lane_at_chunk(fx[i:i + _CHUNK], fy[i:i + _CHUNK], fyaw[i:i + _CHUNK],
+                                                   margin, max_heading)
+        return out
+
+    def _lane_at_chunk(self, x, y, yaw, margin, max_heading) -> np.ndarray:
+        rx = x[:, None] - self._a[:, 0]
+        ry = y[:, None] - self._a[:, 1]
+        ux, uy = self._u[:, 0], self._u[:, 1]
+        along = rx * ux + ry * uy  # (M, S) metres along the segment
+        d = ux * ry - uy * rx  # left positive
+        seg_len = self._len
+        t = np.clip(along / seg_len, 0.0, 1.0)
+        half = 0.5 * (self._w0 + t * self._dw)
+        # distance beyond the segment ends; interior joints are covered by the next segment
+        excess = np.maximum(-along, 0.0) + np.maximum(along - seg_len, 0.0)
+        score = np.abs(d) - half + excess
+        # rank fitting lanes by |d| / half width so a point on a lane line goes to the nearer centre
+        rank = np.where(score <= 0.0, np.abs(d) / half - 1.0, score)
+        bad_heading = np.abs(_wrap(yaw[:, None] - self._hdg)) > max_heading  # NaN yaw -> False
+        rank = np.where(bad_heading, np.inf, rank)
+        k = np.argmin(rank, axis=1)
+        best = rank[np.arange(len(x)), k]
+        lane = self._lane_of[k]
+        return np.where(np.isfinite(best) & (best <= margin), lane, -1)
+
+    def frenet(self, lane, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """(s, d) of points relative to `lane` (an index or an array of one index per point).
+
+        s is the arc length from the lane start (extrapolated along the first/last
+        segment before the start / after the end, so it can be < 0 or > length),
+        d the signed lateral offset from the centre line, positive to the left.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        lane = np.asarray(lane, dtype=np.int64)
+        shape = np.broadcast_shapes(x.shape, y.shape, lane.shape)
+        x, y, lane = (np.broadcast_to(v, shape).ravel() for v in (x, y, lane))
+        if lane.size and (lane.min() < 0 or lane.max() >= len(self.lanes)):
+            raise IndexError(f'frenet: lane index out of range [0, {len(self.lanes)}): {lane.min()}..{lane.max()}')
+        segs = self._seg_table[lane]  # (M, K)
+        valid = segs >= 0
+        sg = np.where(valid, segs, 0)
+        ax, ay = self._a[sg, 0], self._a[sg, 1]
+        ux, uy = self._u[sg, 0], self._u[sg, 1]
+        rx, ry = x[:, None] - ax, y[:, None] - ay
+        along = rx * ux + ry * uy
+        d = ux * ry - uy * rx
+        seg_len = self._len[sg]
+        ac = np.clip(along, 0.0, seg_len)
+        dist2 = (along - ac) ** 2 + d * d
+        dist2 = np.where(valid, dist2, np.inf)
+        k = np.argmin(dist2, axis=1)
+        rows = np.arange(len(x))
+        seg = sg[rows, k]
+        a_best = along[rows, k]
+        lo = np.where(self._first[seg], -np.inf, 0.0)
+        hi = np.where(self._last[seg], np.inf, self._len[seg])
+        s = self._s0[seg] + np.clip(a_best, lo, hi)
+        return s.reshape(shape), d[rows, k].reshape(shape)
+
+    def point_at(self, lane, s) -> tuple[np.ndarray, np.ndarray]:
+        """Centre-line point (M, 2) and heading (M,) of `lane` at arc length s (extrapolated past the ends)."""
+        lane = np.asarray(lane, dtype=np.int64)
+        s = np.asarray(s, dtype=np.float64)
+        shape = np.broadcast_shapes(lane.shape, s.shape)
+        lane, s = (np.broadcast_to(v, shape).ravel() for v in (lane, s))
+        segs = self._seg_table[lane]
+        s0 = np.where(segs >= 0, self._s0[np.maximum(segs, 0)], np.inf)
+        k = np.maximum((s0 <= s[:, None]).sum(axis=1) - 1, 0)
+        seg = segs[np.arange(len(s)), k]
+        local = s - self._s0[seg]
+        p = self._a[seg] + local[:, None] * self._u[seg]
+        return p.reshape(shape + (2,)), self._hdg[seg].reshape(shape)
+
+    def width_at(self, lane, s) -> np.ndarray:
+        """Lane width at arc length s (clamped to the lane's ends)."""
+        lane = np.asarray(lane, dtype=np.int64)
+        s = np.asarray(s, dtype=np.float64)
+        shape = np.broadcast_shapes(lane.shape, s.shape)
+        lane, s = (np.broadcast_to(v, shape).ravel() for v in (lane, s))
+        segs = self._seg_table[lane]
+        s0 = np.where(segs >= 0, self._s0[np.maximum(segs, 0)], np.inf)
+        k = np.maximum((s0 <= s[:, None]).sum(axis=1) - 1, 0)
+        seg = segs[np.arange(len(s)), k]
+        t = np.clip((s - self._s0[seg]) / self._len[seg], 0.0, 1.0)
+        return (self._w0[seg] + t * self._dw[seg]).reshape(shape)
+
+    def centreline(self, lane: int, offset: float = 0.0, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Points every `spacing` m along the lane (and its end), shifted `offset` m to the left: (xy (N,2), s (N,))."""
+        lane = int(lane)
+        if not 0 <= lane < len(self.lanes):
+            raise IndexError(f'centreline: lane {lane} out of range [0, {len(self.lanes)})')
+        if spacing <= 0:
+            raise ValueError(f'centreline: spacing must be > 0, got {spacing}')
+        length = self.lanes[lane].length
+        s = np.append(np.arange(0.0, length, spacing), length)
+        p, h = self.point_at(np.full(s.shape, lane), s)
+        if offset:
+            p = p + offset * np.stack([-np.sin(h), np.cos(h)], axis=1)
+        return p, s
+
+    def lane_by_number(self, number: int) -> list[int]:
+        """Indices of all lanes that model NGSIM Lane_ID `number`, upstream first."""
+        return [ln.index for ln in self.lanes if ln.number == number]
+
+
+# ---------------------------------------------------------------------- XML graph
+def _user_number(lane_xml) -> int | None:
+    for ud in lane_xml.findall('userData'):
+        if ud.attrib.get('code') == 'ngsim_lane_id':
+            return int(ud.attrib['value'])
+    return None
+
+
+def _lanes_from_network(network, roads, source: str) -> tuple[list[Lane], list[str]]:
+    """Lanes, neighbours and successors of a pyxodr network (junction links resolved from its XML)."""
+    lanes: list[Lane] = []
+    key_to_index: dict[tuple[str, int, int], int] = {}
+    skipped: list[str] = []
+    road_by_id = {r.id: r for r in roads}
+    for road in roads:
+        for sec_i, section in enumerate(road.lane_sections):
+            for pl in section.lanes:
+                where = f'{source}: road {road.id} section {sec_i} lane {pl.id}'
+                if pl.type not in DRIVABLE_TYPES or pl.id >= 0:
+                    skipped.append(f'{where} ({pl.type})')
+                    continue
+                centre = np.asarray(pl.centre_line, dtype=np.float64)[:, :2]
+                bound = np.asarray(pl.boundary_line, dtype=np.float64)[:, :2]
+                ref = np.asarray(pl.lane_reference_line, dtype=np.float64)[:, :2]
+                if len(centre) < 2:
+                    raise MapError(f'{where}: fewer than 2 centre-line points')
+                width = np.hypot(*(bound - ref).T)
+                step = np.hypot(*np.diff(centre, axis=0).T)
+                keep_pts = np.r_[True, step > 1e-9]
+                centre, width = centre[keep_pts], width[keep_pts]
+                idx = _simplify(centre, width)
+                centre, width = centre[idx], width[idx]
+                s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(centre, axis=0).T))]
+                number = _user_number(pl.lane_xml)
+                lane = Lane(index=len(lanes), road=str(road.id), section=sec_i, odr_id=int(pl.id), type=pl.type,
+                            number=number if number is not None else -int(pl.id), centre=centre, s=s, width=width)
+                key_to_index[(str(road.id), sec_i, int(pl.id))] = lane.index
+                lanes.append(lane)
+    # neighbours inside a lane section (right lanes: id - 1 is further right)
+    for lane in lanes:
+        lane.left = key_to_index.get((lane.road, lane.section, lane.odr_id + 1), -1)
+        lane.right = key_to_index.get((lane.road, lane.section, lane.odr_id - 1), -1)
+    # successors: next lane section, next road, or through a junction
+    junctions = {j.attrib['id']: j for j in network.root.findall('junction')}
+    for lane in lanes:
+        road = road_by_id[lane.road]
+        nsec = len(road.lane_sections)
+        xml = road.lane_sections[lane.section].lanes
+        lane_xml = next(pl.lane_xml for pl in xml if int(pl.id) == lane.odr_id)
+        link = lane_xml.find('link')
+        succ_ids = [int(e.attrib['id']) for e in link.findall('successor')] if link is not None else []
+        targets: list[tuple[str, int, int]] = []
+        if lane.section < nsec - 1:
+            targets += [(lane.road, lane.section + 1, i) for i in succ_ids]
+        else:
+            rl = road.road_xml.find('link')
+            succ = rl.find('successor') if rl is not None else None
+            if succ is not None and succ.attrib.get('elementType') == 'road':
+                other = succ.attrib['elementId']
+                if other not in road_by_id:
+                    raise MapError(f'{source}: road {lane.road} links to missing road {other}')
+                sec = 0 if succ.attrib.get('contactPoint', 'start') == 'start' else -1
+                osec = sec % len(road_by_id[other].lane_sections)
+                targets += [(other, osec, i) for i in succ_ids]
+            elif succ is not None and succ.attrib.get('elementType') == 'junction':
+                j = junctions.get(succ.attrib['elementId'])
+                if j is None:
+                    raise MapError(f'{source}: road {lane.road} links to missing junction {succ.attrib["elementId"]}')
+                for conn in j.findall('connection'):
+                    if conn.attrib.get('incomingRoad') != lane.road:
+                        continue
+                    other = conn.attrib.get('linkedRoad') or conn.attrib.get('connectingRoad')
+                    if other not in road_by_id:
+                        raise MapError(f'{source}: junction {j.attrib["id"]} names missing road {other}')
+                    osec = 0 if conn.attrib.get('contactPoint', 'start') == 'start' else \
+                        len(road_by_id[other].lane_sections) - 1
+                    for ll in conn.findall('laneLink'):
+                        if int(ll.attrib['from']) == lane.odr_id:
+                            targets.append((other, osec, int(ll.attrib['to'])))
+        for key in targets:
+            if key in key_to_index:
+                tgt = key_to_index[key]
+                if tgt not in lane.successors:
+                    lane.successors.append(tgt)
+    for lane in lanes:
+        for t in lane.successors:
+            if lane.index not in lanes[t].predecessors:
+                lanes[t].predecessors.append(lane.index)
+    return lanes, skipped
+
+
+def site_map_path(site: str) -> Path:
+    """Path of the bundled map of `site`: the ament share dir when installed, else the source tree."""
+    if site not in SITES:
+        raise MapError(f"unknown site {site!r}: expected one of {', '.join(SITES)}")
+    name = f'{site}.xodr'
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory('flash_ros')) / 'config' / 'maps' / name
+        if share.is_file():
+            return share
+    except Exception:  # not installed / no ament index: use the source tree
+        pass
+    src = Path(__file__).resolve().parents[1] / 'config' / 'maps' / name
+    if not src.is_file():
+        raise MapError(f'{src}: bundled map of {site} not found (run `make maps`)')
+    return src

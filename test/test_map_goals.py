@@ -1,0 +1,175 @@
+"""Goal extraction on both maps: the manoeuvres of issue 3, stable ids, and well-formed target paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flash_ros.config import GoalConfig
+from flash_ros.frame import AgentState, GoalType
+from flash_ros.goals import extract_goals
+from flash_ros.ngsim import read_ngsim
+from flash_ros.roadmap import RoadMap
+
+SAMPLES = {'us101': 'sample-us101-0750am-0752am.txt.gz', 'i80': 'sample-i80-0400-0401.txt.gz'}
+
+
+@pytest.fixture(scope='module')
+def maps():
+    return {site: RoadMap.for_site(site) for site in SAMPLES}
+
+
+@pytest.fixture(scope='module')
+def rows(shared_ngsim):
+    return {site: read_ngsim(shared_ngsim / 'replica' / f, site=site).rows for site, f in SAMPLES.items()}
+
+
+def agents_of(rm: RoadMap, r: np.ndarray) -> AgentState:
+    n = len(r)
+    return AgentState(id=r['vehicle'].astype(np.uint32), x=r['x'].astype(float), y=r['y'].astype(float),
+                      yaw=r['yaw'].astype(float), speed=r['speed'].astype(float), accel=r['accel'].astype(float),
+                      length=r['length'].astype(float), width=r['width'].astype(float),
+                      cls=r['cls'].astype(np.uint8), lane=rm.lane_at(r['x'], r['y'], r['yaw']) if n else
+                      np.zeros(0, np.int64))
+
+
+def goal_types_per_row(rm, r, cfg=None):
+    g = extract_goals(rm, agents_of(rm, r), cfg or GoalConfig())
+    return [set(g.goal_type[g.agent == i].tolist()) for i in range(len(r))], g
+
+
+def test_map_goals_us101_on_ramp_has_enter(maps, rows):
+    r = rows['us101']
+    rm = maps['us101']
+    ramp = r[(r['lane'] == 7)][::50]
+    ramp = ramp[rm.numbers[rm.lane_at(ramp['x'], ramp['y'], ramp['yaw'])] == 7]
+    assert len(ramp) > 20
+    types, _ = goal_types_per_row(rm, ramp)
+    assert all(GoalType.ENTER in t for t in types)
+
+
+def test_map_goals_i80_acceleration_lane_has_enter(maps, rows):
+    r = rows['i80']
+    rm = maps['i80']
+    acc = r[r['lane'] == 7]
+    # rows whose centre is in the lane-7 region (the replica's Lane_ID follows the front centre)
+    acc = acc[rm.numbers[rm.lane_at(acc['x'], acc['y'], acc['yaw'])] == 7]
+    assert len(acc) > 20
+    types, g = goal_types_per_row(rm, acc[::10])
+    assert all(GoalType.ENTER in t for t in types)
+    # the target of ENTER is a main lane (Lane_ID 6)
+    enter = g.goal_type == GoalType.ENTER
+    assert set(maps['i80'].numbers[g.lane[enter]].tolist()) == {6}
+
+
+def test_map_goals_aux_lane_upstream_of_off_ramp_has_exit(maps, rows):
+    r = rows['us101']
+    rm = maps['us101']
+    aux = r[r['lane'] == 6][::25]
+    aux = aux[rm.numbers[rm.lane_at(aux['x'], aux['y'], aux['yaw'])] == 6]
+    assert len(aux) > 20
+    types, g = goal_types_per_row(rm, aux)
+    assert all(GoalType.EXIT in t for t in types)
+    # EXIT paths run along lane 6 into the off-ramp (Lane_ID 8), and those starting late end on it
+    ex = g.path[g.goal_type == GoalType.EXIT]
+    on = rm.numbers[rm.lane_at(ex[..., 0].ravel(), ex[..., 1].ravel())].reshape(ex.shape[:2])
+    assert set(np.unique(on).tolist()) == {6, 8}
+    late = ex[:, 0, 0] > 0.3048 * 1330.0 - 100.0
+    assert late.any() and np.all(on[late, -1] == 8)
+
+
+def test_map_goals_exit_disappears_after_off_ramp(maps, rows):
+    rm = maps['us101']
+    r = rows['us101']
+    lane5 = r[r['lane'] == 5]
+    diverge_x = 0.3048 * 1330.0
+    before = lane5[(lane5['x'] > diverge_x - 150) & (lane5['x'] < diverge_x - 10)][::20]
+    after = lane5[lane5['x'] > diverge_x + 10][::20]
+    assert len(before) > 10 and len(after) > 10
+    tb, _ = goal_types_per_row(rm, before)
+    ta, _ = goal_types_per_row(rm, after)
+    assert all(GoalType.EXIT in t for t in tb)
+    assert not any(GoalType.EXIT in t for t in ta)
+
+
+@pytest.mark.parametrize('site', ['us101', 'i80'])
+def test_map_goals_left_most_lane_has_no_change_left(maps, rows, site):
+    r = rows[site]
+    left = r[r['lane'] == 1][::40]
+    inner = r[r['lane'] == 3][::40]
+    tl, _ = goal_types_per_row(maps[site], left)
+    ti, _ = goal_types_per_row(maps[site], inner)
+    assert not any(GoalType.CHANGE_LEFT in t for t in tl)
+    assert all({GoalType.CHANGE_LEFT, GoalType.CHANGE_RIGHT} <= t for t in ti)
+
+
+@pytest.mark.parametrize('site', ['us101', 'i80'])
+def test_map_goal_ids_stable_for_lane_keeper(maps, rows, site):
+    """Every frame of a vehicle that never changes Lane_ID (crossing lane sections) has the same goal ids."""
+    rm = maps[site]
+    r = rows[site]
+    veh, first = np.unique(r['vehicle'], return_index=True)
+    lanes_per_veh = np.array([len(np.unique(r['lane'][r['vehicle'] == v])) for v in veh[:200]])
+    checked = 0
+    for v in veh[:200][lanes_per_veh == 1]:
+        track = r[r['vehicle'] == v]
+        if track['lane'][0] not in (2, 3, 4) or np.ptp(track['x']) < 150.0:
+            continue
+        g = extract_goals(rm, agents_of(rm, track), GoalConfig())
+        ids = [tuple(sorted(g.goal_id[g.agent == i].tolist())) for i in range(len(track))]
+        assert len(set(ids)) == 1, f'{site} vehicle {v}: goal ids change: {sorted(set(ids))}'
+        checked += 1
+    assert checked >= 5
+
+
+def test_map_goal_paths_well_formed(maps, rows):
+    cfg = GoalConfig()
+    for site, rm in maps.items():
+        r = rows[site]
+        frame = r[r['frame'] == np.bincount(r['frame']).argmax()]
+        ag = agents_of(rm, frame)
+        g = extract_goals(rm, ag, cfg)
+        p = int(round(cfg.path_length / cfg.path_spacing)) + 1
+        assert g.path.shape == (len(g), p, 2) and g.path.dtype == np.float64
+        step = np.hypot(*np.diff(g.path, axis=1).transpose(2, 0, 1))
+        assert np.all(np.abs(step - cfg.path_spacing) < 0.05 * cfg.path_spacing + 0.02)
+        # ids unique per agent; every agent on the map has FOLLOW_LANE or EXIT and FOLLOW_OFFSET
+        key = g.agent.astype(np.int64) * 10000 + g.goal_id
+        assert len(np.unique(key)) == len(key)
+        for i in np.flatnonzero(ag.lane >= 0):
+            t = set(g.goal_type[g.agent == i].tolist())
+            assert GoalType.FOLLOW_OFFSET in t and (GoalType.FOLLOW_LANE in t or GoalType.EXIT in t)
+        # paths start at the projection on their target lane: follow paths at the agent (within its offset)
+        fl = g.goal_type == GoalType.FOLLOW_OFFSET
+        start = g.path[fl, 0]
+        assert np.all(np.hypot(start[:, 0] - ag.x[g.agent[fl]], start[:, 1] - ag.y[g.agent[fl]]) < 0.1)
+        # change paths into main lanes start on the target lane's centre line
+        main = np.array([ln.mainline for ln in rm.lanes])
+        ch = np.isin(g.goal_type, [GoalType.CHANGE_LEFT, GoalType.CHANGE_RIGHT]) & main[g.lane]
+        _, d = rm.frenet(g.lane[ch], g.path[ch, 0, 0], g.path[ch, 0, 1])
+        assert np.all(np.abs(d) < 1e-6)
+
+
+def test_map_lane_end_merges_into_neighbour(maps):
+    """I-80 lane 7 ends at 700 ft: its follow path must end on lane 6, not run off the road."""
+    rm = maps['i80']
+    acc = rm.lane_by_number(7)[-1]
+    p, h = rm.point_at(np.array([acc]), np.array([100.0]))
+    ag = AgentState(id=np.array([1], np.uint32), x=p[:, 0], y=p[:, 1], yaw=h, speed=np.array([15.0]),
+                    accel=np.zeros(1), length=np.array([4.5]), width=np.array([1.8]), cls=np.array([2], np.uint8),
+                    lane=np.array([acc]))
+    g = extract_goals(rm, ag, GoalConfig())
+    follow = g.path[g.goal_type == GoalType.FOLLOW_LANE][0]
+    on = rm.lane_at(follow[:, 0], follow[:, 1])
+    assert np.all(on >= 0)
+    assert rm.numbers[on[-1]] == 6
+
+
+def test_map_goals_agents_off_map_get_none(maps):
+    rm = maps['us101']
+    ag = AgentState(id=np.array([1, 2], np.uint32), x=np.array([100.0, 100.0]), y=np.array([-200.0, -5.0]),
+                    yaw=np.zeros(2), speed=np.full(2, 10.0), accel=np.zeros(2), length=np.full(2, 4.5),
+                    width=np.full(2, 1.8), cls=np.full(2, 2, np.uint8), lane=np.zeros(2, np.int64))
+    ag.lane = rm.lane_at(ag.x, ag.y, ag.yaw)
+    g = extract_goals(rm, ag, GoalConfig())
+    assert ag.lane[0] == -1 and not np.any(g.agent == 0) and np.any(g.agent == 1)

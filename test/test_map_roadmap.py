@@ -1,0 +1,124 @@
+"""RoadMap: the bundled maps load, their lane graph is the NGSIM layout, and lane_at matches Lane_ID."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flash_ros.mapbuild import FT, local_to_map
+from flash_ros.ngsim import read_ngsim
+from flash_ros.roadmap import MapError, RoadMap
+
+SAMPLES = {'us101': 'sample-us101-0750am-0752am.txt.gz', 'i80': 'sample-i80-0400-0401.txt.gz'}
+
+
+@pytest.fixture(scope='module', params=['us101', 'i80'])
+def site_map(request):
+    return request.param, RoadMap.for_site(request.param)
+
+
+def _lane(rm: RoadMap, number: int, local_y_ft: float) -> int:
+    """Index of the lane with NGSIM number `number` whose stretch contains Local_Y."""
+    for i in rm.lane_by_number(number):
+        s, _ = rm.frenet(i, FT * local_y_ft, rm.lanes[i].centre[0, 1])
+        if 0.0 <= float(s) <= rm.lanes[i].length:
+            return i
+    raise AssertionError(f'no lane {number} at Local_Y {local_y_ft}')
+
+
+def test_map_lane_numbers_per_site(site_map):
+    site, rm = site_map
+    want = {'us101': {1, 2, 3, 4, 5, 6, 7, 8}, 'i80': {1, 2, 3, 4, 5, 6, 7}}[site]
+    assert {ln.number for ln in rm.lanes} == want
+
+
+def test_map_lane_types_and_graph_us101():
+    rm = RoadMap.for_site('us101')
+    ramp = _lane(rm, 7, 200.0)
+    aux_up = _lane(rm, 6, 600.0)
+    aux_down = _lane(rm, 6, 1300.0)
+    off = _lane(rm, 8, 1500.0)
+    assert rm.lanes[ramp].type == 'onRamp' and rm.lanes[off].type == 'offRamp'
+    assert rm.lanes[aux_up].type == 'entry' and rm.lanes[aux_down].type == 'exit'
+    assert rm.lanes[ramp].successors == [aux_up]
+    assert rm.lanes[aux_down].successors == [off]
+    assert rm.lanes[aux_up].left == _lane(rm, 5, 600.0) and rm.lanes[aux_up].right == -1
+    # lane 5 upstream of the weave continues in lane 5, and the off-ramp has no neighbour
+    l5 = _lane(rm, 5, 100.0)
+    assert [rm.lanes[i].number for i in rm.lanes[l5].successors] == [5]
+    assert rm.lanes[off].left == -1 and rm.lanes[off].right == -1
+    assert rm.lanes[_lane(rm, 1, 1000.0)].left == -1
+
+
+def test_map_lane_types_and_graph_i80():
+    rm = RoadMap.for_site('i80')
+    acc = _lane(rm, 7, 300.0)
+    assert rm.lanes[acc].type == 'entry' and rm.lanes[acc].successors == []
+    assert rm.lanes[acc].left == _lane(rm, 6, 300.0)
+    assert rm.lanes[_lane(rm, 7, -100.0)].type == 'onRamp'
+    assert rm.lanes[_lane(rm, 1, 300.0)].type == 'HOV'
+    assert rm.lanes[_lane(rm, 6, 1000.0)].right == -1
+
+
+def test_map_extends_past_study_area(site_map):
+    site, rm = site_map
+    end_ft = {'us101': 2100.0, 'i80': 1650.0}[site]
+    for number in range(1, 6):
+        last = rm.lane_by_number(number)[-1]
+        assert rm.lanes[last].centre[-1, 0] >= FT * end_ft + 200.0
+        assert rm.lanes[rm.lane_by_number(number)[0]].centre[0, 0] <= -50.0
+
+
+def test_map_frenet_roundtrip(site_map):
+    _, rm = site_map
+    rng = np.random.default_rng(3)
+    lane = rng.integers(0, len(rm.lanes), 500)
+    s = rng.uniform(0.0, rm.lengths[lane])
+    d = rng.uniform(-1.5, 1.5, 500)
+    p, h = rm.point_at(lane, s)
+    q = p + d[:, None] * np.stack([-np.sin(h), np.cos(h)], axis=1)
+    s2, d2 = rm.frenet(lane, q[:, 0], q[:, 1])
+    np.testing.assert_allclose(s2, s, atol=1e-6)
+    np.testing.assert_allclose(d2, d, atol=1e-6)
+    # and the lane at that point (well inside) is that lane or a lane of the same NGSIM number
+    inside = np.abs(d) < 1.2
+    got = rm.lane_at(q[inside, 0], q[inside, 1], h[inside])
+    assert np.all(rm.numbers[got] == rm.numbers[lane[inside]])
+
+
+def test_map_centreline_offset_and_spacing():
+    rm = RoadMap.for_site('us101')
+    lane = _lane(rm, 3, 1000.0)
+    xy, s = rm.centreline(lane, offset=1.0, spacing=2.0)
+    assert np.allclose(np.diff(s)[:-1], 2.0) and s[-1] == pytest.approx(rm.lanes[lane].length)
+    _, d = rm.frenet(lane, xy[:, 0], xy[:, 1])
+    np.testing.assert_allclose(d, 1.0, atol=1e-9)
+
+
+def test_map_lane_at_off_map_and_heading():
+    rm = RoadMap.for_site('us101')
+    p = local_to_map(np.array([30.0, 30.0, 400.0]), np.array([1000.0, 1000.0, 1000.0]))
+    got = rm.lane_at(p[:, 0], p[:, 1], np.array([0.0, np.pi, 0.0]))
+    assert got[0] >= 0 and rm.lanes[got[0]].number == 3
+    assert got[1] == -1  # driving against the lane direction
+    assert got[2] == -1  # 120 m right of the road
+    assert rm.lane_at(p[:1, 0], p[:1, 1])[0] == got[0]  # no heading given
+
+
+def test_map_missing_file_says_where(tmp_path):
+    with pytest.raises(MapError, match='not found'):
+        RoadMap.load(tmp_path / 'nope.xodr')
+
+
+@pytest.mark.parametrize('site', ['us101', 'i80'])
+def test_map_lane_at_agrees_with_lane_id_on_replica_sample(site, shared_ngsim):
+    """Done-when of issue 3: >= 98 % of the rows of the committed replica samples (simulated data)."""
+    rm = RoadMap.for_site(site)
+    rows = read_ngsim(shared_ngsim / 'replica' / SAMPLES[site], site=site).rows
+    got = rm.lane_at(rows['x'], rows['y'], rows['yaw'])
+    number = np.where(got >= 0, rm.numbers[np.maximum(got, 0)], 0)
+    agree = number == rows['lane']
+    assert agree.mean() >= 0.98, f'{site}: lane_at agrees with Lane_ID on {agree.mean():.4f} of rows'
+    for lane_id in np.unique(rows['lane']):
+        sel = rows['lane'] == lane_id
+        assert agree[sel].mean() >= 0.95, f'{site} Lane_ID {lane_id}: {agree[sel].mean():.4f}'
