@@ -117,6 +117,13 @@ def run_node_demo(bag: Path, site: str, n_frames: int, out: Path, rate: float) -
     threading.Thread(target=lambda: log_lines.extend(iter(node.stdout.readline, '')), daemon=True).start()
     rec = Recorder(OUTPUT)
     try:
+        deadline = time.time() + 60
+        while not any('ready' in line for line in log_lines) and node.poll() is None and time.time() < deadline:
+            time.sleep(0.1)
+        if node.poll() is not None or not any('ready' in line for line in log_lines):
+            time.sleep(0.5)
+            print(''.join(log_lines[-30:]), file=sys.stderr)
+            raise SystemExit(f'demo: the predictor did not start (status {node.poll()})')
         cmd = replay_cmd + [str(bag), '--topic-remap', f'/objects:={INPUT}', '--wait-for-subscribers', '1',
                             '--wait-timeout', '60', '--rate', str(rate)]
         print(f'demo: {" ".join(cmd)}', flush=True)
