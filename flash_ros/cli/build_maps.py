@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from flash_ros.cadgeom import report
 from flash_ros.mapbuild import SITE_SPECS, build_site
 
 
@@ -26,6 +27,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'build_maps: geometry folder not found: {args.geometry}', file=sys.stderr)
         return 2
     for site in args.site or sorted(SITE_SPECS):
+        if args.geometry is not None:
+            print(report(site, args.geometry))
         out = build_site(site, args.out)
         print(f'wrote {out}')
     return 0
