@@ -19,6 +19,8 @@ are dropped and counted in the optional `stats` dict.
 
 from __future__ import annotations
 
+import functools
+import struct
 from typing import Any
 
 import numpy as np
@@ -103,6 +105,66 @@ def table_msg(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME):
     return PointCloud2(header=header(stamp, frame_id), height=1, width=len(table), fields=fields,
                        is_bigendian=False, point_step=dt.itemsize, row_step=dt.itemsize * len(table),
                        data=data, is_dense=True)
+
+
+def _cdr_string(buf: bytearray, text: str) -> None:
+    raw = text.encode() + b'\0'
+    _align(buf, 4)
+    buf += struct.pack('<I', len(raw)) + raw
+
+
+def _align(buf: bytearray, n: int) -> None:
+    buf += b'\0' * (-(len(buf) - 4) % n)  # CDR alignment counts from after the 4-byte encapsulation
+
+
+@functools.lru_cache(maxsize=16)
+def _fields_cdr(dt: np.dtype, frame_id: str) -> tuple[bytes, bytes]:
+    """The constant parts of a table's PointCloud2 CDR: (frame_id string + padding, fields sequence + is_bigendian).
+
+    Computed once per (dtype, frame_id): encoding a frame is then a few `struct.pack`s and
+    one `tobytes` of the table, instead of rosbags' generic per-field serializer (about
+    0.25 ms a frame). The bytes are those of rosbags' serializer (checked by the tests).
+    """
+    head = bytearray(b'\0' * 12)  # encapsulation + stamp, replaced per message
+    _cdr_string(head, frame_id)
+    _align(head, 4)
+    part = bytearray(head)
+    start = len(part)
+    part += b'\0' * 8  # height, width
+    part += struct.pack('<I', len(dt.names))
+    for name in dt.names:
+        base, offset = dt.fields[name][:2]
+        code = _CODES.get(base.str[1:])
+        if code is None or base.shape:
+            raise CodecError(f'field {name!r}: dtype {base} has no PointField datatype')
+        _cdr_string(part, name)
+        _align(part, 4)
+        part += struct.pack('<IB', offset, code)
+        _align(part, 4)
+        part += struct.pack('<I', 1)
+    part += b'\0'  # is_bigendian = false
+    return bytes(head[12:]), bytes(part[start + 8:])
+
+
+def encode_table(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME) -> bytes:
+    """CDR bytes of `table_msg(table, stamp, frame_id)`, built directly (vectorised data, cached field list)."""
+    dt = table.dtype
+    if dt.isnative is False or any(dt.fields[n][0].byteorder == '>' for n in dt.names):
+        return serialize(table_msg(table, stamp, frame_id), POINTCLOUD2)
+    frame_part, fields_part = _fields_cdr(dt, frame_id)
+    ns = stamp_to_ns(stamp)
+    n = len(table)
+    buf = bytearray(b'\0\x01\0\0')
+    buf += struct.pack('<iI', ns // 1_000_000_000, ns % 1_000_000_000)
+    buf += frame_part
+    buf += struct.pack('<II', 1, n)
+    buf += fields_part
+    _align(buf, 4)
+    data = np.ascontiguousarray(table).tobytes()
+    buf += struct.pack('<III', dt.itemsize, dt.itemsize * n, len(data))
+    buf += data
+    buf += b'\x01'  # is_dense
+    return bytes(buf)
 
 
 def _view(msg, what: str) -> tuple[np.ndarray, dict[str, Any]]:
@@ -203,7 +265,7 @@ def objects_msg(frame: Frame):
 
 def encode_objects(frame: Frame) -> bytes:
     """Frame -> CDR bytes of a PointCloud2 object table."""
-    return serialize(objects_msg(frame), POINTCLOUD2)
+    return encode_table(np.asarray(frame.objects, dtype=OBJECT_DTYPE), frame.stamp, frame.frame_id)
 
 
 def decode_objects_msg(msg, *, stats: dict | None = None, what: str = 'objects') -> Frame:
@@ -234,7 +296,7 @@ def predictions_msg(pred: Predictions):
 
 def encode_predictions(pred: Predictions) -> bytes:
     """Predictions -> CDR bytes of a PointCloud2 prediction table (rows as given: (id, goal, t))."""
-    return serialize(predictions_msg(pred), POINTCLOUD2)
+    return encode_table(np.asarray(pred.table, dtype=PREDICTION_DTYPE), pred.stamp, pred.frame_id)
 
 
 def decode_predictions_msg(msg, *, stats: dict | None = None, what: str = 'predictions') -> Predictions:

@@ -235,18 +235,22 @@ class _Parser:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter('error')
-                    num = np.loadtxt(io.BytesIO(chunk), delimiter=lay.delimiter, usecols=self.usecols,
+                    # whitespace rows: parse every column so loadtxt itself enforces one column count
+                    # for all rows (with usecols it would not); CSV rows: commas were counted above
+                    num = np.loadtxt(io.BytesIO(chunk), delimiter=lay.delimiter,
+                                     usecols=self.usecols if lay.delimiter else None,
                                      comments=None, ndmin=2, dtype=np.float64, quotechar='"')
+                    if lay.delimiter is None:
+                        if num.shape[1] != lay.ncols:
+                            raise ValueError('column count')
+                        num = num[:, self.usecols]
                     text = {n: np.loadtxt(io.BytesIO(chunk), delimiter=lay.delimiter, usecols=[lay.text[n]],
                                           comments=None, ndmin=1, dtype='U32', quotechar='"')
                             for n in self.text_names}
             except (ValueError, UserWarning):
                 ok = False
             else:
-                if lay.delimiter is None:
-                    ok = num.shape[0] == n_lines and self._ws_counts_ok(chunk, n_lines)
-                else:
-                    ok = num.shape[0] == n_lines
+                ok = num.shape[0] == n_lines
         if ok:
             lines = np.arange(first_line, first_line + n_lines, dtype=np.int64)
             return num, {k: np.char.strip(v) for k, v in text.items()}, lines
@@ -259,16 +263,6 @@ class _Parser:
         ends = np.r_[nl, b.size - 1] if not chunk.endswith(b'\n') else nl
         per_line = np.diff(np.r_[0, commas[ends]])
         return per_line.size == n_lines and bool(np.all(per_line == self.layout.ncols - 1)) and b'""' not in chunk
-
-    def _ws_counts_ok(self, chunk: bytes, n_lines: int) -> bool:
-        b = np.frombuffer(chunk, np.uint8)
-        space = (b == 32) | (b == 9) | (b == 10) | (b == 13)
-        starts = np.flatnonzero(~space & np.r_[True, space[:-1]])
-        nl = np.flatnonzero(b == 10)
-        if not chunk.endswith(b'\n'):
-            nl = np.r_[nl, b.size]
-        per_line = np.diff(np.r_[0, np.searchsorted(starts, nl)])
-        return per_line.size == n_lines and bool(np.all(per_line == self.layout.ncols))
 
     def _slow(self, chunk: bytes, first_line: int):
         """Line-by-line parse of a chunk that failed the fast path: names each bad line."""
@@ -348,8 +342,9 @@ class _OrderCheck:
         n = frame.size
         if n == 0:
             return np.ones(0, bool)
-        keys = np.unique(np.stack([period, vehicle], 1), axis=0)
-        prev_keys = [(int(a), int(b)) for a, b in keys if (int(a), int(b)) in self.last]
+        packed = np.unique((period.astype(np.int64) << 32) | vehicle.astype(np.int64))
+        prev_keys = [k for k in zip((packed >> 32).tolist(), (packed & 0xFFFFFFFF).tolist(), strict=True)
+                     if k in self.last]
         # pseudo rows carrying the previous chunks' maximum of each key
         pp = np.array([k[0] for k in prev_keys], np.int64)
         pv = np.array([k[1] for k in prev_keys], np.int64)

@@ -141,3 +141,12 @@ def test_string_and_clock_round_trip():
     assert codec.decode_string(codec.encode_string('{"site": "i80"}')) == '{"site": "i80"}'
     clock = codec.TYPESTORE.deserialize_cdr(codec.encode_clock(1113433143.2), codec.CLOCK)
     assert (clock.clock.sec, clock.clock.nanosec) == (1113433143, 200_000_000)
+
+
+@pytest.mark.parametrize('n', [0, 1, 3, 250])
+@pytest.mark.parametrize('frame_id', ['map', '', 'odom_frame'])
+def test_fast_encoder_bytes_equal_rosbags_serializer(n, frame_id):
+    frame = Frame(stamp=1118846985.2 + n, objects=random_objects(n), frame_id=frame_id)
+    assert encode_objects(frame) == codec.serialize(codec.objects_msg(frame), codec.POINTCLOUD2)
+    pred = Predictions(stamp=0.25 * n, table=random_predictions(n), frame_id=frame_id)
+    assert encode_predictions(pred) == codec.serialize(codec.predictions_msg(pred), codec.POINTCLOUD2)
