@@ -525,7 +525,8 @@ def read_ngsim(path: str | Path, *, site: str | None = None, strict: bool = True
                 if part is not None:
                     parts.append(part)
         except (OSError, EOFError, gzip.BadGzipFile) as exc:
-            raise NgsimError(f'{path}:{line}: cannot read (corrupt or truncated file?): {exc}') from None
+            # `line` rows were read completely; the failure is at the next one
+            raise NgsimError(f'{path}:{line + 1}: cannot read (corrupt or truncated file?): {exc}') from None
     if not parts or sum(p['vehicle'].size for p in parts) == 0:
         raise NgsimError(f'{path}:{line}: no valid rows' + (f' (skipped {parser.skipped})' if parser.skipped else ''))
     cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
