@@ -36,6 +36,10 @@ BUNDLED_DIR = Path(__file__).resolve().parent / 'models'
 BASELINES_FILE = 'baselines.json'
 #: log-sd of the MDN head is clipped to this range (sd factor e^-7 ... e^7 of y_std).
 LOG_SD_RANGE = (-7.0, 7.0)
+#: Physical envelope of a predicted profile: no faster than holding +MAX_ACCEL from now, no slower
+#: than braking at MAX_DECEL to a stop [m/s^2]. A safety net for inputs far outside the training data.
+MAX_ACCEL = 4.0
+MAX_DECEL = 9.0
 _ARRAYS = ('w1', 'b1', 'w2', 'b2', 'w3', 'b3', 'x_mean', 'x_std', 'y_mean', 'y_std')
 
 
@@ -210,11 +214,14 @@ def gaussian_nll(y, mean, var) -> np.ndarray:
 
 def _decode(x: np.ndarray, out: np.ndarray, ym: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Network outputs (normalised residuals over CV) to mean and variance of the distances."""
-    speed = np.maximum(x[:, 0].astype(np.float64), 0.0)
-    mean = speed[:, None] * HORIZONS + ym + ys * out[:, :5]
+    speed = np.maximum(x[:, 0].astype(np.float64), 0.0)[:, None]
+    mean = speed * HORIZONS + ym + ys * out[:, :5]
     sd = ys * np.exp(np.clip(out[:, 5:], *LOG_SD_RANGE))
+    hi = speed * HORIZONS + 0.5 * MAX_ACCEL * HORIZONS ** 2
+    t_stop = np.minimum(HORIZONS, speed / MAX_DECEL)
+    lo = speed * t_stop - 0.5 * MAX_DECEL * t_stop ** 2
     # a vehicle does not reverse on a highway: distances are >= 0 and non-decreasing
-    mean = np.maximum.accumulate(np.maximum(mean, 0.0), axis=1)
+    mean = np.maximum.accumulate(np.clip(mean, lo, hi), axis=1)
     return mean, sd * sd
 
 

@@ -127,34 +127,40 @@ def box_corners(x, y, yaw, length, width) -> np.ndarray:
     return np.stack([cx, cy], axis=-1)
 
 
-def _point_segment_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from points p (k, P, 1, 2) to segments a-b (k, 1, S, 2) -> (k, P, S)."""
-    ab = b - a
-    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+def _point_box_dist(px, py, cx, cy, yaw, hl, hw) -> np.ndarray:
+    """Distance from points (k, P) to boxes (k, 1) given by centre, heading and half sizes; 0 inside."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    rx, ry = px - cx, py - cy
+    qx = np.abs(rx * c + ry * s) - hl
+    qy = np.abs(-rx * s + ry * c) - hw
+    return np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
 
 
-def _overlap(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
-    """Separating-axis test of two convex quadrilaterals per pair, (k,) bool."""
-    k = ca.shape[0]
-    sep = np.zeros(k, bool)
-    for poly in (ca, cb):
-        edges = np.roll(poly, -1, axis=1) - poly  # (k, 4, 2)
-        axes = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)[:, :2]  # 2 distinct normals of a rectangle
-        pa = np.einsum('kpd,kad->kap', ca, axes)
-        pb = np.einsum('kpd,kad->kap', cb, axes)
-        sep |= ((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))).any(-1)
-    return ~sep
+def box_distance(xa, ya, ha, la, wa, xb, yb, hb, lb, wb) -> np.ndarray:
+    """Shortest distance between oriented boxes a and b, per pair (k,); 0 where they overlap.
 
-
-def box_distance(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
-    """Shortest distance between oriented boxes given by corners (k, 4, 2) each; 0 where they overlap."""
-    if ca.shape[0] == 0:
+    Two disjoint convex polygons are closest at a vertex of one of them, so the
+    distance is the smallest vertex-to-box distance both ways; overlap is the
+    separating-axis test on the 4 box axes.
+    """
+    xa, ya, ha, la, wa, xb, yb, hb, lb, wb = (np.asarray(v, np.float64) for v in (xa, ya, ha, la, wa, xb, yb, hb,
+                                                                                  lb, wb))
+    if xa.size == 0:
         return np.zeros(0)
-    ea, eb = np.roll(ca, -1, axis=1), np.roll(cb, -1, axis=1)
-    d1 = _point_segment_dist(ca[:, :, None], cb[:, None], eb[:, None]).min(axis=(1, 2))
-    d2 = _point_segment_dist(cb[:, :, None], ca[:, None], ea[:, None]).min(axis=(1, 2))
-    return np.where(_overlap(ca, cb), 0.0, np.minimum(d1, d2))
+    ca = box_corners(xa, ya, ha, la, wa)
+    cb = box_corners(xb, yb, hb, lb, wb)
+    d_ab = _point_box_dist(cb[..., 0], cb[..., 1], xa[:, None], ya[:, None], ha[:, None], 0.5 * la[:, None],
+                           0.5 * wa[:, None]).min(axis=1)
+    d_ba = _point_box_dist(ca[..., 0], ca[..., 1], xb[:, None], yb[:, None], hb[:, None], 0.5 * lb[:, None],
+                           0.5 * wb[:, None]).min(axis=1)
+    # separating axes: the two axes of each box; projected half extent of a box on unit axis u
+    dx, dy = xb - xa, yb - ya
+    sep = np.zeros(xa.shape, bool)
+    for h in (ha, ha + np.pi / 2, hb, hb + np.pi / 2):
+        ra = 0.5 * (la * np.abs(np.cos(h - ha)) + wa * np.abs(np.sin(h - ha)))
+        rb = 0.5 * (lb * np.abs(np.cos(h - hb)) + wb * np.abs(np.sin(h - hb)))
+        sep |= np.abs(dx * np.cos(h) + dy * np.sin(h)) > ra + rb
+    return np.where(sep, np.minimum(d_ab, d_ba), 0.0)
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -264,14 +270,19 @@ class Neighbours:
     change: np.ndarray  # (m,) change-lane family
     front: np.ndarray  # (m, max_front) int64, nearest ahead first
     front_valid: np.ndarray  # (m, max_front) bool
+    front_lon: np.ndarray  # (m, max_front) offset ahead along the agent's heading [m]
     side: np.ndarray  # (m, max_side) int64, nearest centre first
     side_valid: np.ndarray  # (m, max_side) bool
-    lon: np.ndarray  # (m, n) offset of every agent along the goal row agent's heading [m]
-    dist: np.ndarray  # (m, n) centre-to-centre distance [m]
+    side_lon: np.ndarray  # (m, max_side) offset along the agent's heading (< 0 behind) [m]
+    side_dist: np.ndarray  # (m, max_side) centre-to-centre distance [m]
 
 
 def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> Neighbours:
-    """Front and side agents of every goal row (the selection step of `profile_inputs`)."""
+    """Front and side agents of every goal row (the selection step of `profile_inputs`).
+
+    Geometry is computed once per agent pair (n x n), and the selection once per distinct
+    (agent, lane) pair, since several goals of an agent share their followed or target lane.
+    """
     cfg = cfg or FeatureConfig()
     agent = np.asarray(goals.agent, dtype=np.int64)
     m, n = agent.size, len(agents)
@@ -284,20 +295,48 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     reach = lane_lines(roadmap)
     lane = np.asarray(agents.lane, dtype=np.int64)
     change = goal_family(goals.goal_type, lane[agent], goal_lane, reach)
-    dx = agents.x[None, :] - agents.x[agent][:, None]
-    dy = agents.y[None, :] - agents.y[agent][:, None]
+    x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
+    dx = x[None, :] - x[:, None]
+    dy = y[None, :] - y[:, None]
     dist = np.hypot(dx, dy)
-    c, s = np.cos(agents.yaw[agent]), np.sin(agents.yaw[agent])
-    lon = dx * c[:, None] + dy * s[:, None]
-    near = (dist <= cfg.radius) & (np.arange(n)[None, :] != agent[:, None])
+    lon = dx * np.cos(agents.yaw)[:, None] + dy * np.sin(agents.yaw)[:, None]
+    near = dist <= cfg.radius
+    np.fill_diagonal(near, False)
+    n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
     # front agents: ahead on the followed lane line (goal lane for follow, current lane for change)
     followed = np.where(change, lane[agent], goal_lane)
-    front_ok = near & (lon > 0) & on_line(reach, followed, lane)
-    front, front_valid = _nearest(np.where(front_ok, lon, np.inf), min(cfg.max_front, MAX_FRONT))
+    front, front_valid = _select(agent, followed, np.ones(m, bool), near & (lon > 0), lon, lane, reach, n_f)
     # side agents (change family): on the target lane's line, ahead or behind, nearest centre first
-    side_ok = near & change[:, None] & on_line(reach, goal_lane, lane)
-    side, side_valid = _nearest(np.where(side_ok, dist, np.inf), min(cfg.max_side, MAX_SIDE))
-    return Neighbours(change, front, front_valid, side, side_valid, lon, dist)
+    side, side_valid = _select(agent, goal_lane, change, near, dist, lane, reach, n_s)
+    return Neighbours(change, front, front_valid, lon[agent[:, None], front], side, side_valid,
+                      lon[agent[:, None], side], dist[agent[:, None], side])
+
+
+def _select(agent, line_lane, active, ok, key, lane, reach, k) -> tuple[np.ndarray, np.ndarray]:
+    """Per goal row, the k agents with the smallest `key` among `ok` agents on `line_lane`'s line."""
+    m = agent.size
+    idx = np.zeros((m, k), np.int64)
+    valid = np.zeros((m, k), bool)
+    if k == 0 or m == 0 or not active.any():
+        return idx, valid
+    n_l = reach.shape[0]
+    pair = np.where(active & (line_lane >= 0) & (line_lane < n_l), agent * (n_l + 1) + line_lane, -1)
+    uniq, inv = np.unique(pair, return_inverse=True)
+    live = uniq >= 0
+    ua, ul = uniq // (n_l + 1), uniq % (n_l + 1)
+    cand = ok[ua] & on_line(reach, np.where(live, ul, -1), lane)  # (u, n)
+    rows, cols = np.nonzero(cand)
+    kv = key[ua[rows], cols]
+    order = np.lexsort((kv, rows))
+    rows, cols = rows[order], cols[order]
+    first = np.searchsorted(rows, rows)  # rows are sorted: first occurrence of each row
+    rank = np.arange(rows.size) - first
+    keep = rank < k
+    u_idx = np.zeros((uniq.size, k), np.int64)
+    u_val = np.zeros((uniq.size, k), bool)
+    u_idx[rows[keep], rank[keep]] = cols[keep]
+    u_val[rows[keep], rank[keep]] = True
+    return u_idx[inv], u_val[inv]
 
 
 def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
@@ -317,7 +356,7 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
     j, ok = nb.front, nb.front_valid
     n_f = j.shape[1]
     if n_f:
-        gap = np.take_along_axis(nb.lon, j, axis=1) - 0.5 * (agents.length[agent][:, None] + agents.length[j])
+        gap = nb.front_lon - 0.5 * (agents.length[agent][:, None] + agents.length[j])
         block = np.stack([agents.speed[j], agents.accel[j], class_code(agents.cls[j]), gap], axis=-1)
         block[~ok] = 0.0
         x[:, FRONT_START:FRONT_START + n_f * N_FRONT] = block.reshape(m, -1)
@@ -325,37 +364,21 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
     j, ok = nb.side, nb.side_valid
     n_s = j.shape[1]
     if n_s:
-        flag = np.where(np.take_along_axis(nb.lon, j, axis=1) >= 0, 1.0, -1.0)
-        cdist = np.take_along_axis(nb.dist, j, axis=1)
+        flag = np.where(nb.side_lon >= 0, 1.0, -1.0)
         rows, cols = np.nonzero(ok)
         bd = np.zeros((m, n_s))
         if rows.size:
-            a_idx, b_idx = agent[rows], j[rows, cols]
-            ca = box_corners(agents.x[a_idx], agents.y[a_idx], agents.yaw[a_idx], agents.length[a_idx],
-                             agents.width[a_idx])
-            cb = box_corners(agents.x[b_idx], agents.y[b_idx], agents.yaw[b_idx], agents.length[b_idx],
-                             agents.width[b_idx])
-            bd[rows, cols] = box_distance(ca, cb)
-        block = np.stack([flag, cdist, bd, agents.speed[j], agents.accel[j], class_code(agents.cls[j])], axis=-1)
+            n = len(agents)
+            pair, inv = np.unique(agent[rows] * n + j[rows, cols], return_inverse=True)
+            ia, ib = pair // n, pair % n
+            bd[rows, cols] = box_distance(agents.x[ia], agents.y[ia], agents.yaw[ia], agents.length[ia],
+                                          agents.width[ia], agents.x[ib], agents.y[ib], agents.yaw[ib],
+                                          agents.length[ib], agents.width[ib])[inv]
+        block = np.stack([flag, nb.side_dist, bd, agents.speed[j], agents.accel[j], class_code(agents.cls[j])],
+                         axis=-1)
         block[~ok] = 0.0
         x[:, SIDE_START:SIDE_START + n_s * N_SIDE] = block.reshape(m, -1)
 
     n_front = nb.front_valid.sum(axis=1).astype(np.int64)
     n_side = np.where(nb.change, nb.side_valid.sum(axis=1), 0).astype(np.int64)
     return ProfileInputs(x.astype(np.float32), expert_index(nb.change, n_front, n_side), nb.change, n_front, n_side)
-
-
-def _nearest(key: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Column indices (m, k) of the k smallest finite keys per row, ascending, and their validity."""
-    m, n = key.shape
-    if k == 0 or n == 0:
-        return np.zeros((m, k), np.int64), np.zeros((m, k), bool)
-    kk = min(k, n)
-    part = np.argpartition(key, kk - 1, axis=1)[:, :kk] if kk < n else np.argsort(key, axis=1)[:, :kk]
-    order = np.argsort(np.take_along_axis(key, part, axis=1), axis=1)
-    idx = np.take_along_axis(part, order, axis=1)
-    valid = np.isfinite(np.take_along_axis(key, idx, axis=1))
-    if kk < k:
-        idx = np.pad(idx, ((0, 0), (0, k - kk)))
-        valid = np.pad(valid, ((0, 0), (0, k - kk)))
-    return idx, valid

@@ -104,12 +104,13 @@ def test_side_agents_are_in_the_target_lane_and_routing_matches_counts(scene):
 
 def test_box_distance_matches_dense_boundary_sampling():
     rng = np.random.default_rng(3)
-    k = 40
-    a = box_corners(rng.uniform(-5, 5, k), rng.uniform(-5, 5, k), rng.uniform(-3, 3, k), rng.uniform(2, 6, k),
-                    rng.uniform(1, 2.5, k))
-    b = box_corners(rng.uniform(-5, 5, k), rng.uniform(-5, 5, k), rng.uniform(-3, 3, k), rng.uniform(2, 6, k),
-                    rng.uniform(1, 2.5, k))
-    got = box_distance(a, b)
+    k = 60
+    pa_ = [rng.uniform(-5, 5, k), rng.uniform(-5, 5, k), rng.uniform(-3, 3, k), rng.uniform(2, 6, k),
+           rng.uniform(1, 2.5, k)]
+    pb_ = [rng.uniform(-5, 5, k), rng.uniform(-5, 5, k), rng.uniform(-3, 3, k), rng.uniform(2, 6, k),
+           rng.uniform(1, 2.5, k)]
+    got = box_distance(*pa_, *pb_)
+    a, b = box_corners(*pa_), box_corners(*pb_)
     t = np.linspace(0, 1, 200)[:, None]
 
     def boundary(c):

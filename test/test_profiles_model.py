@@ -1,0 +1,190 @@
+"""The MDN experts: NLL, training, normalisation round-trip, load errors, CV/DA baselines."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from flash_ros.experts import (
+    BUNDLED_DIR,
+    Baselines,
+    ModelError,
+    ProfileModel,
+    cv_profile,
+    da_mean,
+    da_profile,
+    gaussian_nll,
+)
+from flash_ros.layout import EXPERTS, HORIZONS, N_EXPERTS, N_FEATURES, ProfileInputs
+from flash_ros.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
+
+
+def _synthetic(n, seed=0):
+    """Distances of a vehicle holding its acceleration for 2 s, plus noise growing with the horizon."""
+    rng = np.random.default_rng(seed)
+    x = np.zeros((n, N_FEATURES), np.float32)
+    x[:, 0] = rng.uniform(2, 30, n)
+    x[:, 1] = rng.normal(0, 1.0, n)
+    x[:, 2] = rng.choice([1, 2, 3], n)
+    t_acc = np.minimum(HORIZONS, 2.0)
+    dist = x[:, :1] * HORIZONS + 0.5 * x[:, 1:2] * t_acc ** 2 + x[:, 1:2] * t_acc * (HORIZONS - t_acc)
+    dist = dist + rng.normal(0, 0.3, (n, 5)) * HORIZONS
+    return x, np.maximum(dist, 0.0)
+
+
+def test_mdn_nll_is_the_diagonal_gaussian_nll():
+    rng = np.random.default_rng(1)
+    out = torch.tensor(rng.normal(size=(7, 10)), dtype=torch.float64)
+    y = torch.tensor(rng.normal(size=(7, 5)), dtype=torch.float64)
+    mu, sd = out[:, :5].numpy(), np.exp(out[:, 5:].numpy())
+    want = np.mean([sum(-math.log(1 / (sd[i, k] * math.sqrt(2 * math.pi))
+                                  * math.exp(-0.5 * ((y[i, k].item() - mu[i, k]) / sd[i, k]) ** 2))
+                        for k in range(5)) for i in range(7)])
+    assert float(mdn_nll(out, y)) == pytest.approx(want, rel=1e-9)
+    assert gaussian_nll(y.numpy(), mu, sd ** 2).sum(axis=1).mean() == pytest.approx(want, rel=1e-9)
+    # the NLL is lowest at the true mean, and a too-narrow sd is penalised
+    wide = out.clone()
+    wide[:, :5] = y
+    assert float(mdn_nll(wide, y)) < float(mdn_nll(out, y))
+
+
+def test_training_beats_constant_velocity_on_held_out_data():
+    x, d = _synthetic(6000)
+    xv, dv = _synthetic(2000, seed=9)
+    e = fit_expert(0, x, d, xv, dv, TrainSettings(batch=256, epochs=8, seed=0))
+    mean, var = e.predict(xv.astype(np.float64))
+    cv = xv[:, :1] * HORIZONS
+    rmse = np.sqrt(((mean - dv) ** 2).mean(axis=0))
+    rmse_cv = np.sqrt(((cv - dv) ** 2).mean(axis=0))
+    assert rmse[-1] < 0.5 * rmse_cv[-1]
+    assert gaussian_nll(dv, mean, var).sum(1).mean() == pytest.approx(e.card['val_nll'], abs=0.05)
+    assert e.card['train_samples'] == 6000 and e.card['epochs'] == 8 and len(e.card['nll_per_epoch']) == 8
+
+
+def test_numpy_inference_matches_torch_and_survives_save_load(tmp_path):
+    x, d = _synthetic(3000)
+    experts = [fit_expert(i, x, d, x[:200], d[:200], TrainSettings(batch=512, epochs=1, seed=i)) for i in range(4)]
+    experts += [widen(experts[0], i, 0) for i in range(4, N_EXPERTS)]
+    b = fit_baselines(x[:, 0], x[:, 1], d)
+    model = ProfileModel(experts, b)
+    model.save(tmp_path)
+    loaded = ProfileModel.load(tmp_path)
+    rng = np.random.default_rng(5)
+    xs, _ = _synthetic(300, seed=5)
+    xs[:, 3:] = rng.normal(size=(300, N_FEATURES - 3))
+    expert = rng.integers(0, N_EXPERTS, 300)
+    inputs = ProfileInputs(xs, expert, expert >= 4, np.zeros(300, int), np.zeros(300, int))
+    mean, var = loaded.predict(inputs)
+    # reference: torch network on explicitly normalised inputs, then de-normalised residual over CV
+    for i in (0, 2, 3, 7):
+        e = loaded.experts[i]
+        net = MDN(len(EXPERTS[i].columns)).double()
+        lin = [m for m in net.net if isinstance(m, torch.nn.Linear)]
+        for layer, w, bias in zip(lin, (e.w1, e.w2, e.w3), (e.b1, e.b2, e.b3), strict=True):
+            layer.weight.data = torch.tensor(w.T, dtype=torch.float64)
+            layer.bias.data = torch.tensor(bias, dtype=torch.float64)
+        rows = expert == i
+        z = (xs[rows][:, EXPERTS[i].columns].astype(np.float64) - e.x_mean) / e.x_std
+        out = net(torch.tensor(z)).detach().numpy()
+        np.testing.assert_allclose(e.raw_head(xs[rows].astype(np.float64)), out, rtol=1e-5, atol=1e-5)
+        ref = xs[rows, :1] * HORIZONS + e.y_mean + e.y_std * out[:, :5]
+        np.testing.assert_allclose(var[rows], (e.y_std * np.exp(np.clip(out[:, 5:], -7, 7))) ** 2, rtol=1e-5,
+                                   err_msg=f'expert {i}')
+        # the mean is the de-normalised residual over CV wherever it is physical (inside the envelope, monotone)
+        v = xs[rows, :1].astype(np.float64)
+        t_stop = np.minimum(HORIZONS, v / 9.0)
+        lo = v * t_stop - 4.5 * t_stop ** 2  # braking at 9 m/s^2 to a stop
+        monotone = np.diff(ref, axis=1, prepend=0) >= 0
+        inside = np.all((ref <= v * HORIZONS + 2.0 * HORIZONS ** 2) & (ref >= lo) & monotone, axis=1)
+        np.testing.assert_allclose(mean[rows][inside], ref[inside], rtol=1e-5, atol=1e-4)
+        assert np.all(mean[rows] <= v * HORIZONS + 2.0 * HORIZONS ** 2 + 1e-9)
+    # an expert widened from expert 0 ignores its extra columns: same answer as expert 0
+    inputs0 = ProfileInputs(xs, np.zeros(300, int), np.zeros(300, bool), np.zeros(300, int), np.zeros(300, int))
+    inputs19 = ProfileInputs(xs, np.full(300, 19), np.ones(300, bool), np.full(300, 3), np.full(300, 3))
+    np.testing.assert_allclose(loaded.predict(inputs0)[0], loaded.predict(inputs19)[0], rtol=1e-9)
+    np.testing.assert_allclose(loaded.baselines.cv_var, b.cv_var)
+
+
+def test_load_errors_name_the_file(tmp_path):
+    with pytest.raises(ModelError, match='model folder not found'):
+        ProfileModel.load(tmp_path / 'nope')
+    model = ProfileModel.load(BUNDLED_DIR)
+    model.save(tmp_path)
+    (tmp_path / 'expert_07.npz').unlink()
+    with pytest.raises(ModelError, match=r'expert_07\.npz.*not found'):
+        ProfileModel.load(tmp_path)
+    (tmp_path / 'expert_07.npz').write_bytes(b'not a zip file')
+    with pytest.raises(ModelError, match=r'expert_07\.npz: cannot read'):
+        ProfileModel.load(tmp_path)
+    e = model.experts[7].arrays()
+    e['w1'] = e['w1'][:, :5]
+    np.savez(tmp_path / 'expert_07.npz', **e)
+    with pytest.raises(ModelError, match=r'expert_07\.npz: expert 7: layer sizes do not chain'):
+        ProfileModel.load(tmp_path)
+    model.save(tmp_path)
+    (tmp_path / 'expert_11.json').write_text('{broken')
+    with pytest.raises(ModelError, match=r'expert_11\.json'):
+        ProfileModel.load(tmp_path)
+    model.save(tmp_path)
+    (tmp_path / 'baselines.json').write_text(json.dumps({'cv_var': [1, 2, 3], 'da_var': [1] * 5, 'da_tau': 1}))
+    with pytest.raises(ModelError, match=r'baselines\.json'):
+        ProfileModel.load(tmp_path)
+
+
+def test_bundled_model_predicts_sane_profiles():
+    model = ProfileModel.load()
+    n = 400
+    rng = np.random.default_rng(2)
+    x = np.zeros((n, N_FEATURES), np.float32)
+    x[:, 0] = rng.uniform(0, 30, n)
+    x[:, 2] = 2
+    expert = rng.integers(0, N_EXPERTS, n)
+    mean, var = model.predict(ProfileInputs(x, expert, expert >= 4, np.zeros(n, int), np.zeros(n, int)))
+    assert mean.shape == var.shape == (n, 5)
+    assert np.all(np.isfinite(mean)) and np.all(var > 0)
+    assert np.all(np.diff(mean, axis=1) >= 0) and np.all(mean >= 0)
+    # a faster vehicle travels further (same expert, no neighbours)
+    fast = ProfileInputs(x[:2].copy(), np.zeros(2, int), np.zeros(2, bool), np.zeros(2, int), np.zeros(2, int))
+    fast.x[0, 0], fast.x[1, 0] = 5.0, 25.0
+    m2, _ = model.predict(fast)
+    assert m2[1, -1] > m2[0, -1] + 50
+
+
+def test_cv_and_da_profiles():
+    b = Baselines(np.arange(1.0, 6.0), np.arange(2.0, 7.0), 2.0)
+    speed = np.array([10.0, 0.0, 20.0])
+    accel = np.array([0.0, 1.0, -12.0])
+    m, v = cv_profile(speed, b)
+    np.testing.assert_allclose(m, speed[:, None] * HORIZONS)
+    np.testing.assert_allclose(v, np.broadcast_to(b.cv_var, (3, 5)))
+    m, v = da_profile(speed, accel, b)
+    np.testing.assert_allclose(m[0], 10 * HORIZONS)  # no acceleration: CV
+    tau = 2.0
+    want = 0.0 + 1.0 * tau * (HORIZONS - tau * (1 - np.exp(-HORIZONS / tau)))
+    np.testing.assert_allclose(m[1], want)
+    # hard braking: the speed reaches 0 and the vehicle then stays put
+    t_stop = -tau * math.log(1 - 20.0 / (12.0 * tau))
+    d_stop = 20 * t_stop - 12 * tau * (t_stop - tau * (1 - math.exp(-t_stop / tau)))
+    assert m[2, -1] == pytest.approx(d_stop) and np.all(np.diff(m[2]) >= 0)
+    # the fit recovers the decay time that generated the data and the variances of the errors
+    rng = np.random.default_rng(0)
+    s, a = rng.uniform(5, 25, 5000), rng.normal(0, 1, 5000)
+    d = da_mean(s, a, 3.0) + rng.normal(0, 0.5, (5000, 5))
+    fb = fit_baselines(s, a, d)
+    assert fb.da_tau == 3.0
+    np.testing.assert_allclose(fb.da_var, 0.25, rtol=0.1)
+    assert np.all(fb.cv_var > fb.da_var)
+
+
+def test_expert_masks_augment_with_more_agents():
+    change = np.array([0, 0, 0, 1, 1, 1], bool)
+    nf = np.array([0, 2, 3, 0, 1, 3])
+    ns = np.array([0, 0, 0, 2, 3, 1])
+    by = {s.name: expert_mask(s, change, nf, ns) for s in EXPERTS}
+    np.testing.assert_array_equal(by['follow_f0'], [1, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(by['follow_f2'], [0, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(by['change_f0_s0'], [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(by['change_f1_s2'], [0, 0, 0, 0, 1, 0])
+    np.testing.assert_array_equal(by['change_f3_s1'], [0, 0, 0, 0, 0, 1])
