@@ -63,7 +63,7 @@ def test_real_i80_round_trip_rosbags_and_mcap(i80_bag, shared_ngsim):
 
 def test_metadata_splits_and_latched_qos(i80_bag, shared_ngsim):
     meta = bagio.read_metadata(i80_bag)
-    assert meta['site'] == 'i80' and meta['split'] == 'all'
+    assert meta['site'] == 'i80' and meta['split_filter'] == 'all'
     (rec,) = meta['recordings']
     # the scene keeps NGSIM's ids (up to 348); without --max-id the split uses the scene's largest id
     assert rec['max_vehicle_id'] == 348 and rec['rows'] == 20200
@@ -71,6 +71,7 @@ def test_metadata_splits_and_latched_qos(i80_bag, shared_ngsim):
     assert ids.size == 200
     for name in ('train', 'val', 'test'):
         assert np.all(split_of(np.array(rec['split'][name]), 348) == name)
+    assert {int(k): v for k, v in meta['split'].items()} == {v: n for n, ids in rec['split'].items() for v in ids}
     info = yaml.safe_load((i80_bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     qos = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles'][0]['durability']
            for t in info['topics_with_message_count']}

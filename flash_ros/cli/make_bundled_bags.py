@@ -42,11 +42,14 @@ def build(shared: Path, out: Path, replica: Path, log=print) -> dict[str, float]
         if not src.exists():
             raise FileNotFoundError(f'{src}: full replica file missing (run `make replica` first)')
         convert([src], out / name, site=site, split='test', start=WINDOW[0], duration=WINDOW[1], overwrite=True,
-                label='simulated: SUMO replica on the NGSIM site layout (not NGSIM data)', progress=False, log=log)
+                data='simulated replica', description='SUMO replica on the NGSIM site layout, not NGSIM data '
+                '(../shared/ngsim/replica/README.md)', progress=False, log=log)
         sizes[name] = folder_mb(out / name)
     for name, site, rel in REAL:
         convert([shared / rel], out / name, site=site, overwrite=True,
-                label='real NGSIM (US DOT / FHWA 2005), see ../shared/ngsim/SOURCES.md', progress=False, log=log)
+                data='real NGSIM', description='real NGSIM (US DOT / FHWA 2005) via SMARTS, see '
+                '../shared/ngsim/SOURCES.md; every trajectory is real but they start together (not one '
+                'simultaneous scene)', progress=False, log=log)
         sizes[name] = folder_mb(out / name)
     total = sum(sizes.values())
     if total > MAX_TOTAL_MB:

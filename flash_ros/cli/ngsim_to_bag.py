@@ -76,7 +76,8 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
 
 
 def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', start: float | None = None,
-            duration: float | None = None, strict: bool = True, overwrite: bool = False, label: str = '',
+            duration: float | None = None, strict: bool = True, overwrite: bool = False, data: str = '',
+            description: str = '',
             roadmap=None, progress: bool = True, max_id: int | None = None, log=print) -> dict:
     """Library form of the CLI; returns the bag's metadata dict (plus 'counts' and 'seconds')."""
     t_start = time.perf_counter()
@@ -103,7 +104,8 @@ def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', sta
     n_rows = sum(r.size for r in parts)
     if roadmap is None:
         roadmap = _load_map(site, log)
-    meta = {'site': site, 'split': split, 'window': {'start': start, 'duration': duration}, 'data': label,
+    meta = {'site': site, 'split_filter': split, 'window': {'start': start, 'duration': duration}, 'data': data,
+            'description': description, 'split': flat_split(recordings, inputs[0]),
             'sources': sources, 'recordings': recordings, 'frame_id': 'map', 'units': 'SI, map frame, vehicle centre',
             'converter': 'flash_ros ngsim_to_bag'}
     bar = None
@@ -125,6 +127,18 @@ def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', sta
     meta['rows'] = n_rows
     meta['seconds'] = time.perf_counter() - t_start
     return meta
+
+
+def flat_split(recordings: list[dict], where: Path) -> dict[str, str]:
+    """vehicle id (as a JSON key) -> split name over all recordings; an id in two splits is an error."""
+    out: dict[str, str] = {}
+    for rec in recordings:
+        for name, ids in rec['split'].items():
+            for v in ids:
+                if out.setdefault(str(v), name) != name:
+                    raise NgsimError(f'{where}:0: vehicle {v} is {out[str(v)]} in one recording and {name} in another: '
+                                     'convert the recordings into separate bags')
+    return out
 
 
 def _load_map(site: str, log):
@@ -152,7 +166,9 @@ def parser() -> argparse.ArgumentParser:
                    help="the full recording's largest Vehicle_ID, for the split of an excerpt (default: the input's)")
     p.add_argument('--lenient', action='store_true', help='skip bad rows (count them) instead of failing')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output bag')
-    p.add_argument('--label', default='', help='free text stored in the metadata, e.g. "real NGSIM"')
+    p.add_argument('--data', default='', help="what the data is, stored in the metadata and shown by `evaluate`: "
+                   "'real NGSIM' or 'simulated replica'")
+    p.add_argument('--description', default='', help='free text stored in the metadata')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
 
@@ -163,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         parser().error('--start must be >= 0 and --duration > 0')
     try:
         meta = convert(args.inputs, args.output, site=args.site, split=args.split, start=args.start,
-                       duration=args.duration, strict=not args.lenient, overwrite=args.overwrite, label=args.label,
+                       duration=args.duration, strict=not args.lenient, overwrite=args.overwrite, data=args.data,
+                       description=args.description,
                        progress=not args.no_progress, max_id=args.max_id, log=lambda m: print(m, file=sys.stderr))
     except (NgsimError, bagio.BagError) as exc:
         print(f'ngsim_to_bag: error: {exc}', file=sys.stderr)
