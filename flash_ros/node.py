@@ -33,6 +33,7 @@ import struct
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -298,10 +299,16 @@ class PredictorNode:
             c.rejected += 1
             c.rejected_predict += 1
             self.predictor.reset()
+            where = traceback.extract_tb(exc.__traceback__)[-1]
             return self._reject(f'frame {c.received} (stamp {frame.stamp:.3f}, {frame.objects.size} objects) '
-                                f'failed in the predictor, state reset: {type(exc).__name__}: {exc}')
+                                f'failed in the predictor at {Path(where.filename).name}:{where.lineno}, '
+                                f'state reset: {type(exc).__name__}: {exc}')
         self.pub_predictions.publish(out)
         c.answered += 1
+        reason = getattr(self.predictor, 'last_reset', '')
+        if reason:
+            self.log.info(f'stamp {frame.stamp:.3f}: predictor state reset: {reason}',
+                          throttle_duration_sec=LOG_THROTTLE)
         self.pub_processing.publish(self._Float64(data=(time.perf_counter() - t0) * 1e3))
         now = self.node.get_clock().now().nanoseconds
         age_ms = (now - (stamp[0] * 1_000_000_000 + stamp[1])) * 1e-6
