@@ -187,7 +187,8 @@ class RoadMap:
         self.bounds = (allxy.min(axis=0) - 10.0, allxy.max(axis=0) + 10.0)
 
     # ------------------------------------------------------------------ queries
-    def lane_at(self, x, y, yaw=None, *, margin: float = 0.6, max_heading: float = np.pi / 2) -> np.ndarray:
+    def lane_at(self, x, y, yaw=None, *, margin: float = 0.6, max_heading: float = np.pi / 2,
+                strict_heading: bool = False) -> np.ndarray:
         """Best lane index at each pose, -1 off the map, vectorised over agents.
 
         A lane fits a point when the point projects inside it (|d| <= width/2) and
@@ -195,7 +196,11 @@ class RoadMap:
         fitting lanes the one whose centre is nearest (relative to its half
         width) wins. Points up to `margin` metres outside every lane still get
         the nearest lane (noise and half-out vehicles at the road edge).
-        `yaw` may be None or NaN (no heading check).
+        `yaw` may be None or NaN (no heading check). When no lane passes the
+        heading check, the position-only best lane is returned unless
+        `strict_heading`: the heading of a nearly stopped vehicle, derived from
+        noisy positions, can point anywhere, and on these one-way maps the
+        position alone is unambiguous.
         """
         x = np.atleast_1d(np.asarray(x, dtype=np.float64))
         y = np.atleast_1d(np.asarray(y, dtype=np.float64))
@@ -208,10 +213,10 @@ class RoadMap:
         fx, fy, fyaw, fo = x.ravel(), y.ravel(), yaw.ravel(), out.reshape(-1)
         for i in range(0, fx.size, _CHUNK):
             fo[i:i + _CHUNK] = self._lane_at_chunk(fx[i:i + _CHUNK], fy[i:i + _CHUNK], fyaw[i:i + _CHUNK],
-                                                   margin, max_heading)
+                                                   margin, max_heading, strict_heading)
         return out
 
-    def _lane_at_chunk(self, x, y, yaw, margin, max_heading) -> np.ndarray:
+    def _lane_at_chunk(self, x, y, yaw, margin, max_heading, strict_heading) -> np.ndarray:
         rx = x[:, None] - self._a[:, 0]
         ry = y[:, None] - self._a[:, 1]
         ux, uy = self._u[:, 0], self._u[:, 1]
@@ -225,10 +230,16 @@ class RoadMap:
         score = np.abs(d) - half + excess
         # rank fitting lanes by |d| / half width so a point on a lane line goes to the nearer centre
         rank = np.where(score <= 0.0, np.abs(d) / half - 1.0, score)
+        rows = np.arange(len(x))
         bad_heading = np.abs(_wrap(yaw[:, None] - self._hdg)) > max_heading  # NaN yaw -> False
-        rank = np.where(bad_heading, np.inf, rank)
-        k = np.argmin(rank, axis=1)
-        best = rank[np.arange(len(x)), k]
+        ranked = np.where(bad_heading, np.inf, rank)
+        k = np.argmin(ranked, axis=1)
+        best = ranked[rows, k]
+        if not strict_heading:
+            k_any = np.argmin(rank, axis=1)
+            fallback = ~(best <= margin)
+            k = np.where(fallback, k_any, k)
+            best = np.where(fallback, rank[rows, k_any], best)
         lane = self._lane_of[k]
         return np.where(np.isfinite(best) & (best <= margin), lane, -1)
 

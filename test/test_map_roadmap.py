@@ -98,10 +98,12 @@ def test_map_centreline_offset_and_spacing():
 def test_map_lane_at_off_map_and_heading():
     rm = RoadMap.for_site('us101')
     p = local_to_map(np.array([30.0, 30.0, 400.0]), np.array([1000.0, 1000.0, 1000.0]))
-    got = rm.lane_at(p[:, 0], p[:, 1], np.array([0.0, np.pi, 0.0]))
+    got = rm.lane_at(p[:, 0], p[:, 1], np.array([0.0, np.pi, 0.0]), strict_heading=True)
     assert got[0] >= 0 and rm.lanes[got[0]].number == 3
     assert got[1] == -1  # driving against the lane direction
     assert got[2] == -1  # 120 m right of the road
+    loose = rm.lane_at(p[:, 0], p[:, 1], np.array([0.0, np.pi, 0.0]))
+    assert loose[1] == got[0] and loose[2] == -1  # default: position decides when no heading fits
     assert rm.lane_at(p[:1, 0], p[:1, 1])[0] == got[0]  # no heading given
 
 
