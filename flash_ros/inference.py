@@ -130,5 +130,6 @@ def update(prior: np.ndarray, loglik: np.ndarray, has_lik: np.ndarray, starts: n
     log_post -= rep(_segment_logsumexp(log_post, starts, counts), counts)
     post = np.exp(log_post)
     post /= rep(np.add.reduceat(post, starts), counts)  # exact renormalisation after exp rounding
-    gamma = cfg.gamma
+    # forgetting only where there was evidence: an agent with no likelihood this step keeps its prior
+    gamma = np.repeat(np.where(any_lik, cfg.gamma, 0.0), counts)
     return (1.0 - gamma) * post + gamma * rep(1.0 / counts, counts)

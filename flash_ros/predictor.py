@@ -147,13 +147,13 @@ class Predictor:
             raise PredictorError(f'Predictor.step: frame stamp {frame.stamp!r} is not finite')
         self.last_reset = ''
         if self._stamp is not None:
-            if stamp < self._stamp:
+            last = self._stamp
+            if stamp < last:
                 self.reset()
-                self.last_reset = f'time went backwards ({stamp:.3f} < {self._stamp:.3f})'
-            elif stamp - self._stamp > self.cfg.max_gap:
-                gap = stamp - self._stamp
+                self.last_reset = f'time went backwards ({stamp:.3f} < {last:.3f})'
+            elif stamp - last > self.cfg.max_gap:
                 self.reset()
-                self.last_reset = f'gap of {gap:.3f} s > max_gap {self.cfg.max_gap}'
+                self.last_reset = f'gap of {stamp - last:.3f} s > max_gap {self.cfg.max_gap}'
         objs = self._clean(frame.objects)
         self._forget(stamp)
         agents = self._observe(objs, stamp)
@@ -169,9 +169,9 @@ class Predictor:
             keep = np.r_[True, keys[1:] != keys[:-1]]  # a duplicated goal id: keep the first
             keys, goal_agent, goal_id, goal_type = keys[keep], goal_agent[keep], goal_id[keep], goal_type[keep]
             traj = traj.take(keep)
-        prob = self._infer(keys, goal_agent, agents, stamp)
+        prob, renew = self._infer(keys, goal_agent, agents, stamp)
         table = self._table(agents, goal_agent, goal_id, goal_type, prob, traj)
-        self._remember(keys, prob, traj, stamp, agents)
+        self._remember(keys, prob, traj, renew, stamp, agents)
         self._stamp = stamp
         t_end = time.perf_counter()
         ms = 1e3
@@ -276,17 +276,18 @@ class Predictor:
             g_type = np.concatenate([g_type, np.full(idx.size, GoalType.FOLLOW_LANE, np.uint8)])
         return g_agent, g_id, g_type, traj, t_goals, t_prof
 
-    def _infer(self, keys: np.ndarray, goal_agent: np.ndarray, agents: AgentState, stamp: float) -> np.ndarray:
-        """Posterior of every pair: carry-over prior, likelihood of this observation, forgetting."""
+    def _infer(self, keys: np.ndarray, goal_agent: np.ndarray, agents: AgentState, stamp: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior of every pair, and which pairs were scored (their stored trajectory is renewed)."""
         if keys.size == 0:
-            return np.zeros(0)
+            return np.zeros(0), np.zeros(0, bool)
         starts, counts = inference.segments(keys)
         prev = self._pairs
         prior, prev_idx = inference.carry_over(prev.keys, prev.prob, keys, starts, counts)
         matched = prev_idx >= 0
         safe = np.where(matched, prev_idx, 0)
         elapsed = np.where(matched, stamp - (prev.stamp[safe] if prev.keys.size else 0.0), 0.0)
-        has_lik = matched & (elapsed > 1e-9)
+        has_lik = matched & (elapsed > 1e-9)  # a repeated stamp carries no new evidence
         loglik = np.zeros(keys.size)
         if has_lik.any():
             rows = np.flatnonzero(has_lik)
@@ -301,7 +302,11 @@ class Predictor:
             ag = goal_agent[rows]
             loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), at(prev.course), prev.max_lat[src],
                                                     agents.x[ag], agents.y[ag], agents.yaw[ag], self.cfg.inference)
-        return inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference)
+        post = inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference)
+        # renew the stored trajectory of new pairs and of every pair of an agent that was scored (an agent seen
+        # twice at the same stamp keeps the trajectories its next observation must be compared with)
+        scored_agent = np.repeat(np.add.reduceat(has_lik.astype(np.int64), starts) > 0, counts)
+        return post, ~matched | scored_agent
 
     def _table(self, agents: AgentState, goal_agent, goal_id, goal_type, prob, traj: Trajectories) -> np.ndarray:
         """PREDICTION_DTYPE rows, ordered by (id, goal, t): trajectories sampled at the output times."""
@@ -329,12 +334,18 @@ class Predictor:
             table[name] = at(arr)
         return table
 
-    def _remember(self, keys, prob, traj: Trajectories, stamp: float, agents: AgentState) -> None:
-        """Keep this frame's pairs, and the pairs of agents unseen this frame that are not dropped yet."""
+    def _remember(self, keys, prob, traj: Trajectories, renew: np.ndarray, stamp: float, agents: AgentState) -> None:
+        """Keep this frame's pairs (with the new trajectory where `renew`, else the stored one), and the pairs
+        of agents unseen this frame that are not dropped yet."""
         keep = self._keep
         new = _Pairs(keys, prob, np.full(keys.size, stamp), np.ascontiguousarray(traj.x[:, :keep]),
                      np.ascontiguousarray(traj.y[:, :keep]), traj.yaw[:, :keep] + np.arctan(traj.tan_slip[:, :keep]),
                      traj.max_abs_lat_acc)
         old = self._pairs
+        if not renew.all():
+            pos = np.searchsorted(old.keys, keys[~renew])  # these keys are all in old (matched pairs)
+            rows = np.flatnonzero(~renew)
+            for k in ('stamp', 'x', 'y', 'course', 'max_lat'):
+                getattr(new, k)[rows] = getattr(old, k)[pos]
         old = old.take(~np.isin(inference.key_agent(old.keys), agents.id))
         self._pairs = _Pairs.merge(old, new) if old.keys.size else new

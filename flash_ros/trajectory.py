@@ -27,6 +27,11 @@ from flash_ros.frame import AgentState
 #: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
 PROFILE_TIMES = np.arange(1.0, 6.0)
 
+#: Seconds of travel the pure-pursuit lookahead covers at least: l_d = max(lookahead, LOOKAHEAD_TIME * v).
+#: 0 is the paper's fixed l_d; a fixed 10 m at highway speed (0.3-0.6 s ahead) turns a lane change into a
+#: 1-2 s swerve with 10-50 m/s^2 of lateral acceleration. Overridden by `cfg.lookahead_time` when present.
+LOOKAHEAD_TIME = float(__import__('os').environ.get('FLASH_LA_TIME', '2.0'))
+
 #: Smallest length [m] used for the wheelbase rule (NGSIM has a few zero lengths).
 MIN_LENGTH = 1.5
 
@@ -173,9 +178,9 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     its variance.
     """
     m = len(x)
-    mean = np.asarray(mean, dtype=np.float64).reshape(m, -1)
-    var = np.asarray(var, dtype=np.float64).reshape(m, -1)
-    if mean.shape[1] != len(PROFILE_TIMES) or var.shape != mean.shape:
+    mean = np.asarray(mean, dtype=np.float64)
+    var = np.asarray(var, dtype=np.float64)
+    if mean.shape != (m, len(PROFILE_TIMES)) or var.shape != mean.shape:
         raise TrajectoryError(f'rollout: mean and var must be (m, 5), got {mean.shape} and {var.shape}')
     t = time_grid(cfg)
     n = len(t)
@@ -200,7 +205,7 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
 
     target_idx = np.minimum(np.arange(n) + cfg.tau, n - 1)  # speed target tau steps ahead, last one held
     v_tgt = np.ascontiguousarray(v_ref[:, target_idx].T)
-    gain_tan = cfg.k_steer / ld * wheelbase  # tan(steer) = kappa L, kappa = k_steer sin(err) / l_d
+    k_wb = cfg.k_steer * wheelbase  # tan(steer) = kappa L, kappa = k_steer sin(err) / l_d
     max_tan = np.tan(cfg.max_steer)
     half_dt_wb = 0.5 * dt / wheelbase
     dt_inv_h = dt * inv_h
@@ -222,16 +227,27 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     out_q = np.empty((n, m), dtype=np.complex128)
     out_h = np.empty((n, m), dtype=np.complex128)
     out_v, out_a, out_tan = np.empty((n, m)), np.empty((n, m)), np.empty((n, m))
-    ld_pts = ld * inv_h
+    # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see LOOKAHEAD_TIME)
+    ld_time = float(getattr(cfg, 'lookahead_time', LOOKAHEAD_TIME))
+    acc_tan = cfg.max_accel * wheelbase  # tan(steer) at which v^2 tan / L = max_accel, times v^2
+    jerk_tan = cfg.max_jerk * dt * wheelbase
+    tan_d = np.zeros(m)  # the start state drives straight (the wire has no yaw rate)
     for k in range(n):
         # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
-        g = np.maximum(f + ld_pts, 0.0)
+        ld_m = np.maximum(ld, ld_time * v)
+        g = np.maximum(f + ld_m * inv_h, 0.0)
         i = np.minimum(g.astype(np.int64), last_seg)
         j = base + i
         p0 = pz[j]
         seg = pz[j + 1] - p0
         w = (p0 + (g - i) * seg - q) * h.conj()  # g - i > 1: extrapolated past the path's end
-        tan_d = np.minimum(np.maximum(gain_tan * w.imag / np.abs(w), -max_tan), max_tan)
+        cmd = k_wb * w.imag / (np.abs(w) * ld_m)
+        # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
+        inv_v2 = 1.0 / np.maximum(v * v, 1e-6)
+        bound = np.minimum(acc_tan * inv_v2, max_tan)
+        step = jerk_tan * inv_v2
+        cmd = np.minimum(np.maximum(cmd, tan_d - step), tan_d + step)
+        tan_d = np.minimum(np.maximum(cmd, -bound), bound)
         out_q[k], out_h[k], out_v[k], out_a[k], out_tan[k] = q, h, v, a, tan_d
         if k == n - 1:
             break
@@ -302,8 +318,8 @@ def straight_rollout(agents: AgentState, mean: np.ndarray, var: np.ndarray, cfg:
     """
     t = time_grid(cfg)
     m = len(agents)
-    mean = np.asarray(mean, dtype=np.float64).reshape(m, -1)
-    var = np.asarray(var, dtype=np.float64).reshape(m, -1)
+    mean = np.asarray(mean, dtype=np.float64).reshape(m, len(PROFILE_TIMES))
+    var = np.asarray(var, dtype=np.float64).reshape(m, len(PROFILE_TIMES))
     w = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES]))
     d = np.concatenate([np.zeros((m, 1)), mean], axis=1) @ w.T  # (m, T+1)
     # beyond the last knot the interpolation holds: extrapolate with the last second's speed instead
