@@ -30,7 +30,7 @@ def ensure_bag(replica: Path, name: str) -> Path:
     out = ROOT / 'out' / 'bench' / name.replace('.txt.gz', '')
     if not (out / 'metadata.yaml').exists():
         from flash_ros.cli.ngsim_to_bag import convert
-        convert([src], out, site=site, label='simulated replica', overwrite=True, progress=False,
+        convert([src], out, site=site, data='simulated replica', overwrite=True, progress=False,
                 log=lambda *_: None)
     return out
 

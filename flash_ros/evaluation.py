@@ -399,6 +399,7 @@ class Run:
     stop: int
     score_at: np.ndarray
     vehicle: int | None = None
+    stream: bool = False  # after a failed step: reset and go on (as the node) instead of dropping the run
 
     @property
     def steps(self) -> int:
@@ -412,12 +413,13 @@ def plan_runs(scene: Scene, wins: Windows, mode: str, isolate: bool) -> list[Run
     nf = len(scene.frames)
     if mode == 'stream':
         if not isolate:
-            return [Run(0, nf, np.unique(wins.pos))]
+            return [Run(0, nf, np.unique(wins.pos), stream=True)]
         runs = []
         for v in np.unique(wins.vehicle):
             sel = scene.rows['vehicle'] == v
             pos = np.searchsorted(scene.frame_no, scene.rows['frame'][sel])
-            runs.append(Run(int(pos.min()), int(pos.max()) + 1, np.unique(wins.pos[wins.vehicle == v]), int(v)))
+            runs.append(Run(int(pos.min()), int(pos.max()) + 1, np.unique(wins.pos[wins.vehicle == v]), int(v),
+                            stream=True))
         return runs
     if mode != 'protocol':
         raise EvaluationError(f"mode must be 'protocol' or 'stream', got {mode!r}")
@@ -441,8 +443,12 @@ class Timing:
     agents: int = 0
     wall_s: float = 0.0
     components_ms: dict[str, float] = field(default_factory=dict)
+    errors: int = 0
+    first_error: str = ''
 
     def add(self, other: Timing) -> None:
+        self.errors += other.errors
+        self.first_error = self.first_error or other.first_error
         self.steps += other.steps
         self.agents += other.agents
         self.wall_s += other.wall_s
@@ -482,7 +488,16 @@ def execute_runs(scene: Scene, wins: Windows, runs: Sequence[Run], predictor, wh
             if run.vehicle is not None:
                 frame = Frame(stamp=frame.stamp, objects=frame.objects[frame.objects['id'] == run.vehicle],
                               frame_id=frame.frame_id)
-            out = predictor.step(frame)
+            try:
+                out = predictor.step(frame)
+            except Exception as exc:  # a predictor bug must not hide the other windows: count it, reset, go on
+                timing.errors += 1
+                timing.first_error = timing.first_error or f'{where} frame {scene.frame_no[pos]}: ' \
+                    f'{type(exc).__name__}: {exc}'
+                predictor.reset()
+                if run.stream:
+                    continue
+                break
             timing.steps += 1
             timing.agents += frame.objects.size
             for k, v in (out.timings_ms or {}).items():
@@ -662,6 +677,7 @@ class Evaluation:
                'runtime': {m: {'steps': t.steps, 'wall_s': t.wall_s,
                                'ms_per_step': 1000.0 * t.wall_s / max(t.steps, 1),
                                'agents_per_step': t.agents / max(t.steps, 1),
+                               'step_errors': t.errors, 'first_error': t.first_error,
                                'components_ms_per_step': t.per_step()} for m, t in self.timings.items()},
                'notes': sorted({n for s in self.scenes for n in s.notes})}
         for site in sorted({s.site for s in self.scenes}):
@@ -692,7 +708,7 @@ def _jsonable(x):
 
 def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS,
                     factory: PredictorFactory | None = None, cfg: PredictorConfig | None = None,
-                    mode: str = 'protocol', split: str | None = 'test', stride: int = 10, isolate: bool = False,
+                    mode: str = 'protocol', split: str | None = 'test', stride: int = 10, isolate: bool | str = False,
                     full_horizon: bool = False, jobs: int = 1, recorded: dict[int, Iterable] | None = None,
                     recorded_method: str = 'flash',
                     keep: Callable[[Scene, Windows], set[int]] | None = None,
@@ -701,7 +717,18 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
 
     Sites differ between scenes, so the default factory builds predictors per scene with
     `cfg.site` set to the scene's site.
+
+    `isolate` predicts every vehicle without neighbours. `True` (fast): all vehicles of a frame
+    in one predictor with `features.max_front = features.max_side = 0`, so no vehicle sees
+    another (goals, profiles, trajectories and the posterior are per agent otherwise);
+    `'exact'`: one predictor run per vehicle on frames holding only it (slow; the test
+    `test_eval_isolate.py` checks that both agree).
     """
+    if isolate not in (False, True, 'exact'):
+        raise EvaluationError(f"isolate must be False, True or 'exact', got {isolate!r}")
+    if isolate is True and factory is not None:
+        raise EvaluationError("isolate=True needs the default predictor factory (it sets the neighbour counts to 0); "
+                              "use isolate='exact' with a custom factory")
     if recorded is not None and mode != 'stream':
         raise EvaluationError('recorded predictions are a continuous stream: use --mode stream')
     all_scores: dict[str, list[Scores]] = {m: [] for m in methods}
@@ -717,8 +744,12 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
         if fac is None:
             c = copy.deepcopy(cfg or PredictorConfig())
             c.site = scene.site
+            if isolate is True:
+                c.features.max_front = 0
+                c.features.max_side = 0
             fac = default_factory(c)
-        s, t, k = run_methods(scene, wins, run_m, fac, mode=mode, isolate=isolate, jobs=jobs, keep_tables=keep_pos,
+        s, t, k = run_methods(scene, wins, run_m, fac, mode=mode, isolate=isolate == 'exact', jobs=jobs,
+                              keep_tables=keep_pos,
                               progress_desc=None if progress else '') if run_m else ({}, {}, {})
         if recorded is not None and i in recorded:
             s[recorded_method], t[recorded_method], k[recorded_method] = score_recorded(

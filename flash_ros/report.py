@@ -74,6 +74,10 @@ def markdown(doc: dict, title: str = 'Evaluation', command: str | None = None) -
         comp = ', '.join(f'{k} {v:.2f}' for k, v in r['components_ms_per_step'].items())
         out.append(f'| {m} | {r["steps"]} | {r["wall_s"]:.1f} | {r["ms_per_step"]:.2f} | {r["agents_per_step"]:.1f} '
                    f'| {comp} |')
+    errs = {m: r for m, r in doc['runtime'].items() if r.get('step_errors')}
+    for m, r in errs.items():
+        out += ['', f'**{m}: {r["step_errors"]} predictor steps raised** (the predictor was reset, their windows '
+                f'are missing); first: `{r["first_error"]}`']
     if doc.get('notes'):
         out += ['', 'Notes: ' + '; '.join(doc['notes']) + '.']
     return '\n'.join(out) + '\n'

@@ -26,7 +26,7 @@ from flash_ros.predictor import Predictor
 def scene_bag(shared_ngsim, tmp_path_factory):
     out = tmp_path_factory.mktemp('rec') / 'i80_scene'
     convert([shared_ngsim / 'i80' / 'i80_0400-0415_scene_200veh_10s.csv.gz'], out, site='i80',
-            label='real NGSIM', progress=False, log=lambda *_: None)
+            data='real NGSIM', progress=False, log=lambda *_: None)
     return out
 
 

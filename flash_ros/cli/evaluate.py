@@ -164,6 +164,15 @@ def _roadmap(site: str):
         return None
 
 
+def _input_errors() -> tuple[type[Exception], ...]:
+    """Errors that mean a bad input or option (exit 2 with the message), not a bug."""
+    from ..bag import BagError
+    from ..codec import CodecError
+    from ..config import ConfigError
+    from ..ngsim import NgsimError
+    return EvaluationError, P.ProtocolError, BagError, CodecError, ConfigError, NgsimError
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -187,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
                              isolate=args.isolate, full_horizon=args.full_horizon, jobs=args.jobs, recorded=recorded,
                              recorded_method=args.recorded_method,
                              keep=busiest(args.scene_frame) if args.plots else None, progress=not args.quiet)
-    except (EvaluationError, P.ProtocolError) as exc:
+    except _input_errors() as exc:
         print(f'evaluate: {exc}', file=sys.stderr)
         return 2
     doc = ev.report()
