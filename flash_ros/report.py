@@ -53,6 +53,8 @@ def markdown(doc: dict, title: str = 'Evaluation', command: str | None = None) -
            f'missing predictions: {", ".join(f"{m} {n}" for m, n in doc["missing"].items())}).', '']
     if command:
         out += ['```', command, '```', '']
+    if doc.get('code'):
+        out += [f'Code: commit {doc["code"]}.', '']
     for key, label in METRICS:
         out += [f'## {label}', ''] + metric_table(doc['methods'], key, counts=key == 'rmse') + ['']
     out += ['## Strata (RMSE of the most likely trajectory [m])', '']

@@ -164,6 +164,20 @@ def _roadmap(site: str):
         return None
 
 
+def _code_version() -> str:
+    """git commit of the evaluated code (+ '-dirty' with uncommitted changes), '' outside a checkout."""
+    import subprocess
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(['git', '-C', str(root), 'rev-parse', '--short', 'HEAD'], capture_output=True,
+                              text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(['git', '-C', str(root), 'status', '--porcelain', '--untracked-files=no', 'flash_ros'],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ''
+    return head + ('-dirty' if dirty and head else '')
+
+
 def _input_errors() -> tuple[type[Exception], ...]:
     """Errors that mean a bad input or option (exit 2 with the message), not a bug."""
     from ..bag import BagError
@@ -202,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = ev.report()
     command = 'evaluate ' + ' '.join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     doc['command'] = command
+    doc['code'] = _code_version()
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(doc, indent=1, sort_keys=False) + '\n')
