@@ -249,7 +249,10 @@ def _lane_goals(rm: RoadMap, plan: _Planner, li: int, depth: int) -> list[tuple]
     for side, nb in (('left', lane.left), ('right', lane.right)):
         if nb >= 0:
             nf = plan.follow(nb)
-            add(_goal_kind(rm, li, nb, own_exit, _reaches_exit(rm, plan.chain_of(nf)), side), nf, nb, nb)
+            nb_exit = _reaches_exit(rm, plan.chain_of(nf))
+            if lane.mainline and not rm.lanes[nb].mainline and not nb_exit:
+                continue  # from the main road into an acceleration lane that only merges back: not a goal
+            add(_goal_kind(rm, li, nb, own_exit, nb_exit, side), nf, nb, nb)
     # downstream lanes of the follow route (up to `depth` lanes in all): changes that enter or exit
     for at in plan.chain(li)[1:depth]:
         for side, nb in (('left', rm.lanes[at].left), ('right', rm.lanes[at].right)):

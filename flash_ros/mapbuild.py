@@ -35,6 +35,8 @@ RAMP_ANGLE = math.radians(6.0)
 #: 300 ft upstream (as the replica simulates) and >= 200 m downstream (5 s at 35 m/s + margin).
 EXTEND_BEFORE_FT = 300.0
 EXTEND_AFTER_M = 270.0
+#: I-80: where the CAD right road edge reaches lane 6's edge, ending the lane-7 merge taper [ft Local_Y].
+I80_TAPER_END_FT = 1140.0
 
 
 def local_to_map(local_x, local_y) -> np.ndarray:
@@ -179,16 +181,27 @@ def i80_spec() -> SiteSpec:
     for lane in m0.sections[0].lanes:
         lane.predecessor = lane.successor = None
     m0.successor = ('junction', '100', '')
-    m1_lanes = _lanes(range(1, 7), types) + [LaneSpec(-7, 'entry', 7, mark='solid')]
+    m1_lanes = _lanes(range(1, 7), types) + [LaneSpec(-7, 'entry', 7, mark='solid', successor=-7)]
     for lane in m1_lanes:
         lane.predecessor = None
     m1 = _main_road('2', 'm1 I-80 with the Powell St acceleration lane 7', 0.0, ramp_end_ft, m1_lanes)
     m1.predecessor = ('junction', '100', '')
     m1.successor = ('road', '3', 'start')
-    m2_lanes = _lanes(range(1, 7), types)
-    for lane in m2_lanes:
+    # Past the end of NGSIM's lane 7 the real road edge (CAD BOUNDARY11) still converges towards lane 6
+    # until about Local_Y 1140 ft: a merge taper, width 12 ft (1 - u)^3 (u = 0..1 over the taper), within
+    # about 3 ft of the CAD edge. It keeps late mergers on the map; it has no successor. NGSIM counts
+    # vehicles there as Lane_ID 6 (real I-80 scene: Lane_ID 6 rows at Local_X 74-81 ft, Local_Y 704-837),
+    # so the taper models Lane_ID 6.
+    taper_m = FT * (I80_TAPER_END_FT - ramp_end_ft)
+    w = LANE_W
+    taper = LaneSpec(-7, 'entry', 6, mark='solid', predecessor=-7,
+                     width_poly=[(0.0, w, -3 * w / taper_m, 3 * w / taper_m ** 2, -w / taper_m ** 3)])
+    sec0 = _lanes(range(1, 7), types) + [taper]
+    sec1 = _lanes(range(1, 7), types)
+    for lane in sec1:
         lane.successor = None
-    m2 = _main_road('3', 'm2 I-80 downstream of the merge', ramp_end_ft, end_ft, m2_lanes)
+    m2 = _main_road('3', 'm2 I-80 downstream of the merge (lane 7 taper, then 6 lanes)', ramp_end_ft, end_ft, [],
+                    [SectionSpec(0.0, sec0), SectionSpec(taper_m, sec1)])
     m2.predecessor = ('road', '2', 'end')
     r_on = _ramp_road('10', 'r_on Powell St on-ramp', (78.0 + EXTEND_BEFORE_FT * tan, -EXTEND_BEFORE_FT), (78.0, 0.0),
                       LaneSpec(-1, 'onRamp', 7, mark='solid'))

@@ -74,8 +74,8 @@ class Lane:
                 f'succ {self.successors}, pred {self.predecessors})')
 
 
-def _simplify(points: np.ndarray, width: np.ndarray, tol: float = 1e-3) -> np.ndarray:
-    """Indices of the vertices kept by Douglas-Peucker on (x, y, width) with tolerance `tol` [m]."""
+def _simplify(points: np.ndarray, width: np.ndarray, tol: float = 1e-3, wtol: float = 0.01) -> np.ndarray:
+    """Vertices kept by Douglas-Peucker: position within `tol` and width within `wtol` of the samples [m]."""
     n = len(points)
     if n <= 2:
         return np.arange(n)
@@ -97,9 +97,9 @@ def _simplify(points: np.ndarray, width: np.ndarray, tol: float = 1e-3) -> np.nd
         # width error against linear interpolation along the chord
         frac = np.clip(((mid - a) @ ab) / max(seg * seg, 1e-12), 0.0, 1.0)
         werr = np.abs(width[i + 1:j] - (width[i] + frac * (width[j] - width[i])))
-        err = np.maximum(dist, werr)
+        err = np.maximum(dist / tol, werr / wtol)
         k = int(np.argmax(err))
-        if err[k] > tol:
+        if err[k] > 1.0:
             m = i + 1 + k
             keep[m] = True
             stack.extend([(i, m), (m, j)])
@@ -224,12 +224,14 @@ class RoadMap:
         d = ux * ry - uy * rx  # left positive
         seg_len = self._len
         t = np.clip(along / seg_len, 0.0, 1.0)
-        half = 0.5 * (self._w0 + t * self._dw)
+        half = np.maximum(0.5 * (self._w0 + t * self._dw), 1e-3)
         # distance beyond the segment ends; interior joints are covered by the next segment
         excess = np.maximum(-along, 0.0) + np.maximum(along - seg_len, 0.0)
-        score = np.abs(d) - half + excess
-        # rank fitting lanes by |d| / half width so a point on a lane line goes to the nearer centre
-        rank = np.where(score <= 0.0, np.abs(d) / half - 1.0, score)
+        ad = np.abs(d)
+        inside = (excess <= 0.0) & (ad <= half)
+        # inside: rank by |d| / half width (a point on a lane line goes to the nearer centre), in [-1, 0];
+        # outside: the distance to the lane's edge or end, > 0
+        rank = np.where(inside, ad / half - 1.0, np.maximum(ad - half, 0.0) + excess)
         rows = np.arange(len(x))
         bad_heading = np.abs(_wrap(yaw[:, None] - self._hdg)) > max_heading  # NaN yaw -> False
         ranked = np.where(bad_heading, np.inf, rank)

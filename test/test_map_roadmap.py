@@ -53,11 +53,17 @@ def test_map_lane_types_and_graph_us101():
 def test_map_lane_types_and_graph_i80():
     rm = RoadMap.for_site('i80')
     acc = _lane(rm, 7, 300.0)
-    assert rm.lanes[acc].type == 'entry' and rm.lanes[acc].successors == []
+    assert rm.lanes[acc].centre[-1, 0] == pytest.approx(0.3048 * 700.0, abs=0.2)
+    assert rm.lanes[acc].type == 'entry'
+    # past 700 ft lane 7 continues only as the merge taper (CAD road edge), which NGSIM counts as lane 6
+    (taper,) = rm.lanes[acc].successors
+    assert rm.lanes[taper].type == 'entry' and rm.lanes[taper].number == 6 and rm.lanes[taper].successors == []
+    assert rm.lanes[taper].width[0] == pytest.approx(3.6576, abs=0.01) and rm.lanes[taper].width[-1] < 0.05
+    assert rm.lanes[taper].centre[-1, 0] == pytest.approx(0.3048 * 1140.0, abs=0.5)
     assert rm.lanes[acc].left == _lane(rm, 6, 300.0)
     assert rm.lanes[_lane(rm, 7, -100.0)].type == 'onRamp'
     assert rm.lanes[_lane(rm, 1, 300.0)].type == 'HOV'
-    assert rm.lanes[_lane(rm, 6, 1000.0)].right == -1
+    assert rm.lanes[_lane(rm, 6, 1300.0)].right == -1
 
 
 def test_map_extends_past_study_area(site_map):
@@ -81,7 +87,7 @@ def test_map_frenet_roundtrip(site_map):
     np.testing.assert_allclose(s2, s, atol=1e-6)
     np.testing.assert_allclose(d2, d, atol=1e-6)
     # and the lane at that point (well inside) is that lane or a lane of the same NGSIM number
-    inside = np.abs(d) < 1.2
+    inside = np.abs(d) < 0.3 * rm.width_at(lane, s)
     got = rm.lane_at(q[inside, 0], q[inside, 1], h[inside])
     assert np.all(rm.numbers[got] == rm.numbers[lane[inside]])
 
