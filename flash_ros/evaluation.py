@@ -34,6 +34,7 @@ whatever the number of worker processes.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import time
@@ -201,6 +202,13 @@ def metadata_split(meta: dict) -> dict[int, str] | None:
     if isinstance(split, dict):  # flat {id: name}
         out.update({int(k): v for k, v in split.items()})
     return out or None
+
+
+def only_vehicles(scene: Scene, ids: np.ndarray) -> Scene:
+    """The scene with only these vehicles in its frames (truth rows and frame numbering unchanged)."""
+    ids = np.asarray(ids)
+    frames = [Frame(f.stamp, f.objects[np.isin(f.objects['id'], ids)], f.frame_id) for f in scene.frames]
+    return dataclasses.replace(scene, frames=frames)
 
 
 def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None, roadmap=None) -> list[Scene]:
@@ -738,6 +746,8 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
     for i, scene in enumerate(scenes):
         wins = scene_windows(scene, split, stride, full_horizon)
         wins_list.append(wins)
+        if isolate:
+            scene = only_vehicles(scene, np.unique(wins.vehicle))  # nobody else matters when nobody interacts
         keep_pos = keep(scene, wins) if keep else None
         run_m = [m for m in methods if not (recorded is not None and i in recorded and m == recorded_method)]
         fac = factory

@@ -86,7 +86,9 @@ def plot_scene(frame, pred, truth: dict[int, np.ndarray], path: str | Path, *, r
     table = np.sort(pred.table, order=('id', 'goal', 't'))
     if xlim is None:
         xlim = (float(objs['x'].min()) - 20, float(objs['x'].max()) + 120)
-    fig, ax = plt.subplots(figsize=(16, 6.5), dpi=110)
+    span_y = float(objs['y'].max() - objs['y'].min()) + 12.0
+    height = float(np.clip(14.0 * span_y / max(xlim[1] - xlim[0], 1.0) + 2.2, 4.0, 9.0))
+    fig, ax = plt.subplots(figsize=(16, height), dpi=110)
     if roadmap is not None:
         _draw_lanes(ax, roadmap, xlim)
     for o in objs:

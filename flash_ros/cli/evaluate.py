@@ -59,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--plots', metavar='DIR', help='write eval_rmse.png, eval_runtime.png, eval_scene.png')
     ap.add_argument('--scene-frame', type=int, default=None,
                     help='frame number of the qualitative scene picture (default: the busiest prediction time)')
+    ap.add_argument('--scene-xlim', default=None, metavar='X0,X1', help='map x range [m] of the scene picture')
     ap.add_argument('--title', default='Evaluation')
     ap.add_argument('--quiet', action='store_true', help='no progress bar, no table')
     return ap
@@ -124,7 +125,7 @@ def busiest(frame_no: int | None):
     return keep
 
 
-def write_plots(ev, doc: dict, out: Path, title: str) -> list[Path]:
+def write_plots(ev, doc: dict, out: Path, title: str, xlim: tuple[float, float] | None = None) -> list[Path]:
     from .. import plots
     written = [plots.plot_rmse(doc, out / 'eval_rmse.png', title), plots.plot_runtime(doc, out / 'eval_runtime.png')]
     for (i, pos), tables in sorted(ev.kept.items()):
@@ -136,7 +137,7 @@ def write_plots(ev, doc: dict, out: Path, title: str) -> list[Path]:
         roadmap = _roadmap(scene.site)
         t_rel = scene.frame_no[pos] - scene.frame_no[0]
         written.append(plots.plot_scene(
-            frame, tables['flash'], truth, out / 'eval_scene.png', roadmap=roadmap,
+            frame, tables['flash'], truth, out / 'eval_scene.png', roadmap=roadmap, xlim=xlim,
             title=f'{scene.name} ({scene.data}), Flash at frame {scene.frame_no[pos]} ({t_rel / 10:.1f} s into the '
                   f'input), {frame.objects.size} vehicles, {doc["settings"]["mode"]} mode'))
         break
@@ -225,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
         Path(args.markdown).write_text(markdown(doc, args.title, command))
     if args.plots:
-        write_plots(ev, doc, Path(args.plots), args.title)
+        xlim = tuple(float(v) for v in args.scene_xlim.split(',')) if args.scene_xlim else None
+        write_plots(ev, doc, Path(args.plots), args.title, xlim)
     if not args.quiet:
         from ..report import console
         print(console(doc))
