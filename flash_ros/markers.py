@@ -8,13 +8,14 @@ marker so every message replaces the previous picture: agents that left never li
 and marker ids simply count up within one message.
 
 Why a hand-written CDR writer rather than rosbags message objects: with 150 agents the
-array has about 1 200 markers and 15 000 points; building rosbags dataclasses and
-serializing them took 270 ms + 170 ms per frame on this machine (measured, see
-docs/node.md), far above the 100 ms cycle. Here the geometry is computed vectorised
-with numpy and each marker is appended as bytes (points as one `tobytes`), a few
-microseconds per marker. The output is standard little-endian CDR of the Jazzy
-message definition: the tests read it back with the rosbags typestore deserializer and
-check that rosbags re-serializes the decoded message to the very same bytes.
+array has about 1 400 markers and 40 000 points (1 MB). rosbags' `serialize_cdr` alone
+took 170 ms per message on this 2-core machine, before building the dataclasses, far
+above the 100 ms cycle; this writer takes 18 ms (benchmarks/bench_node_markers.py, figures
+in docs/BENCHMARKS.md). The geometry is computed vectorised with numpy; markers of one
+shape are laid out from cached per-alignment templates and their ids, colours, points and
+texts are scattered in with strided numpy views. The output is standard little-endian CDR
+of the Jazzy message definition: the tests read it back with the rosbags typestore
+deserializer and check that rosbags re-serializes the decoded message to the same bytes.
 """
 
 from __future__ import annotations
@@ -185,38 +186,98 @@ def _marker_template(start: int, stamp: tuple[int, int], frame_id: str, ns: str,
 
 
 class _MarkerWriter:
-    """Appends markers to one MarkerArray buffer from cached templates (a few microseconds each)."""
+    """Builds a MarkerArray from runs of markers of one shape, vectorised with numpy.
 
-    _I32 = struct.Struct('<i')
-    _POS = struct.Struct('<3d')
-    _COL = struct.Struct('<4f')
+    A run shares namespace, type, action, scale, number of points and text length; only
+    the id, colour, position, points and text differ. CDR padding depends on where a
+    marker starts (mod 8), so the start of each marker in the run is found from the
+    template sizes (a cycle of at most 8), the templates are concatenated, and the
+    varying fields are scattered in at their byte offsets.
+    """
 
     def __init__(self, stamp: tuple[int, int], frame_id: str, count: int) -> None:
         self.stamp, self.frame_id = stamp, frame_id
-        self.w = _CdrWriter()
-        self.w.u32(count)
+        self.parts = [np.frombuffer(b'\x00\x01\x00\x00' + struct.pack('<I', count), np.uint8)]
+        self.offset = 4  # payload bytes so far (alignment is relative to the payload)
         self.cache: dict[tuple, _Template] = {}
 
-    def add(self, ns: str, ident: int, kind: int, action: int, points: np.ndarray, colour: tuple, scale: tuple,
-            text: str = '', position: tuple = (0.0, 0.0, 0.0)) -> None:
-        buf = self.w.buf
-        start = (len(buf) - 4) % 8
-        encoded = text.encode()
-        key = (start, ns, kind, action, len(points), scale, len(encoded))
-        tpl = self.cache.get(key)
+    def _template(self, spec: tuple, start: int) -> _Template:
+        tpl = self.cache.get((spec, start))
         if tpl is None:
-            tpl = self.cache[key] = _marker_template(start, self.stamp, self.frame_id, ns, kind, action,
-                                                     len(points), scale, text)
-        base = len(buf)
-        buf += tpl.data
-        self._I32.pack_into(buf, base + tpl.ident, ident)
-        self._POS.pack_into(buf, base + tpl.position, *position)
-        self._COL.pack_into(buf, base + tpl.colour, *colour)
-        if encoded:
-            buf[base + tpl.text:base + tpl.text + len(encoded)] = encoded
-        if len(points):
-            at = base + tpl.points
-            buf[at:at + 24 * len(points)] = np.ascontiguousarray(points, dtype='<f8').tobytes()
+            ns, kind, action, n_points, scale, text_len = spec
+            tpl = self.cache[(spec, start)] = _marker_template(start, self.stamp, self.frame_id, ns, kind, action,
+                                                               n_points, scale, ' ' * text_len)
+        return tpl
+
+    def _starts(self, spec: tuple, n: int) -> tuple[np.ndarray, int, list[int]]:
+        """Start alignment of each of n markers: a head, then a cycle of start alignments (at most 8)."""
+        seq: list[int] = []
+        seen: dict[int, int] = {}
+        o = self.offset % 8
+        while o not in seen and len(seq) < n:
+            seen[o] = len(seq)
+            seq.append(o)
+            o = (o + len(self._template(spec, o).data)) % 8
+        if len(seq) >= n:
+            return np.array(seq[:n], dtype=np.int64), n, []
+        head, cycle = seq[:seen[o]], seq[seen[o]:]
+        reps = -(-(n - len(head)) // len(cycle))
+        return np.array(head + cycle * reps, dtype=np.int64)[:n], len(head), cycle
+
+    def add_run(self, ns: str, kind: int, action: int, ident: np.ndarray, colour: np.ndarray, scale: tuple,
+                points: np.ndarray | None = None, position: np.ndarray | None = None,
+                texts: list[str] | None = None) -> None:
+        """Append len(ident) markers; colour (n, 4), points (n, P, 3), position (n, 3), texts of one byte length."""
+        n = len(ident)
+        if n == 0:
+            return
+        encoded = [t.encode() for t in texts] if texts else None
+        spec = (ns, kind, action, 0 if points is None else points.shape[1], tuple(float(v) for v in scale),
+                len(encoded[0]) if encoded else 0)
+        starts, head, cycle = self._starts(spec, n)
+        tpls = {o: self._template(spec, o) for o in np.unique(starts).tolist()}
+        table = np.zeros((8, 6), dtype=np.int64)  # per start: size, ident, position, colour, points, text
+        for o, t in tpls.items():
+            table[o] = (len(t.data), t.ident, t.position, t.colour, t.points, t.text)
+        row = table[starts]
+        rel = np.r_[0, np.cumsum(row[:, 0])[:-1]]
+        data = {o: t.data for o, t in tpls.items()}
+        chunk = np.frombuffer(b''.join([data[o] for o in starts.tolist()]), np.uint8).copy()
+        period = int(table[cycle, 0].sum()) if cycle else 0
+
+        def put(column: int, values: np.ndarray) -> None:
+            # the head by fancy indexing; the markers of one cycle phase are evenly spaced: a strided view
+            width = values.shape[1]
+            if head:
+                chunk[(rel[:head] + row[:head, column])[:, None] + np.arange(width)] = values[:head]
+            for j in range(len(cycle)):
+                k = head + j
+                if k >= n:
+                    break
+                m = len(range(k, n, len(cycle)))
+                first = int(rel[k] + row[k, column])
+                view = np.lib.stride_tricks.as_strided(chunk[first:], shape=(m, width), strides=(period, 1))
+                view[:] = values[k::len(cycle)]
+
+        put(1, np.ascontiguousarray(ident, dtype='<i4').view(np.uint8).reshape(n, 4))
+        put(3, np.ascontiguousarray(colour, dtype='<f4').view(np.uint8).reshape(n, 16))
+        if position is not None:
+            put(2, np.ascontiguousarray(position, dtype='<f8').view(np.uint8).reshape(n, 24))
+        if points is not None and points.shape[1]:
+            put(4, np.ascontiguousarray(points, dtype='<f8').view(np.uint8).reshape(n, -1))
+        if encoded and spec[5]:
+            put(5, np.frombuffer(b''.join(encoded), np.uint8).reshape(n, spec[5]))
+        self.parts.append(chunk)
+        self.offset += chunk.size
+
+    def bytes(self) -> bytes:
+        return np.concatenate(self.parts).tobytes()
+
+
+def _runs(lengths: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of the runs of equal consecutive values."""
+    b = _group_bounds(lengths).tolist()
+    return list(zip(b[:-1], b[1:], strict=True))
 
 
 def _on_grid(t: np.ndarray, step: float) -> np.ndarray:
@@ -263,10 +324,9 @@ def encode_markers(pred: Predictions, stamp: tuple[int, int] | None = None,
     """
     stamp = stamp if stamp is not None else stamp_parts(pred.stamp)
     frame_id = pred.frame_id
-    table = _sorted(pred.table)
+    table, key = _sorted(pred.table)
     prob = np.clip(np.nan_to_num(table['probability'].astype(np.float64), nan=0.0), 0.0, 1.0)
     rgb = _PALETTE[table['goal_type']]
-    key = table['id'].astype(np.uint64) << np.uint64(32) | table['goal'].astype(np.uint64)
     goal_bounds = _group_bounds(key)
 
     # trajectories: the rows on the STRIP_STEP grid and the last row of each (id, goal)
@@ -286,46 +346,48 @@ def encode_markers(pred: Predictions, stamp: tuple[int, int] | None = None,
     outline = ellipse_outlines(ell['cov_xx'], ell['cov_xy'], ell['cov_yy'])
     ell_xyz = np.zeros(outline.shape[:2] + (3,))
     ell_xyz[..., :2] = outline + np.stack([ell['x'], ell['y']], -1).astype(np.float64)[:, None, :]
-    ell_colour = np.concatenate([rgb[at], prob[at, None]], 1).tolist()
+    ell_colour = np.concatenate([rgb[at], prob[at, None]], 1)
 
     # labels: the agent id at its first predicted point
     agent_bounds = _group_bounds(table['id'])
     first = agent_bounds[:-1]
     ids = table['id'][first].tolist()
-    label_x, label_y = table['x'][first].astype(float).tolist(), table['y'][first].astype(float).tolist()
+    label_x, label_y = table['x'][first].astype(np.float64), table['y'][first].astype(np.float64)
 
     n_strips, n_ell, n_labels = len(strip_bounds) - 1, ell.size, len(ids)
     mw = _MarkerWriter(stamp, frame_id, 1 + n_strips + n_ell + n_labels)
-    mw.add('', 0, LINE_STRIP, DELETEALL, np.zeros((0, 3)), (0.0, 0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    mw.add_run('', LINE_STRIP, DELETEALL, np.zeros(1), np.zeros((1, 4)), (1.0, 1.0, 1.0))
     ident = 1
-    sb = strip_bounds.tolist()
-    strip_colour = np.concatenate([rgb[strip_rows], prob[strip_rows, None]], 1).tolist()
-    strip_scale = (style.line_width, 0.0, 0.0)
-    for k in range(n_strips):
-        mw.add(NS_TRAJECTORY, ident, LINE_STRIP, ADD, strip_xyz[sb[k]:sb[k + 1]], strip_colour[sb[k]], strip_scale)
-        ident += 1
-    ell_scale = (style.ellipse_width, 0.0, 0.0)
-    for k in range(n_ell):
-        mw.add(NS_COVARIANCE, ident, LINE_STRIP, ADD, ell_xyz[k], ell_colour[k], ell_scale)
-        ident += 1
-    label_scale = (0.0, 0.0, style.text_size)
-    no_points = np.zeros((0, 3))
-    for k in range(n_labels):
-        mw.add(NS_LABEL, ident, TEXT_VIEW_FACING, ADD, no_points, (1.0, 1.0, 1.0, 1.0), label_scale,
-               text=str(ids[k]), position=(label_x[k], label_y[k], style.text_height))
-        ident += 1
-    return bytes(mw.w.buf)
+    strip_starts, strip_len = strip_bounds[:-1], np.diff(strip_bounds)
+    strip_colour = np.concatenate([rgb[strip_rows], prob[strip_rows, None]], 1)[strip_starts]
+    for a, b in _runs(strip_len):  # usually one run: every trajectory has the same number of points
+        pts = strip_xyz[strip_starts[a]:strip_starts[b - 1] + strip_len[a]].reshape(b - a, strip_len[a], 3)
+        mw.add_run(NS_TRAJECTORY, LINE_STRIP, ADD, np.arange(ident, ident + b - a), strip_colour[a:b],
+                   (style.line_width, 0.0, 0.0), points=pts)
+        ident += b - a
+    mw.add_run(NS_COVARIANCE, LINE_STRIP, ADD, np.arange(ident, ident + n_ell), ell_colour,
+               (style.ellipse_width, 0.0, 0.0), points=ell_xyz)
+    ident += n_ell
+    texts = [str(i) for i in ids]
+    position = np.stack([label_x, label_y, np.full(n_labels, style.text_height)], 1)
+    white = np.ones((n_labels, 4))
+    for a, b in _runs(np.array([len(t) for t in texts], dtype=np.int64)):
+        mw.add_run(NS_LABEL, TEXT_VIEW_FACING, ADD, np.arange(ident + a, ident + b), white[a:b],
+                   (0.0, 0.0, style.text_size), position=position[a:b], texts=texts[a:b])
+    return mw.bytes()
 
 
-def _sorted(table: np.ndarray) -> np.ndarray:
-    """The table in (id, goal, t) order; the Predictions contract already promises it, so check first."""
+def _sorted(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(table in (id, goal, t) order, its (id, goal) key); the Predictions contract promises the order: check first."""
+    key = table['id'].astype(np.uint64) << np.uint64(32) | table['goal'].astype(np.uint64)
     if table.size < 2:
-        return table
-    i, g, t = table['id'], table['goal'], table['t']
-    step_ok = (i[1:] > i[:-1]) | ((i[1:] == i[:-1]) & ((g[1:] > g[:-1]) | ((g[1:] == g[:-1]) & (t[1:] >= t[:-1]))))
-    if step_ok.all():
-        return table
-    return table[np.lexsort((t, g, i))]
+        return table, key
+    t = table['t']
+    same = key[1:] == key[:-1]
+    if ((key[1:] > key[:-1]) | (same & (t[1:] >= t[:-1]))).all():
+        return table, key
+    order = np.lexsort((t, key))
+    return table[order], key[order]
 
 
 def _most_likely_mask(table: np.ndarray, prob: np.ndarray, goal_bounds: np.ndarray) -> np.ndarray:
