@@ -383,10 +383,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             node.get_logger().info(f'stopping on signal; counters {app.counters.to_json()}')
         return 0
     except StartupError as exc:
-        msg = f'predictor: cannot start: {exc}'
+        msg = f'cannot start: {exc}'
         if node is not None:
             node.get_logger().fatal(msg)
-        print(msg, file=sys.stderr)
+        else:
+            print(f'predictor: {msg}', file=sys.stderr)
         return 1
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second signal must not interrupt the clean-up
