@@ -126,6 +126,7 @@ class Predictor:
         self._stamp: float | None = None
         self.last_reset = ''
         self.last_fallback = 0
+        self.last_trajectories = (np.zeros(0, np.uint64), Trajectories.empty(self._t))
 
     @property
     def n_agents(self) -> int:
@@ -173,6 +174,8 @@ class Predictor:
         table = self._table(agents, goal_agent, goal_id, goal_type, prob, traj)
         self._remember(keys, prob, traj, renew, stamp, agents)
         self._stamp = stamp
+        #: (pair keys, Trajectories at 10 Hz) of the last step, for plots and debugging
+        self.last_trajectories = (keys, traj)
         t_end = time.perf_counter()
         ms = 1e3
         total = t_end - t0
@@ -317,21 +320,24 @@ class Predictor:
         f = self._t_out / self.cfg.trajectory.dt
         i0 = np.minimum(np.floor(f + 1e-9).astype(np.int64), len(self._t) - 2)
         w = f - i0
-        exact = bool(np.all(np.abs(w) < 1e-9))
+        step = int(i0[0]) if i0.size else 1
+        # the usual case: output times are every `step`-th trajectory step, a strided view (no gather)
+        regular = bool(np.all(np.abs(w) < 1e-9)) and np.array_equal(i0, step * np.arange(1, k + 1))
 
         def at(arr):
-            if exact:
-                return arr[:, i0].ravel()
-            return ((1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]).ravel()
+            if regular:
+                return arr[:, step:step * k + 1:step]
+            return (1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]
 
-        table['id'] = np.repeat(agents.id[goal_agent], k)
-        table['goal'] = np.repeat(goal_id, k)
-        table['goal_type'] = np.repeat(goal_type, k)
-        table['probability'] = np.repeat(prob, k)
-        table['t'] = np.tile(self._t_out, m)
+        grid = table.reshape(m, k)
+        grid['id'] = agents.id[goal_agent][:, None]
+        grid['goal'] = goal_id[:, None]
+        grid['goal_type'] = goal_type[:, None]
+        grid['probability'] = prob[:, None]
+        grid['t'] = self._t_out[None, :]
         for name, arr in (('x', traj.x), ('y', traj.y), ('yaw', traj.yaw), ('speed', traj.speed),
                           ('cov_xx', traj.cov_xx), ('cov_xy', traj.cov_xy), ('cov_yy', traj.cov_yy)):
-            table[name] = at(arr)
+            grid[name] = at(arr)
         return table
 
     def _remember(self, keys, prob, traj: Trajectories, renew: np.ndarray, stamp: float, agents: AgentState) -> None:
