@@ -6,7 +6,9 @@ Default files: the committed replica samples, the six full replica files in
 data/replica when present (simulated), and the real I-80 scene (real NGSIM,
 Local_X restored from SMARTS to about 2 ft). Each row is read with
 flash_ros.ngsim.read_ngsim (vehicle centre, smoothed heading) and its lane from
-lane_at is compared with its Lane_ID. Prints a Markdown table.
+lane_at is compared with its Lane_ID, once at the vehicle centre (what the
+predictor uses) and once at the front centre (the row's own NGSIM position, by
+which Lane_ID is defined). Prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -41,8 +43,10 @@ def default_files() -> list[tuple[Path, str]]:
 def main(argv: list[str]) -> None:
     files = [(Path(a), 'given') for a in argv] or default_files()
     maps = {s: RoadMap.for_site(s) for s in ('us101', 'i80')}
-    print('| file | data | site | rows | agree | off map | worst Lane_ID (agree) | lane_at Mrows/s |')
-    print('|---|---|---|---|---|---|---|---|')
+    print('| file | data | site | rows | agree (centre) | agree (front centre) | off map '
+          '| worst Lane_ID (agree, centre) '
+          '| lane_at Mrows/s |')
+    print('|---|---|---|---|---|---|---|---|---|')
     for path, what in files:
         site = site_of(path)
         rm = maps[site]
@@ -52,9 +56,14 @@ def main(argv: list[str]) -> None:
         rate = len(rows) / (time.perf_counter() - t0) / 1e6
         number = np.where(got >= 0, rm.numbers[np.maximum(got, 0)], 0)
         ok = number == rows['lane']
+        # the row's own NGSIM position: the front centre, half a length ahead along the heading
+        half = 0.5 * rows['length'].astype(np.float64)
+        fx, fy = rows['x'] + half * np.cos(rows['yaw']), rows['y'] + half * np.sin(rows['yaw'])
+        got_f = rm.lane_at(fx, fy, rows['yaw'])
+        ok_f = np.where(got_f >= 0, rm.numbers[np.maximum(got_f, 0)], 0) == rows['lane']
         per = {int(k): ok[rows['lane'] == k].mean() for k in np.unique(rows['lane'])}
         worst = min(per, key=per.get)
-        print(f'| {path.name} | {what} | {site} | {len(rows):,} | {100 * ok.mean():.2f} % '
+        print(f'| {path.name} | {what} | {site} | {len(rows):,} | {100 * ok.mean():.2f} % | {100 * ok_f.mean():.2f} % '
               f'| {100 * (got < 0).mean():.3f} % | {worst} ({100 * per[worst]:.2f} %) | {rate:.2f} |', flush=True)
 
 

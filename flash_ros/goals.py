@@ -21,8 +21,11 @@ Goal kinds (flash_ros.frame.GoalType):
   auxiliary lane, a change into it, or a downstream change found within depth).
   Past the diverge no lane leads to the ramp, so EXIT disappears.
 
-Goal ids are `100 * goal_type + NGSIM lane number where the route ends`, so an
-agent moving from one lane (section) to its successor keeps its ids.
+Goal ids name the destination (`goal_id`): the NGSIM lane number where the
+route ends, + 100 for FOLLOW_OFFSET, + 200 for a follow route that merges where
+its lane ends. An agent moving from one lane (section) to its successor keeps
+its ids, and so does a goal whose type changes when the agent's own lane flips
+half-way through a lane change (CHANGE_LEFT into 2 -> FOLLOW_LANE of 2: id 2).
 """
 
 from __future__ import annotations
@@ -76,6 +79,7 @@ class _Piece:
     s0: float
     s1: float
     blend_to: int = -1  # neighbour lane the piece blends into (same lane section, same s)
+    lane_end: bool = False  # the blend is the merge of a lane that ends (not a chosen lane change)
 
 
 def _reaches_exit(rm: RoadMap, chain: list[int]) -> bool:
@@ -118,7 +122,7 @@ class _Planner:
             if nb >= 0:
                 start = max(pieces[-1].s0, last.length - MERGE_LENGTH)
                 pieces[-1] = _Piece(last.index, pieces[-1].s0, start)
-                pieces.append(_Piece(last.index, start, last.length, blend_to=nb))
+                pieces.append(_Piece(last.index, start, last.length, blend_to=nb, lane_end=True))
                 pieces += self.follow(nb, last.length, depth_left - 1)
         return [p for p in pieces if p.s1 > p.s0 + 1e-9 or p is pieces[0]]
 
@@ -134,20 +138,18 @@ class _Planner:
 
     def chain_of(self, pieces: list[_Piece]) -> list[int]:
         """Lanes a route visits, continued without length limit along successors (and merges) to its end."""
-        out = []
-        for p in pieces:
-            for i in (p.lane, p.blend_to):
-                if i >= 0 and i not in out:
-                    out.append(i)
-        tail = self.follow_unlimited(out[-1])
-        return out + [i for i in tail if i not in out]
+        return self.route_end(pieces)[0]
 
-    def follow_unlimited(self, lane: int) -> list[int]:
+    def route_end(self, pieces: list[_Piece]) -> tuple[list[int], bool]:
+        """(lanes visited to the route's far end, whether it merges where a lane ends on the way)."""
+        out = self.chain_of_pieces(pieces)
         saved, self.need = self.need, np.inf
         try:
-            return self.chain_of_pieces(self.follow(lane))
+            tail = self.follow(out[-1])
         finally:
             self.need = saved
+        merges = any(p.lane_end for p in pieces) or any(p.lane_end for p in tail)
+        return out + [i for i in self.chain_of_pieces(tail) if i not in out], merges
 
     @staticmethod
     def chain_of_pieces(pieces: list[_Piece]) -> list[int]:
@@ -230,6 +232,19 @@ def _goal_kind(rm: RoadMap, src: int, dst: int, src_exit: bool, dst_exit: bool, 
     return GoalType.CHANGE_LEFT if side == 'left' else GoalType.CHANGE_RIGHT
 
 
+def goal_id(destination: int, offset: bool = False, lane_end: bool = False) -> int:
+    """Stable id of a goal: the NGSIM lane number its route ends in, + 100 if offset, + 200 if it merges at a lane end.
+
+    The id names the destination, not the manoeuvre, so a goal keeps its id (and
+    the predictor its posterior) while the agent's own lane changes under it: a
+    CHANGE_LEFT into lane 2 (id 2) becomes FOLLOW_LANE of lane 2 (id 2) once the
+    vehicle is counted in lane 2. Only a lane that ends can have two centre-line
+    routes to the same destination (merge now = ENTER, merge at the end =
+    FOLLOW_LANE), hence the +200 variant.
+    """
+    return int(destination) + (100 if offset else (200 if lane_end else 0))
+
+
 def _lane_goals(rm: RoadMap, plan: _Planner, li: int, depth: int) -> list[tuple]:
     """Goal templates of lane `li`: (type, id, target lane, projection lane, offset?, route pieces), ids unique."""
     lane = rm.lanes[li]
@@ -237,7 +252,8 @@ def _lane_goals(rm: RoadMap, plan: _Planner, li: int, depth: int) -> list[tuple]
     seen: set[int] = set()
 
     def add(gtype: GoalType, pieces: list[_Piece], target: int, start: int, offset: bool = False) -> None:
-        gid = 100 * int(gtype) + int(rm.lanes[plan.chain_of(pieces)[-1]].number)
+        chain, merges = plan.route_end(pieces)
+        gid = goal_id(int(rm.lanes[chain[-1]].number), offset, merges)
         if gid not in seen:
             seen.add(gid)
             out.append((gtype, gid, target, start, offset, pieces))

@@ -173,3 +173,26 @@ def test_map_goals_agents_off_map_get_none(maps):
     ag.lane = rm.lane_at(ag.x, ag.y, ag.yaw)
     g = extract_goals(rm, ag, GoalConfig())
     assert ag.lane[0] == -1 and not np.any(g.agent == 0) and np.any(g.agent == 1)
+
+
+def test_map_goal_ids_survive_a_lane_change(maps, rows):
+    """When Lane_ID flips 3 -> 2 mid-change, CHANGE_LEFT into 2 and FOLLOW_LANE of 2 share an id (and 3 likewise)."""
+    rm = maps['us101']
+    r = rows['us101']
+    key = r['vehicle'].astype(np.int64)
+    num = rm.numbers[rm.lane_at(r['x'], r['y'], r['yaw'])]
+    flip = np.flatnonzero((key[1:] == key[:-1]) & (num[:-1] == 3) & (num[1:] == 2))
+    pairs = np.stack([flip, flip + 1], axis=1).ravel()
+    ag = agents_of(rm, r[pairs])
+    ok = (rm.numbers[ag.lane][0::2] == 3) & (rm.numbers[ag.lane][1::2] == 2)
+    assert ok.sum() >= 5
+    g = extract_goals(rm, ag, GoalConfig())
+    for k in np.flatnonzero(ok):
+        before, after = 2 * k, 2 * k + 1
+        ids_b = {int(t): int(i) for t, i in zip(g.goal_type[g.agent == before], g.goal_id[g.agent == before],
+                                                 strict=True)}
+        ids_a = {int(t): int(i) for t, i in zip(g.goal_type[g.agent == after], g.goal_id[g.agent == after],
+                                                 strict=True)}
+        assert ids_b[GoalType.CHANGE_LEFT] == ids_a[GoalType.FOLLOW_LANE]
+        assert ids_b[GoalType.FOLLOW_LANE] == ids_a[GoalType.CHANGE_RIGHT]
+        assert ids_b[GoalType.FOLLOW_OFFSET] != ids_a[GoalType.FOLLOW_OFFSET]  # offset goals follow the own lane
