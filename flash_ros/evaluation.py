@@ -280,6 +280,7 @@ class Windows:
     true: np.ndarray  # (n, 25, 2)
     valid: np.ndarray  # (n, 25)
     change: np.ndarray  # (n,)
+    heading: np.ndarray  # (n,) yaw at the prediction time [rad]
 
     def __len__(self) -> int:
         return self.row.size
@@ -304,14 +305,19 @@ def scene_windows(scene: Scene, split: str | None, stride: int, full_horizon: bo
         keep = valid[:, -1]
         idx, pos, true, valid = idx[keep], pos[keep], true[keep], valid[keep]
     return Windows(row=idx, pos=pos, vehicle=scene.rows['vehicle'][idx].astype(np.int64), true=true, valid=valid,
-                   change=scene.change[idx])
+                   change=scene.change[idx], heading=scene.rows['yaw'][idx].astype(np.float64))
 
 
 # --------------------------------------------------------------------------- scoring
 
 @dataclass
 class Scores:
-    """Per-window errors of one method; rows follow the Windows order. NaN = not reached / not predicted."""
+    """Per-window errors of one method; rows follow the Windows order. NaN = not reached / not predicted.
+
+    `lon` / `lat` split the most likely trajectory's error at 1..5 s into the components along
+    and across the vehicle's heading at the prediction time (signed, predicted minus true):
+    the along-track part is the motion profile's, the across-track part the goal's and path's.
+    """
 
     ml: np.ndarray  # (n, 5) error of the most likely trajectory
     min_ade: np.ndarray
@@ -319,24 +325,28 @@ class Scores:
     nll: np.ndarray
     found: np.ndarray  # (n,) bool: the method predicted this window
     goals: np.ndarray  # (n,) number of goals predicted
+    lon: np.ndarray  # (n, 5) signed along-heading error of the most likely trajectory
+    lat: np.ndarray  # (n, 5) signed across-heading error
+
+    FIELDS = ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals', 'lon', 'lat')
 
     @staticmethod
     def empty(n: int) -> Scores:
         nan = np.full((n, 5), np.nan)
-        return Scores(nan, nan.copy(), nan.copy(), nan.copy(), np.zeros(n, bool), np.zeros(n, np.int64))
+        return Scores(nan, nan.copy(), nan.copy(), nan.copy(), np.zeros(n, bool), np.zeros(n, np.int64), nan.copy(),
+                      nan.copy())
 
     def put(self, where: np.ndarray, other: Scores) -> None:
-        for k in ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals'):
+        for k in self.FIELDS:
             getattr(self, k)[where] = getattr(other, k)
 
     def take(self, index) -> Scores:
-        return Scores(*(getattr(self, k)[index] for k in ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals')))
+        return Scores(*(getattr(self, k)[index] for k in self.FIELDS))
 
     @staticmethod
     def concat(parts: Iterable[Scores]) -> Scores:
         parts = list(parts)
-        return Scores(*(np.concatenate([getattr(p, k) for p in parts]) for k in
-                        ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals')))
+        return Scores(*(np.concatenate([getattr(p, k) for p in parts]) for k in Scores.FIELDS))
 
 
 def mixture_arrays(table: np.ndarray, vehicles: np.ndarray):
@@ -379,8 +389,12 @@ def mixture_arrays(table: np.ndarray, vehicles: np.ndarray):
 
 
 def score_table(table: np.ndarray, vehicles: np.ndarray, true: np.ndarray, valid: np.ndarray,
-                where: str = '') -> Scores:
-    """Score one prediction table against the windows (vehicles, true, valid) of its time."""
+                where: str = '', heading: np.ndarray | None = None) -> Scores:
+    """Score one prediction table against the windows (vehicles, true, valid) of its time.
+
+    `heading` (n,) [rad]: the vehicles' yaw at the prediction time, for the along / across split
+    of the error (NaN without it).
+    """
     pred, prob, cov, goal_valid, _ = mixture_arrays(table, vehicles)
     n = vehicles.size
     try:
@@ -393,8 +407,17 @@ def score_table(table: np.ndarray, vehicles: np.ndarray, true: np.ndarray, valid
     ml_pred[found] = pred[np.flatnonzero(found), ml_goal[found]]
     ml_valid = valid & found[:, None]
     ml = P.horizon_errors(np.where(ml_valid[..., None], ml_pred, 0.0), true, ml_valid)
+    h = P.HORIZON_INDEX
+    d = ml_pred[:, h] - true[:, h]
+    ok = np.isfinite(ml)
+    if heading is None:
+        lon = lat = np.full((n, 5), np.nan)
+    else:
+        c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+        lon = np.where(ok, d[..., 0] * c + d[..., 1] * s, np.nan)
+        lat = np.where(ok, -d[..., 0] * s + d[..., 1] * c, np.nan)
     return Scores(ml=ml, min_ade=mm['min_ade'], min_fde=mm['min_fde'], nll=mm['nll'], found=found,
-                  goals=goal_valid.sum(axis=1))
+                  goals=goal_valid.sum(axis=1), lon=lon, lat=lat)
 
 
 # --------------------------------------------------------------------------- running predictors
@@ -516,7 +539,7 @@ def execute_runs(scene: Scene, wins: Windows, runs: Sequence[Run], predictor, wh
                 if run.vehicle is not None:
                     sel = sel[wins.vehicle[sel] == run.vehicle]
                 scores.put(sel, score_table(out.table, wins.vehicle[sel], wins.true[sel], wins.valid[sel],
-                                            f'{where} frame {scene.frame_no[pos]}'))
+                                            f'{where} frame {scene.frame_no[pos]}', wins.heading[sel]))
                 if keep_tables is not None and pos in keep_tables and run.vehicle is None:
                     kept[pos] = out
         timing.wall_s += time.perf_counter() - t0
@@ -545,7 +568,7 @@ def score_recorded(scene: Scene, wins: Windows, predictions: Iterable[Prediction
         if sl.stop > sl.start:
             scores.put(np.arange(sl.start, sl.stop),
                        score_table(pred.table, wins.vehicle[sl], wins.true[sl], wins.valid[sl],
-                                   f'{where} stamp {pred.stamp:.3f}'))
+                                   f'{where} stamp {pred.stamp:.3f}', wins.heading[sl]))
             if keep_tables is not None and pos in keep_tables:
                 kept[pos] = pred
     if seen == 0:
@@ -630,7 +653,9 @@ def summarise(scores: dict[str, Scores], mask: np.ndarray, ref: str = 'cv') -> d
         fde, _ = P.aggregate(s.ml[mask], 'mean')
         out[m] = {'rmse': rmse, 'fde': fde, 'min_ade': P.aggregate(s.min_ade[mask])[0],
                   'min_fde': P.aggregate(s.min_fde[mask])[0], 'nll': P.aggregate(s.nll[mask])[0],
-                  'counts': counts, 'goals_mean': float(s.goals[mask].mean()) if mask.any() else math.nan}
+                  'counts': counts, 'goals_mean': float(s.goals[mask].mean()) if mask.any() else math.nan,
+                  'rmse_lon': P.aggregate(s.lon[mask], 'rmse')[0], 'bias_lon': P.aggregate(s.lon[mask])[0],
+                  'rmse_lat': P.aggregate(s.lat[mask], 'rmse')[0]}
     if ref in out:
         for m in out:
             with np.errstate(invalid='ignore', divide='ignore'):

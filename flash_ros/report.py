@@ -8,7 +8,10 @@ from __future__ import annotations
 
 METRICS = (('rmse', 'RMSE of the most likely trajectory [m]'), ('fde', 'FDE of the most likely trajectory [m]'),
            ('min_ade', 'minADE over all goals [m]'), ('min_fde', 'minFDE over all goals [m]'),
-           ('nll', 'NLL of the truth under the predicted mixture [nats]'))
+           ('nll', 'NLL of the truth under the predicted mixture [nats]'),
+           ('rmse_lon', 'Along-heading RMSE of the most likely trajectory [m] (speed profile)'),
+           ('bias_lon', 'Along-heading mean error [m] (negative = predicted behind the truth)'),
+           ('rmse_lat', 'Across-heading RMSE of the most likely trajectory [m] (goal and path)'))
 
 
 def _f(v, nd=2) -> str:
@@ -21,7 +24,7 @@ def metric_table(methods: dict, key: str, counts: bool = False) -> list[str]:
     head = '| method | 1 s | 2 s | 3 s | 4 s | 5 s |' + (' ratio to CV @5 s |' if ratio else '')
     lines = [head, '|---' * (6 + ratio) + '|']
     for m, r in methods.items():
-        row = f'| {m} | ' + ' | '.join(_f(v) for v in r[key]) + ' |'
+        row = f'| {m} | ' + ' | '.join(_f(v) for v in r.get(key, [None] * 5)) + ' |'
         if ratio:
             row += f' {_f((r.get("rmse_ratio_cv") or [None] * 5)[4], 3)} |'
         lines.append(row)

@@ -128,3 +128,18 @@ def test_plan_runs_protocol_covers_31_frames_per_prediction_time(i80_scene):
     assert [int(i80_scene.frame_no[r.stop - 1]) for r in runs] == list(range(110, 180, 10))
     stream = E.plan_runs(i80_scene, wins, 'stream', isolate=False)
     assert len(stream) == 1 and stream[0].steps == 101
+
+
+def test_along_and_across_heading_split(i80_scene):
+    s = i80_scene
+    wins = E.scene_windows(s, 'all', 10)
+    pos = int(wins.pos[0])
+    sl = wins.at(pos)
+    table = table_from_truth(s, pos, shift=(3.0, 4.0))
+    n = sl.stop - sl.start
+    sc = E.score_table(table, wins.vehicle[sl], wins.true[sl], wins.valid[sl], heading=np.zeros(n))
+    assert np.allclose(sc.lon[np.isfinite(sc.lon)], 3.0, atol=1e-3)
+    assert np.allclose(sc.lat[np.isfinite(sc.lat)], 4.0, atol=1e-3)
+    turned = E.score_table(table, wins.vehicle[sl], wins.true[sl], wins.valid[sl], heading=np.full(n, np.pi / 2))
+    assert np.allclose(turned.lon[np.isfinite(turned.lon)], 4.0, atol=1e-3)
+    assert np.allclose(turned.lat[np.isfinite(turned.lat)], -3.0, atol=1e-3)
