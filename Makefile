@@ -45,8 +45,8 @@ $(REPLICA_DIR)/.done:
 maps: venv
 	$(BIN)/python -m flash_ros.cli.build_maps --geometry $(SHARED)/geometry --out config/maps
 
-bags: venv
-	$(BIN)/python -m flash_ros.cli.make_bundled_bags --shared $(SHARED) --out bags
+bags: venv replica
+	$(BIN)/python -m flash_ros.cli.make_bundled_bags --shared $(SHARED) --replica $(REPLICA_DIR) --out bags
 
 models: venv replica
 	$(BIN)/python -m flash_ros.cli.train --replica $(REPLICA_DIR) --us101 $(SHARED)/us101/us101_subset_0750am-0805am.csv.gz --out flash_ros/models
