@@ -6,7 +6,7 @@ junctions, so the lane graph (successors through plain links *and* direct or
 common junctions, neighbours inside a lane section) is resolved here from the
 same XML tree. Everything the per-frame queries need is precomputed at load as
 flat numpy segment tables: each lane's centre line is simplified to the fewest
-straight segments that stay within 1 mm of pyxodr's samples (the NGSIM maps
+straight segments that stay within 1 cm of pyxodr's samples (the NGSIM maps
 are straight, so most lanes become a single segment), which keeps
 `lane_at` for a frame of 200 agents at a few tens of microseconds.
 
@@ -30,6 +30,10 @@ MAINLINE_TYPES = frozenset({'driving', 'HOV', 'bus', 'taxi'})
 
 SITES = ('us101', 'i80')
 _CHUNK = 16384
+#: lane_at looks only at segments near the point: cell size of that index [m], and how far outside a lane's
+#: edge a segment is still a candidate [m] (the largest usable `margin`).
+GRID_CELL = 20.0
+GRID_PAD = 2.0
 
 
 class MapError(ValueError):
@@ -74,7 +78,7 @@ class Lane:
                 f'succ {self.successors}, pred {self.predecessors})')
 
 
-def _simplify(points: np.ndarray, width: np.ndarray, tol: float = 1e-3, wtol: float = 0.01) -> np.ndarray:
+def _simplify(points: np.ndarray, width: np.ndarray, tol: float = 0.01, wtol: float = 0.03) -> np.ndarray:
     """Vertices kept by Douglas-Peucker: position within `tol` and width within `wtol` of the samples [m]."""
     n = len(points)
     if n <= 2:
@@ -185,6 +189,7 @@ class RoadMap:
         self.right = np.array([ln.right for ln in self.lanes], dtype=np.int64)
         allxy = np.concatenate([ln.centre for ln in self.lanes])
         self.bounds = (allxy.min(axis=0) - 10.0, allxy.max(axis=0) + 10.0)
+        self._build_grid()
 
     # ------------------------------------------------------------------ queries
     def lane_at(self, x, y, yaw=None, *, margin: float = 0.6, max_heading: float = np.pi / 2,
@@ -202,6 +207,8 @@ class RoadMap:
         noisy positions, can point anywhere, and on these one-way maps the
         position alone is unambiguous.
         """
+        if not 0.0 <= margin <= GRID_PAD:
+            raise ValueError(f'lane_at: margin must be in [0, {GRID_PAD}] m, got {margin}')
         x = np.atleast_1d(np.asarray(x, dtype=np.float64))
         y = np.atleast_1d(np.asarray(y, dtype=np.float64))
         if yaw is None:
@@ -216,15 +223,51 @@ class RoadMap:
                                                    margin, max_heading, strict_heading)
         return out
 
+    def _build_grid(self) -> None:
+        """Candidate segments per GRID_CELL-metre cell: those whose lane area (+ GRID_PAD) touches the cell."""
+        ends = self._a + self._len[:, None] * self._u
+        reach = 0.5 * np.maximum(self._w0, self._w0 + self._dw) + GRID_PAD
+        lo = np.minimum(self._a, ends) - reach[:, None]
+        hi = np.maximum(self._a, ends) + reach[:, None]
+        self._g0 = lo.min(axis=0)
+        self._gn = np.floor((hi.max(axis=0) - self._g0) / GRID_CELL).astype(np.int64) + 1
+        c_lo = np.floor((lo - self._g0) / GRID_CELL).astype(np.int64)
+        c_hi = np.floor((hi - self._g0) / GRID_CELL).astype(np.int64)
+        cells: list[list[int]] = [[] for _ in range(int(self._gn[0] * self._gn[1]))]
+        for k in range(len(self._a)):
+            for cy in range(c_lo[k, 1], c_hi[k, 1] + 1):
+                for cx in range(c_lo[k, 0], c_hi[k, 0] + 1):
+                    cells[cy * self._gn[0] + cx].append(k)
+        width = max(1, max(len(c) for c in cells))
+        sentinel = len(self._a)  # a segment far away: never fits, so padding needs no mask
+        cand = np.full((len(cells) + 1, width), sentinel, dtype=np.int64)  # last row: outside the grid
+        for i, c in enumerate(cells):
+            cand[i, :len(c)] = c
+        self._cand = cand
+        self._ga = np.concatenate([self._a, [[1e12, 1e12]]])
+        self._gu = np.concatenate([self._u, [[1.0, 0.0]]])
+        self._glen = np.r_[self._len, 1.0]
+        self._gw0 = np.r_[self._w0, 1.0]
+        self._gdw = np.r_[self._dw, 0.0]
+        self._ghdg = np.r_[self._hdg, 0.0]
+        self._glane = np.r_[self._lane_of, -1]
+
     def _lane_at_chunk(self, x, y, yaw, margin, max_heading, strict_heading) -> np.ndarray:
-        rx = x[:, None] - self._a[:, 0]
-        ry = y[:, None] - self._a[:, 1]
-        ux, uy = self._u[:, 0], self._u[:, 1]
-        along = rx * ux + ry * uy  # (M, S) metres along the segment
+        cx = np.floor((x - self._g0[0]) / GRID_CELL)
+        cy = np.floor((y - self._g0[1]) / GRID_CELL)
+        ok = (cx >= 0) & (cx < self._gn[0]) & (cy >= 0) & (cy < self._gn[1])
+        cell = np.where(ok, cy * self._gn[0] + cx, len(self._cand) - 1).astype(np.int64)
+        seg = self._cand[cell]  # (M, C) candidate segments
+        a = self._ga[seg]
+        u = self._gu[seg]
+        rx = x[:, None] - a[..., 0]
+        ry = y[:, None] - a[..., 1]
+        ux, uy = u[..., 0], u[..., 1]
+        along = rx * ux + ry * uy  # (M, C) metres along the segment
         d = ux * ry - uy * rx  # left positive
-        seg_len = self._len
+        seg_len = self._glen[seg]
         t = np.clip(along / seg_len, 0.0, 1.0)
-        half = np.maximum(0.5 * (self._w0 + t * self._dw), 1e-3)
+        half = np.maximum(0.5 * (self._gw0[seg] + t * self._gdw[seg]), 1e-3)
         # distance beyond the segment ends; interior joints are covered by the next segment
         excess = np.maximum(-along, 0.0) + np.maximum(along - seg_len, 0.0)
         ad = np.abs(d)
@@ -233,7 +276,7 @@ class RoadMap:
         # outside: the distance to the lane's edge or end, > 0
         rank = np.where(inside, ad / half - 1.0, np.maximum(ad - half, 0.0) + excess)
         rows = np.arange(len(x))
-        bad_heading = np.abs(_wrap(yaw[:, None] - self._hdg)) > max_heading  # NaN yaw -> False
+        bad_heading = np.abs(_wrap(yaw[:, None] - self._ghdg[seg])) > max_heading  # NaN yaw -> False
         ranked = np.where(bad_heading, np.inf, rank)
         k = np.argmin(ranked, axis=1)
         best = ranked[rows, k]
@@ -242,7 +285,7 @@ class RoadMap:
             fallback = ~(best <= margin)
             k = np.where(fallback, k_any, k)
             best = np.where(fallback, rank[rows, k_any], best)
-        lane = self._lane_of[k]
+        lane = self._glane[seg[rows, k]]
         return np.where(np.isfinite(best) & (best <= margin), lane, -1)
 
     def frenet(self, lane, x, y) -> tuple[np.ndarray, np.ndarray]:

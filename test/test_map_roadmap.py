@@ -130,3 +130,25 @@ def test_map_lane_at_agrees_with_lane_id_on_replica_sample(site, shared_ngsim):
     for lane_id in np.unique(rows['lane']):
         sel = rows['lane'] == lane_id
         assert agree[sel].mean() >= 0.95, f'{site} Lane_ID {lane_id}: {agree[sel].mean():.4f}'
+
+
+@pytest.mark.parametrize('site', ['us101', 'i80'])
+def test_map_lane_at_matches_brute_force(site):
+    """The grid index never hides a lane: random points vs an all-lanes Frenet check."""
+    rm = RoadMap.for_site(site)
+    rng = np.random.default_rng(7)
+    lo, hi = rm.bounds
+    x = rng.uniform(lo[0], hi[0], 6000)
+    y = rng.uniform(lo[1], hi[1], 6000)
+    n = len(rm.lanes)
+    s, d = rm.frenet(np.repeat(np.arange(n), len(x)), np.tile(x, n), np.tile(y, n))
+    s, d = s.reshape(n, -1), d.reshape(n, -1)
+    w = rm.width_at(np.repeat(np.arange(n), len(x)), s.ravel()).reshape(n, -1)
+    clearly_in = (s > 0.5) & (s < rm.lengths[:, None] - 0.5) & (np.abs(d) < 0.45 * w)
+    near = (s > -3) & (s < rm.lengths[:, None] + 3) & (np.abs(d) < 0.5 * w + 3.0)
+    got = rm.lane_at(x, y, np.zeros_like(x))
+    one = clearly_in.sum(axis=0) == 1
+    assert one.sum() > 300
+    np.testing.assert_array_equal(got[one], np.argmax(clearly_in[:, one], axis=0))
+    far = ~near.any(axis=0)
+    assert far.sum() > 300 and np.all(got[far] == -1)
