@@ -76,6 +76,10 @@ def markdown(doc: dict, title: str = 'Evaluation', command: str | None = None) -
     out += ['## Runtime (this machine)', '', '| method | steps | wall s | ms / step | agents / step | components '
             '(ms / step) |', '|---|---|---|---|---|---|']
     for m, r in doc['runtime'].items():
+        if doc['settings'].get('recorded') == m:
+            out.append(f'| {m} | {r["steps"]} | - | - | - | recorded messages (the node publishes its processing '
+                       f'time on ~/debug/processing_time_ms) |')
+            continue
         comp = ', '.join(f'{k} {v:.2f}' for k, v in r['components_ms_per_step'].items())
         out.append(f'| {m} | {r["steps"]} | {r["wall_s"]:.1f} | {r["ms_per_step"]:.2f} | {r["agents_per_step"]:.1f} '
                    f'| {comp} |')

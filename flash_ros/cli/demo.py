@@ -180,7 +180,15 @@ def main(argv: list[str] | None = None) -> int:
     print('demo: evaluate ' + ' '.join(cmd), flush=True)
     status = evaluate.main(cmd)
     if status == 0:
-        print((args.out / 'report.md').read_text())
+        import json
+
+        from ..report import console, metric_table
+        doc = json.loads((args.out / 'report.json').read_text())
+        print()
+        print(console(doc))
+        print()
+        print('\n'.join(metric_table(doc['methods'], 'rmse', counts=True)))
+        print(f'\nfull report: {args.out / "report.md"}')
     return status
 
 
