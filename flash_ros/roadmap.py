@@ -180,6 +180,7 @@ class RoadMap:
         counts = np.bincount(self._lane_of, minlength=len(self.lanes))
         kmax = int(counts.max())
         start = np.r_[0, np.cumsum(counts)[:-1]]
+        self._n_segs = counts.astype(np.int64)
         self._seg_table = np.full((len(self.lanes), kmax), -1, dtype=np.int64)
         for i, (st, c) in enumerate(zip(start, counts, strict=True)):
             self._seg_table[i, :c] = np.arange(st, st + c)
@@ -302,6 +303,19 @@ class RoadMap:
         x, y, lane = (np.broadcast_to(v, shape).ravel() for v in (x, y, lane))
         if lane.size and (lane.min() < 0 or lane.max() >= len(self.lanes)):
             raise IndexError(f'frenet: lane index out of range [0, {len(self.lanes)}): {lane.min()}..{lane.max()}')
+        # lanes of one straight segment (nearly all of them) need no search over segments
+        seg0 = self._seg_table[lane, 0]
+        rx, ry = x - self._a[seg0, 0], y - self._a[seg0, 1]
+        ux, uy = self._u[seg0, 0], self._u[seg0, 1]
+        s = rx * ux + ry * uy
+        d = ux * ry - uy * rx
+        multi = np.flatnonzero(self._n_segs[lane] > 1)
+        if multi.size:
+            s[multi], d[multi] = self._frenet_multi(lane[multi], x[multi], y[multi])
+        return s.reshape(shape), d.reshape(shape)
+
+    def _frenet_multi(self, lane, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """frenet on polylines: the nearest segment, extrapolating only the first and last."""
         segs = self._seg_table[lane]  # (M, K)
         valid = segs >= 0
         sg = np.where(valid, segs, 0)
@@ -320,8 +334,7 @@ class RoadMap:
         a_best = along[rows, k]
         lo = np.where(self._first[seg], -np.inf, 0.0)
         hi = np.where(self._last[seg], np.inf, self._len[seg])
-        s = self._s0[seg] + np.clip(a_best, lo, hi)
-        return s.reshape(shape), d[rows, k].reshape(shape)
+        return self._s0[seg] + np.clip(a_best, lo, hi), d[rows, k]
 
     def point_at(self, lane, s) -> tuple[np.ndarray, np.ndarray]:
         """Centre-line point (M, 2) and heading (M,) of `lane` at arc length s (extrapolated past the ends)."""
