@@ -30,7 +30,7 @@ PROFILE_TIMES = np.arange(1.0, 6.0)
 #: Seconds of travel the pure-pursuit lookahead covers at least: l_d = max(lookahead, LOOKAHEAD_TIME * v).
 #: 0 is the paper's fixed l_d; a fixed 10 m at highway speed (0.3-0.6 s ahead) turns a lane change into a
 #: 1-2 s swerve with 10-50 m/s^2 of lateral acceleration. Overridden by `cfg.lookahead_time` when present.
-LOOKAHEAD_TIME = float(__import__('os').environ.get('FLASH_LA_TIME', '2.0'))
+LOOKAHEAD_TIME = 2.0
 
 #: Smallest length [m] used for the wheelbase rule (NGSIM has a few zero lengths).
 MIN_LENGTH = 1.5

@@ -1,0 +1,104 @@
+"""Benchmark of `Predictor.step` on one core: scaling with the number of agents, broken down as
+the paper's Table IV (data processing, motion profile prediction, Bayesian inference incl.
+pure pursuit).
+
+    .venv/bin/python benchmarks/bench_core_step.py [--agents 10 50 150 500] [--steps 50] [--method flash]
+
+Data: the committed *simulated replica* I-80 sample (../shared/ngsim/replica, 1 min, about
+130-200 vehicles per frame). For N agents a fixed set of N vehicles is followed through
+consecutive frames (30 warm-up steps so the histories and posteriors are filled, then
+`--steps` timed steps). Counts above what one instant holds superpose the same sample at
+instants 20 s apart (ids offset): a denser road than real, for scaling only. The process is
+pinned to one core and BLAS to one thread. Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+for _v in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ[_v] = '1'
+
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flash_ros.config import PredictorConfig  # noqa: E402
+from flash_ros.frame import Frame  # noqa: E402
+from flash_ros.ngsim import frames, read_ngsim  # noqa: E402
+from flash_ros.predictor import Predictor  # noqa: E402
+
+SAMPLE = 'replica/sample-i80-0400-0401.txt.gz'
+LAYER_SHIFT_S = 20.0
+WARMUP = 30
+
+
+def superposed(all_frames: list[Frame], start: int, count: int, layers: int) -> list[Frame]:
+    """Frames start..start+count-1, each the union of `layers` instants LAYER_SHIFT_S apart (ids offset)."""
+    shift = int(round(LAYER_SHIFT_S / 0.1))
+    out = []
+    for k in range(start, start + count):
+        parts = []
+        for layer in range(layers):
+            objs = all_frames[k + layer * shift].objects.copy()
+            objs['id'] += np.uint32(100_000 * layer)
+            parts.append(objs)
+        out.append(Frame(all_frames[k].stamp, np.concatenate(parts)))
+    return out
+
+
+def run(n_agents: int, steps: int, method: str, all_frames: list[Frame]) -> dict[str, float]:
+    per_instant = min(f.objects.size for f in all_frames[:WARMUP + steps])
+    layers = int(np.ceil(n_agents / per_instant))
+    seq = superposed(all_frames, 0, WARMUP + steps, layers)
+    first = seq[WARMUP].objects
+    chosen = np.sort(first['id'][np.argsort(first['x'])][:n_agents])  # a contiguous stretch of road
+    pred = Predictor(PredictorConfig(site='i80', method=method))
+    rows, wall, counts = [], [], []
+    for i, fr in enumerate(seq):
+        fr = Frame(fr.stamp, fr.objects[np.isin(fr.objects['id'], chosen)])
+        t0 = time.perf_counter()
+        out = pred.step(fr)
+        dt = (time.perf_counter() - t0) * 1e3
+        if i >= WARMUP:
+            rows.append(out.timings_ms)
+            wall.append(dt)
+            counts.append(fr.objects.size)
+    med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+    med['wall_min'] = float(np.min(wall))
+    med['agents'] = float(np.median(counts))
+    med['pairs'] = out.table.size / max(int(round(pred.cfg.trajectory.horizon / pred.cfg.output_dt)), 1)
+    return med
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--agents', type=int, nargs='+', default=[10, 50, 150, 500])
+    ap.add_argument('--steps', type=int, default=50)
+    ap.add_argument('--method', default='flash', choices=['flash', 'cv', 'da'])
+    ap.add_argument('--shared', type=Path, default=ROOT.parent / 'shared' / 'ngsim')
+    args = ap.parse_args(argv)
+    if hasattr(os, 'sched_setaffinity'):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    rows = read_ngsim(args.shared / SAMPLE, site='i80').rows
+    all_frames = list(frames(rows))
+    load = os.getloadavg()[0]
+    print(f'method {args.method}, data: simulated replica {SAMPLE}, 1 core pinned, load average {load:.1f} '
+          f'on {os.cpu_count()} cores, {args.steps} timed steps (median ms; wall min = fastest step)')
+    print('| agents | goal pairs | data processing | motion profiles | inference + pure pursuit | total | '
+          'total per agent | wall min |')
+    print('|---|---|---|---|---|---|---|---|')
+    for n in args.agents:
+        r = run(n, args.steps, args.method, all_frames)
+        print(f"| {r['agents']:.0f} | {r['pairs']:.0f} | {r['data']:.2f} | {r['profiles']:.2f} | "
+              f"{r['inference']:.2f} | {r['total']:.2f} | {r['total'] / r['agents']:.3f} | {r['wall_min']:.2f} |")
+
+
+if __name__ == '__main__':
+    main()
