@@ -8,7 +8,8 @@ Frames:
   ramp and the weave are represented);
 - i80 (real NGSIM): frame 180 of the real 200-vehicle I-80 scene.
 Also times table building (once per map and config) and map loading.
-Prints a Markdown table for docs/BENCHMARKS.md (## map).
+Prints a Markdown table for docs/BENCHMARKS.md (## map), with the load average:
+on a shared machine the minimum is the closest to the uncontended time.
 """
 
 from __future__ import annotations
@@ -64,8 +65,9 @@ def main() -> None:
 
     print(f'machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, '
           f'numpy {np.__version__}, one thread; repeat {args.repeat}')
-    print('| site | frame | agents | goals | lane_at ms (median / p90) | extract_goals ms | both ms (median / p90) '
-          '| table build ms | map load s |')
+    print(f'load average before: {os.getloadavg()[0]:.1f}')
+    print('| site | frame | agents | goals | lane_at ms (min / median / p90) | extract_goals ms (min / median / p90) '
+          '| both ms (min / median / p90) | table build ms | map load s |')
     print('|---|---|---|---|---|---|---|---|---|')
     for site, what, r in cases:
         t0 = time.perf_counter()
@@ -90,8 +92,9 @@ def main() -> None:
 
         n_goals = len(both())
         tl, tg, tb = timed(lane_only, args.repeat), timed(goals_only, args.repeat), timed(both, args.repeat)
-        cells = ' | '.join(f'{np.median(t):.3f} / {np.percentile(t, 90):.3f}' for t in (tl, tg, tb))
+        cells = ' | '.join(f'{t.min():.3f} / {np.median(t):.3f} / {np.percentile(t, 90):.3f}' for t in (tl, tg, tb))
         print(f'| {site} | {what} | {len(r)} | {n_goals} | {cells} | {build_ms:.0f} | {load_s:.2f} |')
+    print(f'load average after: {os.getloadavg()[0]:.1f}')
 
 
 if __name__ == '__main__':

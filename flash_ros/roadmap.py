@@ -245,12 +245,8 @@ class RoadMap:
         for i, c in enumerate(cells):
             cand[i, :len(c)] = c
         self._cand = cand
-        self._ga = np.concatenate([self._a, [[1e12, 1e12]]])
-        self._gu = np.concatenate([self._u, [[1.0, 0.0]]])
-        self._glen = np.r_[self._len, 1.0]
-        self._gw0 = np.r_[self._w0, 1.0]
-        self._gdw = np.r_[self._dw, 0.0]
-        self._ghdg = np.r_[self._hdg, 0.0]
+        fields = np.column_stack([self._a, self._u, self._len, self._w0, self._dw, self._hdg])
+        self._gpack = np.concatenate([fields, [[1e12, 1e12, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0]]])
         self._glane = np.r_[self._lane_of, -1]
 
     def _lane_at_chunk(self, x, y, yaw, margin, max_heading, strict_heading) -> np.ndarray:
@@ -259,16 +255,15 @@ class RoadMap:
         ok = (cx >= 0) & (cx < self._gn[0]) & (cy >= 0) & (cy < self._gn[1])
         cell = np.where(ok, cy * self._gn[0] + cx, len(self._cand) - 1).astype(np.int64)
         seg = self._cand[cell]  # (M, C) candidate segments
-        a = self._ga[seg]
-        u = self._gu[seg]
-        rx = x[:, None] - a[..., 0]
-        ry = y[:, None] - a[..., 1]
-        ux, uy = u[..., 0], u[..., 1]
+        g = self._gpack[seg]  # (M, C, 8): one gather of every segment field
+        rx = x[:, None] - g[..., 0]
+        ry = y[:, None] - g[..., 1]
+        ux, uy = g[..., 2], g[..., 3]
         along = rx * ux + ry * uy  # (M, C) metres along the segment
         d = ux * ry - uy * rx  # left positive
-        seg_len = self._glen[seg]
+        seg_len = g[..., 4]
         t = np.clip(along / seg_len, 0.0, 1.0)
-        half = np.maximum(0.5 * (self._gw0[seg] + t * self._gdw[seg]), 1e-3)
+        half = np.maximum(0.5 * (g[..., 5] + t * g[..., 6]), 1e-3)
         # distance beyond the segment ends; interior joints are covered by the next segment
         excess = np.maximum(-along, 0.0) + np.maximum(along - seg_len, 0.0)
         ad = np.abs(d)
@@ -277,7 +272,7 @@ class RoadMap:
         # outside: the distance to the lane's edge or end, > 0
         rank = np.where(inside, ad / half - 1.0, np.maximum(ad - half, 0.0) + excess)
         rows = np.arange(len(x))
-        bad_heading = np.abs(_wrap(yaw[:, None] - self._ghdg[seg])) > max_heading  # NaN yaw -> False
+        bad_heading = np.abs(_wrap(yaw[:, None] - g[..., 7])) > max_heading  # NaN yaw -> False
         ranked = np.where(bad_heading, np.inf, rank)
         k = np.argmin(ranked, axis=1)
         best = ranked[rows, k]
