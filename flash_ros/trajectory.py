@@ -205,19 +205,40 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
 
     target_idx = np.minimum(np.arange(n) + cfg.tau, n - 1)  # speed target tau steps ahead, last one held
     v_tgt = np.ascontiguousarray(v_ref[:, target_idx].T)
-    k_wb = cfg.k_steer * wheelbase  # tan(steer) = kappa L, kappa = k_steer sin(err) / l_d
-    max_tan = np.tan(cfg.max_steer)
+    k_wb = cfg.k_steer * wheelbase
     half_dt_wb = 0.5 * dt / wheelbase
-    dt_inv_h = dt * inv_h
     lo_a, hi_a = -cfg.max_accel, cfg.max_accel
     dj = cfg.max_jerk * dt
     k_speed = cfg.k_speed
 
-    # rear-axle state; the observed yaw is the velocity direction, taken as the body heading at t=0
-    yaw0 = np.asarray(yaw, dtype=np.float64)
-    h = np.exp(1j * yaw0)  # unit heading
+    # longitudinal loop first: the speed loop does not depend on the steering, so every per-step
+    # quantity derived from the speed can then be computed for all steps at once
+    v_all = np.empty((n, m))
+    a_all = np.empty((n, m))
     v = v0
     a = np.clip(np.asarray(accel, dtype=np.float64), lo_a, hi_a)
+    for k in range(n):
+        v_all[k], a_all[k] = v, a
+        if k == n - 1:
+            break
+        # P control towards the target tau steps ahead, jerk- then accel-limited
+        a = np.minimum(np.maximum(np.minimum(np.maximum(k_speed * (v_tgt[k] - v), a - dj), a + dj), lo_a), hi_a)
+        v = np.maximum(v + a * dt, 0.0)  # a standing vehicle stays put (brake at standstill)
+    # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see LOOKAHEAD_TIME)
+    ld_m = np.maximum(ld, float(getattr(cfg, 'lookahead_time', LOOKAHEAD_TIME)) * v_all)
+    ld_pts = ld_m * inv_h  # lookahead in path points
+    k_over_ld = k_wb / ld_m  # tan(steer) = L kappa = L k_steer sin(err) / l_d
+    # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
+    inv_v2 = 1.0 / np.maximum(v_all * v_all, 1e-6)
+    bound = np.minimum(cfg.max_accel * wheelbase * inv_v2, np.tan(cfg.max_steer))
+    step = cfg.max_jerk * dt * wheelbase * inv_v2
+    u_gain = v_all * half_dt_wb  # half-step heading change per unit tan(steer)
+    v_dt = v_all * dt
+    f_gain = v_dt * inv_h * inv_h  # progress in points per unit Re(heading * conj(segment))
+
+    # lateral loop at the rear axle; the observed yaw is the velocity direction, taken as the body heading at t=0
+    yaw0 = np.asarray(yaw, dtype=np.float64)
+    h = np.exp(1j * yaw0)  # unit heading
     q = (np.asarray(x, dtype=np.float64) + 1j * np.asarray(y, dtype=np.float64)) - l_r * h
     # progress f along the path in units of points (arc length / spacing): start at the projection
     # of the rear axle on the first segment's line
@@ -226,45 +247,34 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
 
     out_q = np.empty((n, m), dtype=np.complex128)
     out_h = np.empty((n, m), dtype=np.complex128)
-    out_v, out_a, out_tan = np.empty((n, m)), np.empty((n, m)), np.empty((n, m))
-    # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see LOOKAHEAD_TIME)
-    ld_time = float(getattr(cfg, 'lookahead_time', LOOKAHEAD_TIME))
-    acc_tan = cfg.max_accel * wheelbase  # tan(steer) at which v^2 tan / L = max_accel, times v^2
-    jerk_tan = cfg.max_jerk * dt * wheelbase
+    out_tan = np.empty((n, m))
     tan_d = np.zeros(m)  # the start state drives straight (the wire has no yaw rate)
     for k in range(n):
         # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
-        ld_m = np.maximum(ld, ld_time * v)
-        g = np.maximum(f + ld_m * inv_h, 0.0)
+        g = np.maximum(f + ld_pts[k], 0.0)
         i = np.minimum(g.astype(np.int64), last_seg)
         j = base + i
         p0 = pz[j]
         seg = pz[j + 1] - p0
         w = (p0 + (g - i) * seg - q) * h.conj()  # g - i > 1: extrapolated past the path's end
-        cmd = k_wb * w.imag / (np.abs(w) * ld_m)
-        # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
-        inv_v2 = 1.0 / np.maximum(v * v, 1e-6)
-        bound = np.minimum(acc_tan * inv_v2, max_tan)
-        step = jerk_tan * inv_v2
-        cmd = np.minimum(np.maximum(cmd, tan_d - step), tan_d + step)
-        tan_d = np.minimum(np.maximum(cmd, -bound), bound)
-        out_q[k], out_h[k], out_v[k], out_a[k], out_tan[k] = q, h, v, a, tan_d
+        cmd = k_over_ld[k] * w.imag / np.abs(w)
+        cmd = np.minimum(np.maximum(cmd, tan_d - step[k]), tan_d + step[k])
+        tan_d = np.minimum(np.maximum(cmd, -bound[k]), bound[k])
+        out_q[k], out_h[k], out_tan[k] = q, h, tan_d
         if k == n - 1:
             break
-        # speed loop: P control towards the target tau steps ahead, jerk- then accel-limited
-        a = np.minimum(np.maximum(np.minimum(np.maximum(k_speed * (v_tgt[k] - v), a - dj), a + dj), lo_a), hi_a)
-        # bicycle step at the rear axle along the mid-step heading; the half-step rotation by its
-        # 4th-order series (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy)
-        u = v * tan_d * half_dt_wb
+        # bicycle step along the mid-step heading; the half-step rotation by its 4th-order series
+        # (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy)
+        u = u_gain[k] * tan_d
         u2 = u * u
         rot = (1.0 - u2 * (0.5 - u2 / 24.0)) + 1j * (u * (1.0 - u2 / 6.0))
         h_mid = h * rot
-        q = q + (v * dt) * h_mid
+        q = q + v_dt[k] * h_mid
         h = h_mid * rot
         # progress: speed along the path direction at the goal point (the path is smooth on that scale)
-        f = f + v * dt_inv_h * (h_mid * seg.conj()).real / np.abs(seg)
-        v = np.maximum(v + a * dt, 0.0)  # a standing vehicle stays put (brake at standstill)
+        f = f + f_gain[k] * (h_mid * seg.conj()).real
 
+    out_v, out_a = v_all, a_all
     h = out_h.T
     h = h / np.abs(h)  # remove the series' tiny norm drift before the geometry below
     tan_d, v_r = np.ascontiguousarray(out_tan.T), np.ascontiguousarray(out_v.T)
