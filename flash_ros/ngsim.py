@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import gzip
 import io
+import queue
 import re
+import threading
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -199,6 +201,49 @@ def _chunks(fh, size: int = CHUNK_BYTES) -> Iterator[bytes]:
             continue
         rest = block[cut:]
         yield block[:cut]
+
+
+def _prefetch(stream: Iterator[bytes], depth: int = 2) -> Iterator[bytes]:
+    """Run `stream` (file reading and gzip inflation, which release the GIL) in a thread, `depth` blocks ahead.
+
+    Bounded: at most `depth` blocks wait in the queue. An exception in the thread is re-raised
+    in the consumer at the point of the stream where it happened.
+    """
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work():
+        try:
+            for block in stream:
+                if not put(block):
+                    return
+            put(done)
+        except BaseException as exc:  # handed to the consumer
+            put(exc)
+
+    thread = threading.Thread(target=work, name='ngsim-reader', daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join()
 
 
 class _Parser:
@@ -423,13 +468,13 @@ def smooth(values: np.ndarray, seg_start: np.ndarray, seg_len: np.ndarray, half:
     never mix: a frame gap or a new vehicle starts a new one.
     """
     w = 2 * half + 1
-    out = np.empty_like(values, dtype=np.float64)
     mat = _sg_matrix(w, order, deriv, dt)
     long_ = seg_len >= w
     if long_.any():
-        kernel = mat[half][::-1]
-        conv = np.convolve(values, kernel, mode='same')
-        out[:] = conv
+        out = np.convolve(values, mat[half][::-1], mode='same')
+    else:
+        out = np.empty_like(values, dtype=np.float64)
+    if long_.any():
         s, ln = seg_start[long_], seg_len[long_]
         idx = s[:, None] + np.arange(w)[None, :]  # first windows
         out[s[:, None] + np.arange(half)[None, :]] = values[idx] @ mat[:half].T
@@ -468,23 +513,24 @@ def _hold_heading(yaw: np.ndarray, valid: np.ndarray, seg_start: np.ndarray, seg
 
 
 def derive_kinematics(rows: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> None:
-    """Fill yaw, vx, vy, speed, accel and the centre x, y of `rows` from the measured front centre (fx, fy)."""
+    """Fill yaw, vx, vy, speed, accel and the centre x, y of `rows` from the measured front centre (fx, fy).
+
+    Results go into `rows` one by one so that at most a few full-length temporaries exist
+    at a time (peak memory on 1.5 M-row files).
+    """
     start, length = segments(rows)
-    vx = smooth(fx, start, length, VEL_HALF, 1)
-    vy = smooth(fy, start, length, VEL_HALF, 1)
-    ax = smooth(fx, start, length, ACC_HALF, 2)
-    ay = smooth(fy, start, length, ACC_HALF, 2)
-    speed = np.hypot(vx, vy)
-    yaw = _hold_heading(np.arctan2(vy, vx), speed >= HEADING_MIN_SPEED, start, length)
-    c, s = np.cos(yaw), np.sin(yaw)
-    half = 0.5 * rows['length'].astype(np.float64)
-    rows['x'] = fx - half * c
-    rows['y'] = fy - half * s
-    rows['yaw'] = yaw
-    rows['vx'] = vx
-    rows['vy'] = vy
-    rows['speed'] = speed
-    rows['accel'] = ax * c + ay * s
+    rows['vx'] = smooth(fx, start, length, VEL_HALF, 1)
+    rows['vy'] = smooth(fy, start, length, VEL_HALF, 1)
+    vx, vy = rows['vx'], rows['vy']
+    rows['speed'] = np.hypot(vx, vy)
+    rows['yaw'] = _hold_heading(np.arctan2(vy, vx), rows['speed'] >= HEADING_MIN_SPEED, start, length)
+    c = np.cos(rows['yaw'])
+    rows['accel'] = smooth(fx, start, length, ACC_HALF, 2) * c
+    rows['x'] = fx - 0.5 * rows['length'] * c
+    del c
+    s = np.sin(rows['yaw'])
+    rows['accel'] += smooth(fy, start, length, ACC_HALF, 2) * s
+    rows['y'] = fy - 0.5 * rows['length'] * s
 
 
 # --------------------------------------------------------------------------- reader
@@ -514,9 +560,8 @@ def read_ngsim(path: str | Path, *, site: str | None = None, strict: bool = True
         parser = _Parser(path, layout, strict, site)
         order = _OrderCheck(parser)
         line = 1 if layout.header_lines else 0
-        stream = _chunks(fh, chunk_bytes)
-        if not layout.header_lines:
-            stream = _prepend(first, stream)
+        blocks = _prefetch(_chunks(fh, chunk_bytes))
+        stream = blocks if layout.header_lines else _prepend(first, blocks)
         try:
             for chunk in stream:
                 num, text, lines = parser.parse(chunk, line + 1)
@@ -527,9 +572,14 @@ def read_ngsim(path: str | Path, *, site: str | None = None, strict: bool = True
         except (OSError, EOFError, gzip.BadGzipFile) as exc:
             # `line` rows were read completely; the failure is at the next one
             raise NgsimError(f'{path}:{line + 1}: cannot read (corrupt or truncated file?): {exc}') from None
+        finally:
+            blocks.close()  # stops the reader thread before the file closes (also on a strict-mode error)
     if not parts or sum(p['vehicle'].size for p in parts) == 0:
         raise NgsimError(f'{path}:{line}: no valid rows' + (f' (skipped {parser.skipped})' if parser.skipped else ''))
-    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    cols = {}
+    for k in list(parts[0]):  # concatenate column by column, freeing the chunks as we go (peak memory)
+        cols[k] = np.concatenate([p.pop(k) for p in parts])
+    del parts
     rows, lane_source = _to_rows(cols, layout, site, roadmap, path)
     names = sorted(period_names, key=period_names.get) or ['']
     return Tracks(rows=rows, source=str(path), site=site, periods=names, skipped=parser.skipped,
@@ -587,29 +637,35 @@ def _accept(parser: _Parser, order: _OrderCheck, layout: _Layout, num: np.ndarra
            'local_x': cols['Local_X'][idx], 'local_y': cols['Local_Y'][idx]}
     for name in OPTIONAL:
         if name in cols:
-            out[name] = cols[name][idx]
+            out[name] = cols[name][idx].astype(_COMPACT.get(name, np.float64))
     return out
 
 
+#: Storage types of the optional columns between parsing and conversion (bounded memory per row).
+_COMPACT = {'v_Length': np.float32, 'v_Width': np.float32, 'v_Class': np.uint8, 'Lane_ID': np.int16}
+
+
 def _to_rows(cols: dict[str, np.ndarray], layout: _Layout, site: str | None, roadmap, path: Path):
+    """Sort by (period, vehicle, frame) and convert; each parsed column is freed once used (peak memory)."""
     order = np.lexsort((cols['frame'], cols['vehicle'], cols['period']))
     n = order.size
     rows = np.zeros(n, TRACK_DTYPE)
-    rows['period'] = cols['period'][order]
-    rows['vehicle'] = cols['vehicle'][order]
-    rows['frame'] = cols['frame'][order]
+    for src, dst in (('period', 'period'), ('vehicle', 'vehicle'), ('frame', 'frame')):
+        rows[dst] = cols.pop(src)[order]
     if 'Global_Time' in cols:
-        rows['t'] = cols['Global_Time'][order] / 1000.0
+        rows['t'] = cols.pop('Global_Time')[order] / 1000.0
     else:
         rows['t'] = (rows['frame'].astype(np.float64) - 1.0) * FRAME_DT
-    rows['length'] = cols['v_Length'][order] * FT if 'v_Length' in cols else DEFAULT_LENGTH_M
-    rows['width'] = cols['v_Width'][order] * FT if 'v_Width' in cols else DEFAULT_WIDTH_M
-    rows['cls'] = cols['v_Class'][order].astype(np.uint8) if 'v_Class' in cols else DEFAULT_CLASS
-    fx = FT * cols['local_y'][order]
-    fy = -FT * cols['local_x'][order]
+    rows['length'] = cols.pop('v_Length')[order] * FT if 'v_Length' in cols else DEFAULT_LENGTH_M
+    rows['width'] = cols.pop('v_Width')[order] * FT if 'v_Width' in cols else DEFAULT_WIDTH_M
+    rows['cls'] = cols.pop('v_Class')[order] if 'v_Class' in cols else DEFAULT_CLASS
+    lane_ids = cols.pop('Lane_ID')[order] if 'Lane_ID' in cols else None
+    fx = FT * cols.pop('local_y')[order]
+    fy = -FT * cols.pop('local_x')[order]
+    del order
     derive_kinematics(rows, fx, fy)
-    if 'Lane_ID' in cols:
-        rows['lane'] = cols['Lane_ID'][order].astype(np.int16)
+    if lane_ids is not None:
+        rows['lane'] = lane_ids
         return rows, 'file'
     if roadmap is None and site is not None:
         try:
@@ -658,7 +714,7 @@ def frame_groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def frames(rows: np.ndarray) -> Iterator[Frame]:
     """One Frame per (period, frame), in time order; stamp = t, objects sorted by id."""
     order, starts = frame_groups(rows)
-    objects = objects_of(rows[order])
+    objects = objects_of(rows)[order]  # 37-byte rows: cheaper to reorder than the 87-byte tracks
     t = rows['t'][order]
     ends = np.r_[starts[1:], order.size]
     for s, e in zip(starts, ends, strict=True):

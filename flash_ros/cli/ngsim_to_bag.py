@@ -72,7 +72,7 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
             'rows': int(sel.sum()), 'lane_source': tracks.lane_source, 'skipped_rows': tracks.skipped,
             'split': {s: vids[vlabels == s].astype(int).tolist() for s in ('train', 'val', 'test')},
         })
-    return rows[keep], recordings
+    return (rows if keep.all() else rows[keep]), recordings
 
 
 def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', start: float | None = None,
@@ -91,6 +91,7 @@ def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', sta
         sources.append({'path': str(path), 'rows_read': len(tracks), 'skipped_rows': tracks.skipped,
                         'periods': tracks.periods, 'lane_source': tracks.lane_source})
         recordings.extend(recs)
+        del tracks  # only the kept rows stay in memory
         if rows.size:
             parts.append(rows)
     if not parts:
