@@ -276,3 +276,16 @@ def test_real_us101_subset_lanes_from_map(shared_ngsim):
     front_y = rows['y'] + 0.5 * rows['length'] * np.sin(rows['yaw'])
     band = np.floor(-front_y / FT / 12.0) + 1
     assert np.mean(band == rows['lane']) > 0.995
+
+
+def test_reader_thread_stops_after_a_strict_error(tmp_path, raw_lines):
+    import threading
+
+    lines = list(raw_lines)
+    lines[10] = 'not a row\n'
+    path = write(tmp_path / 'early.txt', lines)
+    before = threading.active_count()
+    for _ in range(3):
+        with pytest.raises(NgsimError, match=rf'^{path}:11: '):
+            read_ngsim(path, chunk_bytes=4096)
+    assert threading.active_count() == before
