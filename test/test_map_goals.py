@@ -196,3 +196,41 @@ def test_map_goal_ids_survive_a_lane_change(maps, rows):
         assert ids_b[GoalType.CHANGE_LEFT] == ids_a[GoalType.FOLLOW_LANE]
         assert ids_b[GoalType.FOLLOW_LANE] == ids_a[GoalType.CHANGE_RIGHT]
         assert ids_b[GoalType.FOLLOW_OFFSET] != ids_a[GoalType.FOLLOW_OFFSET]  # offset goals follow the own lane
+
+
+def _agent_at(rm: RoadMap, lane: int, s: float, d: float = 0.0) -> AgentState:
+    p, h = rm.point_at(np.array([lane]), np.array([s]))
+    p = p + d * np.stack([-np.sin(h), np.cos(h)], axis=1)
+    return AgentState(id=np.array([1], np.uint32), x=p[:, 0], y=p[:, 1], yaw=h, speed=np.array([15.0]),
+                      accel=np.zeros(1), length=np.array([4.5]), width=np.array([1.8]), cls=np.array([2], np.uint8),
+                      lane=rm.lane_at(p[:, 0], p[:, 1], h))
+
+
+def test_map_goals_depth_and_offset_min(maps):
+    """depth limits the downstream search (lane 5 before the weave sees the exit only from depth 2);
+    offset_min suppresses FOLLOW_OFFSET for agents near their lane centre."""
+    rm = maps['us101']
+    lane5_up = rm.lane_by_number(5)[0]
+    ag = _agent_at(rm, lane5_up, 100.0, d=0.3)
+    types = {k: set(extract_goals(rm, ag, GoalConfig(depth=k)).goal_type.tolist()) for k in (1, 2)}
+    assert GoalType.EXIT not in types[1] and GoalType.EXIT in types[2]
+    g = extract_goals(rm, ag, GoalConfig(offset_min=0.5))
+    assert GoalType.FOLLOW_OFFSET not in set(g.goal_type.tolist())
+    g = extract_goals(rm, ag, GoalConfig(offset_min=0.2))
+    off = g.goal_type == GoalType.FOLLOW_OFFSET
+    assert off.sum() == 1 and g.offset[off][0] == pytest.approx(0.3, abs=1e-6)
+    _, d = rm.frenet(np.full(g.path.shape[1], lane5_up), g.path[off][0, :, 0], g.path[off][0, :, 1])
+    assert np.allclose(d[:50], 0.3, atol=0.03)  # the offset path runs 0.3 m left of the centre line
+
+
+def test_map_goals_downstream_enter_path_blends_into_lane_5(maps):
+    """US-101 on-ramp: the ENTER path follows the ramp, then blends into lane 5 after the merge."""
+    rm = maps['us101']
+    ramp = rm.lane_by_number(7)[0]
+    ag = _agent_at(rm, ramp, rm.lanes[ramp].length - 40.0)
+    g = extract_goals(rm, ag, GoalConfig())
+    path = g.path[g.goal_type == GoalType.ENTER][0]
+    on = rm.numbers[rm.lane_at(path[:, 0], path[:, 1])]
+    assert on[0] == 7 and on[-1] == 5 and 6 in set(on.tolist())
+    step = np.hypot(*np.diff(path, axis=0).T)
+    assert np.all(np.abs(step - 1.0) < 0.05)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -152,3 +154,23 @@ def test_map_lane_at_matches_brute_force(site):
     np.testing.assert_array_equal(got[one], np.argmax(clearly_in[:, one], axis=0))
     far = ~near.any(axis=0)
     assert far.sum() > 300 and np.all(got[far] == -1)
+
+
+def test_map_site_paths(repo_root):
+    from flash_ros.roadmap import site_map_path
+
+    for site in ('us101', 'i80'):
+        p = site_map_path(site)
+        assert p.is_file() and p.name == f'{site}.xodr'
+        assert p.read_bytes() == (repo_root / 'config' / 'maps' / f'{site}.xodr').read_bytes()
+    with pytest.raises(MapError, match='unknown site'):
+        site_map_path('m25')
+
+
+def test_map_committed_maps_are_current(tmp_path):
+    """The committed maps are exactly what build_maps writes (deterministic writer)."""
+    from flash_ros.mapbuild import build_site
+
+    for site in ('us101', 'i80'):
+        fresh = build_site(site, tmp_path).read_bytes()
+        assert fresh == Path(RoadMap.for_site(site).source).read_bytes(), f'{site}: run `make maps`'
