@@ -4,11 +4,12 @@ Geometry is read with pyxodr (lane centre lines and boundaries sampled along the
 reference line). pyxodr 0.1.3 links lanes only road-to-road, not through
 junctions, so the lane graph (successors through plain links *and* direct or
 common junctions, neighbours inside a lane section) is resolved here from the
-same XML tree. Everything the per-frame queries need is precomputed at load as
-flat numpy segment tables: each lane's centre line is simplified to the fewest
-straight segments that stay within 1 cm of pyxodr's samples (the NGSIM maps
-are straight, so most lanes become a single segment), which keeps
-`lane_at` for a frame of 200 agents at a few tens of microseconds.
+same XML tree. Everything the per-frame queries need is precomputed at load as flat numpy
+tables: each lane's centre line is simplified to the fewest straight segments
+that stay within 1 cm (width 3 cm) of pyxodr's samples (the NGSIM maps are
+straight, so most lanes are one segment), and a 20-m grid lists the segments
+near each cell, so `lane_at` looks at about a dozen candidates per point
+(about 0.3 ms for a frame of 200 agents, see docs/BENCHMARKS.md).
 
 Only drivable lanes in the direction of the reference line (negative OpenDRIVE
 ids on right-hand-traffic roads) become `Lane`s: the NGSIM sites are one-way
