@@ -8,7 +8,7 @@ Data: the committed *simulated replica* I-80 sample (../shared/ngsim/replica, 1 
 130-200 vehicles per frame). For N agents a fixed set of N vehicles is followed through
 consecutive frames (30 warm-up steps so the histories and posteriors are filled, then
 `--steps` timed steps). Counts above what one instant holds superpose the same sample at
-instants 20 s apart (ids offset): a denser road than real, for scaling only. The process is
+instants 10 s apart (ids offset): a denser road than real, for scaling only. The process is
 pinned to one core and BLAS to one thread. Prints a Markdown table.
 """
 
@@ -35,7 +35,7 @@ from flash_ros.ngsim import frames, read_ngsim  # noqa: E402
 from flash_ros.predictor import Predictor  # noqa: E402
 
 SAMPLE = 'replica/sample-i80-0400-0401.txt.gz'
-LAYER_SHIFT_S = 20.0
+LAYER_SHIFT_S = 10.0
 WARMUP = 30
 
 
