@@ -225,6 +225,24 @@ class RoadMap:
                                                    margin, max_heading, strict_heading)
         return out
 
+    def lanes_at(self, x, y, yaw=None, *, margin: float = 0.0, max_heading: float = np.pi / 2) -> np.ndarray:
+        """Every lane at each pose: bool (M, n_lanes), True where the point is inside the lane (or within
+        `margin` m of it) and the heading fits (a NaN / None yaw fits every lane). Overlaps happen where
+        lanes meet (lane-section and junction boundaries)."""
+        if not 0.0 <= margin <= GRID_PAD:
+            raise ValueError(f'lanes_at: margin must be in [0, {GRID_PAD}] m, got {margin}')
+        x = np.atleast_1d(np.asarray(x, dtype=np.float64)).ravel()
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64)).ravel()
+        yaw = np.full(x.shape, np.nan) if yaw is None else \
+            np.broadcast_to(np.atleast_1d(np.asarray(yaw, dtype=np.float64)).ravel(), x.shape)
+        out = np.zeros((len(x), len(self.lanes) + 1), dtype=bool)  # last column: the grid's sentinel
+        for i in range(0, len(x), _CHUNK):
+            seg, rank, bad = self._candidates(x[i:i + _CHUNK], y[i:i + _CHUNK], yaw[i:i + _CHUNK], max_heading)
+            fit = (rank <= margin) & ~bad
+            rows = np.broadcast_to(np.arange(i, i + len(seg))[:, None], seg.shape)
+            out[rows[fit], self._glane[seg[fit]]] = True
+        return out[:, :-1]
+
     def _build_grid(self) -> None:
         """Candidate segments per GRID_CELL-metre cell: those whose lane area (+ GRID_PAD) touches the cell."""
         ends = self._a + self._len[:, None] * self._u
@@ -250,7 +268,8 @@ class RoadMap:
         self._gpack = np.concatenate([fields, [[1e12, 1e12, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0]]])
         self._glane = np.r_[self._lane_of, -1]
 
-    def _lane_at_chunk(self, x, y, yaw, margin, max_heading, strict_heading) -> np.ndarray:
+    def _candidates(self, x, y, yaw, max_heading):
+        """Candidate segments (M, C), their rank (inside: [-1, 0], else distance outside [m]) and heading misfit."""
         cx = np.floor((x - self._g0[0]) / GRID_CELL)
         cy = np.floor((y - self._g0[1]) / GRID_CELL)
         ok = (cx >= 0) & (cx < self._gn[0]) & (cy >= 0) & (cy < self._gn[1])
@@ -272,8 +291,12 @@ class RoadMap:
         # inside: rank by |d| / half width (a point on a lane line goes to the nearer centre), in [-1, 0];
         # outside: the distance to the lane's edge or end, > 0
         rank = np.where(inside, ad / half - 1.0, np.maximum(ad - half, 0.0) + excess)
-        rows = np.arange(len(x))
         bad_heading = np.abs(_wrap(yaw[:, None] - g[..., 7])) > max_heading  # NaN yaw -> False
+        return seg, rank, bad_heading
+
+    def _lane_at_chunk(self, x, y, yaw, margin, max_heading, strict_heading) -> np.ndarray:
+        seg, rank, bad_heading = self._candidates(x, y, yaw, max_heading)
+        rows = np.arange(len(x))
         ranked = np.where(bad_heading, np.inf, rank)
         k = np.argmin(ranked, axis=1)
         best = ranked[rows, k]

@@ -174,3 +174,20 @@ def test_map_committed_maps_are_current(tmp_path):
     for site in ('us101', 'i80'):
         fresh = build_site(site, tmp_path).read_bytes()
         assert fresh == Path(RoadMap.for_site(site).source).read_bytes(), f'{site}: run `make maps`'
+
+
+def test_map_lanes_at_contains_best_lane():
+    rm = RoadMap.for_site('us101')
+    rng = np.random.default_rng(11)
+    lane = rng.integers(0, len(rm.lanes), 400)
+    s = rng.uniform(0.0, rm.lengths[lane])
+    p, h = rm.point_at(lane, s)
+    many = rm.lanes_at(p[:, 0], p[:, 1], h)
+    best = rm.lane_at(p[:, 0], p[:, 1], h)
+    assert many.shape == (400, len(rm.lanes))
+    assert np.all(many[np.arange(400), best]) and np.all(many[np.arange(400), lane])
+    # on a lane centre away from lane ends only that lane contains the point
+    mid = (s > 2.0) & (s < rm.lengths[lane] - 2.0)
+    assert np.all(many[mid].sum(axis=1) == 1)
+    assert not rm.lanes_at([0.0], [500.0]).any()
+    assert not rm.lanes_at(p[:1, 0], p[:1, 1], h[:1] + np.pi).any()
