@@ -348,13 +348,16 @@ def lane_templates(rm: RoadMap, lane: int, cfg: GoalConfig | None = None) -> lis
 
 
 def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig) -> GoalSet:
-    """Goals and target paths of every agent on the map (agents with lane -1 get none), vectorised."""
+    """Goals and target paths of every agent on the map, vectorised.
+
+    Agents with lane -1 (off the map) or a non-finite position get no goals.
+    """
     t = tables_for(roadmap, cfg)
     lane = np.asarray(agents.lane, dtype=np.int64)
     n_lanes = len(roadmap.lanes)
     if lane.size and lane.max() >= n_lanes:
         raise IndexError(f'extract_goals: agent lane {lane.max()} is not a lane of {roadmap.source} ({n_lanes})')
-    on = lane >= 0
+    on = (lane >= 0) & np.isfinite(agents.x) & np.isfinite(agents.y)
     safe = np.where(on, lane, 0)
     cnt = np.where(on, t.tmpl_count[safe], 0)
     m = int(cnt.sum())

@@ -173,6 +173,8 @@ def test_map_goals_agents_off_map_get_none(maps):
     ag.lane = rm.lane_at(ag.x, ag.y, ag.yaw)
     g = extract_goals(rm, ag, GoalConfig())
     assert ag.lane[0] == -1 and not np.any(g.agent == 0) and np.any(g.agent == 1)
+    ag.x[1] = np.nan  # a lane from an earlier frame but no position now
+    assert len(extract_goals(rm, ag, GoalConfig())) == 0
 
 
 def test_map_goal_ids_survive_a_lane_change(maps, rows):
