@@ -9,7 +9,9 @@ Data: the committed *simulated replica* I-80 sample (../shared/ngsim/replica, 1 
 consecutive frames (30 warm-up steps so the histories and posteriors are filled, then
 `--steps` timed steps). Counts above what one instant holds superpose the same sample at
 instants 10 s apart (ids offset): a denser road than real, for scaling only. The process is
-pinned to one core and BLAS to one thread. Prints a Markdown table.
+pinned to one core and BLAS to one thread. Prints a Markdown table: the phase columns are
+medians of `Predictions.timings_ms` (wall clock), `wall min` the fastest step, `CPU time`
+the median process CPU time of a step (less sensitive to other jobs on a shared machine).
 """
 
 from __future__ import annotations
@@ -60,18 +62,22 @@ def run(n_agents: int, steps: int, method: str, all_frames: list[Frame]) -> dict
     first = seq[WARMUP].objects
     chosen = np.sort(first['id'][np.argsort(first['x'])][:n_agents])  # a contiguous stretch of road
     pred = Predictor(PredictorConfig(site='i80', method=method))
-    rows, wall, counts = [], [], []
+    rows, wall, cpu, counts = [], [], [], []
     for i, fr in enumerate(seq):
         fr = Frame(fr.stamp, fr.objects[np.isin(fr.objects['id'], chosen)])
+        c0 = time.process_time()
         t0 = time.perf_counter()
         out = pred.step(fr)
         dt = (time.perf_counter() - t0) * 1e3
+        dc = (time.process_time() - c0) * 1e3
         if i >= WARMUP:
             rows.append(out.timings_ms)
             wall.append(dt)
+            cpu.append(dc)
             counts.append(fr.objects.size)
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     med['wall_min'] = float(np.min(wall))
+    med['cpu'] = float(np.median(cpu))
     med['agents'] = float(np.median(counts))
     med['pairs'] = out.table.size / max(int(round(pred.cfg.trajectory.horizon / pred.cfg.output_dt)), 1)
     return med
@@ -92,12 +98,13 @@ def main(argv=None) -> None:
     print(f'method {args.method}, data: simulated replica {SAMPLE}, 1 core pinned, load average {load:.1f} '
           f'on {os.cpu_count()} cores, {args.steps} timed steps (median ms; wall min = fastest step)')
     print('| agents | goal pairs | data processing | motion profiles | inference + pure pursuit | total | '
-          'total per agent | wall min |')
-    print('|---|---|---|---|---|---|---|---|')
+          'total per agent | wall min | CPU time |')
+    print('|---|---|---|---|---|---|---|---|---|')
     for n in args.agents:
         r = run(n, args.steps, args.method, all_frames)
         print(f"| {r['agents']:.0f} | {r['pairs']:.0f} | {r['data']:.2f} | {r['profiles']:.2f} | "
-              f"{r['inference']:.2f} | {r['total']:.2f} | {r['total'] / r['agents']:.3f} | {r['wall_min']:.2f} |")
+              f"{r['inference']:.2f} | {r['total']:.2f} | {r['total'] / r['agents']:.3f} | {r['wall_min']:.2f} | "
+              f"{r['cpu']:.2f} |")
 
 
 if __name__ == '__main__':

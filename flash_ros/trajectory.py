@@ -231,6 +231,7 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
     inv_v2 = 1.0 / np.maximum(v_all * v_all, 1e-6)
     bound = np.minimum(cfg.max_accel * wheelbase * inv_v2, np.tan(cfg.max_steer))
+    neg_bound = -bound
     step = cfg.max_jerk * dt * wheelbase * inv_v2
     u_gain = v_all * half_dt_wb  # half-step heading change per unit tan(steer)
     v_dt = v_all * dt
@@ -258,8 +259,10 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
         seg = pz[j + 1] - p0
         w = (p0 + (g - i) * seg - q) * h.conj()  # g - i > 1: extrapolated past the path's end
         cmd = k_over_ld[k] * w.imag / np.abs(w)
-        cmd = np.minimum(np.maximum(cmd, tan_d - step[k]), tan_d + step[k])
-        tan_d = np.minimum(np.maximum(cmd, -bound[k]), bound[k])
+        st = step[k]
+        lower = np.maximum(tan_d - st, neg_bound[k])
+        upper = np.minimum(tan_d + st, bound[k])
+        tan_d = np.minimum(np.maximum(cmd, lower), upper)
         out_q[k], out_h[k], out_tan[k] = q, h, tan_d
         if k == n - 1:
             break
@@ -275,8 +278,7 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
         f = f + f_gain[k] * (h_mid * seg.conj()).real
 
     out_v, out_a = v_all, a_all
-    h = out_h.T
-    h = h / np.abs(h)  # remove the series' tiny norm drift before the geometry below
+    h = out_h.T  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
     tan_d, v_r = np.ascontiguousarray(out_tan.T), np.ascontiguousarray(out_v.T)
     wb, lr = wheelbase[:, None], l_r[:, None]
     centre = out_q.T + lr * h

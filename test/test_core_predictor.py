@@ -153,3 +153,13 @@ def test_history_fit_equals_causal_kinematics_at_10hz():
     np.testing.assert_allclose(speed, s2, rtol=1e-7)
     np.testing.assert_allclose(accel, a2, rtol=1e-6, atol=1e-8)
     np.testing.assert_allclose(yaw, y2, atol=1e-9)
+
+
+def test_output_dt_off_the_trajectory_grid_is_interpolated():
+    cfg = PredictorConfig(method='cv')
+    cfg.output_dt = 0.25
+    p = Predictor(cfg)
+    out = p.step(Frame(0.0, objects([4], 0.0, 0.0, 12.0)))
+    check_contract(out, cfg)
+    assert out.table.size == 20
+    np.testing.assert_allclose(out.table['x'], 12.0 * 0.25 * np.arange(1, 21), rtol=1e-5)
