@@ -22,6 +22,7 @@ What it does, in order:
 
 from __future__ import annotations
 
+import csv
 import gzip
 import io
 import queue
@@ -321,14 +322,17 @@ class _Parser:
             if not s:
                 self.fail(lineno, 'empty line')
                 continue
-            cells = [c.strip().strip('"') for c in s.split(lay.delimiter)]
+            if lay.delimiter == ',':
+                cells = [c.strip() for c in next(csv.reader([s]))]  # quoted fields may hold commas
+            else:
+                cells = s.split()
             if len(cells) != lay.ncols:
                 self.fail(lineno, f'expected {lay.ncols} columns, got {len(cells)} (truncated or malformed row)')
                 continue
             vals = []
             for name, j in zip(self.num_names, self.usecols, strict=True):
                 try:
-                    vals.append(float(cells[j]))
+                    vals.append(_number(cells[j]))
                 except ValueError:
                     what = repr(cells[j]) if cells[j] else 'an empty field'
                     self.fail(lineno, f'column {j + 1} ({name}) is not a number: {what}')
@@ -340,6 +344,19 @@ class _Parser:
                 lines.append(lineno)
         num = np.array(rows, dtype=np.float64).reshape(-1, len(self.num_names))
         return num, {n: np.array(v, dtype='U32') for n, v in texts.items()}, np.array(lines, dtype=np.int64)
+
+
+_THOUSANDS = re.compile(r'[-+]?\d{1,3}(,\d{3})+(\.\d*)?')
+
+
+def _number(cell: str) -> float:
+    """float of a cell; also '1,118,846,979,000' (a spreadsheet export's thousands separators)."""
+    try:
+        return float(cell)
+    except ValueError:
+        if _THOUSANDS.fullmatch(cell):
+            return float(cell.replace(',', ''))
+        raise
 
 
 def _check_values(p: _Parser, cols: dict[str, np.ndarray], lines: np.ndarray) -> np.ndarray:
@@ -536,13 +553,16 @@ def derive_kinematics(rows: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> None:
 # --------------------------------------------------------------------------- reader
 
 def read_ngsim(path: str | Path, *, site: str | None = None, strict: bool = True, roadmap=None,
-               chunk_bytes: int = CHUNK_BYTES) -> Tracks:
+               sort: bool = False, chunk_bytes: int = CHUNK_BYTES) -> Tracks:
     """Read one NGSIM file into SI map-frame tracks; see the module docstring.
 
     `site` ('us101' or 'i80') keeps only that site's rows of a portal CSV (Location column)
     and, when Lane_ID is missing, loads `RoadMap.for_site(site)` to derive lanes; `roadmap`
     overrides that map. Strict mode raises `NgsimError` at the first bad row; lenient mode
     skips bad rows and reports them in `Tracks.skipped` / `Tracks.errors`.
+    `sort=True` accepts a file whose rows are in any order (e.g. a shuffled portal export):
+    instead of "frames increase per vehicle in file order" it only checks, after sorting, that
+    no (period, vehicle, frame) occurs twice (the later line is the one reported / skipped).
     """
     path = Path(path)
     if site is not None and site not in LOCATIONS:
@@ -558,7 +578,7 @@ def read_ngsim(path: str | Path, *, site: str | None = None, strict: bool = True
             raise NgsimError(f'{path}:1: empty file (no header and no rows)')
         layout = _layout(path, first)
         parser = _Parser(path, layout, strict, site)
-        order = _OrderCheck(parser)
+        order = None if sort else _OrderCheck(parser)
         line = 1 if layout.header_lines else 0
         blocks = _prefetch(_chunks(fh, chunk_bytes))
         stream = blocks if layout.header_lines else _prepend(first, blocks)
@@ -580,6 +600,8 @@ def read_ngsim(path: str | Path, *, site: str | None = None, strict: bool = True
     for k in list(parts[0]):  # concatenate column by column, freeing the chunks as we go (peak memory)
         cols[k] = np.concatenate([p.pop(k) for p in parts])
     del parts
+    if sort:
+        _drop_duplicates(parser, cols)
     rows, lane_source = _to_rows(cols, layout, site, roadmap, path)
     names = sorted(period_names, key=period_names.get) or ['']
     return Tracks(rows=rows, source=str(path), site=site, periods=names, skipped=parser.skipped,
@@ -598,7 +620,7 @@ def _prepend(first: bytes, stream: Iterator[bytes]) -> Iterator[bytes]:
         yield buffered
 
 
-def _accept(parser: _Parser, order: _OrderCheck, layout: _Layout, num: np.ndarray, text: dict[str, np.ndarray],
+def _accept(parser: _Parser, order: _OrderCheck | None, layout: _Layout, num: np.ndarray, text: dict[str, np.ndarray],
             lines: np.ndarray, period_names: dict[str, int]) -> dict[str, np.ndarray] | None:
     """Validate one parsed chunk and keep its accepted rows as compact columns."""
     if num.shape[0] == 0:
@@ -620,25 +642,45 @@ def _accept(parser: _Parser, order: _OrderCheck, layout: _Layout, num: np.ndarra
                              np.char.add('@', np.round(start / 60000.0).astype(np.int64).astype(str)))
     else:
         labels = None
-    if labels is not None:
-        uniq, inv = np.unique(labels, return_inverse=True)
+    period = np.zeros(lines.size, np.int32)
+    if labels is not None and keep.any():  # name only the recordings of kept rows
+        uniq, inv = np.unique(labels[keep], return_inverse=True)
         for u in uniq:
             period_names.setdefault(str(u), len(period_names))
-        period = np.array([period_names[str(u)] for u in uniq], np.int32)[inv]
-    else:
-        period = np.zeros(lines.size, np.int32)
+        period[keep] = np.array([period_names[str(u)] for u in uniq], np.int32)[inv]
     idx = np.flatnonzero(keep)
     vehicle = cols['Vehicle_ID'][idx].astype(np.int64)
     frame = cols['Frame_ID'][idx].astype(np.int64)
-    ok = order(period[idx].astype(np.int64), vehicle, frame, lines[idx])
-    idx = idx[ok]
+    if order is not None:
+        idx = idx[order(period[idx].astype(np.int64), vehicle, frame, lines[idx])]
     out = {'period': period[idx], 'vehicle': cols['Vehicle_ID'][idx].astype(np.int32),
            'frame': cols['Frame_ID'][idx].astype(np.int32),
            'local_x': cols['Local_X'][idx], 'local_y': cols['Local_Y'][idx]}
     for name in OPTIONAL:
         if name in cols:
             out[name] = cols[name][idx].astype(_COMPACT.get(name, np.float64))
+    if order is None:
+        out['line'] = lines[idx]
     return out
+
+
+def _drop_duplicates(parser: _Parser, cols: dict[str, np.ndarray]) -> None:
+    """sort=True: a (period, vehicle, frame) seen twice is an error at its later line (vectorised)."""
+    line = cols.pop('line')
+    order = np.lexsort((line, cols['frame'], cols['vehicle'], cols['period']))
+    p, v, f = cols['period'][order], cols['vehicle'][order], cols['frame'][order]
+    dup = np.r_[False, (p[1:] == p[:-1]) & (v[1:] == v[:-1]) & (f[1:] == f[:-1])]
+    if not dup.any():
+        return
+    first_line = line[order][np.maximum.accumulate(np.where(~dup, np.arange(dup.size), 0))]
+    bad = np.flatnonzero(dup)
+    for i in bad[np.argsort(line[order][bad], kind='stable')]:
+        parser.fail(int(line[order][i]), f'duplicated (vehicle, frame): vehicle {v[i]} frame {f[i]} '
+                                         f'also at line {first_line[i]}')
+    keep = np.ones(line.size, bool)
+    keep[order[bad]] = False
+    for k in cols:
+        cols[k] = cols[k][keep]
 
 
 #: Storage types of the optional columns between parsing and conversion (bounded memory per row).

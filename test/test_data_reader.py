@@ -289,3 +289,47 @@ def test_reader_thread_stops_after_a_strict_error(tmp_path, raw_lines):
         with pytest.raises(NgsimError, match=rf'^{path}:11: '):
             read_ngsim(path, chunk_bytes=4096)
     assert threading.active_count() == before
+
+
+def test_portal_csv_location_filter_and_recordings(tmp_path):
+    """Portal-shaped CSV: two sites mixed, one site's two recordings reusing vehicle ids, quoted numbers."""
+    head = ','.join(PORTAL_COLUMNS) + '\n'
+
+    def row(vid, frame, epoch, local_y, location, quoted=False):
+        gt = epoch + 100 * (frame - 1)
+        gts = f'"{gt:,}"' if quoted else str(gt)
+        vals = [str(vid), str(frame), '50', gts, '6.0', f'{local_y:.3f}', '0', '0', '15.0', '6.0', '2', '30', '0',
+                '1', '', '', '', '', '', '', '0', '0', '0', '0', location]
+        return ','.join(vals) + '\n'
+
+    e1, e2 = 1118846979000, 1118847842100  # US-101 0750 and 0805 recording starts
+    lines = [head]
+    for f in range(1, 31):
+        lines.append(row(3, f, e1, 10 + 3.0 * f, 'us-101', quoted=(f == 7)))
+        lines.append(row(3, f, e2, 20 + 3.0 * f, 'us-101'))
+        lines.append(row(3, f, 1113433135300, 5 + 3.0 * f, 'i-80'))
+    path = write(tmp_path / 'portal.csv', lines)
+    tracks = read_ngsim(path, site='us101')
+    assert len(tracks.rows) == 60 and len(tracks.periods) == 2
+    assert np.array_equal(np.bincount(tracks.rows['period']), [30, 30])
+    first = tracks.rows[tracks.rows['period'] == 0]
+    assert np.allclose(first['t'], (e1 + 100.0 * (first['frame'] - 1)) / 1000.0)
+    assert np.allclose(first['speed'], 30.0 * FT)
+    assert len(read_ngsim(path, site='i80').rows) == 30
+
+
+def test_sort_accepts_shuffled_rows_and_still_finds_duplicates(tmp_path, raw_lines):
+    sorted_rows = read_ngsim(write(tmp_path / 'raw.txt', raw_lines)).rows
+    rng = np.random.default_rng(5)
+    shuffled = [raw_lines[i] for i in rng.permutation(len(raw_lines))]
+    path = write(tmp_path / 'shuffled.txt', shuffled)
+    with pytest.raises(NgsimError, match='frame goes backwards'):
+        read_ngsim(path)
+    got = read_ngsim(path, sort=True, chunk_bytes=8192).rows
+    assert np.array_equal(got, sorted_rows)
+    dup = shuffled[:500] + [shuffled[100]] + shuffled[500:]
+    path = write(tmp_path / 'dup.txt', dup)
+    with pytest.raises(NgsimError, match=rf'^{path}:501: duplicated \(vehicle, frame\).*also at line 101'):
+        read_ngsim(path, sort=True)
+    lenient = read_ngsim(path, sort=True, strict=False)
+    assert lenient.skipped == 1 and np.array_equal(lenient.rows, sorted_rows)

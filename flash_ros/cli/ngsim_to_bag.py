@@ -78,13 +78,13 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
 def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', start: float | None = None,
             duration: float | None = None, strict: bool = True, overwrite: bool = False, data: str = '',
             description: str = '',
-            roadmap=None, progress: bool = True, max_id: int | None = None, log=print) -> dict:
+            roadmap=None, progress: bool = True, max_id: int | None = None, sort: bool = False, log=print) -> dict:
     """Library form of the CLI; returns the bag's metadata dict (plus 'counts' and 'seconds')."""
     t_start = time.perf_counter()
     parts, recordings, sources = [], [], []
     for path in inputs:
         log(f'reading {path}')
-        tracks = read_ngsim(path, site=site, strict=strict, roadmap=roadmap)
+        tracks = read_ngsim(path, site=site, strict=strict, roadmap=roadmap, sort=sort)
         if tracks.skipped:
             log(f'  lenient: skipped {tracks.skipped} bad row(s); first: {tracks.errors[0]}')
         rows, recs = select(tracks, split, start, duration, max_id)
@@ -165,6 +165,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--duration', type=float, default=None, metavar='S', help='window length [s]')
     p.add_argument('--max-id', type=int, default=None, metavar='M',
                    help="the full recording's largest Vehicle_ID, for the split of an excerpt (default: the input's)")
+    p.add_argument('--sort', action='store_true',
+                   help='accept rows in any order (e.g. a shuffled portal export); only duplicates are errors')
     p.add_argument('--lenient', action='store_true', help='skip bad rows (count them) instead of failing')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output bag')
     p.add_argument('--data', default='', help="what the data is, stored in the metadata and shown by `evaluate`: "
@@ -182,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         meta = convert(args.inputs, args.output, site=args.site, split=args.split, start=args.start,
                        duration=args.duration, strict=not args.lenient, overwrite=args.overwrite, data=args.data,
                        description=args.description,
-                       progress=not args.no_progress, max_id=args.max_id, log=lambda m: print(m, file=sys.stderr))
+                       progress=not args.no_progress, max_id=args.max_id, sort=args.sort,
+                       log=lambda m: print(m, file=sys.stderr))
     except (NgsimError, bagio.BagError) as exc:
         print(f'ngsim_to_bag: error: {exc}', file=sys.stderr)
         return 1
