@@ -177,3 +177,25 @@ def test_metadata_is_json_in_the_bag(i80_bag):
     from flash_ros.codec import decode_string
 
     assert json.loads(decode_string(raw.data))['sources'][0]['path'].endswith(I80_SCENE.split('/')[1])
+
+
+def test_period_selection_and_id_conflicts(tmp_path):
+    lines = ['Period,Vehicle_ID,Frame_ID,Global_Time,Local_X,Local_Y\n']
+    for period, epoch, shift in (('0750am-0805am', 1118846979000, 0), ('0805am-0820am', 1118847842100, 5)):
+        for vid in range(1, 11):
+            for f in range(1, 21):
+                lines.append(f'{period},{vid + shift},{f},{epoch + 100 * (f - 1)},6.0,{3.0 * f + 10 * vid}\n')
+    src = tmp_path / 'two.csv'
+    src.write_text(''.join(lines))
+    out = tmp_path / 'both'
+    # vehicles 9 and 10 are test in the first recording (M = 10) and train in the second (M = 15)
+    assert ngsim_to_bag.main(['--site', 'us101', '--no-progress', '-o', str(out), str(src)]) == 1
+    assert not out.exists()
+    assert ngsim_to_bag.main(['--site', 'us101', '--no-progress', '--period', '0805am-0820am', '-o', str(out),
+                              str(src)]) == 0
+    meta = bagio.read_metadata(out)
+    assert [r['period'] for r in meta['recordings']] == ['0805am-0820am']
+    ids = np.unique(np.concatenate([f.objects['id'] for f in bagio.read_frames(out)]))
+    assert ids.tolist() == list(range(6, 16))
+    assert ngsim_to_bag.main(['--site', 'us101', '--no-progress', '--period', 'nope', '-o', str(tmp_path / 'x'),
+                              str(src)]) == 1

@@ -45,15 +45,24 @@ def split_labels(tracks: Tracks, max_id: np.ndarray) -> np.ndarray:
     return split_of(rows['vehicle'], max_id[rows['period']])
 
 
-def select(tracks: Tracks, split: str, start: float | None, duration: float | None, max_id_override: int | None = None):
-    """Rows kept by the split and time-window filters, plus per-recording metadata (with every vehicle's split)."""
+def select(tracks: Tracks, split: str, start: float | None, duration: float | None, max_id_override: int | None = None,
+           period: str | None = None):
+    """Rows kept by the split, recording and time-window filters, plus per-recording metadata (every vehicle's split).
+
+    The window is relative to each recording's first frame; `period` keeps one recording by name.
+    """
     rows = tracks.rows
+    if period is not None and period not in tracks.periods:
+        raise NgsimError(f'{tracks.source}:0: no recording {period!r} (has {", ".join(map(repr, tracks.periods))})')
     max_id = max_ids(tracks, max_id_override)
     labels = split_labels(tracks, max_id)
     keep = np.ones(rows.size, bool) if split == 'all' else labels == split
     recordings = []
     for p, name in enumerate(tracks.periods):
         in_p = rows['period'] == p
+        if period is not None and name != period:
+            keep &= ~in_p
+            continue
         if not in_p.any():
             continue
         t0 = float(rows['t'][in_p].min())
@@ -77,8 +86,8 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
 
 def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', start: float | None = None,
             duration: float | None = None, strict: bool = True, overwrite: bool = False, data: str = '',
-            description: str = '',
-            roadmap=None, progress: bool = True, max_id: int | None = None, sort: bool = False, log=print) -> dict:
+            description: str = '', roadmap=None, progress: bool = True, max_id: int | None = None,
+            sort: bool = False, period: str | None = None, log=print) -> dict:
     """Library form of the CLI; returns the bag's metadata dict (plus 'counts' and 'seconds')."""
     t_start = time.perf_counter()
     parts, recordings, sources = [], [], []
@@ -87,7 +96,7 @@ def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', sta
         tracks = read_ngsim(path, site=site, strict=strict, roadmap=roadmap, sort=sort)
         if tracks.skipped:
             log(f'  lenient: skipped {tracks.skipped} bad row(s); first: {tracks.errors[0]}')
-        rows, recs = select(tracks, split, start, duration, max_id)
+        rows, recs = select(tracks, split, start, duration, max_id, period)
         sources.append({'path': str(path), 'rows_read': len(tracks), 'skipped_rows': tracks.skipped,
                         'periods': tracks.periods, 'lane_source': tracks.lane_source})
         recordings.extend(recs)
@@ -138,7 +147,7 @@ def flat_split(recordings: list[dict], where: Path) -> dict[str, str]:
             for v in ids:
                 if out.setdefault(str(v), name) != name:
                     raise NgsimError(f'{where}:0: vehicle {v} is {out[str(v)]} in one recording and {name} in another: '
-                                     'convert the recordings into separate bags')
+                                     'convert the recordings into separate bags (--period NAME)')
     return out
 
 
@@ -165,6 +174,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--duration', type=float, default=None, metavar='S', help='window length [s]')
     p.add_argument('--max-id', type=int, default=None, metavar='M',
                    help="the full recording's largest Vehicle_ID, for the split of an excerpt (default: the input's)")
+    p.add_argument('--period', default=None, metavar='NAME',
+                   help="keep one recording of a multi-recording file (its Period value, e.g. '0805am-0820am')")
     p.add_argument('--sort', action='store_true',
                    help='accept rows in any order (e.g. a shuffled portal export); only duplicates are errors')
     p.add_argument('--lenient', action='store_true', help='skip bad rows (count them) instead of failing')
@@ -185,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
                        duration=args.duration, strict=not args.lenient, overwrite=args.overwrite, data=args.data,
                        description=args.description,
                        progress=not args.no_progress, max_id=args.max_id, sort=args.sort,
-                       log=lambda m: print(m, file=sys.stderr))
+                       period=args.period, log=lambda m: print(m, file=sys.stderr))
     except (NgsimError, bagio.BagError) as exc:
         print(f'ngsim_to_bag: error: {exc}', file=sys.stderr)
         return 1
