@@ -178,14 +178,6 @@ def _layout(path: Path, first: bytes) -> _Layout:
     return _Layout(None, len(RAW_COLUMNS), numeric, {}, RAW_COLUMNS, 0)
 
 
-def _looks_numeric(cell: str) -> bool:
-    try:
-        float(cell)
-    except ValueError:
-        return False
-    return True
-
-
 def _chunks(fh, size: int = CHUNK_BYTES) -> Iterator[bytes]:
     """Yield blocks of complete lines (the last one may lack its newline)."""
     rest = b''
@@ -303,12 +295,15 @@ class _Parser:
         return self._slow(chunk, first_line)
 
     def _comma_counts_ok(self, chunk: bytes, n_lines: int) -> bool:
+        """Every line has ncols - 1 commas and no quotes (quoted cells go to the line-by-line parser)."""
+        if b'"' in chunk:
+            return False
         b = np.frombuffer(chunk, np.uint8)
-        nl = np.flatnonzero(b == 10)
-        commas = np.cumsum(b == 44)
-        ends = np.r_[nl, b.size - 1] if not chunk.endswith(b'\n') else nl
-        per_line = np.diff(np.r_[0, commas[ends]])
-        return per_line.size == n_lines and bool(np.all(per_line == self.layout.ncols - 1)) and b'""' not in chunk
+        ends = np.flatnonzero(b == 10)
+        if not chunk.endswith(b'\n'):
+            ends = np.r_[ends, b.size]
+        per_line = np.diff(np.r_[0, np.searchsorted(np.flatnonzero(b == 44), ends)])
+        return per_line.size == n_lines and bool(np.all(per_line == self.layout.ncols - 1))
 
     def _slow(self, chunk: bytes, first_line: int):
         """Line-by-line parse of a chunk that failed the fast path: names each bad line."""
