@@ -150,3 +150,46 @@ def test_fast_encoder_bytes_equal_rosbags_serializer(n, frame_id):
     assert encode_objects(frame) == codec.serialize(codec.objects_msg(frame), codec.POINTCLOUD2)
     pred = Predictions(stamp=0.25 * n, table=random_predictions(n), frame_id=frame_id)
     assert encode_predictions(pred) == codec.serialize(codec.predictions_msg(pred), codec.POINTCLOUD2)
+
+
+FLOAT_TYPES = ('<f4', '<f8', '>f4', '>f8')
+INT_TYPES = ('<u4', '<i4', '<u2', '<i2', 'u1', '>u4')
+
+
+def test_any_compatible_layout_decodes_like_numpy():
+    """Random field orders, widths, padding and bad rows: decode == the numpy conversion of the kept rows."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=60, deadline=None)
+    @given(st.data())
+    def check(data):
+        names = data.draw(st.permutations(['id', 'x', 'y', 'yaw', 'vx', 'vy', 'length', 'class']))
+        formats = [data.draw(st.sampled_from(INT_TYPES if n in ('id', 'class') else FLOAT_TYPES)) for n in names]
+        pad = data.draw(st.integers(0, 7))
+        dt = np.dtype({'names': names, 'formats': formats})
+        dt = np.dtype({'names': names, 'formats': formats, 'offsets': [dt.fields[n][1] for n in names],
+                       'itemsize': dt.itemsize + pad})
+        n = data.draw(st.integers(0, 40))
+        rng = np.random.default_rng(data.draw(st.integers(0, 2 ** 32 - 1)))
+        src = np.zeros(n, dt)
+        src['id'] = rng.integers(0, 30, n)  # repeated ids happen
+        src['class'] = rng.integers(0, 4, n)
+        for k in ('x', 'y', 'yaw', 'vx', 'vy', 'length'):
+            src[k] = rng.normal(size=n) * 50
+        if n:
+            src['x'][rng.integers(0, n)] = np.nan
+        msg = codec.table_msg(np.ascontiguousarray(src), 4.0)
+        # table_msg writes little endian; the decoder must honour the declared offsets and padding
+        st_ = {}
+        out = decode_objects(codec.serialize(msg, codec.POINTCLOUD2), stats=st_).objects
+        finite = np.isfinite(src['x'].astype(np.float64))
+        _, first = np.unique(src['id'][finite], return_index=True)
+        keep = np.flatnonzero(finite)[np.sort(first)]
+        assert out.size == keep.size == st_['received'] - st_['rejected']
+        assert np.array_equal(out['id'], src['id'][keep].astype(np.uint32))
+        for k in ('x', 'y', 'yaw', 'vx', 'vy', 'length'):
+            assert np.array_equal(out[k], src[k][keep].astype(np.float32)), k
+        assert np.all(out['width'] == np.float32(1.8)) and np.all(out['z'] == 0)
+
+    check()
