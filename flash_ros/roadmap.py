@@ -35,6 +35,7 @@ _CHUNK = 16384
 #: edge a segment is still a candidate [m] (the largest usable `margin`).
 GRID_CELL = 20.0
 GRID_PAD = 2.0
+_SITE_CACHE: dict[tuple[str, int], RoadMap] = {}
 
 
 class MapError(ValueError):
@@ -145,8 +146,16 @@ class RoadMap:
 
     @classmethod
     def for_site(cls, site: str) -> RoadMap:
-        """The bundled map of an NGSIM site ('us101' or 'i80'), installed or in the source tree."""
-        return cls.load(site_map_path(site))
+        """The bundled map of an NGSIM site ('us101' or 'i80'), installed or in the source tree.
+
+        Loaded once per process and file version and shared (maps are read-only; loading
+        takes about a second); use `load` for a private copy.
+        """
+        path = site_map_path(site)
+        key = (str(path), path.stat().st_mtime_ns)
+        if key not in _SITE_CACHE:
+            _SITE_CACHE[key] = cls.load(path)
+        return _SITE_CACHE[key]
 
     # ------------------------------------------------------------------ tables
     def _build_tables(self) -> None:
