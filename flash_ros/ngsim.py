@@ -11,7 +11,8 @@ What it does, in order:
 2. Checks every row: column count, numbers, integral ids, finite positions, frames strictly
    increasing per (period, vehicle) in file order (a repeat is a duplicated (vehicle, frame),
    a smaller one goes backwards). These checks are vectorised over the chunk and carried
-   across chunks with one entry per vehicle.
+   across chunks with one entry per vehicle. With `sort=True` rows may come in any order and
+   only repeated (period, vehicle, frame) keys are errors.
 3. Converts to the project's map frame (metres, REP-103): x = 0.3048 Local_Y,
    y = -0.3048 Local_X, and moves NGSIM's front centre half a length back along the heading.
 4. Derives heading, velocity and acceleration from positions with a centred Savitzky-Golay
