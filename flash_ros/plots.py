@@ -16,8 +16,6 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from .frame import GoalType  # noqa: E402
-
 COLOURS = {'flash': '#1f77b4', 'cv': '#d62728', 'da': '#2ca02c'}
 #: Published RMSE (m) on the full real NGSIM files (BENCHMARK_PROTOCOL.md), for reference lines.
 PUBLISHED = {'CV (published)': [0.76, 1.82, 3.17, 4.80, 6.70], 'Flash (published)': [0.51, 1.15, 1.84, 2.64, 3.62]}
@@ -86,6 +84,10 @@ def plot_scene(frame, pred, truth: dict[int, np.ndarray], path: str | Path, *, r
     table = np.sort(pred.table, order=('id', 'goal', 't'))
     if xlim is None:
         xlim = (float(objs['x'].min()) - 20, float(objs['x'].max()) + 120)
+    else:  # only the vehicles inside the window, so that the picture stays readable
+        inside = (objs['x'] >= xlim[0]) & (objs['x'] <= xlim[1])
+        table = table[np.isin(table['id'], objs['id'][inside])]
+        truth = {k: v for k, v in truth.items() if k in set(objs['id'][inside].tolist())}
     span_y = float(objs['y'].max() - objs['y'].min()) + 12.0
     height = float(np.clip(14.0 * span_y / max(xlim[1] - xlim[0], 1.0) + 2.2, 4.0, 9.0))
     fig, ax = plt.subplots(figsize=(16, height), dpi=110)
@@ -113,7 +115,7 @@ def plot_scene(frame, pred, truth: dict[int, np.ndarray], path: str | Path, *, r
     last = np.r_[~same, True]
     for r in table[last]:
         if r['probability'] >= annotate_min and xlim[0] <= r['x'] <= xlim[1]:
-            ax.annotate(f'{r["probability"]:.2f}', (r['x'], r['y']), fontsize=6, ha='left', va='center',
+            ax.annotate(f'{r["probability"]:.2f}', (r['x'], r['y']), fontsize=7, ha='left', va='center',
                         color='#333333', zorder=6)
     for tr in truth.values():
         if len(tr):
@@ -124,9 +126,10 @@ def plot_scene(frame, pred, truth: dict[int, np.ndarray], path: str | Path, *, r
     ax.set_aspect('equal')
     ax.set_xlabel('x [m] (map frame, along travel)')
     ax.set_ylabel('y [m]')
-    ax.legend(loc='upper right', fontsize=8)
-    types = ', '.join(f'{g.name.lower()}' for g in GoalType)
-    ax.set_title(title + f'\ngoal types: {types}', fontsize=9)
+    ax.legend(loc='upper left', bbox_to_anchor=(0.0, -0.12), ncol=2, fontsize=8, frameon=False)
+    shown = len(np.unique(table['id']))
+    ax.set_title(title + f'\n{shown} vehicles in view; every goal of each drawn, its end labelled with the posterior',
+                 fontsize=9)
     return _save(fig, path)
 
 

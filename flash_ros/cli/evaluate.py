@@ -139,7 +139,7 @@ def write_plots(ev, doc: dict, out: Path, title: str, xlim: tuple[float, float] 
         written.append(plots.plot_scene(
             frame, tables['flash'], truth, out / 'eval_scene.png', roadmap=roadmap, xlim=xlim,
             title=f'{scene.name} ({scene.data}), Flash at frame {scene.frame_no[pos]} ({t_rel / 10:.1f} s into the '
-                  f'input), {frame.objects.size} vehicles, {doc["settings"]["mode"]} mode'))
+                  f'input, {frame.objects.size} vehicles in the frame), {doc["settings"]["mode"]} mode'))
         break
     return written
 
