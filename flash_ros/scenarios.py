@@ -86,7 +86,8 @@ class Judgement:
 
 
 def judge(event: Event, pred: Predictions, rows: np.ndarray) -> Judgement | None:
-    """Score one event given the predictions of its moment and the vehicle's real future rows."""
+    """Score one event given the predictions made at `pred.stamp` (the moment, or before it) and the
+    vehicle's real future rows after that stamp."""
     tab = pred.table[pred.table['id'] == event.vehicle]
     if tab.size == 0:
         return None
@@ -94,7 +95,7 @@ def judge(event: Event, pred: Predictions, rows: np.ndarray) -> Judgement | None
     goals = np.unique(tab['goal'])
     err = np.zeros(goals.size)
     for tt in TRUTH_TIMES:
-        fut = veh[np.abs(veh['t'] - (event.t + tt)) < 0.05]
+        fut = veh[np.abs(veh['t'] - (pred.stamp + tt)) < 0.05]
         if fut.size == 0:
             return None
         at_t = tab[np.abs(tab['t'] - tt) < 1e-3]
@@ -106,12 +107,13 @@ def judge(event: Event, pred: Predictions, rows: np.ndarray) -> Judgement | None
     return Judgement(event, true_goal, best, float(prob[goals == true_goal][0]), float(prob.max()), goals.size)
 
 
-def evaluate(predictor, rows: np.ndarray, site: str, frames) -> list[Judgement]:
-    """Run `predictor` over `frames` (in time order) and judge every event at its moment."""
+def evaluate(predictor, rows: np.ndarray, site: str, frames, offset: float = 0.0) -> list[Judgement]:
+    """Run `predictor` over `frames` (in time order) and judge every event `offset` seconds after its
+    moment (negative: before it, to see how early the goal is recognised)."""
     events = manoeuvre_events(rows, site)
     by_t: dict[float, list[Event]] = {}
     for ev in events:
-        by_t.setdefault(round(ev.t, 3), []).append(ev)
+        by_t.setdefault(round(ev.t + offset, 3), []).append(ev)
     out: list[Judgement] = []
     for fr in frames:
         pred = predictor.step(fr)
