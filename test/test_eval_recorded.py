@@ -30,6 +30,15 @@ def scene_bag(shared_ngsim, tmp_path_factory):
     return out
 
 
+COMMON = ['--mode', 'stream', '--split', 'all', '--stride', '1', '--methods', 'flash']
+
+
+@pytest.fixture(scope='module')
+def run_doc(scene_bag, tmp_path_factory):
+    """`evaluate --run` of the bag, once for both recordings."""
+    return _run_json(tmp_path_factory.mktemp('run'), 'run', [str(scene_bag)] + COMMON + ['--run'])
+
+
 def _run_json(tmp_path, name, args):
     out = tmp_path / f'{name}.json'
     assert evaluate.main(args + ['--json', str(out), '--quiet', '--jobs', '1']) == 0
@@ -43,7 +52,7 @@ def _same_numbers(a, b, method='flash'):
                               equal_nan=True), key
 
 
-def test_codec_recorded_predictions_equal_run(scene_bag, tmp_path):
+def test_codec_recorded_predictions_equal_run(scene_bag, run_doc, tmp_path):
     pred = Predictor(PredictorConfig(site='i80'))
     rec = tmp_path / 'pred'
     n = 0
@@ -54,21 +63,19 @@ def test_codec_recorded_predictions_equal_run(scene_bag, tmp_path):
             bag.write('/predictor/output/predictions', codec.stamp_to_ns(out.stamp), codec.encode_predictions(out))
             n += 1
     assert n == 101
-    common = [str(scene_bag), '--mode', 'stream', '--split', 'all', '--stride', '1', '--methods', 'flash']
-    run = _run_json(tmp_path, 'run', common + ['--run'])
-    recorded = _run_json(tmp_path, 'rec', common + ['--predictions', str(rec)])
+    run = run_doc
+    recorded = _run_json(tmp_path, 'rec', [str(scene_bag)] + COMMON + ['--predictions', str(rec)])
     _same_numbers(run, recorded)
     assert recorded['settings']['recorded'] == 'flash' and run['settings']['recorded'] is None
     # the windows: 200 vehicles x frames 30..99 of the bag (frame 100 has no future)
     assert run['windows'] == 200 * 70
 
 
-def test_live_node_recording_equals_run(scene_bag, tmp_path):
+def test_live_node_recording_equals_run(scene_bag, run_doc, tmp_path):
     if demo.installed('predictor') is None:
         pytest.skip('predictor not installed (make build)')
     pred_bag = demo.run_node_demo(scene_bag, 'i80', 101, tmp_path, rate=2.0)
     assert pred_bag is not None
-    common = [str(scene_bag), '--mode', 'stream', '--split', 'all', '--stride', '1', '--methods', 'flash']
-    run = _run_json(tmp_path, 'run', common + ['--run'])
-    live = _run_json(tmp_path, 'live', common + ['--predictions', str(pred_bag)])
-    _same_numbers(run, live)
+    live = _run_json(tmp_path, 'live', [str(scene_bag)] + COMMON + ['--predictions', str(pred_bag)])
+    _same_numbers(run_doc, live)
+    assert live['windows'] == 200 * 70
