@@ -80,8 +80,18 @@ LOCATIONS = {'us101': 'us-101', 'i80': 'i-80'}
 VEL_HALF = 5  #: 1.1 s window for velocity / heading
 ACC_HALF = 10  #: 2.1 s window for acceleration
 SG_ORDER = 2
-#: Below this speed [m/s] the heading of the velocity is noise: the last reliable one is held.
-HEADING_MIN_SPEED = 0.5
+SLOW_HALF = 20  #: 4.1 s window for the heading of slow vehicles
+#: Above this speed [m/s] the heading is the direction of the 1.1-s velocity.
+HEADING_FAST_SPEED = 2.0
+#: Below this speed of the 4.1-s velocity [m/s] the vehicle is taken as stopped: the heading is held.
+HEADING_MIN_SPEED = 0.3
+#: |yaw| limit [rad] (20 deg). NGSIM's local frame is road-aligned (straight parallel lanes, map +x
+#: = direction of travel), and a freeway vehicle's body stays within a few degrees of it, ramps (6 deg)
+#: and lane changes included. Crawling vehicles can still *move* at larger angles: SUMO (the replica)
+#: moves a lane-changing car sideways at ~1 m/s whatever its forward speed, and real position noise
+#: dominates at low speed. Unclipped, such a direction would swing the front->centre offset (half a
+#: length) across lanes; clipped, the centre error stays below L/2 (sin(true) - sin(20 deg)).
+MAX_YAW = 0.35
 
 CHUNK_BYTES = 8 << 20
 
@@ -525,6 +535,22 @@ def _hold_heading(yaw: np.ndarray, valid: np.ndarray, seg_start: np.ndarray, seg
     return np.where(use >= 0, yaw[np.maximum(use, 0)], 0.0)
 
 
+def heading(vx: np.ndarray, vy: np.ndarray, lx: np.ndarray, ly: np.ndarray, start: np.ndarray,
+            length: np.ndarray) -> np.ndarray:
+    """Heading [rad] from the short-window velocity (vx, vy) where it is fast enough to trust,
+    else from the long-window velocity (lx, ly), else the last (or next) trusted heading.
+
+    Why: with 0.3 ft position noise the 1.1-s velocity has about 0.09 m/s of noise per axis,
+    so its direction is off by tens of degrees below about 1-2 m/s (stop-and-go). The 4.1-s
+    window has about 0.012 m/s, good down to HEADING_MIN_SPEED; below that (stopped) the
+    heading is held, which is what a parked car does. The result is clipped to +-MAX_YAW.
+    """
+    fast = np.hypot(vx, vy) >= HEADING_FAST_SPEED
+    slow_ok = np.hypot(lx, ly) >= HEADING_MIN_SPEED
+    raw = np.clip(np.where(fast, np.arctan2(vy, vx), np.arctan2(ly, lx)), -MAX_YAW, MAX_YAW)
+    return _hold_heading(raw, fast | slow_ok, start, length)
+
+
 def derive_kinematics(rows: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> None:
     """Fill yaw, vx, vy, speed, accel and the centre x, y of `rows` from the measured front centre (fx, fy).
 
@@ -536,7 +562,8 @@ def derive_kinematics(rows: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> None:
     rows['vy'] = smooth(fy, start, length, VEL_HALF, 1)
     vx, vy = rows['vx'], rows['vy']
     rows['speed'] = np.hypot(vx, vy)
-    rows['yaw'] = _hold_heading(np.arctan2(vy, vx), rows['speed'] >= HEADING_MIN_SPEED, start, length)
+    rows['yaw'] = heading(vx, vy, smooth(fx, start, length, SLOW_HALF, 1), smooth(fy, start, length, SLOW_HALF, 1),
+                          start, length)
     c = np.cos(rows['yaw'])
     rows['accel'] = smooth(fx, start, length, ACC_HALF, 2) * c
     rows['x'] = fx - 0.5 * rows['length'] * c

@@ -14,6 +14,7 @@ from flash_ros.ngsim import (
     DEFAULT_LENGTH_M,
     DEFAULT_WIDTH_M,
     FT,
+    MAX_YAW,
     RAW_COLUMNS,
     TRACK_DTYPE,
     NgsimError,
@@ -149,13 +150,26 @@ def test_segments_break_at_gaps_and_vehicles():
     assert start.tolist() == [0, 2, 4] and length.tolist() == [2, 2, 3]
 
 
-def test_heading_held_while_stopped(tmp_path):
-    # drive along +Local_X (map -y) then stop: the stopped rows keep the driving heading
-    y = np.r_[np.linspace(0, 20, 30), np.full(30, 20.0)]
-    lines = ['Vehicle_ID,Frame_ID,Local_X,Local_Y\n'] + [f'1,{i + 1},{v:.4f},100\n' for i, v in enumerate(y)]
+def test_heading_held_while_stopped_and_clipped_when_crawling_sideways(tmp_path):
+    # 4 s at 10 m/s along the road drifting right at 0.5 m/s, then 4 s stopped with 0.3 ft noise
+    rng = np.random.default_rng(2)
+    t = np.arange(40) * 0.1
+    ly = np.r_[t * 10.0, np.full(40, 40.0)] / FT + 100
+    lx = np.r_[6.0 + t * 0.5 / FT, np.full(40, 6.0 + 3.9 * 0.5 / FT)] + np.r_[np.zeros(40), rng.normal(0, 0.3, 40)]
+    lines = ['Vehicle_ID,Frame_ID,Local_X,Local_Y\n'] + [f'1,{i + 1},{x:.4f},{y:.4f}\n' for i, (x, y) in
+                                                         enumerate(zip(lx, ly, strict=True))]
     rows = read_ngsim(write(tmp_path / 's.csv', lines)).rows
-    assert np.allclose(rows['yaw'], -np.pi / 2, atol=1e-3)
-    assert rows['speed'][-1] < 0.01
+    want = np.arctan2(-0.5, 10.0)
+    assert np.allclose(rows['yaw'][5:35], want, atol=2e-3)
+    assert np.allclose(rows['yaw'][62:], rows['yaw'][62], atol=1e-12)  # held while stopped (noise only)
+    assert abs(rows['yaw'][62] - want) < 0.02
+    assert np.all(rows['speed'][50:75] < 0.3)  # the last samples use the end-window fit (noisier)
+    # crawling sideways (0.2 m/s forward, 1 m/s lateral): yaw clipped to +-MAX_YAW (20 deg)
+    lines = ['Vehicle_ID,Frame_ID,Local_X,Local_Y\n'] + [f'2,{i + 1},{6 + i * 0.1 / FT:.4f},{100 + i * 0.02 / FT:.4f}\n'
+                                                         for i in range(40)]
+    rows = read_ngsim(write(tmp_path / 'c.csv', lines)).rows
+    assert np.allclose(rows['yaw'], -MAX_YAW)
+    assert np.allclose(np.hypot(rows['vx'], rows['vy']), np.hypot(0.2, 1.0), atol=1e-6)  # velocity kept as measured
 
 
 def test_frames_group_by_time(tmp_path, raw_lines):
