@@ -106,3 +106,25 @@ def console(doc: dict) -> str:
         lines.append(f'  {name} ({st["windows"]}): ' + ', '.join(
             f'{m} RMSE5 {_f(r["rmse"][4])}' for m, r in st['methods'].items()))
     return '\n'.join(lines)
+
+
+def summary(doc: dict) -> str:
+    """Compact Markdown for README / docs: RMSE and FDE at 1-5 s, the 5-s diagnostics, strata at 5 s."""
+    out = ['RMSE of the most likely trajectory [m]:', ''] + metric_table(doc['methods'], 'rmse', counts=True)
+    out += ['', 'FDE of the most likely trajectory [m]:', ''] + metric_table(doc['methods'], 'fde')
+    out += ['', 'At 5 s: all goals, NLL, and the most likely error split along / across the heading [m]:', '',
+            '| method | minADE | minFDE | NLL | along RMSE | along mean | across RMSE |',
+            '|---|---|---|---|---|---|---|']
+    for m, r in doc['methods'].items():
+        vals = [r.get(k, [None] * 5)[4] for k in ('min_ade', 'min_fde', 'nll', 'rmse_lon', 'bias_lon', 'rmse_lat')]
+        out.append(f'| {m} | ' + ' | '.join(_f(v) for v in vals) + ' |')
+    out += ['', 'RMSE at 5 s by behaviour [m] (windows reaching 5 s in brackets):', '',
+            '| stratum | windows | ' + ' | '.join(doc['methods']) + ' | Flash / CV |',
+            '|---' * (len(doc['methods']) + 3) + '|']
+    for name, st in doc['strata'].items():
+        ms = st['methods']
+        ratio = (ms.get('flash', {}).get('rmse_ratio_cv') or [None] * 5)[4]
+        n5 = next(iter(ms.values()))['counts'][4] if ms else 0
+        out.append(f'| {name.replace("_", " ")} | {st["windows"]} ({n5}) | '
+                   + ' | '.join(_f(ms[m]['rmse'][4]) for m in doc['methods']) + f' | {_f(ratio, 3)} |')
+    return '\n'.join(out) + '\n'
