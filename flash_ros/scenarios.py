@@ -40,20 +40,27 @@ class Event:
     lane_to: int
 
 
-def manoeuvre_events(rows: np.ndarray, site: str) -> list[Event]:
-    """Lane changes of every vehicle with the future needed to judge them (TRACK_DTYPE rows, Lane_ID lanes)."""
+def manoeuvre_events(rows: np.ndarray, site: str, min_hold: float = 1.0) -> list[Event]:
+    """Lane changes of every vehicle with the future needed to judge them (TRACK_DTYPE rows, NGSIM lane numbers).
+
+    The old lane must have been held for `min_hold` seconds before the change and the new
+    one after it, so measurement noise flicking across a lane line is not a manoeuvre.
+    """
     events: list[Event] = []
     key = rows['period'].astype(np.int64) * 1_000_000 + rows['vehicle']
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     ends = np.r_[starts[1:], key.size]
     need = int(round(max(TRUTH_TIMES) / 0.1))
+    hold = int(round(min_hold / 0.1))
     for s, e in zip(starts, ends, strict=True):  # per vehicle; offline analysis, not a hot path
         lane = rows['lane'][s:e].astype(int)
         change = np.flatnonzero(lane[1:] != lane[:-1])
         lanes_seen = set(lane.tolist())
         for c in change:
             a, b = lane[c], lane[c + 1]
-            if c + need >= e - s:
+            if c + need >= e - s or a <= 0 or b <= 0:
+                continue
+            if (lane[max(c + 1 - hold, 0):c + 1] != a).any() or (lane[c + 1:c + 1 + hold] != b).any():
                 continue
             if site == 'us101':
                 if (a, b) in ((7, 6), (6, 8)):
