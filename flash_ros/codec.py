@@ -206,6 +206,8 @@ def _convert(view: np.ndarray, target: np.dtype, required: tuple[str, ...], defa
     missing = [r for r in required if r not in names]
     if missing:
         raise CodecError(f'{what}: missing required field(s) {", ".join(missing)} (has {", ".join(names)})')
+    if view.dtype == target:  # our own layout (same names, types, offsets, itemsize): one copy
+        return view.copy()
     out = np.zeros(view.size, target)
     for name in target.names:
         want = target.fields[name][0]
@@ -243,6 +245,75 @@ def _clean(view: np.ndarray, out: np.ndarray, key: str | None, stats: dict | Non
         stats.update(received=int(out.size), nonfinite=n_nonfinite, bad_id=int(bad_id.sum()), duplicates=n_dup,
                      rejected=int(out.size - ok.sum()))
     return out if ok.all() else out[ok]
+
+
+_U32 = struct.Struct('<I')
+_TIME = struct.Struct('<iI')
+_FIELD_TAIL = struct.Struct('<IB')
+
+
+def parse_pointcloud2(data: bytes | memoryview):
+    """Little-endian CDR bytes -> PointCloud2 message object, without rosbags' generic deserializer.
+
+    About 20x faster than `TYPESTORE.deserialize_cdr` for a table (the data blob becomes a
+    zero-copy uint8 view). Returns None for anything it does not fully understand (big-endian
+    CDR, a length running past the end, trailing bytes), so that `decode_*` fall back to
+    rosbags, which then either decodes it or raises the precise error.
+    """
+    buf = memoryview(data).cast('B') if not isinstance(data, bytes) else data
+    size = len(buf)
+    if size < 4 or buf[0] != 0 or buf[1] != 1:
+        return None
+    try:
+        pos = 4
+
+        def string(pos: int) -> tuple[str, int]:
+            pos += -(pos - 4) % 4
+            (n,) = _U32.unpack_from(buf, pos)
+            pos += 4
+            if n < 1 or pos + n > size or buf[pos + n - 1] != 0:
+                raise ValueError('bad string')
+            return bytes(buf[pos:pos + n - 1]).decode(), pos + n
+
+        sec, nanosec = _TIME.unpack_from(buf, pos)
+        frame_id, pos = string(pos + 8)
+        pos += -(pos - 4) % 4
+        height, width, nfields = struct.unpack_from('<III', buf, pos)
+        pos += 12
+        if nfields > 256:
+            return None
+        fields = []
+        for _ in range(nfields):
+            name, pos = string(pos)
+            pos += -(pos - 4) % 4
+            offset, datatype = _FIELD_TAIL.unpack_from(buf, pos)
+            pos += 5
+            pos += -(pos - 4) % 4
+            (count,) = _U32.unpack_from(buf, pos)
+            pos += 4
+            fields.append(PointField(name=name, offset=offset, datatype=datatype, count=count))
+        is_bigendian = buf[pos]
+        pos += 1
+        pos += -(pos - 4) % 4
+        point_step, row_step, n = struct.unpack_from('<III', buf, pos)
+        pos += 12
+        if pos + n + 1 > size:
+            return None
+        blob = np.frombuffer(buf, np.uint8, count=n, offset=pos)
+        is_dense = buf[pos + n]
+        pos += n + 1
+    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+        return None
+    if size - pos >= 4 or is_bigendian > 1 or is_dense > 1:  # rosbags' size check; bools are 0/1
+        return None
+    return PointCloud2(header=Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id), height=height,
+                       width=width, fields=fields, is_bigendian=bool(is_bigendian), point_step=point_step,
+                       row_step=row_step, data=blob, is_dense=bool(is_dense))
+
+
+def _pointcloud2(data: bytes | memoryview, what: str):
+    msg = parse_pointcloud2(data)
+    return msg if msg is not None else deserialize(data, POINTCLOUD2, what)
 
 
 def deserialize(data: bytes | memoryview, msgtype: str, what: str = 'message'):
@@ -285,7 +356,7 @@ def decode_objects(data: bytes | memoryview, *, stats: dict | None = None, what:
     float, a negative id, or an id already seen in the message (the first is kept); if
     `stats` is a dict it receives received / nonfinite / bad_id / duplicates / rejected counts.
     """
-    return decode_objects_msg(deserialize(data, POINTCLOUD2, what), stats=stats, what=what)
+    return decode_objects_msg(_pointcloud2(data, what), stats=stats, what=what)
 
 
 # --------------------------------------------------------------------------- predictions
@@ -309,7 +380,7 @@ def decode_predictions_msg(msg, *, stats: dict | None = None, what: str = 'predi
 def decode_predictions(data: bytes | memoryview, *, stats: dict | None = None,
                        what: str = 'predictions') -> Predictions:
     """CDR bytes -> Predictions; every PREDICTION_DTYPE field is required; non-finite rows dropped."""
-    return decode_predictions_msg(deserialize(data, POINTCLOUD2, what), stats=stats, what=what)
+    return decode_predictions_msg(_pointcloud2(data, what), stats=stats, what=what)
 
 
 # --------------------------------------------------------------------------- markers
