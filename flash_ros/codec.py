@@ -221,99 +221,43 @@ def _convert(view: np.ndarray, target: np.dtype, required: tuple[str, ...], defa
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _float_fields(dt: np.dtype) -> tuple[str, ...]:
+    return tuple(n for n in dt.names if dt.fields[n][0].kind == 'f')
+
+
 def _clean(view: np.ndarray, out: np.ndarray, key: str | None, stats: dict | None) -> np.ndarray:
-    """Drop rows with non-finite floats, negative integer ids, or (if `key`) repeated keys (keep the first)."""
-    ok = np.ones(out.size, bool)
-    for name in out.dtype.names:
-        col = view[name] if name in view.dtype.names else out[name]
-        if col.dtype.kind == 'f':
-            ok &= np.isfinite(col)
-    n_nonfinite = int((~ok).sum())
-    bad_id = np.zeros(out.size, bool)
+    """Drop rows with non-finite floats, negative integer ids, or (if `key`) repeated keys (keep the first).
+
+    Finiteness is checked after the conversion to float32, so a float64 beyond float32's range
+    (which would become inf) is rejected too.
+    """
+    n = out.size
+    ok = np.ones(n, bool)
+    for name in _float_fields(out.dtype):
+        ok &= np.isfinite(out[name])
+    n_nonfinite = n - int(np.count_nonzero(ok))
+    n_bad_id = 0
     if key is not None and view[key].dtype.kind == 'i':
         bad_id = view[key] < 0
-    ok &= ~bad_id
+        n_bad_id = int(np.count_nonzero(bad_id))
+        if n_bad_id:
+            ok &= ~bad_id
     n_dup = 0
     if key is not None:
-        idx = np.flatnonzero(ok)
-        _, first = np.unique(out[key][idx], return_index=True)
-        keep = np.zeros(idx.size, bool)
-        keep[first] = True
-        n_dup = int((~keep).sum())
-        ok[idx[~keep]] = False
+        ids = out[key] if n_nonfinite + n_bad_id == 0 else out[key][ok]
+        sorted_ids = np.sort(ids)
+        if sorted_ids.size > 1 and bool(np.any(sorted_ids[1:] == sorted_ids[:-1])):
+            idx = np.flatnonzero(ok)
+            _, first = np.unique(ids, return_index=True)
+            keep = np.zeros(idx.size, bool)
+            keep[first] = True
+            n_dup = int(idx.size - first.size)
+            ok[idx[~keep]] = False
+    rejected = n - int(np.count_nonzero(ok))
     if stats is not None:
-        stats.update(received=int(out.size), nonfinite=n_nonfinite, bad_id=int(bad_id.sum()), duplicates=n_dup,
-                     rejected=int(out.size - ok.sum()))
-    return out if ok.all() else out[ok]
-
-
-_U32 = struct.Struct('<I')
-_TIME = struct.Struct('<iI')
-_FIELD_TAIL = struct.Struct('<IB')
-
-
-def parse_pointcloud2(data: bytes | memoryview):
-    """Little-endian CDR bytes -> PointCloud2 message object, without rosbags' generic deserializer.
-
-    About 20x faster than `TYPESTORE.deserialize_cdr` for a table (the data blob becomes a
-    zero-copy uint8 view). Returns None for anything it does not fully understand (big-endian
-    CDR, a length running past the end, trailing bytes), so that `decode_*` fall back to
-    rosbags, which then either decodes it or raises the precise error.
-    """
-    buf = memoryview(data).cast('B') if not isinstance(data, bytes) else data
-    size = len(buf)
-    if size < 4 or buf[0] != 0 or buf[1] != 1:
-        return None
-    try:
-        pos = 4
-
-        def string(pos: int) -> tuple[str, int]:
-            pos += -(pos - 4) % 4
-            (n,) = _U32.unpack_from(buf, pos)
-            pos += 4
-            if n < 1 or pos + n > size or buf[pos + n - 1] != 0:
-                raise ValueError('bad string')
-            return bytes(buf[pos:pos + n - 1]).decode(), pos + n
-
-        sec, nanosec = _TIME.unpack_from(buf, pos)
-        frame_id, pos = string(pos + 8)
-        pos += -(pos - 4) % 4
-        height, width, nfields = struct.unpack_from('<III', buf, pos)
-        pos += 12
-        if nfields > 256:
-            return None
-        fields = []
-        for _ in range(nfields):
-            name, pos = string(pos)
-            pos += -(pos - 4) % 4
-            offset, datatype = _FIELD_TAIL.unpack_from(buf, pos)
-            pos += 5
-            pos += -(pos - 4) % 4
-            (count,) = _U32.unpack_from(buf, pos)
-            pos += 4
-            fields.append(PointField(name=name, offset=offset, datatype=datatype, count=count))
-        is_bigendian = buf[pos]
-        pos += 1
-        pos += -(pos - 4) % 4
-        point_step, row_step, n = struct.unpack_from('<III', buf, pos)
-        pos += 12
-        if pos + n + 1 > size:
-            return None
-        blob = np.frombuffer(buf, np.uint8, count=n, offset=pos)
-        is_dense = buf[pos + n]
-        pos += n + 1
-    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
-        return None
-    if size - pos >= 4 or is_bigendian > 1 or is_dense > 1:  # rosbags' size check; bools are 0/1
-        return None
-    return PointCloud2(header=Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id), height=height,
-                       width=width, fields=fields, is_bigendian=bool(is_bigendian), point_step=point_step,
-                       row_step=row_step, data=blob, is_dense=bool(is_dense))
-
-
-def _pointcloud2(data: bytes | memoryview, what: str):
-    msg = parse_pointcloud2(data)
-    return msg if msg is not None else deserialize(data, POINTCLOUD2, what)
+        stats.update(received=int(n), nonfinite=n_nonfinite, bad_id=n_bad_id, duplicates=n_dup, rejected=rejected)
+    return out if rejected == 0 else out[ok]
 
 
 def deserialize(data: bytes | memoryview, msgtype: str, what: str = 'message'):
@@ -356,7 +300,7 @@ def decode_objects(data: bytes | memoryview, *, stats: dict | None = None, what:
     float, a negative id, or an id already seen in the message (the first is kept); if
     `stats` is a dict it receives received / nonfinite / bad_id / duplicates / rejected counts.
     """
-    return decode_objects_msg(_pointcloud2(data, what), stats=stats, what=what)
+    return decode_objects_msg(deserialize(data, POINTCLOUD2, what), stats=stats, what=what)
 
 
 # --------------------------------------------------------------------------- predictions
@@ -380,7 +324,7 @@ def decode_predictions_msg(msg, *, stats: dict | None = None, what: str = 'predi
 def decode_predictions(data: bytes | memoryview, *, stats: dict | None = None,
                        what: str = 'predictions') -> Predictions:
     """CDR bytes -> Predictions; every PREDICTION_DTYPE field is required; non-finite rows dropped."""
-    return decode_predictions_msg(_pointcloud2(data, what), stats=stats, what=what)
+    return decode_predictions_msg(deserialize(data, POINTCLOUD2, what), stats=stats, what=what)
 
 
 # --------------------------------------------------------------------------- markers

@@ -195,34 +195,12 @@ def test_any_compatible_layout_decodes_like_numpy():
     check()
 
 
-@pytest.mark.parametrize('n', [0, 1, 7, 100])
-@pytest.mark.parametrize('frame_id', ['', 'm', 'map', 'odom', 'a_long_frame_name'])
-def test_fast_parser_equals_rosbags_deserializer(n, frame_id):
-    pred = Predictions(stamp=1118846985.25 + n, table=random_predictions(n), frame_id=frame_id)
-    for data in (encode_objects(Frame(pred.stamp, random_objects(n), frame_id)), encode_predictions(pred)):
-        fast = codec.parse_pointcloud2(data)
-        ref = codec.TYPESTORE.deserialize_cdr(data, codec.POINTCLOUD2)
-        assert fast is not None
-        for k in ('height', 'width', 'is_bigendian', 'point_step', 'row_step', 'is_dense'):
-            assert getattr(fast, k) == getattr(ref, k), k
-        assert (fast.header.stamp.sec, fast.header.stamp.nanosec, fast.header.frame_id) == \
-            (ref.header.stamp.sec, ref.header.stamp.nanosec, ref.header.frame_id)
-        assert [(f.name, f.offset, f.datatype, f.count) for f in fast.fields] == \
-            [(f.name, f.offset, f.datatype, f.count) for f in ref.fields]
-        assert np.array_equal(fast.data, ref.data)
-        # DDS pads the payload to a multiple of 4 bytes: still parsed
-        assert codec.parse_pointcloud2(data + b'\0' * (-len(data) % 4)) is not None
-
-
-def test_fast_parser_declines_what_it_does_not_understand():
+def test_dds_padded_and_big_endian_cdr_decode():
     data = encode_objects(Frame(1.0, random_objects(5)))
-    assert codec.parse_pointcloud2(data[:-10]) is None  # truncated
-    assert codec.parse_pointcloud2(data + b'\0' * 8) is None  # trailing bytes
-    assert codec.parse_pointcloud2(b'\0\0' + data[2:]) is None  # big-endian encapsulation
-    assert codec.parse_pointcloud2(b'') is None
-    with pytest.raises(CodecError, match='not a valid sensor_msgs/msg/PointCloud2'):
-        decode_objects(data[:-10])  # the rosbags fallback names the problem
+    padded = data + b'\0' * (-len(data) % 4 or 4)  # DDS pads the payload to a multiple of 4 bytes
+    assert np.array_equal(decode_objects(padded).objects, decode_objects(data).objects)
     big = codec.TYPESTORE.serialize_cdr(codec.objects_msg(Frame(1.0, random_objects(5))), codec.POINTCLOUD2,
                                         little_endian=False)
-    assert codec.parse_pointcloud2(bytes(big)) is None  # big-endian CDR goes to rosbags
     assert np.array_equal(decode_objects(bytes(big)).objects, decode_objects(data).objects)
+    with pytest.raises(CodecError, match='not a valid sensor_msgs/msg/PointCloud2'):
+        decode_objects(data[:-10])
