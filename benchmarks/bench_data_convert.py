@@ -61,14 +61,14 @@ def stages(src: Path, out: Path) -> dict[str, float]:
     obj['id'] = np.arange(250)
     f250 = Frame(1.0, obj)
     b250 = codec.encode_objects(f250)
-    k = 2000
-    t4 = time.perf_counter()
+    k = 2000  # per-frame codec costs as CPU time (process_time): robust to other jobs on the machine
+    t4 = time.process_time()
     for _ in range(k):
         codec.encode_objects(f250)
-    t5 = time.perf_counter()
+    t5 = time.process_time()
     for _ in range(k):
         codec.decode_objects(b250)
-    t6 = time.perf_counter()
+    t6 = time.process_time()
     return {'rows': len(tracks), 'frames': len(fr), 'bytes': sum(map(len, blobs)), 'read': t1 - t0,
             'encode': t2 - t1, 'write': t3 - t2, 'enc_us': (t5 - t4) / k * 1e6, 'dec_us': (t6 - t5) / k * 1e6}
 
@@ -102,7 +102,7 @@ def main() -> int:
     print(f'CPU time (user+system) of the best run: {cpu:.2f} s = {rows / cpu:,.0f} rows per CPU-second')
     print(f'in-process stages: read+validate+smooth {st["read"]:.2f} s ({rows / st["read"]:,.0f} rows/s), '
           f'frames+encode {st["encode"]:.2f} s, bag write {st["write"]:.2f} s')
-    print(f'codec, 250 objects: encode {st["enc_us"]:.0f} us, decode {st["dec_us"]:.0f} us per frame')
+    print(f'codec, 250 objects, CPU time: encode {st["enc_us"]:.0f} us, decode {st["dec_us"]:.0f} us per frame')
     return 0
 
 
