@@ -199,3 +199,18 @@ def test_period_selection_and_id_conflicts(tmp_path):
     assert ids.tolist() == list(range(6, 16))
     assert ngsim_to_bag.main(['--site', 'us101', '--no-progress', '--period', 'nope', '-o', str(tmp_path / 'x'),
                               str(src)]) == 1
+
+
+def test_bundled_real_scene_bag_is_what_the_converter_makes(i80_bag, repo_root):
+    """bags/i80_real_scene must be regenerated (make bags) whenever the reader or the codec changes."""
+    bundled = repo_root / 'bags' / 'i80_real_scene'
+    fresh = [m.data for m in bagio.read_raw(i80_bag, ['/objects'])]
+    shipped = [m.data for m in bagio.read_raw(bundled, ['/objects'])]
+    assert len(shipped) == len(fresh) == 101
+    assert shipped == fresh
+    meta = bagio.read_metadata(bundled)
+    assert meta['data'] == 'real NGSIM' and meta['site'] == 'i80'
+    for name in ('us101_replica_test_60s', 'i80_replica_test_60s'):
+        m = bagio.read_metadata(repo_root / 'bags' / name)
+        assert m['data'] == 'simulated replica' and m['split_filter'] == 'test'
+        assert bagio.topics(repo_root / 'bags' / name)['/objects'][1] == 600
