@@ -22,7 +22,10 @@ whose track also reaches t+50 (the full 5-s future: every target is known).
   (`features.causal_track_kinematics`: speed and acceleration from the last 2 s of
   positions), the same numbers the node computes from its own history.
 - `neighbours=False` (the real US-101 subset: most vehicles of the road are absent)
-  keeps the ego block only and routes every follow sample to the 0-front expert.
+  keeps the ego block only and routes every follow sample to the 0-front expert,
+  unless `headway` (the file's Space_Headway, metres) is given: then the one
+  neighbour the subset records, the preceding vehicle, becomes front agent 0
+  (`leader_from_headway`) and the sample goes to the 1-front expert.
 """
 
 from __future__ import annotations
@@ -36,7 +39,17 @@ from . import protocol
 from .config import FeatureConfig
 from .features import causal_track_kinematics, profile_inputs
 from .frame import AgentState, GoalType
-from .layout import HORIZONS, N_EGO, N_FEATURES, ProfileInputs, class_code, empty_inputs, expert_index
+from .layout import (
+    FRONT_START,
+    HORIZONS,
+    N_EGO,
+    N_FEATURES,
+    N_FRONT,
+    ProfileInputs,
+    class_code,
+    empty_inputs,
+    expert_index,
+)
 
 #: Frame offsets of the targets (1..5 s).
 TARGET_OFFSETS = (10 * HORIZONS).astype(np.int64)
@@ -119,7 +132,8 @@ def track_kinematics(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None, *, follow_stride: int = 10,
                   change_stride: int = 2, neighbours: bool = True, cfg: FeatureConfig | None = None,
-                  source: str = '', split_labels: np.ndarray | None = None, progress=None) -> Samples:
+                  source: str = '', split_labels: np.ndarray | None = None, headway: np.ndarray | None = None,
+                  progress=None) -> Samples:
     """Samples of one recording (one split, or all with `split=None`); see the module docstring.
 
     `rows` are TRACK_DTYPE of one whole file (the split uses its largest vehicle id)
@@ -166,9 +180,14 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
         idx, dist = idx[keep], dist[keep]
         x = np.zeros((idx.size, N_FEATURES), np.float32)
         x[:, :N_EGO] = np.stack([speed[idx], accel[idx], class_code(rows['cls'][idx])], axis=1)
+        n_front = np.zeros(idx.size, np.int64)
+        if headway is not None:
+            block, ok = leader_from_headway(rows, headway, idx, cfg.radius)
+            x[ok, FRONT_START:FRONT_START + N_FRONT] = block[ok]
+            n_front = ok.astype(np.int64)
         zeros = np.zeros(idx.size, np.int64)
-        inputs = ProfileInputs(x, expert_index(np.zeros(idx.size, bool), zeros, zeros), np.zeros(idx.size, bool),
-                               zeros, zeros.copy())
+        inputs = ProfileInputs(x, expert_index(np.zeros(idx.size, bool), n_front, zeros), np.zeros(idx.size, bool),
+                               n_front, zeros)
         return Samples(inputs, dist, rows['vehicle'][idx], rows['frame'][idx], np.full(idx.size, source),
                        row_split[idx])
 
@@ -207,6 +226,69 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
     inputs = inputs.take(inv)
     return Samples(inputs, dist, rows['vehicle'][idx], rows['frame'][idx], np.full(idx.size, source),
                    row_split[idx])
+
+
+#: Largest change of the front-to-front gap between frames [m] that is still the same leader.
+LEADER_JUMP = 2.0
+
+
+def leader_from_headway(rows: np.ndarray, headway: np.ndarray, idx: np.ndarray, radius: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Front-agent block (n, 4) of the preceding vehicle from Space_Headway, and where it is valid.
+
+    The leader's front is `headway` metres ahead of the vehicle's front along the road
+    (+x: the NGSIM lanes are straight); its speed and acceleration are the causal
+    kinematics of that point, the same fit as every other agent's. Valid where the
+    gap is in (0, radius] and steady (no jump above LEADER_JUMP between frames) over the
+    whole 2-s fit window, i.e. the same leader throughout. Its class and length are
+    unknown: a car of the reader's default length (`ngsim.DEFAULT_LENGTH_M`).
+    """
+    from .features import KIN_WINDOW
+    from .ngsim import DEFAULT_LENGTH_M
+
+    front_x = rows['x'] + 0.5 * rows['length'] * np.cos(rows['yaw'])
+    lead_x = front_x + headway
+    ls, la, _ = track_kinematics_xy(rows, lead_x, rows['y'].astype(np.float64))
+    win, found = protocol.lookup(rows, idx, np.arange(-(KIN_WINDOW - 1), 1))
+    g = headway[win]
+    ok = found.all(axis=1) & (np.abs(np.diff(g, axis=1)).max(axis=1) < LEADER_JUMP) & (g > 0).all(axis=1)
+    ok &= headway[idx] <= radius
+    block = np.stack([ls[idx], la[idx], np.full(idx.size, 2.0), headway[idx] - DEFAULT_LENGTH_M], axis=1)
+    return block.astype(np.float32), ok
+
+
+def track_kinematics_xy(rows: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Causal kinematics of arbitrary per-row points (x, y) along the rows' track segments."""
+    from .ngsim import segments
+
+    start, length = segments(rows)
+    return causal_track_kinematics(np.asarray(x, np.float64), np.asarray(y, np.float64), start, length,
+                                   rows['yaw'].astype(np.float64))
+
+
+def space_headway(path: Path, rows: np.ndarray) -> np.ndarray | None:
+    """Space_Headway of every row [m] (front-to-front gap to the preceding vehicle, 0 if none).
+
+    Read from the file's own column (the reader does not keep it), matched to `rows`
+    by (Vehicle_ID, Frame_ID); None if the file has no such header column.
+    """
+    import gzip
+
+    opener = gzip.open if str(path).endswith('.gz') else open
+    with opener(path, 'rt') as fh:
+        header = [h.strip() for h in fh.readline().split(',')]
+        if 'Space_Headway' not in header:
+            return None
+        cols = [header.index(c) for c in ('Vehicle_ID', 'Frame_ID', 'Space_Headway')]
+        table = np.loadtxt(fh, delimiter=',', usecols=cols, ndmin=2)
+    key = table[:, 0].astype(np.int64) * (1 << 32) + table[:, 1].astype(np.int64)
+    order = np.argsort(key)
+    want = rows['vehicle'].astype(np.int64) * (1 << 32) + rows['frame'].astype(np.int64)
+    pos = np.minimum(np.searchsorted(key[order], want), key.size - 1)
+    hit = key[order][pos] == want
+    if not hit.all():
+        raise ValueError(f'{path}: Space_Headway missing for {int((~hit).sum())} rows')
+    return np.maximum(table[order[pos], 2], 0.0) * 0.3048
 
 
 def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -254,14 +336,15 @@ def samples_of_file(path: Path, *, neighbours: bool, follow_stride: int, change_
     path = Path(path)
     site = site or site_of(path)
     stem = path.name.split('.')[0]
-    tag = f'{stem}_v{SAMPLE_VERSION}_f{follow_stride}_c{change_stride}_{"n" if neighbours else "solo"}.npz'
+    tag = f'{stem}_v{SAMPLE_VERSION}_f{follow_stride}_c{change_stride}_{"n" if neighbours else "leader"}.npz'
     cpath = Path(cache) / tag if cache else None
     if cpath is not None and cpath.is_file() and not rebuild:
         return Samples.load(cpath)
     rows = read_ngsim(path, site=site).rows
     label = ('replica:' if neighbours else 'real:') + stem
+    headway = None if neighbours else space_headway(path, rows)
     out = build_samples(rows, RoadMap.for_site(site), site, None, follow_stride=follow_stride,
-                        change_stride=change_stride, neighbours=neighbours, source=label)
+                        change_stride=change_stride, neighbours=neighbours, source=label, headway=headway)
     if cpath is not None:
         cpath.parent.mkdir(parents=True, exist_ok=True)
         out.save(cpath)

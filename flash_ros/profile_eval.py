@@ -121,7 +121,7 @@ def change_grid(pred, samples: Samples) -> tuple[str, np.ndarray, np.ndarray, np
     return '\n'.join(lines), n, rm['Flash MoE'], rm['CV']
 
 
-def plot_horizons(groups: dict[str, Scores], path, title: str) -> None:
+def plot_horizons(groups: dict[str, Scores], path, title: str, methods=METHODS) -> None:
     """Figure 3 analogue: RMSE against horizon per group (panels) and method (lines)."""
     import matplotlib
 
@@ -131,13 +131,14 @@ def plot_horizons(groups: dict[str, Scores], path, title: str) -> None:
     fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.6), squeeze=False)
     h = np.arange(1, 6)
     for ax, (name, sc) in zip(axes[0], groups.items(), strict=True):
-        for k, style in zip(METHODS, ('o--', 's--', 'D-'), strict=True):
-            ax.plot(h, sc.rmse(k), style, label=k)
+        for k in methods:
+            style = 'D-' if k.startswith('Flash') else ('o--' if k.startswith('CV') else 's--')
+            ax.plot(h, sc.rmse(k), style, label=k, alpha=1.0 if k in METHODS else 0.6)
         ax.set_title(f'{name} (n={sc.n})', fontsize=9)
         ax.set_xlabel('horizon [s]')
         ax.set_ylabel('RMSE of distance [m]')
         ax.grid(alpha=0.3)
-    axes[0][0].legend()
+    axes[0][0].legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

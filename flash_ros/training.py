@@ -253,3 +253,4 @@ def widen(src: Expert, index: int, samples: int) -> Expert:
                  'note': f'fewer than the minimum samples: copy of expert {src.index} ({src.card["name"]}), '
                          f'extra columns ignored'})
     return Expert(index, w1, src.b1, src.w2, src.b2, src.w3, src.b3, x_mean, x_std, src.y_mean, src.y_std, card)
+

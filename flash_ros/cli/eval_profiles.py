@@ -61,24 +61,37 @@ def main(argv=None) -> int:
     replica = [k for k in sources if k.startswith('replica')]
     if real:
         test = Samples.concat([sources[k].of_split(args.split) for k in real])
+        test = test.take(~test.inputs.change)
         train = Samples.concat([sources[k].of_split('train') for k in real])
         pred = predictions(model, test)
+        # the 0-front expert alone, ignoring the recorded leader (every sample as if alone on the road)
+        alone = test.inputs.take(np.arange(len(test)))
+        alone.expert = np.zeros(len(test), np.int64)
+        pred['Flash 0-front expert only'] = model.predict(alone)
         # CV / DA with their variances fitted on the real training vehicles only (fairer on real data)
         own = fit_baselines(train.inputs.speed, train.inputs.accel, train.dist)
         own_pred = predictions(model, test, own)
         pred['CV (real-fit var)'] = own_pred['CV']
         pred['DA (real-fit var)'] = own_pred['DA']
-        methods = ('CV', 'CV (real-fit var)', 'DA', 'DA (real-fit var)', 'Flash MoE')
-        groups = {'real US-101 follow-lane, 0-front expert': score(pred, test.dist, ~test.inputs.change)}
+        methods = ('CV', 'CV (real-fit var)', 'DA', 'DA (real-fit var)', 'Flash 0-front expert only', 'Flash MoE')
+        lead = test.inputs.n_front > 0
+        groups = {'real US-101 follow-lane, all': score(pred, test.dist),
+                  'with a recorded leader (1-front expert)': score(pred, test.dist, lead),
+                  'no steady leader within 60 m (0-front expert)': score(pred, test.dist, ~lead)}
         md += ['## Real NGSIM: US-101 subset, test vehicles', '',
                f'Real NGSIM data ({", ".join(real)}): {len(test)} follow-lane samples of the test vehicles '
-               f'(protocol split by vehicle id within the subset), no neighbours, so every sample goes to the '
-               f'0-front follow-lane expert. "real-fit var": CV/DA uncertainty fitted on the subset\'s training '
-               f'vehicles only (DA decay time {own.da_tau} s) instead of the shipped pooled fit.', '',
+               f'(protocol split by vehicle id within the subset). The subset has no other vehicles, but its '
+               f'Space_Headway column records the preceding vehicle: where that leader is steady for the 2-s fit '
+               f'window and within 60 m ({int(lead.sum())} samples) it is front agent 0 and the sample goes to the '
+               f'1-front follow expert, else ({int((~lead).sum())}) to the 0-front expert ("Flash MoE" row). '
+               f'"Flash 0-front expert only": every sample to the 0-front expert, as if the vehicle were alone. '
+               f'"real-fit var": CV/DA uncertainty fitted on the subset\'s training vehicles only (DA decay time '
+               f'{own.da_tau} s) instead of the shipped pooled fit.', '',
                horizon_table(groups, methods), '',
                '![real US-101](img/profiles_real_us101.png)', '']
-        plot_horizons({k: v for k, v in groups.items()}, args.img / 'profiles_real_us101.png',
-                      'Real NGSIM US-101 subset, test vehicles (follow-lane, 0-front expert)')
+        plot_horizons({'real US-101 follow-lane, all': groups['real US-101 follow-lane, all']},
+                      args.img / 'profiles_real_us101.png',
+                      'Real NGSIM US-101 subset, test vehicles (follow-lane)', methods=methods)
     if replica:
         test = Samples.concat([sources[k].of_split(args.split) for k in replica])
         pred = predictions(model, test)
