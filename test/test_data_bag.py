@@ -214,3 +214,18 @@ def test_bundled_real_scene_bag_is_what_the_converter_makes(i80_bag, repo_root):
         m = bagio.read_metadata(repo_root / 'bags' / name)
         assert m['data'] == 'simulated replica' and m['split_filter'] == 'test'
         assert bagio.topics(repo_root / 'bags' / name)['/objects'][1] == 600
+
+
+def test_recordings_are_written_in_time_order(tmp_path):
+    lines = ['Period,Vehicle_ID,Frame_ID,Global_Time,Local_X,Local_Y\n']
+    for period, epoch in (('0805am-0820am', 1118847842100), ('0750am-0805am', 1118846979000)):  # later one first
+        for vid in range(1, 4):
+            for f in range(1, 21):
+                lines.append(f'{period},{vid},{f},{epoch + 100 * (f - 1)},6.0,{3.0 * f + 10 * vid}\n')
+    src = tmp_path / 'rev.csv'
+    src.write_text(''.join(lines))
+    out = tmp_path / 'rev_bag'
+    assert ngsim_to_bag.main(['--site', 'us101', '--no-progress', '-o', str(out), str(src)]) == 0
+    stamps = np.array([f.stamp for f in bagio.read_frames(out)])
+    assert stamps.size == 40 and np.all(np.diff(stamps) > 0)
+    assert stamps[0] == pytest.approx(1118846979.0)

@@ -101,15 +101,17 @@ def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', sta
                         'periods': tracks.periods, 'lane_source': tracks.lane_source})
         recordings.extend(recs)
         del tracks  # only the kept rows stay in memory
-        if rows.size:
-            parts.append(rows)
+        # one part per recording: recordings are written in time order, whatever their period index
+        bounds = np.flatnonzero(np.r_[True, rows['period'][1:] != rows['period'][:-1], True])
+        parts.extend(rows[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True))
     if not parts:
         raise NgsimError(f'{inputs[0]}:0: no rows left after --split {split} and the time window')
     parts.sort(key=lambda r: float(r['t'].min()))
     for a, b in zip(parts, parts[1:], strict=False):
         if b['t'].min() <= a['t'].max():
-            raise NgsimError(f'inputs overlap in time ({a["t"].min():.1f}-{a["t"].max():.1f} s and '
-                             f'{b["t"].min():.1f}-{b["t"].max():.1f} s): convert them into separate bags')
+            raise NgsimError(f'recordings overlap in time ({a["t"].min():.1f}-{a["t"].max():.1f} s and '
+                             f'{b["t"].min():.1f}-{b["t"].max():.1f} s): convert them into separate bags '
+                             '(--period NAME)')
     n_frames = sum(frame_groups(r)[1].size for r in parts)
     n_rows = sum(r.size for r in parts)
     if roadmap is None:
