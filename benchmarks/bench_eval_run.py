@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the checkout's flash_ros, also without install/setup.sh
 
 
 def ensure_bag(replica: Path, name: str) -> Path:
@@ -51,7 +52,8 @@ def main() -> int:
         cmd = [sys.executable, '-m', 'flash_ros.cli.evaluate', str(bag), '--run', '--mode', mode, '--split', 'test',
                '--stride', str(args.stride), '--jobs', str(args.jobs), '--json', str(out), '--quiet']
         t0 = time.perf_counter()
-        r = subprocess.run(cmd, env={**os.environ, 'PYTHONHASHSEED': '0'}, capture_output=True, text=True)
+        env = {**os.environ, 'PYTHONHASHSEED': '0', 'PYTHONPATH': str(ROOT)}
+        r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
         wall = time.perf_counter() - t0
         if r.returncode != 0:
             print(r.stderr[-3000:], file=sys.stderr)
