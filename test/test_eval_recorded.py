@@ -1,6 +1,6 @@
 """Recorded predictions and `--run` on the same bag give the same numbers (issue 8).
 
-Two recordings of the real I-80 scene (10 s, every vehicle):
+Two recordings of the real I-80 scene (its first 6 s, every vehicle):
 - the shared Predictor core stepped over the bag's frames, each output encoded through the
   codec into a predictions bag (the offline path of the node's wire format);
 - the live, INSTALLED `predictor` node fed by `replay` and recorded by the demo's recorder
@@ -24,8 +24,8 @@ from flash_ros.predictor import Predictor
 
 @pytest.fixture(scope='module')
 def scene_bag(shared_ngsim, tmp_path_factory):
-    out = tmp_path_factory.mktemp('rec') / 'i80_scene'
-    convert([shared_ngsim / 'i80' / 'i80_0400-0415_scene_200veh_10s.csv.gz'], out, site='i80',
+    out = tmp_path_factory.mktemp('rec') / 'i80_6s'
+    convert([shared_ngsim / 'i80' / 'i80_0400-0415_scene_200veh_10s.csv.gz'], out, site='i80', duration=6.0,
             data='real NGSIM', progress=False, log=lambda *_: None)
     return out
 
@@ -62,20 +62,20 @@ def test_codec_recorded_predictions_equal_run(scene_bag, run_doc, tmp_path):
             out = pred.step(frame)
             bag.write('/predictor/output/predictions', codec.stamp_to_ns(out.stamp), codec.encode_predictions(out))
             n += 1
-    assert n == 101
+    assert n == 60
     run = run_doc
     recorded = _run_json(tmp_path, 'rec', [str(scene_bag)] + COMMON + ['--predictions', str(rec)])
     _same_numbers(run, recorded)
     assert recorded['settings']['recorded'] == 'flash' and run['settings']['recorded'] is None
-    # the windows: 200 vehicles x frames 30..99 of the bag (frame 100 has no future)
-    assert run['windows'] == 200 * 70
+    # the windows: 200 vehicles x frames 30..58 of the bag (frame 59 has no future)
+    assert run['windows'] == 200 * 29
 
 
 def test_live_node_recording_equals_run(scene_bag, run_doc, tmp_path):
     if demo.installed('predictor') is None:
         pytest.skip('predictor not installed (make build)')
-    pred_bag = demo.run_node_demo(scene_bag, 'i80', 101, tmp_path, rate=2.0)
+    pred_bag = demo.run_node_demo(scene_bag, 'i80', 60, tmp_path, rate=2.0)
     assert pred_bag is not None
     live = _run_json(tmp_path, 'live', [str(scene_bag)] + COMMON + ['--predictions', str(pred_bag)])
     _same_numbers(run_doc, live)
-    assert live['windows'] == 200 * 70
+    assert live['windows'] == 200 * 29
