@@ -23,8 +23,8 @@ predictor:
       max_steer: 0.6
       wheelbase_ratio: 0.6
       rear_ratio: 0.5
-      lateral_sigma0: 0.3
-      lateral_sigma_rate: 0.25
+      lateral_sigma0: 0.1
+      lateral_sigma_rate: 0.26
     inference:
       sigma_x: 0.4
       sigma_y: 0.4
