@@ -123,15 +123,11 @@ def _label_lane(lane: np.ndarray, site: str) -> np.ndarray:
 
 def track_kinematics(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Causal speed, acceleration and heading of every row (per contiguous track segment)."""
-    from .ngsim import segments
-
-    start, length = segments(rows)
-    return causal_track_kinematics(rows['x'].astype(np.float64), rows['y'].astype(np.float64), start, length,
-                                   rows['yaw'].astype(np.float64))
+    return track_kinematics_xy(rows, rows['x'], rows['y'])
 
 
 def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None, *, follow_stride: int = 10,
-                  change_stride: int = 2, neighbours: bool = True, cfg: FeatureConfig | None = None,
+                  change_stride: int = 5, neighbours: bool = True, cfg: FeatureConfig | None = None,
                   source: str = '', split_labels: np.ndarray | None = None, headway: np.ndarray | None = None,
                   progress=None) -> Samples:
     """Samples of one recording (one split, or all with `split=None`); see the module docstring.
