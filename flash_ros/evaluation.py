@@ -586,9 +586,28 @@ def _worker(task):
     cache = _JOB.setdefault('predictors', {})
     if method not in cache:
         cache[method] = factory(method)
-    scores, timing, _ = execute_runs(scene, wins, runs[i0:i1], cache[method], f'{scene.name} [{method}]')
+    scores, timing, _ = execute_runs(scene, wins, runs[method][i0:i1], cache[method], f'{scene.name} [{method}]')
     sel = np.flatnonzero(scores.found | np.isfinite(scores.ml).any(axis=1))
     return method, i0, i1, sel, scores.take(sel), timing
+
+
+#: Methods whose prediction depends only on the last frames of each track (no posterior): for them a
+#: protocol run from T-30 equals any longer run, so overlapping protocol runs are merged into one.
+#: `test_eval_cli.py` checks protocol == stream for them on the real I-80 scene.
+MEMORYLESS = ('cv', 'da')
+
+
+def merge_runs(runs: list[Run]) -> list[Run]:
+    """Union of overlapping protocol runs (same vehicle filter) as longer runs scoring all their times."""
+    out: list[Run] = []
+    for r in sorted(runs, key=lambda r: (r.vehicle is not None, r.vehicle or 0, r.start)):
+        last = out[-1] if out else None
+        if last is not None and last.vehicle == r.vehicle and r.start <= last.stop:
+            out[-1] = Run(last.start, max(last.stop, r.stop), np.union1d(last.score_at, r.score_at), r.vehicle,
+                          stream=True)
+        else:
+            out.append(Run(r.start, r.stop, r.score_at, r.vehicle))
+    return out
 
 
 def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: PredictorFactory, *, mode: str,
@@ -596,25 +615,28 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
                 progress_desc: str | None = None) -> tuple[dict[str, Scores], dict[str, Timing], dict]:
     """Run every method over the scene's windows; returns scores, timings and kept tables (pos -> Predictions)."""
     from tqdm import tqdm
-    runs = plan_runs(scene, wins, mode, isolate)
-    total = sum(r.steps for r in runs) * len(methods)
+    base = plan_runs(scene, wins, mode, isolate)
+    merged = merge_runs(base) if mode == 'protocol' else base
+    runs = {m: merged if m in MEMORYLESS else base for m in methods}
+    total = sum(r.steps for m in methods for r in runs[m])
     bar = tqdm(total=total, desc=progress_desc or scene.name, unit='step', disable=progress_desc == '',
                mininterval=1.0, leave=False)
     scores = {m: Scores.empty(len(wins)) for m in methods}
     timings = {m: Timing() for m in methods}
     kept: dict[str, dict[int, Predictions]] = {m: {} for m in methods}
     try:
-        if jobs <= 1 or not runs:
+        if jobs <= 1 or not base:
             for m in methods:
-                s, t, k = execute_runs(scene, wins, runs, factory(m), f'{scene.name} [{m}]', keep_tables, bar)
+                s, t, k = execute_runs(scene, wins, runs[m], factory(m), f'{scene.name} [{m}]', keep_tables, bar)
                 scores[m], timings[m], kept[m] = s, t, k
         else:
             import multiprocessing as mp
             # chunks: about 8 per worker per method so that the two cores stay busy to the end
-            n_chunks = max(1, min(len(runs), 8 * jobs))
-            bounds = np.linspace(0, len(runs), n_chunks + 1).astype(int)
-            tasks = [(m, int(a), int(b)) for m in methods for a, b in zip(bounds[:-1], bounds[1:], strict=True)
-                     if b > a]
+            tasks = []
+            for m in methods:
+                n_chunks = max(1, min(len(runs[m]), 8 * jobs))
+                bounds = np.linspace(0, len(runs[m]), n_chunks + 1).astype(int)
+                tasks += [(m, int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
             _JOB.clear()
             _JOB.update(scene=scene, wins=wins, runs=runs, factory=factory)
             ctx = mp.get_context('fork')
@@ -622,12 +644,12 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
                 for m, a, b, sel, s, t in pool.imap_unordered(_worker, tasks):
                     scores[m].put(sel, s)
                     timings[m].add(t)
-                    bar.update(sum(r.steps for r in runs[a:b]))
+                    bar.update(sum(r.steps for r in runs[m][a:b]))
             _JOB.clear()
             if keep_tables:
                 # tables for pictures: rerun the few runs that end at a kept position, in this process
                 for m in methods:
-                    pick = [r for r in runs if set(int(p) for p in r.score_at) & keep_tables and r.vehicle is None]
+                    pick = [r for r in base if set(int(p) for p in r.score_at) & keep_tables and r.vehicle is None]
                     if pick:
                         _, _, kept[m] = execute_runs(scene, wins, pick, factory(m), f'{scene.name} [{m}]', keep_tables)
     finally:

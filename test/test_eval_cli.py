@@ -66,3 +66,20 @@ def test_errors_name_the_problem(scene_bag, tmp_path, capsys):
     assert 'stream' in capsys.readouterr().err
     assert evaluate.main([str(tmp_path / 'nothing'), '--methods', 'cv']) == 2
     assert 'not found' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('method', ['cv', 'da'])
+def test_memoryless_baselines_merged_runs_equal_protocol_runs(scene_bag, method):
+    """The evaluator merges overlapping protocol runs of CV / DA: valid only while they keep no state."""
+    from flash_ros import evaluation as E
+    from flash_ros.config import PredictorConfig
+    scene = E.scene_from_bag(scene_bag)
+    wins = E.scene_windows(scene, 'all', 5)
+    base = E.plan_runs(scene, wins, 'protocol', isolate=False)
+    merged = E.merge_runs(base)
+    assert len(merged) == 1 and len(base) == 14 and merged[0].steps < sum(r.steps for r in base)
+    make = E.default_factory(PredictorConfig(site='i80'))
+    a, _, _ = E.execute_runs(scene, wins, base, make(method), 'base')
+    b, _, _ = E.execute_runs(scene, wins, merged, make(method), 'merged')
+    assert a.found.all() and b.found.all()
+    assert np.array_equal(a.ml, b.ml, equal_nan=True) and np.array_equal(a.nll, b.nll, equal_nan=True)
