@@ -76,6 +76,11 @@ def test_live_subscriber_receives_every_message(short_bag, repo_root):
         assert g[:len(e)] == e and g[len(e):] == b'\0' * (len(g) - len(e)) and len(g) - len(e) < 4
         assert np.array_equal(decode_objects(g).objects, decode_objects(e).objects)
     assert len(meta) == 1 and len(clocks) == len(expected)
+    from flash_ros.codec import CLOCK, TYPESTORE
+
+    times = [TYPESTORE.deserialize_cdr(bytes(c), CLOCK).clock for c in clocks]
+    bag_ns = [m.timestamp for m in bagio.read_raw(short_bag, ['/objects'])]
+    assert [t.sec * 1_000_000_000 + t.nanosec for t in times] == bag_ns  # /clock = bag time of each message
     # the original 10 Hz timing x rate 2 is honoured: 29 intervals of 0.05 s = 1.45 s (not a speed target;
     # only a lower bound, since sleeping guarantees a minimum and a loaded machine only adds delay)
     span = arrival[-1] - arrival[0]
@@ -94,3 +99,41 @@ def test_missing_topic_and_bag_fail_clearly(short_bag, tmp_path):
     assert main([str(short_bag), '--topics', '/nope']) == 1
     assert main([str(tmp_path / 'missing_bag')]) == 1
     assert np.isfinite(bagio.topics(short_bag)['/objects'][1])
+
+
+def test_late_subscriber_gets_the_latched_topics(short_bag, repo_root):
+    """A subscriber that joins after the replay started still gets /flash/metadata and /map/markers."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    from visualization_msgs.msg import MarkerArray
+
+    from flash_ros.codec import decode_string
+
+    env = dict(os.environ, PYTHONPATH=str(repo_root) + os.pathsep + os.environ.get('PYTHONPATH', ''))
+    proc = subprocess.Popen([sys.executable, '-m', 'flash_ros.cli.replay', str(short_bag), '--rate', '10',
+                             '--linger', '20'], env=env, stderr=subprocess.PIPE, text=True)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=[])
+    node = rclpy.create_node('late_sub', context=ctx)
+    executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    meta, markers = [], []
+    try:
+        time.sleep(3.0)  # the timed stream (0.3 s at rate 10) is over; the replayer lingers
+        assert proc.poll() is None, proc.stderr.read()
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(String, '/flash/metadata', meta.append, latched, raw=True)
+        node.create_subscription(MarkerArray, '/map/markers', markers.append, latched, raw=True)
+        deadline = time.monotonic() + 15
+        while (not meta or not markers) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        proc.kill()
+        proc.wait()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    assert len(meta) == 1 and len(markers) == 1
+    assert '"site": "i80"' in decode_string(bytes(meta[0]))
