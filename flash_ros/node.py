@@ -98,7 +98,7 @@ def with_stamp(raw: bytes, stamp: tuple[int, int]) -> bytes:
 class Counters:
     """What the node did with its input; published as JSON on ~/debug/counters and logged at exit."""
 
-    received: int = 0  # messages taken from DDS
+    received: int = 0  # messages taken from the input queue (each is then answered or rejected)
     answered: int = 0  # predictions published (one per valid frame)
     rejected: int = 0  # frames skipped (rejected_decode + rejected_predict)
     rejected_decode: int = 0  # CodecError: not an object table (missing / mistyped fields, bad layout)

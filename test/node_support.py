@@ -81,6 +81,19 @@ class NodeProcess:
             time.sleep(0.05)
         pytest.fail(f'predictor not ready after {timeout} s:\n{self.log()}')
 
+    def wait_catching(self, sig: int, timeout: float = 30.0) -> None:
+        """Until the process has installed a handler for `sig` (bit sig-1 of SigCgt in /proc/<pid>/status)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.proc.poll() is not None:
+                pytest.fail(f'predictor exited with {self.proc.returncode}:\n{self.log()}')
+            status = Path(f'/proc/{self.proc.pid}/status').read_text()
+            mask = int(next(line.split()[1] for line in status.splitlines() if line.startswith('SigCgt:')), 16)
+            if mask >> (sig - 1) & 1:
+                return
+            time.sleep(0.005)
+        pytest.fail(f'predictor installed no handler for signal {sig} within {timeout} s')
+
     def wait_exit(self, timeout: float) -> int:
         try:
             return self.proc.wait(timeout=timeout)

@@ -57,8 +57,9 @@ def test_predictor_exits_zero_on_signal_during_startup(tmp_path: Path):
     """A signal that arrives while the node still imports / loads the map must not leave a traceback."""
     node = NodeProcess(tmp_path)
     try:
-        time.sleep(0.5)
-        rc = node.signal(signal.SIGINT, timeout=2.0)
+        node.wait_catching(signal.SIGTERM)  # its handler is the first thing main() installs
+        assert 'ready:' not in node.log(), 'node was ready before the test could signal it during start-up'
+        rc = node.signal(signal.SIGTERM, timeout=2.0)
         assert rc == 0, f'exit status {rc}:\n{node.log()}'
         assert 'Traceback' not in node.log(), node.log()
     finally:
