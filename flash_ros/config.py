@@ -36,7 +36,7 @@ class TrajectoryConfig:
     max_steer: float = _f(0.6, 0.05, 1.2, '|steering angle| limit [rad]')
     wheelbase_ratio: float = _f(0.6, 0.3, 0.9, 'wheelbase L = ratio * vehicle length')
     rear_ratio: float = _f(0.5, 0.0, 1.0, 'rear axle to centre of mass L_r = ratio * L')
-    lateral_sigma0: float = _f(0.1, 0.0, 10.0, 'lateral position sd at t=0 [m], calibrated on the validation split (docs/core.md)')
+    lateral_sigma0: float = _f(0.1, 0.0, 10.0, 'lateral sd at t=0 [m] (validation split, docs/core.md)')
     lateral_sigma_rate: float = _f(0.26, 0.0, 10.0, 'growth of lateral sd per second [m/s]')
 
 
