@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from node_support import NodeProcess, Probe
 
-from flash_ros import codec, ngsim
+from flash_ros import codec, markers, ngsim
 from flash_ros.frame import Frame
 from flash_ros.node import header_stamp
 
@@ -116,11 +116,14 @@ def session(shared_ngsim, tmp_path_factory):
     probe = None
     try:
         node.wait_ready()
-        probe = Probe()
+        probe = Probe(markers=True)
         probe.wait_connected()
         for case in cases:
             probe.send(case.raw, timeout=180.0)
-        probe.wait_for(lambda: len(probe.predictions) >= sum(c.valid for c in cases), 30.0, 'all predictions')
+        n_valid = sum(c.valid for c in cases)
+        probe.wait_for(lambda: len(probe.predictions) >= n_valid, 30.0, 'all predictions')
+        # in lock step no frame ever waits, so every answer also gets its MarkerArray
+        probe.wait_for(lambda: len(probe.markers) >= n_valid, 60.0, 'all marker arrays')
         yield cases, node, probe
     finally:
         if probe is not None:
@@ -143,6 +146,21 @@ def test_node_answers_every_valid_frame_in_order(session):
         else:
             assert pred.table.size == 0
         assert np.isfinite(pred.table['x']).all() and np.isfinite(pred.table['y']).all(), case.name
+
+
+def test_node_publishes_markers_of_each_answer(session):
+    cases, node, probe = session
+    assert len(probe.markers) == len(probe.predictions)
+    for raw_markers, raw_pred in zip(probe.markers, probe.predictions, strict=True):
+        msg = markers.decode_markers(raw_markers)
+        pred = codec.decode_predictions(raw_pred)
+        assert msg.markers[0].action == markers.DELETEALL
+        stamp = header_stamp(raw_pred)
+        assert all((m.header.stamp.sec, m.header.stamp.nanosec) == stamp for m in msg.markers)
+        labels = sorted(int(m.text) for m in msg.markers if m.ns == markers.NS_LABEL)
+        assert labels == np.unique(pred.table['id']).tolist()
+        n_pairs = np.unique(pred.table['id'].astype(np.uint64) << np.uint64(32) | pred.table['goal']).size
+        assert sum(m.ns == markers.NS_TRAJECTORY for m in msg.markers) == n_pairs
 
 
 def test_node_counts_rejections(session):
