@@ -18,7 +18,8 @@ from matplotlib.patches import Polygon  # noqa: E402
 
 COLOURS = {'flash': '#1f77b4', 'cv': '#d62728', 'da': '#2ca02c'}
 #: Published RMSE (m) on the full real NGSIM files (BENCHMARK_PROTOCOL.md), for reference lines.
-PUBLISHED = {'CV (published)': [0.76, 1.82, 3.17, 4.80, 6.70], 'Flash (published)': [0.51, 1.15, 1.84, 2.64, 3.62]}
+PUBLISHED = {'CV (published, full NGSIM)': [0.76, 1.82, 3.17, 4.80, 6.70],
+             'Flash (published, full NGSIM)': [0.51, 1.15, 1.84, 2.64, 3.62]}
 
 
 def plot_rmse(report: dict, path: str | Path, title: str = '') -> Path:
