@@ -26,6 +26,7 @@ Design, and why:
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import queue
 import signal
@@ -157,18 +158,34 @@ def declare_parameters(node) -> tuple[PredictorConfig, dict[str, Any]]:
     for name, (default, doc, bounds) in NODE_PARAM_SPECS.items():
         lo, hi = bounds if bounds else (None, None)
         node_values[name] = declare(name, default, _descriptor(name, default, doc, lo, hi))
-    # rclpy keeps the params-file values it was given in _parameter_overrides (no public accessor);
-    # a name we did not declare is a typo or a stale setting, and silently ignoring it hides a bug.
-    declared = set(flat) | set(node_values) | {'use_sim_time', 'start_type_description_service'}
-    unknown = sorted(set(getattr(node, '_parameter_overrides', {})) - declared)
-    if unknown:
-        raise StartupError(f'unknown parameter(s) for node {node.get_name()!r}: {", ".join(unknown)} '
-                           f'(known: see config/predictor.yaml)')
+    _check_unknown(node, set(flat) | set(node_values) | {'use_sim_time', 'start_type_description_service'})
     try:
         cfg = from_flat(flat, f'node {node.get_name()!r} parameters')
     except ConfigError as exc:
         raise StartupError(str(exc)) from None
     return cfg, node_values
+
+
+def _check_unknown(node, declared: set[str]) -> None:
+    """Fail on a params-file name that looks like ours but is not (a typo or a stale setting).
+
+    rclpy keeps the values it was given in `_parameter_overrides` (no public accessor).
+    Silently ignoring `inference.sigma_z` would hide a bug, so a name in one of our groups
+    (`trajectory.`, `inference.`, ...) or close to a known name stops the start-up; other
+    names (a shared `/**:` section meant for other nodes) are only logged.
+    """
+    unknown = sorted(set(getattr(node, '_parameter_overrides', {})) - declared)
+    groups = {name.split('.')[0] for name in declared if '.' in name}
+    ours = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, sorted(declared), n=1, cutoff=0.8)
+        if name.split('.')[0] in groups or close:
+            ours.append(f'{name} (did you mean {close[0]}?)' if close else name)
+        else:
+            node.get_logger().warning(f'ignoring parameter {name!r}: not a parameter of this node')
+    if ours:
+        raise StartupError(f'unknown parameter(s) for node {node.get_name()!r}: {", ".join(ours)} '
+                           f'(see config/predictor.yaml for the known ones)')
 
 
 # --------------------------------------------------------------------------- predictor

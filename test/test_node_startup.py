@@ -8,6 +8,7 @@ params file) name the parameter. Nothing is half-started: the node never gets to
 from __future__ import annotations
 
 import shutil
+import signal
 from pathlib import Path
 
 import pytest
@@ -76,3 +77,23 @@ def test_unknown_parameter_in_params_file_is_named(tmp_path: Path):
     params.write_text(yaml.safe_dump(doc))
     log = _fails(tmp_path, params=params)
     assert 'inference.sigma_z' in log
+
+
+def test_typo_outside_groups_is_named_with_a_suggestion(tmp_path: Path):
+    log = _fails(tmp_path, '-p', 'max_gapp:=3.0')
+    assert 'max_gapp (did you mean max_gap?)' in log
+
+
+def test_unrelated_shared_parameter_is_only_logged(tmp_path: Path):
+    """A `/**:` section shared by every node of a launch must not stop this one."""
+    doc = yaml.safe_load(installed_params().read_text())
+    doc['/**'] = {'ros__parameters': {'robot_description_topic': '/robot_description'}}
+    params = tmp_path / 'shared.yaml'
+    params.write_text(yaml.safe_dump(doc))
+    node = NodeProcess(tmp_path, params=params, name='shared')
+    try:
+        node.wait_ready()
+        assert "ignoring parameter 'robot_description_topic'" in node.log()
+        assert node.signal(signal.SIGTERM, timeout=2.0) == 0
+    finally:
+        node.close()
