@@ -379,9 +379,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from rclpy.signals import SignalHandlerOptions
         from rclpy.utilities import remove_ros_args
 
-        _parse_args(remove_ros_args(args)[1:])
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-        node = rclpy.create_node(NODE_NAME)
+        try:
+            _parse_args(remove_ros_args(args)[1:])
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            node = rclpy.create_node(NODE_NAME)
+        except Exception as exc:  # malformed --ros-args, bad remap or node name: rcl says what
+            raise StartupError(f'ROS initialisation failed: {exc}') from None
         cfg, params = declare_parameters(node)
         predictor = load_predictor(cfg)
         app = PredictorNode(node, predictor, cfg, params)

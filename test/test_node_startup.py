@@ -97,3 +97,8 @@ def test_unrelated_shared_parameter_is_only_logged(tmp_path: Path):
         assert node.signal(signal.SIGTERM, timeout=2.0) == 0
     finally:
         node.close()
+
+
+def test_malformed_ros_arguments_are_reported(tmp_path: Path):
+    log = _fails(tmp_path, '-p', 'no_value_here')
+    assert "no_value_here" in log and 'ROS initialisation failed' in log
