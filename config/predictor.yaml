@@ -13,6 +13,7 @@ predictor:
     publish_markers: true  # node only: publish the RViz/Foxglove MarkerArray
     trajectory:
       lookahead: 10.0
+      lookahead_time: 2.0   # adaptive lookahead (docs/core.md); 0 = the paper's fixed 10 m
       k_speed: 2.0
       k_steer: 2.0
       tau: 5

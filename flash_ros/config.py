@@ -25,7 +25,8 @@ def _f(default, lo=None, hi=None, doc=''):
 class TrajectoryConfig:
     """Pure pursuit on a kinematic bicycle (paper, "Pure Pursuit Trajectory Generator")."""
 
-    lookahead: float = _f(10.0, 1.0, 50.0, 'pure-pursuit lookahead l_d [m]')
+    lookahead: float = _f(10.0, 1.0, 50.0, 'pure-pursuit lookahead l_d [m] (the minimum)')
+    lookahead_time: float = _f(2.0, 0.0, 10.0, 'l_d = max(lookahead, lookahead_time * speed) [s]; 0 = the paper')
     k_speed: float = _f(2.0, 0.1, 20.0, 'proportional gain of the speed loop')
     k_steer: float = _f(2.0, 0.1, 20.0, 'proportional gain of the steering loop')
     tau: int = _f(5, 0, 20, 'speed target taken tau steps ahead')
