@@ -1,6 +1,8 @@
 """Test harness: isolates DDS so parallel runs and other machines' nodes never meet."""
 
 import os
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')  # as flash_ros/__init__.py, before numpy loads
 import random
 import tempfile
 from pathlib import Path
