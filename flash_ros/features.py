@@ -114,9 +114,9 @@ def on_line(reach: np.ndarray, line_lane: np.ndarray, lane: np.ndarray) -> np.nd
 
 # --------------------------------------------------------------------------- geometry
 
-def box_corners(x, y, yaw, length, width) -> np.ndarray:
-    """(k, 4, 2) corners of oriented boxes, counter-clockwise."""
-    c, s = np.cos(yaw), np.sin(yaw)
+def box_corners(x, y, yaw, length, width, cs=None) -> np.ndarray:
+    """(k, 4, 2) corners of oriented boxes, counter-clockwise; `cs` = (cos(yaw), sin(yaw)) if already known."""
+    c, s = (np.cos(yaw), np.sin(yaw)) if cs is None else cs
     hl, hw = 0.5 * np.asarray(length, np.float64), 0.5 * np.asarray(width, np.float64)
     lx = np.array([1.0, -1.0, -1.0, 1.0])
     ly = np.array([1.0, 1.0, -1.0, -1.0])
@@ -127,9 +127,9 @@ def box_corners(x, y, yaw, length, width) -> np.ndarray:
     return np.stack([cx, cy], axis=-1)
 
 
-def _point_box_dist(px, py, cx, cy, yaw, hl, hw) -> np.ndarray:
+def _point_box_dist(px, py, cx, cy, yaw, hl, hw, cs=None) -> np.ndarray:
     """Distance from points (k, P) to boxes (k, 1) given by centre, heading and half sizes; 0 inside."""
-    c, s = np.cos(yaw), np.sin(yaw)
+    c, s = (np.cos(yaw), np.sin(yaw)) if cs is None else cs
     rx, ry = px - cx, py - cy
     qx = np.abs(rx * c + ry * s) - hl
     qy = np.abs(-rx * s + ry * c) - hw
@@ -147,19 +147,24 @@ def box_distance(xa, ya, ha, la, wa, xb, yb, hb, lb, wb) -> np.ndarray:
                                                                                   lb, wb))
     if xa.size == 0:
         return np.zeros(0)
-    ca = box_corners(xa, ya, ha, la, wa)
-    cb = box_corners(xb, yb, hb, lb, wb)
+    # each heading's cosine and sine once (the same values the helpers would compute)
+    cos_a, sin_a, cos_b, sin_b = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
+    ca = box_corners(xa, ya, ha, la, wa, cs=(cos_a, sin_a))
+    cb = box_corners(xb, yb, hb, lb, wb, cs=(cos_b, sin_b))
     d_ab = _point_box_dist(cb[..., 0], cb[..., 1], xa[:, None], ya[:, None], ha[:, None], 0.5 * la[:, None],
-                           0.5 * wa[:, None]).min(axis=1)
+                           0.5 * wa[:, None], cs=(cos_a[:, None], sin_a[:, None])).min(axis=1)
     d_ba = _point_box_dist(ca[..., 0], ca[..., 1], xb[:, None], yb[:, None], hb[:, None], 0.5 * lb[:, None],
-                           0.5 * wb[:, None]).min(axis=1)
-    # separating axes: the two axes of each box; projected half extent of a box on unit axis u
+                           0.5 * wb[:, None], cs=(cos_b[:, None], sin_b[:, None])).min(axis=1)
+    # separating axes: the two axes of each box; projected half extent of a box on unit axis u.
+    # For h = ha (hb) itself h - ha = 0 exactly, so cos = 1 and sin = 0 without evaluating them.
     dx, dy = xb - xa, yb - ya
     sep = np.zeros(xa.shape, bool)
-    for h in (ha, ha + np.pi / 2, hb, hb + np.pi / 2):
-        ra = 0.5 * (la * np.abs(np.cos(h - ha)) + wa * np.abs(np.sin(h - ha)))
-        rb = 0.5 * (lb * np.abs(np.cos(h - hb)) + wb * np.abs(np.sin(h - hb)))
-        sep |= np.abs(dx * np.cos(h) + dy * np.sin(h)) > ra + rb
+    for h, cs_h, own_a, own_b in ((ha, (cos_a, sin_a), True, False), (ha + np.pi / 2, None, False, False),
+                                  (hb, (cos_b, sin_b), False, True), (hb + np.pi / 2, None, False, False)):
+        c_h, s_h = (np.cos(h), np.sin(h)) if cs_h is None else cs_h
+        ra = 0.5 * (la * 1.0 + wa * 0.0) if own_a else 0.5 * (la * np.abs(np.cos(h - ha)) + wa * np.abs(np.sin(h - ha)))
+        rb = 0.5 * (lb * 1.0 + wb * 0.0) if own_b else 0.5 * (lb * np.abs(np.cos(h - hb)) + wb * np.abs(np.sin(h - hb)))
+        sep |= np.abs(dx * c_h + dy * s_h) > ra + rb
     return np.where(sep, np.minimum(d_ab, d_ba), 0.0)
 
 

@@ -35,6 +35,9 @@ LOOKAHEAD_TIME = 2.0
 #: Smallest length [m] used for the wheelbase rule (NGSIM has a few zero lengths).
 MIN_LENGTH = 1.5
 
+#: The ufunc behind np.clip, min(max(x, lo), hi), without np.clip's Python-level wrapper (hot loops).
+_clip = np._core.umath.clip
+
 
 class TrajectoryError(ValueError):
     """Inputs of `rollout` have inconsistent shapes or invalid values."""
@@ -138,7 +141,8 @@ def variance_along(var: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Variance of distance along the path on the grid, (m, T+1): 0 at t=0, linear between the 1 Hz knots."""
     knots = np.concatenate([np.zeros((var.shape[0], 1)), var], axis=1)
     w = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES]))
-    return np.maximum(knots @ w.T, 0.0)
+    out = knots @ w.T
+    return np.maximum(out, 0.0, out=out)
 
 
 def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -215,27 +219,43 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     # quantity derived from the speed can then be computed for all steps at once
     v_all = np.empty((n, m))
     a_all = np.empty((n, m))
-    v = v0
-    a = np.clip(np.asarray(accel, dtype=np.float64), lo_a, hi_a)
-    for k in range(n):
-        v_all[k], a_all[k] = v, a
-        if k == n - 1:
-            break
-        # P control towards the target tau steps ahead, jerk- then accel-limited
-        a = np.minimum(np.maximum(np.minimum(np.maximum(k_speed * (v_tgt[k] - v), a - dj), a + dj), lo_a), hi_a)
-        v = np.maximum(v + a * dt, 0.0)  # a standing vehicle stays put (brake at standstill)
+    v = v_all[0]
+    v[:] = v0
+    a = a_all[0]
+    np.clip(np.asarray(accel, dtype=np.float64), lo_a, hi_a, out=a)
+    tmp = np.empty(m)
+    for k in range(n - 1):
+        # P control towards the target tau steps ahead, jerk- then accel-limited (written in place:
+        # each step's state is its row of v_all / a_all)
+        np.subtract(v_tgt[k], v, out=tmp)
+        tmp *= k_speed
+        a_new = a_all[k + 1]
+        _clip(tmp, a - dj, a + dj, out=a_new)
+        _clip(a_new, lo_a, hi_a, out=a_new)
+        a = a_new
+        v_new = v_all[k + 1]
+        np.multiply(a, dt, out=v_new)
+        v_new += v
+        np.maximum(v_new, 0.0, out=v_new)  # a standing vehicle stays put (brake at standstill)
+        v = v_new
     # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see LOOKAHEAD_TIME)
-    ld_m = np.maximum(ld, float(getattr(cfg, 'lookahead_time', LOOKAHEAD_TIME)) * v_all)
+    # (each (T+1, m) array is built in place where it can: these passes are memory-bound)
+    ld_m = float(getattr(cfg, 'lookahead_time', LOOKAHEAD_TIME)) * v_all
+    np.maximum(ld, ld_m, out=ld_m)
     ld_pts = ld_m * inv_h  # lookahead in path points
-    k_over_ld = k_wb / ld_m  # tan(steer) = L kappa = L k_steer sin(err) / l_d
+    k_over_ld = np.divide(k_wb, ld_m, out=ld_m)  # tan(steer) = L kappa = L k_steer sin(err) / l_d
     # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
-    inv_v2 = 1.0 / np.maximum(v_all * v_all, 1e-6)
-    bound = np.minimum(cfg.max_accel * wheelbase * inv_v2, np.tan(cfg.max_steer))
+    inv_v2 = v_all * v_all
+    np.maximum(inv_v2, 1e-6, out=inv_v2)
+    np.divide(1.0, inv_v2, out=inv_v2)
+    bound = cfg.max_accel * wheelbase * inv_v2
+    np.minimum(bound, np.tan(cfg.max_steer), out=bound)
     neg_bound = -bound
-    step = cfg.max_jerk * dt * wheelbase * inv_v2
+    step = np.multiply(cfg.max_jerk * dt * wheelbase, inv_v2, out=inv_v2)
     u_gain = v_all * half_dt_wb  # half-step heading change per unit tan(steer)
     v_dt = v_all * dt
-    f_gain = v_dt * inv_h * inv_h  # progress in points per unit Re(heading * conj(segment))
+    f_gain = v_dt * inv_h  # progress in points per unit Re(heading * conj(segment)): v dt / h^2
+    f_gain *= inv_h
 
     # lateral loop at the rear axle; the observed yaw is the velocity direction, taken as the body heading at t=0
     yaw0 = np.asarray(yaw, dtype=np.float64)
@@ -249,7 +269,10 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     out_q = np.empty((n, m), dtype=np.complex128)
     out_h = np.empty((n, m), dtype=np.complex128)
     out_tan = np.empty((n, m))
+    out_q[0], out_h[0] = q, h
+    q, h = out_q[0], out_h[0]
     tan_d = np.zeros(m)  # the start state drives straight (the wire has no yaw rate)
+    rot = np.empty(m, dtype=np.complex128)
     for k in range(n):
         # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
         g = np.maximum(f + ld_pts[k], 0.0)
@@ -257,25 +280,35 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
         j = base + i
         p0 = pz[j]
         seg = pz[j + 1] - p0
-        w = (p0 + (g - i) * seg - q) * h.conj()  # g - i > 1: extrapolated past the path's end
-        cmd = k_over_ld[k] * w.imag / np.abs(w)
+        g = (g - i) * seg
+        g += p0
+        g -= q
+        w = g * h.conj()  # g - i > 1: extrapolated past the path's end
+        cmd = k_over_ld[k] * w.imag
+        cmd /= np.abs(w)
         st = step[k]
         lower = np.maximum(tan_d - st, neg_bound[k])
         upper = np.minimum(tan_d + st, bound[k])
-        tan_d = np.minimum(np.maximum(cmd, lower), upper)
-        out_q[k], out_h[k], out_tan[k] = q, h, tan_d
+        tan_d = _clip(cmd, lower, upper, out=out_tan[k])
         if k == n - 1:
             break
         # bicycle step along the mid-step heading; the half-step rotation by its 4th-order series
         # (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy)
         u = u_gain[k] * tan_d
         u2 = u * u
-        rot = (1.0 - u2 * (0.5 - u2 / 24.0)) + 1j * (u * (1.0 - u2 / 6.0))
+        c = u2 / 24.0  # rot = (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6), written into rot's real and imag parts
+        np.subtract(0.5, c, out=c)
+        c *= u2
+        np.subtract(1.0, c, out=rot.real)
+        np.divide(u2, 6.0, out=c)
+        np.subtract(1.0, c, out=c)
+        np.multiply(u, c, out=rot.imag)
         h_mid = h * rot
-        q = q + v_dt[k] * h_mid
-        h = h_mid * rot
+        q = np.add(q, v_dt[k] * h_mid, out=out_q[k + 1])
+        h = np.multiply(h_mid, rot, out=out_h[k + 1])
         # progress: speed along the path direction at the goal point (the path is smooth on that scale)
-        f = f + f_gain[k] * (h_mid * seg.conj()).real
+        h_mid *= seg.conj()
+        f = f + f_gain[k] * h_mid.real
 
     out_v, out_a = v_all, a_all
     h = out_h.T  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
@@ -287,8 +320,13 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     np.cumsum(v_r[:, :-1] * tan_d[:, :-1] * (2.0 * half_dt_wb[:, None]), axis=1, out=yaw_t[:, 1:])
     yaw_t[:, 1:] += yaw0[:, None]
     tan_slip = lr / wb * tan_d
-    lat_acc = v_r * v_r * tan_d / wb
-    speed_c = v_r * np.sqrt(1.0 + tan_slip * tan_slip)  # the centre moves faster than the rear axle in a turn
+    lat_acc = v_r * v_r
+    lat_acc *= tan_d
+    lat_acc /= wb
+    speed_c = tan_slip * tan_slip  # the centre moves faster than the rear axle in a turn: v sqrt(1 + tan_slip^2)
+    speed_c += 1.0
+    np.sqrt(speed_c, out=speed_c)
+    speed_c *= v_r
 
     # covariance: along the body heading (the slip angle is a few hundredths of a radian)
     var_lon = variance_along(var, t)
@@ -303,7 +341,13 @@ def _covariance(c: np.ndarray, s: np.ndarray, var_lon: np.ndarray,
     """(xx, xy, yy) of R diag(var_lon, var_lat) R^T with R the rotation of direction (c, s)."""
     c2 = c * c
     s2 = 1.0 - c2
-    return c2 * var_lon + s2 * var_lat, c * s * (var_lon - var_lat), s2 * var_lon + c2 * var_lat
+    xx = c2 * var_lon
+    xx += s2 * var_lat
+    xy = c * s
+    xy *= var_lon - var_lat
+    yy = s2 * var_lon
+    yy += c2 * var_lat
+    return xx, xy, yy
 
 
 def rotated_covariance(heading: np.ndarray, var_lon: np.ndarray,
