@@ -171,7 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     print(f'demo: bag {bag} ({meta.get("site")}, {meta.get("data") or "see metadata"}, {n_frames} frames)', flush=True)
     pred = run_node_demo(bag, meta['site'], n_frames, args.out, args.rate)
-    common = [str(bag), '--split', 'all', '--json', str(args.out / 'report.json'), '--markdown',
+    # --jobs 1: this process has run rclpy (DDS threads); forking workers after that can deadlock
+    common = [str(bag), '--split', 'all', '--jobs', '1', '--json', str(args.out / 'report.json'), '--markdown',
               str(args.out / 'report.md'), '--title', f'Demo: {bag.name}']
     if pred is not None:
         cmd = common + ['--predictions', str(pred), '--mode', 'stream', '--quiet']
