@@ -364,8 +364,8 @@ class RoadMap:
         hi = np.where(self._last[seg], np.inf, self._len[seg])
         return self._s0[seg] + np.clip(a_best, lo, hi), d[rows, k]
 
-    def point_at(self, lane, s) -> tuple[np.ndarray, np.ndarray]:
-        """Centre-line point (M, 2) and heading (M,) of `lane` at arc length s (extrapolated past the ends)."""
+    def _segment_at(self, lane, s) -> tuple[tuple, np.ndarray, np.ndarray]:
+        """Broadcast (lane, s), flatten them, and find the segment of each lane holding each s."""
         lane = np.asarray(lane, dtype=np.int64)
         s = np.asarray(s, dtype=np.float64)
         shape = np.broadcast_shapes(lane.shape, s.shape)
@@ -373,21 +373,18 @@ class RoadMap:
         segs = self._seg_table[lane]
         s0 = np.where(segs >= 0, self._s0[np.maximum(segs, 0)], np.inf)
         k = np.maximum((s0 <= s[:, None]).sum(axis=1) - 1, 0)
-        seg = segs[np.arange(len(s)), k]
+        return shape, s, segs[np.arange(len(s)), k]
+
+    def point_at(self, lane, s) -> tuple[np.ndarray, np.ndarray]:
+        """Centre-line point (M, 2) and heading (M,) of `lane` at arc length s (extrapolated past the ends)."""
+        shape, s, seg = self._segment_at(lane, s)
         local = s - self._s0[seg]
         p = self._a[seg] + local[:, None] * self._u[seg]
         return p.reshape(shape + (2,)), self._hdg[seg].reshape(shape)
 
     def width_at(self, lane, s) -> np.ndarray:
         """Lane width at arc length s (clamped to the lane's ends)."""
-        lane = np.asarray(lane, dtype=np.int64)
-        s = np.asarray(s, dtype=np.float64)
-        shape = np.broadcast_shapes(lane.shape, s.shape)
-        lane, s = (np.broadcast_to(v, shape).ravel() for v in (lane, s))
-        segs = self._seg_table[lane]
-        s0 = np.where(segs >= 0, self._s0[np.maximum(segs, 0)], np.inf)
-        k = np.maximum((s0 <= s[:, None]).sum(axis=1) - 1, 0)
-        seg = segs[np.arange(len(s)), k]
+        shape, s, seg = self._segment_at(lane, s)
         t = np.clip((s - self._s0[seg]) / self._len[seg], 0.0, 1.0)
         return (self._w0[seg] + t * self._dw[seg]).reshape(shape)
 
