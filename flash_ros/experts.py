@@ -176,17 +176,22 @@ def da_mean(speed, accel, tau: float) -> np.ndarray:
 _BASELINE_CACHE: dict[Path, Baselines] = {}
 
 
+def _read_json(path: Path, what: str, missing_hint: str = ''):
+    """A JSON file of the model folder; a missing or unreadable one raises ModelError naming it."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ModelError(f'{path}: {what} not found{missing_hint}') from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelError(f'{path}: cannot read {what}: {exc}') from None
+
+
 def load_baselines(dir: str | Path | None = None) -> Baselines:
     d = Path(dir) if dir else BUNDLED_DIR
     path = d / BASELINES_FILE
     if path in _BASELINE_CACHE:
         return _BASELINE_CACHE[path]
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ModelError(f'{path}: baseline file not found (run `train` or set model_dir)') from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ModelError(f'{path}: cannot read baseline file: {exc}') from None
+    doc = _read_json(path, 'baseline file', ' (run `train` or set model_dir)')
     out = Baselines.from_json(doc, str(path))
     _BASELINE_CACHE[path] = out
     return out
@@ -294,12 +299,7 @@ def _load_expert(d: Path, index: int) -> Expert:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ModelError(f'{path}: cannot read expert weight file: {exc}') from None
     card_path = d / card_file(index)
-    try:
-        card = json.loads(card_path.read_text())
-    except FileNotFoundError:
-        raise ModelError(f'{card_path}: expert card not found') from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ModelError(f'{card_path}: cannot read expert card: {exc}') from None
+    card = _read_json(card_path, 'expert card')
     try:
         return Expert(index, **arrays, card=card)
     except ValueError as exc:
