@@ -27,10 +27,9 @@ from flash_ros.frame import AgentState
 #: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
 PROFILE_TIMES = np.arange(1.0, 6.0)
 
-#: Seconds of travel the pure-pursuit lookahead covers at least: l_d = max(lookahead, LOOKAHEAD_TIME * v).
-#: 0 is the paper's fixed l_d; a fixed 10 m at highway speed (0.3-0.6 s ahead) turns a lane change into a
-#: 1-2 s swerve with 10-50 m/s^2 of lateral acceleration. Overridden by `cfg.lookahead_time` when present.
-LOOKAHEAD_TIME = 2.0
+# The lookahead covers at least `cfg.lookahead_time` seconds of travel: l_d = max(lookahead, lookahead_time * v).
+# 0 is the paper's fixed l_d; a fixed 10 m at highway speed (0.3-0.6 s ahead) turns a lane change into a
+# 1-2 s swerve with 10-50 m/s^2 of lateral acceleration.
 
 #: Smallest length [m] used for the wheelbase rule (NGSIM has a few zero lengths).
 MIN_LENGTH = 1.5
@@ -238,9 +237,9 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
         v_new += v
         np.maximum(v_new, 0.0, out=v_new)  # a standing vehicle stays put (brake at standstill)
         v = v_new
-    # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see LOOKAHEAD_TIME)
+    # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see the note at the top)
     # (each (T+1, m) array is built in place where it can: these passes are memory-bound)
-    ld_m = float(getattr(cfg, 'lookahead_time', LOOKAHEAD_TIME)) * v_all
+    ld_m = float(cfg.lookahead_time) * v_all
     np.maximum(ld, ld_m, out=ld_m)
     ld_pts = ld_m * inv_h  # lookahead in path points
     k_over_ld = np.divide(k_wb, ld_m, out=ld_m)  # tan(steer) = L kappa = L k_steer sin(err) / l_d
