@@ -27,6 +27,8 @@ Definitions (all vectorised over the m goal rows x n agents of the frame):
 The kinematics of the features must be causal (the node has no future), so
 `causal_kinematics` gives speed and acceleration from a short position history
 with a one-sided quadratic fit; training uses the same weights (`causal_track_kinematics`).
+The ego's mean speeds over the last 0.5, 1 and 2 s come from the same history
+(`mean_speeds` for the node's stamped samples, `causal_track_mean_speeds` for tracks).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from .layout import (
     FRONT_START,
     MAX_FRONT,
     MAX_SIDE,
+    MEAN_SPEED_WINDOWS,
     N_EGO,
     N_FEATURES,
     N_FRONT,
@@ -247,11 +250,77 @@ def causal_track_kinematics(x: np.ndarray, y: np.ndarray, seg_start: np.ndarray,
     return speed, accel, yaw
 
 
+#: Shortest span [s] of history a mean speed is taken over; with less, the fitted speed stands in.
+MEAN_SPEED_MIN_SPAN = 0.3
+
+
+def mean_speeds(ht: np.ndarray, hx: np.ndarray, hy: np.ndarray, now: float, fallback: np.ndarray) -> np.ndarray:
+    """(n, W) mean speed over each window of MEAN_SPEED_WINDOWS from stamped position histories (node side).
+
+    `ht, hx, hy` (n, K): sample times and positions, oldest first, NaN time = no sample,
+    the last column the current one. The position `w` seconds ago is interpolated
+    between the two samples around it, so a jittered or lower frame rate gives what
+    10 Hz gives; a history shorter than `w` gives the mean speed over the span it
+    covers if that is at least MEAN_SPEED_MIN_SPAN, else `fallback` (the fitted speed).
+    At 10 Hz without gaps this equals `causal_track_mean_speeds` (tested).
+    """
+    n, k = ht.shape
+    out = np.repeat(np.asarray(fallback, np.float64)[:, None], len(MEAN_SPEED_WINDOWS), axis=1)
+    if n == 0 or k < 2:
+        return out
+    age = now - ht  # NaN where no sample
+    has = np.isfinite(age)
+    cols = np.arange(k)
+    px, py = hx[:, -1], hy[:, -1]
+    oldest = np.argmax(has, axis=1)  # valid samples are a trailing run
+    rows = np.arange(n)
+    span = np.where(has[rows, oldest], age[rows, oldest], 0.0)
+    for c, w in enumerate(MEAN_SPEED_WINDOWS):
+        j = np.where(has & (age >= w - 1e-6), cols, -1).max(axis=1)  # newest sample at least w old
+        inside = (j >= 0) & (j < k - 1)
+        if inside.any():
+            r, jj = rows[inside], j[inside]
+            a0, a1 = age[r, jj], age[r, jj + 1]
+            f = np.clip((a0 - w) / np.maximum(a0 - a1, 1e-9), 0.0, 1.0)
+            qx = hx[r, jj] + f * (hx[r, jj + 1] - hx[r, jj])
+            qy = hy[r, jj] + f * (hy[r, jj + 1] - hy[r, jj])
+            out[r, c] = np.hypot(px[r] - qx, py[r] - qy) / w
+        short = (j < 0) & (span >= MEAN_SPEED_MIN_SPAN - 1e-6)
+        if short.any():
+            r = rows[short]
+            o = oldest[r]
+            out[r, c] = np.hypot(px[r] - hx[r, o], py[r] - hy[r, o]) / span[r]
+    return out
+
+
+def causal_track_mean_speeds(x: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_len: np.ndarray,
+                             fallback: np.ndarray) -> np.ndarray:
+    """`mean_speeds` at every row of contiguous 10 Hz track segments, vectorised (training side)."""
+    n = x.size
+    pos = np.arange(n) - np.repeat(seg_start, seg_len)  # frames since the segment's first
+    out = np.repeat(np.asarray(fallback, np.float64)[:, None], len(MEAN_SPEED_WINDOWS), axis=1)
+    first = np.repeat(seg_start, seg_len)
+    for c, w in enumerate(MEAN_SPEED_WINDOWS):
+        lag = int(round(w / KIN_DT))
+        full = pos >= lag
+        i = np.flatnonzero(full)
+        out[i, c] = np.hypot(x[i] - x[i - lag], y[i] - y[i - lag]) / w
+        short = ~full & (pos * KIN_DT >= MEAN_SPEED_MIN_SPAN - 1e-6)
+        i = np.flatnonzero(short)
+        out[i, c] = np.hypot(x[i] - x[first[i]], y[i] - y[first[i]]) / (pos[i] * KIN_DT)
+    return out
+
+
 # --------------------------------------------------------------------------- features
 
 def ego_block(agents: AgentState, agent: np.ndarray) -> np.ndarray:
-    """(m, 3) ego features of the goal rows' agents."""
-    return np.stack([agents.speed[agent], agents.accel[agent], class_code(agents.cls[agent])], axis=1)
+    """(m, N_EGO) ego features of the goal rows' agents (mean speeds = speed if the state has no history)."""
+    speed = agents.speed[agent]
+    if agents.mean_speed is None:
+        ms = np.repeat(speed[:, None], len(MEAN_SPEED_WINDOWS), axis=1)
+    else:
+        ms = agents.mean_speed[agent]
+    return np.column_stack([speed, agents.accel[agent], class_code(agents.cls[agent]), ms])
 
 
 def goal_family(goal_type: np.ndarray, agent_lane: np.ndarray, goal_lane: np.ndarray, reach: np.ndarray

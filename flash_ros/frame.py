@@ -111,6 +111,9 @@ class AgentState:
     Built by the predictor from a Frame plus its short per-agent history (the
     acceleration is not on the wire); built by training from NGSIM tracks.
     `lane` is the RoadMap lane index from `RoadMap.lane_at` (-1 off the map).
+    `mean_speed` (n, len(layout.MEAN_SPEED_WINDOWS)) is the mean speed over each
+    window of the recent past (`features.mean_speeds`); None means "no history":
+    the motion-profile features then use `speed` for every window.
     """
 
     id: np.ndarray  # uint32
@@ -123,9 +126,10 @@ class AgentState:
     width: np.ndarray
     cls: np.ndarray  # uint8 ObjectClass
     lane: np.ndarray  # int64 RoadMap lane index, -1 if off the map
+    mean_speed: np.ndarray | None = None  # (n, W) [m/s]
 
     def __len__(self) -> int:
         return len(self.id)
 
     def take(self, index) -> AgentState:
-        return AgentState(**{k: v[index] for k, v in self.__dict__.items()})
+        return AgentState(**{k: None if v is None else v[index] for k, v in self.__dict__.items()})

@@ -18,8 +18,14 @@ import numpy as np
 #: Horizons of the predicted distances [s].
 HORIZONS = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
 
-#: Ego block: own speed [m/s], longitudinal acceleration [m/s^2], class code (1 moto, 2 car, 3 truck).
-EGO_FIELDS = ('speed', 'accel', 'cls')
+#: Windows [s] of the ego's mean speeds over its recent past (straight displacement / window).
+MEAN_SPEED_WINDOWS = (0.5, 1.0, 2.0)
+#: Ego block: own speed [m/s], longitudinal acceleration [m/s^2], class code (1 moto, 2 car, 3 truck), and its
+#: mean speeds over the last 0.5, 1 and 2 s [m/s]. The fitted speed alone is a noisy estimate of where a real
+#: vehicle is going: on the real US-101 subset the mean speed of the last 0.5 s predicts the 1-s distance with
+#: 0.79 m RMSE against 0.95 m for the 2-s quadratic fit's end speed, and the three windows together tell
+#: a network whether the vehicle is in a speed oscillation (docs/profiles.md).
+EGO_FIELDS = ('speed', 'accel', 'cls', 'mean_speed_0.5s', 'mean_speed_1s', 'mean_speed_2s')
 #: One front agent ahead in the followed lane: speed, acceleration, class code, bumper-to-bumper gap along the lane [m].
 FRONT_FIELDS = ('speed', 'accel', 'cls', 'gap')
 #: One side agent in the lane the change goes to: +1 ahead / -1 behind, centre-to-centre distance [m],

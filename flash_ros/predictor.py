@@ -232,13 +232,16 @@ class Predictor:
                          np.concatenate([hy, a.hy[others]]))
         self._agents = merged.take(np.argsort(merged.ids, kind='stable'))
         length = objs['length'].astype(np.float64)
+        mean_speed = None
         if self.roadmap is not None and self.cfg.method == 'flash' and n:
             lane = np.asarray(self.roadmap.lane_at(x, y, yaw), dtype=np.int64)
+            from flash_ros.features import mean_speeds
+            mean_speed = mean_speeds(ht, hx, hy, stamp, speed)
         else:
             lane = np.full(n, -1, dtype=np.int64)
         return AgentState(id=ids, x=x, y=y, yaw=yaw, speed=speed, accel=np.clip(accel, -20.0, 20.0),
                           length=length, width=objs['width'].astype(np.float64), cls=objs['class'].astype(np.uint8),
-                          lane=lane)
+                          lane=lane, mean_speed=mean_speed)
 
     def _baseline(self, agents: AgentState) -> Trajectories:
         from flash_ros.experts import cv_profile, da_profile

@@ -126,6 +126,15 @@ def track_kinematics(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return track_kinematics_xy(rows, rows['x'], rows['y'])
 
 
+def track_mean_speeds(rows: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """(n, W) causal mean speeds of every row over layout.MEAN_SPEED_WINDOWS (fitted `speed` as the fallback)."""
+    from .features import causal_track_mean_speeds
+    from .ngsim import segments
+
+    start, length = segments(rows)
+    return causal_track_mean_speeds(rows['x'].astype(np.float64), rows['y'].astype(np.float64), start, length, speed)
+
+
 def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None, *, follow_stride: int = 10,
                   change_stride: int = 5, neighbours: bool = True, cfg: FeatureConfig | None = None,
                   source: str = '', split_labels: np.ndarray | None = None, headway: np.ndarray | None = None,
@@ -158,6 +167,7 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
     idx, fut, change, first = idx[f_keep], fut[f_keep], change[f_keep], first[f_keep]
 
     speed, accel, yaw = track_kinematics(rows)
+    mean_speed = track_mean_speeds(rows, speed)
     lane_idx = np.asarray(roadmap.lane_at(rows['x'], rows['y'], yaw), dtype=np.int64)
     tgt_at = _lookup_var(rows, idx, np.minimum(first + TARGET_LANE_DELAY, protocol.FUTURE))
     goal_lane = np.where(change, lane_idx[tgt_at], lane_idx[idx])
@@ -175,7 +185,7 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
         keep = ~change
         idx, dist = idx[keep], dist[keep]
         x = np.zeros((idx.size, N_FEATURES), np.float32)
-        x[:, :N_EGO] = np.stack([speed[idx], accel[idx], class_code(rows['cls'][idx])], axis=1)
+        x[:, :N_EGO] = np.column_stack([speed[idx], accel[idx], class_code(rows['cls'][idx]), mean_speed[idx]])
         n_front = np.zeros(idx.size, np.int64)
         if headway is not None:
             block, ok = leader_from_headway(rows, headway, idx, cfg.radius)
@@ -209,7 +219,7 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
                             y=rows['y'][members], yaw=yaw[members], speed=speed[members], accel=accel[members],
                             length=rows['length'][members].astype(np.float64),
                             width=rows['width'][members].astype(np.float64), cls=rows['cls'][members],
-                            lane=lane_idx[members])
+                            lane=lane_idx[members], mean_speed=mean_speed[members])
         goals = SampleGoals(pos_in_group[idx[sel]], goal_type[sel], goal_lane[sel])
         parts.append(profile_inputs(agents, goals, roadmap, cfg))
         part_rows.append(sel)
@@ -302,7 +312,7 @@ def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.nda
 # --------------------------------------------------------------------------- sources
 
 #: Bump when the sample definition changes, so stale caches are rebuilt.
-SAMPLE_VERSION = 2
+SAMPLE_VERSION = 3
 _SITE_KEYS = {'us101': ('us101', '0750am', '0805am', '0820am'), 'i80': ('i80', '0400', '0500', '0515')}
 
 

@@ -9,13 +9,24 @@ from flash_ros.features import (
     box_distance,
     causal_kinematics,
     causal_track_kinematics,
+    causal_track_mean_speeds,
     lane_lines,
+    mean_speeds,
     neighbours,
     profile_inputs,
 )
 from flash_ros.frame import AgentState, GoalType
 from flash_ros.goals import extract_goals
-from flash_ros.layout import FRONT_START, N_FRONT, N_SIDE, SIDE_START, expert_index, expert_spec
+from flash_ros.layout import (
+    FRONT_START,
+    MEAN_SPEED_WINDOWS,
+    N_EGO,
+    N_FRONT,
+    N_SIDE,
+    SIDE_START,
+    expert_index,
+    expert_spec,
+)
 from flash_ros.ngsim import frame_groups, read_ngsim
 from flash_ros.profile_data import track_kinematics
 from flash_ros.roadmap import RoadMap
@@ -157,3 +168,50 @@ def test_causal_kinematics_recovers_constant_acceleration_and_ignores_the_future
     hy[0, -5:] = y[:5]
     sp, _, _ = causal_kinematics(hx, hy)
     assert sp[0] == pytest.approx(speed[4], rel=1e-9)
+
+
+def _history(t, x, y, i, k=21):
+    """The node's (1, k) NaN-padded history of samples 0..i (oldest first)."""
+    lo = max(0, i - k + 1)
+    h = [np.full((1, k), np.nan) for _ in range(3)]
+    for arr, src in zip(h, (t, x, y), strict=True):
+        arr[0, k - (i - lo + 1):] = src[lo:i + 1]
+    return h
+
+
+def test_mean_speeds_node_history_equals_track_version_and_handles_short_and_irregular_histories():
+    rng = np.random.default_rng(3)
+    n = 45
+    t = 100.0 + 0.1 * np.arange(n)
+    x = np.cumsum(rng.uniform(0.3, 2.5, n))  # a jerky real-like speed trace
+    y = 0.05 * np.cumsum(rng.normal(size=n))
+    fallback = np.full(n, -1.0)
+    track = causal_track_mean_speeds(x, y, np.array([0]), np.array([n]), fallback)
+    for i in range(n):
+        ht, hx, hy = _history(t, x, y, i)
+        np.testing.assert_allclose(mean_speeds(ht, hx, hy, t[i], fallback[:1])[0], track[i], atol=1e-9)
+    # by hand: the 1-s window at sample 30 is the straight displacement from sample 20 over 1 s
+    assert track[30, MEAN_SPEED_WINDOWS.index(1.0)] == pytest.approx(np.hypot(x[30] - x[20], y[30] - y[20]))
+    # fewer than 0.3 s of history: the fitted speed stands in; 0.3-2 s: the mean over what there is
+    assert (track[:3] == -1.0).all()
+    assert track[10, MEAN_SPEED_WINDOWS.index(2.0)] == pytest.approx(np.hypot(x[10] - x[0], y[10] - y[0]) / 1.0)
+    # a 4 Hz history with jitter gives the exact mean speed of a constant-acceleration motion
+    tj = 50.0 + np.cumsum(rng.uniform(0.2, 0.3, 12))
+    v0, a0 = 10.0, 0.8
+    s = v0 * (tj - tj[0]) + 0.5 * a0 * (tj - tj[0]) ** 2
+    got = mean_speeds(tj[None], s[None], np.zeros((1, 12)), tj[-1], np.zeros(1))[0]
+    for c, w in enumerate(MEAN_SPEED_WINDOWS):
+        t0 = tj[-1] - tj[0] - w
+        d = s[-1] - (v0 * t0 + 0.5 * a0 * t0 ** 2)
+        assert got[c] == pytest.approx(d / w, abs=0.5 * a0 * 0.3 ** 2 / w)  # linear interpolation error bound
+
+
+def test_ego_block_carries_the_mean_speeds(scene):
+    roadmap, agents, goals = scene
+    inputs = profile_inputs(agents, goals, roadmap, FeatureConfig())
+    np.testing.assert_allclose(inputs.x[:, 3:N_EGO], np.repeat(agents.speed[goals.agent][:, None], 3, 1), rtol=1e-6)
+    scaled = np.stack([agents.speed * f for f in (0.9, 1.0, 1.1)], axis=1)
+    with_hist = AgentState(**{**agents.__dict__, 'mean_speed': scaled})
+    x = profile_inputs(with_hist, goals, roadmap, FeatureConfig()).x
+    np.testing.assert_allclose(x[:, 3], 0.9 * agents.speed[goals.agent], rtol=1e-6)
+    np.testing.assert_allclose(x[:, 5], 1.1 * agents.speed[goals.agent], rtol=1e-6)

@@ -17,7 +17,7 @@ from flash_ros.experts import (
     da_profile,
     gaussian_nll,
 )
-from flash_ros.layout import EXPERTS, HORIZONS, N_EXPERTS, N_FEATURES, ProfileInputs
+from flash_ros.layout import EXPERTS, HORIZONS, N_EGO, N_EXPERTS, N_FEATURES, ProfileInputs
 from flash_ros.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
 
 
@@ -140,6 +140,7 @@ def test_bundled_model_predicts_sane_profiles():
     x = np.zeros((n, N_FEATURES), np.float32)
     x[:, 0] = rng.uniform(0, 30, n)
     x[:, 2] = 2
+    x[:, 3:N_EGO] = x[:, :1]  # steady: the mean speeds of the last 0.5 / 1 / 2 s equal the speed
     expert = rng.integers(0, N_EXPERTS, n)
     mean, var = model.predict(ProfileInputs(x, expert, expert >= 4, np.zeros(n, int), np.zeros(n, int)))
     assert mean.shape == var.shape == (n, 5)
@@ -147,7 +148,7 @@ def test_bundled_model_predicts_sane_profiles():
     assert np.all(np.diff(mean, axis=1) >= 0) and np.all(mean >= 0)
     # a faster vehicle travels further (same expert, no neighbours)
     fast = ProfileInputs(x[:2].copy(), np.zeros(2, int), np.zeros(2, bool), np.zeros(2, int), np.zeros(2, int))
-    fast.x[0, 0], fast.x[1, 0] = 5.0, 25.0
+    fast.x[0, [0, 3, 4, 5]], fast.x[1, [0, 3, 4, 5]] = 5.0, 25.0
     m2, _ = model.predict(fast)
     assert m2[1, -1] > m2[0, -1] + 50
 

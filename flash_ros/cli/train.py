@@ -25,6 +25,9 @@ from ..layout import EXPERTS, N_EXPERTS
 from ..profile_data import Samples, load_sources
 
 DEFAULT_CACHE = Path('data/profiles')
+#: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
+#: the only real traffic; the simulated drivers' speed profiles do not transfer to it (docs/profiles.md).
+REAL_WEIGHT = 30
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -43,8 +46,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--lr', type=float, default=1e-3)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--jobs', type=int, default=2, help='parallel training processes')
-    p.add_argument('--real-weight', type=int, default=1,
-                   help='repeat the real US-101 training samples this many times')
+    p.add_argument('--real-weight', type=int, default=REAL_WEIGHT,
+                   help='repeat the real US-101 training samples this many times (default %(default)s: chosen on '
+                        'the real validation vehicles, docs/profiles.md)')
     return p.parse_args(argv)
 
 
@@ -62,14 +66,16 @@ def main(argv=None) -> int:
     t_data = time.perf_counter() - t0
     train = Samples.concat([s.of_split('train') for s in sources.values()])
     val = Samples.concat([s.of_split('val') for s in sources.values()])
+    # the baselines' error variances are fitted on the training split as it is; the experts see the real
+    # samples `real_weight` times (see --real-weight)
+    baselines = fit_baselines(train.inputs.speed, train.inputs.accel, train.dist,
+                              {'data': sorted(sources), 'split': 'train'})
     real = [k for k in sources if k.startswith('real')]
     if args.real_weight > 1 and real:
         extra = [sources[k].of_split('train') for k in real] * (args.real_weight - 1)
         train = Samples.concat([train] + extra)
     print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
           f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
-    baselines = fit_baselines(train.inputs.speed, train.inputs.accel, train.dist,
-                              {'data': sorted(sources), 'split': 'train'})
     follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed)
     change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed)
     t1 = time.perf_counter()
