@@ -42,3 +42,4 @@ predictor:
       radius: 60.0
       max_front: 3
       max_side: 3
+      min_front_gap: -1.0

@@ -70,6 +70,8 @@ class FeatureConfig:
     radius: float = _f(60.0, 5.0, 300.0, 'neighbourhood radius [m]')
     max_front: int = _f(3, 0, 3, 'front agents considered')
     max_side: int = _f(3, 0, 3, 'side agents considered')
+    min_front_gap: float = _f(-1.0, -100.0, 0.0, 'a vehicle ahead whose bumper-to-bumper gap is below this [m] '
+                              'overlaps the agent: not a front agent (ghost or mis-sized tracks; not in training)')
 
 
 @dataclass

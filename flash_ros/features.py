@@ -423,6 +423,7 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
     m = agent.size
     if m == 0:
         return empty_inputs(0)
+    cfg = cfg or FeatureConfig()
     nb = neighbours(agents, goals, roadmap, cfg)
     x = np.zeros((m, N_FEATURES), np.float64)
     x[:, :N_EGO] = ego_block(agents, agent)
@@ -431,9 +432,17 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
     n_f = j.shape[1]
     if n_f:
         gap = nb.front_lon - 0.5 * (agents.length[agent][:, None] + agents.length[j])
+        # a "leader" overlapping the agent is a ghost or mis-sized track: the experts never saw one (0.05 % of
+        # the training samples), so it is dropped and the ones behind it move up, nearest still first
+        overlap = ok & (gap < cfg.min_front_gap)
+        if overlap.any():
+            ok = ok & ~overlap
+            order = np.argsort(~ok, axis=1, kind='stable')
+            j, ok, gap = (np.take_along_axis(a, order, axis=1) for a in (j, ok, gap))
         block = np.stack([agents.speed[j], agents.accel[j], class_code(agents.cls[j]), gap], axis=-1)
         block[~ok] = 0.0
         x[:, FRONT_START:FRONT_START + n_f * N_FRONT] = block.reshape(m, -1)
+    front_ok = ok
 
     j, ok = nb.side, nb.side_valid
     n_s = j.shape[1]
@@ -453,6 +462,6 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
         block[~ok] = 0.0
         x[:, SIDE_START:SIDE_START + n_s * N_SIDE] = block.reshape(m, -1)
 
-    n_front = nb.front_valid.sum(axis=1).astype(np.int64)
+    n_front = front_ok.sum(axis=1).astype(np.int64)
     n_side = np.where(nb.change, nb.side_valid.sum(axis=1), 0).astype(np.int64)
     return ProfileInputs(x.astype(np.float32), expert_index(nb.change, n_front, n_side), nb.change, n_front, n_side)

@@ -188,7 +188,7 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
         x[:, :N_EGO] = np.column_stack([speed[idx], accel[idx], class_code(rows['cls'][idx]), mean_speed[idx]])
         n_front = np.zeros(idx.size, np.int64)
         if headway is not None:
-            block, ok = leader_from_headway(rows, headway, idx, cfg.radius)
+            block, ok = leader_from_headway(rows, headway, idx, cfg.radius, cfg.min_front_gap)
             x[ok, FRONT_START:FRONT_START + N_FRONT] = block[ok]
             n_front = ok.astype(np.int64)
         zeros = np.zeros(idx.size, np.int64)
@@ -238,8 +238,8 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
 LEADER_JUMP = 2.0
 
 
-def leader_from_headway(rows: np.ndarray, headway: np.ndarray, idx: np.ndarray, radius: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
+def leader_from_headway(rows: np.ndarray, headway: np.ndarray, idx: np.ndarray, radius: float,
+                        min_gap: float = -np.inf) -> tuple[np.ndarray, np.ndarray]:
     """Front-agent block (n, 4) of the preceding vehicle from Space_Headway, and where it is valid.
 
     The leader's front is `headway` metres ahead of the vehicle's front along the road
@@ -258,7 +258,7 @@ def leader_from_headway(rows: np.ndarray, headway: np.ndarray, idx: np.ndarray, 
     win, found = protocol.lookup(rows, idx, np.arange(-(KIN_WINDOW - 1), 1))
     g = headway[win]
     ok = found.all(axis=1) & (np.abs(np.diff(g, axis=1)).max(axis=1) < LEADER_JUMP) & (g > 0).all(axis=1)
-    ok &= headway[idx] <= radius
+    ok &= (headway[idx] <= radius) & (headway[idx] - DEFAULT_LENGTH_M >= min_gap)  # as features.profile_inputs
     block = np.stack([ls[idx], la[idx], np.full(idx.size, 2.0), headway[idx] - DEFAULT_LENGTH_M], axis=1)
     return block.astype(np.float32), ok
 
@@ -312,7 +312,7 @@ def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.nda
 # --------------------------------------------------------------------------- sources
 
 #: Bump when the sample definition changes, so stale caches are rebuilt.
-SAMPLE_VERSION = 3
+SAMPLE_VERSION = 4
 _SITE_KEYS = {'us101': ('us101', '0750am', '0805am', '0820am'), 'i80': ('i80', '0400', '0500', '0515')}
 
 

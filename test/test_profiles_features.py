@@ -215,3 +215,24 @@ def test_ego_block_carries_the_mean_speeds(scene):
     x = profile_inputs(with_hist, goals, roadmap, FeatureConfig()).x
     np.testing.assert_allclose(x[:, 3], 0.9 * agents.speed[goals.agent], rtol=1e-6)
     np.testing.assert_allclose(x[:, 5], 1.1 * agents.speed[goals.agent], rtol=1e-6)
+
+
+def test_an_overlapping_vehicle_ahead_is_not_a_front_agent(scene):
+    roadmap, agents, goals = scene
+    cfg = FeatureConfig()
+    base = profile_inputs(agents, goals, roadmap, cfg)
+    r = int(np.flatnonzero(~base.change & (base.n_front >= 1) & (base.n_front < 3))[0])
+    a = int(goals.agent[r])
+    # a ghost of the agent itself 1 m ahead (boxes overlapping by length - 1 m), same lane, same motion
+    ghost = {k: np.append(v, v[a]) for k, v in agents.__dict__.items() if v is not None}
+    ghost['id'][-1] = agents.id.max() + 1
+    ghost['x'][-1] += np.cos(agents.yaw[a])
+    ghost['y'][-1] += np.sin(agents.yaw[a])
+    with_ghost = AgentState(**ghost)
+    got = profile_inputs(with_ghost, goals, roadmap, cfg)
+    assert got.n_front[r] == base.n_front[r] and got.expert[r] == base.expert[r]
+    np.testing.assert_array_equal(got.x[r], base.x[r])
+    # with the rule off the ghost is the nearest leader, at a negative gap
+    off = profile_inputs(with_ghost, goals, roadmap, FeatureConfig(min_front_gap=-100.0))
+    assert off.n_front[r] == base.n_front[r] + 1
+    assert off.x[r, FRONT_START + 3] == pytest.approx(1.0 - agents.length[a], abs=1e-4)
