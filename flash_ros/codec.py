@@ -146,25 +146,38 @@ def _fields_cdr(dt: np.dtype, frame_id: str) -> tuple[bytes, bytes]:
     return bytes(head[12:]), bytes(part[start + 8:])
 
 
-def encode_table(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME) -> bytes:
-    """CDR bytes of `table_msg(table, stamp, frame_id)`, built directly (vectorised data, cached field list)."""
+def encode_table(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME,
+                 header_stamp: tuple[int, int] | None = None) -> bytes:
+    """CDR bytes of `table_msg(table, stamp, frame_id)`, built directly (vectorised data, cached field list).
+
+    `header_stamp` = (sec, nanosec), if given, is written as the header stamp instead of
+    `stamp` (the node copies its input's stamp byte-exact: a float cannot hold it). The
+    table's bytes are copied once, straight into the result (`bytes.join` of a memoryview),
+    which matters for a 1.2 MB prediction table.
+    """
     dt = table.dtype
     if dt.isnative is False or any(dt.fields[n][0].byteorder == '>' for n in dt.names):
-        return serialize(table_msg(table, stamp, frame_id), POINTCLOUD2)
+        raw = serialize(table_msg(table, stamp, frame_id), POINTCLOUD2)
+        if header_stamp is not None:
+            raw = bytearray(raw)
+            struct.pack_into('<iI', raw, 4, *header_stamp)
+            raw = bytes(raw)
+        return raw
     frame_part, fields_part = _fields_cdr(dt, frame_id)
-    ns = stamp_to_ns(stamp)
+    if header_stamp is None:
+        ns = stamp_to_ns(stamp)
+        header_stamp = (ns // 1_000_000_000, ns % 1_000_000_000)
     n = len(table)
-    buf = bytearray(b'\0\x01\0\0')
-    buf += struct.pack('<iI', ns // 1_000_000_000, ns % 1_000_000_000)
-    buf += frame_part
-    buf += struct.pack('<II', 1, n)
-    buf += fields_part
-    _align(buf, 4)
-    data = np.ascontiguousarray(table).tobytes()
-    buf += struct.pack('<III', dt.itemsize, dt.itemsize * n, len(data))
-    buf += data
-    buf += b'\x01'  # is_dense
-    return bytes(buf)
+    size = dt.itemsize * n
+    head = bytearray(b'\0\x01\0\0')
+    head += struct.pack('<iI', *header_stamp)
+    head += frame_part
+    head += struct.pack('<II', 1, n)
+    head += fields_part
+    _align(head, 4)
+    head += struct.pack('<III', dt.itemsize, size, size)
+    data = memoryview(np.ascontiguousarray(table)).cast('B') if n else b''
+    return b''.join((head, data, b'\x01'))  # is_dense
 
 
 def _view(msg, what: str) -> tuple[np.ndarray, dict[str, Any]]:
@@ -309,9 +322,13 @@ def predictions_msg(pred: Predictions):
     return table_msg(np.asarray(pred.table, dtype=PREDICTION_DTYPE), pred.stamp, pred.frame_id)
 
 
-def encode_predictions(pred: Predictions) -> bytes:
-    """Predictions -> CDR bytes of a PointCloud2 prediction table (rows as given: (id, goal, t))."""
-    return encode_table(np.asarray(pred.table, dtype=PREDICTION_DTYPE), pred.stamp, pred.frame_id)
+def encode_predictions(pred: Predictions, header_stamp: tuple[int, int] | None = None) -> bytes:
+    """Predictions -> CDR bytes of a PointCloud2 prediction table (rows as given: (id, goal, t)).
+
+    `header_stamp` = (sec, nanosec) replaces `pred.stamp` in the header (see `encode_table`).
+    """
+    return encode_table(np.asarray(pred.table, dtype=PREDICTION_DTYPE), pred.stamp, pred.frame_id,
+                        header_stamp=header_stamp)
 
 
 def decode_predictions_msg(msg, *, stats: dict | None = None, what: str = 'predictions') -> Predictions:

@@ -28,10 +28,12 @@ from __future__ import annotations
 import argparse
 import difflib
 import json
+import os
 import queue
 import signal
 import struct
 import sys
+import tempfile
 import threading
 import time
 import traceback
@@ -66,6 +68,44 @@ NODE_PARAM_SPECS: dict[str, tuple[Any, str, tuple[int, int] | None]] = {
 assert set(NODE_PARAM_SPECS) | {'use_sim_time'} == set(NODE_PARAMS), 'node parameters out of step with config.py'
 
 
+#: Shared-memory segment of the node's Fast DDS participant [bytes]. Fast DDS' default (512 KiB)
+#: is smaller than one prediction table (about 1.2 MB for 150 agents): the fragments that do not
+#: fit are dropped and repaired by the reliable protocol's NACK round trip, about 11 ms per
+#: message (measured: 13.4 ms median for a 1.2 MB message, 2.8 ms with this segment).
+SHM_SEGMENT_SIZE = 16 * 1024 * 1024
+#: The node's Fast DDS profile: Fast DDS' default transports (shared memory + UDPv4), with a
+#: shared-memory segment that holds several prediction tables. See `fastdds_profile`.
+FASTDDS_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>flash_ros_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>{SHM_SEGMENT_SIZE}</segment_size>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>flash_ros_udpv4</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="flash_ros_predictor" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>flash_ros_shm</transport_id>
+        <transport_id>flash_ros_udpv4</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+#: Any of these (variables set, files in the working directory) means the user configures Fast DDS:
+#: the node then leaves it alone.
+FASTDDS_USER_SETTINGS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
+                         'FASTDDS_BUILTIN_TRANSPORTS')
+FASTDDS_USER_FILES = ('DEFAULT_FASTRTPS_PROFILES.xml', 'DEFAULT_FASTDDS_PROFILES.xml')
+
+
 class StartupError(RuntimeError):
     """The node cannot start: bad parameter, or a map / model file missing or corrupt."""
 
@@ -84,13 +124,40 @@ def header_stamp(raw: bytes | memoryview) -> tuple[int, int]:
     return struct.unpack_from('<iI' if little else '>iI', raw, 4)
 
 
-def with_stamp(raw: bytes, stamp: tuple[int, int]) -> bytes:
-    """`raw` (little-endian CDR starting with a Header, as the codec writes) with its stamp replaced."""
-    if raw[1] != 1:
-        raise ValueError('with_stamp expects little-endian CDR')
-    out = bytearray(raw)
-    struct.pack_into('<iI', out, 4, *stamp)
-    return bytes(out)
+
+# --------------------------------------------------------------------------- DDS
+
+def fastdds_profile(environ=os.environ, cwd: Path | None = None) -> str:
+    """Give the node's DDS participant a shared-memory segment that fits its messages, unless the user configured DDS.
+
+    Applies to Fast DDS (`RMW_IMPLEMENTATION` unset or `rmw_fastrtps*`) when none of
+    FASTDDS_USER_SETTINGS is set and the working directory has no DEFAULT_FASTRTPS_PROFILES.xml
+    / DEFAULT_FASTDDS_PROFILES.xml: then FASTDDS_PROFILE is written to a temporary file and
+    FASTRTPS_DEFAULT_PROFILES_FILE points to it; the caller restores the environment and deletes
+    the file (`fastdds_profile_done`) once the participant exists (Fast DDS reads it once). Only the
+    sender's segment matters, so no other process needs a profile. Returns what was done, for the log.
+    """
+    rmw = environ.get('RMW_IMPLEMENTATION', '')
+    if rmw and not rmw.startswith('rmw_fastrtps'):
+        return f'not Fast DDS ({rmw})'
+    user = [name for name in FASTDDS_USER_SETTINGS if environ.get(name)]
+    cwd = Path.cwd() if cwd is None else cwd
+    user += [name for name in FASTDDS_USER_FILES if (cwd / name).is_file()]
+    if user:
+        return f'user profile ({", ".join(user)})'
+    fd, path = tempfile.mkstemp(prefix='flash_ros_fastdds_', suffix='.xml')
+    with os.fdopen(fd, 'w') as fh:
+        fh.write(FASTDDS_PROFILE)
+    environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
+    return f'shm segment {SHM_SEGMENT_SIZE >> 20} MiB'
+
+
+def fastdds_profile_done(environ=os.environ) -> None:
+    """Undo `fastdds_profile` once the participant exists: environment restored, temporary file deleted."""
+    path = environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
+    if Path(path).name.startswith('flash_ros_fastdds_'):
+        del environ['FASTRTPS_DEFAULT_PROFILES_FILE']
+        Path(path).unlink(missing_ok=True)
 
 
 # --------------------------------------------------------------------------- counters
@@ -311,7 +378,7 @@ class PredictorNode:
         try:
             pred = self.predictor.step(frame)
             pred.frame_id = frame.frame_id
-            out = with_stamp(self.codec.encode_predictions(pred), stamp)
+            out = self.codec.encode_predictions(pred, header_stamp=stamp)
         except Exception as exc:  # a bug or an unforeseen input must not take the node down
             c.rejected += 1
             c.rejected_predict += 1
@@ -372,6 +439,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     node = executor = spinner = app = None
+    dds = ''
     rclpy = None
     try:
         import rclpy
@@ -381,8 +449,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         try:
             _parse_args(remove_ros_args(args)[1:])
-            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-            node = rclpy.create_node(NODE_NAME)
+            dds = fastdds_profile()
+            try:
+                rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+                node = rclpy.create_node(NODE_NAME)  # creates the DDS participant: the profile is read
+            finally:
+                fastdds_profile_done()
         except Exception as exc:  # malformed --ros-args, bad remap or node name: rcl says what
             raise StartupError(f'ROS initialisation failed: {exc}') from None
         cfg, params = declare_parameters(node)
@@ -395,7 +467,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         node.get_logger().info(
             f'ready: method={cfg.method} site={cfg.site} map={cfg.map_path or "bundled"} '
             f'model={cfg.model_dir or "bundled"} qos_depth={params["qos_depth"]} '
-            f'use_sim_time={node.get_parameter("use_sim_time").value}')
+            f'use_sim_time={node.get_parameter("use_sim_time").value} dds={dds}')
         app.run(stop)
         return 0
     except _Stop:
