@@ -8,7 +8,13 @@ arrives (matched by header stamp). Latency = arrival - publish, both on this pro
 monotonic clock, so it includes decode, Predictor.step, encode, two DDS hops of the tables
 and the probe's executor. Passes are separated by a time gap > max_gap (the predictor resets).
 
-    python benchmarks/bench_node_latency.py [--agents 150] [--rate 10] [--passes 3] [--markers]
+    python benchmarks/bench_node_latency.py [--agents 150] [--rate 10] [--passes 3] [--markers] [--breakdown]
+
+--breakdown runs the same node code (flash_ros.node.main, from the install) through a wrapper in
+this file that times each stage of the frame (wall and main-thread CPU time) and records, on
+the machine-wide monotonic clock, when each frame reached the node's callback, when the main
+thread took it, and when its prediction was published; the probe's send and receive times then
+split the latency into input hop, queue hand-over, decode, step, encode, publish and output hop.
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+if sys.argv[1:2] != ['--timed-node']:  # the timed node imports flash_ros from the install, as the node does
+    sys.path.insert(0, str(ROOT))
 
 from flash_ros import bag as bagio  # noqa: E402
 from flash_ros import codec  # noqa: E402
@@ -53,7 +60,91 @@ def _frames(bag: Path, agents: int, passes: int, gap: float) -> list[bytes]:
     return out
 
 
-def _start_node(log_dir: Path, site: str, qos_depth: int, method: str) -> tuple[subprocess.Popen, Path]:
+# --------------------------------------------------------------------------- --breakdown: the timed node
+
+TIMERS_ENV = 'FLASH_BENCH_TIMERS'
+STAGES = ('decode', 'step', 'encode', 'publish')
+
+
+def _timed_node() -> int:
+    """flash_ros.node.main with timers around the stages of PredictorNode.process; JSON to $FLASH_BENCH_TIMERS."""
+    import atexit
+
+    import flash_ros.node as node_mod
+
+    stages: dict[str, list[tuple[float, float]]] = {name: [] for name in STAGES + ('process',)}
+    events: list[tuple[str, list[int], float]] = []  # (what, stamp, time.monotonic())
+
+    def timed(fn, name):
+        def call(*args, **kwargs):
+            w0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                stages[name].append(((time.perf_counter() - w0) * 1e3, (time.thread_time() - c0) * 1e3))
+        return call
+
+    init, on_objects, process = (node_mod.PredictorNode.__init__, node_mod.PredictorNode._on_objects,
+                                 node_mod.PredictorNode.process)
+
+    def new_init(self, node, predictor, cfg, params):
+        predictor.step = timed(predictor.step, 'step')
+        init(self, node, predictor, cfg, params)
+        self.codec.decode_objects = timed(self.codec.decode_objects, 'decode')  # the node process's module
+        self.codec.encode_predictions = timed(self.codec.encode_predictions, 'encode')
+        publish = timed(self.pub_predictions.publish, 'publish')
+
+        def publish_and_mark(raw):
+            publish(raw)
+            events.append(('published', list(header_stamp(raw)), time.monotonic()))
+        self.pub_predictions.publish = publish_and_mark
+
+    def new_on_objects(self, raw):
+        events.append(('callback', list(header_stamp(raw)), time.monotonic()))
+        on_objects(self, raw)
+
+    def new_process(self, raw):
+        events.append(('taken', list(header_stamp(raw)), time.monotonic()))
+        return timed(process, 'process')(self, raw)
+
+    node_mod.PredictorNode.__init__ = new_init
+    node_mod.PredictorNode._on_objects = new_on_objects
+    node_mod.PredictorNode.process = new_process
+
+    def dump() -> None:
+        with open(os.environ[TIMERS_ENV], 'w') as fh:
+            json.dump({'stages': stages, 'events': events}, fh)
+    atexit.register(dump)
+    return node_mod.main(['predictor'] + sys.argv[2:])
+
+
+def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
+    """Median of each stage (wall / main-thread CPU) and of each hop between the probe and the node, in ms."""
+    doc = json.loads(timers.read_text())
+    at: dict[tuple[int, int], dict[str, float]] = {}
+    for what, stamp, t in doc['events']:
+        at.setdefault(tuple(stamp), {})[what] = t
+    keep = set(counted)
+    hops = {'input hop (probe publish -> node callback)': [], 'hand-over (callback -> main thread)': [],
+            'main thread (take -> published)': [], 'output hop (published -> probe callback)': []}
+    for s, e in at.items():
+        if s not in keep or s not in received or len(e) < 3:
+            continue
+        values = (e['callback'] - sent[s], e['taken'] - e['callback'], e['published'] - e['taken'],
+                  received[s] - e['published'])
+        for key, v in zip(hops, values, strict=True):
+            hops[key].append(v * 1e3)
+    out = {k: round(float(np.median(v)), 2) for k, v in hops.items() if v}
+    skip = 10
+    for name, rows in doc['stages'].items():
+        a = np.array(rows[skip:] if len(rows) > 2 * skip else rows).reshape(-1, 2)
+        if a.size:
+            out[f'{name} wall / cpu'] = [round(float(np.median(a[:, 0])), 3), round(float(np.median(a[:, 1])), 3)]
+    return out
+
+
+def _start_node(log_dir: Path, site: str, qos_depth: int, method: str,
+                timers: Path | None = None) -> tuple[subprocess.Popen, Path]:
     from ament_index_python.packages import get_package_prefix
 
     prefix = Path(get_package_prefix('flash_ros'))
@@ -62,7 +153,11 @@ def _start_node(log_dir: Path, site: str, qos_depth: int, method: str) -> tuple[
     log = log_dir / 'predictor.log'
     cmd = [str(exe), '--ros-args', '--params-file', str(params), '-p', f'site:={site}',
            '-p', f'qos_depth:={qos_depth}', '-p', f'method:={method}']
-    proc = subprocess.Popen(cmd, stdout=open(log, 'wb'), stderr=subprocess.STDOUT)
+    env = os.environ.copy()
+    if timers is not None:  # the same node code, through the timers of _timed_node
+        cmd[:1] = [sys.executable, str(Path(__file__).resolve()), '--timed-node']
+        env[TIMERS_ENV] = str(timers)
+    proc = subprocess.Popen(cmd, stdout=open(log, 'wb'), stderr=subprocess.STDOUT, env=env)
     end = time.monotonic() + 120
     while 'ready:' not in log.read_text(errors='replace'):
         if proc.poll() is not None or time.monotonic() > end:
@@ -82,6 +177,7 @@ def main() -> int:
     ap.add_argument('--markers', action='store_true', help='also subscribe the MarkerArray (the node then builds it)')
     ap.add_argument('--qos-depth', type=int, default=100)
     ap.add_argument('--method', default='flash', help='flash, or cv to measure the node and DDS without the model')
+    ap.add_argument('--breakdown', action='store_true', help='time the stages inside the node (see the module doc)')
     args = ap.parse_args()
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -99,7 +195,8 @@ def main() -> int:
     from std_msgs.msg import Float64
     from visualization_msgs.msg import MarkerArray
 
-    proc, log = _start_node(log_dir, args.site, args.qos_depth, args.method)
+    timers = log_dir / 'timers.json' if args.breakdown else None
+    proc, log = _start_node(log_dir, args.site, args.qos_depth, args.method, timers)
     load_before = os.getloadavg()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('bench_node_latency')
@@ -166,10 +263,14 @@ def main() -> int:
         'machine': f'{platform.processor() or platform.machine()}, {os.cpu_count()} cores, no GPU',
         'load_avg_before_after': [round(load_before[0], 2), round(load_after[0], 2)],
         'node_exit': rc,
+        'node_dds': next((line.split('dds=', 1)[1].strip() for line in log.read_text(errors='replace').splitlines()
+                          if 'ready:' in line and 'dds=' in line), 'not logged'),
     }
+    if timers is not None:
+        result['breakdown_ms'] = _breakdown(timers, sent, received, counted)
     print(json.dumps(result, indent=2))
     return 0 if result['lost'] == 0 and rc == 0 else 1
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(_timed_node() if sys.argv[1:2] == ['--timed-node'] else main())

@@ -152,6 +152,23 @@ def test_fast_encoder_bytes_equal_rosbags_serializer(n, frame_id):
     assert encode_predictions(pred) == codec.serialize(codec.predictions_msg(pred), codec.POINTCLOUD2)
 
 
+@pytest.mark.parametrize('n', [0, 1, 250])
+def test_encoder_with_exact_header_stamp(n):
+    """`header_stamp` (the node copies its input's stamp) gives the rosbags bytes with that stamp, nothing else."""
+    pred = Predictions(stamp=1118846985.2, table=random_predictions(n))
+    stamp = (1118846985, 200_000_123)  # not representable as float seconds
+    msg = codec.predictions_msg(pred)
+    msg.header.stamp = codec.Time(sec=stamp[0], nanosec=stamp[1])
+    want = codec.serialize(msg, codec.POINTCLOUD2)
+    assert encode_predictions(pred, header_stamp=stamp) == want
+    strided = Predictions(stamp=pred.stamp, table=random_predictions(2 * n)[::2])  # not contiguous: still exact
+    msg = codec.predictions_msg(strided)
+    msg.header.stamp = codec.Time(sec=stamp[0], nanosec=stamp[1])
+    assert encode_predictions(strided, header_stamp=stamp) == codec.serialize(msg, codec.POINTCLOUD2)
+    big_endian = random_predictions(n).astype(PREDICTION_DTYPE.newbyteorder('>'))  # rosbags path
+    assert codec.encode_table(big_endian, pred.stamp, header_stamp=stamp)[4:12] == want[4:12]
+
+
 FLOAT_TYPES = ('<f4', '<f8', '>f4', '>f8')
 INT_TYPES = ('<u4', '<i4', '<u2', '<i2', 'u1', '>u4')
 
