@@ -135,6 +135,10 @@ def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
         for key, v in zip(hops, values, strict=True):
             hops[key].append(v * 1e3)
     out = {k: round(float(np.median(v)), 2) for k, v in hops.items() if v}
+    late = np.array(hops['output hop (published -> probe callback)'])
+    if late.size:  # a DDS repair (dropped fragments re-sent) shows as an output hop of ~10 ms or more
+        out['output hop p90'] = round(float(np.percentile(late, 90)), 2)
+        out['output hop > 5 ms, share of frames'] = round(float(np.mean(late > 5.0)), 3)
     skip = 10
     for name, rows in doc['stages'].items():
         a = np.array(rows[skip:] if len(rows) > 2 * skip else rows).reshape(-1, 2)
