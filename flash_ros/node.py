@@ -145,9 +145,12 @@ def fastdds_profile(environ=os.environ, cwd: Path | None = None) -> str:
     user += [name for name in FASTDDS_USER_FILES if (cwd / name).is_file()]
     if user:
         return f'user profile ({", ".join(user)})'
-    fd, path = tempfile.mkstemp(prefix='flash_ros_fastdds_', suffix='.xml')
-    with os.fdopen(fd, 'w') as fh:
-        fh.write(FASTDDS_PROFILE)
+    try:
+        fd, path = tempfile.mkstemp(prefix='flash_ros_fastdds_', suffix='.xml')
+        with os.fdopen(fd, 'w') as fh:
+            fh.write(FASTDDS_PROFILE)
+    except OSError as exc:  # no writable temporary folder: Fast DDS' defaults still work, only slower
+        return f'Fast DDS defaults (cannot write the profile: {exc})'
     environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
     return f'shm segment {SHM_SEGMENT_SIZE >> 20} MiB'
 

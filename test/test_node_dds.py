@@ -62,6 +62,15 @@ def test_other_rmw_left_alone(tmp_path: Path):
     fastdds_profile_done(env)
 
 
+def test_unwritable_temporary_folder_falls_back_to_defaults(tmp_path: Path, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, 'Permission denied')
+    monkeypatch.setattr(node_mod.tempfile, 'mkstemp', refuse)
+    env: dict[str, str] = {}
+    assert fastdds_profile(env, cwd=tmp_path).startswith('Fast DDS defaults (cannot write the profile')
+    assert env == {}
+
+
 def test_installed_node_reports_its_profile(tmp_path: Path, monkeypatch):
     for name in FASTDDS_USER_SETTINGS:
         monkeypatch.delenv(name, raising=False)
