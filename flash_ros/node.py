@@ -452,8 +452,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         try:
             _parse_args(remove_ros_args(args)[1:])
-            dds = fastdds_profile()
             try:
+                dds = fastdds_profile()
                 rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
                 node = rclpy.create_node(NODE_NAME)  # creates the DDS participant: the profile is read
             finally:

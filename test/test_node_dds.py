@@ -58,8 +58,11 @@ def test_other_rmw_left_alone(tmp_path: Path):
     env = {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}
     assert fastdds_profile(env, cwd=tmp_path) == 'not Fast DDS (rmw_cyclonedds_cpp)'
     assert env == {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}
-    assert fastdds_profile({'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}, cwd=tmp_path).startswith('shm segment')
-    fastdds_profile_done(env)
+    fast = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
+    assert fastdds_profile(fast, cwd=tmp_path).startswith('shm segment')
+    path = Path(fast['FASTRTPS_DEFAULT_PROFILES_FILE'])
+    fastdds_profile_done(fast)
+    assert fast == {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'} and not path.exists()
 
 
 def test_unwritable_temporary_folder_falls_back_to_defaults(tmp_path: Path, monkeypatch):
