@@ -86,8 +86,25 @@ class _Agents:
         return _Agents(self.ids[index], self.last_seen[index], self.ht[index], self.hx[index], self.hy[index])
 
 
+def _runs(i0: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Split output columns into runs (c0, c1, first source column, step): i0 advances by a constant step > 0
+    inside a run."""
+    runs, c0 = [], 0
+    while c0 < i0.size:
+        st = int(i0[c0 + 1] - i0[c0]) if c0 + 1 < i0.size else 1
+        c1 = c0 + 1
+        if st > 0:
+            while c1 < i0.size and i0[c1] - i0[c1 - 1] == st:
+                c1 += 1
+        runs.append((c0, c1, int(i0[c0]), max(st, 1)))
+        c0 = c1
+    return runs
+
+
 class Predictor:
     """Stateful multi-agent predictor; see the module docstring."""
+
+    _OUT_FIELDS = ('x', 'y', 'yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy')
 
     def __init__(self, cfg: PredictorConfig | None = None, roadmap=None, model=None):
         self.cfg = cfg or PredictorConfig()
@@ -116,6 +133,15 @@ class Predictor:
         horizon_steps = len(self._t) - 1
         need = int(np.ceil(max(self.cfg.max_gap, self.cfg.drop_after) / self.cfg.trajectory.dt)) + 2
         self._keep = min(horizon_steps + 1, need)
+        # output sampling plan of `_table`: linear interpolation of the 10 Hz trajectories at the output times
+        f = self._t_out / self.cfg.trajectory.dt
+        i0 = np.minimum(np.floor(f + 1e-9).astype(np.int64), len(self._t) - 2)
+        w = f - i0
+        self._out_step = int(i0[0]) if i0.size else 1
+        regular = bool(np.all(np.abs(w) < 1e-9)) and np.array_equal(i0, self._out_step * np.arange(1, i0.size + 1))
+        self._out_runs = None if regular else _runs(i0)
+        self._out_wa, self._out_wb = 1.0 - w, w
+        self._out_tiled = (np.zeros(0), np.zeros(0))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -314,31 +340,48 @@ class Predictor:
     def _table(self, agents: AgentState, goal_agent, goal_id, goal_type, prob, traj: Trajectories) -> np.ndarray:
         """PREDICTION_DTYPE rows, ordered by (id, goal, t): trajectories sampled at the output times."""
         m, k = len(goal_agent), self._t_out.size
-        table = np.zeros(m * k, dtype=PREDICTION_DTYPE)
         if m == 0:
-            return table
-        f = self._t_out / self.cfg.trajectory.dt
-        i0 = np.minimum(np.floor(f + 1e-9).astype(np.int64), len(self._t) - 2)
-        w = f - i0
-        step = int(i0[0]) if i0.size else 1
-        # the usual case: output times are every `step`-th trajectory step, a strided view (no gather)
-        regular = bool(np.all(np.abs(w) < 1e-9)) and np.array_equal(i0, step * np.arange(1, k + 1))
-
-        def at(arr):
-            if regular:
-                return arr[:, step:step * k + 1:step]
-            return (1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]
-
+            return np.zeros(0, dtype=PREDICTION_DTYPE)
+        # every byte of a row is written below (the fields tile the 45-byte record), so no zero fill
+        table = np.empty(m * k, dtype=PREDICTION_DTYPE)
+        # per-pair fields repeated into flat field views (much faster than broadcasting into the packed grid)
+        table['id'] = np.repeat(agents.id[goal_agent], k)
+        table['goal'] = np.repeat(goal_id, k)
+        table['goal_type'] = np.repeat(goal_type, k)
+        table['probability'] = np.repeat(prob, k)
         grid = table.reshape(m, k)
-        grid['id'] = agents.id[goal_agent][:, None]
-        grid['goal'] = goal_id[:, None]
-        grid['goal_type'] = goal_type[:, None]
-        grid['probability'] = prob[:, None]
         grid['t'] = self._t_out[None, :]
-        for name, arr in (('x', traj.x), ('y', traj.y), ('yaw', traj.yaw), ('speed', traj.speed),
-                          ('cov_xx', traj.cov_xx), ('cov_xy', traj.cov_xy), ('cov_yy', traj.cov_yy)):
-            grid[name] = at(arr)
+        runs = self._out_runs
+        if runs is None:  # output times on the trajectory steps: a strided view, no arithmetic
+            step = self._out_step
+            for name in self._OUT_FIELDS:
+                grid[name] = getattr(traj, name)[:, step:step * k + 1:step]
+            return table
+        # (1 - w) * arr[:, i0] + w * arr[:, i0 + 1], the same operations as a plain gather-and-interpolate, but
+        # the columns are copied run by run from strided views and the arithmetic is flat (a row of weights
+        # broadcast over the (m, k) grid is several times slower than tiled weights)
+        wa, wb = self._out_weights(m)
+        a, b = np.empty((m, k)), np.empty((m, k))
+        fa, fb = a.reshape(-1), b.reshape(-1)
+        for name in self._OUT_FIELDS:
+            arr = getattr(traj, name)
+            for c0, c1, s0, st in runs:
+                stop = s0 + st * (c1 - c0 - 1) + 1
+                np.copyto(a[:, c0:c1], arr[:, s0:stop:st])
+                np.copyto(b[:, c0:c1], arr[:, s0 + 1:stop + 1:st])
+            np.multiply(wa, fa, out=fa)
+            np.multiply(wb, fb, out=fb)
+            fa += fb
+            grid[name] = a
         return table
+
+    def _out_weights(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """(1 - w) and w of the output interpolation tiled over m pairs, flat (m * k,) (cached, grown as needed)."""
+        k = self._t_out.size
+        if self._out_tiled[0].size < m * k:
+            cap = max(m, 2 * self._out_tiled[0].size // max(k, 1), 64)
+            self._out_tiled = (np.tile(self._out_wa, cap), np.tile(self._out_wb, cap))
+        return self._out_tiled[0][:m * k], self._out_tiled[1][:m * k]
 
     def _remember(self, keys, prob, traj: Trajectories, renew: np.ndarray, stamp: float, agents: AgentState) -> None:
         """Keep this frame's pairs (with the new trajectory where `renew`, else the stored one), and the pairs
