@@ -210,9 +210,10 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     v_tgt = np.ascontiguousarray(v_ref[:, target_idx].T)
     k_wb = cfg.k_steer * wheelbase
     half_dt_wb = 0.5 * dt / wheelbase
-    lo_a, hi_a = -cfg.max_accel, cfg.max_accel
-    dj = cfg.max_jerk * dt
-    k_speed = cfg.k_speed
+    # loop constants as 0-d arrays: a Python float operand costs a conversion on every ufunc call
+    lo_a, hi_a = np.array(-cfg.max_accel), np.array(cfg.max_accel)
+    dj = np.array(cfg.max_jerk * dt)
+    k_speed, dt0, zero = np.array(float(cfg.k_speed)), np.array(dt), np.array(0.0)
 
     # longitudinal loop first: the speed loop does not depend on the steering, so every per-step
     # quantity derived from the speed can then be computed for all steps at once
@@ -221,21 +222,22 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     v = v_all[0]
     v[:] = v0
     a = a_all[0]
-    np.clip(np.asarray(accel, dtype=np.float64), lo_a, hi_a, out=a)
-    tmp = np.empty(m)
+    np.clip(np.asarray(accel, dtype=np.float64), -cfg.max_accel, cfg.max_accel, out=a)
+    tmp, lo_j, hi_j = np.empty(m), np.empty(m), np.empty(m)
+    subtract, multiply, add, maximum = np.subtract, np.multiply, np.add, np.maximum
     for k in range(n - 1):
         # P control towards the target tau steps ahead, jerk- then accel-limited (written in place:
         # each step's state is its row of v_all / a_all)
-        np.subtract(v_tgt[k], v, out=tmp)
-        tmp *= k_speed
+        subtract(v_tgt[k], v, out=tmp)
+        multiply(tmp, k_speed, out=tmp)
         a_new = a_all[k + 1]
-        _clip(tmp, a - dj, a + dj, out=a_new)
+        _clip(tmp, subtract(a, dj, out=lo_j), add(a, dj, out=hi_j), out=a_new)
         _clip(a_new, lo_a, hi_a, out=a_new)
         a = a_new
         v_new = v_all[k + 1]
-        np.multiply(a, dt, out=v_new)
-        v_new += v
-        np.maximum(v_new, 0.0, out=v_new)  # a standing vehicle stays put (brake at standstill)
+        multiply(a, dt0, out=v_new)
+        add(v_new, v, out=v_new)
+        maximum(v_new, zero, out=v_new)  # a standing vehicle stays put (brake at standstill)
         v = v_new
     # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see the note at the top)
     # (each (T+1, m) array is built in place where it can: these passes are memory-bound)
@@ -251,8 +253,12 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     np.minimum(bound, np.tan(cfg.max_steer), out=bound)
     neg_bound = -bound
     step = np.multiply(cfg.max_jerk * dt * wheelbase, inv_v2, out=inv_v2)
-    u_gain = v_all * half_dt_wb  # half-step heading change per unit tan(steer)
-    v_dt = v_all * dt
+    # minus the half-step heading change per unit tan(steer): the loop turns the conjugate heading
+    nu_gain = v_all * -half_dt_wb
+    # v dt as complex (imaginary part 0): v dt * heading is then a complex-complex product, the same
+    # operation numpy performs for a real operand (it casts it to complex), without the cast
+    v_dt_c = np.zeros((n, m), dtype=np.complex128)
+    v_dt = np.multiply(v_all, dt, out=v_dt_c.real)
     f_gain = v_dt * inv_h  # progress in points per unit Re(heading * conj(segment)): v dt / h^2
     f_gain *= inv_h
 
@@ -265,50 +271,69 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     seg0 = pz[base + 1] - pz[base]
     f = ((q - pz[base]) * seg0.conj()).real * inv_h * inv_h
 
+    # The loop carries the conjugate heading hc = conj(h): the pursuit angle needs g * conj(h) and the
+    # progress Re(h_mid * conj(seg)) = Re(conj(h_mid) * seg), so only the position update needs a
+    # conjugate. Conjugation is exact, so every value is the one the plain formulation gives.
     out_q = np.empty((n, m), dtype=np.complex128)
-    out_h = np.empty((n, m), dtype=np.complex128)
+    out_hc = np.empty((n, m), dtype=np.complex128)
     out_tan = np.empty((n, m))
-    out_q[0], out_h[0] = q, h
-    q, h = out_q[0], out_h[0]
+    out_q[0] = q
+    np.conjugate(h, out=out_hc[0])
+    q, hc = out_q[0], out_hc[0]
     tan_d = np.zeros(m)  # the start state drives straight (the wire has no yaw rate)
-    rot = np.empty(m, dtype=np.complex128)
+    pz1 = pz[1:]  # pz1[j] = pz[j + 1]
+    last = np.full(m, last_seg, dtype=np.int64)
+    g, c, u, u2, cmd, r, lower, upper, df = (np.empty(m) for _ in range(9))
+    j = np.empty(m, np.int64)
+    frac = np.zeros(m, dtype=np.complex128)  # real part = position within the segment, imaginary part stays 0
+    tgt, w, seg, hm, hmc, dq, pr = (np.empty(m, dtype=np.complex128) for _ in range(7))
+    rotc = np.empty(m, dtype=np.complex128)  # conj of the half-step rotation
+    frac_re, rot_re, rot_im, w_im, pr_re = frac.real, rotc.real, rotc.imag, w.imag, pr.real
+    c24, c6, half, one = np.array(24.0), np.array(6.0), np.array(0.5), np.array(1.0)
+    minimum, divide, conjugate, absolute = np.minimum, np.divide, np.conjugate, np.absolute
     for k in range(n):
         # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
-        g = np.maximum(f + ld_pts[k], 0.0)
-        i = np.minimum(g.astype(np.int64), last_seg)
-        j = base + i
+        add(f, ld_pts[k], out=g)
+        maximum(g, zero, out=g)
+        i = g.astype(np.int64)
+        minimum(i, last, out=i)
+        add(i, base, out=j)
         p0 = pz[j]
-        seg = pz[j + 1] - p0
-        g = (g - i) * seg
-        g += p0
-        g -= q
-        w = g * h.conj()  # g - i > 1: extrapolated past the path's end
-        cmd = k_over_ld[k] * w.imag
-        cmd /= np.abs(w)
+        subtract(pz1[j], p0, out=seg)
+        subtract(g, i, out=frac_re)
+        multiply(frac, seg, out=tgt)
+        add(tgt, p0, out=tgt)
+        subtract(tgt, q, out=tgt)  # g - i > 1: extrapolated past the path's end
+        multiply(tgt, hc, out=w)
+        multiply(k_over_ld[k], w_im, out=cmd)
+        divide(cmd, absolute(w, out=r), out=cmd)
         st = step[k]
-        lower = np.maximum(tan_d - st, neg_bound[k])
-        upper = np.minimum(tan_d + st, bound[k])
+        maximum(subtract(tan_d, st, out=lower), neg_bound[k], out=lower)
+        minimum(add(tan_d, st, out=upper), bound[k], out=upper)
         tan_d = _clip(cmd, lower, upper, out=out_tan[k])
         if k == n - 1:
             break
         # bicycle step along the mid-step heading; the half-step rotation by its 4th-order series
-        # (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy)
-        u = u_gain[k] * tan_d
-        u2 = u * u
-        c = u2 / 24.0  # rot = (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6), written into rot's real and imag parts
-        np.subtract(0.5, c, out=c)
-        c *= u2
-        np.subtract(1.0, c, out=rot.real)
-        np.divide(u2, 6.0, out=c)
-        np.subtract(1.0, c, out=c)
-        np.multiply(u, c, out=rot.imag)
-        h_mid = h * rot
-        q = np.add(q, v_dt[k] * h_mid, out=out_q[k + 1])
-        h = np.multiply(h_mid, rot, out=out_h[k + 1])
+        # (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy); u is minus the angle, so
+        # the series gives conj(rot) directly: (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
+        multiply(nu_gain[k], tan_d, out=u)
+        multiply(u, u, out=u2)
+        divide(u2, c24, out=c)
+        subtract(half, c, out=c)
+        multiply(c, u2, out=c)
+        subtract(one, c, out=rot_re)
+        divide(u2, c6, out=c)
+        subtract(one, c, out=c)
+        multiply(u, c, out=rot_im)
+        multiply(hc, rotc, out=hmc)  # conj of the mid-step heading
+        conjugate(hmc, out=hm)
+        q = add(q, multiply(v_dt_c[k], hm, out=dq), out=out_q[k + 1])
+        hc = multiply(hmc, rotc, out=out_hc[k + 1])
         # progress: speed along the path direction at the goal point (the path is smooth on that scale)
-        h_mid *= seg.conj()
-        f = f + f_gain[k] * h_mid.real
+        multiply(hmc, seg, out=pr)
+        add(f, multiply(f_gain[k], pr_re, out=df), out=f)
 
+    out_h = np.conjugate(out_hc, out=out_hc)
     out_v, out_a = v_all, a_all
     h = out_h.T  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
     tan_d, v_r = np.ascontiguousarray(out_tan.T), np.ascontiguousarray(out_v.T)
@@ -316,8 +341,15 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     centre = out_q.T + lr * h
     yaw_t = np.empty((m, n))
     yaw_t[:, 0] = yaw0
-    np.cumsum(v_r[:, :-1] * tan_d[:, :-1] * (2.0 * half_dt_wb[:, None]), axis=1, out=yaw_t[:, 1:])
-    yaw_t[:, 1:] += yaw0[:, None]
+    # heading increments summed along time in the loops' (step, pair) layout, one row at a time (numpy's
+    # cumsum runs one pair at a time over 50 steps, slower than 50 calls over all pairs); the same products
+    # and the same sequential sums as np.cumsum
+    dyaw = v_all[:-1] * out_tan[:-1]
+    dyaw *= 2.0 * half_dt_wb
+    for k in range(1, n - 1):
+        add(dyaw[k - 1], dyaw[k], out=dyaw[k])
+    dyaw += yaw0
+    yaw_t[:, 1:] = dyaw.T
     tan_slip = lr / wb * tan_d
     lat_acc = v_r * v_r
     lat_acc *= tan_d
@@ -330,7 +362,7 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     # covariance: along the body heading (the slip angle is a few hundredths of a radian)
     var_lon = variance_along(var, t)
     sd_lat = cfg.lateral_sigma0 + cfg.lateral_sigma_rate * t
-    cxx, cxy, cyy = _covariance(h.real, h.imag, var_lon, sd_lat * sd_lat)
+    cxx, cxy, cyy = _covariance(np.ascontiguousarray(h.real), np.ascontiguousarray(h.imag), var_lon, sd_lat * sd_lat)
     return Trajectories(t, np.ascontiguousarray(centre.real), np.ascontiguousarray(centre.imag), yaw_t, speed_c,
                         np.ascontiguousarray(out_a.T), lat_acc, tan_d, tan_slip, cxx, cxy, cyy)
 
