@@ -303,44 +303,63 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
     dx = x[None, :] - x[:, None]
     dy = y[None, :] - y[:, None]
-    dist = np.hypot(dx, dy)
+    # centre distances only where they can be within the radius (|dx|, |dy| <= radius; hypot is the costly
+    # part of the n x n geometry), +inf elsewhere: `near` is unchanged
+    radius = cfg.radius
+    box = np.abs(dx) <= radius
+    box &= np.abs(dy) <= radius
+    dist = np.full((n, n), np.inf)
+    dist[box] = np.hypot(dx[box], dy[box])
     lon = dx * np.cos(agents.yaw)[:, None] + dy * np.sin(agents.yaw)[:, None]
-    near = dist <= cfg.radius
+    near = dist <= radius
     np.fill_diagonal(near, False)
     n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
+    member = on_line(reach, np.arange(reach.shape[0]), lane)  # (L, n): agent j is on lane i's line
     # front agents: ahead on the followed lane line (goal lane for follow, current lane for change)
     followed = np.where(change, lane[agent], goal_lane)
-    front, front_valid = _select(agent, followed, np.ones(m, bool), near & (lon > 0), lon, lane, reach, n_f)
+    front, front_valid = _select(agent, followed, np.ones(m, bool), near & (lon > 0), lon, member, n_f)
     # side agents (change family): on the target lane's line, ahead or behind, nearest centre first
-    side, side_valid = _select(agent, goal_lane, change, near, dist, lane, reach, n_s)
-    return Neighbours(change, front, front_valid, lon[agent[:, None], front], side, side_valid,
-                      lon[agent[:, None], side], dist[agent[:, None], side])
+    side, side_valid = _select(agent, goal_lane, change, near, dist, member, n_s)
+    rows = agent[:, None]
+    return Neighbours(change, front, front_valid, lon[rows, front], side, side_valid, lon[rows, side],
+                      np.hypot(dx[rows, side], dy[rows, side]))
 
 
-def _select(agent, line_lane, active, ok, key, lane, reach, k) -> tuple[np.ndarray, np.ndarray]:
-    """Per goal row, the k agents with the smallest `key` among `ok` agents on `line_lane`'s line."""
+def _select(agent, line_lane, active, ok, key, member, k) -> tuple[np.ndarray, np.ndarray]:
+    """Per goal row, the k agents with the smallest `key` among `ok` agents on `line_lane`'s line.
+
+    `member` (L, n) says which agents are on each lane's line. Ties go to the lower agent index. Solved once
+    per distinct (agent, line lane) row, by k successive row-wise argmins over the masked keys.
+    """
     m = agent.size
     idx = np.zeros((m, k), np.int64)
     valid = np.zeros((m, k), bool)
     if k == 0 or m == 0 or not active.any():
         return idx, valid
-    n_l = reach.shape[0]
-    pair = np.where(active & (line_lane >= 0) & (line_lane < n_l), agent * (n_l + 1) + line_lane, -1)
-    uniq, inv = np.unique(pair, return_inverse=True)
-    live = uniq >= 0
-    ua, ul = uniq // (n_l + 1), uniq % (n_l + 1)
-    cand = ok[ua] & on_line(reach, np.where(live, ul, -1), lane)  # (u, n)
-    rows, cols = np.nonzero(cand)
-    kv = key[ua[rows], cols]
-    order = np.lexsort((kv, rows))
-    rows, cols = rows[order], cols[order]
-    first = np.searchsorted(rows, rows)  # rows are sorted: first occurrence of each row
-    rank = np.arange(rows.size) - first
-    keep = rank < k
-    u_idx = np.zeros((uniq.size, k), np.int64)
-    u_val = np.zeros((uniq.size, k), bool)
-    u_idx[rows[keep], rank[keep]] = cols[keep]
-    u_val[rows[keep], rank[keep]] = True
+    n_l, n = member.shape
+    live = active & (line_lane >= 0) & (line_lane < n_l)
+    # distinct (agent, line) codes, sorted, and each row's position among them (np.unique through a dense table)
+    code = np.where(live, agent * n_l + line_lane, -1) + 1
+    mark = np.zeros(n * n_l + 1, bool)
+    mark[code] = True
+    inv = np.cumsum(mark) - 1
+    inv = inv[code]
+    uniq = np.flatnonzero(mark) - 1
+    has = int(uniq[0] < 0)  # a leading -1 row (inactive goal rows): no candidates
+    uniq = uniq[1:] if has else uniq
+    ua, ul = uniq // n_l, uniq % n_l
+    masked = key[ua]
+    np.copyto(masked, np.inf, where=~(ok[ua] & member[ul]))
+    u = uniq.size
+    u_idx = np.zeros((u + has, k), np.int64)
+    u_val = np.zeros((u + has, k), bool)
+    r = np.arange(u)
+    for s in range(k):
+        best = masked.argmin(axis=1)  # the first minimum: ties by agent index, as a stable sort
+        ok_s = masked[r, best] < np.inf
+        u_idx[has:, s] = np.where(ok_s, best, 0)
+        u_val[has:, s] = ok_s
+        masked[r, best] = np.inf
     return u_idx[inv], u_val[inv]
 
 
