@@ -114,17 +114,25 @@ def on_line(reach: np.ndarray, line_lane: np.ndarray, lane: np.ndarray) -> np.nd
 
 # --------------------------------------------------------------------------- geometry
 
+def _corners_xy(x, y, c, s, length, width) -> tuple[np.ndarray, np.ndarray]:
+    """(k, 4) corner x and y of oriented boxes, counter-clockwise, from the heading's cosine and sine."""
+    hl, hw = 0.5 * np.asarray(length, np.float64), 0.5 * np.asarray(width, np.float64)
+    px = _LX[None, :] * hl[:, None]
+    py = _LY[None, :] * hw[:, None]
+    c, s = c[:, None], s[:, None]
+    cx = np.asarray(x, np.float64)[:, None] + c * px - s * py
+    cy = np.asarray(y, np.float64)[:, None] + s * px + c * py
+    return cx, cy
+
+
+_LX = np.array([1.0, -1.0, -1.0, 1.0])
+_LY = np.array([1.0, 1.0, -1.0, -1.0])
+
+
 def box_corners(x, y, yaw, length, width, cs=None) -> np.ndarray:
     """(k, 4, 2) corners of oriented boxes, counter-clockwise; `cs` = (cos(yaw), sin(yaw)) if already known."""
     c, s = (np.cos(yaw), np.sin(yaw)) if cs is None else cs
-    hl, hw = 0.5 * np.asarray(length, np.float64), 0.5 * np.asarray(width, np.float64)
-    lx = np.array([1.0, -1.0, -1.0, 1.0])
-    ly = np.array([1.0, 1.0, -1.0, -1.0])
-    px = lx[None, :] * hl[:, None]
-    py = ly[None, :] * hw[:, None]
-    cx = np.asarray(x, np.float64)[:, None] + c[:, None] * px - s[:, None] * py
-    cy = np.asarray(y, np.float64)[:, None] + s[:, None] * px + c[:, None] * py
-    return np.stack([cx, cy], axis=-1)
+    return np.stack(_corners_xy(x, y, c, s, length, width), axis=-1)
 
 
 def _point_box_dist(px, py, cx, cy, yaw, hl, hw, cs=None) -> np.ndarray:
@@ -145,27 +153,35 @@ def box_distance(xa, ya, ha, la, wa, xb, yb, hb, lb, wb) -> np.ndarray:
     """
     xa, ya, ha, la, wa, xb, yb, hb, lb, wb = (np.asarray(v, np.float64) for v in (xa, ya, ha, la, wa, xb, yb, hb,
                                                                                   lb, wb))
-    if xa.size == 0:
+    k = xa.size
+    if k == 0:
         return np.zeros(0)
-    # each heading's cosine and sine once (the same values the helpers would compute)
-    cos_a, sin_a, cos_b, sin_b = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
-    ca = box_corners(xa, ya, ha, la, wa, cs=(cos_a, sin_a))
-    cb = box_corners(xb, yb, hb, lb, wb, cs=(cos_b, sin_b))
-    d_ab = _point_box_dist(cb[..., 0], cb[..., 1], xa[:, None], ya[:, None], ha[:, None], 0.5 * la[:, None],
-                           0.5 * wa[:, None], cs=(cos_a[:, None], sin_a[:, None])).min(axis=1)
-    d_ba = _point_box_dist(ca[..., 0], ca[..., 1], xb[:, None], yb[:, None], hb[:, None], 0.5 * lb[:, None],
-                           0.5 * wb[:, None], cs=(cos_b[:, None], sin_b[:, None])).min(axis=1)
-    # separating axes: the two axes of each box; projected half extent of a box on unit axis u.
-    # For h = ha (hb) itself h - ha = 0 exactly, so cos = 1 and sin = 0 without evaluating them.
-    dx, dy = xb - xa, yb - ya
-    sep = np.zeros(xa.shape, bool)
-    for h, cs_h, own_a, own_b in ((ha, (cos_a, sin_a), True, False), (ha + np.pi / 2, None, False, False),
-                                  (hb, (cos_b, sin_b), False, True), (hb + np.pi / 2, None, False, False)):
-        c_h, s_h = (np.cos(h), np.sin(h)) if cs_h is None else cs_h
-        ra = 0.5 * (la * 1.0 + wa * 0.0) if own_a else 0.5 * (la * np.abs(np.cos(h - ha)) + wa * np.abs(np.sin(h - ha)))
-        rb = 0.5 * (lb * 1.0 + wb * 0.0) if own_b else 0.5 * (lb * np.abs(np.cos(h - hb)) + wb * np.abs(np.sin(h - hb)))
-        sep |= np.abs(dx * c_h + dy * s_h) > ra + rb
-    return np.where(sep, np.minimum(d_ab, d_ba), 0.0)
+    # Both directions in one pass over 2k boxes (rows :k: corners of b against box a, rows k: the reverse) and
+    # the four separating axes stacked as (4, k): the same element-wise operations as one pair at a time.
+    sx, sy, sh, sl, sw = (np.concatenate(p) for p in ((xa, xb), (ya, yb), (ha, hb), (la, lb), (wa, wb)))
+    cos_s, sin_s = np.cos(sh), np.sin(sh)
+    swap = np.r_[k:2 * k, 0:k]
+    cx, cy = _corners_xy(sx[swap], sy[swap], cos_s[swap], sin_s[swap], sl[swap], sw[swap])
+    d = _point_box_dist(cx, cy, sx[:, None], sy[:, None], None, 0.5 * sl[:, None], 0.5 * sw[:, None],
+                        cs=(cos_s[:, None], sin_s[:, None])).min(axis=1)
+    # separating axes ha, ha + pi/2, hb, hb + pi/2, projected half extent of a box on unit axis u: for the box's
+    # own axis h - h_box = 0 exactly, so cos = 1 and sin = 0 and the general formula gives the exact half length
+    axes = np.stack([ha, ha + np.pi / 2, hb, hb + np.pi / 2])
+    c_h = np.cos(axes)
+    s_h = np.sin(axes)
+    rel_a, rel_b = axes - ha, axes - hb
+    ra = la * np.abs(np.cos(rel_a))
+    ra += wa * np.abs(np.sin(rel_a))
+    ra *= 0.5
+    rb = lb * np.abs(np.cos(rel_b))
+    rb += wb * np.abs(np.sin(rel_b))
+    rb *= 0.5
+    ra += rb
+    c_h *= xb - xa
+    s_h *= yb - ya
+    c_h += s_h
+    sep = (np.abs(c_h, out=c_h) > ra).any(axis=0)
+    return np.where(sep, np.minimum(d[:k], d[k:]), 0.0)
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -303,13 +319,13 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
     dx = x[None, :] - x[:, None]
     dy = y[None, :] - y[:, None]
-    # centre distances only where they can be within the radius (|dx|, |dy| <= radius; hypot is the costly
-    # part of the n x n geometry), +inf elsewhere: `near` is unchanged
-    radius = cfg.radius
-    box = np.abs(dx) <= radius
-    box &= np.abs(dy) <= radius
+    # centre distances (hypot: the costly part of the n x n geometry) only where the squared distance can be
+    # within the radius, +inf elsewhere (hypot is within an ulp, so a 1e-9 relative margin keeps `near` exact)
+    radius = float(cfg.radius)
+    d2 = dx * dx
+    d2 += dy * dy
     dist = np.full((n, n), np.inf)
-    dist[box] = np.hypot(dx[box], dy[box])
+    np.hypot(dx, dy, out=dist, where=d2 <= radius * radius * (1.0 + 1e-9))
     lon = dx * np.cos(agents.yaw)[:, None] + dy * np.sin(agents.yaw)[:, None]
     near = dist <= radius
     np.fill_diagonal(near, False)
