@@ -214,6 +214,7 @@ class _Tables:
     t_start_lane: np.ndarray  # (T,) lane the agent is projected on (route starts at its s = 0)
     t_offset: np.ndarray  # (T,) bool: FOLLOW_OFFSET
     t_route: np.ndarray  # (T,) row of `samples`
+    t_by_id: np.ndarray  # (T,) template indices with each lane's templates in goal-id order
     fine: np.ndarray  # (R * Q * K, 2): row (r * Q + p) * K + i is route r at arc -PRE_MARGIN + (i + p / Q) spacing
     fine_windows: np.ndarray  # contiguous windows: fine_windows[j] = fine[j : j + P]
     normals: np.ndarray  # (R * K, 2) left unit normals every `spacing` metres
@@ -323,11 +324,13 @@ def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
                               strides=(2 * item, 2 * item, item), writeable=False)
     normal_windows = as_strided(normals, shape=(len(normals) - (n_points - 1), n_points, 2),
                                 strides=(2 * item, 2 * item, item), writeable=False)
+    t_id = np.array(cols[2], np.uint32)
     return _Tables(
         tmpl_start=np.array(starts, np.int64), tmpl_count=np.array(counts, np.int64),
-        t_type=np.array(cols[1], np.uint8), t_id=np.array(cols[2], np.uint32), t_lane=np.array(cols[3], np.int64),
+        t_type=np.array(cols[1], np.uint8), t_id=t_id, t_lane=np.array(cols[3], np.int64),
         t_start_lane=np.array(cols[4], np.int64), t_offset=np.array(cols[5], bool),
-        t_route=np.array(cols[6], np.int64), fine=fine, fine_windows=fine_windows, normals=normals,
+        t_route=np.array(cols[6], np.int64), t_by_id=np.lexsort((t_id, np.array(cols[0], np.int64))),
+        fine=fine, fine_windows=fine_windows, normals=normals,
         normal_windows=normal_windows, k=k, q=q, n_points=n_points, spacing=h)
 
 
@@ -347,10 +350,11 @@ def lane_templates(rm: RoadMap, lane: int, cfg: GoalConfig | None = None) -> lis
     return [(GoalType(a), int(b), int(c)) for a, b, c in zip(t.t_type[sl], t.t_id[sl], t.t_lane[sl], strict=True)]
 
 
-def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig) -> GoalSet:
+def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: bool = False) -> GoalSet:
     """Goals and target paths of every agent on the map, vectorised.
 
-    Agents with lane -1 (off the map) or a non-finite position get no goals.
+    Agents with lane -1 (off the map) or a non-finite position get no goals. With `by_id` each
+    agent's goals come in goal-id order (else in template order: follow, offset, changes, ...).
     """
     t = tables_for(roadmap, cfg)
     lane = np.asarray(agents.lane, dtype=np.int64)
@@ -366,6 +370,8 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig) -> Goal
     agent = np.repeat(np.arange(len(lane)), cnt)
     first = np.cumsum(cnt) - cnt
     tmpl = t.tmpl_start[safe][agent] + (np.arange(m) - first[agent])
+    if by_id:
+        tmpl = t.t_by_id[tmpl]
     x = np.asarray(agents.x, np.float64)[agent]
     y = np.asarray(agents.y, np.float64)[agent]
     start_lane = t.t_start_lane[tmpl]

@@ -189,9 +189,10 @@ class Predictor:
         goal_agent, goal_id, goal_type, traj, t_goals, t_prof = self._trajectories(agents)
 
         keys = inference.pair_keys(agents.id[goal_agent], goal_id)
-        order = np.argsort(keys, kind='stable')
-        keys, goal_agent, goal_id, goal_type = keys[order], goal_agent[order], goal_id[order], goal_type[order]
-        traj = traj.take(order)
+        if keys.size > 1 and (keys[1:] < keys[:-1]).any():  # already in key order unless off-map fallbacks
+            order = np.argsort(keys, kind='stable')
+            keys, goal_agent, goal_id, goal_type = keys[order], goal_agent[order], goal_id[order], goal_type[order]
+            traj = traj.take(order)
         if keys.size > 1 and (keys[1:] == keys[:-1]).any():
             keep = np.r_[True, keys[1:] != keys[:-1]]  # a duplicated goal id: keep the first
             keys, goal_agent, goal_id, goal_type = keys[keep], goal_agent[keep], goal_id[keep], goal_type[keep]
@@ -284,7 +285,7 @@ class Predictor:
                     traj, 0.0, 0.0)
         from flash_ros import features, goals
         tg = time.perf_counter()
-        gs = goals.extract_goals(self.roadmap, agents, self.cfg.goals)
+        gs = goals.extract_goals(self.roadmap, agents, self.cfg.goals, by_id=True)  # rows in pair-key order
         inputs = features.profile_inputs(agents, gs, self.roadmap, self.cfg.features)
         tp = time.perf_counter()
         mean, var = self.model.predict(inputs)
