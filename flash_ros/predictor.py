@@ -47,23 +47,26 @@ class _Pairs:
     stamp: np.ndarray  # time of the frame the trajectory was predicted from
     x: np.ndarray  # (k, keep)
     y: np.ndarray
-    course: np.ndarray
+    yaw: np.ndarray  # body heading; the course (velocity direction) is yaw + arctan(tan_slip)
+    tan_slip: np.ndarray
     max_lat: np.ndarray
+
+    FIELDS = ('keys', 'prob', 'stamp', 'x', 'y', 'yaw', 'tan_slip', 'max_lat')
 
     @staticmethod
     def empty(keep: int) -> _Pairs:
         z = np.zeros((0, keep))
-        return _Pairs(np.zeros(0, np.uint64), np.zeros(0), np.zeros(0), z, z, z, np.zeros(0))
+        return _Pairs(np.zeros(0, np.uint64), np.zeros(0), np.zeros(0), z, z, z, z, np.zeros(0))
 
     def take(self, index) -> _Pairs:
-        return _Pairs(*(getattr(self, k)[index] for k in ('keys', 'prob', 'stamp', 'x', 'y', 'course', 'max_lat')))
+        return _Pairs(*(getattr(self, k)[index] for k in _Pairs.FIELDS))
 
     @staticmethod
     def merge(a: _Pairs, b: _Pairs) -> _Pairs:
         keys = np.concatenate([a.keys, b.keys])
         order = np.argsort(keys, kind='stable')
         cat = {k: np.concatenate([getattr(a, k), getattr(b, k)])[order]
-               for k in ('prob', 'stamp', 'x', 'y', 'course', 'max_lat')}
+               for k in _Pairs.FIELDS[1:]}
         return _Pairs(keys[order], **cat)
 
 
@@ -329,8 +332,12 @@ class Predictor:
             def at(arr):
                 return (1.0 - w) * arr[src, i0] + w * arr[src, i0 + 1]
 
+            def course(col):  # the course at the stored columns only (the arctan of every kept step is costly)
+                return prev.yaw[src, col] + np.arctan(prev.tan_slip[src, col])
+
+            course_at = (1.0 - w) * course(i0) + w * course(i0 + 1)
             ag = goal_agent[rows]
-            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), at(prev.course), prev.max_lat[src],
+            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), course_at, prev.max_lat[src],
                                                     agents.x[ag], agents.y[ag], agents.yaw[ag], self.cfg.inference)
         post = inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference)
         # renew the stored trajectory of new pairs and of every pair of an agent that was scored (an agent seen
@@ -388,14 +395,24 @@ class Predictor:
         """Keep this frame's pairs (with the new trajectory where `renew`, else the stored one), and the pairs
         of agents unseen this frame that are not dropped yet."""
         keep = self._keep
-        new = _Pairs(keys, prob, np.full(keys.size, stamp), np.ascontiguousarray(traj.x[:, :keep]),
-                     np.ascontiguousarray(traj.y[:, :keep]), traj.yaw[:, :keep] + np.arctan(traj.tan_slip[:, :keep]),
+        new = _Pairs(keys, prob, np.full(keys.size, stamp), *(np.ascontiguousarray(getattr(traj, k)[:, :keep])
+                                                              for k in ('x', 'y', 'yaw', 'tan_slip')),
                      traj.max_abs_lat_acc)
         old = self._pairs
         if not renew.all():
             pos = np.searchsorted(old.keys, keys[~renew])  # these keys are all in old (matched pairs)
             rows = np.flatnonzero(~renew)
-            for k in ('stamp', 'x', 'y', 'course', 'max_lat'):
+            for k in _Pairs.FIELDS[2:]:
                 getattr(new, k)[rows] = getattr(old, k)[pos]
-        old = old.take(~np.isin(inference.key_agent(old.keys), agents.id))
+        # pairs of agents not in this frame (the frame's ids are sorted by `_clean`: a searchsorted membership test)
+        if old.keys.size:
+            old_agent = inference.key_agent(old.keys)
+            ids = agents.id
+            if ids.size > 1 and (ids[1:] < ids[:-1]).any():
+                seen = np.isin(old_agent, ids)
+            elif ids.size:
+                seen = ids[np.minimum(np.searchsorted(ids, old_agent), ids.size - 1)] == old_agent
+            else:
+                seen = np.zeros(old_agent.size, bool)
+            old = old.take(~seen)
         self._pairs = _Pairs.merge(old, new) if old.keys.size else new
