@@ -210,7 +210,9 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     v_tgt = np.ascontiguousarray(v_ref[:, target_idx].T)
     k_wb = cfg.k_steer * wheelbase
     half_dt_wb = 0.5 * dt / wheelbase
-    # loop constants as 0-d arrays: a Python float operand costs a conversion on every ufunc call
+    # loop constants as 0-d arrays: a Python float operand costs a conversion on every ufunc call (and the
+    # loops pass `out` positionally, except to maximum/minimum where that is deprecated: keyword parsing is
+    # measurable at ~2000 calls per rollout)
     lo_a, hi_a = np.array(-cfg.max_accel), np.array(cfg.max_accel)
     dj = np.array(cfg.max_jerk * dt)
     k_speed, dt0, zero = np.array(float(cfg.k_speed)), np.array(dt), np.array(0.0)
@@ -228,15 +230,15 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     for k in range(n - 1):
         # P control towards the target tau steps ahead, jerk- then accel-limited (written in place:
         # each step's state is its row of v_all / a_all)
-        subtract(v_tgt[k], v, out=tmp)
-        multiply(tmp, k_speed, out=tmp)
+        subtract(v_tgt[k], v, tmp)
+        multiply(tmp, k_speed, tmp)
         a_new = a_all[k + 1]
-        _clip(tmp, subtract(a, dj, out=lo_j), add(a, dj, out=hi_j), out=a_new)
-        _clip(a_new, lo_a, hi_a, out=a_new)
+        _clip(tmp, subtract(a, dj, lo_j), add(a, dj, hi_j), a_new)
+        _clip(a_new, lo_a, hi_a, a_new)
         a = a_new
         v_new = v_all[k + 1]
-        multiply(a, dt0, out=v_new)
-        add(v_new, v, out=v_new)
+        multiply(a, dt0, v_new)
+        add(v_new, v, v_new)
         maximum(v_new, zero, out=v_new)  # a standing vehicle stays put (brake at standstill)
         v = v_new
     # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see the note at the top)
@@ -244,21 +246,21 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     ld_m = float(cfg.lookahead_time) * v_all
     np.maximum(ld, ld_m, out=ld_m)
     ld_pts = ld_m * inv_h  # lookahead in path points
-    k_over_ld = np.divide(k_wb, ld_m, out=ld_m)  # tan(steer) = L kappa = L k_steer sin(err) / l_d
+    k_over_ld = np.divide(k_wb, ld_m, ld_m)  # tan(steer) = L kappa = L k_steer sin(err) / l_d
     # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
     inv_v2 = v_all * v_all
     np.maximum(inv_v2, 1e-6, out=inv_v2)
-    np.divide(1.0, inv_v2, out=inv_v2)
+    np.divide(1.0, inv_v2, inv_v2)
     bound = cfg.max_accel * wheelbase * inv_v2
     np.minimum(bound, np.tan(cfg.max_steer), out=bound)
     neg_bound = -bound
-    step = np.multiply(cfg.max_jerk * dt * wheelbase, inv_v2, out=inv_v2)
+    step = np.multiply(cfg.max_jerk * dt * wheelbase, inv_v2, inv_v2)
     # minus the half-step heading change per unit tan(steer): the loop turns the conjugate heading
     nu_gain = v_all * -half_dt_wb
     # v dt as complex (imaginary part 0): v dt * heading is then a complex-complex product, the same
     # operation numpy performs for a real operand (it casts it to complex), without the cast
     v_dt_c = np.zeros((n, m), dtype=np.complex128)
-    v_dt = np.multiply(v_all, dt, out=v_dt_c.real)
+    v_dt = np.multiply(v_all, dt, v_dt_c.real)
     f_gain = v_dt * inv_h  # progress in points per unit Re(heading * conj(segment)): v dt / h^2
     f_gain *= inv_h
 
@@ -278,7 +280,7 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     out_hc = np.empty((n, m), dtype=np.complex128)
     out_tan = np.empty((n, m))
     out_q[0] = q
-    np.conjugate(h, out=out_hc[0])
+    np.conjugate(h, out_hc[0])
     q, hc = out_q[0], out_hc[0]
     tan_d = np.zeros(m)  # the start state drives straight (the wire has no yaw rate)
     pz1 = pz[1:]  # pz1[j] = pz[j + 1]
@@ -293,45 +295,45 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     minimum, divide, conjugate, absolute = np.minimum, np.divide, np.conjugate, np.absolute
     for k in range(n):
         # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
-        add(f, ld_pts[k], out=g)
+        add(f, ld_pts[k], g)
         maximum(g, zero, out=g)
         i = g.astype(np.int64)
         minimum(i, last, out=i)
-        add(i, base, out=j)
+        add(i, base, j)
         p0 = pz[j]
-        subtract(pz1[j], p0, out=seg)
-        subtract(g, i, out=frac_re)
-        multiply(frac, seg, out=tgt)
-        add(tgt, p0, out=tgt)
-        subtract(tgt, q, out=tgt)  # g - i > 1: extrapolated past the path's end
-        multiply(tgt, hc, out=w)
-        multiply(k_over_ld[k], w_im, out=cmd)
-        divide(cmd, absolute(w, out=r), out=cmd)
+        subtract(pz1[j], p0, seg)
+        subtract(g, i, frac_re)
+        multiply(frac, seg, tgt)
+        add(tgt, p0, tgt)
+        subtract(tgt, q, tgt)  # g - i > 1: extrapolated past the path's end
+        multiply(tgt, hc, w)
+        multiply(k_over_ld[k], w_im, cmd)
+        divide(cmd, absolute(w, r), cmd)
         st = step[k]
-        maximum(subtract(tan_d, st, out=lower), neg_bound[k], out=lower)
-        minimum(add(tan_d, st, out=upper), bound[k], out=upper)
-        tan_d = _clip(cmd, lower, upper, out=out_tan[k])
+        maximum(subtract(tan_d, st, lower), neg_bound[k], out=lower)
+        minimum(add(tan_d, st, upper), bound[k], out=upper)
+        tan_d = _clip(cmd, lower, upper, out_tan[k])
         if k == n - 1:
             break
         # bicycle step along the mid-step heading; the half-step rotation by its 4th-order series
         # (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy); u is minus the angle, so
         # the series gives conj(rot) directly: (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
-        multiply(nu_gain[k], tan_d, out=u)
-        multiply(u, u, out=u2)
-        divide(u2, c24, out=c)
-        subtract(half, c, out=c)
-        multiply(c, u2, out=c)
-        subtract(one, c, out=rot_re)
-        divide(u2, c6, out=c)
-        subtract(one, c, out=c)
-        multiply(u, c, out=rot_im)
-        multiply(hc, rotc, out=hmc)  # conj of the mid-step heading
-        conjugate(hmc, out=hm)
-        q = add(q, multiply(v_dt_c[k], hm, out=dq), out=out_q[k + 1])
-        hc = multiply(hmc, rotc, out=out_hc[k + 1])
+        multiply(nu_gain[k], tan_d, u)
+        multiply(u, u, u2)
+        divide(u2, c24, c)
+        subtract(half, c, c)
+        multiply(c, u2, c)
+        subtract(one, c, rot_re)
+        divide(u2, c6, c)
+        subtract(one, c, c)
+        multiply(u, c, rot_im)
+        multiply(hc, rotc, hmc)  # conj of the mid-step heading
+        conjugate(hmc, hm)
+        q = add(q, multiply(v_dt_c[k], hm, dq), out_q[k + 1])
+        hc = multiply(hmc, rotc, out_hc[k + 1])
         # progress: speed along the path direction at the goal point (the path is smooth on that scale)
-        multiply(hmc, seg, out=pr)
-        add(f, multiply(f_gain[k], pr_re, out=df), out=f)
+        multiply(hmc, seg, pr)
+        add(f, multiply(f_gain[k], pr_re, df), f)
 
     out_h = np.conjugate(out_hc, out=out_hc)
     out_v, out_a = v_all, a_all
