@@ -372,10 +372,10 @@ def _select(agent, line_lane, active, ok, key, member, k) -> tuple[np.ndarray, n
     r = np.arange(u)
     for s in range(k):
         best = masked.argmin(axis=1)  # the first minimum: ties by agent index, as a stable sort
-        ok_s = masked[r, best] < np.inf
-        u_idx[has:, s] = np.where(ok_s, best, 0)
-        u_val[has:, s] = ok_s
+        u_idx[has:, s] = best
+        u_val[has:, s] = masked[r, best] < np.inf
         masked[r, best] = np.inf
+    u_idx[~u_val] = 0
     return u_idx[inv], u_val[inv]
 
 
