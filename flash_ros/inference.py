@@ -44,12 +44,25 @@ def key_agent(keys: np.ndarray) -> np.ndarray:
 def segments(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start index and length of each agent's run in sorted pair keys."""
     agent = key_agent(keys)
-    if agent.size == 0:
+    n = agent.size
+    if n == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    if keys.size > 1 and (keys[1:] <= keys[:-1]).any():
+    if n > 1 and (keys[1:] <= keys[:-1]).any():
         raise InferenceError('inference: pair keys must be strictly increasing (sorted by agent, goal)')
-    starts = np.flatnonzero(np.r_[True, agent[1:] != agent[:-1]])
-    return starts, np.diff(np.r_[starts, agent.size])
+    first = np.empty(n, bool)
+    first[0] = True
+    np.not_equal(agent[1:], agent[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    counts = np.empty(starts.size, np.int64)
+    np.subtract(starts[1:], starts[:-1], out=counts[:-1])
+    counts[-1] = n - starts[-1]
+    return starts, counts
+
+
+def _log0(x: np.ndarray) -> np.ndarray:
+    """np.log with log(0) = -inf and no divide-by-zero warning (cheaper than an errstate context)."""
+    out = np.full(x.shape, -np.inf)
+    return np.log(x, out=out, where=x != 0)
 
 
 def _segment_logsumexp(logp: np.ndarray, starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -57,8 +70,7 @@ def _segment_logsumexp(logp: np.ndarray, starts: np.ndarray, counts: np.ndarray)
     peak = np.maximum.reduceat(logp, starts)
     safe = np.where(np.isfinite(peak), peak, 0.0)
     total = np.add.reduceat(np.exp(logp - np.repeat(safe, counts)), starts)
-    with np.errstate(divide='ignore'):
-        return safe + np.log(total)
+    return safe + _log0(total)
 
 
 def carry_over(prev_keys: np.ndarray, prev_prob: np.ndarray, keys: np.ndarray,
@@ -116,8 +128,7 @@ def update(prior: np.ndarray, loglik: np.ndarray, has_lik: np.ndarray, starts: n
         return np.zeros(0)
     if not (loglik.size == has_lik.size == m and counts.sum() == m):
         raise InferenceError(f'inference: {m} priors, {loglik.size} likelihoods, {counts.sum()} pairs in segments')
-    with np.errstate(divide='ignore'):
-        log_prior = np.log(prior)
+    log_prior = _log0(prior)
     rep = np.repeat
     lik = np.where(has_lik, loglik, -np.inf)
     # evidence of the pairs that have a likelihood, normalised by their prior mass

@@ -328,14 +328,18 @@ class Predictor:
             f = np.minimum(elapsed[rows] / self.cfg.trajectory.dt, self._keep - 1)
             i0 = np.minimum(np.floor(f).astype(np.int64), self._keep - 2)
             w = f - i0
+            w0 = 1.0 - w
+            c0 = src * self._keep + i0  # flat index of (src, i0) in the C-ordered (k, keep) arrays
+            c1 = c0 + 1
 
             def at(arr):
-                return (1.0 - w) * arr[src, i0] + w * arr[src, i0 + 1]
+                flat = arr.reshape(-1)
+                return w0 * flat[c0] + w * flat[c1]
 
             def course(col):  # the course at the stored columns only (the arctan of every kept step is costly)
-                return prev.yaw[src, col] + np.arctan(prev.tan_slip[src, col])
+                return prev.yaw.reshape(-1)[col] + np.arctan(prev.tan_slip.reshape(-1)[col])
 
-            course_at = (1.0 - w) * course(i0) + w * course(i0 + 1)
+            course_at = w0 * course(c0) + w * course(c1)
             ag = goal_agent[rows]
             loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), course_at, prev.max_lat[src],
                                                     agents.x[ag], agents.y[ag], agents.yaw[ag], self.cfg.inference)
