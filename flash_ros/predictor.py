@@ -89,6 +89,11 @@ class _Agents:
         return _Agents(self.ids[index], self.last_seen[index], self.ht[index], self.hx[index], self.hy[index])
 
 
+#: The first 8 bytes of a PREDICTION_DTYPE row (id, goal: little-endian uint32 each) as one uint64 field.
+_ID_GOAL = np.dtype({'names': ['id_goal'], 'formats': ['<u8'], 'offsets': [0], 'itemsize': PREDICTION_DTYPE.itemsize})
+assert PREDICTION_DTYPE.fields['id'] == (np.dtype('<u4'), 0) and PREDICTION_DTYPE.fields['goal'] == (np.dtype('<u4'), 4)
+
+
 def _runs(i0: np.ndarray) -> list[tuple[int, int, int, int]]:
     """Split output columns into runs (c0, c1, first source column, step): i0 advances by a constant step > 0
     inside a run."""
@@ -356,9 +361,10 @@ class Predictor:
             return np.zeros(0, dtype=PREDICTION_DTYPE)
         # every byte of a row is written below (the fields tile the 45-byte record), so no zero fill
         table = np.empty(m * k, dtype=PREDICTION_DTYPE)
-        # per-pair fields repeated into flat field views (much faster than broadcasting into the packed grid)
-        table['id'] = np.repeat(agents.id[goal_agent], k)
-        table['goal'] = np.repeat(goal_id, k)
+        # per-pair fields repeated into flat field views (much faster than broadcasting into the packed grid);
+        # id and goal are adjacent little-endian uint32, written as one uint64 (id | goal << 32)
+        id_goal = agents.id[goal_agent].astype(np.uint64) | (goal_id.astype(np.uint64) << np.uint64(32))
+        table.view(_ID_GOAL)['id_goal'] = np.repeat(id_goal, k)
         table['goal_type'] = np.repeat(goal_type, k)
         table['probability'] = np.repeat(prob, k)
         grid = table.reshape(m, k)
