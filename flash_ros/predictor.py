@@ -229,9 +229,12 @@ class Predictor:
         finite = np.ones(objs.size, bool)
         for k in ('x', 'y', 'yaw', 'vx', 'vy', 'length', 'width'):
             finite &= np.isfinite(objs[k])
-        objs = objs[finite]
-        _, first = np.unique(objs['id'], return_index=True)
-        return objs[np.sort(first)][np.argsort(objs['id'][np.sort(first)], kind='stable')]
+        objs = objs[finite] if not finite.all() else objs.copy()
+        ids = objs['id']
+        if ids.size > 1 and not (ids[1:] > ids[:-1]).all():  # the usual frame is already sorted and unique
+            _, first = np.unique(ids, return_index=True)
+            objs = objs[np.sort(first)][np.argsort(ids[np.sort(first)], kind='stable')]
+        return objs
 
     def _forget(self, stamp: float) -> None:
         """Drop agents unseen for longer than drop_after, with their pairs."""
