@@ -17,6 +17,7 @@ centre is taken to be the centre of mass.
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -284,41 +285,48 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     q, hc = out_q[0], out_hc[0]
     tan_d = np.zeros(m)  # the start state drives straight (the wire has no yaw rate)
     pz1 = pz[1:]  # pz1[j] = pz[j + 1]
-    last = np.full(m, last_seg, dtype=np.int64)
     g, c, u, u2, cmd, r, lower, upper, df = (np.empty(m) for _ in range(9))
-    j = np.empty(m, np.int64)
     frac = np.zeros(m, dtype=np.complex128)  # real part = position within the segment, imaginary part stays 0
     tgt, w, seg, hm, hmc, dq, pr = (np.empty(m, dtype=np.complex128) for _ in range(7))
     rotc = np.empty(m, dtype=np.complex128)  # conj of the half-step rotation
     frac_re, rot_re, rot_im, w_im, pr_re = frac.real, rotc.real, rotc.imag, w.imag, pr.real
     c24, c6, half, one = np.array(24.0), np.array(6.0), np.array(0.5), np.array(1.0)
     minimum, divide, conjugate, absolute = np.minimum, np.divide, np.conjugate, np.absolute
-    for k in range(n):
+    # per-step rows taken by one zip (cheaper than indexing a dozen arrays every step); the last step only
+    # steers, so the next-state rows get a scratch row there
+    next_q = itertools.chain(out_q[1:], [np.empty(m, np.complex128)])
+    next_hc = itertools.chain(out_hc[1:], [np.empty(m, np.complex128)])
+    steps = zip(ld_pts, k_over_ld, step, neg_bound, bound, out_tan, nu_gain, v_dt_c, f_gain, next_q, next_hc,
+                strict=True)
+    base_f, last_f = base.astype(np.float64), np.full(m, float(last_seg))
+    gm, i_f, jf = np.empty(m), np.empty(m), np.empty(m)
+    trunc = np.trunc
+    for k, (ld_k, kol_k, st, nb_k, b_k, tan_k, nu_k, vdt_k, fg_k, q_next, hc_next) in enumerate(steps):
         # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
-        add(f, ld_pts[k], g)
+        add(f, ld_k, g)
         maximum(g, zero, out=g)
-        i = g.astype(np.int64)
-        minimum(i, last, out=i)
-        add(i, base, j)
+        # segment index i = min(trunc(g), last_seg), as a float (exact), and the position g - i within it
+        minimum(g, last_f, out=gm)
+        trunc(gm, i_f)
+        subtract(g, i_f, frac_re)
+        j = add(i_f, base_f, jf).astype(np.int64)
         p0 = pz[j]
         subtract(pz1[j], p0, seg)
-        subtract(g, i, frac_re)
         multiply(frac, seg, tgt)
         add(tgt, p0, tgt)
         subtract(tgt, q, tgt)  # g - i > 1: extrapolated past the path's end
         multiply(tgt, hc, w)
-        multiply(k_over_ld[k], w_im, cmd)
+        multiply(kol_k, w_im, cmd)
         divide(cmd, absolute(w, r), cmd)
-        st = step[k]
-        maximum(subtract(tan_d, st, lower), neg_bound[k], out=lower)
-        minimum(add(tan_d, st, upper), bound[k], out=upper)
-        tan_d = _clip(cmd, lower, upper, out_tan[k])
+        maximum(subtract(tan_d, st, lower), nb_k, out=lower)
+        minimum(add(tan_d, st, upper), b_k, out=upper)
+        tan_d = _clip(cmd, lower, upper, tan_k)
         if k == n - 1:
             break
         # bicycle step along the mid-step heading; the half-step rotation by its 4th-order series
         # (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy); u is minus the angle, so
         # the series gives conj(rot) directly: (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
-        multiply(nu_gain[k], tan_d, u)
+        multiply(nu_k, tan_d, u)
         multiply(u, u, u2)
         divide(u2, c24, c)
         subtract(half, c, c)
@@ -329,11 +337,11 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
         multiply(u, c, rot_im)
         multiply(hc, rotc, hmc)  # conj of the mid-step heading
         conjugate(hmc, hm)
-        q = add(q, multiply(v_dt_c[k], hm, dq), out_q[k + 1])
-        hc = multiply(hmc, rotc, out_hc[k + 1])
+        q = add(q, multiply(vdt_k, hm, dq), q_next)
+        hc = multiply(hmc, rotc, hc_next)
         # progress: speed along the path direction at the goal point (the path is smooth on that scale)
         multiply(hmc, seg, pr)
-        add(f, multiply(f_gain[k], pr_re, df), f)
+        add(f, multiply(fg_k, pr_re, df), f)
 
     out_h = np.conjugate(out_hc, out=out_hc)
     out_v, out_a = v_all, a_all
