@@ -156,14 +156,21 @@ def box_distance(xa, ya, ha, la, wa, xb, yb, hb, lb, wb) -> np.ndarray:
     k = xa.size
     if k == 0:
         return np.zeros(0)
-    # Both directions in one pass over 2k boxes (rows :k: corners of b against box a, rows k: the reverse) and
-    # the four separating axes stacked as (4, k): the same element-wise operations as one pair at a time.
+    # Both directions in one pass over 2k boxes (columns :k: corners of b against box a, columns k: the
+    # reverse), laid out (corner, box) so that every operation runs along the long axis; the element-wise
+    # operations are those of box_corners and _point_box_dist, hence the same values
     sx, sy, sh, sl, sw = (np.concatenate(p) for p in ((xa, xb), (ya, yb), (ha, hb), (la, lb), (wa, wb)))
     cos_s, sin_s = np.cos(sh), np.sin(sh)
-    swap = np.r_[k:2 * k, 0:k]
-    cx, cy = _corners_xy(sx[swap], sy[swap], cos_s[swap], sin_s[swap], sl[swap], sw[swap])
-    d = _point_box_dist(cx, cy, sx[:, None], sy[:, None], None, 0.5 * sl[:, None], 0.5 * sw[:, None],
-                        cs=(cos_s[:, None], sin_s[:, None])).min(axis=1)
+    ox, oy, ol, ow = (np.concatenate(p) for p in ((xb, xa), (yb, ya), (lb, la), (wb, wa)))
+    oc, os_ = np.concatenate((cos_s[k:], cos_s[:k])), np.concatenate((sin_s[k:], sin_s[:k]))
+    px = _LX[:, None] * (0.5 * ol)
+    py = _LY[:, None] * (0.5 * ow)
+    cx = ox + oc * px - os_ * py
+    cy = oy + os_ * px + oc * py
+    rx, ry = cx - sx, cy - sy
+    qx = np.abs(rx * cos_s + ry * sin_s) - 0.5 * sl
+    qy = np.abs(-rx * sin_s + ry * cos_s) - 0.5 * sw
+    d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)).min(axis=0)
     # separating axes ha, ha + pi/2, hb, hb + pi/2, projected half extent of a box on unit axis u: for the box's
     # own axis h - h_box = 0 exactly, so cos = 1 and sin = 0 and the general formula gives the exact half length
     axes = np.stack([ha, ha + np.pi / 2, hb, hb + np.pi / 2])
