@@ -391,6 +391,8 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
     path = t.fine_windows[(route * q + phase) * k + i0]
     rows = np.flatnonzero(offset)
     if rows.size:
-        path[rows] += offset[rows, None, None] * t.normal_windows[route[rows] * k + i0[rows]]
+        shift = t.normal_windows[route[rows] * k + i0[rows]]  # a fresh gather: scaled in place
+        shift *= offset[rows, None, None]
+        path[rows] += shift
     return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], path=path,
                    offset=offset)
