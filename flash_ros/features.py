@@ -326,15 +326,18 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
     dx = x[None, :] - x[:, None]
     dy = y[None, :] - y[:, None]
-    # centre distances (hypot: the costly part of the n x n geometry) only where the squared distance can be
-    # within the radius, +inf elsewhere (hypot is within an ulp, so a 1e-9 relative margin keeps `near` exact)
+    # near = hypot(dx, dy) <= radius, decided on the squared distance (hypot, the costly part of the n x n
+    # geometry, is within an ulp, so outside a 1e-9 relative band the answer is certain; inside it, hypot
+    # decides); the centre distances themselves are evaluated only where a selection needs them
     radius = float(cfg.radius)
     d2 = dx * dx
     d2 += dy * dy
-    dist = np.full((n, n), np.inf)
-    np.hypot(dx, dy, out=dist, where=d2 <= radius * radius * (1.0 + 1e-9))
+    r2 = radius * radius
+    near = d2 <= r2 * (1.0 - 1e-9)
+    border = (d2 > r2 * (1.0 - 1e-9)) & (d2 <= r2 * (1.0 + 1e-9))
+    if border.any():
+        near[border] = np.hypot(dx[border], dy[border]) <= radius
     lon = dx * np.cos(agents.yaw)[:, None] + dy * np.sin(agents.yaw)[:, None]
-    near = dist <= radius
     np.fill_diagonal(near, False)
     n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
     member = on_line(reach, np.arange(reach.shape[0]), lane)  # (L, n): agent j is on lane i's line
@@ -342,7 +345,7 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     followed = np.where(change, lane[agent], goal_lane)
     front, front_valid = _select(agent, followed, np.ones(m, bool), near & (lon > 0), lon, member, n_f)
     # side agents (change family): on the target lane's line, ahead or behind, nearest centre first
-    side, side_valid = _select(agent, goal_lane, change, near, dist, member, n_s)
+    side, side_valid = _select(agent, goal_lane, change, near, (dx, dy), member, n_s)
     rows = agent[:, None]
     return Neighbours(change, front, front_valid, lon[rows, front], side, side_valid, lon[rows, side],
                       np.hypot(dx[rows, side], dy[rows, side]))
@@ -351,8 +354,10 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
 def _select(agent, line_lane, active, ok, key, member, k) -> tuple[np.ndarray, np.ndarray]:
     """Per goal row, the k agents with the smallest `key` among `ok` agents on `line_lane`'s line.
 
-    `member` (L, n) says which agents are on each lane's line. Ties go to the lower agent index. Solved once
-    per distinct (agent, line lane) row, by k successive row-wise argmins over the masked keys.
+    `member` (L, n) says which agents are on each lane's line; `key` is an (n, n) array or a pair (dx, dy)
+    for the centre distance hypot(dx, dy), then evaluated at the candidates only. Ties go to the lower agent
+    index. Solved once per distinct (agent, line lane) row, by k successive row-wise argmins over the masked
+    keys.
     """
     m = agent.size
     idx = np.zeros((m, k), np.int64)
@@ -371,8 +376,12 @@ def _select(agent, line_lane, active, ok, key, member, k) -> tuple[np.ndarray, n
     has = int(uniq[0] < 0)  # a leading -1 row (inactive goal rows): no candidates
     uniq = uniq[1:] if has else uniq
     ua, ul = uniq // n_l, uniq % n_l
-    masked = key[ua]
-    np.copyto(masked, np.inf, where=~(ok[ua] & member[ul]))
+    if isinstance(key, tuple):
+        masked = np.full((ua.size, n), np.inf)
+        np.hypot(key[0][ua], key[1][ua], out=masked, where=ok[ua] & member[ul])
+    else:
+        masked = key[ua]
+        np.copyto(masked, np.inf, where=~(ok[ua] & member[ul]))
     u = uniq.size
     u_idx = np.zeros((u + has, k), np.int64)
     u_val = np.zeros((u + has, k), bool)

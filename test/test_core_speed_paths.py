@@ -110,6 +110,24 @@ def test_neighbour_selection_breaks_exact_ties_by_agent_index(scene):
     assert nb.front_valid.sum() > 100
 
 
+def test_neighbours_at_the_radius_match_the_hypot_rule(scene):
+    roadmap, agents = scene
+    # copies of the first agents shifted by the radius (and a hair less / more) along x and along a diagonal:
+    # pairs whose squared distance falls in the band where hypot itself decides
+    base = agents.take(np.arange(20))
+    r = FeatureConfig().radius
+    parts = [agents]
+    for shift in (r, r * (1 - 1e-15), r * (1 + 1e-15), np.nextafter(r, 0.0)):
+        for ux, uy in ((1.0, 0.0), (0.6, 0.8)):
+            c = base.take(np.arange(20))
+            c.x, c.y = base.x + shift * ux, base.y + shift * uy
+            parts.append(c)
+    fields = ('x', 'y', 'yaw', 'speed', 'accel', 'length', 'width', 'cls', 'lane')
+    merged = AgentState(id=np.arange(sum(len(p) for p in parts), dtype=np.uint32),
+                        **{f: np.concatenate([getattr(p, f) for p in parts]) for f in fields})
+    _check_neighbours(merged, roadmap)
+
+
 def test_box_distance_matches_the_pair_at_a_time_helpers():
     rng = np.random.default_rng(3)
     k = 400
