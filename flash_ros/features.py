@@ -117,17 +117,25 @@ def on_line(reach: np.ndarray, line_lane: np.ndarray, lane: np.ndarray) -> np.nd
 
 # --------------------------------------------------------------------------- geometry
 
+def _corners_xy(x, y, c, s, length, width) -> tuple[np.ndarray, np.ndarray]:
+    """(k, 4) corner x and y of oriented boxes, counter-clockwise, from the heading's cosine and sine."""
+    hl, hw = 0.5 * np.asarray(length, np.float64), 0.5 * np.asarray(width, np.float64)
+    px = _LX[None, :] * hl[:, None]
+    py = _LY[None, :] * hw[:, None]
+    c, s = c[:, None], s[:, None]
+    cx = np.asarray(x, np.float64)[:, None] + c * px - s * py
+    cy = np.asarray(y, np.float64)[:, None] + s * px + c * py
+    return cx, cy
+
+
+_LX = np.array([1.0, -1.0, -1.0, 1.0])
+_LY = np.array([1.0, 1.0, -1.0, -1.0])
+
+
 def box_corners(x, y, yaw, length, width, cs=None) -> np.ndarray:
     """(k, 4, 2) corners of oriented boxes, counter-clockwise; `cs` = (cos(yaw), sin(yaw)) if already known."""
     c, s = (np.cos(yaw), np.sin(yaw)) if cs is None else cs
-    hl, hw = 0.5 * np.asarray(length, np.float64), 0.5 * np.asarray(width, np.float64)
-    lx = np.array([1.0, -1.0, -1.0, 1.0])
-    ly = np.array([1.0, 1.0, -1.0, -1.0])
-    px = lx[None, :] * hl[:, None]
-    py = ly[None, :] * hw[:, None]
-    cx = np.asarray(x, np.float64)[:, None] + c[:, None] * px - s[:, None] * py
-    cy = np.asarray(y, np.float64)[:, None] + s[:, None] * px + c[:, None] * py
-    return np.stack([cx, cy], axis=-1)
+    return np.stack(_corners_xy(x, y, c, s, length, width), axis=-1)
 
 
 def _point_box_dist(px, py, cx, cy, yaw, hl, hw, cs=None) -> np.ndarray:
@@ -148,27 +156,42 @@ def box_distance(xa, ya, ha, la, wa, xb, yb, hb, lb, wb) -> np.ndarray:
     """
     xa, ya, ha, la, wa, xb, yb, hb, lb, wb = (np.asarray(v, np.float64) for v in (xa, ya, ha, la, wa, xb, yb, hb,
                                                                                   lb, wb))
-    if xa.size == 0:
+    k = xa.size
+    if k == 0:
         return np.zeros(0)
-    # each heading's cosine and sine once (the same values the helpers would compute)
-    cos_a, sin_a, cos_b, sin_b = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
-    ca = box_corners(xa, ya, ha, la, wa, cs=(cos_a, sin_a))
-    cb = box_corners(xb, yb, hb, lb, wb, cs=(cos_b, sin_b))
-    d_ab = _point_box_dist(cb[..., 0], cb[..., 1], xa[:, None], ya[:, None], ha[:, None], 0.5 * la[:, None],
-                           0.5 * wa[:, None], cs=(cos_a[:, None], sin_a[:, None])).min(axis=1)
-    d_ba = _point_box_dist(ca[..., 0], ca[..., 1], xb[:, None], yb[:, None], hb[:, None], 0.5 * lb[:, None],
-                           0.5 * wb[:, None], cs=(cos_b[:, None], sin_b[:, None])).min(axis=1)
-    # separating axes: the two axes of each box; projected half extent of a box on unit axis u.
-    # For h = ha (hb) itself h - ha = 0 exactly, so cos = 1 and sin = 0 without evaluating them.
-    dx, dy = xb - xa, yb - ya
-    sep = np.zeros(xa.shape, bool)
-    for h, cs_h, own_a, own_b in ((ha, (cos_a, sin_a), True, False), (ha + np.pi / 2, None, False, False),
-                                  (hb, (cos_b, sin_b), False, True), (hb + np.pi / 2, None, False, False)):
-        c_h, s_h = (np.cos(h), np.sin(h)) if cs_h is None else cs_h
-        ra = 0.5 * (la * 1.0 + wa * 0.0) if own_a else 0.5 * (la * np.abs(np.cos(h - ha)) + wa * np.abs(np.sin(h - ha)))
-        rb = 0.5 * (lb * 1.0 + wb * 0.0) if own_b else 0.5 * (lb * np.abs(np.cos(h - hb)) + wb * np.abs(np.sin(h - hb)))
-        sep |= np.abs(dx * c_h + dy * s_h) > ra + rb
-    return np.where(sep, np.minimum(d_ab, d_ba), 0.0)
+    # Both directions in one pass over 2k boxes (columns :k: corners of b against box a, columns k: the
+    # reverse), laid out (corner, box) so that every operation runs along the long axis; the element-wise
+    # operations are those of box_corners and _point_box_dist, hence the same values
+    sx, sy, sh, sl, sw = (np.concatenate(p) for p in ((xa, xb), (ya, yb), (ha, hb), (la, lb), (wa, wb)))
+    cos_s, sin_s = np.cos(sh), np.sin(sh)
+    ox, oy, ol, ow = (np.concatenate(p) for p in ((xb, xa), (yb, ya), (lb, la), (wb, wa)))
+    oc, os_ = np.concatenate((cos_s[k:], cos_s[:k])), np.concatenate((sin_s[k:], sin_s[:k]))
+    px = _LX[:, None] * (0.5 * ol)
+    py = _LY[:, None] * (0.5 * ow)
+    cx = ox + oc * px - os_ * py
+    cy = oy + os_ * px + oc * py
+    rx, ry = cx - sx, cy - sy
+    qx = np.abs(rx * cos_s + ry * sin_s) - 0.5 * sl
+    qy = np.abs(-rx * sin_s + ry * cos_s) - 0.5 * sw
+    d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)).min(axis=0)
+    # separating axes ha, ha + pi/2, hb, hb + pi/2, projected half extent of a box on unit axis u: for the box's
+    # own axis h - h_box = 0 exactly, so cos = 1 and sin = 0 and the general formula gives the exact half length
+    axes = np.stack([ha, ha + np.pi / 2, hb, hb + np.pi / 2])
+    c_h = np.cos(axes)
+    s_h = np.sin(axes)
+    rel_a, rel_b = axes - ha, axes - hb
+    ra = la * np.abs(np.cos(rel_a))
+    ra += wa * np.abs(np.sin(rel_a))
+    ra *= 0.5
+    rb = lb * np.abs(np.cos(rel_b))
+    rb += wb * np.abs(np.sin(rel_b))
+    rb *= 0.5
+    ra += rb
+    c_h *= xb - xa
+    s_h *= yb - ya
+    c_h += s_h
+    sep = (np.abs(c_h, out=c_h) > ra).any(axis=0)
+    return np.where(sep, np.minimum(d[:k], d[k:]), 0.0)
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -372,44 +395,72 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
     dx = x[None, :] - x[:, None]
     dy = y[None, :] - y[:, None]
-    dist = np.hypot(dx, dy)
+    # near = hypot(dx, dy) <= radius, decided on the squared distance (hypot, the costly part of the n x n
+    # geometry, is within an ulp, so outside a 1e-9 relative band the answer is certain; inside it, hypot
+    # decides); the centre distances themselves are evaluated only where a selection needs them
+    radius = float(cfg.radius)
+    d2 = dx * dx
+    d2 += dy * dy
+    r2 = radius * radius
+    near = d2 <= r2 * (1.0 - 1e-9)
+    border = (d2 > r2 * (1.0 - 1e-9)) & (d2 <= r2 * (1.0 + 1e-9))
+    if border.any():
+        near[border] = np.hypot(dx[border], dy[border]) <= radius
     lon = dx * np.cos(agents.yaw)[:, None] + dy * np.sin(agents.yaw)[:, None]
-    near = dist <= cfg.radius
     np.fill_diagonal(near, False)
     n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
+    member = on_line(reach, np.arange(reach.shape[0]), lane)  # (L, n): agent j is on lane i's line
     # front agents: ahead on the followed lane line (goal lane for follow, current lane for change)
     followed = np.where(change, lane[agent], goal_lane)
-    front, front_valid = _select(agent, followed, np.ones(m, bool), near & (lon > 0), lon, lane, reach, n_f)
+    front, front_valid = _select(agent, followed, np.ones(m, bool), near & (lon > 0), lon, member, n_f)
     # side agents (change family): on the target lane's line, ahead or behind, nearest centre first
-    side, side_valid = _select(agent, goal_lane, change, near, dist, lane, reach, n_s)
-    return Neighbours(change, front, front_valid, lon[agent[:, None], front], side, side_valid,
-                      lon[agent[:, None], side], dist[agent[:, None], side])
+    side, side_valid = _select(agent, goal_lane, change, near, (dx, dy), member, n_s)
+    rows = agent[:, None]
+    return Neighbours(change, front, front_valid, lon[rows, front], side, side_valid, lon[rows, side],
+                      np.hypot(dx[rows, side], dy[rows, side]))
 
 
-def _select(agent, line_lane, active, ok, key, lane, reach, k) -> tuple[np.ndarray, np.ndarray]:
-    """Per goal row, the k agents with the smallest `key` among `ok` agents on `line_lane`'s line."""
+def _select(agent, line_lane, active, ok, key, member, k) -> tuple[np.ndarray, np.ndarray]:
+    """Per goal row, the k agents with the smallest `key` among `ok` agents on `line_lane`'s line.
+
+    `member` (L, n) says which agents are on each lane's line; `key` is an (n, n) array or a pair (dx, dy)
+    for the centre distance hypot(dx, dy), then evaluated at the candidates only. Ties go to the lower agent
+    index. Solved once per distinct (agent, line lane) row, by k successive row-wise argmins over the masked
+    keys.
+    """
     m = agent.size
     idx = np.zeros((m, k), np.int64)
     valid = np.zeros((m, k), bool)
     if k == 0 or m == 0 or not active.any():
         return idx, valid
-    n_l = reach.shape[0]
-    pair = np.where(active & (line_lane >= 0) & (line_lane < n_l), agent * (n_l + 1) + line_lane, -1)
-    uniq, inv = np.unique(pair, return_inverse=True)
-    live = uniq >= 0
-    ua, ul = uniq // (n_l + 1), uniq % (n_l + 1)
-    cand = ok[ua] & on_line(reach, np.where(live, ul, -1), lane)  # (u, n)
-    rows, cols = np.nonzero(cand)
-    kv = key[ua[rows], cols]
-    order = np.lexsort((kv, rows))
-    rows, cols = rows[order], cols[order]
-    first = np.searchsorted(rows, rows)  # rows are sorted: first occurrence of each row
-    rank = np.arange(rows.size) - first
-    keep = rank < k
-    u_idx = np.zeros((uniq.size, k), np.int64)
-    u_val = np.zeros((uniq.size, k), bool)
-    u_idx[rows[keep], rank[keep]] = cols[keep]
-    u_val[rows[keep], rank[keep]] = True
+    n_l, n = member.shape
+    live = active & (line_lane >= 0) & (line_lane < n_l)
+    # distinct (agent, line) codes, sorted, and each row's position among them (np.unique through a dense table)
+    code = np.where(live, agent * n_l + line_lane, -1) + 1
+    mark = np.zeros(n * n_l + 1, bool)
+    mark[code] = True
+    inv = np.cumsum(mark) - 1
+    inv = inv[code]
+    uniq = np.flatnonzero(mark) - 1
+    has = int(uniq[0] < 0)  # a leading -1 row (inactive goal rows): no candidates
+    uniq = uniq[1:] if has else uniq
+    ua, ul = uniq // n_l, uniq % n_l
+    if isinstance(key, tuple):
+        masked = np.full((ua.size, n), np.inf)
+        np.hypot(key[0][ua], key[1][ua], out=masked, where=ok[ua] & member[ul])
+    else:
+        masked = key[ua]
+        np.copyto(masked, np.inf, where=~(ok[ua] & member[ul]))
+    u = uniq.size
+    u_idx = np.zeros((u + has, k), np.int64)
+    u_val = np.zeros((u + has, k), bool)
+    r = np.arange(u)
+    for s in range(k):
+        best = masked.argmin(axis=1)  # the first minimum: ties by agent index, as a stable sort
+        u_idx[has:, s] = best
+        u_val[has:, s] = masked[r, best] < np.inf
+        masked[r, best] = np.inf
+    u_idx[~u_val] = 0
     return u_idx[inv], u_val[inv]
 
 

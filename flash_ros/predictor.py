@@ -47,23 +47,26 @@ class _Pairs:
     stamp: np.ndarray  # time of the frame the trajectory was predicted from
     x: np.ndarray  # (k, keep)
     y: np.ndarray
-    course: np.ndarray
+    yaw: np.ndarray  # body heading; the course (velocity direction) is yaw + arctan(tan_slip)
+    tan_slip: np.ndarray
     max_lat: np.ndarray
+
+    FIELDS = ('keys', 'prob', 'stamp', 'x', 'y', 'yaw', 'tan_slip', 'max_lat')
 
     @staticmethod
     def empty(keep: int) -> _Pairs:
         z = np.zeros((0, keep))
-        return _Pairs(np.zeros(0, np.uint64), np.zeros(0), np.zeros(0), z, z, z, np.zeros(0))
+        return _Pairs(np.zeros(0, np.uint64), np.zeros(0), np.zeros(0), z, z, z, z, np.zeros(0))
 
     def take(self, index) -> _Pairs:
-        return _Pairs(*(getattr(self, k)[index] for k in ('keys', 'prob', 'stamp', 'x', 'y', 'course', 'max_lat')))
+        return _Pairs(*(getattr(self, k)[index] for k in _Pairs.FIELDS))
 
     @staticmethod
     def merge(a: _Pairs, b: _Pairs) -> _Pairs:
         keys = np.concatenate([a.keys, b.keys])
         order = np.argsort(keys, kind='stable')
         cat = {k: np.concatenate([getattr(a, k), getattr(b, k)])[order]
-               for k in ('prob', 'stamp', 'x', 'y', 'course', 'max_lat')}
+               for k in _Pairs.FIELDS[1:]}
         return _Pairs(keys[order], **cat)
 
 
@@ -86,8 +89,30 @@ class _Agents:
         return _Agents(self.ids[index], self.last_seen[index], self.ht[index], self.hx[index], self.hy[index])
 
 
+#: The first 8 bytes of a PREDICTION_DTYPE row (id, goal: little-endian uint32 each) as one uint64 field.
+_ID_GOAL = np.dtype({'names': ['id_goal'], 'formats': ['<u8'], 'offsets': [0], 'itemsize': PREDICTION_DTYPE.itemsize})
+assert PREDICTION_DTYPE.fields['id'] == (np.dtype('<u4'), 0) and PREDICTION_DTYPE.fields['goal'] == (np.dtype('<u4'), 4)
+
+
+def _runs(i0: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Split output columns into runs (c0, c1, first source column, step): i0 advances by a constant step > 0
+    inside a run."""
+    runs, c0 = [], 0
+    while c0 < i0.size:
+        st = int(i0[c0 + 1] - i0[c0]) if c0 + 1 < i0.size else 1
+        c1 = c0 + 1
+        if st > 0:
+            while c1 < i0.size and i0[c1] - i0[c1 - 1] == st:
+                c1 += 1
+        runs.append((c0, c1, int(i0[c0]), max(st, 1)))
+        c0 = c1
+    return runs
+
+
 class Predictor:
     """Stateful multi-agent predictor; see the module docstring."""
+
+    _OUT_FIELDS = ('x', 'y', 'yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy')
 
     def __init__(self, cfg: PredictorConfig | None = None, roadmap=None, model=None):
         self.cfg = cfg or PredictorConfig()
@@ -116,6 +141,15 @@ class Predictor:
         horizon_steps = len(self._t) - 1
         need = int(np.ceil(max(self.cfg.max_gap, self.cfg.drop_after) / self.cfg.trajectory.dt)) + 2
         self._keep = min(horizon_steps + 1, need)
+        # output sampling plan of `_table`: linear interpolation of the 10 Hz trajectories at the output times
+        f = self._t_out / self.cfg.trajectory.dt
+        i0 = np.minimum(np.floor(f + 1e-9).astype(np.int64), len(self._t) - 2)
+        w = f - i0
+        self._out_step = int(i0[0]) if i0.size else 1
+        regular = bool(np.all(np.abs(w) < 1e-9)) and np.array_equal(i0, self._out_step * np.arange(1, i0.size + 1))
+        self._out_runs = None if regular else _runs(i0)
+        self._out_wa, self._out_wb = 1.0 - w, w
+        self._out_tiled = (np.zeros(0), np.zeros(0))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -163,9 +197,10 @@ class Predictor:
         goal_agent, goal_id, goal_type, traj, t_goals, t_prof = self._trajectories(agents)
 
         keys = inference.pair_keys(agents.id[goal_agent], goal_id)
-        order = np.argsort(keys, kind='stable')
-        keys, goal_agent, goal_id, goal_type = keys[order], goal_agent[order], goal_id[order], goal_type[order]
-        traj = traj.take(order)
+        if keys.size > 1 and (keys[1:] < keys[:-1]).any():  # already in key order unless off-map fallbacks
+            order = np.argsort(keys, kind='stable')
+            keys, goal_agent, goal_id, goal_type = keys[order], goal_agent[order], goal_id[order], goal_type[order]
+            traj = traj.take(order)
         if keys.size > 1 and (keys[1:] == keys[:-1]).any():
             keep = np.r_[True, keys[1:] != keys[:-1]]  # a duplicated goal id: keep the first
             keys, goal_agent, goal_id, goal_type = keys[keep], goal_agent[keep], goal_id[keep], goal_type[keep]
@@ -194,9 +229,12 @@ class Predictor:
         finite = np.ones(objs.size, bool)
         for k in ('x', 'y', 'yaw', 'vx', 'vy', 'length', 'width'):
             finite &= np.isfinite(objs[k])
-        objs = objs[finite]
-        _, first = np.unique(objs['id'], return_index=True)
-        return objs[np.sort(first)][np.argsort(objs['id'][np.sort(first)], kind='stable')]
+        objs = objs[finite] if not finite.all() else objs.copy()
+        ids = objs['id']
+        if ids.size > 1 and not (ids[1:] > ids[:-1]).all():  # the usual frame is already sorted and unique
+            _, first = np.unique(ids, return_index=True)
+            objs = objs[np.sort(first)][np.argsort(ids[np.sort(first)], kind='stable')]
+        return objs
 
     def _forget(self, stamp: float) -> None:
         """Drop agents unseen for longer than drop_after, with their pairs."""
@@ -261,7 +299,7 @@ class Predictor:
                     traj, 0.0, 0.0)
         from flash_ros import features, goals
         tg = time.perf_counter()
-        gs = goals.extract_goals(self.roadmap, agents, self.cfg.goals)
+        gs = goals.extract_goals(self.roadmap, agents, self.cfg.goals, by_id=True)  # rows in pair-key order
         inputs = features.profile_inputs(agents, gs, self.roadmap, self.cfg.features)
         tp = time.perf_counter()
         mean, var = self.model.predict(inputs)
@@ -301,12 +339,20 @@ class Predictor:
             f = np.minimum(elapsed[rows] / self.cfg.trajectory.dt, self._keep - 1)
             i0 = np.minimum(np.floor(f).astype(np.int64), self._keep - 2)
             w = f - i0
+            w0 = 1.0 - w
+            c0 = src * self._keep + i0  # flat index of (src, i0) in the C-ordered (k, keep) arrays
+            c1 = c0 + 1
 
             def at(arr):
-                return (1.0 - w) * arr[src, i0] + w * arr[src, i0 + 1]
+                flat = arr.reshape(-1)
+                return w0 * flat[c0] + w * flat[c1]
 
+            def course(col):  # the course at the stored columns only (the arctan of every kept step is costly)
+                return prev.yaw.reshape(-1)[col] + np.arctan(prev.tan_slip.reshape(-1)[col])
+
+            course_at = w0 * course(c0) + w * course(c1)
             ag = goal_agent[rows]
-            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), at(prev.course), prev.max_lat[src],
+            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), course_at, prev.max_lat[src],
                                                     agents.x[ag], agents.y[ag], agents.yaw[ag], self.cfg.inference)
         post = inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference)
         # renew the stored trajectory of new pairs and of every pair of an agent that was scored (an agent seen
@@ -317,44 +363,72 @@ class Predictor:
     def _table(self, agents: AgentState, goal_agent, goal_id, goal_type, prob, traj: Trajectories) -> np.ndarray:
         """PREDICTION_DTYPE rows, ordered by (id, goal, t): trajectories sampled at the output times."""
         m, k = len(goal_agent), self._t_out.size
-        table = np.zeros(m * k, dtype=PREDICTION_DTYPE)
         if m == 0:
-            return table
-        f = self._t_out / self.cfg.trajectory.dt
-        i0 = np.minimum(np.floor(f + 1e-9).astype(np.int64), len(self._t) - 2)
-        w = f - i0
-        step = int(i0[0]) if i0.size else 1
-        # the usual case: output times are every `step`-th trajectory step, a strided view (no gather)
-        regular = bool(np.all(np.abs(w) < 1e-9)) and np.array_equal(i0, step * np.arange(1, k + 1))
-
-        def at(arr):
-            if regular:
-                return arr[:, step:step * k + 1:step]
-            return (1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]
-
+            return np.zeros(0, dtype=PREDICTION_DTYPE)
+        # every byte of a row is written below (the fields tile the 45-byte record), so no zero fill
+        table = np.empty(m * k, dtype=PREDICTION_DTYPE)
+        # per-pair fields repeated into flat field views (much faster than broadcasting into the packed grid);
+        # id and goal are adjacent little-endian uint32, written as one uint64 (id | goal << 32)
+        id_goal = agents.id[goal_agent].astype(np.uint64) | (goal_id.astype(np.uint64) << np.uint64(32))
+        table.view(_ID_GOAL)['id_goal'] = np.repeat(id_goal, k)
+        table['goal_type'] = np.repeat(goal_type, k)
+        table['probability'] = np.repeat(prob, k)
         grid = table.reshape(m, k)
-        grid['id'] = agents.id[goal_agent][:, None]
-        grid['goal'] = goal_id[:, None]
-        grid['goal_type'] = goal_type[:, None]
-        grid['probability'] = prob[:, None]
         grid['t'] = self._t_out[None, :]
-        for name, arr in (('x', traj.x), ('y', traj.y), ('yaw', traj.yaw), ('speed', traj.speed),
-                          ('cov_xx', traj.cov_xx), ('cov_xy', traj.cov_xy), ('cov_yy', traj.cov_yy)):
-            grid[name] = at(arr)
+        runs = self._out_runs
+        if runs is None:  # output times on the trajectory steps: a strided view, no arithmetic
+            step = self._out_step
+            for name in self._OUT_FIELDS:
+                grid[name] = getattr(traj, name)[:, step:step * k + 1:step]
+            return table
+        # (1 - w) * arr[:, i0] + w * arr[:, i0 + 1], the same operations as a plain gather-and-interpolate, but
+        # the columns are copied run by run from strided views and the arithmetic is flat (a row of weights
+        # broadcast over the (m, k) grid is several times slower than tiled weights)
+        wa, wb = self._out_weights(m)
+        a, b = np.empty((m, k)), np.empty((m, k))
+        fa, fb = a.reshape(-1), b.reshape(-1)
+        for name in self._OUT_FIELDS:
+            arr = getattr(traj, name)
+            for c0, c1, s0, st in runs:
+                stop = s0 + st * (c1 - c0 - 1) + 1
+                np.copyto(a[:, c0:c1], arr[:, s0:stop:st])
+                np.copyto(b[:, c0:c1], arr[:, s0 + 1:stop + 1:st])
+            np.multiply(wa, fa, out=fa)
+            np.multiply(wb, fb, out=fb)
+            fa += fb
+            grid[name] = a
         return table
+
+    def _out_weights(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """(1 - w) and w of the output interpolation tiled over m pairs, flat (m * k,) (cached, grown as needed)."""
+        k = self._t_out.size
+        if self._out_tiled[0].size < m * k:
+            cap = max(m, 2 * self._out_tiled[0].size // max(k, 1), 64)
+            self._out_tiled = (np.tile(self._out_wa, cap), np.tile(self._out_wb, cap))
+        return self._out_tiled[0][:m * k], self._out_tiled[1][:m * k]
 
     def _remember(self, keys, prob, traj: Trajectories, renew: np.ndarray, stamp: float, agents: AgentState) -> None:
         """Keep this frame's pairs (with the new trajectory where `renew`, else the stored one), and the pairs
         of agents unseen this frame that are not dropped yet."""
         keep = self._keep
-        new = _Pairs(keys, prob, np.full(keys.size, stamp), np.ascontiguousarray(traj.x[:, :keep]),
-                     np.ascontiguousarray(traj.y[:, :keep]), traj.yaw[:, :keep] + np.arctan(traj.tan_slip[:, :keep]),
+        new = _Pairs(keys, prob, np.full(keys.size, stamp), *(np.ascontiguousarray(getattr(traj, k)[:, :keep])
+                                                              for k in ('x', 'y', 'yaw', 'tan_slip')),
                      traj.max_abs_lat_acc)
         old = self._pairs
         if not renew.all():
             pos = np.searchsorted(old.keys, keys[~renew])  # these keys are all in old (matched pairs)
             rows = np.flatnonzero(~renew)
-            for k in ('stamp', 'x', 'y', 'course', 'max_lat'):
+            for k in _Pairs.FIELDS[2:]:
                 getattr(new, k)[rows] = getattr(old, k)[pos]
-        old = old.take(~np.isin(inference.key_agent(old.keys), agents.id))
+        # pairs of agents not in this frame (the frame's ids are sorted by `_clean`: a searchsorted membership test)
+        if old.keys.size:
+            old_agent = inference.key_agent(old.keys)
+            ids = agents.id
+            if ids.size > 1 and (ids[1:] < ids[:-1]).any():
+                seen = np.isin(old_agent, ids)
+            elif ids.size:
+                seen = ids[np.minimum(np.searchsorted(ids, old_agent), ids.size - 1)] == old_agent
+            else:
+                seen = np.zeros(old_agent.size, bool)
+            old = old.take(~seen)
         self._pairs = _Pairs.merge(old, new) if old.keys.size else new
