@@ -288,32 +288,31 @@ def mean_speeds(ht: np.ndarray, hx: np.ndarray, hy: np.ndarray, now: float, fall
     At 10 Hz without gaps this equals `causal_track_mean_speeds` (tested).
     """
     n, k = ht.shape
-    out = np.repeat(np.asarray(fallback, np.float64)[:, None], len(MEAN_SPEED_WINDOWS), axis=1)
+    fallback = np.asarray(fallback, np.float64)
     if n == 0 or k < 2:
-        return out
-    age = now - ht  # NaN where no sample
+        return np.repeat(fallback[:, None], len(MEAN_SPEED_WINDOWS), axis=1)
+    win = np.asarray(MEAN_SPEED_WINDOWS)
+    age = now - ht  # NaN where no sample; the valid samples are a trailing run, ages decreasing
     has = np.isfinite(age)
-    cols = np.arange(k)
-    px, py = hx[:, -1], hy[:, -1]
-    oldest = np.argmax(has, axis=1)  # valid samples are a trailing run
+    oldest = np.argmax(has, axis=1)
     rows = np.arange(n)
     span = np.where(has[rows, oldest], age[rows, oldest], 0.0)
-    for c, w in enumerate(MEAN_SPEED_WINDOWS):
-        j = np.where(has & (age >= w - 1e-6), cols, -1).max(axis=1)  # newest sample at least w old
-        inside = (j >= 0) & (j < k - 1)
-        if inside.any():
-            r, jj = rows[inside], j[inside]
-            a0, a1 = age[r, jj], age[r, jj + 1]
-            f = np.clip((a0 - w) / np.maximum(a0 - a1, 1e-9), 0.0, 1.0)
-            qx = hx[r, jj] + f * (hx[r, jj + 1] - hx[r, jj])
-            qy = hy[r, jj] + f * (hy[r, jj + 1] - hy[r, jj])
-            out[r, c] = np.hypot(px[r] - qx, py[r] - qy) / w
-        short = (j < 0) & (span >= MEAN_SPEED_MIN_SPAN - 1e-6)
-        if short.any():
-            r = rows[short]
-            o = oldest[r]
-            out[r, c] = np.hypot(px[r] - hx[r, o], py[r] - hy[r, o]) / span[r]
-    return out
+    # per window, the newest sample at least w old: the first `count` samples of the run (NaN compares False)
+    count = (age[:, None, :] >= win[None, :, None] - 1e-6).sum(axis=2)  # (n, W)
+    j = oldest[:, None] + count - 1
+    inside = (count > 0) & (j < k - 1)
+    flat = (rows[:, None] * k + np.where(inside, j, 0)).ravel()
+    a0, a1 = age.ravel()[flat], age.ravel()[flat + 1]
+    f = np.clip((a0 - np.repeat(win[None], n, 0).ravel()) / np.maximum(a0 - a1, 1e-9), 0.0, 1.0)
+    hxf, hyf = hx.ravel(), hy.ravel()
+    qx = hxf[flat] + f * (hxf[flat + 1] - hxf[flat])
+    qy = hyf[flat] + f * (hyf[flat + 1] - hyf[flat])
+    px, py = hx[:, -1:], hy[:, -1:]
+    interp = np.hypot(px - qx.reshape(n, -1), py - qy.reshape(n, -1)) / win
+    o = rows * k + oldest
+    over_span = (np.hypot(px[:, 0] - hxf[o], py[:, 0] - hyf[o]) / np.where(span > 0, span, 1.0))[:, None]
+    short = (count == 0) & (span >= MEAN_SPEED_MIN_SPAN - 1e-6)[:, None]
+    return np.where(inside, interp, np.where(short, over_span, fallback[:, None]))
 
 
 def causal_track_mean_speeds(x: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_len: np.ndarray,

@@ -439,6 +439,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             stop.set()
             raise _Stop()  # interrupts start-up (imports, map, weights) or a long frame at once
 
+    def quiet_stop(unraisable) -> None:
+        # a signal that lands inside a callback Python does not propagate from (a weakref or an import-lock
+        # clean-up) has its _Stop swallowed and printed as "Exception ignored"; `stop` is set, so the node still
+        # stops at the next check: nothing to report
+        if not isinstance(unraisable.exc_value, _Stop):
+            sys.__unraisablehook__(unraisable)
+
+    sys.unraisablehook = quiet_stop
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     node = executor = spinner = app = None
