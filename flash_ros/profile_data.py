@@ -357,6 +357,27 @@ def samples_of_file(path: Path, *, neighbours: bool, follow_stride: int, change_
     return out
 
 
+#: Sample cache folder of `train` and `eval_profiles` (git-ignored).
+DEFAULT_CACHE = Path('data/profiles')
+
+
+def add_source_arguments(parser) -> None:
+    """The sample-source options of `train` and `eval_profiles`: the same files, strides and cache give the same
+    samples (and the same cache entries) to both."""
+    parser.add_argument('--replica', type=Path,
+                        help='folder of replica files (simulated; trajectories-*.txt.gz or sample-*.txt.gz)')
+    parser.add_argument('--us101', type=Path, help='real US-101 subset CSV (no neighbours)')
+    parser.add_argument('--cache', type=Path, default=DEFAULT_CACHE, help='sample cache folder (git-ignored)')
+    parser.add_argument('--follow-stride', type=int, default=10, help='frame stride of follow-lane samples')
+    parser.add_argument('--change-stride', type=int, default=5, help='frame stride of change-lane samples')
+
+
+def sources_of_args(args, rebuild: bool = False) -> dict[str, Samples]:
+    """`load_sources` with the options of `add_source_arguments`."""
+    return load_sources(args.replica, args.us101, args.cache, follow_stride=args.follow_stride,
+                        change_stride=args.change_stride, rebuild=rebuild)
+
+
 def load_sources(replica: Path | None, us101: Path | None, cache: Path | None, *, follow_stride: int,
                  change_stride: int, rebuild: bool = False) -> dict[str, Samples]:
     """Samples of all replica files (with neighbours) and of the real US-101 subset (without)."""

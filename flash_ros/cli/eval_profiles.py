@@ -18,19 +18,15 @@ from pathlib import Path
 import numpy as np
 
 from ..experts import ProfileModel
-from ..profile_data import Samples, load_sources
+from ..profile_data import Samples, add_source_arguments, sources_of_args
 from ..profile_eval import change_grid, follow_table, horizon_table, plot_grid, plot_horizons, predictions, score
 from ..training import fit_baselines
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog='eval_profiles', description=__doc__.split('\n')[0])
-    p.add_argument('--replica', type=Path, help='folder of replica files (simulated)')
-    p.add_argument('--us101', type=Path, help='real US-101 subset CSV')
+    add_source_arguments(p)
     p.add_argument('--model', type=Path, default=None, help='model folder (default: the bundled weights)')
-    p.add_argument('--cache', type=Path, default=Path('data/profiles'))
-    p.add_argument('--follow-stride', type=int, default=10)
-    p.add_argument('--change-stride', type=int, default=5)
     p.add_argument('--split', default='test', choices=('train', 'val', 'test'))
     p.add_argument('--report', type=Path, default=Path('out/profiles_results.md'))
     p.add_argument('--img', type=Path, default=Path('out'), help='folder of the PNGs')
@@ -48,8 +44,7 @@ def main(argv=None) -> int:
         shown = shown.relative_to(Path.cwd().resolve())
     except ValueError:
         pass
-    sources = load_sources(args.replica, args.us101, args.cache, follow_stride=args.follow_stride,
-                           change_stride=args.change_stride)
+    sources = sources_of_args(args)
     args.img.mkdir(parents=True, exist_ok=True)
     args.report.parent.mkdir(parents=True, exist_ok=True)
     md = [f'# Motion-profile evaluation ({args.split} split)', '',

@@ -22,9 +22,8 @@ import numpy as np
 from tqdm import tqdm
 
 from ..layout import EXPERTS, N_EXPERTS
-from ..profile_data import Samples, load_sources
+from ..profile_data import Samples, add_source_arguments, sources_of_args
 
-DEFAULT_CACHE = Path('data/profiles')
 #: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
 #: the only real traffic; the simulated drivers' speed profiles do not transfer to it (docs/profiles.md).
 REAL_WEIGHT = 30
@@ -32,13 +31,9 @@ REAL_WEIGHT = 30
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog='train', description=__doc__.split('\n')[0])
-    p.add_argument('--replica', type=Path, help='folder of replica files (trajectories-*.txt.gz or sample-*.txt.gz)')
-    p.add_argument('--us101', type=Path, help='real US-101 subset CSV (no neighbours)')
+    add_source_arguments(p)
     p.add_argument('--out', type=Path, required=True, help='model folder to write')
-    p.add_argument('--cache', type=Path, default=DEFAULT_CACHE, help='sample cache folder (git-ignored)')
     p.add_argument('--rebuild', action='store_true', help='rebuild cached samples')
-    p.add_argument('--follow-stride', type=int, default=10, help='frame stride of follow-lane samples')
-    p.add_argument('--change-stride', type=int, default=5, help='frame stride of change-lane samples')
     p.add_argument('--follow-batch', type=int, default=1024)
     p.add_argument('--follow-epochs', type=int, default=10)
     p.add_argument('--change-batch', type=int, default=32)
@@ -61,8 +56,7 @@ def main(argv=None) -> int:
     from ..training import TrainSettings, fit_baselines, train_collection
 
     t0 = time.perf_counter()
-    sources = load_sources(args.replica, args.us101, args.cache, follow_stride=args.follow_stride,
-                           change_stride=args.change_stride, rebuild=args.rebuild)
+    sources = sources_of_args(args, rebuild=args.rebuild)
     t_data = time.perf_counter() - t0
     train = Samples.concat([s.of_split('train') for s in sources.values()])
     val = Samples.concat([s.of_split('val') for s in sources.values()])
