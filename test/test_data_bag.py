@@ -179,14 +179,21 @@ def test_metadata_is_json_in_the_bag(i80_bag):
     assert json.loads(decode_string(raw.data))['sources'][0]['path'].endswith(I80_SCENE.split('/')[1])
 
 
-def test_period_selection_and_id_conflicts(tmp_path):
+def _periods_csv(path, periods, n_vehicles):
+    """A partial NGSIM CSV with a Period column: per (period, first Global_Time, id shift), n_vehicles straight
+    20-frame tracks."""
     lines = ['Period,Vehicle_ID,Frame_ID,Global_Time,Local_X,Local_Y\n']
-    for period, epoch, shift in (('0750am-0805am', 1118846979000, 0), ('0805am-0820am', 1118847842100, 5)):
-        for vid in range(1, 11):
+    for period, epoch, shift in periods:
+        for vid in range(1, n_vehicles + 1):
             for f in range(1, 21):
                 lines.append(f'{period},{vid + shift},{f},{epoch + 100 * (f - 1)},6.0,{3.0 * f + 10 * vid}\n')
-    src = tmp_path / 'two.csv'
-    src.write_text(''.join(lines))
+    path.write_text(''.join(lines))
+    return path
+
+
+def test_period_selection_and_id_conflicts(tmp_path):
+    src = _periods_csv(tmp_path / 'two.csv',
+                       (('0750am-0805am', 1118846979000, 0), ('0805am-0820am', 1118847842100, 5)), 10)
     out = tmp_path / 'both'
     # vehicles 9 and 10 are test in the first recording (M = 10) and train in the second (M = 15)
     assert ngsim_to_bag.main(['--site', 'us101', '--no-progress', '-o', str(out), str(src)]) == 1
@@ -217,13 +224,8 @@ def test_bundled_real_scene_bag_is_what_the_converter_makes(i80_bag, repo_root):
 
 
 def test_recordings_are_written_in_time_order(tmp_path):
-    lines = ['Period,Vehicle_ID,Frame_ID,Global_Time,Local_X,Local_Y\n']
-    for period, epoch in (('0805am-0820am', 1118847842100), ('0750am-0805am', 1118846979000)):  # later one first
-        for vid in range(1, 4):
-            for f in range(1, 21):
-                lines.append(f'{period},{vid},{f},{epoch + 100 * (f - 1)},6.0,{3.0 * f + 10 * vid}\n')
-    src = tmp_path / 'rev.csv'
-    src.write_text(''.join(lines))
+    src = _periods_csv(tmp_path / 'rev.csv',  # the later recording first
+                       (('0805am-0820am', 1118847842100, 0), ('0750am-0805am', 1118846979000, 0)), 3)
     out = tmp_path / 'rev_bag'
     assert ngsim_to_bag.main(['--site', 'us101', '--no-progress', '-o', str(out), str(src)]) == 0
     stamps = np.array([f.stamp for f in bagio.read_frames(out)])
