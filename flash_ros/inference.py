@@ -65,13 +65,12 @@ def _log0(x: np.ndarray) -> np.ndarray:
     return np.log(x, out=out, where=x != 0)
 
 
-def _segment_logsumexp(logp: np.ndarray, starts: np.ndarray, counts: np.ndarray,
-                       seg: np.ndarray | None = None) -> np.ndarray:
-    """log sum exp of each segment, (n_segments,); -inf for an all -inf segment. `seg` (optional): the
-    segment of every element, np.repeat(np.arange(n_segments), counts)."""
+def _segment_logsumexp(logp: np.ndarray, starts: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """log sum exp of each segment, (n_segments,); -inf for an all -inf segment. `seg`: the segment of every
+    element (np.repeat(np.arange(n_segments), counts))."""
     peak = np.maximum.reduceat(logp, starts)
     safe = np.where(np.isfinite(peak), peak, 0.0)
-    total = np.add.reduceat(np.exp(logp - (np.repeat(safe, counts) if seg is None else safe[seg])), starts)
+    total = np.add.reduceat(np.exp(logp - safe[seg]), starts)
     return safe + _log0(total)
 
 
@@ -134,13 +133,13 @@ def update(prior: np.ndarray, loglik: np.ndarray, has_lik: np.ndarray, starts: n
     seg = np.repeat(np.arange(starts.size), counts)  # x[seg] is np.repeat(x, counts), a cheaper gather
     lik = np.where(has_lik, loglik, -np.inf)
     # evidence of the pairs that have a likelihood, normalised by their prior mass
-    log_ev = _segment_logsumexp(log_prior + lik, starts, counts, seg)
-    log_mass = _segment_logsumexp(np.where(has_lik, log_prior, -np.inf), starts, counts, seg)
+    log_ev = _segment_logsumexp(log_prior + lik, starts, seg)
+    log_mass = _segment_logsumexp(np.where(has_lik, log_prior, -np.inf), starts, seg)
     any_lik = np.isfinite(log_mass)
     neutral = np.where(any_lik, log_ev - np.where(any_lik, log_mass, 0.0), 0.0)
     lik = np.where(has_lik, loglik, neutral[seg])
     log_post = log_prior + lik
-    log_post -= _segment_logsumexp(log_post, starts, counts, seg)[seg]
+    log_post -= _segment_logsumexp(log_post, starts, seg)[seg]
     post = np.exp(log_post)
     post /= np.add.reduceat(post, starts)[seg]  # exact renormalisation after exp rounding
     # forgetting only where there was evidence: an agent with no likelihood this step keeps its prior
