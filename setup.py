@@ -37,7 +37,7 @@ setup(
     extras_require={'test': ['pytest', 'hypothesis']},
     entry_points={
         'console_scripts': [
-            'predictor = flash_ros.node:main',
+            'predictor = flash_ros.ros.node:main',
             'ngsim_to_bag = flash_ros.cli.ngsim_to_bag:main',
             'replay = flash_ros.cli.replay:main',
             'evaluate = flash_ros.cli.evaluate:main',

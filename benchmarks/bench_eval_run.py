@@ -26,7 +26,7 @@ def ensure_bag(replica: Path, name: str) -> Path:
     src = replica / name
     if not src.exists():
         raise SystemExit(f'bench_eval_run: {src} not found (make replica)')
-    from flash_ros.evaluation import guess_site
+    from flash_ros.evaluation.evaluator import guess_site
     site = guess_site(name)
     out = ROOT / 'out' / 'bench' / name.replace('.txt.gz', '')
     if not (out / 'metadata.yaml').exists():

@@ -5,7 +5,7 @@
 Default files: the committed replica samples, the six full replica files in
 data/replica when present (simulated), and the real I-80 scene (real NGSIM,
 Local_X restored from SMARTS to about 2 ft). Each row is read with
-flash_ros.ngsim.read_ngsim (vehicle centre, smoothed heading) and its lane from
+flash_ros.data.ngsim.read_ngsim (vehicle centre, smoothed heading) and its lane from
 lane_at is compared with its Lane_ID, once at the vehicle centre (what the
 predictor uses) and once at the front centre (the row's own NGSIM position, by
 which Lane_ID is defined). Prints a Markdown table.
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flash_ros.ngsim import read_ngsim
-from flash_ros.roadmap import RoadMap
+from flash_ros.data.ngsim import read_ngsim
+from flash_ros.map.roadmap import RoadMap
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / 'shared' / 'ngsim'

@@ -10,7 +10,7 @@ and the probe's executor. Passes are separated by a time gap > max_gap (the pred
 
     python benchmarks/bench_node_latency.py [--agents 150] [--rate 10] [--passes 3] [--markers] [--breakdown]
 
---breakdown runs the same node code (flash_ros.node.main, from the install) through a wrapper in
+--breakdown runs the same node code (flash_ros.ros.node.main, from the install) through a wrapper in
 this file that times each stage of the frame (wall and main-thread CPU time) and records, on
 the machine-wide monotonic clock, when each frame reached the node's callback, when the main
 thread took it, and when its prediction was published; the probe's send and receive times then
@@ -37,10 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if sys.argv[1:2] != ['--timed-node']:  # the timed node imports flash_ros from the install, as the node does
     sys.path.insert(0, str(ROOT))
 
-from flash_ros import bag as bagio  # noqa: E402
-from flash_ros import codec  # noqa: E402
-from flash_ros.frame import Frame  # noqa: E402
-from flash_ros.node import header_stamp  # noqa: E402
+from flash_ros.core.frame import Frame  # noqa: E402
+from flash_ros.data import bag as bagio  # noqa: E402
+from flash_ros.data import codec  # noqa: E402
+from flash_ros.ros.node import header_stamp  # noqa: E402
 
 INPUT = '/predictor/input/objects'
 PREDICTIONS = '/predictor/output/predictions'
@@ -67,10 +67,10 @@ STAGES = ('decode', 'step', 'encode', 'publish')
 
 
 def _timed_node() -> int:
-    """flash_ros.node.main with timers around the stages of PredictorNode.process; JSON to $FLASH_BENCH_TIMERS."""
+    """flash_ros.ros.node.main with timers around the stages of PredictorNode.process; JSON to $FLASH_BENCH_TIMERS."""
     import atexit
 
-    import flash_ros.node as node_mod
+    import flash_ros.ros.node as node_mod
 
     stages: dict[str, list[tuple[float, float]]] = {name: [] for name in STAGES + ('process',)}
     events: list[tuple[str, list[int], float]] = []  # (what, stamp, time.monotonic())

@@ -1,4 +1,4 @@
-"""Cost of the MarkerArray of one frame: flash_ros.markers' CDR writer vs rosbags' serializer.
+"""Cost of the MarkerArray of one frame: flash_ros.ros.markers' CDR writer vs rosbags' serializer.
 
 Runs the real Predictor (installed params, site i80) over bags/i80_real_scene with the first
 --agents vehicles by id, then times `markers.encode_markers` on the last frames' predictions,
@@ -22,11 +22,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from flash_ros import bag as bagio  # noqa: E402
-from flash_ros import markers  # noqa: E402
 from flash_ros.config import load_config  # noqa: E402
-from flash_ros.frame import Frame  # noqa: E402
-from flash_ros.node import load_predictor  # noqa: E402
+from flash_ros.core.frame import Frame  # noqa: E402
+from flash_ros.data import bag as bagio  # noqa: E402
+from flash_ros.ros import markers  # noqa: E402
+from flash_ros.ros.node import load_predictor  # noqa: E402
 
 
 def main() -> int:

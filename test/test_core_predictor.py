@@ -5,12 +5,12 @@ import itertools
 import numpy as np
 import pytest
 
-from flash_ros import history
 from flash_ros.config import PredictorConfig
-from flash_ros.features import causal_kinematics
-from flash_ros.frame import PREDICTION_DTYPE, Frame, empty_objects
-from flash_ros.ngsim import frames, read_ngsim
-from flash_ros.predictor import CV_GOAL_ID, Predictor, PredictorError
+from flash_ros.core import history
+from flash_ros.core.frame import PREDICTION_DTYPE, Frame, empty_objects
+from flash_ros.core.predictor import CV_GOAL_ID, Predictor, PredictorError
+from flash_ros.data.ngsim import frames, read_ngsim
+from flash_ros.profiles.features import causal_kinematics
 
 SAMPLE = 'replica/sample-us101-0750am-0752am.txt.gz'
 

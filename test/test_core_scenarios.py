@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from flash_ros.config import PredictorConfig
-from flash_ros.ngsim import frames, read_ngsim
-from flash_ros.predictor import Predictor
-from flash_ros.scenarios import evaluate, manoeuvre_events, summary
+from flash_ros.core.predictor import Predictor
+from flash_ros.data.ngsim import frames, read_ngsim
+from flash_ros.evaluation.scenarios import evaluate, manoeuvre_events, summary
 
 SAMPLES = {'us101': 'replica/sample-us101-0750am-0752am.txt.gz', 'i80': 'replica/sample-i80-0400-0401.txt.gz'}
 
@@ -34,7 +34,7 @@ def test_true_goal_is_most_likely_at_the_manoeuvre(site, shared_ngsim):
 
 
 def _track(vehicle, lanes, t0=0.0):
-    from flash_ros.ngsim import TRACK_DTYPE
+    from flash_ros.data.ngsim import TRACK_DTYPE
     r = np.zeros(len(lanes), TRACK_DTYPE)
     r['vehicle'] = vehicle
     r['frame'] = np.arange(len(lanes)) + 1

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flash_ros.frame import OBJECT_DTYPE
-from flash_ros.ngsim import (
+from flash_ros.core.frame import OBJECT_DTYPE
+from flash_ros.data.ngsim import (
     DEFAULT_CLASS,
     DEFAULT_LENGTH_M,
     DEFAULT_WIDTH_M,
@@ -95,7 +95,7 @@ def test_same_rows_from_raw_portal_csv_and_partial_csv(tmp_path, raw_lines):
 
 
 def test_partial_csv_defaults_time_from_frames_and_lane_from_map(tmp_path, raw_lines):
-    from flash_ros.roadmap import RoadMap
+    from flash_ros.map.roadmap import RoadMap
 
     ref = table(raw_lines)
     idx = [RAW_COLUMNS.index(c) for c in REQUIRED_ORDER]

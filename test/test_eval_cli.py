@@ -71,8 +71,8 @@ def test_errors_name_the_problem(scene_bag, tmp_path, capsys):
 @pytest.mark.parametrize('method', ['cv', 'da'])
 def test_memoryless_baselines_merged_runs_equal_protocol_runs(scene_bag, method):
     """The evaluator merges overlapping protocol runs of CV / DA: valid only while they keep no state."""
-    from flash_ros import evaluation as E
     from flash_ros.config import PredictorConfig
+    from flash_ros.evaluation import evaluator as E
     scene = E.scene_from_bag(scene_bag)
     wins = E.scene_windows(scene, 'all', 5)
     base = E.plan_runs(scene, wins, 'protocol', isolate=False)

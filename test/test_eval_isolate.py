@@ -9,9 +9,9 @@ import copy
 import numpy as np
 import pytest
 
-from flash_ros import evaluation as E
 from flash_ros.config import PredictorConfig
-from flash_ros.frame import Frame
+from flash_ros.core.frame import Frame
+from flash_ros.evaluation import evaluator as E
 
 
 @pytest.fixture(scope='module')

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flash_ros.cadgeom import lane_offsets, report
+from flash_ros.map.cadgeom import lane_offsets, report
 
 
 def test_map_cad_us101_aux_lane_matches_layout(shared_ngsim):

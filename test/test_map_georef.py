@@ -7,8 +7,8 @@ import gzip
 import numpy as np
 import pytest
 
-from flash_ros.georef import REPLICA, GeorefError, GlobalTransform, fit_global_transform
-from flash_ros.mapbuild import local_to_map
+from flash_ros.map.build import local_to_map
+from flash_ros.map.georef import REPLICA, GeorefError, GlobalTransform, fit_global_transform
 
 SAMPLES = {'us101': 'sample-us101-0750am-0752am.txt.gz', 'i80': 'sample-i80-0400-0401.txt.gz'}
 

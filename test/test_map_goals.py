@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from flash_ros.config import GoalConfig
-from flash_ros.frame import AgentState, GoalType
-from flash_ros.goals import extract_goals
-from flash_ros.ngsim import read_ngsim
-from flash_ros.roadmap import RoadMap
+from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.data.ngsim import read_ngsim
+from flash_ros.map.goals import extract_goals
+from flash_ros.map.roadmap import RoadMap
 
 SAMPLES = {'us101': 'sample-us101-0750am-0752am.txt.gz', 'i80': 'sample-i80-0400-0401.txt.gz'}
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flash_ros.mapbuild import FT, local_to_map
-from flash_ros.ngsim import read_ngsim
-from flash_ros.roadmap import MapError, RoadMap
+from flash_ros.data.ngsim import read_ngsim
+from flash_ros.map.build import FT, local_to_map
+from flash_ros.map.roadmap import MapError, RoadMap
 
 SAMPLES = {'us101': 'sample-us101-0750am-0752am.txt.gz', 'i80': 'sample-i80-0400-0401.txt.gz'}
 
@@ -157,7 +157,7 @@ def test_map_lane_at_matches_brute_force(site):
 
 
 def test_map_site_paths(repo_root):
-    from flash_ros.roadmap import site_map_path
+    from flash_ros.map.roadmap import site_map_path
 
     for site in ('us101', 'i80'):
         p = site_map_path(site)
@@ -169,7 +169,7 @@ def test_map_site_paths(repo_root):
 
 def test_map_committed_maps_are_current(tmp_path):
     """The committed maps are exactly what build_maps writes (deterministic writer)."""
-    from flash_ros.mapbuild import build_site
+    from flash_ros.map.build import build_site
 
     for site in ('us101', 'i80'):
         fresh = build_site(site, tmp_path).read_bytes()

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from node_support import NodeProcess
 
-from flash_ros import node as node_mod
-from flash_ros.node import (
+from flash_ros.ros import node as node_mod
+from flash_ros.ros.node import (
     FASTDDS_USER_FILES,
     FASTDDS_USER_SETTINGS,
     SHM_SEGMENT_SIZE,

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from flash_ros import markers
-from flash_ros.frame import GoalType, Predictions, empty_predictions
+from flash_ros.core.frame import GoalType, Predictions, empty_predictions
+from flash_ros.ros import markers
 
 
 def _table(n_agents: int = 4, n_goals: int = 3, steps: int = 50, seed: int = 1) -> np.ndarray:

@@ -4,7 +4,7 @@ The node is started with the installed params file (share/flash_ros/config/predi
 site from the bag's metadata); a probe records every prediction message. Then:
 - one prediction message per input frame, in order, each with the input's exact stamp;
 - the recorded tables equal an offline Predictor run on the same bag frames, decoded by the
-  same codec and built by the same loader as the node (`flash_ros.node.load_predictor`);
+  same codec and built by the same loader as the node (`flash_ros.ros.node.load_predictor`);
 - with use_sim_time and `replay --clock` the node's clock follows the bag time.
 """
 
@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 from node_support import INPUT, NodeProcess, Probe, installed, installed_params
 
-from flash_ros import bag as bagio
-from flash_ros import codec
 from flash_ros.config import load_config
-from flash_ros.node import header_stamp, load_predictor
+from flash_ros.data import bag as bagio
+from flash_ros.data import codec
+from flash_ros.ros.node import header_stamp, load_predictor
 
 #: The bundled bag the process test plays (committed under bags/, installed under share/flash_ros/bags/).
 BAG = 'i80_real_scene'

@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 from node_support import NodeProcess, Probe
 
-from flash_ros import codec, markers, ngsim
-from flash_ros.frame import Frame
-from flash_ros.node import header_stamp
+from flash_ros.core.frame import Frame
+from flash_ros.data import codec, ngsim
+from flash_ros.ros import markers
+from flash_ros.ros.node import header_stamp
 
 I80_SCENE = 'i80/i80_0400-0415_scene_200veh_10s.csv.gz'
 

@@ -15,7 +15,7 @@ import pytest
 import yaml
 from node_support import NodeProcess, installed_params
 
-from flash_ros.experts import BUNDLED_DIR, weight_file
+from flash_ros.profiles.experts import BUNDLED_DIR, weight_file
 
 
 def _fails(tmp: Path, *ros_args: str, params: Path | None = None) -> str:

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from flash_ros import protocol
-from flash_ros.layout import FRONT_START, expert_index
-from flash_ros.ngsim import DEFAULT_LENGTH_M, read_ngsim
-from flash_ros.profile_data import LEADER_JUMP, build_samples, leader_from_headway, space_headway
-from flash_ros.roadmap import RoadMap
+from flash_ros.data import protocol
+from flash_ros.data.ngsim import DEFAULT_LENGTH_M, read_ngsim
+from flash_ros.map.roadmap import RoadMap
+from flash_ros.profiles.layout import FRONT_START, expert_index
+from flash_ros.profiles.samples import LEADER_JUMP, build_samples, leader_from_headway, space_headway
 
 
 @pytest.fixture(scope='module')

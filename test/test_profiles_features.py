@@ -4,7 +4,11 @@ import numpy as np
 import pytest
 
 from flash_ros.config import FeatureConfig, GoalConfig
-from flash_ros.features import (
+from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.data.ngsim import frame_groups, read_ngsim
+from flash_ros.map.goals import extract_goals
+from flash_ros.map.roadmap import RoadMap
+from flash_ros.profiles.features import (
     box_corners,
     box_distance,
     causal_kinematics,
@@ -15,9 +19,7 @@ from flash_ros.features import (
     neighbours,
     profile_inputs,
 )
-from flash_ros.frame import AgentState, GoalType
-from flash_ros.goals import extract_goals
-from flash_ros.layout import (
+from flash_ros.profiles.layout import (
     FRONT_START,
     MEAN_SPEED_WINDOWS,
     N_EGO,
@@ -27,9 +29,7 @@ from flash_ros.layout import (
     expert_index,
     expert_spec,
 )
-from flash_ros.ngsim import frame_groups, read_ngsim
-from flash_ros.profile_data import track_kinematics
-from flash_ros.roadmap import RoadMap
+from flash_ros.profiles.samples import track_kinematics
 
 
 @pytest.fixture(scope='module')

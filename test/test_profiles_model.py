@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from flash_ros.experts import (
+from flash_ros.profiles.experts import (
     BUNDLED_DIR,
     Baselines,
     ModelError,
@@ -17,8 +17,8 @@ from flash_ros.experts import (
     da_profile,
     gaussian_nll,
 )
-from flash_ros.layout import EXPERTS, HORIZONS, N_EGO, N_EXPERTS, N_FEATURES, ProfileInputs
-from flash_ros.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
+from flash_ros.profiles.layout import EXPERTS, HORIZONS, N_EGO, N_EXPERTS, N_FEATURES, ProfileInputs
+from flash_ros.profiles.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
 
 
 def _synthetic(n, seed=0):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from flash_ros import protocol as P
+from flash_ros.data import protocol as P
 
 ROW_DTYPE = np.dtype([('period', '<i4'), ('vehicle', '<i4'), ('frame', '<i4'), ('t', '<f8'),
                       ('x', '<f8'), ('y', '<f8'), ('lane', '<i2')])

@@ -12,8 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from flash_ros.cadgeom import report
-from flash_ros.mapbuild import SITE_SPECS, build_site
+from flash_ros.map.build import SITE_SPECS, build_site
+from flash_ros.map.cadgeom import report
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -92,8 +92,8 @@ class Recorder:
 
 
 def write_predictions(messages: list[bytes], out: Path, topic: str = '/predictions') -> None:
-    from .. import codec
-    from ..bag import BagWriter
+    from flash_ros.data import codec
+    from flash_ros.data.bag import BagWriter
     with BagWriter(out, overwrite=True) as bag:
         bag.add_topic(topic, codec.POINTCLOUD2)
         for data in messages:
@@ -163,8 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'demo')
     ap.add_argument('--rate', type=float, default=1.0)
     args = ap.parse_args(argv)
-    from ..bag import read_metadata, topics
-    from . import evaluate
+    from flash_ros.cli import evaluate
+    from flash_ros.data.bag import read_metadata, topics
     bag = args.bag or bundled_bag()
     meta = read_metadata(bag)
     n_frames = topics(bag)['/objects'][1]
@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     if status == 0:
         import json
 
-        from ..report import console, metric_table
+        from flash_ros.evaluation.report import console, metric_table
         doc = json.loads((args.out / 'report.json').read_text())
         print()
         print(console(doc))

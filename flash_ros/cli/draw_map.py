@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from flash_ros.config import GoalConfig
-from flash_ros.frame import AgentState, GoalType
-from flash_ros.goals import extract_goals
-from flash_ros.roadmap import RoadMap
+from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.map.goals import extract_goals
+from flash_ros.map.roadmap import RoadMap
 
 LANE_COLOURS = {'driving': '#d9d9d9', 'HOV': '#d0d8f0', 'entry': '#f3e3c3', 'exit': '#f0d0c8', 'onRamp': '#f7edd5',
                 'offRamp': '#f3dcd6'}
@@ -30,7 +30,7 @@ GOAL_COLOURS = {GoalType.FOLLOW_LANE: '#1f77b4', GoalType.FOLLOW_OFFSET: '#17bec
 
 
 def agents_from_rows(rm: RoadMap, r: np.ndarray) -> AgentState:
-    """AgentState of NGSIM rows (flash_ros.ngsim TRACK_DTYPE) with lanes from the map."""
+    """AgentState of NGSIM rows (flash_ros.data.ngsim TRACK_DTYPE) with lanes from the map."""
     return AgentState(id=r['vehicle'].astype(np.uint32), x=r['x'].astype(float), y=r['y'].astype(float),
                       yaw=r['yaw'].astype(float), speed=r['speed'].astype(float), accel=r['accel'].astype(float),
                       length=r['length'].astype(float), width=r['width'].astype(float), cls=r['cls'].astype(np.uint8),
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = None
     label = 'no vehicles'
     if args.ngsim is not None:
-        from flash_ros.ngsim import read_ngsim
+        from flash_ros.data.ngsim import read_ngsim
 
         if not args.ngsim.is_file():
             print(f'draw_map: NGSIM file not found: {args.ngsim}', file=sys.stderr)

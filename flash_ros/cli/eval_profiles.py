@@ -17,10 +17,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ..experts import ProfileModel
-from ..profile_data import Samples, add_source_arguments, sources_of_args
-from ..profile_eval import change_grid, follow_table, horizon_table, plot_grid, plot_horizons, predictions, score
-from ..training import fit_baselines
+from flash_ros.profiles.experts import ProfileModel
+from flash_ros.profiles.samples import Samples, add_source_arguments, sources_of_args
+from flash_ros.profiles.scoring import (
+    change_grid,
+    follow_table,
+    horizon_table,
+    plot_grid,
+    plot_horizons,
+    predictions,
+    score,
+)
+from flash_ros.profiles.training import fit_baselines
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import protocol as P
-from ..evaluation import (
+from flash_ros.data import protocol as P
+from flash_ros.evaluation.evaluator import (
     METHODS,
     EvaluationError,
     Scene,
@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config(args):
-    from ..config import PredictorConfig, from_flat, load_config
+    from flash_ros.config import PredictorConfig, from_flat, load_config
     overrides = {}
     for item in args.set:
         if '=' not in item:
@@ -98,7 +98,7 @@ def load_scenes(args) -> list[Scene]:
 
 
 def _prediction_topic(bag: str, topic: str | None) -> str:
-    from ..bag import OBJECTS_TOPIC, topics
+    from flash_ros.data.bag import OBJECTS_TOPIC, topics
     if topic:
         return topic
     have = topics(bag)
@@ -126,7 +126,7 @@ def busiest(frame_no: int | None):
 
 
 def write_plots(ev, doc: dict, out: Path, title: str, xlim: tuple[float, float] | None = None) -> list[Path]:
-    from .. import plots
+    from flash_ros.evaluation import plots
     written = [plots.plot_rmse(doc, out / 'eval_rmse.png', title), plots.plot_runtime(doc, out / 'eval_runtime.png')]
     for (i, pos), tables in sorted(ev.kept.items()):
         if 'flash' not in tables:
@@ -158,7 +158,7 @@ def scene_truth(scene: Scene, pos: int) -> dict[int, np.ndarray]:
 
 def _roadmap(site: str):
     try:
-        from ..roadmap import RoadMap
+        from flash_ros.map.roadmap import RoadMap
         return RoadMap.for_site(site)
     except Exception as exc:  # a missing map only costs the lane lines of the picture
         print(f'evaluate: no lane lines in the scene picture ({exc})', file=sys.stderr)
@@ -181,10 +181,10 @@ def _code_version() -> str:
 
 def _input_errors() -> tuple[type[Exception], ...]:
     """Errors that mean a bad input or option (exit 2 with the message), not a bug."""
-    from ..bag import BagError
-    from ..codec import CodecError
-    from ..config import ConfigError
-    from ..ngsim import NgsimError
+    from flash_ros.config import ConfigError
+    from flash_ros.data.bag import BagError
+    from flash_ros.data.codec import CodecError
+    from flash_ros.data.ngsim import NgsimError
     return EvaluationError, P.ProtocolError, BagError, CodecError, ConfigError, NgsimError
 
 
@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         scenes = load_scenes(args)
         recorded = None
         if args.predictions:
-            from ..bag import read_predictions
+            from flash_ros.data.bag import read_predictions
             mode = args.mode
             if mode != 'stream':
                 raise EvaluationError('--predictions are a continuous recording: use --mode stream')
@@ -222,14 +222,14 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(doc, indent=1, sort_keys=False) + '\n')
     if args.markdown:
-        from ..report import markdown
+        from flash_ros.evaluation.report import markdown
         Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
         Path(args.markdown).write_text(markdown(doc, args.title, command))
     if args.plots:
         xlim = tuple(float(v) for v in args.scene_xlim.split(',')) if args.scene_xlim else None
         write_plots(ev, doc, Path(args.plots), args.title, xlim)
     if not args.quiet:
-        from ..report import console
+        from flash_ros.evaluation.report import console
         print(console(doc))
     return 0
 

@@ -19,7 +19,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .ngsim_to_bag import convert
+from flash_ros.cli.ngsim_to_bag import convert
 
 MAX_TOTAL_MB = 10.0
 

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import bag as bagio
-from ..ngsim import NgsimError, Tracks, frame_groups, frames, read_ngsim
+from flash_ros.data import bag as bagio
+from flash_ros.data.ngsim import NgsimError, Tracks, frame_groups, frames, read_ngsim
 
 SPLIT_CHOICES = ('train', 'val', 'test', 'all')
 
@@ -39,7 +39,7 @@ def max_ids(tracks: Tracks, override: int | None = None) -> np.ndarray:
 
 def split_labels(tracks: Tracks, max_id: np.ndarray) -> np.ndarray:
     """Protocol split name of every row (split_of with the M of the row's period)."""
-    from ..protocol import split_of
+    from flash_ros.data.protocol import split_of
 
     rows = tracks.rows
     return split_of(rows['vehicle'], max_id[rows['period']])
@@ -156,7 +156,7 @@ def flat_split(recordings: list[dict], where: Path) -> dict[str, str]:
 def _load_map(site: str, log):
     """The site's RoadMap for the latched /map/markers topic (skipped, with a note, if it cannot be loaded)."""
     try:
-        from ..roadmap import RoadMap
+        from flash_ros.map.roadmap import RoadMap
 
         return RoadMap.for_site(site)
     except Exception as exc:  # the map is an extra for viewers; the objects are the contract

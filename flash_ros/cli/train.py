@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..layout import EXPERTS, N_EXPERTS
-from ..profile_data import Samples, add_source_arguments, sources_of_args
+from flash_ros.profiles.layout import EXPERTS, N_EXPERTS
+from flash_ros.profiles.samples import Samples, add_source_arguments, sources_of_args
 
 #: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
 #: the only real traffic; the simulated drivers' speed profiles do not transfer to it (docs/profiles.md).
@@ -52,8 +52,8 @@ def main(argv=None) -> int:
     if args.replica is None and args.us101 is None:
         print('train: give --replica and/or --us101', file=sys.stderr)
         return 2
-    from ..experts import ProfileModel
-    from ..training import TrainSettings, fit_baselines, train_collection
+    from flash_ros.profiles.experts import ProfileModel
+    from flash_ros.profiles.training import TrainSettings, fit_baselines, train_collection
 
     t0 = time.perf_counter()
     sources = sources_of_args(args, rebuild=args.rebuild)

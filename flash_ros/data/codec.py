@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from .frame import MAP_FRAME, OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
+from flash_ros.core.frame import MAP_FRAME, OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -374,11 +374,11 @@ def _delete_all(stamp: float, frame_id: str, ns: str):
 def encode_markers(pred: Predictions, ns: str | None = None, lifetime: float | None = None) -> bytes:
     """Predictions -> CDR bytes of a visualization_msgs/MarkerArray (RViz, Foxglove).
 
-    Delegates to `flash_ros.markers` (the NODE engineer's vectorised CDR writer), so there is
+    Delegates to `flash_ros.ros.markers` (the NODE engineer's vectorised CDR writer), so there is
     one picture of a prediction; `ns` / `lifetime` are accepted for the ARCHITECTURE signature
     and ignored (the namespaces and the DELETEALL-per-message scheme are fixed there).
     """
-    from .markers import encode_markers as _encode
+    from flash_ros.ros.markers import encode_markers as _encode
 
     return _encode(pred)
 

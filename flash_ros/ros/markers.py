@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from flash_ros.frame import GoalType, Predictions
+from flash_ros.core.frame import GoalType, Predictions
 
 _TS = get_typestore(Stores.ROS2_JAZZY)
 

@@ -511,7 +511,7 @@ def site_map_path(site: str) -> Path:
             return share
     except Exception:  # not installed / no ament index: use the source tree
         pass
-    src = Path(__file__).resolve().parents[1] / 'config' / 'maps' / name
+    src = Path(__file__).resolve().parents[2] / 'config' / 'maps' / name
     if not src.is_file():
         raise MapError(f'{src}: bundled map of {site} not found (run `make maps`)')
     return src

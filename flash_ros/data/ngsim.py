@@ -16,7 +16,7 @@ What it does, in order:
 3. Converts to the project's map frame (metres, REP-103): x = 0.3048 Local_Y,
    y = -0.3048 Local_X, and moves NGSIM's front centre half a length back along the heading.
 4. Derives heading, velocity and acceleration from positions with a centred Savitzky-Golay
-   filter per contiguous track segment (`flash_ros.smoothing`), because NGSIM's v_Vel / v_Acc are noisy
+   filter per contiguous track segment (`flash_ros.data.smoothing`), because NGSIM's v_Vel / v_Acc are noisy
    or clipped and the replica adds 0.3 ft iid position noise. x, y stay the *measured* centre
    (only the heading used to move front -> centre is smoothed), so ground truth is the data.
 """
@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .frame import OBJECT_DTYPE, Frame, ObjectClass
-from .smoothing import (  # noqa: F401  (re-exported: part of the reader's API)
+from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass
+from flash_ros.data.smoothing import (  # noqa: F401  (re-exported: part of the reader's API)
     FRAME_DT,
     MAX_YAW,
     derive_kinematics,
@@ -611,7 +611,7 @@ def _to_rows(cols: dict[str, np.ndarray], layout: _Layout, site: str | None, roa
         return rows, 'file'
     if roadmap is None and site is not None:
         try:
-            from .roadmap import RoadMap
+            from flash_ros.map.roadmap import RoadMap
         except ImportError as exc:
             raise NgsimError(f'{path}:0: no Lane_ID column and the site map cannot be loaded: {exc}') from None
         roadmap = RoadMap.for_site(site)

@@ -35,11 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import protocol
-from .config import FeatureConfig
-from .features import causal_track_kinematics, profile_inputs
-from .frame import AgentState, GoalType
-from .layout import (
+from flash_ros.config import FeatureConfig
+from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.data import protocol
+from flash_ros.profiles.features import causal_track_kinematics, profile_inputs
+from flash_ros.profiles.layout import (
     FRONT_START,
     HORIZONS,
     N_EGO,
@@ -128,8 +128,8 @@ def track_kinematics(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def track_mean_speeds(rows: np.ndarray, speed: np.ndarray) -> np.ndarray:
     """(n, W) causal mean speeds of every row over layout.MEAN_SPEED_WINDOWS (fitted `speed` as the fallback)."""
-    from .features import causal_track_mean_speeds
-    from .ngsim import segments
+    from flash_ros.data.ngsim import segments
+    from flash_ros.profiles.features import causal_track_mean_speeds
 
     start, length = segments(rows)
     return causal_track_mean_speeds(rows['x'].astype(np.float64), rows['y'].astype(np.float64), start, length, speed)
@@ -198,7 +198,7 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
                        row_split[idx])
 
     # group the samples by frame; every vehicle of the frame is an agent
-    from .ngsim import frame_groups
+    from flash_ros.data.ngsim import frame_groups
 
     order, starts = frame_groups(rows)
     ends = np.r_[starts[1:], order.size]
@@ -249,8 +249,8 @@ def leader_from_headway(rows: np.ndarray, headway: np.ndarray, idx: np.ndarray, 
     whole 2-s fit window, i.e. the same leader throughout. Its class and length are
     unknown: a car of the reader's default length (`ngsim.DEFAULT_LENGTH_M`).
     """
-    from .features import KIN_WINDOW
-    from .ngsim import DEFAULT_LENGTH_M
+    from flash_ros.data.ngsim import DEFAULT_LENGTH_M
+    from flash_ros.profiles.features import KIN_WINDOW
 
     front_x = rows['x'] + 0.5 * rows['length'] * np.cos(rows['yaw'])
     lead_x = front_x + headway
@@ -265,7 +265,7 @@ def leader_from_headway(rows: np.ndarray, headway: np.ndarray, idx: np.ndarray, 
 
 def track_kinematics_xy(rows: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Causal kinematics of arbitrary per-row points (x, y) along the rows' track segments."""
-    from .ngsim import segments
+    from flash_ros.data.ngsim import segments
 
     start, length = segments(rows)
     return causal_track_kinematics(np.asarray(x, np.float64), np.asarray(y, np.float64), start, length,
@@ -336,8 +336,8 @@ def replica_files(folder: Path) -> list[Path]:
 def samples_of_file(path: Path, *, neighbours: bool, follow_stride: int, change_stride: int,
                     cache: Path | None = None, rebuild: bool = False, site: str | None = None) -> Samples:
     """Samples of every split of one NGSIM file, cached as npz under `cache`."""
-    from .ngsim import read_ngsim
-    from .roadmap import RoadMap
+    from flash_ros.data.ngsim import read_ngsim
+    from flash_ros.map.roadmap import RoadMap
 
     path = Path(path)
     site = site or site_of(path)

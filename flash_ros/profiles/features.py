@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import FeatureConfig
-from .frame import AgentState, GoalType
-from .layout import (
+from flash_ros.config import FeatureConfig
+from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.profiles.layout import (
     FRONT_START,
     MAX_FRONT,
     MAX_SIDE,

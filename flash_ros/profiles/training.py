@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .experts import LOG_SD_RANGE, Baselines, Expert, cv_mean, da_mean, gaussian_nll
-from .layout import EXPERTS, HORIZONS
+from flash_ros.profiles.experts import LOG_SD_RANGE, Baselines, Expert, cv_mean, da_mean, gaussian_nll
+from flash_ros.profiles.layout import EXPERTS, HORIZONS
 
 HIDDEN = (64, 32)
 #: Grid of decay times [s] searched for the DA baseline.
@@ -222,7 +222,7 @@ def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_f
 
 def _fallback_source(spec, trained: dict[int, Expert]) -> int:
     """Nearest expert of the same family with fewer side agents first, then fewer front agents."""
-    from .layout import expert_index
+    from flash_ros.profiles.layout import expert_index
 
     for f in range(spec.n_front, -1, -1):
         for s in range(spec.n_side if f == spec.n_front else 3, -1, -1):

@@ -6,7 +6,7 @@ path follows) are worked out once per map and config by walking the lane graph;
 a frame then only needs, per agent, a table lookup, one Frenet projection and a
 gather of precomputed route samples. No Python loop runs over agents or goals.
 
-Goal kinds (flash_ros.frame.GoalType):
+Goal kinds (flash_ros.core.frame.GoalType):
 - FOLLOW_LANE: the current lane and its successors (main carriageway preferred at
   a split). Where a lane ends without a successor (I-80 acceleration lane 7) the
   route blends into the neighbour over the last `MERGE_LENGTH` metres.
@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
 
-from .config import GoalConfig
-from .frame import AgentState, GoalType
-from .roadmap import RoadMap
+from flash_ros.config import GoalConfig
+from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.map.roadmap import RoadMap
 
 #: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).
 MERGE_LENGTH = 60.0

@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .layout import EXPERTS, HORIZONS, N_EXPERTS, N_FEATURES, ProfileInputs
+from flash_ros.profiles.layout import EXPERTS, HORIZONS, N_EXPERTS, N_FEATURES, ProfileInputs
 
 #: The shipped weights.
-BUNDLED_DIR = Path(__file__).resolve().parent / 'models'
+BUNDLED_DIR = Path(__file__).resolve().parents[1] / 'models'
 BASELINES_FILE = 'baselines.json'
 #: log-sd of the MDN head is clipped to this range (sd factor e^-7 ... e^7 of y_std).
 LOG_SD_RANGE = (-7.0, 7.0)

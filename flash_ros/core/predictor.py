@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flash_ros import history, inference
 from flash_ros.config import PredictorConfig
-from flash_ros.frame import PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
-from flash_ros.trajectory import Trajectories, rollout, straight_rollout, time_grid
+from flash_ros.core import history, inference
+from flash_ros.core.frame import PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
+from flash_ros.core.trajectory import Trajectories, rollout, straight_rollout, time_grid
 
 #: Goal id of the single baseline goal (CV/DA, and the Flash fallback off the map).
 CV_GOAL_ID = np.uint32(0xFFFFFFFF)
@@ -124,15 +124,15 @@ class Predictor:
         self.roadmap = roadmap
         self.model = model
         if self.cfg.method == 'flash' and self.roadmap is None:
-            from flash_ros.roadmap import RoadMap
+            from flash_ros.map.roadmap import RoadMap
             self.roadmap = RoadMap.load(self.cfg.map_path) if self.cfg.map_path else RoadMap.for_site(self.cfg.site)
         if self.model is None and self.cfg.method == 'flash':
-            from flash_ros.experts import ProfileModel
+            from flash_ros.profiles.experts import ProfileModel
             self.model = ProfileModel.load(self.cfg.model_dir or None)
         if self.model is not None:
             self._baselines = self.model.baselines
         else:
-            from flash_ros.experts import load_baselines
+            from flash_ros.profiles.experts import load_baselines
             self._baselines = load_baselines(self.cfg.model_dir or None)
         self._t = time_grid(self.cfg.trajectory)
         n_out = int(np.floor(self.cfg.trajectory.horizon / self.cfg.output_dt + 1e-9))
@@ -273,7 +273,7 @@ class Predictor:
         mean_speed = None
         if self.roadmap is not None and self.cfg.method == 'flash' and n:
             lane = np.asarray(self.roadmap.lane_at(x, y, yaw), dtype=np.int64)
-            from flash_ros.features import mean_speeds
+            from flash_ros.profiles.features import mean_speeds
             mean_speed = mean_speeds(ht, hx, hy, stamp, speed)
         else:
             lane = np.full(n, -1, dtype=np.int64)
@@ -282,7 +282,7 @@ class Predictor:
                           lane=lane, mean_speed=mean_speed)
 
     def _baseline(self, agents: AgentState) -> Trajectories:
-        from flash_ros.experts import cv_profile, da_profile
+        from flash_ros.profiles.experts import cv_profile, da_profile
         if self.cfg.method == 'da':
             mean, var = da_profile(agents.speed, agents.accel, self._baselines)
         else:
@@ -297,7 +297,8 @@ class Predictor:
             traj = self._baseline(agents) if n else Trajectories.empty(self._t)
             return (np.arange(n), np.full(n, CV_GOAL_ID, np.uint32), np.full(n, GoalType.FOLLOW_LANE, np.uint8),
                     traj, 0.0, 0.0)
-        from flash_ros import features, goals
+        from flash_ros.map import goals
+        from flash_ros.profiles import features
         tg = time.perf_counter()
         gs = goals.extract_goals(self.roadmap, agents, self.cfg.goals, by_id=True)  # rows in pair-key order
         inputs = features.profile_inputs(agents, gs, self.roadmap, self.cfg.features)

@@ -43,9 +43,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import protocol as P
-from .config import PredictorConfig
-from .frame import Frame, Predictions
+from flash_ros.config import PredictorConfig
+from flash_ros.core.frame import Frame, Predictions
+from flash_ros.data import protocol as P
 
 #: Truth rows built from frames: what the scorer needs of a track.
 TRUTH_DTYPE = np.dtype([
@@ -134,9 +134,9 @@ def map_lanes(rows: np.ndarray, site: str, roadmap=None) -> np.ndarray:
 
     Taken at the front centre, as NGSIM assigns Lane_ID and as `read_ngsim` derives it.
     """
-    from .ngsim import lanes_from_map
+    from flash_ros.data.ngsim import lanes_from_map
     if roadmap is None:
-        from .roadmap import RoadMap
+        from flash_ros.map.roadmap import RoadMap
         roadmap = RoadMap.for_site(site)
     half = 0.5 * rows['length'].astype(np.float64)
     return lanes_from_map(roadmap, rows['x'] + half * np.cos(rows['yaw']), rows['y'] + half * np.sin(rows['yaw']),
@@ -174,7 +174,7 @@ def scene_from_frames(frames: Sequence[Frame], *, name: str, site: str, data: st
 
 def scene_from_bag(path, *, data: str | None = None, roadmap=None) -> Scene:
     """Scene of a bag: /objects through the codec, site and split from its metadata."""
-    from .bag import read_frames, read_metadata
+    from flash_ros.data.bag import read_frames, read_metadata
     meta = read_metadata(path) or {}
     site = meta.get('site')
     if site not in ('us101', 'i80'):
@@ -213,8 +213,8 @@ def only_vehicles(scene: Scene, ids: np.ndarray) -> Scene:
 
 def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None, roadmap=None) -> list[Scene]:
     """One Scene per period of an NGSIM file (read_ngsim); Lane_ID from the file or the map."""
-    from .ngsim import frames as ngsim_frames
-    from .ngsim import read_ngsim
+    from flash_ros.data.ngsim import frames as ngsim_frames
+    from flash_ros.data.ngsim import read_ngsim
     site = site or guess_site(str(path))
     if site is None:
         raise EvaluationError(f'{path}: cannot tell the site from the file name; pass --site us101 or i80')
@@ -495,7 +495,7 @@ PredictorFactory = Callable[[str], object]
 
 def default_factory(cfg: PredictorConfig, roadmap=None, model=None) -> PredictorFactory:
     """method -> Predictor(cfg with that method), sharing one map and one model."""
-    from .predictor import Predictor
+    from flash_ros.core.predictor import Predictor
 
     def make(method: str):
         c = copy.deepcopy(cfg)

@@ -1,15 +1,15 @@
 """The `predictor` ROS 2 node: object tables in, weighted trajectories with covariances out, every frame.
 
 Topics (relative to the node, default name `predictor`):
-  in   ~/input/objects              sensor_msgs/PointCloud2  object table (flash_ros.codec)
+  in   ~/input/objects              sensor_msgs/PointCloud2  object table (flash_ros.data.codec)
   out  ~/output/predictions         sensor_msgs/PointCloud2  prediction table, input's stamp and frame_id
-  out  ~/output/markers             visualization_msgs/MarkerArray (flash_ros.markers), when subscribed
+  out  ~/output/markers             visualization_msgs/MarkerArray (flash_ros.ros.markers), when subscribed
   out  ~/debug/processing_time_ms   std_msgs/Float64  decode + predict + encode + publish of one frame
   out  ~/debug/input_age_ms         std_msgs/Float64  node clock minus input stamp (sim time check)
   out  ~/debug/counters             std_msgs/String   JSON counters, latched (transient local)
 
 Design, and why:
-- Raw CDR in and out through `flash_ros.codec`: the same one definition of the wire format as
+- Raw CDR in and out through `flash_ros.data.codec`: the same one definition of the wire format as
   the bag tools and the evaluator, and no per-row Python to build ROS messages.
 - The subscription callback only queues the bytes (executor thread); the main thread decodes,
   predicts and publishes in arrival order. So a slow frame never makes DDS drop later input,
@@ -266,7 +266,7 @@ def load_predictor(cfg: PredictorConfig):
     Done before the node creates any publisher or subscription, so a bad install or
     a wrong path ends the process at once instead of a node that never answers.
     """
-    from flash_ros.predictor import Predictor
+    from flash_ros.core.predictor import Predictor
 
     roadmap = _load_roadmap(cfg)
     model = _load_model(cfg) if cfg.method == 'flash' else None
@@ -277,7 +277,7 @@ def load_predictor(cfg: PredictorConfig):
 
 
 def _load_roadmap(cfg: PredictorConfig):
-    from flash_ros.roadmap import RoadMap
+    from flash_ros.map.roadmap import RoadMap
 
     what = cfg.map_path or f'bundled map of site {cfg.site!r}'
     if cfg.map_path and not Path(cfg.map_path).is_file():
@@ -289,7 +289,7 @@ def _load_roadmap(cfg: PredictorConfig):
 
 
 def _load_model(cfg: PredictorConfig):
-    from flash_ros.experts import ProfileModel
+    from flash_ros.profiles.experts import ProfileModel
 
     what = cfg.model_dir or 'the bundled weights'
     if cfg.model_dir and not Path(cfg.model_dir).is_dir():
@@ -311,7 +311,8 @@ class PredictorNode:
         from std_msgs.msg import Float64, String
         from visualization_msgs.msg import MarkerArray
 
-        from flash_ros import codec, markers
+        from flash_ros.data import codec
+        from flash_ros.ros import markers
 
         self.node, self.predictor, self.cfg = node, predictor, cfg
         self.codec, self.markers = codec, markers

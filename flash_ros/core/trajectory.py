@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flash_ros.config import TrajectoryConfig
-from flash_ros.frame import AgentState
+from flash_ros.core.frame import AgentState
 
 #: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
 PROFILE_TIMES = np.arange(1.0, 6.0)
