@@ -27,7 +27,7 @@ from flash_ros.map.roadmap import RoadMap  # noqa: E402
 from flash_ros.profiles.experts import ProfileModel  # noqa: E402
 from flash_ros.profiles.features import profile_inputs  # noqa: E402
 from flash_ros.profiles.layout import ProfileInputs  # noqa: E402
-from flash_ros.profiles.samples import track_kinematics  # noqa: E402
+from flash_ros.profiles.samples import track_state  # noqa: E402
 
 SAMPLE = Path(os.environ.get('FLASH_NGSIM_DIR', ROOT.parent / 'shared' / 'ngsim')) / 'replica' / \
     'sample-us101-0750am-0752am.txt.gz'
@@ -36,7 +36,8 @@ SAMPLE = Path(os.environ.get('FLASH_NGSIM_DIR', ROOT.parent / 'shared' / 'ngsim'
 def frames(n_frames=20):
     rows = read_ngsim(SAMPLE, site='us101').rows
     rm = RoadMap.for_site('us101')
-    speed, accel, yaw = track_kinematics(rows)
+    state = track_state(rows)
+    speed, accel, yaw = state.speed, state.accel, state.yaw
     order, starts = frame_groups(rows)
     ends = np.r_[starts[1:], order.size]
     picks = np.linspace(starts.size // 3, starts.size - 1, n_frames).astype(int)

@@ -6,11 +6,9 @@ import numpy as np
 import pytest
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core import history
 from flash_ros.core.frame import PREDICTION_DTYPE, Frame, empty_objects
 from flash_ros.core.predictor import CV_GOAL_ID, Predictor, PredictorError
 from flash_ros.data.ngsim import frames, read_ngsim
-from flash_ros.profiles.features import causal_kinematics
 
 SAMPLE = 'replica/sample-us101-0750am-0752am.txt.gz'
 
@@ -137,22 +135,6 @@ def test_bad_config_is_rejected():
     cfg.output_dt = 0.05
     with pytest.raises(PredictorError, match='output_dt'):
         Predictor(cfg)
-
-
-def test_history_fit_equals_causal_kinematics_at_10hz():
-    rng = np.random.default_rng(3)
-    n, k = 6, history.HISTORY_LEN
-    t = np.arange(k) * 0.1
-    hx = 3.0 + 15.0 * t + 0.7 * t ** 2 + rng.normal(0, 0.1, (n, k))
-    hy = -2.0 + 1.0 * t - 0.2 * t ** 2 + rng.normal(0, 0.1, (n, k))
-    ht = np.broadcast_to(100.0 + t, (n, k)).copy()
-    ht[0, :10] = np.nan  # a shorter history
-    hx_nan = np.where(np.isfinite(ht), hx, np.nan)
-    speed, accel, yaw = history.kinematics(ht, hx, hy, 100.0 + t[-1], np.zeros(n), np.zeros(n), np.zeros(n))
-    s2, a2, y2 = causal_kinematics(hx_nan, np.where(np.isfinite(ht), hy, np.nan))
-    np.testing.assert_allclose(speed, s2, rtol=1e-7)
-    np.testing.assert_allclose(accel, a2, rtol=1e-6, atol=1e-8)
-    np.testing.assert_allclose(yaw, y2, atol=1e-9)
 
 
 def test_output_dt_off_the_trajectory_grid_is_interpolated():

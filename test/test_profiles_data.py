@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from flash_ros.data import protocol
+from flash_ros.data.leaders import is_leader, read_space_headway, with_leaders
 from flash_ros.data.ngsim import DEFAULT_LENGTH_M, read_ngsim
 from flash_ros.map.roadmap import RoadMap
 from flash_ros.profiles.layout import FRONT_START, expert_index
-from flash_ros.profiles.samples import LEADER_JUMP, build_samples, leader_from_headway, space_headway
+from flash_ros.profiles.samples import build_samples
 
 
 @pytest.fixture(scope='module')
@@ -47,28 +48,23 @@ def test_change_label_means_a_lane_change_within_4_s(replica):
     assert np.all(s.inputs.n_side[~s.inputs.change] == 0)
 
 
-def test_real_subset_leader_from_space_headway(shared_ngsim):
+def test_real_subset_samples_see_the_reconstructed_leader(shared_ngsim):
     path = shared_ngsim / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
-    rows = read_ngsim(path, site='us101').rows
-    gap = space_headway(path, rows)
-    assert gap.shape == (rows.size,) and np.all(gap >= 0) and (gap > 0).mean() > 0.9
-    idx = protocol.windows(rows, None, stride=10)
-    block, ok = leader_from_headway(rows, gap, idx, 60.0)
-    assert 0.5 < ok.mean() < 1.0
-    # valid leaders: bumper gap from the recorded front-to-front gap, a speed like the follower's
-    np.testing.assert_allclose(block[ok, 3], gap[idx][ok] - DEFAULT_LENGTH_M, rtol=1e-5)
-    assert np.all(gap[idx][ok] <= 60.0)
-    speed = rows['speed'][idx][ok]
-    assert np.corrcoef(block[ok, 0], speed)[0, 1] > 0.8
-    assert np.median(np.abs(block[ok, 0] - speed)) < 2.0
-    # a leader change (a jump of the gap) in the 2-s window invalidates the leader
-    at, found = protocol.lookup(rows, idx, np.arange(-20, 1))
-    jump = found.all(axis=1) & (np.abs(np.diff(gap[at], axis=1)).max(axis=1) >= LEADER_JUMP)
-    assert jump.any() and not np.any(ok & jump)
-    # real samples: follow-lane only, routed to the 1-front expert exactly where the leader is valid
-    s = build_samples(rows, RoadMap.for_site('us101'), 'us101', None, follow_stride=10, change_stride=10,
-                      neighbours=False, headway=gap)
-    assert not s.inputs.change.any()
-    assert set(np.unique(s.inputs.expert)) == {0, 1}
-    np.testing.assert_array_equal(s.inputs.expert, s.inputs.n_front)
-    assert np.all(s.inputs.x[s.inputs.n_front == 0, FRONT_START:] == 0)
+    roadmap = RoadMap.for_site('us101')
+    tracks = with_leaders(read_ngsim(path, site='us101'), path, roadmap)
+    rows = tracks.rows
+    s = build_samples(rows, roadmap, 'us101', None, follow_stride=10, change_stride=10, follow_only=True)
+    # follow-lane only, never a leader as a sample, and most samples see a vehicle ahead
+    assert len(s) > 5000 and not s.inputs.change.any()
+    assert not is_leader(s.vehicle).any()
+    assert 0.7 < (s.inputs.n_front >= 1).mean() <= 1.0
+    # the front agent's gap is the recorded front-to-front gap less the default leader length (bumper gap)
+    gap = read_space_headway(path, rows[~is_leader(rows['vehicle'])])
+    real = rows[~is_leader(rows['vehicle'])]
+    key = real['vehicle'].astype(np.int64) * 100000 + real['frame']
+    at = np.searchsorted(key, s.vehicle.astype(np.int64) * 100000 + s.frame)
+    one = s.inputs.n_front == 1
+    # (measured along the follower's heading, the gap is along the lane: they differ by the heading's cosine)
+    err = np.abs(s.inputs.x[one, FRONT_START + 3] - (gap[at][one] - DEFAULT_LENGTH_M))
+    assert np.median(err) < 0.02 and np.quantile(err, 0.95) < 0.1
+    np.testing.assert_array_equal(s.inputs.expert, expert_index(s.inputs.change, s.inputs.n_front, s.inputs.n_side))

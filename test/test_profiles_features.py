@@ -11,17 +11,12 @@ from flash_ros.map.roadmap import RoadMap
 from flash_ros.profiles.features import (
     box_corners,
     box_distance,
-    causal_kinematics,
-    causal_track_kinematics,
-    causal_track_mean_speeds,
     lane_lines,
-    mean_speeds,
     neighbours,
     profile_inputs,
 )
 from flash_ros.profiles.layout import (
     FRONT_START,
-    MEAN_SPEED_WINDOWS,
     N_EGO,
     N_FRONT,
     N_SIDE,
@@ -29,14 +24,15 @@ from flash_ros.profiles.layout import (
     expert_index,
     expert_spec,
 )
-from flash_ros.profiles.samples import track_kinematics
+from flash_ros.profiles.samples import track_state
 
 
 @pytest.fixture(scope='module')
 def scene(shared_ngsim):
     rows = read_ngsim(shared_ngsim / 'replica' / 'sample-us101-0750am-0752am.txt.gz', site='us101').rows
     roadmap = RoadMap.for_site('us101')
-    speed, accel, yaw = track_kinematics(rows)
+    state = track_state(rows)
+    speed, accel, yaw = state.speed, state.accel, state.yaw
     order, starts = frame_groups(rows)
     ends = np.r_[starts[1:], order.size]
     # a busy frame in the middle of the sample
@@ -138,72 +134,6 @@ def test_box_distance_matches_dense_boundary_sampling():
         want = 0.0 if overlap else np.linalg.norm(pa[:, None] - pb[None], axis=-1).min()
         assert got[i] == pytest.approx(want, abs=0.05), f'pair {i}'
     assert (got == 0).any() and (got > 0).any()
-
-
-def test_causal_kinematics_recovers_constant_acceleration_and_ignores_the_future():
-    t = np.arange(60) * 0.1
-    v0, a0 = 12.0, -1.5
-    x = 3.0 + v0 * t + 0.5 * a0 * t * t
-    y = 0.2 * x  # straight line at an angle
-    heading = np.arctan2(0.2, 1.0)
-    start, length = np.array([0]), np.array([60])
-    speed, accel, yaw = causal_track_kinematics(x, y, start, length, np.zeros(60))
-    s = np.hypot(1.0, 0.2)
-    np.testing.assert_allclose(speed[25:], (v0 + a0 * t[25:]) * s, atol=1e-6)
-    np.testing.assert_allclose(accel[25:], a0 * s, atol=1e-6)
-    np.testing.assert_allclose(yaw[25:], heading, atol=1e-9)
-    # the vectorised track version equals the per-agent history version, and the future does not matter
-    i = 40
-    hx, hy = x[i - 20:i + 1][None], y[i - 20:i + 1][None]
-    sp, ac, _ = causal_kinematics(hx, hy)
-    assert sp[0] == pytest.approx(speed[i]) and ac[0] == pytest.approx(accel[i])
-    x2 = x.copy()
-    x2[i + 1:] += 50.0
-    speed2, accel2, _ = causal_track_kinematics(x2, y, start, length, np.zeros(60))
-    assert speed2[i] == speed[i] and accel2[i] == accel[i]
-    # short history (a new track): NaN-padded rows use what they have
-    hx = np.full((1, 21), np.nan)
-    hx[0, -5:] = x[:5]
-    hy = np.full((1, 21), np.nan)
-    hy[0, -5:] = y[:5]
-    sp, _, _ = causal_kinematics(hx, hy)
-    assert sp[0] == pytest.approx(speed[4], rel=1e-9)
-
-
-def _history(t, x, y, i, k=21):
-    """The node's (1, k) NaN-padded history of samples 0..i (oldest first)."""
-    lo = max(0, i - k + 1)
-    h = [np.full((1, k), np.nan) for _ in range(3)]
-    for arr, src in zip(h, (t, x, y), strict=True):
-        arr[0, k - (i - lo + 1):] = src[lo:i + 1]
-    return h
-
-
-def test_mean_speeds_node_history_equals_track_version_and_handles_short_and_irregular_histories():
-    rng = np.random.default_rng(3)
-    n = 45
-    t = 100.0 + 0.1 * np.arange(n)
-    x = np.cumsum(rng.uniform(0.3, 2.5, n))  # a jerky real-like speed trace
-    y = 0.05 * np.cumsum(rng.normal(size=n))
-    fallback = np.full(n, -1.0)
-    track = causal_track_mean_speeds(x, y, np.array([0]), np.array([n]), fallback)
-    for i in range(n):
-        ht, hx, hy = _history(t, x, y, i)
-        np.testing.assert_allclose(mean_speeds(ht, hx, hy, t[i], fallback[:1])[0], track[i], atol=1e-9)
-    # by hand: the 1-s window at sample 30 is the straight displacement from sample 20 over 1 s
-    assert track[30, MEAN_SPEED_WINDOWS.index(1.0)] == pytest.approx(np.hypot(x[30] - x[20], y[30] - y[20]))
-    # fewer than 0.3 s of history: the fitted speed stands in; 0.3-2 s: the mean over what there is
-    assert (track[:3] == -1.0).all()
-    assert track[10, MEAN_SPEED_WINDOWS.index(2.0)] == pytest.approx(np.hypot(x[10] - x[0], y[10] - y[0]) / 1.0)
-    # a 4 Hz history with jitter gives the exact mean speed of a constant-acceleration motion
-    tj = 50.0 + np.cumsum(rng.uniform(0.2, 0.3, 12))
-    v0, a0 = 10.0, 0.8
-    s = v0 * (tj - tj[0]) + 0.5 * a0 * (tj - tj[0]) ** 2
-    got = mean_speeds(tj[None], s[None], np.zeros((1, 12)), tj[-1], np.zeros(1))[0]
-    for c, w in enumerate(MEAN_SPEED_WINDOWS):
-        t0 = tj[-1] - tj[0] - w
-        d = s[-1] - (v0 * t0 + 0.5 * a0 * t0 ** 2)
-        assert got[c] == pytest.approx(d / w, abs=0.5 * a0 * 0.3 ** 2 / w)  # linear interpolation error bound
 
 
 def test_ego_block_carries_the_mean_speeds(scene):

@@ -20,6 +20,7 @@ import numpy as np
 from flash_ros.data import protocol as P
 from flash_ros.evaluation.evaluator import (
     METHODS,
+    TARGETS,
     EvaluationError,
     Scene,
     Windows,
@@ -48,6 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--methods', default=','.join(METHODS), help='comma-separated subset of flash,cv,da')
     ap.add_argument('--full-horizon', action='store_true', help='keep only windows whose future reaches 5 s')
     ap.add_argument('--isolate', action='store_true', help='predict each vehicle alone (no neighbours)')
+    ap.add_argument('--targets', choices=TARGETS, default='all',
+                    help='score every vehicle (default) or only the ego vehicles of an ego scene (every vehicle is '
+                    'still predicted, together)')
+    ap.add_argument('--leaders-from-headway', action='store_true',
+                    help="NGSIM files: add each vehicle's leader reconstructed from Space_Headway (context, never "
+                    'scored), as ngsim_to_bag --leaders-from-headway')
     ap.add_argument('--site', choices=('us101', 'i80'), help='site of NGSIM-file inputs (default: from the name)')
     ap.add_argument('--config', help='predictor params file (default: the built-in defaults = config/predictor.yaml)')
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
@@ -91,7 +98,7 @@ def load_scenes(args) -> list[Scene]:
     scenes = []
     for path in args.inputs:
         if is_ngsim_file(path):
-            scenes += scenes_from_ngsim(path, site=args.site, data=args.data)
+            scenes += scenes_from_ngsim(path, site=args.site, data=args.data, leaders=args.leaders_from_headway)
         else:
             scenes.append(scene_from_bag(path, data=args.data))
     return scenes
@@ -184,8 +191,9 @@ def _input_errors() -> tuple[type[Exception], ...]:
     from flash_ros.config import ConfigError
     from flash_ros.data.bag import BagError
     from flash_ros.data.codec import CodecError
+    from flash_ros.data.leaders import LeaderError
     from flash_ros.data.ngsim import NgsimError
-    return EvaluationError, P.ProtocolError, BagError, CodecError, ConfigError, NgsimError
+    return EvaluationError, P.ProtocolError, BagError, CodecError, ConfigError, NgsimError, LeaderError
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -208,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
             recorded = {0: read_predictions(args.predictions, _prediction_topic(args.predictions,
                                                                                 args.predictions_topic))}
         ev = evaluate_scenes(scenes, methods=methods, cfg=cfg, mode=args.mode, split=args.split, stride=args.stride,
-                             isolate=args.isolate, full_horizon=args.full_horizon, jobs=args.jobs, recorded=recorded,
+                             isolate=args.isolate, full_horizon=args.full_horizon, targets=args.targets,
+                             jobs=args.jobs, recorded=recorded,
                              recorded_method=args.recorded_method,
                              keep=busiest(args.scene_frame) if args.plots else None, progress=not args.quiet)
     except _input_errors() as exc:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flash_ros.data import bag as bagio
+from flash_ros.data.leaders import LeaderError, follower_of, is_leader, with_leaders
 from flash_ros.data.ngsim import NgsimError, Tracks, frame_groups, frames, read_ngsim
 
 SPLIT_CHOICES = ('train', 'val', 'test', 'all')
@@ -28,8 +29,9 @@ SPLIT_CHOICES = ('train', 'val', 'test', 'all')
 def max_ids(tracks: Tracks, override: int | None = None) -> np.ndarray:
     """Largest Vehicle_ID of each period (the protocol's M), or `override` for an excerpt of a bigger file."""
     rows = tracks.rows
+    real = ~is_leader(rows['vehicle'])
     max_id = np.zeros(len(tracks.periods), np.int64)
-    np.maximum.at(max_id, rows['period'], rows['vehicle'].astype(np.int64))
+    np.maximum.at(max_id, rows['period'][real], rows['vehicle'][real].astype(np.int64))
     if override is not None:
         if override < max_id.max():
             raise NgsimError(f'{tracks.source}:0: --max-id {override} is below the largest Vehicle_ID {max_id.max()}')
@@ -38,11 +40,12 @@ def max_ids(tracks: Tracks, override: int | None = None) -> np.ndarray:
 
 
 def split_labels(tracks: Tracks, max_id: np.ndarray) -> np.ndarray:
-    """Protocol split name of every row (split_of with the M of the row's period)."""
+    """Protocol split name of every row (split_of with the M of the row's period; a reconstructed leader has its
+    follower's)."""
     from flash_ros.data.protocol import split_of
 
     rows = tracks.rows
-    return split_of(rows['vehicle'], max_id[rows['period']])
+    return split_of(follower_of(rows['vehicle']), max_id[rows['period']])
 
 
 def select(tracks: Tracks, split: str, start: float | None, duration: float | None, max_id_override: int | None = None,
@@ -71,8 +74,8 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
         win = in_p & (rows['t'] >= lo - 1e-6) & (rows['t'] < hi - 1e-6)
         keep &= ~in_p | win
         sel = keep & in_p
-        vids, first = np.unique(rows['vehicle'][sel], return_index=True)
-        vlabels = labels[sel][first]
+        vids, first = np.unique(rows['vehicle'][sel & ~is_leader(rows['vehicle'])], return_index=True)
+        vlabels = labels[sel & ~is_leader(rows['vehicle'])][first]
         recordings.append({
             'source': tracks.source, 'period': name, 'file_start': t0,
             'max_vehicle_id': int(max_id[p]),
@@ -87,15 +90,25 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
 def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', start: float | None = None,
             duration: float | None = None, strict: bool = True, overwrite: bool = False, data: str = '',
             description: str = '', roadmap=None, progress: bool = True, max_id: int | None = None,
-            sort: bool = False, period: str | None = None, log=print) -> dict:
+            sort: bool = False, period: str | None = None, leaders_from_headway: bool = False, log=print) -> dict:
     """Library form of the CLI; returns the bag's metadata dict (plus 'counts' and 'seconds')."""
     t_start = time.perf_counter()
-    parts, recordings, sources = [], [], []
+    parts, recordings, sources, egos, leaders = [], [], [], [], ''
+    if roadmap is None:
+        roadmap = _load_map(site, log)
     for path in inputs:
         log(f'reading {path}')
         tracks = read_ngsim(path, site=site, strict=strict, roadmap=roadmap, sort=sort)
         if tracks.skipped:
             log(f'  lenient: skipped {tracks.skipped} bad row(s); first: {tracks.errors[0]}')
+        if leaders_from_headway:
+            if roadmap is None:
+                raise NgsimError(f'{path}:0: --leaders-from-headway needs the {site} map')
+            n_real = len(tracks)
+            tracks = with_leaders(tracks, path, roadmap)
+            leaders = tracks.leaders
+            log(f'  leaders: {len(tracks) - n_real} rows reconstructed from Space_Headway')
+        egos.extend(int(v) for v in tracks.egos)
         rows, recs = select(tracks, split, start, duration, max_id, period)
         sources.append({'path': str(path), 'rows_read': len(tracks), 'skipped_rows': tracks.skipped,
                         'periods': tracks.periods, 'lane_source': tracks.lane_source})
@@ -114,12 +127,10 @@ def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', sta
                              '(--period NAME)')
     n_frames = sum(frame_groups(r)[1].size for r in parts)
     n_rows = sum(r.size for r in parts)
-    if roadmap is None:
-        roadmap = _load_map(site, log)
     meta = {'site': site, 'split_filter': split, 'window': {'start': start, 'duration': duration}, 'data': data,
             'description': description, 'split': flat_split(recordings, inputs[0]),
             'sources': sources, 'recordings': recordings, 'frame_id': 'map', 'units': 'SI, map frame, vehicle centre',
-            'converter': 'flash_ros ngsim_to_bag'}
+            'converter': 'flash_ros ngsim_to_bag', 'leaders': leaders, 'egos': sorted(set(egos))}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -185,6 +196,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--data', default='', help="what the data is, stored in the metadata and shown by `evaluate`: "
                    "'real NGSIM' or 'simulated replica'")
     p.add_argument('--description', default='', help='free text stored in the metadata')
+    p.add_argument('--leaders-from-headway', action='store_true',
+                   help="add each vehicle's leader, reconstructed from Space_Headway, where the file lacks it "
+                   '(partial files such as the real US-101 subset; see flash_ros.data.leaders)')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
 
@@ -198,8 +212,9 @@ def main(argv: list[str] | None = None) -> int:
                        duration=args.duration, strict=not args.lenient, overwrite=args.overwrite, data=args.data,
                        description=args.description,
                        progress=not args.no_progress, max_id=args.max_id, sort=args.sort,
-                       period=args.period, log=lambda m: print(m, file=sys.stderr))
-    except (NgsimError, bagio.BagError) as exc:
+                       period=args.period, leaders_from_headway=args.leaders_from_headway,
+                       log=lambda m: print(m, file=sys.stderr))
+    except (NgsimError, LeaderError, bagio.BagError) as exc:
         print(f'ngsim_to_bag: error: {exc}', file=sys.stderr)
         return 1
     n = meta['rows']

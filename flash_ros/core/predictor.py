@@ -160,6 +160,8 @@ class Predictor:
         self._stamp: float | None = None
         self.last_reset = ''
         self.last_fallback = 0
+        #: AgentState of the last step's agents (the start state every prediction began from).
+        self.last_state: AgentState | None = None
         self.last_trajectories = (np.zeros(0, np.uint64), Trajectories.empty(self._t))
 
     @property
@@ -192,6 +194,7 @@ class Predictor:
         objs = self._clean(frame.objects)
         self._forget(stamp)
         agents = self._observe(objs, stamp)
+        self.last_state = agents
         t_data = time.perf_counter()
 
         goal_agent, goal_id, goal_type, traj, t_goals, t_prof = self._trajectories(agents)
@@ -260,26 +263,20 @@ class Predictor:
         x = objs['x'].astype(np.float64)
         y = objs['y'].astype(np.float64)
         ht[:, -1], hx[:, -1], hy[:, -1] = stamp, x, y
-        wire_yaw = objs['yaw'].astype(np.float64)
-        speed, accel, yaw = history.kinematics(ht, hx, hy, stamp, objs['vx'].astype(np.float64),
-                                               objs['vy'].astype(np.float64), wire_yaw)
+        state = history.kinematics(ht, hx, hy, stamp, objs['vx'], objs['vy'], objs['yaw'])
         # the new agent table: this frame's agents plus the unseen ones not yet dropped
         others = ~np.isin(a.ids, ids)
         merged = _Agents(np.concatenate([ids, a.ids[others]]), np.concatenate([np.full(n, stamp), a.last_seen[others]]),
                          np.concatenate([ht, a.ht[others]]), np.concatenate([hx, a.hx[others]]),
                          np.concatenate([hy, a.hy[others]]))
         self._agents = merged.take(np.argsort(merged.ids, kind='stable'))
-        length = objs['length'].astype(np.float64)
-        mean_speed = None
         if self.roadmap is not None and self.cfg.method == 'flash' and n:
-            lane = np.asarray(self.roadmap.lane_at(x, y, yaw), dtype=np.int64)
-            from flash_ros.profiles.features import mean_speeds
-            mean_speed = mean_speeds(ht, hx, hy, stamp, speed)
+            lane = np.asarray(self.roadmap.lane_at(x, y, state.yaw), dtype=np.int64)
         else:
             lane = np.full(n, -1, dtype=np.int64)
-        return AgentState(id=ids, x=x, y=y, yaw=yaw, speed=speed, accel=np.clip(accel, -20.0, 20.0),
-                          length=length, width=objs['width'].astype(np.float64), cls=objs['class'].astype(np.uint8),
-                          lane=lane, mean_speed=mean_speed)
+        return AgentState(id=ids, x=x, y=y, yaw=state.yaw, speed=state.speed, accel=state.accel,
+                          length=objs['length'].astype(np.float64), width=objs['width'].astype(np.float64),
+                          cls=objs['class'].astype(np.uint8), lane=lane, mean_speed=state.mean_speed)
 
     def _baseline(self, agents: AgentState) -> Trajectories:
         from flash_ros.profiles.experts import cv_profile, da_profile

@@ -15,10 +15,11 @@ What it does, in order:
    only repeated (period, vehicle, frame) keys are errors.
 3. Converts to the project's map frame (metres, REP-103): x = 0.3048 Local_Y,
    y = -0.3048 Local_X, and moves NGSIM's front centre half a length back along the heading.
-4. Derives heading, velocity and acceleration from positions with a centred Savitzky-Golay
-   filter per contiguous track segment (`flash_ros.data.smoothing`), because NGSIM's v_Vel / v_Acc are noisy
-   or clipped and the replica adds 0.3 ft iid position noise. x, y stay the *measured* centre
-   (only the heading used to move front -> centre is smoothed), so ground truth is the data.
+4. Derives heading, velocity and acceleration causally from the recorded positions, per
+   contiguous track segment (`flash_ros.data.kinematics`): what a live tracker would have
+   published at each stamp, from the rows up to it (velocity = the last-frame difference).
+   NGSIM's own v_Vel / v_Acc are not used (noisy or clipped, and smoothed at the source).
+   x, y are the recorded front centre moved half a length back along that heading.
 """
 
 from __future__ import annotations
@@ -37,12 +38,11 @@ from pathlib import Path
 import numpy as np
 
 from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass
-from flash_ros.data.smoothing import (  # noqa: F401  (re-exported: part of the reader's API)
+from flash_ros.data.kinematics import (  # noqa: F401  (re-exported: part of the reader's API)
     FRAME_DT,
     MAX_YAW,
     derive_kinematics,
     segments,
-    smooth,
 )
 
 FT = 0.3048  #: metres per foot
@@ -70,7 +70,7 @@ RAW_COLUMNS = (
 #: Columns every file must have.
 REQUIRED = ('Vehicle_ID', 'Frame_ID', 'Local_X', 'Local_Y')
 #: Optional numeric columns the reader uses.
-OPTIONAL = ('Global_Time', 'v_Length', 'v_Width', 'v_Class', 'Lane_ID')
+OPTIONAL = ('Global_Time', 'v_Length', 'v_Width', 'v_Class', 'Lane_ID', 'Ego')
 #: Text columns: Period splits recordings; Location (portal CSV) names the site of a row.
 TEXT_COLUMNS = ('Period', 'Location')
 
@@ -107,6 +107,10 @@ class Tracks:
     errors: list[str] = field(default_factory=list)
     lane_source: str = 'file'
     columns: tuple[str, ...] = ()
+    #: Vehicle ids flagged by an `Ego` column (the real US-101 ego scenes), else empty.
+    egos: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: '' or how leaders were added to the rows (`data.leaders.with_leaders`).
+    leaders: str = ''
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -174,7 +178,7 @@ def _layout(path: Path, first: bytes) -> _Layout:
     if len(cells) != len(RAW_COLUMNS):
         raise NgsimError(f'{path}:1: expected {len(RAW_COLUMNS)} whitespace-separated columns '
                          f'(raw NGSIM format) or a header, got {len(cells)}')
-    numeric = {n: RAW_COLUMNS.index(n) for n in _NUMERIC}
+    numeric = {n: RAW_COLUMNS.index(n) for n in _NUMERIC if n in RAW_COLUMNS}
     return _Layout(None, len(RAW_COLUMNS), numeric, {}, RAW_COLUMNS, 0)
 
 
@@ -502,10 +506,12 @@ def read_ngsim(path: str | Path, *, site: str | None = None, strict: bool = True
     del parts
     if sort:
         _drop_duplicates(parser, cols)
+    ego = cols.pop('Ego', None)
+    egos = np.unique(cols['vehicle'][ego > 0]).astype(np.int64) if ego is not None else np.zeros(0, np.int64)
     rows, lane_source = _to_rows(cols, layout, site, roadmap, path)
     names = sorted(period_names, key=period_names.get) or ['']
     return Tracks(rows=rows, source=str(path), site=site, periods=names, skipped=parser.skipped,
-                  errors=parser.errors, lane_source=lane_source, columns=layout.names)
+                  errors=parser.errors, lane_source=lane_source, columns=layout.names, egos=egos)
 
 
 def _prepend(first: bytes, stream: Iterator[bytes]) -> Iterator[bytes]:
@@ -584,7 +590,8 @@ def _drop_duplicates(parser: _Parser, cols: dict[str, np.ndarray]) -> None:
 
 
 #: Storage types of the optional columns between parsing and conversion (bounded memory per row).
-_COMPACT = {'v_Length': np.float32, 'v_Width': np.float32, 'v_Class': np.uint8, 'Lane_ID': np.int16}
+_COMPACT = {'v_Length': np.float32, 'v_Width': np.float32, 'v_Class': np.uint8, 'Lane_ID': np.int16,
+            'Ego': np.uint8}
 
 
 def _to_rows(cols: dict[str, np.ndarray], layout: _Layout, site: str | None, roadmap, path: Path):

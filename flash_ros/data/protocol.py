@@ -97,16 +97,22 @@ def row_split_code(rows: np.ndarray) -> np.ndarray:
     Each period is one recording (one NGSIM file), so this is the protocol's split
     as long as `rows` holds whole files. For a time-cut excerpt (a replica sample, a
     bag) the largest id differs from the full file's: use the split recorded in the
-    bag's metadata instead (`windows(..., labels=...)`).
+    bag's metadata instead (`windows(..., labels=...)`). Reconstructed leaders (`data.leaders`)
+    are in no split (-1) and do not count towards the largest id.
     """
+    from flash_ros.data.leaders import is_leader
+
     _check_rows(rows, 'row_split_code')
     if rows.size == 0:
         return np.zeros(0, dtype=np.int8)
     period = rows['period'].astype(np.int64)
     starts = np.flatnonzero(np.r_[True, period[1:] != period[:-1]])
-    max_per_block = np.maximum.reduceat(rows['vehicle'].astype(np.int64), starts)
+    vehicle = rows['vehicle'].astype(np.int64)
+    leader = is_leader(vehicle)
+    max_per_block = np.maximum.reduceat(np.where(leader, 0, vehicle), starts)
     counts = np.diff(np.r_[starts, rows.size])
-    return split_code(rows['vehicle'], np.repeat(max_per_block, counts))
+    code = split_code(np.where(leader, 0, vehicle), np.repeat(max_per_block, counts))
+    return np.where(leader, np.int8(-1), code).astype(np.int8)
 
 
 def track_index(rows: np.ndarray) -> np.ndarray:

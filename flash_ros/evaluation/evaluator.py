@@ -46,6 +46,7 @@ import numpy as np
 from flash_ros.config import PredictorConfig
 from flash_ros.core.frame import Frame, Predictions
 from flash_ros.data import protocol as P
+from flash_ros.data.leaders import is_leader
 
 #: Truth rows built from frames: what the scorer needs of a track.
 TRUTH_DTYPE = np.dtype([
@@ -55,6 +56,8 @@ TRUTH_DTYPE = np.dtype([
 
 #: Every method `Predictor` offers; the report lists them in this order.
 METHODS = ('flash', 'cv', 'da')
+#: Which vehicles' windows are scored: every vehicle, or the ego vehicles of an ego scene.
+TARGETS = ('all', 'ego')
 #: Scored time step [s] (5 Hz) and the tolerance when matching predicted times to it.
 SCORE_DT = 0.2
 T_TOL = 0.02
@@ -87,6 +90,8 @@ class Scene:
     split: np.ndarray
     change: np.ndarray
     notes: list[str] = field(default_factory=list)
+    #: Vehicles an `Ego` column flags (the real US-101 ego scenes): what `targets='ego'` scores.
+    egos: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def stamps(self) -> np.ndarray:
@@ -155,6 +160,10 @@ def scene_from_frames(frames: Sequence[Frame], *, name: str, site: str, data: st
     frames = list(frames)
     no = frame_numbers(np.array([f.stamp for f in frames]), name)
     rows = truth_rows(frames, no)
+    real = ~is_leader(rows['vehicle'])  # a reconstructed leader is context, never scored
+    if not real.all():
+        rows = rows[real]
+        lanes = None if lanes is None else lanes[real]
     if lanes is not None:
         rows['lane'] = lanes
     else:
@@ -187,6 +196,9 @@ def scene_from_bag(path, *, data: str | None = None, roadmap=None) -> Scene:
                               split_of_vehicle=split_map, roadmap=roadmap)
     if split_map is None:
         scene.notes.append('split from the largest object id of the bag (no split in its metadata)')
+    if meta.get('leaders'):
+        scene.notes.append(f"leaders {meta['leaders']}")
+    scene.egos = np.asarray(meta.get('egos') or [], np.int64)
     scene.notes.append('behaviour labels from map lanes at the front centre (a bag carries no Lane_ID)')
     return scene
 
@@ -211,14 +223,23 @@ def only_vehicles(scene: Scene, ids: np.ndarray) -> Scene:
     return dataclasses.replace(scene, frames=frames)
 
 
-def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None, roadmap=None) -> list[Scene]:
-    """One Scene per period of an NGSIM file (read_ngsim); Lane_ID from the file or the map."""
+def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None, roadmap=None,
+                      leaders: bool = False) -> list[Scene]:
+    """One Scene per period of an NGSIM file (read_ngsim); Lane_ID from the file or the map.
+
+    `leaders` adds each vehicle's leader reconstructed from Space_Headway (`data.leaders`) to the
+    frames (context only: leaders are never scored).
+    """
     from flash_ros.data.ngsim import frames as ngsim_frames
     from flash_ros.data.ngsim import read_ngsim
     site = site or guess_site(str(path))
     if site is None:
         raise EvaluationError(f'{path}: cannot tell the site from the file name; pass --site us101 or i80')
     tracks = read_ngsim(path, site=site, roadmap=roadmap)
+    if leaders:
+        from flash_ros.data.leaders import with_leaders
+        from flash_ros.map.roadmap import RoadMap
+        tracks = with_leaders(tracks, path, roadmap or RoadMap.for_site(site))
     label = data or data_label(str(path), {})
     out = []
     periods = np.unique(tracks.rows['period'])
@@ -226,6 +247,7 @@ def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None,
         rows = tracks.rows[tracks.rows['period'] == p]
         frames = list(ngsim_frames(rows))
         no = rows['frame'].min() + frame_numbers(np.array([f.stamp for f in frames]), str(path))
+        rows = rows[~is_leader(rows['vehicle'])]
         truth = np.zeros(rows.size, TRUTH_DTYPE)
         for k in ('period', 'vehicle', 'frame', 't', 'x', 'y', 'yaw', 'length', 'lane'):
             truth[k] = rows[k]
@@ -239,6 +261,9 @@ def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None,
                       change=P.behaviour_labels(truth, site))
         if tracks.lane_source != 'file':
             scene.notes.append(f'Lane_ID from {tracks.lane_source} (not in the file)')
+        if tracks.leaders:
+            scene.notes.append(f'leaders {tracks.leaders}')
+        scene.egos = np.asarray(tracks.egos, np.int64)
         out.append(scene)
     return out
 
@@ -290,9 +315,16 @@ class Windows:
         return slice(int(lo), int(hi))
 
 
-def scene_windows(scene: Scene, split: str | None, stride: int, full_horizon: bool = False) -> Windows:
-    """Protocol windows of a scene (split None or 'all' = every vehicle); `full_horizon` keeps those reaching 5 s."""
+def scene_windows(scene: Scene, split: str | None, stride: int, full_horizon: bool = False,
+                  targets: str = 'all') -> Windows:
+    """Protocol windows of a scene (split None or 'all' = every vehicle); `full_horizon` keeps those reaching 5 s;
+    `targets='ego'` keeps the windows of the scene's ego vehicles only (every vehicle is still predicted)."""
     split = None if split in (None, 'all') else split
+    if targets not in TARGETS:
+        raise EvaluationError(f'targets must be one of {", ".join(TARGETS)}, got {targets!r}')
+    if targets == 'ego' and scene.egos.size == 0:
+        raise EvaluationError(f'{scene.name}: --targets ego needs ego vehicles (an Ego column, or egos in the '
+                              'bag metadata); this input has none')
     code = scene.split
     if split is not None and np.all(code < 0):
         raise EvaluationError(f'{scene.name}: no split known for any vehicle; use --split all')
@@ -301,8 +333,12 @@ def scene_windows(scene: Scene, split: str | None, stride: int, full_horizon: bo
     order = np.lexsort((scene.rows['vehicle'][idx], pos))
     idx, pos = idx[order], pos[order]
     true, valid = P.future_xy(scene.rows, idx)
+    keep = np.ones(idx.size, bool)
     if full_horizon:
-        keep = valid[:, -1]
+        keep &= valid[:, -1]
+    if targets == 'ego':
+        keep &= np.isin(scene.rows['vehicle'][idx], scene.egos)
+    if not keep.all():
         idx, pos, true, valid = idx[keep], pos[keep], true[keep], valid[keep]
     return Windows(row=idx, pos=pos, vehicle=scene.rows['vehicle'][idx].astype(np.int64), true=true, valid=valid,
                    change=scene.change[idx], heading=scene.rows['yaw'][idx].astype(np.float64))
@@ -764,7 +800,8 @@ def _jsonable(x):
 def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS,
                     factory: PredictorFactory | None = None, cfg: PredictorConfig | None = None,
                     mode: str = 'protocol', split: str | None = 'test', stride: int = 10, isolate: bool | str = False,
-                    full_horizon: bool = False, jobs: int = 1, recorded: dict[int, Iterable] | None = None,
+                    full_horizon: bool = False, targets: str = 'all', jobs: int = 1,
+                    recorded: dict[int, Iterable] | None = None,
                     recorded_method: str = 'flash',
                     keep: Callable[[Scene, Windows], set[int]] | None = None,
                     progress: bool = True) -> Evaluation:
@@ -791,7 +828,7 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
     wins_list = []
     kept = {}
     for i, scene in enumerate(scenes):
-        wins = scene_windows(scene, split, stride, full_horizon)
+        wins = scene_windows(scene, split, stride, full_horizon, targets)
         wins_list.append(wins)
         if isolate:
             scene = only_vehicles(scene, np.unique(wins.vehicle))  # nobody else matters when nobody interacts
@@ -818,7 +855,7 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
             for pos, pred in tables.items():
                 kept.setdefault((i, pos), {})[m] = pred
     settings = {'mode': mode, 'split': split or 'all', 'stride': stride, 'isolate': isolate,
-                'full_horizon': full_horizon,
+                'full_horizon': full_horizon, 'targets': targets,
                 'recorded': recorded_method if recorded is not None else None, 'jobs': jobs}
     return Evaluation(scenes=list(scenes), windows=wins_list,
                       scores={m: Scores.concat(v) for m, v in all_scores.items()}, timings=timings,

@@ -24,11 +24,9 @@ Definitions (all vectorised over the m goal rows x n agents of the frame):
   an on-ramp, a move into an exit lane), a follow otherwise (an exit lane the agent is
   already in). Off-map agents (lane -1) have no lane line, hence no front agents.
 
-The kinematics of the features must be causal (the node has no future), so
-`causal_kinematics` gives speed and acceleration from a short position history
-with a one-sided quadratic fit; training uses the same weights (`causal_track_kinematics`).
-The ego's mean speeds over the last 0.5, 1 and 2 s come from the same history
-(`mean_speeds` for the node's stamped samples, `causal_track_mean_speeds` for tracks).
+The kinematics in the AgentState (speed, acceleration, the ego's mean speeds over the
+last 0.5, 1 and 2 s) are causal and come from one function for node and training alike,
+`core.history.kinematics`.
 """
 
 from __future__ import annotations
@@ -57,12 +55,6 @@ from flash_ros.profiles.layout import (
 
 #: Successor / predecessor steps that still count as the same lane line.
 LINE_DEPTH = 3
-#: Frames of position history of the causal kinematics fit (2 s at 10 Hz, plus the current one).
-KIN_WINDOW = 21
-KIN_DT = 0.1
-#: Below this speed [m/s] the velocity direction is noise; the given yaw is kept.
-KIN_MIN_SPEED = 0.5
-
 _FOLLOW_TYPES = (int(GoalType.FOLLOW_LANE), int(GoalType.FOLLOW_OFFSET))
 _CHANGE_TYPES = (int(GoalType.CHANGE_LEFT), int(GoalType.CHANGE_RIGHT))
 _GEOMETRIC_TYPES = (int(GoalType.ENTER), int(GoalType.EXIT))
@@ -192,145 +184,6 @@ def box_distance(xa, ya, ha, la, wa, xb, yb, hb, lb, wb) -> np.ndarray:
     c_h += s_h
     sep = (np.abs(c_h, out=c_h) > ra).any(axis=0)
     return np.where(sep, np.minimum(d[:k], d[k:]), 0.0)
-
-
-# --------------------------------------------------------------------------- kinematics
-
-def _kin_weights(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Weights over n positions (oldest first, last = now) of a quadratic fit's 1st and 2nd derivative at now."""
-    t = (np.arange(n, dtype=np.float64) - (n - 1)) * KIN_DT
-    deg = min(2, n - 1)
-    pinv = np.linalg.pinv(t[:, None] ** np.arange(deg + 1)[None, :])
-    w1 = pinv[1] if deg >= 1 else np.zeros(n)
-    w2 = 2.0 * pinv[2] if deg >= 2 else np.zeros(n)
-    return w1, w2
-
-
-def causal_kinematics(hx: np.ndarray, hy: np.ndarray, yaw_fallback: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Speed, longitudinal acceleration and velocity heading from position histories.
-
-    `hx`, `hy`: (n, K) positions at 10 Hz, oldest first, the last column now, K <= 21
-    (NaN for missing older entries: each row uses its trailing valid run, at least 2
-    points for a speed and 3 for an acceleration). A quadratic is fitted to the last
-    KIN_WINDOW frames (2 s) and differentiated at now: no future frame is used.
-    """
-    hx = np.asarray(hx, np.float64)
-    hy = np.asarray(hy, np.float64)
-    if hx.ndim != 2 or hx.shape != hy.shape:
-        raise FeatureError(f'causal_kinematics: hx, hy must be equal (n, K) arrays, got {hx.shape}, {hy.shape}')
-    hx, hy = hx[:, -KIN_WINDOW:], hy[:, -KIN_WINDOW:]
-    n, k = hx.shape
-    valid = np.isfinite(hx) & np.isfinite(hy)
-    # length of the trailing run of valid entries
-    run = np.where(valid[:, ::-1].all(axis=1), k, np.argmin(valid[:, ::-1], axis=1))
-    vx, vy, ax, ay = (np.zeros(n) for _ in range(4))
-    for r in np.unique(run):
-        if r < 2:
-            continue
-        sel = run == r
-        w1, w2 = _kin_weights(int(r))
-        px, py = hx[sel, k - r:], hy[sel, k - r:]
-        vx[sel], vy[sel] = px @ w1, py @ w1
-        ax[sel], ay[sel] = px @ w2, py @ w2
-    speed = np.hypot(vx, vy)
-    yaw = np.arctan2(vy, vx)
-    if yaw_fallback is not None:
-        yaw = np.where(speed >= KIN_MIN_SPEED, yaw, yaw_fallback)
-    accel = ax * np.cos(yaw) + ay * np.sin(yaw)
-    return speed, accel, yaw
-
-
-def causal_track_kinematics(x: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_len: np.ndarray,
-                            yaw_fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`causal_kinematics` at every row of contiguous track segments, vectorised (training side).
-
-    Row i of a segment uses rows max(start, i-20) ... i, exactly as the node does with
-    its history; equal to calling `causal_kinematics` on each row's history window.
-    """
-    n = x.size
-    pos_in_seg = np.arange(n) - np.repeat(seg_start, seg_len)
-    avail = np.minimum(pos_in_seg + 1, KIN_WINDOW)
-    vx, vy, ax, ay = (np.zeros(n) for _ in range(4))
-    full = avail == KIN_WINDOW
-    w1, w2 = _kin_weights(KIN_WINDOW)
-    if full.any():
-        # causal FIR: out[i] = sum_j w[j] * v[i - (K-1) + j]
-        for src, dst, w in ((x, vx, w1), (y, vy, w1), (x, ax, w2), (y, ay, w2)):
-            conv = np.convolve(src, w[::-1], mode='full')[:n]
-            dst[full] = conv[full]
-    for r in range(2, KIN_WINDOW):
-        sel = np.flatnonzero(avail == r)
-        if sel.size == 0:
-            continue
-        wr1, wr2 = _kin_weights(r)
-        idx = sel[:, None] - (r - 1) + np.arange(r)[None, :]
-        vx[sel], vy[sel] = x[idx] @ wr1, y[idx] @ wr1
-        ax[sel], ay[sel] = x[idx] @ wr2, y[idx] @ wr2
-    speed = np.hypot(vx, vy)
-    yaw = np.where(speed >= KIN_MIN_SPEED, np.arctan2(vy, vx), yaw_fallback)
-    accel = ax * np.cos(yaw) + ay * np.sin(yaw)
-    return speed, accel, yaw
-
-
-#: Shortest span [s] of history a mean speed is taken over; with less, the fitted speed stands in.
-MEAN_SPEED_MIN_SPAN = 0.3
-
-
-def mean_speeds(ht: np.ndarray, hx: np.ndarray, hy: np.ndarray, now: float, fallback: np.ndarray) -> np.ndarray:
-    """(n, W) mean speed over each window of MEAN_SPEED_WINDOWS from stamped position histories (node side).
-
-    `ht, hx, hy` (n, K): sample times and positions, oldest first, NaN time = no sample,
-    the last column the current one. The position `w` seconds ago is interpolated
-    between the two samples around it, so a jittered or lower frame rate gives what
-    10 Hz gives; a history shorter than `w` gives the mean speed over the span it
-    covers if that is at least MEAN_SPEED_MIN_SPAN, else `fallback` (the fitted speed).
-    At 10 Hz without gaps this equals `causal_track_mean_speeds` (tested).
-    """
-    n, k = ht.shape
-    fallback = np.asarray(fallback, np.float64)
-    if n == 0 or k < 2:
-        return np.repeat(fallback[:, None], len(MEAN_SPEED_WINDOWS), axis=1)
-    win = np.asarray(MEAN_SPEED_WINDOWS)
-    age = now - ht  # NaN where no sample; the valid samples are a trailing run, ages decreasing
-    has = np.isfinite(age)
-    oldest = np.argmax(has, axis=1)
-    rows = np.arange(n)
-    span = np.where(has[rows, oldest], age[rows, oldest], 0.0)
-    # per window, the newest sample at least w old: the first `count` samples of the run (NaN compares False)
-    count = (age[:, None, :] >= win[None, :, None] - 1e-6).sum(axis=2)  # (n, W)
-    j = oldest[:, None] + count - 1
-    inside = (count > 0) & (j < k - 1)
-    flat = (rows[:, None] * k + np.where(inside, j, 0)).ravel()
-    a0, a1 = age.ravel()[flat], age.ravel()[flat + 1]
-    f = np.clip((a0 - np.repeat(win[None], n, 0).ravel()) / np.maximum(a0 - a1, 1e-9), 0.0, 1.0)
-    hxf, hyf = hx.ravel(), hy.ravel()
-    qx = hxf[flat] + f * (hxf[flat + 1] - hxf[flat])
-    qy = hyf[flat] + f * (hyf[flat + 1] - hyf[flat])
-    px, py = hx[:, -1:], hy[:, -1:]
-    interp = np.hypot(px - qx.reshape(n, -1), py - qy.reshape(n, -1)) / win
-    o = rows * k + oldest
-    over_span = (np.hypot(px[:, 0] - hxf[o], py[:, 0] - hyf[o]) / np.where(span > 0, span, 1.0))[:, None]
-    short = (count == 0) & (span >= MEAN_SPEED_MIN_SPAN - 1e-6)[:, None]
-    return np.where(inside, interp, np.where(short, over_span, fallback[:, None]))
-
-
-def causal_track_mean_speeds(x: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_len: np.ndarray,
-                             fallback: np.ndarray) -> np.ndarray:
-    """`mean_speeds` at every row of contiguous 10 Hz track segments, vectorised (training side)."""
-    n = x.size
-    pos = np.arange(n) - np.repeat(seg_start, seg_len)  # frames since the segment's first
-    out = np.repeat(np.asarray(fallback, np.float64)[:, None], len(MEAN_SPEED_WINDOWS), axis=1)
-    first = np.repeat(seg_start, seg_len)
-    for c, w in enumerate(MEAN_SPEED_WINDOWS):
-        lag = int(round(w / KIN_DT))
-        full = pos >= lag
-        i = np.flatnonzero(full)
-        out[i, c] = np.hypot(x[i] - x[i - lag], y[i] - y[i - lag]) / w
-        short = ~full & (pos * KIN_DT >= MEAN_SPEED_MIN_SPAN - 1e-6)
-        i = np.flatnonzero(short)
-        out[i, c] = np.hypot(x[i] - x[first[i]], y[i] - y[first[i]]) / (pos[i] * KIN_DT)
-    return out
 
 
 # --------------------------------------------------------------------------- features

@@ -16,16 +16,14 @@ whose track also reaches t+50 (the full 5-s future: every target is known).
   distance from the centre at t to the centre at t + 10 k. On the straight NGSIM
   lanes this equals the arc length along the target path to within a few cm (a
   3.7-m lane change over 100 m adds 7 cm) and, unlike a sum of per-frame steps, it
-  does not accumulate the position noise (0.3 ft per frame in the replica).
+  does not accumulate the position measurement noise.
 - Features: `features.profile_inputs` on the whole frame (every vehicle present,
-  whatever its split, is a possible neighbour), with causal kinematics
-  (`features.causal_track_kinematics`: speed and acceleration from the last 2 s of
-  positions), the same numbers the node computes from its own history.
-- `neighbours=False` (the real US-101 subset: most vehicles of the road are absent)
-  keeps the ego block only and routes every follow sample to the 0-front expert,
-  unless `headway` (the file's Space_Headway, metres) is given: then the one
-  neighbour the subset records, the preceding vehicle, becomes front agent 0
-  (`leader_from_headway`) and the sample goes to the 1-front expert.
+  whatever its split, is a possible neighbour), with the start state of every agent
+  computed by the predictor's own code (`track_state` -> `core.history.kinematics`) from
+  the fields a bag carries: train/serve parity by construction.
+- A partial file (the real US-101 subset: most vehicles of the road are absent) gets
+  each vehicle's leader reconstructed from Space_Headway (`data.leaders`, as the
+  converter does) and keeps follow-lane samples only (`follow_only`).
 """
 
 from __future__ import annotations
@@ -36,19 +34,16 @@ from pathlib import Path
 import numpy as np
 
 from flash_ros.config import FeatureConfig
+from flash_ros.core import history
 from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.core.history import StartState
 from flash_ros.data import protocol
-from flash_ros.profiles.features import causal_track_kinematics, profile_inputs
+from flash_ros.data.leaders import is_leader
+from flash_ros.profiles.features import profile_inputs
 from flash_ros.profiles.layout import (
-    FRONT_START,
     HORIZONS,
-    N_EGO,
-    N_FEATURES,
-    N_FRONT,
     ProfileInputs,
-    class_code,
     empty_inputs,
-    expert_index,
 )
 
 #: Frame offsets of the targets (1..5 s).
@@ -121,34 +116,49 @@ def _label_lane(lane: np.ndarray, site: str) -> np.ndarray:
     return lane
 
 
-def track_kinematics(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Causal speed, acceleration and heading of every row (per contiguous track segment)."""
-    return track_kinematics_xy(rows, rows['x'], rows['y'])
+def track_state(rows: np.ndarray, *, chunk: int = 100_000) -> StartState:
+    """Start state of every row, computed as the predictor computes it (`history.kinematics`).
 
+    Each row's history is the wire fields (`ngsim.objects_of`: what a bag carries) of its
+    track's last HISTORY_LEN frames, so training sees what the node sees (train/serve parity,
+    tested through the predictor).
+    """
+    from flash_ros.data.ngsim import objects_of
 
-def track_mean_speeds(rows: np.ndarray, speed: np.ndarray) -> np.ndarray:
-    """(n, W) causal mean speeds of every row over layout.MEAN_SPEED_WINDOWS (fitted `speed` as the fallback)."""
-    from flash_ros.data.ngsim import segments
-    from flash_ros.profiles.features import causal_track_mean_speeds
-
-    start, length = segments(rows)
-    return causal_track_mean_speeds(rows['x'].astype(np.float64), rows['y'].astype(np.float64), start, length, speed)
+    obj = objects_of(rows)
+    t = rows['t'].astype(np.float64)
+    ox, oy = obj['x'].astype(np.float64), obj['y'].astype(np.float64)
+    offsets = np.arange(-(history.HISTORY_LEN - 1), 1)
+    parts = []
+    for a in range(0, rows.size, chunk):
+        idx = np.arange(a, min(a + chunk, rows.size))
+        win, found = protocol.lookup(rows, idx, offsets)
+        ht = np.where(found, t[win], np.nan)
+        parts.append(history.kinematics(ht, np.where(found, ox[win], np.nan), np.where(found, oy[win], np.nan),
+                                        t[idx], obj['vx'][idx], obj['vy'][idx], obj['yaw'][idx]))
+    if not parts:
+        return history.kinematics(np.zeros((0, history.HISTORY_LEN)), *(np.zeros((0, history.HISTORY_LEN)),) * 2,
+                                  np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
+    return StartState(*(np.concatenate([getattr(p, k) for p in parts]) for k in ('speed', 'accel', 'yaw',
+                                                                                  'mean_speed')))
 
 
 def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None, *, follow_stride: int = 10,
-                  change_stride: int = 5, neighbours: bool = True, cfg: FeatureConfig | None = None,
-                  source: str = '', split_labels: np.ndarray | None = None, headway: np.ndarray | None = None,
-                  progress=None) -> Samples:
+                  change_stride: int = 5, follow_only: bool = False, cfg: FeatureConfig | None = None,
+                  source: str = '', split_labels: np.ndarray | None = None, progress=None) -> Samples:
     """Samples of one recording (one split, or all with `split=None`); see the module docstring.
 
-    `rows` are TRACK_DTYPE of one whole file (the split uses its largest vehicle id)
-    unless `split_labels` gives the split of every row (a time-cut excerpt).
+    `rows` are TRACK_DTYPE of one whole file (the split uses its largest real vehicle id)
+    unless `split_labels` gives the split of every row (a time-cut excerpt). Reconstructed
+    leaders (`data.leaders`) among the rows are neighbours, never samples. `follow_only` drops
+    the change-lane samples (a partial file's side vehicles are missing).
     """
     cfg = cfg or FeatureConfig()
     if rows.size == 0:
         return empty_samples()
     stride = int(np.gcd(follow_stride, change_stride))
     idx = protocol.windows(rows, split, stride=stride, labels=split_labels)
+    idx = idx[~is_leader(rows['vehicle'][idx])]
     if split_labels is None:
         row_split = protocol.row_split_code(rows)
     else:
@@ -166,8 +176,8 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
     f_keep = np.where(change, rows['frame'][idx] % change_stride == 0, rows['frame'][idx] % follow_stride == 0)
     idx, fut, change, first = idx[f_keep], fut[f_keep], change[f_keep], first[f_keep]
 
-    speed, accel, yaw = track_kinematics(rows)
-    mean_speed = track_mean_speeds(rows, speed)
+    state = track_state(rows)
+    speed, accel, yaw, mean_speed = state.speed, state.accel, state.yaw, state.mean_speed
     lane_idx = np.asarray(roadmap.lane_at(rows['x'], rows['y'], yaw), dtype=np.int64)
     tgt_at = _lookup_var(rows, idx, np.minimum(first + TARGET_LANE_DELAY, protocol.FUTURE))
     goal_lane = np.where(change, lane_idx[tgt_at], lane_idx[idx])
@@ -181,21 +191,10 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
     pf = np.stack([rows['x'][fut], rows['y'][fut]], axis=-1)
     dist = np.linalg.norm(pf - p0[:, None, :], axis=-1)
 
-    if not neighbours:
+    if follow_only:
         keep = ~change
-        idx, dist = idx[keep], dist[keep]
-        x = np.zeros((idx.size, N_FEATURES), np.float32)
-        x[:, :N_EGO] = np.column_stack([speed[idx], accel[idx], class_code(rows['cls'][idx]), mean_speed[idx]])
-        n_front = np.zeros(idx.size, np.int64)
-        if headway is not None:
-            block, ok = leader_from_headway(rows, headway, idx, cfg.radius, cfg.min_front_gap)
-            x[ok, FRONT_START:FRONT_START + N_FRONT] = block[ok]
-            n_front = ok.astype(np.int64)
-        zeros = np.zeros(idx.size, np.int64)
-        inputs = ProfileInputs(x, expert_index(np.zeros(idx.size, bool), n_front, zeros), np.zeros(idx.size, bool),
-                               n_front, zeros)
-        return Samples(inputs, dist, rows['vehicle'][idx], rows['frame'][idx], np.full(idx.size, source),
-                       row_split[idx])
+        idx, fut, change, goal_lane, goal_type, dist = (v[keep] for v in (idx, fut, change, goal_lane, goal_type,
+                                                                          dist))
 
     # group the samples by frame; every vehicle of the frame is an agent
     from flash_ros.data.ngsim import frame_groups
@@ -234,69 +233,6 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
                    row_split[idx])
 
 
-#: Largest change of the front-to-front gap between frames [m] that is still the same leader.
-LEADER_JUMP = 2.0
-
-
-def leader_from_headway(rows: np.ndarray, headway: np.ndarray, idx: np.ndarray, radius: float,
-                        min_gap: float = -np.inf) -> tuple[np.ndarray, np.ndarray]:
-    """Front-agent block (n, 4) of the preceding vehicle from Space_Headway, and where it is valid.
-
-    The leader's front is `headway` metres ahead of the vehicle's front along the road
-    (+x: the NGSIM lanes are straight); its speed and acceleration are the causal
-    kinematics of that point, the same fit as every other agent's. Valid where the
-    gap is in (0, radius] and steady (no jump above LEADER_JUMP between frames) over the
-    whole 2-s fit window, i.e. the same leader throughout. Its class and length are
-    unknown: a car of the reader's default length (`ngsim.DEFAULT_LENGTH_M`).
-    """
-    from flash_ros.data.ngsim import DEFAULT_LENGTH_M
-    from flash_ros.profiles.features import KIN_WINDOW
-
-    front_x = rows['x'] + 0.5 * rows['length'] * np.cos(rows['yaw'])
-    lead_x = front_x + headway
-    ls, la, _ = track_kinematics_xy(rows, lead_x, rows['y'].astype(np.float64))
-    win, found = protocol.lookup(rows, idx, np.arange(-(KIN_WINDOW - 1), 1))
-    g = headway[win]
-    ok = found.all(axis=1) & (np.abs(np.diff(g, axis=1)).max(axis=1) < LEADER_JUMP) & (g > 0).all(axis=1)
-    ok &= (headway[idx] <= radius) & (headway[idx] - DEFAULT_LENGTH_M >= min_gap)  # as features.profile_inputs
-    block = np.stack([ls[idx], la[idx], np.full(idx.size, 2.0), headway[idx] - DEFAULT_LENGTH_M], axis=1)
-    return block.astype(np.float32), ok
-
-
-def track_kinematics_xy(rows: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Causal kinematics of arbitrary per-row points (x, y) along the rows' track segments."""
-    from flash_ros.data.ngsim import segments
-
-    start, length = segments(rows)
-    return causal_track_kinematics(np.asarray(x, np.float64), np.asarray(y, np.float64), start, length,
-                                   rows['yaw'].astype(np.float64))
-
-
-def space_headway(path: Path, rows: np.ndarray) -> np.ndarray | None:
-    """Space_Headway of every row [m] (front-to-front gap to the preceding vehicle, 0 if none).
-
-    Read from the file's own column (the reader does not keep it), matched to `rows`
-    by (Vehicle_ID, Frame_ID); None if the file has no such header column.
-    """
-    import gzip
-
-    opener = gzip.open if str(path).endswith('.gz') else open
-    with opener(path, 'rt') as fh:
-        header = [h.strip() for h in fh.readline().split(',')]
-        if 'Space_Headway' not in header:
-            return None
-        cols = [header.index(c) for c in ('Vehicle_ID', 'Frame_ID', 'Space_Headway')]
-        table = np.loadtxt(fh, delimiter=',', usecols=cols, ndmin=2)
-    key = table[:, 0].astype(np.int64) * (1 << 32) + table[:, 1].astype(np.int64)
-    order = np.argsort(key)
-    want = rows['vehicle'].astype(np.int64) * (1 << 32) + rows['frame'].astype(np.int64)
-    pos = np.minimum(np.searchsorted(key[order], want), key.size - 1)
-    hit = key[order][pos] == want
-    if not hit.all():
-        raise ValueError(f'{path}: Space_Headway missing for {int((~hit).sum())} rows')
-    return np.maximum(table[order[pos], 2], 0.0) * 0.3048
-
-
 def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Row of frame[idx] + offset (per sample) of the same track; the offsets must exist."""
     at = np.empty(idx.size, np.int64)
@@ -312,7 +248,7 @@ def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.nda
 # --------------------------------------------------------------------------- sources
 
 #: Bump when the sample definition changes, so stale caches are rebuilt.
-SAMPLE_VERSION = 4
+SAMPLE_VERSION = 5
 _SITE_KEYS = {'us101': ('us101', '0750am', '0805am', '0820am'), 'i80': ('i80', '0400', '0500', '0515')}
 
 
@@ -333,24 +269,33 @@ def replica_files(folder: Path) -> list[Path]:
     return files
 
 
-def samples_of_file(path: Path, *, neighbours: bool, follow_stride: int, change_stride: int,
+def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_stride: int,
                     cache: Path | None = None, rebuild: bool = False, site: str | None = None) -> Samples:
-    """Samples of every split of one NGSIM file, cached as npz under `cache`."""
+    """Samples of every split of one NGSIM file, cached as npz under `cache`.
+
+    `leaders` (a partial file such as the real US-101 subset): each vehicle's leader is
+    reconstructed from Space_Headway (`data.leaders`), exactly as `ngsim_to_bag
+    --leaders-from-headway` puts it into a bag, and only follow-lane samples are kept (the
+    side vehicles of a lane change are missing from such a file).
+    """
+    from flash_ros.data.leaders import with_leaders
     from flash_ros.data.ngsim import read_ngsim
     from flash_ros.map.roadmap import RoadMap
 
     path = Path(path)
     site = site or site_of(path)
     stem = path.name.split('.')[0]
-    tag = f'{stem}_v{SAMPLE_VERSION}_f{follow_stride}_c{change_stride}_{"n" if neighbours else "leader"}.npz'
+    tag = f'{stem}_v{SAMPLE_VERSION}_f{follow_stride}_c{change_stride}_{"leaders" if leaders else "scene"}.npz'
     cpath = Path(cache) / tag if cache else None
     if cpath is not None and cpath.is_file() and not rebuild:
         return Samples.load(cpath)
-    rows = read_ngsim(path, site=site).rows
-    label = ('replica:' if neighbours else 'real:') + stem
-    headway = None if neighbours else space_headway(path, rows)
-    out = build_samples(rows, RoadMap.for_site(site), site, None, follow_stride=follow_stride,
-                        change_stride=change_stride, neighbours=neighbours, source=label, headway=headway)
+    roadmap = RoadMap.for_site(site)
+    tracks = read_ngsim(path, site=site)
+    if leaders:
+        tracks = with_leaders(tracks, path, roadmap)
+    label = ('real:' if leaders else 'replica:') + stem
+    out = build_samples(tracks.rows, roadmap, site, None, follow_stride=follow_stride, change_stride=change_stride,
+                        follow_only=leaders, source=label)
     if cpath is not None:
         cpath.parent.mkdir(parents=True, exist_ok=True)
         out.save(cpath)
@@ -366,7 +311,7 @@ def add_source_arguments(parser) -> None:
     samples (and the same cache entries) to both."""
     parser.add_argument('--replica', type=Path,
                         help='folder of replica files (simulated; trajectories-*.txt.gz or sample-*.txt.gz)')
-    parser.add_argument('--us101', type=Path, help='real US-101 subset CSV (no neighbours)')
+    parser.add_argument('--us101', type=Path, help='real US-101 subset CSV (leaders reconstructed from Space_Headway)')
     parser.add_argument('--cache', type=Path, default=DEFAULT_CACHE, help='sample cache folder (git-ignored)')
     parser.add_argument('--follow-stride', type=int, default=10, help='frame stride of follow-lane samples')
     parser.add_argument('--change-stride', type=int, default=5, help='frame stride of change-lane samples')
@@ -380,7 +325,7 @@ def sources_of_args(args, rebuild: bool = False) -> dict[str, Samples]:
 
 def load_sources(replica: Path | None, us101: Path | None, cache: Path | None, *, follow_stride: int,
                  change_stride: int, rebuild: bool = False) -> dict[str, Samples]:
-    """Samples of all replica files (with neighbours) and of the real US-101 subset (without)."""
+    """Samples of all replica files (whole scenes) and of the real US-101 subset (with its reconstructed leaders)."""
     from tqdm import tqdm
 
     jobs = []
@@ -390,6 +335,6 @@ def load_sources(replica: Path | None, us101: Path | None, cache: Path | None, *
         jobs.append((f'real:{Path(us101).name.split(".")[0]}', Path(us101), False))
     out = {}
     for key, path, nb in tqdm(jobs, desc='samples', unit='file'):
-        out[key] = samples_of_file(path, neighbours=nb, follow_stride=follow_stride, change_stride=change_stride,
+        out[key] = samples_of_file(path, leaders=not nb, follow_stride=follow_stride, change_stride=change_stride,
                                    cache=cache, rebuild=rebuild, site='us101' if not nb else None)
     return out
