@@ -1,4 +1,4 @@
-"""NGSIM reader: formats, units and frame, smoothing, validation messages, real files."""
+"""NGSIM reader: formats, units and frame, causal kinematics, validation messages, real files."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ from flash_ros.data.ngsim import (
     frames,
     read_ngsim,
     segments,
-    smooth,
 )
+from flash_ros.data.kinematics import causal_slope
 
 PORTAL_COLUMNS = ('Vehicle_ID', 'Frame_ID', 'Total_Frames', 'Global_Time', 'Local_X', 'Local_Y', 'Global_X',
                   'Global_Y', 'v_length', 'v_Width', 'v_Class', 'v_Vel', 'v_Acc', 'Lane_ID', 'O_Zone', 'D_Zone',
@@ -40,6 +40,11 @@ def raw_lines(shared_ngsim) -> list[str]:
 def write(path: Path, lines: list[str]) -> Path:
     path.write_text(''.join(lines))
     return path
+
+
+def _first_rows(rows: np.ndarray) -> np.ndarray:
+    """A track's first row (its velocity is unknown: 0)."""
+    return np.r_[True, (rows['vehicle'][1:] != rows['vehicle'][:-1]) | (rows['period'][1:] != rows['period'][:-1])]
 
 
 def table(lines: list[str]) -> np.ndarray:
@@ -66,9 +71,12 @@ def test_raw_rows_units_frame_and_centre(tmp_path, raw_lines):
     assert np.allclose(rows['length'], col['v_Length'] * FT, atol=1e-6)
     assert np.array_equal(rows['lane'], col['Lane_ID'])
     assert np.array_equal(rows['cls'], col['v_Class'])
-    # smoothed speed follows the simulator's noiseless v_Vel closely (position noise is 0.3 ft)
-    err = rows['speed'] - col['v_Vel'] * FT
-    assert np.median(np.abs(err)) < 0.15
+    # the last-frame speed follows the simulator's v_Vel up to the replica's position noise (a last-frame
+    # difference carries all of it: median 0.21 m/s on this sample; the old centred 1.1-s fit had < 0.15)
+    first = np.r_[True, rows['vehicle'][1:] != rows['vehicle'][:-1]]
+    err = (rows['speed'] - col['v_Vel'] * FT)[~first]
+    assert np.median(np.abs(err)) < 0.3
+    assert np.all(rows['speed'][first] == 0.0)  # a track's first row: velocity unknown
     assert tracks.skipped == 0 and tracks.lane_source == 'file'
 
 
@@ -124,22 +132,30 @@ def test_period_column_keys_recordings(tmp_path):
     tracks = read_ngsim(write(tmp_path / 'p.csv', lines))
     assert tracks.periods == ['0750am-0805am', '0805am-0820am']
     assert np.array_equal(np.bincount(tracks.rows['period']), [20, 20])
-    assert np.allclose(tracks.rows['speed'], 30.0 * FT)
+    assert np.allclose(tracks.rows['speed'][~_first_rows(tracks.rows)], 30.0 * FT)
 
 
-def test_smoothing_is_exact_on_quadratics_including_edges_and_short_segments():
-    rng = np.random.default_rng(3)
-    lengths = np.array([40, 3, 7, 12, 11, 25, 5])
-    start = np.r_[0, np.cumsum(lengths)[:-1]]
-    n = lengths.sum()
-    t = np.concatenate([np.arange(k) * 0.1 for k in lengths])
-    a, b, c = (np.repeat(rng.normal(size=lengths.size), lengths) for _ in range(3))
-    x = a + b * t + c * t ** 2
-    for half in (5, 10):
-        assert np.allclose(smooth(x, start, lengths, half, 0), x, atol=1e-9)
-        assert np.allclose(smooth(x, start, lengths, half, 1), b + 2 * c * t, atol=1e-7)
-        assert np.allclose(smooth(x, start, lengths, half, 2), 2 * c, atol=1e-5)
-    assert n == x.size
+def test_kinematics_are_causal_last_frame_differences(tmp_path):
+    # 3 s at 10 m/s along the road, drifting right at 0.5 m/s, then braking at 2 m/s^2
+    t = np.arange(60) * 0.1
+    s = np.where(t < 3.0, 10.0 * t, 30.0 + 10.0 * (t - 3.0) - (t - 3.0) ** 2)
+    lat = 0.05 * np.minimum(t, 3.0) * 10.0
+    lines = ['Vehicle_ID,Frame_ID,Local_X,Local_Y,v_Length\n'] + [
+        f'1,{i + 1},{6.0 + lat[i] / FT:.6f},{100 + s[i] / FT:.6f},15.0\n' for i in range(60)]
+    rows = read_ngsim(write(tmp_path / 'k.csv', lines)).rows
+    want = np.arctan2(-0.5, 10.0)
+    np.testing.assert_allclose(rows['yaw'][1:30], want, atol=1e-6)  # the front's direction of travel
+    # velocity: the centre's last-frame difference, exactly; 0 at the first row
+    np.testing.assert_allclose(rows['vx'][1:], np.diff(rows['x']) / 0.1, atol=1e-9)
+    np.testing.assert_allclose(rows['vy'][1:], np.diff(rows['y']) / 0.1, atol=1e-9)
+    assert rows['vx'][0] == 0.0 and rows['vy'][0] == 0.0
+    # the acceleration column: the slope of the last second of speeds, exact on a constant deceleration
+    np.testing.assert_allclose(rows['accel'][45:], -2.0, atol=0.05)
+    # least-squares slope, never the first row, 0 with fewer than 3 rows
+    v = np.r_[0.0, 1.0 + 2.0 * np.arange(1, 8) * 0.1]
+    sl = causal_slope(v, np.arange(8) * 0.1, np.array([0]), np.array([8]), 10)
+    assert sl[:3].tolist() == [0.0, 0.0, 0.0]
+    np.testing.assert_allclose(sl[3:], 2.0, atol=1e-9)
 
 
 def test_segments_break_at_gaps_and_vehicles():
@@ -151,7 +167,8 @@ def test_segments_break_at_gaps_and_vehicles():
 
 
 def test_heading_held_while_stopped_and_clipped_when_crawling_sideways(tmp_path):
-    # 4 s at 10 m/s along the road drifting right at 0.5 m/s, then 4 s stopped with 0.3 ft noise
+    # 4 s at 10 m/s along the road drifting right at 0.5 m/s, then 4 s stopped with 0.3 ft noise (white: rougher
+    # than real NGSIM)
     rng = np.random.default_rng(2)
     t = np.arange(40) * 0.1
     ly = np.r_[t * 10.0, np.full(40, 40.0)] / FT + 100
@@ -160,16 +177,18 @@ def test_heading_held_while_stopped_and_clipped_when_crawling_sideways(tmp_path)
                                                          enumerate(zip(lx, ly, strict=True))]
     rows = read_ngsim(write(tmp_path / 's.csv', lines)).rows
     want = np.arctan2(-0.5, 10.0)
-    assert np.allclose(rows['yaw'][5:35], want, atol=2e-3)
-    assert np.allclose(rows['yaw'][62:], rows['yaw'][62], atol=1e-12)  # held while stopped (noise only)
-    assert abs(rows['yaw'][62] - want) < 0.02
-    assert np.all(rows['speed'][50:75] < 0.3)  # the last samples use the end-window fit (noisier)
-    # crawling sideways (0.2 m/s forward, 1 m/s lateral): yaw clipped to +-MAX_YAW (20 deg)
-    lines = ['Vehicle_ID,Frame_ID,Local_X,Local_Y\n'] + [f'2,{i + 1},{6 + i * 0.1 / FT:.4f},{100 + i * 0.02 / FT:.4f}\n'
-                                                         for i in range(40)]
-    rows = read_ngsim(write(tmp_path / 'c.csv', lines)).rows
-    assert np.allclose(rows['yaw'], -MAX_YAW)
-    assert np.allclose(np.hypot(rows['vx'], rows['vy']), np.hypot(0.2, 1.0), atol=1e-6)  # velocity kept as measured
+    assert np.allclose(rows['yaw'][1:40], want, atol=1e-3)
+    assert np.allclose(rows['yaw'][52:], rows['yaw'][52], atol=1e-12)  # held while stopped (noise only)
+    assert abs(rows['yaw'][52] - want) < 0.02
+    # sliding sideways (0.5 m/s forward, 2.5 m/s lateral, as SUMO's crawling lane changes): yaw clipped to
+    # +-MAX_YAW (20 deg); crawling (1 m/s lateral): below HEADING_MIN_SPEED, the heading is never taken from it
+    for lat, slide in ((0.25, True), (0.1, False)):
+        lines = ['Vehicle_ID,Frame_ID,Local_X,Local_Y\n'] + [
+            f'2,{i + 1},{6 + i * lat / FT:.4f},{100 + i * 0.05 / FT:.4f}\n' for i in range(40)]
+        rows = read_ngsim(write(tmp_path / 'c.csv', lines)).rows
+        assert rows['yaw'][0] == 0.0  # the first row has no direction yet
+        assert np.allclose(rows['yaw'][1:], -MAX_YAW if slide else 0.0)
+        assert np.allclose(np.hypot(rows["vx"], rows["vy"])[2:], np.hypot(0.5, 10 * lat), atol=1e-3)  # 4-decimal text
 
 
 def test_frames_group_by_time(tmp_path, raw_lines):
@@ -276,7 +295,7 @@ def test_real_i80_scene(shared_ngsim):
     assert len(rows) == 20200 and np.unique(rows['vehicle']).size == 200
     assert tracks.lane_source == 'file' and set(np.unique(rows['lane'])) <= set(range(1, 8))
     # the scene's speeds (SOURCES.md: 1/50/99 % = 1.1 / 6.9 / 16.2 m/s)
-    assert np.allclose(np.percentile(rows['speed'], [1, 50, 99]), [1.1, 6.9, 16.2], atol=0.4)
+    assert np.allclose(np.percentile(rows['speed'][~_first_rows(rows)], [1, 50, 99]), [1.1, 6.9, 16.2], atol=0.4)
     assert len(list(frames(rows))) == 101
 
 
@@ -328,7 +347,7 @@ def test_portal_csv_location_filter_and_recordings(tmp_path):
     assert np.array_equal(np.bincount(tracks.rows['period']), [30, 30])
     first = tracks.rows[tracks.rows['period'] == 0]
     assert np.allclose(first['t'], (e1 + 100.0 * (first['frame'] - 1)) / 1000.0)
-    assert np.allclose(first['speed'], 30.0 * FT)
+    assert np.allclose(first['speed'][~_first_rows(first)], 30.0 * FT)
     assert len(read_ngsim(path, site='i80').rows) == 30
 
 

@@ -1,4 +1,9 @@
-"""`make demo`: replay the bundled real I-80 bag through the installed predictor node, record, evaluate.
+"""`make demo`: replay a bundled real NGSIM bag through the installed predictor node, record, evaluate.
+
+The default bag is the real US-101 subset's test vehicles with their leaders reconstructed from
+Space_Headway (bags/us101_real_test_leaders): real traffic, each vehicle with the one neighbour
+the file records, so the comparison with constant velocity (the wire's last-frame velocity, the
+textbook CV) is a meaningful one.
 
 Steps (each prints what it does):
 1. start the INSTALLED `predictor` executable (install/lib/flash_ros/predictor, found through
@@ -9,7 +14,8 @@ Steps (each prints what it does):
 4. wait for one prediction per frame, stop the node (SIGINT to its pid), write the predictions
    into a bag (out/demo/predictions);
 5. print the evaluation of those recorded predictions (`evaluate BAG --predictions ... --mode
-   stream`; CV and DA are run offline on the same windows).
+   stream`; CV and DA are run offline on the same windows) and write its pictures (RMSE against
+   horizon, one scene) into out/demo.
 
 When the node cannot be run (not installed, not built yet), the demo says so and falls
 back to `evaluate BAG --run` so that it still shows the numbers of the shared core.
@@ -32,16 +38,16 @@ INPUT = f'/{NODE}/input/objects'
 OUTPUT = f'/{NODE}/output/predictions'
 
 
+#: The demo bag (bags/README.md): real US-101 test vehicles with their reconstructed leaders.
+DEMO_BAG = 'us101_real_test_leaders'
+
+
 def bundled_bag() -> Path:
-    """The bundled real I-80 scene bag (bags/*i80*real*, else any bag of bags/)."""
-    bags = sorted(p for p in (ROOT / 'bags').glob('*') if (p / 'metadata.yaml').exists())
-    for p in bags:
-        n = p.name.lower()
-        if 'i80' in n and ('real' in n or 'scene' in n):
-            return p
-    if not bags:
-        raise SystemExit(f'demo: no bag in {ROOT / "bags"} (make bags)')
-    return bags[0]
+    """The bundled demo bag (bags/DEMO_BAG)."""
+    bag = ROOT / 'bags' / DEMO_BAG
+    if not (bag / 'metadata.yaml').exists():
+        raise SystemExit(f'demo: {bag} is missing (make bags)')
+    return bag
 
 
 def installed(tool: str) -> Path | None:
@@ -159,9 +165,9 @@ def run_node_demo(bag: Path, site: str, n_frames: int, out: Path, rate: float) -
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='demo', description=__doc__.split('\n\n')[0])
-    ap.add_argument('--bag', type=Path, default=None, help='bag to replay (default: the bundled real I-80 scene)')
+    ap.add_argument('--bag', type=Path, default=None, help=f'bag to replay (default: bags/{DEMO_BAG})')
     ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'demo')
-    ap.add_argument('--rate', type=float, default=1.0)
+    ap.add_argument('--rate', type=float, default=5.0, help='replay rate (default 5: 279 s of traffic in ~1 min)')
     args = ap.parse_args(argv)
     from flash_ros.cli import evaluate
     from flash_ros.data.bag import read_metadata, topics
@@ -173,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     pred = run_node_demo(bag, meta['site'], n_frames, args.out, args.rate)
     # --jobs 1: this process has run rclpy (DDS threads); forking workers after that can deadlock
     common = [str(bag), '--split', 'all', '--jobs', '1', '--json', str(args.out / 'report.json'), '--markdown',
-              str(args.out / 'report.md'), '--title', f'Demo: {bag.name}']
+              str(args.out / 'report.md'), '--plots', str(args.out), '--title', f'Demo: {bag.name}']
     if pred is not None:
         cmd = common + ['--predictions', str(pred), '--mode', 'stream', '--quiet']
     else:
@@ -189,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         print(console(doc))
         print()
         print('\n'.join(metric_table(doc['methods'], 'rmse', counts=True)))
-        print(f'\nfull report: {args.out / "report.md"}')
+        print(f'\nfull report: {args.out / "report.md"}; pictures: {args.out / "eval_rmse.png"}, '
+              f'{args.out / "eval_scene.png"}')
     return status
 
 

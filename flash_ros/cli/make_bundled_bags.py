@@ -5,6 +5,8 @@
 - us101_replica_test_60s: simulated (SUMO replica, US-101 layout), test split, 780-840 s of 0750am-0805am
 - i80_replica_test_60s: simulated (SUMO replica, I-80 layout), test split, 780-840 s of 0400-0415
 - i80_real_scene: real NGSIM I-80 (4:00-4:15 pm file), the 10-s scene of 200 vehicles, every vehicle
+- us101_real_test_leaders: real NGSIM US-101 subset (7:50-8:05 am), its test-split vehicles with each
+  vehicle's leader reconstructed from Space_Headway (`ngsim_to_bag --leaders-from-headway`): the demo bag
 
 The replica bags are cut from the full 15-minute replica files (`make replica`), because the
 protocol's test split (Vehicle_ID > round(0.8 M), M the file's largest id) is only defined on
@@ -28,7 +30,12 @@ REPLICA = (
     ('i80_replica_test_60s', 'i80', 'trajectories-0400-0415.txt.gz'),
 )
 WINDOW = (780.0, 60.0)
-REAL = (('i80_real_scene', 'i80', 'i80/i80_0400-0415_scene_200veh_10s.csv.gz'),)
+REAL = (('i80_real_scene', 'i80', 'i80/i80_0400-0415_scene_200veh_10s.csv.gz', {}, 'real NGSIM (US DOT / FHWA 2005) '
+         'via SMARTS, see ../shared/ngsim/SOURCES.md; every trajectory is real but they start together (not one '
+         'simultaneous scene)'),
+        ('us101_real_test_leaders', 'us101', 'us101/us101_subset_0750am-0805am.csv.gz',
+         {'split': 'test', 'leaders_from_headway': True}, 'real NGSIM US-101 subset (US DOT / FHWA 2005), the '
+         'test-split vehicles; each vehicle\'s leader reconstructed from its Space_Headway (not in the file)'))
 
 
 def folder_mb(path: Path) -> float:
@@ -45,11 +52,9 @@ def build(shared: Path, out: Path, replica: Path, log=print) -> dict[str, float]
                 data='simulated replica', description='SUMO replica on the NGSIM site layout, not NGSIM data '
                 '(../shared/ngsim/replica/README.md)', progress=False, log=log)
         sizes[name] = folder_mb(out / name)
-    for name, site, rel in REAL:
-        convert([shared / rel], out / name, site=site, overwrite=True,
-                data='real NGSIM', description='real NGSIM (US DOT / FHWA 2005) via SMARTS, see '
-                '../shared/ngsim/SOURCES.md; every trajectory is real but they start together (not one '
-                'simultaneous scene)', progress=False, log=log)
+    for name, site, rel, opts, description in REAL:
+        convert([shared / rel], out / name, site=site, overwrite=True, data='real NGSIM', description=description,
+                progress=False, log=log, **opts)
         sizes[name] = folder_mb(out / name)
     total = sum(sizes.values())
     if total > MAX_TOTAL_MB:

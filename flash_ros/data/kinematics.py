@@ -30,7 +30,7 @@ FRAME_DT = 0.1  #: NGSIM frame period [s]
 #: Frames of front displacement the heading is taken over (1 s), see the module docstring.
 YAW_FRAMES = 10
 #: Below this mean speed over the heading window [m/s] the heading is held (the vehicle crawls).
-HEADING_MIN_SPEED = 1.0
+HEADING_MIN_SPEED = 2.0
 #: |yaw| limit [rad] (20 deg). NGSIM's local frame is road-aligned (straight parallel lanes, map +x
 #: = direction of travel), and a freeway vehicle's body stays within a few degrees of it, ramps (6 deg)
 #: and lane changes included. Crawling vehicles can still *move* at larger angles (SUMO moves a
