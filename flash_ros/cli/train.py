@@ -26,7 +26,7 @@ from flash_ros.profiles.samples import Samples, add_source_arguments, sources_of
 
 #: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
 #: the only real traffic; the simulated drivers' speed profiles do not transfer to it (docs/profiles.md).
-REAL_WEIGHT = 30
+REAL_WEIGHT = 100
 
 
 def parse_args(argv=None) -> argparse.Namespace:
