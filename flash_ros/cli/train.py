@@ -5,9 +5,10 @@
 
 Samples are cached per file in `--cache` (data/profiles), so a second run only trains.
 Sources: every `trajectories-*.txt.gz` (or `sample-*.txt.gz`) in `--replica` (simulated,
-whole scenes) and the real US-101 subset (`--us101`: its follow-lane samples, each vehicle with its
-leader reconstructed from Space_Headway, as `ngsim_to_bag --leaders-from-headway` writes it). Training uses the protocol's train split,
-the validation NLL in each card its val split; the test split is left to `eval_profiles`.
+whole scenes) and the real US-101 subset (`--us101`: its follow-lane samples, each vehicle with
+its leader reconstructed from Space_Headway, as `ngsim_to_bag --leaders-from-headway` writes it).
+Training uses the protocol's train split, the validation NLL in each card its val split; the test
+split is left to `eval_profiles`.
 """
 
 from __future__ import annotations
