@@ -56,6 +56,9 @@ TRUTH_DTYPE = np.dtype([
 
 #: Every method `Predictor` offers; the report lists them in this order.
 METHODS = ('flash', 'cv', 'da')
+#: Said beside every figure from a scene with ego vehicles (the real US-101 ego scenes, SOURCES.md 2b).
+EGO_SCENE_NOTE = ('ego scene: positions and speeds smoothed at the source (centred Savitzky-Golay, about +-1 s), '
+                  'only the ego\'s neighbourhood is complete')
 #: Which vehicles' windows are scored: every vehicle, or the ego vehicles of an ego scene.
 TARGETS = ('all', 'ego')
 #: Scored time step [s] (5 Hz) and the tolerance when matching predicted times to it.
@@ -199,6 +202,8 @@ def scene_from_bag(path, *, data: str | None = None, roadmap=None) -> Scene:
     if meta.get('leaders'):
         scene.notes.append(f"leaders {meta['leaders']}")
     scene.egos = np.asarray(meta.get('egos') or [], np.int64)
+    if scene.egos.size:
+        scene.notes.append(EGO_SCENE_NOTE)
     scene.notes.append('behaviour labels from map lanes at the front centre (a bag carries no Lane_ID)')
     return scene
 
@@ -264,6 +269,8 @@ def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None,
         if tracks.leaders:
             scene.notes.append(f'leaders {tracks.leaders}')
         scene.egos = np.asarray(tracks.egos, np.int64)
+        if scene.egos.size:
+            scene.notes.append(EGO_SCENE_NOTE)
         out.append(scene)
     return out
 
