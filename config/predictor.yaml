@@ -37,7 +37,7 @@ predictor:
       depth: 3
       path_length: 220.0
       path_spacing: 1.0
-      offset_min: 0.0
+      offset_min: 0.2
     features:
       radius: 60.0
       max_front: 3

@@ -60,7 +60,8 @@ class GoalConfig:
     depth: int = _f(3, 1, 10, 'lane-graph traversal depth')
     path_length: float = _f(220.0, 50.0, 1000.0, 'target path length ahead of the agent [m]')
     path_spacing: float = _f(1.0, 0.1, 5.0, 'target path point spacing [m]')
-    offset_min: float = _f(0.0, 0.0, 5.0, '|lateral offset| below which no follow-offset goal is made [m]')
+    offset_min: float = _f(0.2, 0.0, 5.0, '|lateral offset| below which no follow-offset goal is made [m]: a '
+                           'centred vehicle gets FOLLOW_LANE only (docs/map.md, Goals)')
 
 
 @dataclass

@@ -115,7 +115,8 @@ def test_map_goal_ids_stable_for_lane_keeper(maps, rows, site):
         track = r[r['vehicle'] == v]
         if track['lane'][0] not in (2, 3, 4) or np.ptp(track['x']) < 150.0:
             continue
-        g = extract_goals(rm, agents_of(rm, track), GoalConfig())
+        # every goal, FOLLOW_OFFSET included (by default it comes and goes with |offset| vs offset_min)
+        g = extract_goals(rm, agents_of(rm, track), GoalConfig(offset_min=0.0))
         ids = [tuple(sorted(g.goal_id[g.agent == i].tolist())) for i in range(len(track))]
         assert len(set(ids)) == 1, f'{site} vehicle {v}: goal ids change: {sorted(set(ids))}'
         checked += 1
@@ -133,12 +134,15 @@ def test_map_goal_paths_well_formed(maps, rows):
         assert g.path.shape == (len(g), p, 2) and g.path.dtype == np.float64
         step = np.hypot(*np.diff(g.path, axis=1).transpose(2, 0, 1))
         assert np.all(np.abs(step - cfg.path_spacing) < 0.05 * cfg.path_spacing + 0.02)
-        # ids unique per agent; every agent on the map has FOLLOW_LANE or EXIT and FOLLOW_OFFSET
+        # ids unique per agent; every agent on the map has FOLLOW_LANE or EXIT, and FOLLOW_OFFSET exactly
+        # when it is at least offset_min off its lane centre
         key = g.agent.astype(np.int64) * 10000 + g.goal_id
         assert len(np.unique(key)) == len(key)
+        _, d = rm.frenet(np.maximum(ag.lane, 0), ag.x, ag.y)
         for i in np.flatnonzero(ag.lane >= 0):
             t = set(g.goal_type[g.agent == i].tolist())
-            assert GoalType.FOLLOW_OFFSET in t and (GoalType.FOLLOW_LANE in t or GoalType.EXIT in t)
+            assert GoalType.FOLLOW_LANE in t or GoalType.EXIT in t
+            assert (GoalType.FOLLOW_OFFSET in t) == (abs(d[i]) >= cfg.offset_min)
         # paths start at the projection on their target lane: follow paths at the agent (within its offset)
         fl = g.goal_type == GoalType.FOLLOW_OFFSET
         start = g.path[fl, 0]
@@ -236,3 +240,45 @@ def test_map_goals_downstream_enter_path_blends_into_lane_5(maps):
     assert on[0] == 7 and on[-1] == 5 and 6 in set(on.tolist())
     step = np.hypot(*np.diff(path, axis=0).T)
     assert np.all(np.abs(step - 1.0) < 0.05)
+
+
+def test_map_goals_resample_uniform_removes_kink_steps():
+    """A 1-m offset of a polyline with a 0.1-rad kink has one long step on the outside; resampled, every
+    step is the spacing and the points stay on the shifted polyline."""
+    from flash_ros.map.goals import resample_uniform
+
+    h = 1.0
+    s = np.arange(40.0)
+    turn = 0.1
+    base = np.where(s[:, None] < 20, np.stack([s, 0 * s], 1),
+                    np.stack([20 + (s - 20) * np.cos(turn), (s - 20) * np.sin(turn)], 1))
+    seg = np.diff(base, axis=0)
+    nrm = np.stack([seg[:, 1], -seg[:, 0]], 1) / np.hypot(*seg.T)[:, None]  # right normals
+    shifted = base + np.r_[nrm, nrm[-1:]] * 1.0
+    raw = np.hypot(*np.diff(shifted, axis=0).T)
+    assert raw.max() > 1.09  # the defect the resampling removes
+    out = resample_uniform(shifted[None], h)[0]
+    # arc steps are exactly h; the chord of the one step across the corner is 0.4 mm shorter
+    assert np.allclose(np.hypot(*np.diff(out, axis=0).T), h, atol=1e-3)
+    assert np.allclose(out[0], shifted[0])
+    # every point lies on the shifted polyline
+    a, b = shifted[:-1], shifted[1:]
+    ab = b - a
+    t = np.clip(np.einsum('mij,ij->mi', out[:, None] - a[None], ab) / np.einsum('ij,ij->i', ab, ab), 0, 1)
+    dist = np.hypot(*(a[None] + t[..., None] * ab[None] - out[:, None]).transpose(2, 0, 1)).min(axis=1)
+    assert dist.max() < 1e-9
+
+
+def test_map_goals_centred_vehicle_has_no_follow_offset(maps):
+    """Issue 15: FOLLOW_OFFSET of a vehicle within offset_min (0.2 m) of its lane centre would duplicate
+    FOLLOW_LANE and split the posterior; it is made only from offset_min on."""
+    rm = maps['us101']
+    lane = rm.lane_by_number(3)[0]
+    assert GoalConfig().offset_min == pytest.approx(0.2)
+    for d, has in ((0.0, False), (0.15, False), (-0.19, False), (0.25, True), (-0.6, True)):
+        g = extract_goals(rm, _agent_at(rm, lane, 100.0, d=d), GoalConfig())
+        off = g.goal_type == GoalType.FOLLOW_OFFSET
+        assert off.any() == has, d
+        assert np.sum(g.goal_type == GoalType.FOLLOW_LANE) == 1
+        if has:
+            assert g.offset[off][0] == pytest.approx(d, abs=1e-6)

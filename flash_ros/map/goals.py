@@ -202,6 +202,31 @@ def _resample(dense: np.ndarray, h: float, n: int) -> tuple[np.ndarray, np.ndarr
     return pts, normals
 
 
+def resample_uniform(paths: np.ndarray, h: float) -> np.ndarray:
+    """Paths (m, P, 2) re-sampled every `h` m of their own arc length from their first point (vectorised).
+
+    A shifted (offset) polyline is not uniform where the base route bends: at a kink the
+    normals turn and the step on the outside grows by |offset| x the turn angle (about 9 cm
+    for 1 m at a lane-section join). Past the far end the last segment is extended straight.
+    """
+    m, p, _ = paths.shape
+    if m == 0 or p < 2:
+        return paths
+    step = np.hypot(*np.diff(paths, axis=1).transpose(2, 0, 1))  # (m, P-1)
+    cum = np.concatenate([np.zeros((m, 1)), np.cumsum(step, axis=1)], axis=1)  # (m, P)
+    target = h * np.arange(p)
+    # one searchsorted over all rows: row r's arc lengths shifted by r x (a span longer than any row)
+    span = max(float(cum[:, -1].max()), float(target[-1])) + 1.0
+    base = span * np.arange(m)[:, None]
+    k = np.searchsorted((cum + base).ravel(), (target[None, :] + base).ravel(), side='right').reshape(m, p)
+    k = np.clip(k - 1 - p * np.arange(m)[:, None], 0, p - 2)  # segment index per target, last segment extrapolates
+    rows = np.arange(m)[:, None]
+    a, b = paths[rows, k], paths[rows, k + 1]
+    seg = step[rows, k]
+    t = (target[None, :] - cum[rows, k]) / np.where(seg > 1e-12, seg, 1.0)
+    return a + t[..., None] * (b - a)
+
+
 @dataclass
 class _Tables:
     """Per-lane goal templates and per-route sample tables for one (map, config)."""
@@ -393,6 +418,6 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
     if rows.size:
         shift = t.normal_windows[route[rows] * k + i0[rows]]  # a fresh gather: scaled in place
         shift *= offset[rows, None, None]
-        path[rows] += shift
+        path[rows] = resample_uniform(path[rows] + shift, h)
     return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], path=path,
                    offset=offset)
