@@ -82,8 +82,73 @@ class _Piece:
     lane_end: bool = False  # the blend is the merge of a lane that ends (not a chosen lane change)
 
 
-def _reaches_exit(rm: RoadMap, chain: list[int]) -> bool:
-    return any(rm.lanes[i].type == 'offRamp' for i in chain)
+def _carriageway_width(rm: RoadMap, lane: int) -> int:
+    """Lanes driven the same way side by side with `lane` in its lane section (itself included)."""
+    n, seen = 1, {lane}
+    for side in ('left', 'right'):
+        i = getattr(rm.lanes[lane], side)
+        while i >= 0 and i not in seen:
+            seen.add(i)
+            n += 1
+            i = getattr(rm.lanes[i], side)
+    return n
+
+
+def _turn(rm: RoadMap, a: int, b: int) -> float:
+    """|heading change| from the end of lane a to the start of lane b [rad]."""
+    _, ha = rm.point_at(np.array([a]), np.array([rm.lanes[a].length]))
+    _, hb = rm.point_at(np.array([b]), np.array([0.0]))
+    return float(abs((hb[0] - ha[0] + np.pi) % (2 * np.pi) - np.pi))
+
+
+class _Topology:
+    """Forks and merges of the lane graph, whatever the lane types say.
+
+    At a lane with several successors (a fork) the *through* successor is the one not typed as an
+    off-ramp, on the widest carriageway (most lanes side by side), turning least; every other successor
+    leaves the carriageway: it and the lanes it leads to (while they have no other predecessor) are exit
+    lanes. Likewise at a merge (a lane with several predecessors) every predecessor but the through one
+    joins the carriageway: it and the lanes leading to it (while they have no other successor) are
+    off the main carriageway, so a change or a follow route from them into a main lane is an ENTER.
+    Lanes typed offRamp are exit lanes and lanes of non-main types (MAINLINE_TYPES) off the main
+    carriageway, as on the NGSIM maps.
+    """
+
+    def __init__(self, rm: RoadMap):
+        n = len(rm.lanes)
+        self.exit = np.array([ln.type == 'offRamp' for ln in rm.lanes])
+        self.main = np.array([ln.mainline for ln in rm.lanes])
+        self.joins = np.zeros(n, bool)  # lanes of a branch that joins the carriageway at a merge
+        self.succ: list[list[int]] = []
+        for ln in rm.lanes:
+            self.succ.append(sorted(ln.successors, key=lambda b, a=ln.index: self._rank(rm, a, b)))
+        for ln in rm.lanes:
+            for b in self.succ[ln.index][1:]:
+                self._mark(rm, b, 'successors', 'predecessors', self.exit)
+            if len(ln.predecessors) > 1:
+                preds = sorted(ln.predecessors, key=lambda a, b=ln.index: self._rank(rm, b, a, up=True))
+                for a in preds[1:]:
+                    self._mark(rm, a, 'predecessors', 'successors', None)
+
+    def _rank(self, rm: RoadMap, a: int, b: int, up: bool = False) -> tuple:
+        other = b
+        turn = _turn(rm, b, a) if up else _turn(rm, a, b)
+        return (rm.lanes[other].type == 'offRamp', -_carriageway_width(rm, other), round(turn, 3), other)
+
+    def _mark(self, rm: RoadMap, lane: int, onward: str, back: str, exit_flags) -> None:
+        """Mark `lane` and its chain along `onward` (while it is the only lane arriving there)."""
+        i, seen = lane, set()
+        while i >= 0 and i not in seen:
+            seen.add(i)
+            if exit_flags is not None:
+                exit_flags[i] = True
+            else:
+                self.main[i] = False
+                self.joins[i] = True
+            nxt = getattr(rm.lanes[i], onward)
+            if len(nxt) != 1 or len(getattr(rm.lanes[nxt[0]], back)) != 1:
+                break
+            i = nxt[0]
 
 
 class _Planner:
@@ -92,21 +157,36 @@ class _Planner:
     def __init__(self, rm: RoadMap, need: float):
         self.rm = rm
         self.need = need  # route length wanted past the start lane's end
+        self.topo = _Topology(rm)
+
+    def reaches_exit(self, chain: list[int]) -> bool:
+        return bool(self.topo.exit[chain].any())
 
     def chain(self, lane: int, limit: bool = True) -> list[int]:
-        """Successor chain from `lane` (main carriageway first at splits), `need` metres long unless not `limit`."""
+        """Successor chain from `lane` (the through successor at forks), `need` metres long unless not `limit`."""
         rm = self.rm
         out, total = [lane], 0.0
         while total < self.need or not limit:
-            succ = rm.lanes[out[-1]].successors
+            succ = self.topo.succ[out[-1]]
             if not succ:
                 break
-            main = [i for i in succ if rm.lanes[i].type != 'offRamp']
-            nxt = (main or succ)[0]
+            nxt = succ[0]
             if nxt in out:
                 break
             out.append(nxt)
             total += rm.lanes[nxt].length
+        return out
+
+    def branches(self, lane: int, depth: int, s_from: float = 0.0) -> list[list[_Piece]]:
+        """Routes that leave the through chain of `lane` at a fork within `depth` lanes: follow the chain to
+        the fork, take the other successor, follow on."""
+        rm = self.rm
+        chain = self.chain(lane)[:depth]
+        out = []
+        for k, at in enumerate(chain):
+            for b in self.topo.succ[at][1:]:
+                head = [_Piece(i, s_from if j == 0 else 0.0, rm.lanes[i].length) for j, i in enumerate(chain[:k + 1])]
+                out.append(head + self.follow(b))
         return out
 
     def follow(self, lane: int, s_from: float = 0.0, depth_left: int = 4) -> list[_Piece]:
@@ -250,8 +330,8 @@ class _Tables:
     spacing: float
 
 
-def _goal_kind(rm: RoadMap, src: int, dst: int, src_exit: bool, dst_exit: bool, side: str) -> GoalType:
-    if not rm.lanes[src].mainline and rm.lanes[dst].mainline:
+def _goal_kind(main: np.ndarray, src: int, dst: int, src_exit: bool, dst_exit: bool, side: str) -> GoalType:
+    if not main[src] and main[dst]:
         return GoalType.ENTER
     if dst_exit and not src_exit:
         return GoalType.EXIT
@@ -259,50 +339,66 @@ def _goal_kind(rm: RoadMap, src: int, dst: int, src_exit: bool, dst_exit: bool, 
 
 
 def goal_id(destination: int, offset: bool = False, lane_end: bool = False) -> int:
-    """Stable id of a goal: the NGSIM lane number its route ends in, + 100 if offset, + 200 if it merges at a lane end.
+    """Stable id of a goal: 4 x the graph index of the lane its route ends in, + 1 if offset, + 2 if it merges
+    where a lane ends.
 
     The id names the destination, not the manoeuvre, so a goal keeps its id (and
     the predictor its posterior) while the agent's own lane changes under it: a
-    CHANGE_LEFT into lane 2 (id 2) becomes FOLLOW_LANE of lane 2 (id 2) once the
-    vehicle is counted in lane 2. Only a lane that ends can have two centre-line
-    routes to the same destination (merge now = ENTER, merge at the end =
-    FOLLOW_LANE), hence the +200 variant.
+    CHANGE_LEFT into NGSIM lane 2 becomes FOLLOW_LANE of lane 2 once the vehicle
+    is counted in lane 2, and both routes end in the same last lane of lane 2.
+    Different destinations have different ids on any map (graph indices are
+    unique; NGSIM lane numbers are not used). Only a lane that ends can have two
+    centre-line routes to the same destination (merge now = ENTER, merge at the
+    end = FOLLOW_LANE), hence the +2 variant.
     """
-    return int(destination) + (100 if offset else (200 if lane_end else 0))
+    return 4 * int(destination) + (1 if offset else (2 if lane_end else 0))
 
 
 def _lane_goals(rm: RoadMap, plan: _Planner, li: int, depth: int) -> list[tuple]:
     """Goal templates of lane `li`: (type, id, target lane, projection lane, offset?, route pieces), ids unique."""
     lane = rm.lanes[li]
+    main = plan.topo.main
     out: list[tuple] = []
     seen: set[int] = set()
 
     def add(gtype: GoalType, pieces: list[_Piece], target: int, start: int, offset: bool = False) -> None:
         chain, merges = plan.route_end(pieces)
-        gid = goal_id(int(rm.lanes[chain[-1]].number), offset, merges)
+        gid = goal_id(chain[-1], offset, merges)
         if gid not in seen:
             seen.add(gid)
             out.append((gtype, gid, target, start, offset, pieces))
 
     follow = plan.follow(li)
-    own_exit = _reaches_exit(rm, plan.chain_of(follow))
-    add(GoalType.EXIT if own_exit else GoalType.FOLLOW_LANE, follow, li, li)
+    own_chain = plan.chain_of(follow)
+    own_exit = plan.reaches_exit(own_chain)
+    if own_exit:
+        kind = GoalType.EXIT
+    elif plan.topo.joins[li] and main[own_chain].any():
+        kind = GoalType.ENTER  # a branch that joins the carriageway through the graph (a merge)
+    else:
+        kind = GoalType.FOLLOW_LANE
+    add(kind, follow, li, li)
     add(GoalType.FOLLOW_OFFSET, follow, li, li, offset=True)
+    # every other branch at a fork of the own chain within depth leaves the carriageway: an EXIT
+    for route in plan.branches(li, depth):
+        add(GoalType.EXIT, route, li, li)
     for side, nb in (('left', lane.left), ('right', lane.right)):
         if nb >= 0:
             nf = plan.follow(nb)
-            nb_exit = _reaches_exit(rm, plan.chain_of(nf))
-            if lane.mainline and not rm.lanes[nb].mainline and not nb_exit:
+            nb_exit = plan.reaches_exit(plan.chain_of(nf))
+            if main[li] and not main[nb] and not nb_exit:
                 continue  # from the main road into an acceleration lane that only merges back: not a goal
-            add(_goal_kind(rm, li, nb, own_exit, nb_exit, side), nf, nb, nb)
+            add(_goal_kind(main, li, nb, own_exit, nb_exit, side), nf, nb, nb)
+            for route in plan.branches(nb, depth - 1):  # a change, then a fork's other branch
+                add(GoalType.EXIT, route, nb, nb)
     # downstream lanes of the follow route (up to `depth` lanes in all): changes that enter or exit
     for at in plan.chain(li)[1:depth]:
         for side, nb in (('left', rm.lanes[at].left), ('right', rm.lanes[at].right)):
             if nb < 0:
                 continue
-            at_exit = _reaches_exit(rm, plan.chain_of(plan.follow(at)))
-            nb_exit = _reaches_exit(rm, plan.chain_of(plan.follow(nb)))
-            kind = _goal_kind(rm, at, nb, at_exit, nb_exit, side)
+            at_exit = plan.reaches_exit(plan.chain_of(plan.follow(at)))
+            nb_exit = plan.reaches_exit(plan.chain_of(plan.follow(nb)))
+            kind = _goal_kind(main, at, nb, at_exit, nb_exit, side)
             if kind in (GoalType.ENTER, GoalType.EXIT):
                 add(kind, plan.change_downstream(li, at, nb), nb, li)
     return out

@@ -18,6 +18,8 @@ carriageways; other lanes are ignored and `RoadMap.skipped` says which.
 
 from __future__ import annotations
 
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +38,12 @@ _CHUNK = 16384
 GRID_CELL = 20.0
 GRID_PAD = 2.0
 _SITE_CACHE: dict[tuple[str, int], RoadMap] = {}
+#: origin='auto' keeps (0, 0) for maps within this distance of their frame's origin [m] (float32 there
+#: resolves 1 mm); farther maps get their centre as the local origin.
+AUTO_ORIGIN_RADIUS = 10_000.0
+#: lane_at: a vehicle moving at least this fast [m/s] is never put on a lane whose direction differs from
+#: its heading by more than `max_heading`; slower ones (noisy heading) may fall back to position only.
+HEADING_GATE_SPEED = 2.0
 
 
 class MapError(ValueError):
@@ -64,6 +72,7 @@ class Lane:
     right: int = -1
     successors: list[int] = field(default_factory=list)
     predecessors: list[int] = field(default_factory=list)
+    along: bool = True  # traffic runs along the road's reference line (centre is stored in traffic order)
 
     @property
     def length(self) -> float:
@@ -119,30 +128,58 @@ def _wrap(a):
 class RoadMap:
     """Lanes of an OpenDRIVE map with vectorised pose queries. Build with `load` or `for_site`."""
 
-    def __init__(self, lanes: list[Lane], source: str = '<memory>', skipped: list[str] | None = None):
+    def __init__(self, lanes: list[Lane], source: str = '<memory>', skipped: list[str] | None = None, *,
+                 origin: tuple[float, float] = (0.0, 0.0)):
         if not lanes:
             raise MapError(f'{source}: the map has no drivable lane')
         self.lanes = lanes
         self.source = source
         self.skipped = skipped or []
+        #: map-frame position of the local frame's (0, 0): lanes and all queries are in the local frame
+        self.origin = np.array(origin, dtype=np.float64)
         self._build_tables()
+
+    def to_local(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Map-frame coordinates (float64) to the local frame of every query."""
+        return np.asarray(x, np.float64) - self.origin[0], np.asarray(y, np.float64) - self.origin[1]
+
+    def to_map(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Local-frame coordinates back to the map frame."""
+        return np.asarray(x, np.float64) + self.origin[0], np.asarray(y, np.float64) + self.origin[1]
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def load(cls, path: str | Path, resolution: float = 0.1) -> RoadMap:
-        """Read an OpenDRIVE file (pyxodr geometry sampled every `resolution` m, lane graph from the XML)."""
+    def load(cls, path: str | Path, resolution: float = 0.1, *, origin: str | tuple[float, float] = 'auto'
+             ) -> RoadMap:
+        """Read an OpenDRIVE file (pyxodr geometry sampled every `resolution` m, lane graph from the XML).
+
+        `origin` is the map-frame point that becomes (0, 0) of the map's local frame, where all geometry
+        is held and every query works (float64): 'auto' (the centre of the map's extent, rounded to
+        100 m, when the map lies farther than `AUTO_ORIGIN_RADIUS` from its frame's origin, else (0, 0)),
+        or (x, y). Callers convert with `to_local` / `to_map`.
+        """
         from pyxodr.road_objects.network import RoadNetwork
 
         path = Path(path)
         if not path.is_file():
             raise MapError(f'{path}: OpenDRIVE file not found')
+        with _readable_copy(path) as readable:
+            try:
+                network = RoadNetwork(str(readable), resolution=resolution)
+                roads = network.get_roads()
+            except Exception as exc:  # lxml / pyxodr errors: say which file
+                raise MapError(f'{path}: cannot read OpenDRIVE: {exc}') from exc
+            lanes, skipped = _lanes_from_network(network, roads, str(path))
+        centre = _auto_origin(lanes) if isinstance(origin, str) and origin == 'auto' else origin
         try:
-            network = RoadNetwork(str(path), resolution=resolution)
-            roads = network.get_roads()
-        except Exception as exc:  # lxml / pyxodr errors: say which file
-            raise MapError(f'{path}: cannot read OpenDRIVE: {exc}') from exc
-        lanes, skipped = _lanes_from_network(network, roads, str(path))
-        return cls(lanes, str(path), skipped)
+            ox, oy = (float(v) for v in centre)
+        except (TypeError, ValueError) as exc:
+            raise MapError(f"{path}: origin must be 'auto' or (x, y), got {origin!r}") from exc
+        if not (np.isfinite(ox) and np.isfinite(oy)):
+            raise MapError(f'{path}: origin must be finite, got {origin!r}')
+        for lane in lanes:
+            lane.centre = lane.centre - np.array([ox, oy])
+        return cls(lanes, str(path), skipped, origin=(ox, oy))
 
     @classmethod
     def for_site(cls, site: str) -> RoadMap:
@@ -154,7 +191,7 @@ class RoadMap:
         path = site_map_path(site)
         key = (str(path), path.stat().st_mtime_ns)
         if key not in _SITE_CACHE:
-            _SITE_CACHE[key] = cls.load(path)
+            _SITE_CACHE[key] = cls.load(path, origin=(0.0, 0.0))  # the NGSIM maps are local already
         return _SITE_CACHE[key]
 
     # ------------------------------------------------------------------ tables
@@ -203,20 +240,23 @@ class RoadMap:
         self._build_grid()
 
     # ------------------------------------------------------------------ queries
-    def lane_at(self, x, y, yaw=None, *, margin: float = 0.6, max_heading: float = np.pi / 2,
+    def lane_at(self, x, y, yaw=None, *, speed=None, margin: float = 0.6, max_heading: float = np.pi / 2,
                 strict_heading: bool = False) -> np.ndarray:
         """Best lane index at each pose, -1 off the map, vectorised over agents.
 
         A lane fits a point when the point projects inside it (|d| <= width/2) and
-        the heading differs from the lane's by less than `max_heading`; among
-        fitting lanes the one whose centre is nearest (relative to its half
-        width) wins. Points up to `margin` metres outside every lane still get
-        the nearest lane (noise and half-out vehicles at the road edge).
-        `yaw` may be None or NaN (no heading check). When no lane passes the
-        heading check, the position-only best lane is returned unless
-        `strict_heading`: the heading of a nearly stopped vehicle, derived from
-        noisy positions, can point anywhere, and on these one-way maps the
-        position alone is unambiguous.
+        the heading differs from the lane's by less than `max_heading` (90 deg: on a
+        two-way road the oncoming carriageway differs by 180 deg); among fitting
+        lanes the one whose centre is nearest (relative to its half width) wins.
+        Points up to `margin` metres outside every lane still get the nearest lane
+        (noise and half-out vehicles at the road edge). `yaw` may be None or NaN
+        (no heading check). When no lane passes the heading check, the
+        position-only best lane is returned for agents slower than
+        `HEADING_GATE_SPEED` (the heading of a nearly stopped vehicle, derived
+        from noisy positions, can point anywhere), and for every agent when
+        `speed` is None (callers without speeds, on one-way maps); never with
+        `strict_heading`. A moving vehicle whose heading fits no lane is off the
+        map (-1), not on the wrong carriageway.
         """
         if not 0.0 <= margin <= GRID_PAD:
             raise ValueError(f'lane_at: margin must be in [0, {GRID_PAD}] m, got {margin}')
@@ -227,11 +267,18 @@ class RoadMap:
         yaw = np.broadcast_to(np.atleast_1d(np.asarray(yaw, dtype=np.float64)), x.shape)
         if x.shape != y.shape:
             raise ValueError(f'lane_at: x {x.shape} and y {y.shape} differ in shape')
+        if strict_heading:
+            loose = np.zeros(x.shape, bool)
+        elif speed is None:
+            loose = np.ones(x.shape, bool)
+        else:
+            sp = np.broadcast_to(np.atleast_1d(np.asarray(speed, dtype=np.float64)), x.shape)
+            loose = ~(sp >= HEADING_GATE_SPEED)  # NaN speed: unknown, allowed
         out = np.empty(x.shape, dtype=np.int64)
-        fx, fy, fyaw, fo = x.ravel(), y.ravel(), yaw.ravel(), out.reshape(-1)
+        fx, fy, fyaw, fl, fo = x.ravel(), y.ravel(), yaw.ravel(), loose.ravel(), out.reshape(-1)
         for i in range(0, fx.size, _CHUNK):
             fo[i:i + _CHUNK] = self._lane_at_chunk(fx[i:i + _CHUNK], fy[i:i + _CHUNK], fyaw[i:i + _CHUNK],
-                                                   margin, max_heading, strict_heading)
+                                                   margin, max_heading, fl[i:i + _CHUNK])
         return out
 
     def lanes_at(self, x, y, yaw=None, *, margin: float = 0.0, max_heading: float = np.pi / 2) -> np.ndarray:
@@ -303,15 +350,15 @@ class RoadMap:
         bad_heading = np.abs(_wrap(yaw[:, None] - g[..., 7])) > max_heading  # NaN yaw -> False
         return seg, rank, bad_heading
 
-    def _lane_at_chunk(self, x, y, yaw, margin, max_heading, strict_heading) -> np.ndarray:
+    def _lane_at_chunk(self, x, y, yaw, margin, max_heading, loose) -> np.ndarray:
         seg, rank, bad_heading = self._candidates(x, y, yaw, max_heading)
         rows = np.arange(len(x))
         ranked = np.where(bad_heading, np.inf, rank)
         k = np.argmin(ranked, axis=1)
         best = ranked[rows, k]
-        if not strict_heading:
+        if loose.any():
             k_any = np.argmin(rank, axis=1)
-            fallback = ~(best <= margin)
+            fallback = ~(best <= margin) & loose
             k = np.where(fallback, k_any, k)
             best = np.where(fallback, rank[rows, k_any], best)
         lane = self._glane[seg[rows, k]]
@@ -408,6 +455,54 @@ class RoadMap:
 
 
 # ---------------------------------------------------------------------- XML graph
+def _auto_origin(lanes: list[Lane]) -> tuple[float, float]:
+    """The 'auto' origin: the extent's centre rounded to 100 m, or (0, 0) for a map near its frame's origin."""
+    xy = np.concatenate([ln.centre for ln in lanes])
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    if max(np.abs(lo).max(), np.abs(hi).max()) <= AUTO_ORIGIN_RADIUS:
+        return 0.0, 0.0
+    c = np.round(0.5 * (lo + hi) / 100.0) * 100.0
+    return float(c[0]), float(c[1])
+
+
+@contextmanager
+def _readable_copy(path: Path):
+    """`path`, or a temporary copy with the geometries pyxodr cannot evaluate rewritten exactly.
+
+    pyxodr 0.1.3 divides by the curvature's rate of change, so a `<spiral>` whose curvStart equals its
+    curvEnd (a constant-curvature spiral, legal OpenDRIVE, used by exporters) raises. Such a spiral is an
+    arc (or a line at zero curvature): the copy says so. Nothing else is changed.
+    """
+    from lxml import etree
+
+    try:
+        tree = etree.parse(str(path))
+    except Exception as exc:
+        raise MapError(f'{path}: not readable XML: {exc}') from exc
+    changed = 0
+    for road in tree.getroot().iter('road'):
+        for geo in road.iter('geometry'):
+            sp = geo.find('spiral')
+            if sp is None:
+                continue
+            try:
+                c0, c1 = float(sp.attrib['curvStart']), float(sp.attrib['curvEnd'])
+            except (KeyError, ValueError) as exc:
+                raise MapError(f"{path}: road {road.attrib.get('id')} geometry at s={geo.attrib.get('s')}: "
+                               f'spiral without a numeric curvStart / curvEnd') from exc
+            if abs(c1 - c0) <= 1e-12:
+                geo.remove(sp)
+                etree.SubElement(geo, 'line') if c0 == 0.0 else etree.SubElement(geo, 'arc', curvature=repr(c0))
+                changed += 1
+    if not changed:
+        yield path
+        return
+    with tempfile.TemporaryDirectory(prefix='flash_ros_map_') as tmp:
+        out = Path(tmp) / path.name
+        tree.write(str(out))
+        yield out
+
+
 def _user_number(lane_xml) -> int | None:
     for ud in lane_xml.findall('userData'):
         if ud.attrib.get('code') == 'ngsim_lane_id':
@@ -415,87 +510,149 @@ def _user_number(lane_xml) -> int | None:
     return None
 
 
+def _direction_overrides(junctions: dict) -> dict[tuple[str, int], bool]:
+    """(connecting road, lane id) -> driven along its reference line, from the junctions' contact points.
+
+    A connecting road entered at its end is driven against its reference line whatever its rule says.
+    """
+    out: dict[tuple[str, int], bool] = {}
+    for j in junctions.values():
+        for conn in j.findall('connection'):
+            road = conn.attrib.get('connectingRoad') or conn.attrib.get('linkedRoad')
+            along = conn.attrib.get('contactPoint', 'start') == 'start'
+            for ll in conn.findall('laneLink'):
+                out[(str(road), int(ll.attrib['to']))] = along
+    return out
+
+
 def _lanes_from_network(network, roads, source: str) -> tuple[list[Lane], list[str]]:
-    """Lanes, neighbours and successors of a pyxodr network (junction links resolved from its XML)."""
+    """Lanes, neighbours and successors of a pyxodr network (junction links resolved from its XML).
+
+    Every drivable lane is loaded and oriented along its traffic: lanes right of the reference line
+    (negative ids) run along it on right-hand-traffic roads (`rule` RHT, the default), lanes left of it
+    on LHT roads; a connecting road runs the way its junction enters it. Successors follow traffic.
+    """
     lanes: list[Lane] = []
     key_to_index: dict[tuple[str, int, int], int] = {}
     skipped: list[str] = []
-    road_by_id = {r.id: r for r in roads}
+    road_by_id = {str(r.id): r for r in roads}
+    junctions = {j.attrib['id']: j for j in network.root.findall('junction')}
+    overrides = _direction_overrides(junctions)
     for road in roads:
-        for sec_i, section in enumerate(road.lane_sections):
-            for pl in section.lanes:
-                where = f'{source}: road {road.id} section {sec_i} lane {pl.id}'
-                if pl.type not in DRIVABLE_TYPES or pl.id >= 0:
-                    skipped.append(f'{where} ({pl.type})')
-                    continue
+        try:
+            _load_road(road, lanes, key_to_index, skipped, overrides, source)
+        except MapError:
+            raise
+        except Exception as exc:  # a pyxodr failure inside one road: name it and its geometries
+            kinds = [next((c.tag for c in g), '?') for g in road.road_xml.iter('geometry')]
+            raise MapError(f"{source}: road {road.id}: cannot evaluate its geometry ({', '.join(kinds)}): "
+                           f'{type(exc).__name__}: {exc}') from exc
+    _link_lanes(lanes, key_to_index, road_by_id, junctions, source)
+    return lanes, skipped
+
+
+def _load_road(road, lanes, key_to_index, skipped, overrides, source) -> None:
+    """Append the drivable lanes of one road, oriented along their traffic."""
+    rule = road.road_xml.attrib.get('rule', 'RHT')
+    if rule not in ('RHT', 'LHT'):
+        raise MapError(f"{source}: road {road.id}: rule {rule!r} is neither 'RHT' nor 'LHT'")
+    in_junction = road.road_xml.attrib.get('junction', '-1') not in ('-1', '')
+    for sec_i, section in enumerate(road.lane_sections):
+        for pl in section.lanes:
+            where = f'{source}: road {road.id} section {sec_i} lane {pl.id}'
+            if pl.type not in DRIVABLE_TYPES or pl.id == 0:
+                skipped.append(f'{where} ({pl.type})')
+                continue
+            along = (pl.id < 0) == (rule == 'RHT')
+            if in_junction:
+                along = overrides.get((str(road.id), int(pl.id)), along)
+            try:
                 centre = np.asarray(pl.centre_line, dtype=np.float64)[:, :2]
                 bound = np.asarray(pl.boundary_line, dtype=np.float64)[:, :2]
                 ref = np.asarray(pl.lane_reference_line, dtype=np.float64)[:, :2]
-                if len(centre) < 2:
-                    raise MapError(f'{where}: fewer than 2 centre-line points')
-                width = np.hypot(*(bound - ref).T)
-                step = np.hypot(*np.diff(centre, axis=0).T)
-                keep_pts = np.r_[True, step > 1e-9]
-                centre, width = centre[keep_pts], width[keep_pts]
-                idx = _simplify(centre, width)
-                centre, width = centre[idx], width[idx]
-                s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(centre, axis=0).T))]
-                number = _user_number(pl.lane_xml)
-                lane = Lane(index=len(lanes), road=str(road.id), section=sec_i, odr_id=int(pl.id), type=pl.type,
-                            number=number if number is not None else -int(pl.id), centre=centre, s=s, width=width)
-                key_to_index[(str(road.id), sec_i, int(pl.id))] = lane.index
-                lanes.append(lane)
-    # neighbours inside a lane section (right lanes: id - 1 is further right)
+            except Exception as exc:
+                raise MapError(f'{where}: cannot sample the lane geometry: {exc}') from exc
+            if len(centre) < 2 or not np.isfinite(centre).all():
+                raise MapError(f'{where}: fewer than 2 finite centre-line points')
+            width = np.hypot(*(bound - ref).T)
+            if not along:
+                centre, width = centre[::-1], width[::-1]
+            step = np.hypot(*np.diff(centre, axis=0).T)
+            keep_pts = np.r_[True, step > 1e-9]
+            centre, width = centre[keep_pts], width[keep_pts]
+            if len(centre) < 2:
+                raise MapError(f'{where}: the lane has zero length')
+            idx = _simplify(centre, width)
+            centre, width = centre[idx], width[idx]
+            s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(centre, axis=0).T))]
+            number = _user_number(pl.lane_xml)
+            lane = Lane(index=len(lanes), road=str(road.id), section=sec_i, odr_id=int(pl.id), type=pl.type,
+                        number=number if number is not None else -int(pl.id), centre=centre, s=s, width=width,
+                        along=along)
+            key_to_index[(str(road.id), sec_i, int(pl.id))] = lane.index
+            lanes.append(lane)
+
+
+def _link_lanes(lanes, key_to_index, road_by_id, junctions, source) -> None:
+    """Neighbours and successors / predecessors along traffic."""
+    # neighbours inside a lane section, in the driving direction: along the reference line id + 1 is on the
+    # left; against it, id - 1. Only lanes driven the same way are neighbours.
     for lane in lanes:
-        lane.left = key_to_index.get((lane.road, lane.section, lane.odr_id + 1), -1)
-        lane.right = key_to_index.get((lane.road, lane.section, lane.odr_id - 1), -1)
-    # successors: next lane section, next road, or through a junction
-    junctions = {j.attrib['id']: j for j in network.root.findall('junction')}
+        step = 1 if lane.along else -1
+        for side, nid in (('left', lane.odr_id + step), ('right', lane.odr_id - step)):
+            nb = key_to_index.get((lane.road, lane.section, nid), -1)
+            if nb >= 0 and lanes[nb].along == lane.along:
+                setattr(lane, side, nb)
     for lane in lanes:
-        road = road_by_id[lane.road]
-        nsec = len(road.lane_sections)
-        xml = road.lane_sections[lane.section].lanes
-        lane_xml = next(pl.lane_xml for pl in xml if int(pl.id) == lane.odr_id)
-        link = lane_xml.find('link')
-        succ_ids = [int(e.attrib['id']) for e in link.findall('successor')] if link is not None else []
-        targets: list[tuple[str, int, int]] = []
-        if lane.section < nsec - 1:
-            targets += [(lane.road, lane.section + 1, i) for i in succ_ids]
-        else:
-            rl = road.road_xml.find('link')
-            succ = rl.find('successor') if rl is not None else None
-            if succ is not None and succ.attrib.get('elementType') == 'road':
-                other = succ.attrib['elementId']
-                if other not in road_by_id:
-                    raise MapError(f'{source}: road {lane.road} links to missing road {other}')
-                sec = 0 if succ.attrib.get('contactPoint', 'start') == 'start' else -1
-                osec = sec % len(road_by_id[other].lane_sections)
-                targets += [(other, osec, i) for i in succ_ids]
-            elif succ is not None and succ.attrib.get('elementType') == 'junction':
-                j = junctions.get(succ.attrib['elementId'])
-                if j is None:
-                    raise MapError(f'{source}: road {lane.road} links to missing junction {succ.attrib["elementId"]}')
-                for conn in j.findall('connection'):
-                    if conn.attrib.get('incomingRoad') != lane.road:
-                        continue
-                    other = conn.attrib.get('linkedRoad') or conn.attrib.get('connectingRoad')
-                    if other not in road_by_id:
-                        raise MapError(f'{source}: junction {j.attrib["id"]} names missing road {other}')
-                    osec = 0 if conn.attrib.get('contactPoint', 'start') == 'start' else \
-                        len(road_by_id[other].lane_sections) - 1
-                    for ll in conn.findall('laneLink'):
-                        if int(ll.attrib['from']) == lane.odr_id:
-                            targets.append((other, osec, int(ll.attrib['to'])))
-        for key in targets:
-            if key in key_to_index:
-                tgt = key_to_index[key]
-                if tgt not in lane.successors:
-                    lane.successors.append(tgt)
+        for key in _traffic_successors(lane, road_by_id, junctions, source):
+            tgt = key_to_index.get(key, -1)
+            if tgt >= 0 and tgt != lane.index and tgt not in lane.successors:
+                lane.successors.append(tgt)
     for lane in lanes:
         for t in lane.successors:
             if lane.index not in lanes[t].predecessors:
                 lanes[t].predecessors.append(lane.index)
-    return lanes, skipped
+
+
+def _traffic_successors(lane: Lane, road_by_id: dict, junctions: dict, source: str) -> list[tuple[str, int, int]]:
+    """(road, section, lane id) keys the traffic of `lane` flows into: the next lane section, the linked road
+    or the junction's connecting roads, at the lane's traffic end (its road's end if driven along the
+    reference line, its start if against)."""
+    road = road_by_id[lane.road]
+    nsec = len(road.lane_sections)
+    kind = 'successor' if lane.along else 'predecessor'
+    lane_xml = next(pl.lane_xml for pl in road.lane_sections[lane.section].lanes if int(pl.id) == lane.odr_id)
+    link = lane_xml.find('link')
+    ids = [int(e.attrib['id']) for e in link.findall(kind)] if link is not None else []
+    nxt = lane.section + (1 if lane.along else -1)
+    if 0 <= nxt < nsec:
+        return [(lane.road, nxt, i) for i in ids]
+    rl = road.road_xml.find('link')
+    end = rl.find(kind) if rl is not None else None
+    if end is None:
+        return []
+    etype, eid = end.attrib.get('elementType'), end.attrib.get('elementId')
+    if etype == 'road':
+        if eid not in road_by_id:
+            raise MapError(f'{source}: road {lane.road} {kind} link names missing road {eid}')
+        osec = 0 if end.attrib.get('contactPoint', 'start') == 'start' else len(road_by_id[eid].lane_sections) - 1
+        return [(eid, osec, i) for i in ids]
+    if etype != 'junction':
+        return []
+    j = junctions.get(eid)
+    if j is None:
+        raise MapError(f'{source}: road {lane.road} {kind} link names missing junction {eid}')
+    out = []
+    for conn in j.findall('connection'):
+        if conn.attrib.get('incomingRoad') != lane.road:
+            continue
+        other = conn.attrib.get('connectingRoad') or conn.attrib.get('linkedRoad')
+        if other not in road_by_id:
+            raise MapError(f'{source}: junction {eid} connection {conn.attrib.get("id")} names missing road {other}')
+        osec = 0 if conn.attrib.get('contactPoint', 'start') == 'start' else len(road_by_id[other].lane_sections) - 1
+        out += [(other, osec, int(ll.attrib['to'])) for ll in conn.findall('laneLink')
+                if int(ll.attrib['from']) == lane.odr_id]
+    return out
 
 
 def site_map_path(site: str) -> Path:
