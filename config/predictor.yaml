@@ -4,6 +4,7 @@ predictor:
   ros__parameters:
     site: us101            # bundled map (us101 | i80) unless map_path is set
     map_path: ""           # OpenDRIVE file; empty = share/flash_ros/config/maps/<site>.xodr
+    map_origin: auto       # local-frame origin of map_path: auto (its centre when over 10 km out) or "x,y" [m]
     model_dir: ""          # expert weights; empty = the bundled weights
     method: flash          # flash | cv | da
     drop_after: 1.0        # s: forget agents unseen for this long

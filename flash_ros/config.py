@@ -81,6 +81,8 @@ class PredictorConfig:
 
     site: str = _f('us101', doc='bundled map: us101 or i80')
     map_path: str = _f('', doc='OpenDRIVE file; empty = the bundled map of `site`')
+    map_origin: str = _f('auto', doc="local-frame origin of map_path: 'auto' (the map's centre if it lies "
+                         "over 10 km from its frame's origin, else 0,0) or 'x,y' in map coordinates [m]")
     model_dir: str = _f('', doc='expert weights folder; empty = the bundled weights')
     method: str = _f('flash', doc='flash, cv (constant velocity) or da (decaying acceleration)')
     drop_after: float = _f(1.0, 0.0, 60.0, 'forget an agent unseen for this long [s]')

@@ -8,7 +8,10 @@ what is evaluated is what runs. `cfg.method` selects:
 - 'cv': constant velocity along the heading, one goal with probability 1;
 - 'da': decaying acceleration along the heading (experts.da_profile), one goal.
 In 'flash' mode an agent off the map (no lane, hence no goal) gets the CV prediction
-with goal id `CV_GOAL_ID`; `last_fallback` counts them per frame.
+with goal id `CV_GOAL_ID`; `last_fallback` counts them per frame, and `last_heading_off` those of them
+that stand on a lane whose direction their heading contradicts (roadmap.lane_at's heading gate).
+Positions are handled in the map's local frame (`roadmap.origin` subtracted on input, float64, added
+back on output), so maps in UTM-sized coordinates lose no precision inside the core.
 
 State kept between frames, all in flat arrays sorted by id / pair key (no per-agent
 Python objects): each agent's last 2 s of positions (speed and acceleration come from
@@ -124,8 +127,11 @@ class Predictor:
         self.roadmap = roadmap
         self.model = model
         if self.cfg.method == 'flash' and self.roadmap is None:
-            from flash_ros.map.roadmap import RoadMap
-            self.roadmap = RoadMap.load(self.cfg.map_path) if self.cfg.map_path else RoadMap.for_site(self.cfg.site)
+            from flash_ros.map.roadmap import load_configured
+            self.roadmap = load_configured(self.cfg.map_path, self.cfg.site, self.cfg.map_origin)
+        # the map's local frame: every internal position is relative to it (float64), outputs are not
+        self._origin = np.zeros(2) if self.roadmap is None else np.asarray(self.roadmap.origin, np.float64)
+        self._shift = {k: float(v) for k, v in zip('xy', self._origin, strict=True) if v != 0.0}
         if self.model is None and self.cfg.method == 'flash':
             from flash_ros.profiles.experts import ProfileModel
             self.model = ProfileModel.load(self.cfg.model_dir or None)
@@ -160,6 +166,7 @@ class Predictor:
         self._stamp: float | None = None
         self.last_reset = ''
         self.last_fallback = 0
+        self.last_heading_off = 0
         self.last_trajectories = (np.zeros(0, np.uint64), Trajectories.empty(self._t))
 
     @property
@@ -257,8 +264,8 @@ class Predictor:
         if seen.any():
             src = pos[seen]
             ht[seen, :-1], hx[seen, :-1], hy[seen, :-1] = a.ht[src, 1:], a.hx[src, 1:], a.hy[src, 1:]
-        x = objs['x'].astype(np.float64)
-        y = objs['y'].astype(np.float64)
+        x = objs['x'].astype(np.float64) - self._origin[0]  # to the map's local frame
+        y = objs['y'].astype(np.float64) - self._origin[1]
         ht[:, -1], hx[:, -1], hy[:, -1] = stamp, x, y
         wire_yaw = objs['yaw'].astype(np.float64)
         speed, accel, yaw = history.kinematics(ht, hx, hy, stamp, objs['vx'].astype(np.float64),
@@ -272,7 +279,10 @@ class Predictor:
         length = objs['length'].astype(np.float64)
         mean_speed = None
         if self.roadmap is not None and self.cfg.method == 'flash' and n:
-            lane = np.asarray(self.roadmap.lane_at(x, y, yaw), dtype=np.int64)
+            lane = np.asarray(self.roadmap.lane_at(x, y, yaw, speed=speed), dtype=np.int64)
+            # moving vehicles on the map area whose heading fits no lane (wrong way, or a lane we lack)
+            off = np.flatnonzero(lane < 0)
+            self.last_heading_off = int((self.roadmap.lane_at(x[off], y[off]) >= 0).sum()) if off.size else 0
             from flash_ros.profiles.features import mean_speeds
             mean_speed = mean_speeds(ht, hx, hy, stamp, speed)
         else:
@@ -380,7 +390,8 @@ class Predictor:
         if runs is None:  # output times on the trajectory steps: a strided view, no arithmetic
             step = self._out_step
             for name in self._OUT_FIELDS:
-                grid[name] = getattr(traj, name)[:, step:step * k + 1:step]
+                col = getattr(traj, name)[:, step:step * k + 1:step]
+                grid[name] = col + self._shift[name] if name in self._shift else col
             return table
         # (1 - w) * arr[:, i0] + w * arr[:, i0 + 1], the same operations as a plain gather-and-interpolate, but
         # the columns are copied run by run from strided views and the arithmetic is flat (a row of weights
@@ -397,7 +408,7 @@ class Predictor:
             np.multiply(wa, fa, out=fa)
             np.multiply(wb, fb, out=fb)
             fa += fb
-            grid[name] = a
+            grid[name] = a + self._shift[name] if name in self._shift else a
         return table
 
     def _out_weights(self, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -414,7 +425,7 @@ class Predictor:
         keep = self._keep
         new = _Pairs(keys, prob, np.full(keys.size, stamp), *(np.ascontiguousarray(getattr(traj, k)[:, :keep])
                                                               for k in ('x', 'y', 'yaw', 'tan_slip')),
-                     traj.max_abs_lat_acc)
+                     traj.max_excess_lat_acc)
         old = self._pairs
         if not renew.all():
             pos = np.searchsorted(old.keys, keys[~renew])  # these keys are all in old (matched pairs)

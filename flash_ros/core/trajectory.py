@@ -34,6 +34,12 @@ PROFILE_TIMES = np.arange(1.0, 6.0)
 
 #: Smallest length [m] used for the wheelbase rule (NGSIM has a few zero lengths).
 MIN_LENGTH = 1.5
+#: Chord [m] over which a target path's curvature is measured (angle between the chords before and after a
+#: point / the chord): exact on arcs, and blind to the few-cm lateral steps of lane-section joins (a 3 cm step
+#: reads as 1.5e-4 1/m, 0.1 m/s^2 at 25 m/s).
+CURVATURE_CHORD = 20.0
+#: Below this speed [m/s] a measured yaw rate says little about the steering (tan = L r / v blows up).
+YAW_RATE_MIN_SPEED = 2.0
 
 #: The ufunc behind np.clip, min(max(x, lo), hi), without np.clip's Python-level wrapper (hot loops).
 _clip = np._core.umath.clip
@@ -65,8 +71,15 @@ class Trajectories:
     cov_xx: np.ndarray
     cov_xy: np.ndarray
     cov_yy: np.ndarray
+    #: lateral acceleration that following the target path's own curvature demands, v^2 kappa (0 off the map)
+    road_lat: np.ndarray | None = None
 
-    FIELDS = ('x', 'y', 'yaw', 'speed', 'accel', 'lat_acc', 'tan_steer', 'tan_slip', 'cov_xx', 'cov_xy', 'cov_yy')
+    FIELDS = ('x', 'y', 'yaw', 'speed', 'accel', 'lat_acc', 'tan_steer', 'tan_slip', 'cov_xx', 'cov_xy', 'cov_yy',
+              'road_lat')
+
+    def __post_init__(self) -> None:
+        if self.road_lat is None:
+            self.road_lat = np.zeros_like(self.lat_acc)
 
     def __len__(self) -> int:
         return self.x.shape[0]
@@ -86,8 +99,14 @@ class Trajectories:
 
     @property
     def max_abs_lat_acc(self) -> np.ndarray:
-        """max over the horizon of |lateral acceleration|, (m,): the inference's bias term."""
+        """max over the horizon of |lateral acceleration|, (m,)."""
         return np.abs(self.lat_acc).max(axis=1) if self.lat_acc.size else np.zeros(len(self))
+
+    @property
+    def max_excess_lat_acc(self) -> np.ndarray:
+        """max over the horizon of |lateral acceleration - what following the road demands|, (m,): the
+        inference's bias term (a goal pays for its manoeuvre, not for the road's curves)."""
+        return np.abs(self.lat_acc - self.road_lat).max(axis=1) if self.lat_acc.size else np.zeros(len(self))
 
     def take(self, index) -> Trajectories:
         return Trajectories(self.t, *(getattr(self, k)[index] for k in self.FIELDS))
@@ -174,12 +193,12 @@ def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarray, accel: np.ndarray,
                   length: np.ndarray, path: np.ndarray, mean: np.ndarray, var: np.ndarray,
-                  cfg: TrajectoryConfig) -> Trajectories:
+                  cfg: TrajectoryConfig, *, tan_steer0: np.ndarray | None = None) -> Trajectories:
     """Integrate pure pursuit for m (agent, goal) pairs given per-pair start states, (m,) each.
 
     `path` (m, P, 2) is the target path with uniform spacing (trailing NaN padding
     allowed), `mean`/`var` (m, 5) the profile's distance along the path at 1..5 s and
-    its variance.
+    its variance, `tan_steer0` (m,) the steering state at t=0 (tan of the angle; None: straight).
     """
     m = len(x)
     mean = np.asarray(mean, dtype=np.float64)
@@ -283,7 +302,8 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     out_q[0] = q
     np.conjugate(h, out_hc[0])
     q, hc = out_q[0], out_hc[0]
-    tan_d = np.zeros(m)  # the start state drives straight (the wire has no yaw rate)
+    # the start state steers as the agent does now (initial_tan_steer), not straight
+    tan_d = np.zeros(m) if tan_steer0 is None else _clip(np.asarray(tan_steer0, np.float64), -bound[0], bound[0])
     pz1 = pz[1:]  # pz1[j] = pz[j + 1]
     g, c, u, u2, cmd, r, lower, upper, df = (np.empty(m) for _ in range(9))
     frac = np.zeros(m, dtype=np.complex128)  # real part = position within the segment, imaginary part stays 0
@@ -397,13 +417,64 @@ def rotated_covariance(heading: np.ndarray, var_lon: np.ndarray,
     return _covariance(np.cos(heading), np.sin(heading), var_lon, var_lat)
 
 
+def path_curvature(path: np.ndarray, spacing: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Signed curvature (left positive) of uniform paths (m, P, 2) at arc lengths s (m, K) from their start.
+
+    The angle between the chords of CURVATURE_CHORD metres before and after the point, divided by the
+    chord; points closer than a chord to an end use the nearest full pair of chords.
+    """
+    m, p, _ = path.shape
+    w = np.maximum(np.rint(CURVATURE_CHORD / spacing).astype(np.int64), 1)  # (m,) chord in points
+    w = np.minimum(w, max((p - 1) // 2, 1))
+    i = np.rint(np.asarray(s, np.float64) / spacing[:, None]).astype(np.int64)
+    i = np.clip(i, w[:, None], np.maximum(p - 1 - w, w)[:, None])
+    rows = np.arange(m)[:, None]
+    a, b, c = path[rows, i - w[:, None]], path[rows, i], path[rows, np.minimum(i + w[:, None], p - 1)]
+    u, v = b - a, c - b
+    ang = np.arctan2(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0], (u * v).sum(axis=-1))
+    return ang / (w * spacing)[:, None]
+
+
+def initial_tan_steer(path: np.ndarray, wheelbase: np.ndarray, speed: np.ndarray,
+                      yaw_rate: np.ndarray | None = None) -> np.ndarray:
+    """Steering state (tan of the angle) of each pair at t=0: L r / v from a measured yaw rate r where there is
+    one (finite, speed >= YAW_RATE_MIN_SPEED), else L kappa of the target path at its start (a vehicle on a
+    curve is already steering with it; its path's curvature is the road's)."""
+    path, spacing = _prepare_paths(path)
+    tan = wheelbase * path_curvature(path, spacing, np.zeros((len(path), 1)))[:, 0]
+    if yaw_rate is not None:
+        r = np.asarray(yaw_rate, np.float64)
+        v = np.asarray(speed, np.float64)
+        ok = np.isfinite(r) & (v >= YAW_RATE_MIN_SPEED)
+        tan = np.where(ok, wheelbase * r / np.where(ok, v, 1.0), tan)
+    return tan
+
+
+def road_lateral_demand(traj: Trajectories, path: np.ndarray) -> np.ndarray:
+    """(m, T+1) lateral acceleration that following each target path demands at the rollout's progress along
+    it: v^2 kappa(s), s the distance travelled (paths start at the agent's projection)."""
+    path, spacing = _prepare_paths(path)
+    dt = np.diff(traj.t)
+    s = np.zeros_like(traj.speed)
+    np.cumsum(0.5 * (traj.speed[:, 1:] + traj.speed[:, :-1]) * dt, axis=1, out=s[:, 1:])
+    return traj.speed * traj.speed * path_curvature(path, spacing, s)
+
+
 def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:
-    """Trajectories of every goal of `goals` (a GoalSet: `.agent` index into agents, `.path`)."""
+    """Trajectories of every goal of `goals` (a GoalSet: `.agent` index into agents, `.path`), each starting
+    from the agent's current steering (initial_tan_steer), with the road's own lateral demand in `road_lat`."""
     idx = np.asarray(goals.agent, dtype=np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= len(agents)):
         raise TrajectoryError(f'rollout: goal agent index out of range [0, {len(agents)})')
     a = agents.take(idx)
-    return rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, np.asarray(goals.path), mean, var, cfg)
+    path = np.asarray(goals.path)
+    if idx.size == 0:
+        return rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, mean, var, cfg)
+    wheelbase = cfg.wheelbase_ratio * np.maximum(np.asarray(a.length, dtype=np.float64), MIN_LENGTH)
+    tan0 = initial_tan_steer(path, wheelbase, a.speed, getattr(a, 'yaw_rate', None))
+    traj = rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, mean, var, cfg, tan_steer0=tan0)
+    traj.road_lat = road_lateral_demand(traj, path)
+    return traj
 
 
 def straight_rollout(agents: AgentState, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:

@@ -655,6 +655,23 @@ def _traffic_successors(lane: Lane, road_by_id: dict, junctions: dict, source: s
     return out
 
 
+def parse_origin(text: str) -> str | tuple[float, float]:
+    """The `map_origin` setting: 'auto' or 'x,y' [m]."""
+    text = str(text).strip()
+    if text == 'auto':
+        return 'auto'
+    try:
+        x, y = (float(v) for v in text.split(','))
+    except ValueError:
+        raise MapError(f"map_origin must be 'auto' or 'x,y' in metres, got {text!r}") from None
+    return x, y
+
+
+def load_configured(map_path: str, site: str, origin: str = 'auto') -> RoadMap:
+    """The map a configuration names: `map_path` with `origin`, else the bundled map of `site`."""
+    return RoadMap.load(map_path, origin=parse_origin(origin)) if map_path else RoadMap.for_site(site)
+
+
 def site_map_path(site: str) -> Path:
     """Path of the bundled map of `site`: the ament share dir when installed, else the source tree."""
     if site not in SITES:

@@ -277,13 +277,13 @@ def load_predictor(cfg: PredictorConfig):
 
 
 def _load_roadmap(cfg: PredictorConfig):
-    from flash_ros.map.roadmap import RoadMap
+    from flash_ros.map.roadmap import load_configured
 
     what = cfg.map_path or f'bundled map of site {cfg.site!r}'
     if cfg.map_path and not Path(cfg.map_path).is_file():
         raise StartupError(f'map file not found: {cfg.map_path} (parameter map_path)')
     try:
-        return RoadMap.load(cfg.map_path) if cfg.map_path else RoadMap.for_site(cfg.site)
+        return load_configured(cfg.map_path, cfg.site, cfg.map_origin)
     except Exception as exc:  # parsers raise many types for a corrupt file; all mean "unusable map"
         raise StartupError(f'cannot load map {what}: {type(exc).__name__}: {exc}') from None
 
