@@ -480,7 +480,18 @@ def _readable_copy(path: Path):
     except Exception as exc:
         raise MapError(f'{path}: not readable XML: {exc}') from exc
     changed = 0
-    for road in tree.getroot().iter('road'):
+    root = tree.getroot()
+    ids = {'road': {r.attrib.get('id') for r in root.iter('road')},
+           'junction': {j.attrib.get('id') for j in root.iter('junction')}}
+    for road in root.iter('road'):
+        rl = road.find('link')
+        for end in (rl if rl is not None else []):
+            kind, eid = end.attrib.get('elementType'), end.attrib.get('elementId')
+            if kind in ids and eid not in ids[kind]:
+                raise MapError(f"{path}: road {road.attrib.get('id')} {end.tag} link names missing {kind} {eid}")
+        rule = road.attrib.get('rule', 'RHT')
+        if rule not in ('RHT', 'LHT'):
+            raise MapError(f"{path}: road {road.attrib.get('id')}: rule {rule!r} is neither 'RHT' nor 'LHT'")
         for geo in road.iter('geometry'):
             sp = geo.find('spiral')
             if sp is None:
@@ -510,18 +521,31 @@ def _user_number(lane_xml) -> int | None:
     return None
 
 
-def _direction_overrides(junctions: dict) -> dict[tuple[str, int], bool]:
+def _enters_junction(road, lane_id: int, junction_id: str) -> bool:
+    """Whether traffic of lane `lane_id` of a (non-junction) road flows into junction `junction_id`."""
+    along = (lane_id < 0) == (road.road_xml.attrib.get('rule', 'RHT') == 'RHT')
+    rl = road.road_xml.find('link')
+    end = rl.find('successor' if along else 'predecessor') if rl is not None else None
+    return (end is not None and end.attrib.get('elementType') == 'junction'
+            and end.attrib.get('elementId') == junction_id)
+
+
+def _direction_overrides(junctions: dict, road_by_id: dict) -> dict[tuple[str, int], bool]:
     """(connecting road, lane id) -> driven along its reference line, from the junctions' contact points.
 
     A connecting road entered at its end is driven against its reference line whatever its rule says.
+    Only connections whose incoming lane's traffic flows into the junction count (junctions often list
+    the same connecting road for both of its ends).
     """
     out: dict[tuple[str, int], bool] = {}
-    for j in junctions.values():
+    for jid, j in junctions.items():
         for conn in j.findall('connection'):
             road = conn.attrib.get('connectingRoad') or conn.attrib.get('linkedRoad')
+            incoming = road_by_id.get(conn.attrib.get('incomingRoad'))
             along = conn.attrib.get('contactPoint', 'start') == 'start'
             for ll in conn.findall('laneLink'):
-                out[(str(road), int(ll.attrib['to']))] = along
+                if incoming is None or _enters_junction(incoming, int(ll.attrib['from']), jid):
+                    out[(str(road), int(ll.attrib['to']))] = along
     return out
 
 
@@ -537,7 +561,7 @@ def _lanes_from_network(network, roads, source: str) -> tuple[list[Lane], list[s
     skipped: list[str] = []
     road_by_id = {str(r.id): r for r in roads}
     junctions = {j.attrib['id']: j for j in network.root.findall('junction')}
-    overrides = _direction_overrides(junctions)
+    overrides = _direction_overrides(junctions, road_by_id)
     for road in roads:
         try:
             _load_road(road, lanes, key_to_index, skipped, overrides, source)
