@@ -98,3 +98,25 @@ def drop(folder: Path) -> Path:
     odr = xodr.OpenDrive('drop')
     odr.add_road(road)
     return _write(odr, folder, 'drop')
+
+
+def reversed_junction(folder: Path) -> Path:
+    """Two 2 + 2 two-way roads (1: x 0..200, 2: x 240..440) joined through junction 100 by connecting road 101
+    whose reference line runs *backwards*, from road 2's start to road 1's end: eastbound traffic drives it
+    against its reference line (its left lanes), westbound along it."""
+    r1 = xodr.create_road(xodr.Line(200.0), 1, left_lanes=2, right_lanes=2, lane_width=WIDTH)
+    c = xodr.create_road(xodr.Line(40.0), 101, left_lanes=2, right_lanes=2, lane_width=WIDTH, road_type=100)
+    r2 = xodr.create_road(xodr.Line(200.0), 2, left_lanes=2, right_lanes=2, lane_width=WIDTH)
+    r1.planview.set_start_point(0.0, 0.0, 0.0)
+    c.planview.set_start_point(240.0, 0.0, np.pi)
+    r2.planview.set_start_point(240.0, 0.0, 0.0)
+    r1.add_successor(xodr.ElementType.junction, 100)
+    r2.add_predecessor(xodr.ElementType.junction, 100)
+    c.add_predecessor(xodr.ElementType.road, 2, xodr.ContactPoint.start)
+    c.add_successor(xodr.ElementType.road, 1, xodr.ContactPoint.end)
+    junction = xodr.create_junction([c], 100, [r1, r2])
+    odr = xodr.OpenDrive('reversed_junction')
+    for r in (r1, c, r2):
+        odr.add_road(r)
+    odr.add_junction(junction)
+    return _write(odr, folder, 'reversed_junction')

@@ -315,3 +315,27 @@ def test_map_errors_name_the_road(folder):
                                     'contactPoint="start"/></link>', 1))
     with pytest.raises(MapError, match=r'road 1 .*missing road 77'):
         RoadMap.load(missing)
+
+
+def test_map_junction_connecting_road_driven_against_its_reference_line(folder, model):
+    """Connecting road 101 runs from road 2 back to road 1: eastbound traffic drives its left lanes against
+    its reference line. The lane graph runs through the junction both ways (no dead ends), and vehicles
+    crossing it either way are predicted within 1 m of their lanes without fallback."""
+    path = mb.reversed_junction(folder)
+    rm = RoadMap.load(path)
+    key = {(ln.road, ln.odr_id): ln.index for ln in rm.lanes}
+    for lane in (-1, -2):  # eastbound: road 1 right lanes -> 101 left lanes (against) -> road 2 right lanes
+        c = key[('101', -lane)]
+        assert rm.lanes[key[('1', lane)]].successors == [c] and not rm.lanes[c].along
+        assert rm.lanes[c].successors == [key[('2', lane)]]
+    for lane in (1, 2):  # westbound: road 2 left lanes -> 101 right lanes (along) -> road 1 left lanes
+        c = key[('101', -lane)]
+        assert rm.lanes[key[('2', lane)]].successors == [c] and rm.lanes[c].along
+        assert rm.lanes[c].successors == [key[('1', lane)]]
+    vehicles = [(through_chain(rm, key[('1', lane)]), 190.0 + 7.0 * k) for k, lane in enumerate((-1, -2))]
+    vehicles += [(through_chain(rm, key[('2', lane)]), 190.0 + 7.0 * k) for k, lane in enumerate((1, 2))]
+    pred, rm, out, routes, fallbacks, gated = drive(path, model, vehicles)
+    assert max(fallbacks) == 0 and max(gated) == 0
+    miss = five_second_miss(pred, rm, out, routes)
+    assert miss.max() < 1.0, np.round(miss, 2)
+    assert_unique_ids(rm)

@@ -7,8 +7,8 @@ a frame then only needs, per agent, a table lookup, one Frenet projection and a
 gather of precomputed route samples. No Python loop runs over agents or goals.
 
 Goal kinds (flash_ros.core.frame.GoalType):
-- FOLLOW_LANE: the current lane and its successors (main carriageway preferred at
-  a split). Where a lane ends without a successor (I-80 acceleration lane 7) the
+- FOLLOW_LANE: the current lane and its successors (the through successor at a
+  fork). Where a lane ends without a successor (I-80 acceleration lane 7) the
   route blends into the neighbour over the last `MERGE_LENGTH` metres.
 - FOLLOW_OFFSET: the same route shifted by the agent's current lateral offset.
 - CHANGE_LEFT / CHANGE_RIGHT: the neighbour lane's own follow route, from the
@@ -21,11 +21,14 @@ Goal kinds (flash_ros.core.frame.GoalType):
   auxiliary lane, a change into it, or a downstream change found within depth).
   Past the diverge no lane leads to the ramp, so EXIT disappears.
 
-Goal ids name the destination (`goal_id`): the NGSIM lane number where the
-route ends, + 100 for FOLLOW_OFFSET, + 200 for a follow route that merges where
+Goal ids name the destination (`goal_id`): 4 x the graph index of the lane where
+the route ends, + 1 for FOLLOW_OFFSET, + 2 for a follow route that merges where
 its lane ends. An agent moving from one lane (section) to its successor keeps
 its ids, and so does a goal whose type changes when the agent's own lane flips
-half-way through a lane change (CHANGE_LEFT into 2 -> FOLLOW_LANE of 2: id 2).
+half-way through a lane change (CHANGE_LEFT into 2 -> FOLLOW_LANE of 2).
+
+Forks and merges come from the graph's topology (`_Topology`), not from lane
+types: every other branch of a fork within `cfg.depth` lanes is an EXIT.
 """
 
 from __future__ import annotations

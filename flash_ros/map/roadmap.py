@@ -11,9 +11,10 @@ straight, so most lanes are one segment), and a 20-m grid lists the segments
 near each cell, so `lane_at` looks at about a dozen candidates per point
 (about 0.3 ms for a frame of 200 agents, see docs/BENCHMARKS.md).
 
-Only drivable lanes in the direction of the reference line (negative OpenDRIVE
-ids on right-hand-traffic roads) become `Lane`s: the NGSIM sites are one-way
-carriageways; other lanes are ignored and `RoadMap.skipped` says which.
+Every drivable lane becomes a `Lane`, oriented along its traffic (the road's
+`rule`, right-hand traffic by default; connecting roads as their junction enters
+them); non-drivable lanes are ignored and `RoadMap.skipped` says which. Geometry
+is held in the map's local frame (`RoadMap.origin` subtracted, float64).
 """
 
 from __future__ import annotations
