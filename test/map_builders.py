@@ -120,3 +120,21 @@ def reversed_junction(folder: Path) -> Path:
         odr.add_road(r)
     odr.add_junction(junction)
     return _write(odr, folder, 'reversed_junction')
+
+
+def drop_linked(folder: Path) -> Path:
+    """`drop`, with the tapering lane linked to the neighbour it merges into (section 1 lane -3 -> section 2
+    lane -2), as some exporters write a lane drop: the link joins centre lines 1.75 m apart."""
+    path = drop(folder)
+    text = path.read_text()
+    sec = text.split('<laneSection')
+    # section 1 (index 2 of the split): lane -3 gets a successor link to -2
+    head, rest = sec[2].split('<lane id="-3"', 1)
+    lane, tail = rest.split('</lane>', 1)
+    lane = lane.replace('<link/>', '<link><successor id="-2"/></link>', 1)
+    if '<successor id="-2"/>' not in lane:
+        lane = lane.replace('<link>', '<link><successor id="-2"/>', 1)
+    sec[2] = head + '<lane id="-3"' + lane + '</lane>' + tail
+    out = Path(folder) / 'drop_linked.xodr'
+    out.write_text('<laneSection'.join(sec))
+    return out

@@ -221,33 +221,45 @@ def test_map_fork_through_junction_exit_and_ramp(folder, model):
 def test_map_split_and_drop(folder, model):
     """An auxiliary lane opening in a lane section (2 -> 3 lanes) and a lane drop (3 -> 2): lane keepers
     within 1 m, no fallback, follow paths of the dropped lane blend into its neighbour without a jump."""
-    for builder in (mb.split, mb.drop):
+    for builder in (mb.split, mb.drop, mb.drop_linked):
         path = builder(folder)
         rm = RoadMap.load(path)
         starts = [ln.index for ln in rm.lanes if ln.section == 0]
         vehicles = [(through_chain(rm, lane), s) for lane in starts for s in (90.0, 150.0)]
-        if builder is mb.drop:
+        if builder is not mb.split:
             vehicles = [v for v in vehicles if rm.lanes[v[0][0]].odr_id != -3]  # the dropped lane must merge
         pred, rm, out, routes, fallbacks, _ = drive(path, model, vehicles)
         assert max(fallbacks) == 0, builder.__name__
         miss = five_second_miss(pred, rm, out, routes)
         assert miss.max() < 1.0, (builder.__name__, np.round(miss, 2))
         assert_unique_ids(rm)
-    # the dropped lane's follow path: uniform steps, ends on the neighbour (no 1.75 m jump)
-    from flash_ros.core.frame import AgentState
     from flash_ros.map.goals import extract_goals
-    rm = RoadMap.load(mb.drop(folder))
-    lane = next(ln.index for ln in rm.lanes if ln.section == 0 and ln.odr_id == -3)
-    p, h = rm.point_at(np.array([lane]), np.array([150.0]))
-    ag = AgentState(id=np.array([1], np.uint32), x=p[:, 0], y=p[:, 1], yaw=h, speed=np.array([SPEED]),
-                    accel=np.zeros(1), length=np.array([4.5]), width=np.array([1.8]), cls=np.array([2], np.uint8),
-                    lane=np.array([lane]))
-    g = extract_goals(rm, ag, GoalConfig())
-    follow = g.path[g.goal_type == GoalType.FOLLOW_LANE][0]
-    step = np.hypot(*np.diff(follow, axis=0).T)
-    assert np.all(np.abs(step - 1.0) < 0.07)
-    end = rm.lane_at(follow[-1:, 0], follow[-1:, 1])[0]
-    assert end >= 0 and rm.lanes[end].odr_id == -2
+
+    # the dropped lane's follow path: uniform steps, ends on the neighbour (no 1.75 m jump), whether the
+    # lane just ends or is linked to the neighbour it merges into
+    for builder in (mb.drop, mb.drop_linked):
+        rm = RoadMap.load(builder(folder))
+        lane = next(ln.index for ln in rm.lanes if ln.section == 0 and ln.odr_id == -3)
+        g = extract_goals(rm, _agent(rm, lane, 150.0), GoalConfig())
+        own = g.path[np.isin(g.goal_type, (GoalType.FOLLOW_LANE, GoalType.ENTER)) & (g.lane == lane)]
+        assert len(own) == 1, builder.__name__
+        seg = np.diff(own[0], axis=0)
+        step = np.hypot(*seg.T)
+        assert np.all(np.abs(step - 1.0) < 0.07), (builder.__name__, step.max())
+        turn = np.abs(np.diff(np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))))
+        assert turn.max() < 0.05, (builder.__name__, turn.max())  # the linked 1.75 m jump turned it 0.84 rad
+        # the change into the continuing neighbour is a goal of its own (the merge route has the +2 id)
+        assert len(set(g.goal_id.tolist())) == len(g) >= 2, builder.__name__
+        end = rm.lane_at(own[0, -1:, 0], own[0, -1:, 1])[0]
+        assert end >= 0 and rm.lanes[end].odr_id == -2, builder.__name__
+
+
+def _agent(rm: RoadMap, lane: int, s: float):
+    from flash_ros.core.frame import AgentState
+    p, h = rm.point_at(np.array([lane]), np.array([s]))
+    return AgentState(id=np.array([1], np.uint32), x=p[:, 0], y=p[:, 1], yaw=h, speed=np.array([SPEED]),
+                      accel=np.zeros(1), length=np.array([4.5]), width=np.array([1.8]), cls=np.array([2], np.uint8),
+                      lane=np.array([lane]))
 
 
 # ---------------------------------------------------------------------- coordinates

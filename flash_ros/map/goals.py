@@ -44,6 +44,9 @@ from flash_ros.map.roadmap import RoadMap
 
 #: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).
 MERGE_LENGTH = 60.0
+#: Centre lines of linked lanes farther apart than this at the link [m] are blended, not joined (pyxodr's
+#: sampling leaves up to ~0.1 m between lane sections; a lane drop linked to its neighbour leaves 1.75 m).
+JOIN_GAP = 0.5
 #: Route samples kept before a lane start, for agents that project slightly upstream of it [m].
 PRE_MARGIN = 20.0
 #: Paths start within half this distance of the agent's projection [m] (route tables are sampled this finely).
@@ -196,7 +199,17 @@ class _Planner:
         """Pieces of the follow route; a dead end merges into a neighbour (left first) when it has one."""
         rm = self.rm
         chain = self.chain(lane)
-        pieces = [_Piece(i, s_from if k == 0 else 0.0, rm.lanes[i].length) for k, i in enumerate(chain)]
+        pieces = []
+        for k, i in enumerate(chain):
+            s0, s1 = s_from if k == 0 else 0.0, rm.lanes[i].length
+            nxt = chain[k + 1] if k + 1 < len(chain) else -1
+            if nxt >= 0 and self.gap(i, nxt) > JOIN_GAP:
+                # a lane link between lanes that do not meet (a lane drop written as a link to the
+                # neighbour): blend into the successor over MERGE_LENGTH instead of jumping
+                b = max(s0, s1 - MERGE_LENGTH)
+                pieces += [_Piece(i, s0, b), _Piece(i, b, s1, blend_to=nxt, lane_end=True)]
+            else:
+                pieces.append(_Piece(i, s0, s1))
         last = rm.lanes[chain[-1]]
         ahead = sum(p.s1 - p.s0 for p in pieces[1:])
         if not last.successors and ahead < self.need and depth_left > 0:
@@ -208,6 +221,12 @@ class _Planner:
                 pieces.append(_Piece(last.index, start, last.length, blend_to=nb, lane_end=True))
                 pieces += self.follow(nb, last.length, depth_left - 1)
         return [p for p in pieces if p.s1 > p.s0 + 1e-9 or p is pieces[0]]
+
+    def gap(self, a: int, b: int) -> float:
+        """Distance from the end of lane a's centre line to the start of lane b's [m]."""
+        pa, _ = self.rm.point_at(np.array([a]), np.array([self.rm.lanes[a].length]))
+        pb, _ = self.rm.point_at(np.array([b]), np.array([0.0]))
+        return float(np.hypot(*(pb[0] - pa[0])))
 
     def change_downstream(self, lane: int, at: int, target: int) -> list[_Piece]:
         """Follow `lane` up to the start of chain lane `at`, blend into `target` over MERGE_LENGTH, follow on."""
