@@ -138,3 +138,28 @@ def drop_linked(folder: Path) -> Path:
     out = Path(folder) / 'drop_linked.xodr'
     out.write_text('<laneSection'.join(sec))
     return out
+
+
+def merge(folder: Path) -> Path:
+    """A 1-lane ramp (road 3) joins a 3-lane road through junction 100: connecting road 102 (an arc) leads
+    the ramp into the right lane of road 2, connecting road 101 carries road 1's three lanes. All lanes typed
+    'driving': ENTER must come from the topology."""
+    r1 = xodr.create_road(xodr.Line(200.0), 1, left_lanes=0, right_lanes=3, lane_width=WIDTH)
+    c_main = xodr.create_road(xodr.Line(40.0), 101, left_lanes=0, right_lanes=3, lane_width=WIDTH, road_type=100)
+    c_ramp = xodr.create_road(xodr.Arc(-1.0 / 150.0, angle=np.radians(15.0)), 102, left_lanes=0, right_lanes=1,
+                              lane_width=WIDTH, road_type=100)
+    r2 = xodr.create_road(xodr.Line(300.0), 2, left_lanes=0, right_lanes=3, lane_width=WIDTH)
+    r3 = xodr.create_road(xodr.Line(150.0), 3, left_lanes=0, right_lanes=1, lane_width=WIDTH)
+    r1.add_successor(xodr.ElementType.junction, 100)
+    r3.add_successor(xodr.ElementType.junction, 100)
+    c_main.add_predecessor(xodr.ElementType.road, 1, xodr.ContactPoint.end)
+    c_main.add_successor(xodr.ElementType.road, 2, xodr.ContactPoint.start)
+    c_ramp.add_predecessor(xodr.ElementType.road, 3, xodr.ContactPoint.end)
+    c_ramp.add_successor(xodr.ElementType.road, 2, xodr.ContactPoint.start, lane_offset=-2)
+    r2.add_predecessor(xodr.ElementType.junction, 100)
+    junction = xodr.create_junction([c_main, c_ramp], 100, [r1, r2, r3])
+    odr = xodr.OpenDrive('merge')
+    for r in (r1, c_main, r2, c_ramp, r3):
+        odr.add_road(r)
+    odr.add_junction(junction)
+    return _write(odr, folder, 'merge')

@@ -351,3 +351,26 @@ def test_map_junction_connecting_road_driven_against_its_reference_line(folder, 
     miss = five_second_miss(pred, rm, out, routes)
     assert miss.max() < 1.0, np.round(miss, 2)
     assert_unique_ids(rm)
+
+
+def test_map_merge_through_junction_is_enter(folder, model):
+    """A 1-lane ramp joins the right lane of a 3-lane road through a junction, every lane typed 'driving':
+    the ramp's follow goal is ENTER (topology), the main lanes keep FOLLOW_LANE; ramp and main vehicles
+    within 1 m of their routes, no fallback."""
+    path = mb.merge(folder)
+    rm = RoadMap.load(path)
+    key = {(ln.road, ln.odr_id): ln.index for ln in rm.lanes}
+    ramp, ramp_c, right = key[('3', -1)], key[('102', -1)], key[('2', -3)]
+    assert sorted(rm.lanes[right].predecessors) == sorted([key[('101', -3)], ramp_c])
+    assert rm.lanes[ramp].centre[0, 1] < -20.0  # the ramp comes in from the right
+    for lane in (ramp, ramp_c):
+        assert GoalType.ENTER in {g for g, _, _ in lane_templates(rm, lane)}
+    for lane in (key[('1', -3)], right):
+        assert {g for g, _, _ in lane_templates(rm, lane)} & {GoalType.ENTER, GoalType.EXIT} == set()
+    vehicles = [([ramp, ramp_c, right], 120.0), ([ramp, ramp_c, right], 175.0)]
+    vehicles += [(through_chain(rm, key[('1', lane)]), 150.0 + 9.0 * k) for k, lane in enumerate((-1, -2))]
+    pred, rm, out, routes, fallbacks, _ = drive(path, model, vehicles)
+    assert max(fallbacks) == 0
+    miss = five_second_miss(pred, rm, out, routes)
+    assert miss.max() < 1.0, np.round(miss, 2)
+    assert_unique_ids(rm)
