@@ -125,36 +125,34 @@ class _Topology:
         self.exit = np.array([ln.type == 'offRamp' for ln in rm.lanes])
         self.main = np.array([ln.mainline for ln in rm.lanes])
         self.joins = np.zeros(n, bool)  # lanes of a branch that joins the carriageway at a merge
-        self.succ: list[list[int]] = []
-        for ln in rm.lanes:
-            self.succ.append(sorted(ln.successors, key=lambda b, a=ln.index: self._rank(rm, a, b)))
+        #: successors of every lane, the through one first
+        self.succ = [sorted(ln.successors, key=lambda b, a=ln.index: self._rank(rm, b, _turn(rm, a, b)))
+                     for ln in rm.lanes]
         for ln in rm.lanes:
             for b in self.succ[ln.index][1:]:
-                self._mark(rm, b, 'successors', 'predecessors', self.exit)
+                for i in self._chain(rm, b, 'successors', 'predecessors'):
+                    self.exit[i] = True
             if len(ln.predecessors) > 1:
-                preds = sorted(ln.predecessors, key=lambda a, b=ln.index: self._rank(rm, b, a, up=True))
+                preds = sorted(ln.predecessors, key=lambda a, b=ln.index: self._rank(rm, a, _turn(rm, a, b)))
                 for a in preds[1:]:
-                    self._mark(rm, a, 'predecessors', 'successors', None)
+                    for i in self._chain(rm, a, 'predecessors', 'successors'):
+                        self.main[i] = False
+                        self.joins[i] = True
 
-    def _rank(self, rm: RoadMap, a: int, b: int, up: bool = False) -> tuple:
-        other = b
-        turn = _turn(rm, b, a) if up else _turn(rm, a, b)
-        return (rm.lanes[other].type == 'offRamp', -_carriageway_width(rm, other), round(turn, 3), other)
+    @staticmethod
+    def _rank(rm: RoadMap, lane: int, turn: float) -> tuple:
+        """Sort key of a branch: through first (not an off-ramp, widest carriageway, least turn, lowest index)."""
+        return rm.lanes[lane].type == 'offRamp', -_carriageway_width(rm, lane), round(turn, 3), lane
 
-    def _mark(self, rm: RoadMap, lane: int, onward: str, back: str, exit_flags) -> None:
-        """Mark `lane` and its chain along `onward` (while it is the only lane arriving there)."""
-        i, seen = lane, set()
-        while i >= 0 and i not in seen:
-            seen.add(i)
-            if exit_flags is not None:
-                exit_flags[i] = True
-            else:
-                self.main[i] = False
-                self.joins[i] = True
-            nxt = getattr(rm.lanes[i], onward)
-            if len(nxt) != 1 or len(getattr(rm.lanes[nxt[0]], back)) != 1:
-                break
-            i = nxt[0]
+    @staticmethod
+    def _chain(rm: RoadMap, lane: int, onward: str, back: str) -> list[int]:
+        """`lane` and the lanes along `onward` while each is the only lane arriving at the next."""
+        out = [lane]
+        while True:
+            nxt = getattr(rm.lanes[out[-1]], onward)
+            if len(nxt) != 1 or len(getattr(rm.lanes[nxt[0]], back)) != 1 or nxt[0] in out:
+                return out
+            out.append(nxt[0])
 
 
 class _Planner:
