@@ -420,28 +420,30 @@ def rotated_covariance(heading: np.ndarray, var_lon: np.ndarray,
 def path_curvature(path: np.ndarray, spacing: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Signed curvature (left positive) of uniform paths (m, P, 2) at arc lengths s (m, K) from their start.
 
-    The angle between the chords of CURVATURE_CHORD metres before and after the point, divided by the
-    chord; points closer than a chord to an end use the nearest full pair of chords.
+    From the chords of CURVATURE_CHORD metres before and after the point: cross(u, v) / chord^3, the sine
+    of the angle between them over the chord (the angle itself to 1 % below 0.25 rad: radii above 80 m);
+    points closer than a chord to an end use the nearest full pair of chords.
     """
     m, p, _ = path.shape
     w = np.maximum(np.rint(CURVATURE_CHORD / spacing).astype(np.int64), 1)  # (m,) chord in points
     w = np.minimum(w, max((p - 1) // 2, 1))
     i = np.rint(np.asarray(s, np.float64) / spacing[:, None]).astype(np.int64)
     i = np.clip(i, w[:, None], np.maximum(p - 1 - w, w)[:, None])
-    rows = np.arange(m)[:, None]
-    a, b, c = path[rows, i - w[:, None]], path[rows, i], path[rows, np.minimum(i + w[:, None], p - 1)]
+    flat = path.reshape(-1, 2)
+    j = i + (np.arange(m) * p)[:, None]
+    wc = w[:, None]
+    a, b, c = flat[j - wc], flat[j], flat[np.minimum(j + wc, (np.arange(m) * p + p - 1)[:, None])]
     u, v = b - a, c - b
-    ang = np.arctan2(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0], (u * v).sum(axis=-1))
-    return ang / (w * spacing)[:, None]
+    cross = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+    return cross / ((w * spacing) ** 3)[:, None]
 
 
-def initial_tan_steer(path: np.ndarray, wheelbase: np.ndarray, speed: np.ndarray,
+def initial_tan_steer(kappa0: np.ndarray, wheelbase: np.ndarray, speed: np.ndarray,
                       yaw_rate: np.ndarray | None = None) -> np.ndarray:
     """Steering state (tan of the angle) of each pair at t=0: L r / v from a measured yaw rate r where there is
-    one (finite, speed >= YAW_RATE_MIN_SPEED), else L kappa of the target path at its start (a vehicle on a
-    curve is already steering with it; its path's curvature is the road's)."""
-    path, spacing = _prepare_paths(path)
-    tan = wheelbase * path_curvature(path, spacing, np.zeros((len(path), 1)))[:, 0]
+    one (finite, speed >= YAW_RATE_MIN_SPEED), else L kappa0, the target path's curvature at its start (a
+    vehicle on a curve is already steering with it; its path's curvature is the road's)."""
+    tan = wheelbase * np.asarray(kappa0, np.float64)
     if yaw_rate is not None:
         r = np.asarray(yaw_rate, np.float64)
         v = np.asarray(speed, np.float64)
@@ -450,19 +452,23 @@ def initial_tan_steer(path: np.ndarray, wheelbase: np.ndarray, speed: np.ndarray
     return tan
 
 
-def road_lateral_demand(traj: Trajectories, path: np.ndarray) -> np.ndarray:
+def road_lateral_demand(traj: Trajectories, kappa: np.ndarray, spacing: np.ndarray) -> np.ndarray:
     """(m, T+1) lateral acceleration that following each target path demands at the rollout's progress along
-    it: v^2 kappa(s), s the distance travelled (paths start at the agent's projection)."""
-    path, spacing = _prepare_paths(path)
+    it: v^2 kappa(s), s the distance travelled (paths start at the agent's projection), `kappa` (m, P) the
+    path's curvature at its points `spacing` (m,) apart."""
+    m, p = kappa.shape
     dt = np.diff(traj.t)
     s = np.zeros_like(traj.speed)
     np.cumsum(0.5 * (traj.speed[:, 1:] + traj.speed[:, :-1]) * dt, axis=1, out=s[:, 1:])
-    return traj.speed * traj.speed * path_curvature(path, spacing, s)
+    idx = np.minimum(np.rint(s / spacing[:, None]).astype(np.int64), p - 1)
+    idx += (np.arange(m) * p)[:, None]
+    return traj.speed * traj.speed * kappa.reshape(-1)[idx]
 
 
 def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:
-    """Trajectories of every goal of `goals` (a GoalSet: `.agent` index into agents, `.path`), each starting
-    from the agent's current steering (initial_tan_steer), with the road's own lateral demand in `road_lat`."""
+    """Trajectories of every goal of `goals` (a GoalSet: `.agent` index into agents, `.path`, `.kappa`), each
+    starting from the agent's current steering (initial_tan_steer), with the road's own lateral demand in
+    `road_lat`. Without `goals.kappa` the curvature is measured on the paths (path_curvature)."""
     idx = np.asarray(goals.agent, dtype=np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= len(agents)):
         raise TrajectoryError(f'rollout: goal agent index out of range [0, {len(agents)})')
@@ -470,10 +476,14 @@ def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: T
     path = np.asarray(goals.path)
     if idx.size == 0:
         return rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, mean, var, cfg)
+    kappa = getattr(goals, 'kappa', None)
+    _, spacing = _prepare_paths(path)
+    if kappa is None:
+        kappa = path_curvature(path, spacing, np.arange(path.shape[1])[None, :] * spacing[:, None])
     wheelbase = cfg.wheelbase_ratio * np.maximum(np.asarray(a.length, dtype=np.float64), MIN_LENGTH)
-    tan0 = initial_tan_steer(path, wheelbase, a.speed, getattr(a, 'yaw_rate', None))
+    tan0 = initial_tan_steer(kappa[:, 0], wheelbase, a.speed, getattr(a, 'yaw_rate', None))
     traj = rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, mean, var, cfg, tan_steer0=tan0)
-    traj.road_lat = road_lateral_demand(traj, path)
+    traj.road_lat = road_lateral_demand(traj, kappa, spacing)
     return traj
 
 

@@ -40,6 +40,7 @@ from numpy.lib.stride_tricks import as_strided
 
 from flash_ros.config import GoalConfig
 from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.core.trajectory import CURVATURE_CHORD
 from flash_ros.map.roadmap import RoadMap
 
 #: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).
@@ -65,17 +66,18 @@ class GoalSet:
     lane: np.ndarray  # (m,) int64 target lane index
     path: np.ndarray  # (m, P, 2) float64 target path from the agent's projection
     offset: np.ndarray  # (m,) float64 lateral offset applied to the path (FOLLOW_OFFSET), else 0
+    kappa: np.ndarray | None = None  # (m, P) signed curvature of the route at each path point (left > 0)
 
     def __len__(self) -> int:
         return len(self.agent)
 
     def take(self, index) -> GoalSet:
-        return GoalSet(**{k: v[index] for k, v in self.__dict__.items()})
+        return GoalSet(**{k: None if v is None else v[index] for k, v in self.__dict__.items()})
 
 
 def empty_goalset(n_points: int) -> GoalSet:
     return GoalSet(np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8), np.zeros(0, np.int64),
-                   np.zeros((0, n_points, 2)), np.zeros(0))
+                   np.zeros((0, n_points, 2)), np.zeros(0), np.zeros((0, n_points)))
 
 
 # --------------------------------------------------------------------- routes
@@ -312,19 +314,38 @@ def resample_uniform(paths: np.ndarray, h: float) -> np.ndarray:
     m, p, _ = paths.shape
     if m == 0 or p < 2:
         return paths
-    step = np.hypot(*np.diff(paths, axis=1).transpose(2, 0, 1))  # (m, P-1)
-    cum = np.concatenate([np.zeros((m, 1)), np.cumsum(step, axis=1)], axis=1)  # (m, P)
-    target = h * np.arange(p)
-    # one searchsorted over all rows: row r's arc lengths shifted by r x (a span longer than any row)
-    span = max(float(cum[:, -1].max()), float(target[-1])) + 1.0
+    d = np.diff(paths, axis=1)
+    step = np.hypot(d[..., 0], d[..., 1])  # (m, P-1)
+    cum = np.empty((m, p + 1))
+    cum[:, 0] = 0.0
+    np.cumsum(step, axis=1, out=cum[:, 1:p])
+    # one more point per row, straight on past the end, far enough for every target
+    last = d[:, -1] / np.maximum(step[:, -1:], 1e-12)
+    reach = np.maximum(h * p - cum[:, p - 1], h)
+    cum[:, p] = cum[:, p - 1] + reach
+    ext = paths[:, -1] + reach[:, None] * last
+    # np.interp over all rows at once: row r's arc lengths shifted by r x (a span longer than any row)
+    span = float(cum[:, p].max()) + 1.0
     base = span * np.arange(m)[:, None]
-    k = np.searchsorted((cum + base).ravel(), (target[None, :] + base).ravel(), side='right').reshape(m, p)
-    k = np.clip(k - 1 - p * np.arange(m)[:, None], 0, p - 2)  # segment index per target, last segment extrapolates
-    rows = np.arange(m)[:, None]
-    a, b = paths[rows, k], paths[rows, k + 1]
-    seg = step[rows, k]
-    t = (target[None, :] - cum[rows, k]) / np.where(seg > 1e-12, seg, 1.0)
-    return a + t[..., None] * (b - a)
+    xp = (cum + base).ravel()
+    x = (h * np.arange(p)[None, :] + base).ravel()
+    out = np.empty_like(paths)
+    for c in (0, 1):
+        fp = np.concatenate([paths[..., c], ext[:, c:c + 1]], axis=1).ravel()
+        out[..., c] = np.interp(x, xp, fp).reshape(m, p)
+    return out
+
+
+def chord_curvature(pts: np.ndarray, h: float) -> np.ndarray:
+    """Signed curvature (left > 0) at every point of a polyline sampled every h m: cross(u, v) / chord^3 of the
+    chords u, v of CURVATURE_CHORD metres before and after the point (the sine of their angle over the chord);
+    within a chord of an end, the nearest point with both chords."""
+    n = len(pts)
+    w = max(min(int(round(CURVATURE_CHORD / h)), (n - 1) // 2), 1)
+    i = np.clip(np.arange(n), w, max(n - 1 - w, w))
+    u = pts[i] - pts[i - w]
+    v = pts[np.minimum(i + w, n - 1)] - pts[i]
+    return (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]) / (w * h) ** 3
 
 
 @dataclass
@@ -344,6 +365,7 @@ class _Tables:
     fine_windows: np.ndarray  # contiguous windows: fine_windows[j] = fine[j : j + P]
     normals: np.ndarray  # (R * K, 2) left unit normals every `spacing` metres
     normal_windows: np.ndarray  # normal_windows[i] = normals[i : i + P]
+    kappa_windows: np.ndarray  # (R * K - P + 1, P): route curvature every `spacing` m, windows as normals
     k: int  # samples per route at `spacing`
     q: int  # fine samples per `spacing`
     n_points: int  # P
@@ -452,11 +474,13 @@ def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
     q = max(int(np.ceil(h / START_RESOLUTION)), 1)
     fine = np.empty((len(dense_routes), q, k, 2))
     normals = np.empty((len(dense_routes), k, 2))
+    kappa = np.empty((len(dense_routes), k))
     for r, d in enumerate(dense_routes):
         pts, _ = _resample(d, h / q, k * q)
         # phase-major so that every path is one contiguous run of rows (cache-friendly gather)
         fine[r] = pts.reshape(k, q, 2).transpose(1, 0, 2)
-        _, normals[r] = _resample(d, h, k)
+        coarse, normals[r] = _resample(d, h, k)
+        kappa[r] = chord_curvature(coarse, h)
     cols = list(zip(*rows, strict=True))
     fine = fine.reshape(-1, 2)
     normals = normals.reshape(-1, 2)
@@ -465,6 +489,9 @@ def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
                               strides=(2 * item, 2 * item, item), writeable=False)
     normal_windows = as_strided(normals, shape=(len(normals) - (n_points - 1), n_points, 2),
                                 strides=(2 * item, 2 * item, item), writeable=False)
+    kappa = kappa.reshape(-1)
+    kappa_windows = as_strided(kappa, shape=(len(kappa) - (n_points - 1), n_points), strides=(item, item),
+                               writeable=False)
     t_id = np.array(cols[2], np.uint32)
     return _Tables(
         tmpl_start=np.array(starts, np.int64), tmpl_count=np.array(counts, np.int64),
@@ -472,7 +499,7 @@ def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
         t_start_lane=np.array(cols[4], np.int64), t_offset=np.array(cols[5], bool),
         t_route=np.array(cols[6], np.int64), t_by_id=np.lexsort((t_id, np.array(cols[0], np.int64))),
         fine=fine, fine_windows=fine_windows, normals=normals,
-        normal_windows=normal_windows, k=k, q=q, n_points=n_points, spacing=h)
+        normal_windows=normal_windows, kappa_windows=kappa_windows, k=k, q=q, n_points=n_points, spacing=h)
 
 
 def tables_for(rm: RoadMap, cfg: GoalConfig) -> _Tables:
@@ -534,6 +561,12 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
     if rows.size:
         shift = t.normal_windows[route[rows] * k + i0[rows]]  # a fresh gather: scaled in place
         shift *= offset[rows, None, None]
-        path[rows] = resample_uniform(path[rows] + shift, h)
+        shifted = path[rows] + shift
+        # only paths whose steps are not already uniform (a bend or kink on the way) need re-sampling
+        d = np.diff(shifted, axis=1)
+        bent = np.flatnonzero((np.abs(np.hypot(d[..., 0], d[..., 1]) - h) > 1e-3 * h).any(axis=1))
+        if bent.size:
+            shifted[bent] = resample_uniform(shifted[bent], h)
+        path[rows] = shifted
     return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], path=path,
-                   offset=offset)
+                   offset=offset, kappa=t.kappa_windows[route * k + i0])
