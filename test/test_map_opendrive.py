@@ -374,3 +374,38 @@ def test_map_merge_through_junction_is_enter(folder, model):
     miss = five_second_miss(pred, rm, out, routes)
     assert miss.max() < 1.0, np.round(miss, 2)
     assert_unique_ids(rm)
+
+
+def test_map_curvature_steering_and_road_demand_units():
+    """On a 250-m arc: the chord curvature is 1/R within 1 %, the initial steering L / R (or L r / v from a
+    yaw rate), the road's lateral demand v^2 / R; on a straight path all zero."""
+    from flash_ros.config import TrajectoryConfig
+    from flash_ros.core.trajectory import (
+        Trajectories,
+        initial_tan_steer,
+        path_curvature,
+        road_lateral_demand,
+        time_grid,
+    )
+    from flash_ros.map.goals import chord_curvature
+
+    r, h = 250.0, 1.0
+    th = np.arange(221) * h / r
+    arc = np.stack([r * np.sin(th), r * (1.0 - np.cos(th))], axis=1)  # turning left
+    line = np.stack([np.arange(221) * h, np.zeros(221)], axis=1)
+    k_arc = chord_curvature(arc, h)
+    assert np.allclose(k_arc, 1.0 / r, rtol=0.01) and np.allclose(chord_curvature(line, h), 0.0)
+    assert np.allclose(chord_curvature(arc[:, ::-1] * [1, 1], h)[5:-5], -1.0 / r, rtol=0.01)  # mirrored: right
+    paths = np.stack([arc, line])
+    kp = path_curvature(paths, np.full(2, h), np.arange(221)[None, :] * np.ones((2, 1)))
+    assert np.allclose(kp[0], 1.0 / r, rtol=0.01) and np.allclose(kp[1], 0.0)
+    wb = np.array([2.7, 2.7])
+    assert np.allclose(initial_tan_steer(kp[:, 0], wb, np.array([20.0, 20.0])), [2.7 / r, 0.0], rtol=0.01)
+    tan = initial_tan_steer(kp[:, 0], wb, np.array([20.0, 1.0]), yaw_rate=np.array([0.1, 0.1]))
+    assert tan[0] == pytest.approx(2.7 * 0.1 / 20.0) and tan[1] == pytest.approx(0.0)  # too slow: path
+    t = time_grid(TrajectoryConfig())
+    v = np.full((2, len(t)), 20.0)
+    z = np.zeros_like(v)
+    traj = Trajectories(t, z, z, z, v, z, z, z, z, z, z, z)
+    demand = road_lateral_demand(traj, kp, np.full(2, h))
+    assert np.allclose(demand[0], 400.0 / r, rtol=0.01) and np.allclose(demand[1], 0.0)
