@@ -7,8 +7,8 @@ a frame then only needs, per agent, a table lookup, one Frenet projection and a
 gather of precomputed route samples. No Python loop runs over agents or goals.
 
 Goal kinds (flash_ros.core.frame.GoalType):
-- FOLLOW_LANE: the current lane and its successors (main carriageway preferred at
-  a split). Where a lane ends without a successor (I-80 acceleration lane 7) the
+- FOLLOW_LANE: the current lane and its successors (the through successor at a
+  fork). Where a lane ends without a successor (I-80 acceleration lane 7) the
   route blends into the neighbour over the last `MERGE_LENGTH` metres.
 - FOLLOW_OFFSET: the same route shifted by the agent's current lateral offset.
 - CHANGE_LEFT / CHANGE_RIGHT: the neighbour lane's own follow route, from the
@@ -21,11 +21,14 @@ Goal kinds (flash_ros.core.frame.GoalType):
   auxiliary lane, a change into it, or a downstream change found within depth).
   Past the diverge no lane leads to the ramp, so EXIT disappears.
 
-Goal ids name the destination (`goal_id`): the NGSIM lane number where the
-route ends, + 100 for FOLLOW_OFFSET, + 200 for a follow route that merges where
+Goal ids name the destination (`goal_id`): 4 x the graph index of the lane where
+the route ends, + 1 for FOLLOW_OFFSET, + 2 for a follow route that merges where
 its lane ends. An agent moving from one lane (section) to its successor keeps
 its ids, and so does a goal whose type changes when the agent's own lane flips
-half-way through a lane change (CHANGE_LEFT into 2 -> FOLLOW_LANE of 2: id 2).
+half-way through a lane change (CHANGE_LEFT into 2 -> FOLLOW_LANE of 2).
+
+Forks and merges come from the graph's topology (`_Topology`), not from lane
+types: every other branch of a fork within `cfg.depth` lanes is an EXIT.
 """
 
 from __future__ import annotations
@@ -37,10 +40,14 @@ from numpy.lib.stride_tricks import as_strided
 
 from flash_ros.config import GoalConfig
 from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.core.trajectory import CURVATURE_CHORD
 from flash_ros.map.roadmap import RoadMap
 
 #: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).
 MERGE_LENGTH = 60.0
+#: Centre lines of linked lanes farther apart than this at the link [m] are blended, not joined (pyxodr's
+#: sampling leaves up to ~0.1 m between lane sections; a lane drop linked to its neighbour leaves 1.75 m).
+JOIN_GAP = 0.5
 #: Route samples kept before a lane start, for agents that project slightly upstream of it [m].
 PRE_MARGIN = 20.0
 #: Paths start within half this distance of the agent's projection [m] (route tables are sampled this finely).
@@ -59,17 +66,18 @@ class GoalSet:
     lane: np.ndarray  # (m,) int64 target lane index
     path: np.ndarray  # (m, P, 2) float64 target path from the agent's projection
     offset: np.ndarray  # (m,) float64 lateral offset applied to the path (FOLLOW_OFFSET), else 0
+    kappa: np.ndarray | None = None  # (m, P) signed curvature of the route at each path point (left > 0)
 
     def __len__(self) -> int:
         return len(self.agent)
 
     def take(self, index) -> GoalSet:
-        return GoalSet(**{k: v[index] for k, v in self.__dict__.items()})
+        return GoalSet(**{k: None if v is None else v[index] for k, v in self.__dict__.items()})
 
 
 def empty_goalset(n_points: int) -> GoalSet:
     return GoalSet(np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8), np.zeros(0, np.int64),
-                   np.zeros((0, n_points, 2)), np.zeros(0))
+                   np.zeros((0, n_points, 2)), np.zeros(0), np.zeros((0, n_points)))
 
 
 # --------------------------------------------------------------------- routes
@@ -82,8 +90,71 @@ class _Piece:
     lane_end: bool = False  # the blend is the merge of a lane that ends (not a chosen lane change)
 
 
-def _reaches_exit(rm: RoadMap, chain: list[int]) -> bool:
-    return any(rm.lanes[i].type == 'offRamp' for i in chain)
+def _carriageway_width(rm: RoadMap, lane: int) -> int:
+    """Lanes driven the same way side by side with `lane` in its lane section (itself included)."""
+    n, seen = 1, {lane}
+    for side in ('left', 'right'):
+        i = getattr(rm.lanes[lane], side)
+        while i >= 0 and i not in seen:
+            seen.add(i)
+            n += 1
+            i = getattr(rm.lanes[i], side)
+    return n
+
+
+def _turn(rm: RoadMap, a: int, b: int) -> float:
+    """|heading change| from the end of lane a to the start of lane b [rad]."""
+    _, ha = rm.point_at(np.array([a]), np.array([rm.lanes[a].length]))
+    _, hb = rm.point_at(np.array([b]), np.array([0.0]))
+    return float(abs((hb[0] - ha[0] + np.pi) % (2 * np.pi) - np.pi))
+
+
+class _Topology:
+    """Forks and merges of the lane graph, whatever the lane types say.
+
+    At a lane with several successors (a fork) the *through* successor is the one not typed as an
+    off-ramp, on the widest carriageway (most lanes side by side), turning least; every other successor
+    leaves the carriageway: it and the lanes it leads to (while they have no other predecessor) are exit
+    lanes. Likewise at a merge (a lane with several predecessors) every predecessor but the through one
+    joins the carriageway: it and the lanes leading to it (while they have no other successor) are
+    off the main carriageway, so a change or a follow route from them into a main lane is an ENTER.
+    Lanes typed offRamp are exit lanes and lanes of non-main types (MAINLINE_TYPES) off the main
+    carriageway, as on the NGSIM maps.
+    """
+
+    def __init__(self, rm: RoadMap):
+        n = len(rm.lanes)
+        self.exit = np.array([ln.type == 'offRamp' for ln in rm.lanes])
+        self.main = np.array([ln.mainline for ln in rm.lanes])
+        self.joins = np.zeros(n, bool)  # lanes of a branch that joins the carriageway at a merge
+        #: successors of every lane, the through one first
+        self.succ = [sorted(ln.successors, key=lambda b, a=ln.index: self._rank(rm, b, _turn(rm, a, b)))
+                     for ln in rm.lanes]
+        for ln in rm.lanes:
+            for b in self.succ[ln.index][1:]:
+                for i in self._chain(rm, b, 'successors', 'predecessors'):
+                    self.exit[i] = True
+            if len(ln.predecessors) > 1:
+                preds = sorted(ln.predecessors, key=lambda a, b=ln.index: self._rank(rm, a, _turn(rm, a, b)))
+                for a in preds[1:]:
+                    for i in self._chain(rm, a, 'predecessors', 'successors'):
+                        self.main[i] = False
+                        self.joins[i] = True
+
+    @staticmethod
+    def _rank(rm: RoadMap, lane: int, turn: float) -> tuple:
+        """Sort key of a branch: through first (not an off-ramp, widest carriageway, least turn, lowest index)."""
+        return rm.lanes[lane].type == 'offRamp', -_carriageway_width(rm, lane), round(turn, 3), lane
+
+    @staticmethod
+    def _chain(rm: RoadMap, lane: int, onward: str, back: str) -> list[int]:
+        """`lane` and the lanes along `onward` while each is the only lane arriving at the next."""
+        out = [lane]
+        while True:
+            nxt = getattr(rm.lanes[out[-1]], onward)
+            if len(nxt) != 1 or len(getattr(rm.lanes[nxt[0]], back)) != 1 or nxt[0] in out:
+                return out
+            out.append(nxt[0])
 
 
 class _Planner:
@@ -92,28 +163,53 @@ class _Planner:
     def __init__(self, rm: RoadMap, need: float):
         self.rm = rm
         self.need = need  # route length wanted past the start lane's end
+        self.topo = _Topology(rm)
+
+    def reaches_exit(self, chain: list[int]) -> bool:
+        return bool(self.topo.exit[chain].any())
 
     def chain(self, lane: int, limit: bool = True) -> list[int]:
-        """Successor chain from `lane` (main carriageway first at splits), `need` metres long unless not `limit`."""
+        """Successor chain from `lane` (the through successor at forks), `need` metres long unless not `limit`."""
         rm = self.rm
         out, total = [lane], 0.0
         while total < self.need or not limit:
-            succ = rm.lanes[out[-1]].successors
+            succ = self.topo.succ[out[-1]]
             if not succ:
                 break
-            main = [i for i in succ if rm.lanes[i].type != 'offRamp']
-            nxt = (main or succ)[0]
+            nxt = succ[0]
             if nxt in out:
                 break
             out.append(nxt)
             total += rm.lanes[nxt].length
         return out
 
+    def branches(self, lane: int, depth: int, s_from: float = 0.0) -> list[list[_Piece]]:
+        """Routes that leave the through chain of `lane` at a fork within `depth` lanes: follow the chain to
+        the fork, take the other successor, follow on."""
+        rm = self.rm
+        chain = self.chain(lane)[:depth]
+        out = []
+        for k, at in enumerate(chain):
+            for b in self.topo.succ[at][1:]:
+                head = [_Piece(i, s_from if j == 0 else 0.0, rm.lanes[i].length) for j, i in enumerate(chain[:k + 1])]
+                out.append(head + self.follow(b))
+        return out
+
     def follow(self, lane: int, s_from: float = 0.0, depth_left: int = 4) -> list[_Piece]:
         """Pieces of the follow route; a dead end merges into a neighbour (left first) when it has one."""
         rm = self.rm
         chain = self.chain(lane)
-        pieces = [_Piece(i, s_from if k == 0 else 0.0, rm.lanes[i].length) for k, i in enumerate(chain)]
+        pieces = []
+        for k, i in enumerate(chain):
+            s0, s1 = s_from if k == 0 else 0.0, rm.lanes[i].length
+            nxt = chain[k + 1] if k + 1 < len(chain) else -1
+            if nxt >= 0 and self.gap(i, nxt) > JOIN_GAP:
+                # a lane link between lanes that do not meet (a lane drop written as a link to the
+                # neighbour): blend into the successor over MERGE_LENGTH instead of jumping
+                b = max(s0, s1 - MERGE_LENGTH)
+                pieces += [_Piece(i, s0, b), _Piece(i, b, s1, blend_to=nxt, lane_end=True)]
+            else:
+                pieces.append(_Piece(i, s0, s1))
         last = rm.lanes[chain[-1]]
         ahead = sum(p.s1 - p.s0 for p in pieces[1:])
         if not last.successors and ahead < self.need and depth_left > 0:
@@ -125,6 +221,12 @@ class _Planner:
                 pieces.append(_Piece(last.index, start, last.length, blend_to=nb, lane_end=True))
                 pieces += self.follow(nb, last.length, depth_left - 1)
         return [p for p in pieces if p.s1 > p.s0 + 1e-9 or p is pieces[0]]
+
+    def gap(self, a: int, b: int) -> float:
+        """Distance from the end of lane a's centre line to the start of lane b's [m]."""
+        pa, _ = self.rm.point_at(np.array([a]), np.array([self.rm.lanes[a].length]))
+        pb, _ = self.rm.point_at(np.array([b]), np.array([0.0]))
+        return float(np.hypot(*(pb[0] - pa[0])))
 
     def change_downstream(self, lane: int, at: int, target: int) -> list[_Piece]:
         """Follow `lane` up to the start of chain lane `at`, blend into `target` over MERGE_LENGTH, follow on."""
@@ -202,6 +304,50 @@ def _resample(dense: np.ndarray, h: float, n: int) -> tuple[np.ndarray, np.ndarr
     return pts, normals
 
 
+def resample_uniform(paths: np.ndarray, h: float) -> np.ndarray:
+    """Paths (m, P, 2) re-sampled every `h` m of their own arc length from their first point (vectorised).
+
+    A shifted (offset) polyline is not uniform where the base route bends: at a kink the
+    normals turn and the step on the outside grows by |offset| x the turn angle (about 9 cm
+    for 1 m at a lane-section join). Past the far end the last segment is extended straight.
+    """
+    m, p, _ = paths.shape
+    if m == 0 or p < 2:
+        return paths
+    d = np.diff(paths, axis=1)
+    step = np.hypot(d[..., 0], d[..., 1])  # (m, P-1)
+    cum = np.empty((m, p + 1))
+    cum[:, 0] = 0.0
+    np.cumsum(step, axis=1, out=cum[:, 1:p])
+    # one more point per row, straight on past the end, far enough for every target
+    last = d[:, -1] / np.maximum(step[:, -1:], 1e-12)
+    reach = np.maximum(h * p - cum[:, p - 1], h)
+    cum[:, p] = cum[:, p - 1] + reach
+    ext = paths[:, -1] + reach[:, None] * last
+    # np.interp over all rows at once: row r's arc lengths shifted by r x (a span longer than any row)
+    span = float(cum[:, p].max()) + 1.0
+    base = span * np.arange(m)[:, None]
+    xp = (cum + base).ravel()
+    x = (h * np.arange(p)[None, :] + base).ravel()
+    out = np.empty_like(paths)
+    for c in (0, 1):
+        fp = np.concatenate([paths[..., c], ext[:, c:c + 1]], axis=1).ravel()
+        out[..., c] = np.interp(x, xp, fp).reshape(m, p)
+    return out
+
+
+def chord_curvature(pts: np.ndarray, h: float) -> np.ndarray:
+    """Signed curvature (left > 0) at every point of a polyline sampled every h m: cross(u, v) / chord^3 of the
+    chords u, v of CURVATURE_CHORD metres before and after the point (the sine of their angle over the chord);
+    within a chord of an end, the nearest point with both chords."""
+    n = len(pts)
+    w = max(min(int(round(CURVATURE_CHORD / h)), (n - 1) // 2), 1)
+    i = np.clip(np.arange(n), w, max(n - 1 - w, w))
+    u = pts[i] - pts[i - w]
+    v = pts[np.minimum(i + w, n - 1)] - pts[i]
+    return (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]) / (w * h) ** 3
+
+
 @dataclass
 class _Tables:
     """Per-lane goal templates and per-route sample tables for one (map, config)."""
@@ -219,14 +365,15 @@ class _Tables:
     fine_windows: np.ndarray  # contiguous windows: fine_windows[j] = fine[j : j + P]
     normals: np.ndarray  # (R * K, 2) left unit normals every `spacing` metres
     normal_windows: np.ndarray  # normal_windows[i] = normals[i : i + P]
+    kappa_windows: np.ndarray  # (R * K - P + 1, P): route curvature every `spacing` m, windows as normals
     k: int  # samples per route at `spacing`
     q: int  # fine samples per `spacing`
     n_points: int  # P
     spacing: float
 
 
-def _goal_kind(rm: RoadMap, src: int, dst: int, src_exit: bool, dst_exit: bool, side: str) -> GoalType:
-    if not rm.lanes[src].mainline and rm.lanes[dst].mainline:
+def _goal_kind(main: np.ndarray, src: int, dst: int, src_exit: bool, dst_exit: bool, side: str) -> GoalType:
+    if not main[src] and main[dst]:
         return GoalType.ENTER
     if dst_exit and not src_exit:
         return GoalType.EXIT
@@ -234,50 +381,66 @@ def _goal_kind(rm: RoadMap, src: int, dst: int, src_exit: bool, dst_exit: bool, 
 
 
 def goal_id(destination: int, offset: bool = False, lane_end: bool = False) -> int:
-    """Stable id of a goal: the NGSIM lane number its route ends in, + 100 if offset, + 200 if it merges at a lane end.
+    """Stable id of a goal: 4 x the graph index of the lane its route ends in, + 1 if offset, + 2 if it merges
+    where a lane ends.
 
     The id names the destination, not the manoeuvre, so a goal keeps its id (and
     the predictor its posterior) while the agent's own lane changes under it: a
-    CHANGE_LEFT into lane 2 (id 2) becomes FOLLOW_LANE of lane 2 (id 2) once the
-    vehicle is counted in lane 2. Only a lane that ends can have two centre-line
-    routes to the same destination (merge now = ENTER, merge at the end =
-    FOLLOW_LANE), hence the +200 variant.
+    CHANGE_LEFT into NGSIM lane 2 becomes FOLLOW_LANE of lane 2 once the vehicle
+    is counted in lane 2, and both routes end in the same last lane of lane 2.
+    Different destinations have different ids on any map (graph indices are
+    unique; NGSIM lane numbers are not used). Only a lane that ends can have two
+    centre-line routes to the same destination (merge now = ENTER, merge at the
+    end = FOLLOW_LANE), hence the +2 variant.
     """
-    return int(destination) + (100 if offset else (200 if lane_end else 0))
+    return 4 * int(destination) + (1 if offset else (2 if lane_end else 0))
 
 
 def _lane_goals(rm: RoadMap, plan: _Planner, li: int, depth: int) -> list[tuple]:
     """Goal templates of lane `li`: (type, id, target lane, projection lane, offset?, route pieces), ids unique."""
     lane = rm.lanes[li]
+    main = plan.topo.main
     out: list[tuple] = []
     seen: set[int] = set()
 
     def add(gtype: GoalType, pieces: list[_Piece], target: int, start: int, offset: bool = False) -> None:
         chain, merges = plan.route_end(pieces)
-        gid = goal_id(int(rm.lanes[chain[-1]].number), offset, merges)
+        gid = goal_id(chain[-1], offset, merges)
         if gid not in seen:
             seen.add(gid)
             out.append((gtype, gid, target, start, offset, pieces))
 
     follow = plan.follow(li)
-    own_exit = _reaches_exit(rm, plan.chain_of(follow))
-    add(GoalType.EXIT if own_exit else GoalType.FOLLOW_LANE, follow, li, li)
+    own_chain = plan.chain_of(follow)
+    own_exit = plan.reaches_exit(own_chain)
+    if own_exit:
+        kind = GoalType.EXIT
+    elif plan.topo.joins[li] and main[own_chain].any():
+        kind = GoalType.ENTER  # a branch that joins the carriageway through the graph (a merge)
+    else:
+        kind = GoalType.FOLLOW_LANE
+    add(kind, follow, li, li)
     add(GoalType.FOLLOW_OFFSET, follow, li, li, offset=True)
+    # every other branch at a fork of the own chain within depth leaves the carriageway: an EXIT
+    for route in plan.branches(li, depth):
+        add(GoalType.EXIT, route, li, li)
     for side, nb in (('left', lane.left), ('right', lane.right)):
         if nb >= 0:
             nf = plan.follow(nb)
-            nb_exit = _reaches_exit(rm, plan.chain_of(nf))
-            if lane.mainline and not rm.lanes[nb].mainline and not nb_exit:
+            nb_exit = plan.reaches_exit(plan.chain_of(nf))
+            if main[li] and not main[nb] and not nb_exit:
                 continue  # from the main road into an acceleration lane that only merges back: not a goal
-            add(_goal_kind(rm, li, nb, own_exit, nb_exit, side), nf, nb, nb)
+            add(_goal_kind(main, li, nb, own_exit, nb_exit, side), nf, nb, nb)
+            for route in plan.branches(nb, depth - 1):  # a change, then a fork's other branch
+                add(GoalType.EXIT, route, nb, nb)
     # downstream lanes of the follow route (up to `depth` lanes in all): changes that enter or exit
     for at in plan.chain(li)[1:depth]:
         for side, nb in (('left', rm.lanes[at].left), ('right', rm.lanes[at].right)):
             if nb < 0:
                 continue
-            at_exit = _reaches_exit(rm, plan.chain_of(plan.follow(at)))
-            nb_exit = _reaches_exit(rm, plan.chain_of(plan.follow(nb)))
-            kind = _goal_kind(rm, at, nb, at_exit, nb_exit, side)
+            at_exit = plan.reaches_exit(plan.chain_of(plan.follow(at)))
+            nb_exit = plan.reaches_exit(plan.chain_of(plan.follow(nb)))
+            kind = _goal_kind(main, at, nb, at_exit, nb_exit, side)
             if kind in (GoalType.ENTER, GoalType.EXIT):
                 add(kind, plan.change_downstream(li, at, nb), nb, li)
     return out
@@ -311,11 +474,13 @@ def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
     q = max(int(np.ceil(h / START_RESOLUTION)), 1)
     fine = np.empty((len(dense_routes), q, k, 2))
     normals = np.empty((len(dense_routes), k, 2))
+    kappa = np.empty((len(dense_routes), k))
     for r, d in enumerate(dense_routes):
         pts, _ = _resample(d, h / q, k * q)
         # phase-major so that every path is one contiguous run of rows (cache-friendly gather)
         fine[r] = pts.reshape(k, q, 2).transpose(1, 0, 2)
-        _, normals[r] = _resample(d, h, k)
+        coarse, normals[r] = _resample(d, h, k)
+        kappa[r] = chord_curvature(coarse, h)
     cols = list(zip(*rows, strict=True))
     fine = fine.reshape(-1, 2)
     normals = normals.reshape(-1, 2)
@@ -324,6 +489,9 @@ def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
                               strides=(2 * item, 2 * item, item), writeable=False)
     normal_windows = as_strided(normals, shape=(len(normals) - (n_points - 1), n_points, 2),
                                 strides=(2 * item, 2 * item, item), writeable=False)
+    kappa = kappa.reshape(-1)
+    kappa_windows = as_strided(kappa, shape=(len(kappa) - (n_points - 1), n_points), strides=(item, item),
+                               writeable=False)
     t_id = np.array(cols[2], np.uint32)
     return _Tables(
         tmpl_start=np.array(starts, np.int64), tmpl_count=np.array(counts, np.int64),
@@ -331,7 +499,7 @@ def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
         t_start_lane=np.array(cols[4], np.int64), t_offset=np.array(cols[5], bool),
         t_route=np.array(cols[6], np.int64), t_by_id=np.lexsort((t_id, np.array(cols[0], np.int64))),
         fine=fine, fine_windows=fine_windows, normals=normals,
-        normal_windows=normal_windows, k=k, q=q, n_points=n_points, spacing=h)
+        normal_windows=normal_windows, kappa_windows=kappa_windows, k=k, q=q, n_points=n_points, spacing=h)
 
 
 def tables_for(rm: RoadMap, cfg: GoalConfig) -> _Tables:
@@ -393,6 +561,12 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
     if rows.size:
         shift = t.normal_windows[route[rows] * k + i0[rows]]  # a fresh gather: scaled in place
         shift *= offset[rows, None, None]
-        path[rows] += shift
+        shifted = path[rows] + shift
+        # only paths whose steps are not already uniform (a bend or kink on the way) need re-sampling
+        d = np.diff(shifted, axis=1)
+        bent = np.flatnonzero((np.abs(np.hypot(d[..., 0], d[..., 1]) - h) > 1e-3 * h).any(axis=1))
+        if bent.size:
+            shifted[bent] = resample_uniform(shifted[bent], h)
+        path[rows] = shifted
     return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], path=path,
-                   offset=offset)
+                   offset=offset, kappa=t.kappa_windows[route * k + i0])
