@@ -112,7 +112,7 @@ class AgentState:
     acceleration is not on the wire); built by training from NGSIM tracks.
     `lane` is the RoadMap lane index from `RoadMap.lane_at` (-1 off the map).
     `mean_speed` (n, len(layout.MEAN_SPEED_WINDOWS)) is the mean speed over each
-    window of the recent past (`features.mean_speeds`); None means "no history":
+    window of the recent past (`core.history.mean_speeds`); None means "no history":
     the motion-profile features then use `speed` for every window.
     """
 
