@@ -12,8 +12,9 @@ predictor:
     qos_depth: 10          # node only: depth of the input and output queues
     publish_markers: true  # node only: publish the RViz/Foxglove MarkerArray
     trajectory:
+      paper_exact: false    # true = the paper's pure pursuit exactly: fixed l_d, no lateral caps (docs/core.md)
       lookahead: 10.0
-      lookahead_time: 2.0   # adaptive lookahead (docs/core.md); 0 = the paper's fixed 10 m
+      lookahead_time: 2.0   # adaptive lookahead (docs/core.md); ignored in paper mode
       k_speed: 2.0
       k_steer: 2.0
       tau: 5
@@ -32,7 +33,7 @@ predictor:
       sigma_phi: 0.15
       lam: 0.5
       max_alpha: 0.0
-      gamma: 0.1
+      gamma: 0.1            # > 0 (at least 0.001): a goal at probability 0 could never come back
     goals:
       depth: 3
       path_length: 220.0

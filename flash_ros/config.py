@@ -26,7 +26,9 @@ class TrajectoryConfig:
     """Pure pursuit on a kinematic bicycle (paper, "Pure Pursuit Trajectory Generator")."""
 
     lookahead: float = _f(10.0, 1.0, 50.0, 'pure-pursuit lookahead l_d [m] (the minimum)')
-    lookahead_time: float = _f(2.0, 0.0, 10.0, 'l_d = max(lookahead, lookahead_time * speed) [s]; 0 = the paper')
+    paper_exact: bool = _f(False, doc="the paper's pure pursuit exactly: l_d = lookahead fixed (lookahead_time "
+                           "ignored), no lateral-acceleration, lateral-jerk or steering caps (docs/core.md)")
+    lookahead_time: float = _f(2.0, 0.0, 10.0, 'l_d = max(lookahead, lookahead_time * speed) [s]; 0 = fixed l_d')
     k_speed: float = _f(2.0, 0.1, 20.0, 'proportional gain of the speed loop')
     k_steer: float = _f(2.0, 0.1, 20.0, 'proportional gain of the steering loop')
     tau: int = _f(5, 0, 20, 'speed target taken tau steps ahead')
@@ -50,7 +52,8 @@ class InferenceConfig:
     sigma_phi: float = _f(0.15, 0.001, 3.2, 'likelihood sd of the velocity direction [rad]')
     lam: float = _f(0.5, 0.0, 100.0, 'lateral-acceleration bias lambda')
     max_alpha: float = _f(0.0, 0.0, 100.0, 'lateral acceleration free of bias [m/s^2]')
-    gamma: float = _f(0.1, 0.0, 1.0, 'forgetting factor (mix with the uniform)')
+    gamma: float = _f(0.1, 0.001, 1.0, 'forgetting factor (mix with the uniform); > 0 so that a goal at '
+                      'probability 0 can come back')
 
 
 @dataclass

@@ -20,7 +20,7 @@ def test_shipped_params_file_matches_the_dataclass_defaults(repo_root):
 def test_every_parameter_has_a_doc_and_numbers_have_ranges():
     for name, spec in field_specs().items():
         assert spec.metadata.get('doc'), name
-        if isinstance(spec.default, (int, float)):
+        if isinstance(spec.default, (int, float)) and not isinstance(spec.default, bool):
             assert spec.metadata['min'] is not None and spec.metadata['max'] is not None, name
 
 

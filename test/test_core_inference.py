@@ -9,6 +9,7 @@ from flash_ros.config import InferenceConfig
 from flash_ros.core.inference import (
     InferenceError,
     carry_over,
+    log_bias,
     log_likelihood,
     pair_keys,
     segments,
@@ -96,17 +97,67 @@ def test_new_goal_keeps_one_over_count_through_the_update():
     assert post[0] > post[1]
 
 
-def test_likelihood_prefers_the_matching_prediction_and_penalises_lateral_acceleration():
+def test_likelihood_prefers_the_matching_prediction_and_the_bias_penalises_lateral_acceleration():
     obs = (np.array([10.0, 10.0]), np.array([0.0, 0.0]), np.array([0.0, 0.0]))
-    ll = log_likelihood(np.array([10.0, 10.0]), np.array([0.0, 1.0]), np.array([0.0, 0.2]), np.zeros(2), *obs, CFG)
+    ll = log_likelihood(np.array([10.0, 10.0]), np.array([0.0, 1.0]), np.array([0.0, 0.2]), *obs, CFG)
     assert ll[0] > ll[1]
-    # identical predictions: the one with more lateral acceleration is less likely, by lam per m/s^2
-    ll = log_likelihood(np.full(2, 10.0), np.zeros(2), np.zeros(2), np.array([1.0, 3.0]), *obs, CFG)
-    assert ll[0] - ll[1] == pytest.approx(CFG.lam * 2.0)
+    # the trajectory with more lateral acceleration is less likely, by lam per m/s^2
+    b = log_bias(np.array([1.0, 3.0]), CFG)
+    assert b[0] - b[1] == pytest.approx(CFG.lam * 2.0)
     # angles wrap: pi - eps against -pi + eps is a small difference
-    ll = log_likelihood(np.zeros(1), np.zeros(1), np.array([np.pi - 0.01]), np.zeros(1), np.zeros(1), np.zeros(1),
+    ll = log_likelihood(np.zeros(1), np.zeros(1), np.array([np.pi - 0.01]), np.zeros(1), np.zeros(1),
                         np.array([-np.pi + 0.01]), CFG)
     assert ll[0] == pytest.approx(-0.5 * (0.02 / CFG.sigma_phi) ** 2)
+
+
+def test_bias_orders_the_goals_of_a_first_observation():
+    """First observation (paper, Figure 5): uniform prior, no likelihood, the bias of the plans made now decides."""
+    counts, starts = np.array([3]), np.array([0])
+    prior = np.full(3, 1 / 3)
+    post = update(prior, np.zeros(3), np.zeros(3, bool), starts, counts, CFG,
+                  bias=log_bias(np.array([4.0, 0.2, 2.0]), CFG), biased=np.ones(3, bool))
+    assert np.argmax(post) == 1
+    assert post[1] > post[2] > post[0]
+    # not biased (a repeated stamp): the prior stays
+    np.testing.assert_array_equal(update(prior, np.zeros(3), np.zeros(3, bool), starts, counts, CFG,
+                                         bias=log_bias(np.array([4.0, 0.2, 2.0]), CFG), biased=np.zeros(3, bool)),
+                                  prior)
+
+
+def test_non_finite_likelihoods_and_biases_do_not_spread():
+    counts, starts = np.array([3, 2]), np.array([0, 3])
+    prior = np.array([0.2, 0.3, 0.5, 0.4, 0.6])
+    loglik = np.array([np.nan, -1.0, -2.0, np.inf, -np.inf])
+    bias = np.array([0.0, np.nan, -0.5, 0.0, 0.0])
+    post = update(prior, loglik, np.ones(5, bool), starts, counts, CFG, bias=bias, biased=np.ones(5, bool))
+    assert np.isfinite(post).all()
+    np.testing.assert_allclose(np.add.reduceat(post, starts), 1.0, atol=1e-12)
+    # the NaN pair counts as one without evidence: it takes the agent's evidence, so it keeps its prior share of
+    # the Bayes step; the others are compared with each other as without the NaN
+    ref = update(prior[1:3] / prior[1:3].sum(), loglik[1:3], np.ones(2, bool), np.array([0]), np.array([2]), CFG,
+                 bias=np.array([0.0, -0.5]), biased=np.ones(2, bool))
+    g = CFG.gamma
+    bayes, bayes_ref = (post[:3] - g / 3) / (1 - g), (ref - g / 2) / (1 - g)  # before the mix with the uniform
+    assert bayes[2] / bayes[1] == pytest.approx(bayes_ref[1] / bayes_ref[0], rel=1e-9)
+    # an agent whose every likelihood is non-finite keeps its prior (no evidence at all)
+    np.testing.assert_allclose(post[3:], (1 - CFG.gamma) * prior[3:] + CFG.gamma / 2)
+
+
+def test_gamma_is_bounded_away_from_zero_and_a_vanished_goal_recovers():
+    from flash_ros.config import ConfigError, from_flat
+    with pytest.raises(ConfigError, match='inference.gamma=0.0 is outside'):
+        from_flat({'inference.gamma': 0.0})
+    lo = InferenceConfig(gamma=from_flat({'inference.gamma': 0.001}).inference.gamma)
+    counts, starts = np.array([2]), np.array([0])
+    p = np.array([0.5, 0.5])
+    for _ in range(200):  # goal 1 is ruled out by 1e4 nats a step: exp underflows to exactly 0 without the floor
+        p = update(p, np.array([0.0, -1e4]), np.ones(2, bool), starts, counts, lo)
+    assert p[1] >= lo.gamma / 2 - 1e-18
+    steps = 0
+    while p[1] <= 0.9 and steps < 200:  # then the evidence turns: goal 1 comes back
+        p = update(p, np.array([-5.0, 0.0]), np.ones(2, bool), starts, counts, lo)
+        steps += 1
+    assert p[1] > 0.9 and steps < 10
 
 
 def test_repeated_evidence_concentrates_the_posterior():

@@ -163,3 +163,48 @@ def test_output_dt_off_the_trajectory_grid_is_interpolated():
     check_contract(out, cfg)
     assert out.table.size == 20
     np.testing.assert_allclose(out.table['x'], 12.0 * 0.25 * np.arange(1, 21), rtol=1e-5)
+
+
+def test_first_observation_is_weighed_by_the_bias_not_a_tie(flash):
+    """Paper, Figure 5: the bias of the plans made at the first observation orders the goals at once, so a new
+    agent driving straight in its lane is most likely following it (a uniform first posterior made the first goal
+    in id order, CHANGE_LEFT, the most likely goal of every new agent)."""
+    from flash_ros.core.frame import GoalType
+    for y in (-5.5, -9.0, -12.5):
+        flash.reset()
+        out = flash.step(Frame(1.0, objects([3], 50.0, y, 15.0)))
+        first = out.table[out.table['t'] == out.table['t'][0]]
+        types = set(first['goal_type'].tolist())
+        assert {GoalType.CHANGE_LEFT, GoalType.CHANGE_RIGHT} <= types
+        best = first['goal_type'][np.argmax(first['probability'])]
+        assert best in (GoalType.FOLLOW_LANE, GoalType.FOLLOW_OFFSET)
+        assert np.ptp(first['probability']) > 0.05
+
+
+class _NanFirstGoal:
+    """The bundled experts, with a NaN motion profile for the first goal row of every frame."""
+
+    def __init__(self, model):
+        self.model, self.baselines = model, model.baselines
+
+    def predict(self, inputs):
+        mean, var = self.model.predict(inputs)
+        mean = mean.copy()
+        mean[0] = np.nan
+        return mean, var
+
+
+def test_non_finite_trajectory_is_dropped_per_pair_and_counted(flash):
+    bad = Predictor(PredictorConfig(site='us101'), roadmap=flash.roadmap, model=_NanFirstGoal(flash.model))
+    flash.reset()
+    for k in range(8):
+        o = objects([3], 50.0 + 1.5 * k, -5.5, 15.0)
+        ref, out = flash.step(Frame(0.1 * k, o)), bad.step(Frame(0.1 * k, o))
+        check_contract(out, bad.cfg)
+        assert bad.last_dropped == 1 and flash.last_dropped == 0
+        n_ref = len(np.unique(ref.table['goal']))
+        goals = np.unique(out.table['goal'])
+        assert len(goals) == n_ref - 1  # only the NaN pair is gone; the agent keeps its other goals
+        post = bad.posterior(3)
+        assert set(post) == set(goals.tolist()) and all(np.isfinite(list(post.values())))
+        assert sum(post.values()) == pytest.approx(1.0)

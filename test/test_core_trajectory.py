@@ -141,3 +141,42 @@ def test_straight_rollout_is_exact_constant_velocity():
     tr = straight_rollout(agents, mean, np.ones((2, 5)), CFG)
     np.testing.assert_allclose(tr.x, agents.x[:, None] + agents.speed[:, None] * t * np.cos(agents.yaw[:, None]))
     np.testing.assert_allclose(tr.y, agents.y[:, None] + agents.speed[:, None] * t * np.sin(agents.yaw[:, None]))
+
+
+PAPER = TrajectoryConfig(paper_exact=True)
+
+
+@pytest.mark.parametrize('speed', [10.0, 15.0, 20.0, 25.0, 30.0, 35.0])
+def test_paper_mode_lane_change_is_stable_without_overshoot(speed):
+    """Paper mode (fixed 10 m lookahead, no lateral caps) on a straight 3.7-m lane change: it reaches the target
+    lane, never crosses out of it (its outer edge is 3.7 + 1.85 m) and does not swing back over the start lane."""
+    tr = run([speed], [3.7], cfg=PAPER)
+    y = tr.y[0]
+    assert y.max() < 3.7 + 0.5
+    assert y.max() < 3.7 + 1.85
+    reached = np.flatnonzero(y > 3.7 - 0.1)
+    assert reached.size and tr.t[reached[0]] < 4.0
+    assert y[reached[0]:].min() > 3.7 - 0.3  # once there it stays (no oscillation back towards the start lane)
+    assert y[-1] == pytest.approx(3.7, abs=0.05)
+    assert abs(tr.yaw[0, -1]) < 0.01
+    # no lateral cap: at highway speed the fixed 10 m lookahead asks for more than the default 6 m/s^2 limit
+    if speed >= 20.0:
+        assert np.abs(tr.lat_acc).max() > CFG.max_accel
+
+
+def test_paper_mode_ignores_the_adaptive_lookahead():
+    a = run([25.0], [3.7], cfg=TrajectoryConfig(paper_exact=True, lookahead_time=0.0))
+    b = run([25.0], [3.7], cfg=TrajectoryConfig(paper_exact=True, lookahead_time=3.0))
+    np.testing.assert_array_equal(a.y, b.y)
+    c = run([25.0], [3.7], cfg=TrajectoryConfig(paper_exact=False, lookahead_time=3.0))
+    assert np.abs(c.y - a.y).max() > 0.5
+
+
+def test_position_integrates_the_acceleration_term():
+    """Each step advances (v_k + v_k+1) dt / 2 = v dt + a dt^2 / 2 along a straight path, not v_k dt."""
+    mean = np.array([[12.0, 28.0, 48.0, 72.0, 100.0]])  # accelerating from 10 m/s
+    tr = run([10.0], [0.0], mean=mean)
+    v = tr.speed[0]
+    step = np.diff(tr.x[0])
+    np.testing.assert_allclose(step, 0.5 * (v[:-1] + v[1:]) * CFG.dt, rtol=1e-9, atol=1e-12)
+    assert np.abs(step - v[:-1] * CFG.dt).max() > 1e-3

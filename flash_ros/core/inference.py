@@ -12,13 +12,22 @@ One step, at time t, for an agent seen before:
 2. `log_likelihood`: the trajectory predicted for each goal at t-1, interpolated at
    the elapsed time, against the observation at t:
    N(x | x_hat, sx^2) N(y | y_hat, sy^2) N(phi | phi_hat, sphi^2) with phi the
-   velocity direction, times the lateral-acceleration bias
-   exp(-lam * max(max_alpha_g - max_alpha, 0)).
-3. `update`: Bayes' rule in log space (per-agent log-sum-exp), then forgetting, a mix
+   velocity direction.
+3. `log_bias`: the lateral-acceleration bias exp(-lam * max(max_alpha_g - max_alpha, 0))
+   of the trajectory predicted for each goal at t (paper, Figure 5: the bias weighs the
+   goals by the plan made now, so it also applies at an agent's first observation, where
+   the prior is uniform and the bias alone orders the goals).
+4. `update`: Bayes' rule in log space (per-agent log-sum-exp), then forgetting, a mix
    with the uniform: p = (1 - gamma) p + gamma / count, so no goal falls below
-   gamma / count. New goals have no t-1 trajectory: they get the agent's evidence
+   gamma / count (gamma > 0 is enforced by the config: a goal at probability 0 could
+   never come back). New goals have no t-1 trajectory: they get the agent's evidence
    (the prior-weighted likelihood of the surviving goals) as likelihood, which leaves
    their 1/count unchanged by the Bayes step.
+
+Guards: a pair whose likelihood or bias is not finite (a NaN trajectory, a NaN
+observation) counts as a pair without evidence this step (`update`), so a NaN never
+reaches the posterior of the agent's other goals nor the next step; the predictor
+counts such pairs (`Predictor.last_dropped`).
 """
 
 from __future__ import annotations
@@ -107,30 +116,47 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def log_likelihood(x_hat: np.ndarray, y_hat: np.ndarray, phi_hat: np.ndarray, max_lat: np.ndarray,
+def log_likelihood(x_hat: np.ndarray, y_hat: np.ndarray, phi_hat: np.ndarray,
                    x: np.ndarray, y: np.ndarray, phi: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
     """Log-likelihood (up to a constant) of the observation (x, y, phi) for each predicted pair, (m,)."""
     ex = (x - x_hat) / cfg.sigma_x
     ey = (y - y_hat) / cfg.sigma_y
     ephi = wrap_angle(phi - phi_hat) / cfg.sigma_phi
-    bias = cfg.lam * np.maximum(max_lat - cfg.max_alpha, 0.0)
-    return -0.5 * (ex * ex + ey * ey + ephi * ephi) - bias
+    return -0.5 * (ex * ex + ey * ey + ephi * ephi)
+
+
+def log_bias(max_lat: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
+    """log of the lateral-acceleration bias exp(-lam * max(max_alpha_g - max_alpha, 0)) of each pair, (m,)."""
+    return -cfg.lam * np.maximum(np.asarray(max_lat, dtype=np.float64) - cfg.max_alpha, 0.0)
 
 
 def update(prior: np.ndarray, loglik: np.ndarray, has_lik: np.ndarray, starts: np.ndarray, counts: np.ndarray,
-           cfg: InferenceConfig) -> np.ndarray:
+           cfg: InferenceConfig, bias: np.ndarray | None = None, biased: np.ndarray | None = None) -> np.ndarray:
     """Posterior (m,) from the prior, the log-likelihoods and which pairs have one, with forgetting.
 
     Pairs with `has_lik` False (new goals, no trajectory at t-1) take the agent's
-    evidence as likelihood; an agent with no likelihood at all keeps its prior.
+    evidence as likelihood. `bias` (m,) is the log lateral-acceleration bias of the
+    trajectories predicted now, applied to the pairs where `biased` (m,) is True (the
+    caller marks whole agents: those seen for the first time and those scored this
+    step). An agent with neither a likelihood nor a bias keeps its prior. Non-finite
+    likelihoods count as none and non-finite biases as 0 (see the module's guards).
     """
     m = prior.size
     if m == 0:
         return np.zeros(0)
     if not (loglik.size == has_lik.size == m and counts.sum() == m):
         raise InferenceError(f'inference: {m} priors, {loglik.size} likelihoods, {counts.sum()} pairs in segments')
-    log_prior = _log0(prior)
+    has_lik = has_lik & np.isfinite(loglik)
     seg = np.repeat(np.arange(starts.size), counts)  # x[seg] is np.repeat(x, counts), a cheaper gather
+    if bias is None or biased is None:
+        log_b = np.zeros(m)
+        any_bias = np.zeros(starts.size, bool)
+    else:
+        if bias.size != m or biased.size != m:
+            raise InferenceError(f'inference: {m} priors, {bias.size} biases, {biased.size} bias flags')
+        log_b = np.where(biased & np.isfinite(bias), bias, 0.0)
+        any_bias = np.logical_or.reduceat(biased, starts)
+    log_prior = _log0(prior)
     lik = np.where(has_lik, loglik, -np.inf)
     # evidence of the pairs that have a likelihood, normalised by their prior mass
     log_ev = _segment_logsumexp(log_prior + lik, starts, seg)
@@ -138,10 +164,10 @@ def update(prior: np.ndarray, loglik: np.ndarray, has_lik: np.ndarray, starts: n
     any_lik = np.isfinite(log_mass)
     neutral = np.where(any_lik, log_ev - np.where(any_lik, log_mass, 0.0), 0.0)
     lik = np.where(has_lik, loglik, neutral[seg])
-    log_post = log_prior + lik
+    log_post = log_prior + lik + log_b
     log_post -= _segment_logsumexp(log_post, starts, seg)[seg]
     post = np.exp(log_post)
     post /= np.add.reduceat(post, starts)[seg]  # exact renormalisation after exp rounding
-    # forgetting only where there was evidence: an agent with no likelihood this step keeps its prior
-    gamma = np.where(any_lik, cfg.gamma, 0.0)[seg]
+    # forgetting only where there was evidence: an agent with no likelihood nor bias this step keeps its prior
+    gamma = np.where(any_lik | any_bias, cfg.gamma, 0.0)[seg]
     return (1.0 - gamma) * post + gamma * (1.0 / counts)[seg]

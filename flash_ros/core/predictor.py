@@ -49,14 +49,13 @@ class _Pairs:
     y: np.ndarray
     yaw: np.ndarray  # body heading; the course (velocity direction) is yaw + arctan(tan_slip)
     tan_slip: np.ndarray
-    max_lat: np.ndarray
 
-    FIELDS = ('keys', 'prob', 'stamp', 'x', 'y', 'yaw', 'tan_slip', 'max_lat')
+    FIELDS = ('keys', 'prob', 'stamp', 'x', 'y', 'yaw', 'tan_slip')
 
     @staticmethod
     def empty(keep: int) -> _Pairs:
         z = np.zeros((0, keep))
-        return _Pairs(np.zeros(0, np.uint64), np.zeros(0), np.zeros(0), z, z, z, z, np.zeros(0))
+        return _Pairs(np.zeros(0, np.uint64), np.zeros(0), np.zeros(0), z, z, z, z)
 
     def take(self, index) -> _Pairs:
         return _Pairs(*(getattr(self, k)[index] for k in _Pairs.FIELDS))
@@ -107,6 +106,14 @@ def _runs(i0: np.ndarray) -> list[tuple[int, int, int, int]]:
         runs.append((c0, c1, int(i0[c0]), max(st, 1)))
         c0 = c1
     return runs
+
+
+def _finite_rows(traj: Trajectories) -> np.ndarray:
+    """(m,) bool: every published and stored value of the pair's trajectory is finite."""
+    total = np.zeros(len(traj))
+    for name in ('x', 'y', 'yaw', 'speed', 'tan_slip', 'lat_acc', 'cov_xx', 'cov_xy', 'cov_yy'):
+        total += getattr(traj, name).sum(axis=1)  # NaN and inf propagate through the sums (cheaper than isfinite)
+    return np.isfinite(total)
 
 
 class Predictor:
@@ -160,6 +167,7 @@ class Predictor:
         self._stamp: float | None = None
         self.last_reset = ''
         self.last_fallback = 0
+        self.last_dropped = 0
         self.last_trajectories = (np.zeros(0, np.uint64), Trajectories.empty(self._t))
 
     @property
@@ -181,6 +189,9 @@ class Predictor:
         if not np.isfinite(stamp):
             raise PredictorError(f'Predictor.step: frame stamp {frame.stamp!r} is not finite')
         self.last_reset = ''
+        #: (agent, goal) pairs dropped this step: a non-finite trajectory (left out of the output; an agent with
+        #: none left gets the CV fallback) or a non-finite likelihood (no evidence from the pair this step)
+        self.last_dropped = 0
         if self._stamp is not None:
             last = self._stamp
             if stamp < last:
@@ -205,7 +216,7 @@ class Predictor:
             keep = np.r_[True, keys[1:] != keys[:-1]]  # a duplicated goal id: keep the first
             keys, goal_agent, goal_id, goal_type = keys[keep], goal_agent[keep], goal_id[keep], goal_type[keep]
             traj = traj.take(keep)
-        prob, renew = self._infer(keys, goal_agent, agents, stamp)
+        prob, renew = self._infer(keys, goal_agent, agents, stamp, traj.max_abs_lat_acc)
         table = self._table(agents, goal_agent, goal_id, goal_type, prob, traj)
         self._remember(keys, prob, traj, renew, stamp, agents)
         self._stamp = stamp
@@ -310,6 +321,10 @@ class Predictor:
         g_agent = np.asarray(gs.agent, np.int64)
         g_id = np.asarray(gs.goal_id, np.uint32)
         g_type = np.asarray(gs.goal_type, np.uint8)
+        finite = _finite_rows(traj)
+        if not finite.all():  # guard: a non-finite trajectory is dropped here, so it reaches neither output nor state
+            self.last_dropped += int((~finite).sum())
+            traj, g_agent, g_id, g_type = traj.take(finite), g_agent[finite], g_id[finite], g_type[finite]
         off = np.ones(n, bool)
         off[g_agent] = False
         self.last_fallback = int(off.sum())
@@ -321,9 +336,12 @@ class Predictor:
             g_type = np.concatenate([g_type, np.full(idx.size, GoalType.FOLLOW_LANE, np.uint8)])
         return g_agent, g_id, g_type, traj, t_goals, t_prof
 
-    def _infer(self, keys: np.ndarray, goal_agent: np.ndarray, agents: AgentState, stamp: float
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """Posterior of every pair, and which pairs were scored (their stored trajectory is renewed)."""
+    def _infer(self, keys: np.ndarray, goal_agent: np.ndarray, agents: AgentState, stamp: float,
+               max_lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior of every pair, and which pairs were scored (their stored trajectory is renewed).
+
+        `max_lat` (m,): max |lateral acceleration| of the trajectories predicted now, for the bias (paper,
+        Figure 5), which weighs the agents seen for the first time and those scored this step."""
         if keys.size == 0:
             return np.zeros(0), np.zeros(0, bool)
         starts, counts = inference.segments(keys)
@@ -353,12 +371,19 @@ class Predictor:
 
             course_at = w0 * course(c0) + w * course(c1)
             ag = goal_agent[rows]
-            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), course_at, prev.max_lat[src],
+            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), course_at,
                                                     agents.x[ag], agents.y[ag], agents.yaw[ag], self.cfg.inference)
-        post = inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference)
+        bad = has_lik & ~np.isfinite(loglik)  # guard: no evidence from this pair this step (inference.update)
+        self.last_dropped += int(bad.sum())
+        has_lik &= ~bad
+        # the bias weighs every pair of an agent with new evidence, and of an agent with no goal from t-1 (its
+        # first observation, or none of its goals survived); a repeated stamp adds nothing
+        scored_agent = np.repeat(np.add.reduceat(has_lik.astype(np.int64), starts) > 0, counts)
+        fresh_agent = np.repeat(np.add.reduceat(matched.astype(np.int64), starts) == 0, counts)
+        post = inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference,
+                                bias=inference.log_bias(max_lat, self.cfg.inference), biased=scored_agent | fresh_agent)
         # renew the stored trajectory of new pairs and of every pair of an agent that was scored (an agent seen
         # twice at the same stamp keeps the trajectories its next observation must be compared with)
-        scored_agent = np.repeat(np.add.reduceat(has_lik.astype(np.int64), starts) > 0, counts)
         return post, ~matched | scored_agent
 
     def _table(self, agents: AgentState, goal_agent, goal_id, goal_type, prob, traj: Trajectories) -> np.ndarray:
@@ -413,8 +438,7 @@ class Predictor:
         of agents unseen this frame that are not dropped yet."""
         keep = self._keep
         new = _Pairs(keys, prob, np.full(keys.size, stamp), *(np.ascontiguousarray(getattr(traj, k)[:, :keep])
-                                                              for k in ('x', 'y', 'yaw', 'tan_slip')),
-                     traj.max_abs_lat_acc)
+                                                              for k in ('x', 'y', 'yaw', 'tan_slip')))
         old = self._pairs
         if not renew.all():
             pos = np.searchsorted(old.keys, keys[~renew])  # these keys are all in old (matched pairs)

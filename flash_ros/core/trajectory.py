@@ -4,6 +4,9 @@ A motion profile (distance along the target path at 1..5 s) says how fast; the t
 path says where. Pure pursuit turns the pair into a physically feasible trajectory:
 steering towards a point `lookahead` metres ahead on the path, accelerating towards
 the profile's speed `tau` steps ahead, under acceleration, jerk and steering limits.
+Position advances by s dt + a dt^2 / 2 per step. `paper_exact` is the paper's law as
+published: a fixed l_d = `lookahead` and no lateral-acceleration, lateral-jerk or
+steering caps (the longitudinal acceleration and jerk limits of the speed loop stay).
 All (agent, goal) pairs of a frame are integrated at once: every array is (m,) or
 (m, T+1), and the only Python loop is over the T = horizon / dt time steps.
 
@@ -210,7 +213,6 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     target_idx = np.minimum(np.arange(n) + cfg.tau, n - 1)  # speed target tau steps ahead, last one held
     v_tgt = np.ascontiguousarray(v_ref[:, target_idx].T)
     k_wb = cfg.k_steer * wheelbase
-    half_dt_wb = 0.5 * dt / wheelbase
     # loop constants as 0-d arrays: a Python float operand costs a conversion on every ufunc call (and the
     # loops pass `out` positionally, except to maximum/minimum where that is deprecated: keyword parsing is
     # measurable at ~2000 calls per rollout)
@@ -242,27 +244,42 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
         add(v_new, v, v_new)
         maximum(v_new, zero, out=v_new)  # a standing vehicle stays put (brake at standstill)
         v = v_new
-    # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see the note at the top)
+    # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see the note at the top); paper mode: fixed l_d
     # (each (T+1, m) array is built in place where it can: these passes are memory-bound)
-    ld_m = float(cfg.lookahead_time) * v_all
-    np.maximum(ld, ld_m, out=ld_m)
+    paper = bool(cfg.paper_exact)
+    if paper:
+        ld_m = np.full((n, m), float(ld))
+    else:
+        ld_m = float(cfg.lookahead_time) * v_all
+        np.maximum(ld, ld_m, out=ld_m)
     ld_pts = ld_m * inv_h  # lookahead in path points
     k_over_ld = np.divide(k_wb, ld_m, ld_m)  # tan(steer) = L kappa = L k_steer sin(err) / l_d
-    # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
-    inv_v2 = v_all * v_all
-    np.maximum(inv_v2, 1e-6, out=inv_v2)
-    np.divide(1.0, inv_v2, inv_v2)
-    bound = cfg.max_accel * wheelbase * inv_v2
-    np.minimum(bound, np.tan(cfg.max_steer), out=bound)
+    if paper:  # the paper has no lateral limits: |tan(steer)| <= k_steer L / l_d by the pursuit law alone
+        bound = np.full((n, m), np.inf)
+        step = bound
+    else:
+        # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
+        inv_v2 = v_all * v_all
+        np.maximum(inv_v2, 1e-6, out=inv_v2)
+        np.divide(1.0, inv_v2, inv_v2)
+        bound = cfg.max_accel * wheelbase * inv_v2
+        np.minimum(bound, np.tan(cfg.max_steer), out=bound)
+        step = np.multiply(cfg.max_jerk * dt * wheelbase, inv_v2, inv_v2)
     neg_bound = -bound
-    step = np.multiply(cfg.max_jerk * dt * wheelbase, inv_v2, inv_v2)
+    # distance of each step with the acceleration term: s dt + a dt^2 / 2 = (v_k + v_k+1) dt / 2 (also right
+    # when the speed stops at 0); the last row only steers
+    ds_all = np.empty((n, m))
+    np.add(v_all[:-1], v_all[1:], out=ds_all[:-1])
+    ds_all[:-1] *= 0.5 * dt
+    np.multiply(v_all[-1], dt, out=ds_all[-1])
     # minus the half-step heading change per unit tan(steer): the loop turns the conjugate heading
-    nu_gain = v_all * -half_dt_wb
-    # v dt as complex (imaginary part 0): v dt * heading is then a complex-complex product, the same
+    nu_gain = ds_all * (-0.5 / wheelbase)
+    # ds as complex (imaginary part 0): ds * heading is then a complex-complex product, the same
     # operation numpy performs for a real operand (it casts it to complex), without the cast
     v_dt_c = np.zeros((n, m), dtype=np.complex128)
-    v_dt = np.multiply(v_all, dt, v_dt_c.real)
-    f_gain = v_dt * inv_h  # progress in points per unit Re(heading * conj(segment)): v dt / h^2
+    v_dt = v_dt_c.real
+    v_dt[:] = ds_all
+    f_gain = v_dt * inv_h  # progress in points per unit Re(heading * conj(segment)): ds / h^2
     f_gain *= inv_h
 
     # lateral loop at the rear axle; the observed yaw is the velocity direction, taken as the body heading at t=0
@@ -291,7 +308,7 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     rotc = np.empty(m, dtype=np.complex128)  # conj of the half-step rotation
     frac_re, rot_re, rot_im, w_im, pr_re = frac.real, rotc.real, rotc.imag, w.imag, pr.real
     c24, c6, half, one = np.array(24.0), np.array(6.0), np.array(0.5), np.array(1.0)
-    minimum, divide, conjugate, absolute = np.minimum, np.divide, np.conjugate, np.absolute
+    minimum, divide, conjugate, absolute, fmax = np.minimum, np.divide, np.conjugate, np.absolute, np.fmax
     # per-step rows taken by one zip (cheaper than indexing a dozen arrays every step); the last step only
     # steers, so the next-state rows get a scratch row there
     next_q = itertools.chain(out_q[1:], [np.empty(m, np.complex128)])
@@ -304,7 +321,7 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     for k, (ld_k, kol_k, st, nb_k, b_k, tan_k, nu_k, vdt_k, fg_k, q_next, hc_next) in enumerate(steps):
         # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
         add(f, ld_k, g)
-        maximum(g, zero, out=g)
+        fmax(g, zero, out=g)  # fmax: a NaN pair (non-finite input) indexes point 0 and stays NaN, never out of range
         # segment index i = min(trunc(g), last_seg), as a float (exact), and the position g - i within it
         minimum(g, last_f, out=gm)
         trunc(gm, i_f)
@@ -324,8 +341,8 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
         if k == n - 1:
             break
         # bicycle step along the mid-step heading; the half-step rotation by its 4th-order series
-        # (|dtheta| <= v dt tan(max_steer) / L, well inside its accuracy); u is minus the angle, so
-        # the series gives conj(rot) directly: (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
+        # (|dtheta| <= ds tan(max_steer) / L, or ds k_steer / l_d in paper mode: inside its accuracy); u is
+        # minus the angle, so the series gives conj(rot) directly: (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
         multiply(nu_k, tan_d, u)
         multiply(u, u, u2)
         divide(u2, c24, c)
@@ -354,8 +371,8 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     # heading increments summed along time in the loops' (step, pair) layout, one row at a time (numpy's
     # cumsum runs one pair at a time over 50 steps, slower than 50 calls over all pairs); the same products
     # and the same sequential sums as np.cumsum
-    dyaw = v_all[:-1] * out_tan[:-1]
-    dyaw *= 2.0 * half_dt_wb
+    dyaw = ds_all[:-1] * out_tan[:-1]
+    dyaw /= wheelbase
     for k in range(1, n - 1):
         add(dyaw[k - 1], dyaw[k], out=dyaw[k])
     dyaw += yaw0
