@@ -27,6 +27,7 @@ predictor:
       rear_ratio: 0.5
       lateral_sigma0: 0.1
       lateral_sigma_rate: 0.26
+      calibrated: true      # covariances x the per-horizon scale of <model dir>/calibration.json, if there
     inference:
       sigma_x: 0.4
       sigma_y: 0.4

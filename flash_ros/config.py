@@ -41,6 +41,8 @@ class TrajectoryConfig:
     rear_ratio: float = _f(0.5, 0.0, 1.0, 'rear axle to centre of mass L_r = ratio * L')
     lateral_sigma0: float = _f(0.1, 0.0, 10.0, 'lateral sd at t=0 [m] (validation split, docs/core.md)')
     lateral_sigma_rate: float = _f(0.26, 0.0, 10.0, 'growth of lateral sd per second [m/s]')
+    calibrated: bool = _f(True, doc='scale the Flash position covariances by the per-horizon factors of '
+                          '<model dir>/calibration.json (flash_ros.core.calibration); no file = no scaling')
 
 
 @dataclass

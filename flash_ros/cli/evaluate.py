@@ -56,10 +56,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--data', help='data label for the report (default: from metadata / file name)')
     ap.add_argument('--json', metavar='OUT', help='write the JSON report')
     ap.add_argument('--markdown', metavar='OUT', help='write the Markdown report')
-    ap.add_argument('--plots', metavar='DIR', help='write eval_rmse.png, eval_runtime.png, eval_scene.png')
+    ap.add_argument('--plots', metavar='DIR', help='write eval_rmse.png, eval_runtime.png, eval_reliability.png, '
+                    'eval_scene.png')
     ap.add_argument('--scene-frame', type=int, default=None,
                     help='frame number of the qualitative scene picture (default: the busiest prediction time)')
     ap.add_argument('--scene-xlim', default=None, metavar='X0,X1', help='map x range [m] of the scene picture')
+    ap.add_argument('--accel-limit', type=float, default=None, metavar='M_S2',
+                    help='feasibility check: |acceleration| limit [m/s^2] (default 8)')
+    ap.add_argument('--jerk-limit', type=float, default=None, metavar='M_S3',
+                    help='feasibility check: |jerk| limit [m/s^3] (default 10)')
     ap.add_argument('--title', default='Evaluation')
     ap.add_argument('--quiet', action='store_true', help='no progress bar, no table')
     return ap
@@ -76,6 +81,15 @@ def _config(args):
     if args.config:
         return load_config(args.config, overrides)
     return from_flat(overrides, '--set') if overrides else PredictorConfig()
+
+
+def _limits(args) -> tuple[float, float]:
+    from flash_ros.evaluation.feasibility import ACCEL_LIMIT, JERK_LIMIT
+    a = ACCEL_LIMIT if args.accel_limit is None else args.accel_limit
+    j = JERK_LIMIT if args.jerk_limit is None else args.jerk_limit
+    if not (a > 0 and j > 0):
+        raise EvaluationError(f'--accel-limit and --jerk-limit must be > 0, got {a} and {j}')
+    return a, j
 
 
 def _parse_value(v: str):
@@ -127,7 +141,8 @@ def busiest(frame_no: int | None):
 
 def write_plots(ev, doc: dict, out: Path, title: str, xlim: tuple[float, float] | None = None) -> list[Path]:
     from flash_ros.evaluation import plots
-    written = [plots.plot_rmse(doc, out / 'eval_rmse.png', title), plots.plot_runtime(doc, out / 'eval_runtime.png')]
+    written = [plots.plot_rmse(doc, out / 'eval_rmse.png', title), plots.plot_runtime(doc, out / 'eval_runtime.png'),
+               plots.plot_reliability(doc, out / 'eval_reliability.png')]
     for (i, pos), tables in sorted(ev.kept.items()):
         if 'flash' not in tables:
             continue
@@ -210,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
         ev = evaluate_scenes(scenes, methods=methods, cfg=cfg, mode=args.mode, split=args.split, stride=args.stride,
                              isolate=args.isolate, full_horizon=args.full_horizon, jobs=args.jobs, recorded=recorded,
                              recorded_method=args.recorded_method,
-                             keep=busiest(args.scene_frame) if args.plots else None, progress=not args.quiet)
+                             keep=busiest(args.scene_frame) if args.plots else None, progress=not args.quiet,
+                             limits=_limits(args))
     except _input_errors() as exc:
         print(f'evaluate: {exc}', file=sys.stderr)
         return 2

@@ -142,6 +142,12 @@ class Predictor:
             from flash_ros.profiles.experts import load_baselines
             self._baselines = load_baselines(self.cfg.model_dir or None)
         self._t = time_grid(self.cfg.trajectory)
+        #: (T+1,) factor of the Flash covariances from calibration.json, None = not scaled
+        self._cov_factor = None
+        if self.cfg.method == 'flash' and self.cfg.trajectory.calibrated:
+            from flash_ros.core.calibration import load_scale, scale_on_grid
+            scale = load_scale(self.cfg.model_dir or None)
+            self._cov_factor = None if scale is None else scale_on_grid(scale, self._t)
         n_out = int(np.floor(self.cfg.trajectory.horizon / self.cfg.output_dt + 1e-9))
         self._t_out = (np.arange(1, n_out + 1) * self.cfg.output_dt).astype(np.float64)
         # trajectory columns kept for the next likelihood: up to the longest elapsed time that is not a reset
@@ -318,6 +324,9 @@ class Predictor:
         t_prof = time.perf_counter() - tp
         t_goals = tp - tg
         traj = rollout(agents, gs, mean, var, self.cfg.trajectory)
+        if self._cov_factor is not None:
+            for name in ('cov_xx', 'cov_xy', 'cov_yy'):
+                getattr(traj, name)[:] *= self._cov_factor
         g_agent = np.asarray(gs.agent, np.int64)
         g_id = np.asarray(gs.goal_id, np.uint32)
         g_type = np.asarray(gs.goal_type, np.uint8)

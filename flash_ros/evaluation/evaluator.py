@@ -44,8 +44,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core.frame import Frame, Predictions
+from flash_ros.core.frame import Frame, GoalType, Predictions
 from flash_ros.data import protocol as P
+from flash_ros.evaluation import calibration, feasibility
+from flash_ros.evaluation.feasibility import ACCEL_LIMIT, JERK_LIMIT
+
+#: (acceleration [m/s^2], jerk [m/s^3]) limits of the feasibility check
+Limits = tuple[float, float]
+LIMITS: Limits = (ACCEL_LIMIT, JERK_LIMIT)
 
 #: Truth rows built from frames: what the scorer needs of a track.
 TRUTH_DTYPE = np.dtype([
@@ -281,6 +287,7 @@ class Windows:
     valid: np.ndarray  # (n, 25)
     change: np.ndarray  # (n,)
     heading: np.ndarray  # (n,) yaw at the prediction time [rad]
+    start: np.ndarray  # (n, 2) true position at the prediction time [m]
 
     def __len__(self) -> int:
         return self.row.size
@@ -304,8 +311,9 @@ def scene_windows(scene: Scene, split: str | None, stride: int, full_horizon: bo
     if full_horizon:
         keep = valid[:, -1]
         idx, pos, true, valid = idx[keep], pos[keep], true[keep], valid[keep]
+    start = np.stack([scene.rows['x'][idx], scene.rows['y'][idx]], axis=1).astype(np.float64)
     return Windows(row=idx, pos=pos, vehicle=scene.rows['vehicle'][idx].astype(np.int64), true=true, valid=valid,
-                   change=scene.change[idx], heading=scene.rows['yaw'][idx].astype(np.float64))
+                   change=scene.change[idx], heading=scene.rows['yaw'][idx].astype(np.float64), start=start)
 
 
 # --------------------------------------------------------------------------- scoring
@@ -327,14 +335,21 @@ class Scores:
     goals: np.ndarray  # (n,) number of goals predicted
     lon: np.ndarray  # (n, 5) signed along-heading error of the most likely trajectory
     lat: np.ndarray  # (n, 5) signed across-heading error
+    d2: np.ndarray  # (n, 5) squared Mahalanobis distance of the truth under the most likely goal's covariance
+    mix95: np.ndarray  # (n, 5) 1 / 0: the truth is inside the mixture's 95 % region (NaN: not reached)
+    ml_change: np.ndarray  # (n,) bool: the most likely goal is a lane change
+    viol: np.ndarray  # (n, 4) violating steps of the most likely trajectory (feasibility.KINDS)
+    vsteps: np.ndarray  # (n, 2) acceleration and jerk samples judged
 
-    FIELDS = ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals', 'lon', 'lat')
+    FIELDS = ('ml', 'min_ade', 'min_fde', 'nll', 'found', 'goals', 'lon', 'lat', 'd2', 'mix95', 'ml_change', 'viol',
+              'vsteps')
 
     @staticmethod
     def empty(n: int) -> Scores:
         nan = np.full((n, 5), np.nan)
         return Scores(nan, nan.copy(), nan.copy(), nan.copy(), np.zeros(n, bool), np.zeros(n, np.int64), nan.copy(),
-                      nan.copy())
+                      nan.copy(), nan.copy(), nan.copy(), np.zeros(n, bool), np.zeros((n, 4), np.int64),
+                      np.zeros((n, 2), np.int64))
 
     def put(self, where: np.ndarray, other: Scores) -> None:
         for k in self.FIELDS:
@@ -389,13 +404,16 @@ def mixture_arrays(table: np.ndarray, vehicles: np.ndarray):
 
 
 def score_table(table: np.ndarray, vehicles: np.ndarray, true: np.ndarray, valid: np.ndarray,
-                where: str = '', heading: np.ndarray | None = None) -> Scores:
+                where: str = '', heading: np.ndarray | None = None, start: np.ndarray | None = None,
+                limits: Limits = LIMITS) -> Scores:
     """Score one prediction table against the windows (vehicles, true, valid) of its time.
 
     `heading` (n,) [rad]: the vehicles' yaw at the prediction time, for the along / across split
-    of the error (NaN without it).
+    of the error (NaN without it). `start` (n, 2): the true positions at the prediction time, the
+    first point of the feasibility check (`limits` = acceleration and jerk limits; zero counts
+    without it).
     """
-    pred, prob, cov, goal_valid, _ = mixture_arrays(table, vehicles)
+    pred, prob, cov, goal_valid, goal_type = mixture_arrays(table, vehicles)
     n = vehicles.size
     try:
         mm = P.multimodal_errors(pred, prob, cov, goal_valid, true, valid)
@@ -416,8 +434,24 @@ def score_table(table: np.ndarray, vehicles: np.ndarray, true: np.ndarray, valid
         c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
         lon = np.where(ok, d[..., 0] * c + d[..., 1] * s, np.nan)
         lat = np.where(ok, -d[..., 0] * s + d[..., 1] * c, np.nan)
+    rows = np.flatnonzero(found)
+    ml_cov = np.tile(np.eye(2), (n, 5, 1, 1))
+    ml_cov[rows] = cov[rows, ml_goal[found]][:, h]
+    d2 = np.where(ok, calibration.mahalanobis2(np.where(ok[..., None], d, 0.0), ml_cov), np.nan)
+    mix = calibration.mixture_inside95(pred[:, :, h], cov[:, :, h], prob, goal_valid,
+                                       np.where(np.isfinite(true[:, h]), true[:, h], np.nan))
+    mix = np.where(ok, mix, np.nan)
+    ml_change = np.zeros(n, bool)
+    ml_change[rows] = np.isin(goal_type[rows, ml_goal[found]], (GoalType.CHANGE_LEFT, GoalType.CHANGE_RIGHT))
+    if start is None:
+        viol, vsteps = np.zeros((n, 4), np.int64), np.zeros((n, 2), np.int64)
+    else:
+        pts_ok = np.isfinite(ml_pred).all(axis=2) & found[:, None]
+        viol, vsteps = feasibility.violations(start, ml_pred, pts_ok, heading if heading is not None else np.zeros(n),
+                                              SCORE_DT, accel_limit=limits[0], jerk_limit=limits[1])
     return Scores(ml=ml, min_ade=mm['min_ade'], min_fde=mm['min_fde'], nll=mm['nll'], found=found,
-                  goals=goal_valid.sum(axis=1), lon=lon, lat=lat)
+                  goals=goal_valid.sum(axis=1), lon=lon, lat=lat, d2=d2, mix95=mix, ml_change=ml_change, viol=viol,
+                  vsteps=vsteps)
 
 
 # --------------------------------------------------------------------------- running predictors
@@ -505,7 +539,8 @@ def default_factory(cfg: PredictorConfig, roadmap=None, model=None) -> Predictor
 
 
 def execute_runs(scene: Scene, wins: Windows, runs: Sequence[Run], predictor, where: str,
-                 keep_tables: set[int] | None = None, progress=None) -> tuple[Scores, Timing, dict[int, Predictions]]:
+                 keep_tables: set[int] | None = None, progress=None,
+                 limits: Limits = LIMITS) -> tuple[Scores, Timing, dict[int, Predictions]]:
     """Execute runs with one predictor; returns scores for every window (NaN where no run scored it)."""
     scores = Scores.empty(len(wins))
     timing = Timing()
@@ -539,7 +574,8 @@ def execute_runs(scene: Scene, wins: Windows, runs: Sequence[Run], predictor, wh
                 if run.vehicle is not None:
                     sel = sel[wins.vehicle[sel] == run.vehicle]
                 scores.put(sel, score_table(out.table, wins.vehicle[sel], wins.true[sel], wins.valid[sel],
-                                            f'{where} frame {scene.frame_no[pos]}', wins.heading[sel]))
+                                            f'{where} frame {scene.frame_no[pos]}', wins.heading[sel],
+                                            wins.start[sel], limits))
                 if keep_tables is not None and pos in keep_tables and run.vehicle is None:
                     kept[pos] = out
         timing.wall_s += time.perf_counter() - t0
@@ -549,7 +585,8 @@ def execute_runs(scene: Scene, wins: Windows, runs: Sequence[Run], predictor, wh
 
 
 def score_recorded(scene: Scene, wins: Windows, predictions: Iterable[Predictions], where: str,
-                   keep_tables: set[int] | None = None) -> tuple[Scores, Timing, dict[int, Predictions]]:
+                   keep_tables: set[int] | None = None,
+                   limits: Limits = LIMITS) -> tuple[Scores, Timing, dict[int, Predictions]]:
     """Score a recorded prediction stream: each message counts at the frame of its stamp."""
     stamps = scene.stamps
     scores = Scores.empty(len(wins))
@@ -568,7 +605,7 @@ def score_recorded(scene: Scene, wins: Windows, predictions: Iterable[Prediction
         if sl.stop > sl.start:
             scores.put(np.arange(sl.start, sl.stop),
                        score_table(pred.table, wins.vehicle[sl], wins.true[sl], wins.valid[sl],
-                                   f'{where} stamp {pred.stamp:.3f}', wins.heading[sl]))
+                                   f'{where} stamp {pred.stamp:.3f}', wins.heading[sl], wins.start[sl], limits))
             if keep_tables is not None and pos in keep_tables:
                 kept[pos] = pred
     if seen == 0:
@@ -586,7 +623,8 @@ def _worker(task):
     cache = _JOB.setdefault('predictors', {})
     if method not in cache:
         cache[method] = factory(method)
-    scores, timing, _ = execute_runs(scene, wins, runs[method][i0:i1], cache[method], f'{scene.name} [{method}]')
+    scores, timing, _ = execute_runs(scene, wins, runs[method][i0:i1], cache[method], f'{scene.name} [{method}]',
+                                     limits=_JOB['limits'])
     sel = np.flatnonzero(scores.found | np.isfinite(scores.ml).any(axis=1))
     return method, i0, i1, sel, scores.take(sel), timing
 
@@ -612,7 +650,8 @@ def merge_runs(runs: list[Run]) -> list[Run]:
 
 def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: PredictorFactory, *, mode: str,
                 isolate: bool = False, jobs: int = 1, keep_tables: set[int] | None = None,
-                progress_desc: str | None = None) -> tuple[dict[str, Scores], dict[str, Timing], dict]:
+                progress_desc: str | None = None,
+                limits: Limits = LIMITS) -> tuple[dict[str, Scores], dict[str, Timing], dict]:
     """Run every method over the scene's windows; returns scores, timings and kept tables (pos -> Predictions)."""
     from tqdm import tqdm
     base = plan_runs(scene, wins, mode, isolate)
@@ -627,7 +666,8 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
     try:
         if jobs <= 1 or not base:
             for m in methods:
-                s, t, k = execute_runs(scene, wins, runs[m], factory(m), f'{scene.name} [{m}]', keep_tables, bar)
+                s, t, k = execute_runs(scene, wins, runs[m], factory(m), f'{scene.name} [{m}]', keep_tables, bar,
+                                       limits)
                 scores[m], timings[m], kept[m] = s, t, k
         else:
             import multiprocessing as mp
@@ -638,7 +678,7 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
                 bounds = np.linspace(0, len(runs[m]), n_chunks + 1).astype(int)
                 tasks += [(m, int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
             _JOB.clear()
-            _JOB.update(scene=scene, wins=wins, runs=runs, factory=factory)
+            _JOB.update(scene=scene, wins=wins, runs=runs, factory=factory, limits=limits)
             ctx = mp.get_context('fork')
             with ctx.Pool(jobs, initializer=_limit_threads) as pool:
                 for m, a, b, sel, s, t in pool.imap_unordered(_worker, tasks):
@@ -651,7 +691,8 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
                 for m in methods:
                     pick = [r for r in base if set(int(p) for p in r.score_at) & keep_tables and r.vehicle is None]
                     if pick:
-                        _, _, kept[m] = execute_runs(scene, wins, pick, factory(m), f'{scene.name} [{m}]', keep_tables)
+                        _, _, kept[m] = execute_runs(scene, wins, pick, factory(m), f'{scene.name} [{m}]', keep_tables,
+                                                     limits=limits)
     finally:
         bar.close()
     return scores, timings, kept
@@ -667,8 +708,13 @@ def _limit_threads() -> None:
 
 # --------------------------------------------------------------------------- summaries
 
-def summarise(scores: dict[str, Scores], mask: np.ndarray, ref: str = 'cv') -> dict:
-    """Metrics of every method over the windows in `mask` (those every method predicted)."""
+def summarise(scores: dict[str, Scores], mask: np.ndarray, ref: str = 'cv', change: np.ndarray | None = None,
+              limits: Limits = LIMITS) -> dict:
+    """Metrics of every method over the windows in `mask` (those every method predicted).
+
+    `change` (the windows' change-lane labels) adds `true_goal_share`: the share of windows whose most likely
+    goal has the family of the label (a lane change for a change-lane window, a follow goal otherwise).
+    """
     out = {}
     for m, s in scores.items():
         rmse, counts = P.aggregate(s.ml[mask], 'rmse')
@@ -677,7 +723,14 @@ def summarise(scores: dict[str, Scores], mask: np.ndarray, ref: str = 'cv') -> d
                   'min_fde': P.aggregate(s.min_fde[mask])[0], 'nll': P.aggregate(s.nll[mask])[0],
                   'counts': counts, 'goals_mean': float(s.goals[mask].mean()) if mask.any() else math.nan,
                   'rmse_lon': P.aggregate(s.lon[mask], 'rmse')[0], 'bias_lon': P.aggregate(s.lon[mask])[0],
-                  'rmse_lat': P.aggregate(s.lat[mask], 'rmse')[0]}
+                  'rmse_lat': P.aggregate(s.lat[mask], 'rmse')[0],
+                  'coverage_50': calibration.coverage(s.d2[mask], calibration.Q50),
+                  'coverage_95': calibration.coverage(s.d2[mask], calibration.Q95),
+                  'coverage_mixture_95': P.aggregate(s.mix95[mask])[0],
+                  'violations': feasibility.summary(s.viol[mask], s.vsteps[mask], accel_limit=limits[0],
+                                                    jerk_limit=limits[1])}
+        if change is not None:
+            out[m]['true_goal_share'] = float((s.ml_change[mask] == change[mask]).mean()) if mask.any() else math.nan
     if ref in out:
         for m in out:
             with np.errstate(invalid='ignore', divide='ignore'):
@@ -715,19 +768,40 @@ class Evaluation:
     def full_horizon(self) -> np.ndarray:
         return np.concatenate([w.valid[:, -1] for w in self.windows]) if self.windows else np.zeros(0, bool)
 
+    def limits(self) -> Limits:
+        s = self.settings
+        return float(s.get('accel_limit', ACCEL_LIMIT)), float(s.get('jerk_limit', JERK_LIMIT))
+
+    def truth_violations(self) -> tuple[np.ndarray, np.ndarray]:
+        """(counts (n, 4), steps (n, 2)) of the true future of every window, judged as the predictions are."""
+        parts = [feasibility.violations(w.start, w.true, w.valid, w.heading, SCORE_DT, accel_limit=self.limits()[0],
+                                        jerk_limit=self.limits()[1]) for w in self.windows]
+        if not parts:
+            return np.zeros((0, 4), np.int64), np.zeros((0, 2), np.int64)
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
     def report(self) -> dict:
         """The JSON report (see docs/evaluation.md)."""
         common = self.common()
         change = self.change()
         scene_of = self.scene_index()
+        truth = self.truth_violations()
+
+        def stratum(mask):
+            return _stratum(self.scores, mask, change, truth, self.limits())
+
         doc = {'windows': int(common.sum()), 'windows_total': int(common.size),
                'windows_full_horizon': int((common & self.full_horizon()).sum()),
                'data': sorted({s.data for s in self.scenes}), 'inputs': [s.name for s in self.scenes],
-               'settings': self.settings, 'methods': _jsonable(summarise(self.scores, common)),
-               'strata': {'follow_lane': _stratum(self.scores, common & ~change),
-                          'change_lane': _stratum(self.scores, common & change)},
+               'settings': self.settings,
+               'methods': _jsonable(summarise(self.scores, common, change=change, limits=self.limits())),
+               'ground_truth': _jsonable(_truth_block(truth, common, self.limits())),
+               'calibration': {'levels': calibration.LEVELS.tolist(),
+                               'reliability': {m: _jsonable(calibration.reliability(s.d2[common]))
+                                               for m, s in self.scores.items()}},
+               'strata': {'follow_lane': stratum(common & ~change), 'change_lane': stratum(common & change)},
                'by_site': {}, 'by_input': {},
-               'full_horizon': _stratum(self.scores, common & self.full_horizon()),
+               'full_horizon': stratum(common & self.full_horizon()),
                'missing': {m: int((~s.found).sum()) for m, s in self.scores.items()},
                'runtime': {m: {'steps': t.steps, 'wall_s': t.wall_s,
                                'ms_per_step': 1000.0 * t.wall_s / max(t.steps, 1),
@@ -737,14 +811,24 @@ class Evaluation:
                'notes': sorted({n for s in self.scenes for n in s.notes})}
         for site in sorted({s.site for s in self.scenes}):
             sel = np.isin(scene_of, [i for i, s in enumerate(self.scenes) if s.site == site])
-            doc['by_site'][site] = _stratum(self.scores, common & sel)
+            doc['by_site'][site] = stratum(common & sel)
         for i, s in enumerate(self.scenes):
-            doc['by_input'][s.name] = _stratum(self.scores, common & (scene_of == i))
+            doc['by_input'][s.name] = stratum(common & (scene_of == i))
         return doc
 
 
-def _stratum(scores: dict[str, Scores], mask: np.ndarray) -> dict:
-    return {'windows': int(mask.sum()), 'methods': _jsonable(summarise(scores, mask))}
+def _truth_block(truth: tuple[np.ndarray, np.ndarray], mask: np.ndarray, limits: tuple[float, float]) -> dict:
+    return {'violations': feasibility.summary(truth[0][mask], truth[1][mask], accel_limit=limits[0],
+                                              jerk_limit=limits[1])}
+
+
+def _stratum(scores: dict[str, Scores], mask: np.ndarray, change: np.ndarray | None = None,
+             truth: tuple[np.ndarray, np.ndarray] | None = None,
+             limits: Limits = LIMITS) -> dict:
+    out = {'windows': int(mask.sum()), 'methods': _jsonable(summarise(scores, mask, change=change, limits=limits))}
+    if truth is not None:
+        out['ground_truth'] = _jsonable(_truth_block(truth, mask, limits))
+    return out
 
 
 def _jsonable(x):
@@ -767,7 +851,7 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
                     full_horizon: bool = False, jobs: int = 1, recorded: dict[int, Iterable] | None = None,
                     recorded_method: str = 'flash',
                     keep: Callable[[Scene, Windows], set[int]] | None = None,
-                    progress: bool = True) -> Evaluation:
+                    progress: bool = True, limits: Limits = LIMITS) -> Evaluation:
     """Evaluate scenes; `recorded[i]` (prediction stream of scene i) replaces running `recorded_method`.
 
     Sites differ between scenes, so the default factory builds predictors per scene with
@@ -806,11 +890,11 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
                 c.features.max_side = 0
             fac = default_factory(c)
         s, t, k = run_methods(scene, wins, run_m, fac, mode=mode, isolate=isolate == 'exact', jobs=jobs,
-                              keep_tables=keep_pos,
-                              progress_desc=None if progress else '') if run_m else ({}, {}, {})
+                              keep_tables=keep_pos, progress_desc=None if progress else '',
+                              limits=limits) if run_m else ({}, {}, {})
         if recorded is not None and i in recorded:
             s[recorded_method], t[recorded_method], k[recorded_method] = score_recorded(
-                scene, wins, recorded[i], f'{scene.name} [recorded]', keep_pos)
+                scene, wins, recorded[i], f'{scene.name} [recorded]', keep_pos, limits)
         for m in methods:
             all_scores[m].append(s[m])
             timings[m].add(t[m])
@@ -818,7 +902,7 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
             for pos, pred in tables.items():
                 kept.setdefault((i, pos), {})[m] = pred
     settings = {'mode': mode, 'split': split or 'all', 'stride': stride, 'isolate': isolate,
-                'full_horizon': full_horizon,
+                'full_horizon': full_horizon, 'accel_limit': limits[0], 'jerk_limit': limits[1],
                 'recorded': recorded_method if recorded is not None else None, 'jobs': jobs}
     return Evaluation(scenes=list(scenes), windows=wins_list,
                       scores={m: Scores.concat(v) for m, v in all_scores.items()}, timings=timings,

@@ -40,6 +40,30 @@ def plot_rmse(report: dict, path: str | Path, title: str = '') -> Path:
     return _save(fig, path)
 
 
+def plot_reliability(report: dict, path: str | Path, title: str = '') -> Path:
+    """Reliability of the most likely goal's ellipses: share of truths inside against the nominal level, per horizon."""
+    cal = report['calibration']
+    levels = np.asarray(cal['levels'], float)
+    methods = list(cal['reliability'])
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 4), dpi=110, squeeze=False)
+    cmap = plt.get_cmap('viridis')
+    for ax, m in zip(axes[0], methods, strict=True):
+        rel = np.array([[np.nan if v is None else v for v in row] for row in cal['reliability'][m]], float)
+        for h in range(rel.shape[1]):
+            ax.plot(levels, rel[:, h], 'o-', ms=3, color=cmap(h / 4.0), label=f'{h + 1} s')
+        ax.plot([0, 1], [0, 1], 'k:', lw=1, label='calibrated')
+        ax.set_xlabel('nominal level of the ellipse')
+        ax.set_ylabel('share of the truth inside')
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.set_title(f'{m}, most likely goal', fontsize=9)
+        ax.legend(fontsize=7)
+    fig.suptitle(title or f'{", ".join(report["data"])}: {report["windows"]} windows, {report["settings"]["split"]} '
+                 f'split', fontsize=9)
+    return _save(fig, path)
+
+
 def plot_runtime(report: dict, path: str | Path, title: str = '') -> Path:
     """Stacked bar: mean milliseconds per predictor step of each component, per method."""
     fig, ax = plt.subplots(figsize=(6, 4), dpi=110)

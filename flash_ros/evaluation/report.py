@@ -34,6 +34,45 @@ def metric_table(methods: dict, key: str, counts: bool = False) -> list[str]:
     return lines
 
 
+def calibration_table(doc: dict) -> list[str]:
+    """Share of the truth inside the predicted 50 % / 95 % regions at 1..5 s, one row per method and region."""
+    lines = ['| method | region | 1 s | 2 s | 3 s | 4 s | 5 s |', '|---|---|---|---|---|---|---|']
+    for m, r in doc['methods'].items():
+        for key, label in (('coverage_50', 'most likely goal, 50 % ellipse'),
+                           ('coverage_95', 'most likely goal, 95 % ellipse'),
+                           ('coverage_mixture_95', 'mixture, 95 % region')):
+            if key in r:
+                lines.append(f'| {m} | {label} | ' + ' | '.join(_pct(v) for v in r[key]) + ' |')
+    return lines
+
+
+def violations_table(doc: dict) -> list[str]:
+    """Violating steps and trajectories with any, longitudinal and lateral, per method and for the ground truth."""
+    rows = [(m, r['violations']) for m, r in doc['methods'].items() if 'violations' in r]
+    if 'ground_truth' in doc:
+        rows.append(('ground truth', doc['ground_truth']['violations']))
+    if not rows:
+        return []
+    v0 = rows[0][1]
+    lines = [f'Limits: |acceleration| > {v0["accel_limit"]:g} m/s^2, |jerk| > {v0["jerk_limit"]:g} m/s^3, on the '
+             f'scored 5 Hz points of the most likely trajectory (and of the truth); steps violating (share of the '
+             f'steps judged) and trajectories with any violation (share).', '',
+             '| trajectories | lon. accel steps | lat. accel steps | lon. jerk steps | lat. jerk steps | with any '
+             'accel (lon / lat) | with any jerk (lon / lat) | with any |', '|---|---|---|---|---|---|---|---|']
+    for name, v in rows:
+        cells = [f'{v[k]["steps"]} ({_pct(v[k]["share_steps"], 2)})' for k in
+                 ('lon_accel', 'lat_accel', 'lon_jerk', 'lat_jerk')]
+        acc = f'{_pct(v["lon_accel"]["share_trajectories"])} / {_pct(v["lat_accel"]["share_trajectories"])}'
+        jerk = f'{_pct(v["lon_jerk"]["share_trajectories"])} / {_pct(v["lat_jerk"]["share_trajectories"])}'
+        lines.append(f'| {name} ({v["trajectories"]}) | ' + ' | '.join(cells)
+                     + f' | {acc} | {jerk} | {_pct(v["share_trajectories_any"])} |')
+    return lines
+
+
+def _pct(v, nd=1) -> str:
+    return '-' if v is None else f'{100.0 * v:.{nd}f} %'
+
+
 def settings_line(doc: dict) -> str:
     s = doc['settings']
     mode = ('protocol (each window from an empty posterior 3 s before t)' if s['mode'] == 'protocol'
@@ -60,6 +99,13 @@ def markdown(doc: dict, title: str = 'Evaluation', command: str | None = None) -
         out += [f'Code: commit {doc["code"]}.', '']
     for key, label in METRICS:
         out += [f'## {label}', ''] + metric_table(doc['methods'], key, counts=key == 'rmse') + ['']
+    if any('coverage_95' in r for r in doc['methods'].values()):
+        out += ['## Calibration: share of the truth inside the predicted regions', ''] + calibration_table(doc) + ['']
+    if any('violations' in r for r in doc['methods'].values()):
+        out += ['## Physical feasibility: acceleration and jerk limit violations', ''] + violations_table(doc) + ['']
+    if any('true_goal_share' in r for r in doc['methods'].values()):
+        out += ['Most likely goal of the true family (lane change or not): '
+                + ', '.join(f'{m} {_pct(r.get("true_goal_share"))}' for m, r in doc['methods'].items()) + '.', '']
     out += ['## Strata (RMSE of the most likely trajectory [m])', '']
     for name, st in doc['strata'].items():
         out += [f'### {name.replace("_", " ")} ({st["windows"]} windows)', ''] + metric_table(st['methods'], 'rmse',
