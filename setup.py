@@ -41,6 +41,7 @@ setup(
             'ngsim_to_bag = flash_ros.cli.ngsim_to_bag:main',
             'replay = flash_ros.cli.replay:main',
             'evaluate = flash_ros.cli.evaluate:main',
+            'calibrate = flash_ros.cli.calibrate:main',
             'train = flash_ros.cli.train:main',
             'eval_profiles = flash_ros.cli.eval_profiles:main',
             'build_maps = flash_ros.cli.build_maps:main',
