@@ -25,6 +25,7 @@ from flash_ros.profiles.layout import (
     N_EGO,
     N_FRONT,
     N_SIDE,
+    SIDE_FIELDS,
     SIDE_START,
     expert_index,
     expert_spec,
@@ -96,6 +97,7 @@ def test_side_agents_are_in_the_target_lane_and_routing_matches_counts(scene):
     assert np.all(inputs.change[is_change])
     assert not np.any(inputs.change[np.isin(goals.goal_type, (GoalType.FOLLOW_LANE, GoalType.FOLLOW_OFFSET))])
     np.testing.assert_array_equal(inputs.expert, expert_index(inputs.change, inputs.n_front, inputs.n_side))
+    sides = 0
     for r in np.flatnonzero(inputs.change):
         a = goals.agent[r]
         side = nb.side[r][nb.side_valid[r]]
@@ -105,8 +107,17 @@ def test_side_agents_are_in_the_target_lane_and_routing_matches_counts(scene):
             lon = (agents.x[j] - agents.x[a]) * np.cos(agents.yaw[a]) + (agents.y[j] - agents.y[a]) * np.sin(
                 agents.yaw[a])
             assert inputs.x[r, SIDE_START + k * N_SIDE] == (1.0 if lon >= 0 else -1.0)
+            # which neighbouring side (paper): left for a change to the left, right for a change to the right
+            left = inputs.x[r, SIDE_START + k * N_SIDE + SIDE_FIELDS.index('left')]
+            want = {GoalType.CHANGE_LEFT: 1.0, GoalType.CHANGE_RIGHT: -1.0}.get(int(goals.goal_type[r]))
+            if want is None:  # ENTER / EXIT: the side of the offset across the heading
+                want = 1.0 if -(agents.x[j] - agents.x[a]) * np.sin(agents.yaw[a]) + (agents.y[j] - agents.y[a]) * \
+                    np.cos(agents.yaw[a]) >= 0 else -1.0
+            assert left == want, f'row {r}: side agent {j} on side {left}, goal type {goals.goal_type[r]}'
+            sides += 1
         spec = expert_spec(int(inputs.expert[r]))
         assert spec.change and spec.n_front == inputs.n_front[r] and spec.n_side == inputs.n_side[r]
+    assert sides > 20
     # follow rows have no side features at all
     follow = ~inputs.change
     assert np.all(inputs.x[follow, SIDE_START:] == 0)

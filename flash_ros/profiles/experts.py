@@ -74,6 +74,9 @@ class Expert:
 
     def __post_init__(self) -> None:
         cols = EXPERTS[self.index].columns
+        legacy = EXPERTS[self.index].legacy_columns
+        if self.w1.shape[:1] == (len(legacy),) and len(legacy) != len(cols):
+            cols = legacy  # trained before the side agents' `left` input (layout.LEGACY_SIDE_FIELDS)
         f = len(cols)
         shapes = {'w1': (f, None), 'b1': (None,), 'w2': (None, None), 'b2': (None,), 'w3': (None, 10),
                   'b3': (10,), 'x_mean': (f,), 'x_std': (f,), 'y_mean': (5,), 'y_std': (5,)}

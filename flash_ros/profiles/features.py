@@ -17,7 +17,9 @@ Definitions (all vectorised over the m goal rows x n agents of the frame):
 - Side agents (change family only, up to 3, nearest centre first): neighbours in the
   lane line of the goal's target lane, i.e. only on the side the change goes to.
   Features: +1 ahead / -1 behind, centre-to-centre distance, shortest distance between
-  the two oriented boxes (0 if they overlap), speed, acceleration, class code.
+  the two oriented boxes (0 if they overlap), speed, acceleration, class code, and the
+  side, +1 left / -1 right (the paper lists it): the change's direction for CHANGE_LEFT /
+  CHANGE_RIGHT, the sign of the offset across the heading for ENTER / EXIT.
 - Routing: FOLLOW_LANE and FOLLOW_OFFSET go to the follow family; CHANGE_LEFT and
   CHANGE_RIGHT to the change family. ENTER and EXIT are decided by the geometry:
   a change if the target lane is not on the agent's current lane line (a merge from
@@ -507,7 +509,17 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
             bd[rows, cols] = box_distance(agents.x[ia], agents.y[ia], agents.yaw[ia], agents.length[ia],
                                           agents.width[ia], agents.x[ib], agents.y[ib], agents.yaw[ib],
                                           agents.length[ib], agents.width[ib])[inv]
-        block = np.stack([flag, nb.side_dist, bd, agents.speed[j], agents.accel[j], class_code(agents.cls[j])],
+        # which neighbouring side: the side agents are in the goal's target lane, left of the agent's lane for a
+        # change to the left, right of it for a change to the right (the lane graph's answer: near an agent
+        # straddling a line, the sign of the geometric offset is noise); an ENTER / EXIT routed to the change
+        # family takes the side of the agent's offset across the heading (y is to the left)
+        gt = np.asarray(goals.goal_type)[:, None]
+        yaw = agents.yaw[agent][:, None]
+        across = -(agents.x[j] - agents.x[agent][:, None]) * np.sin(yaw) + (agents.y[j] - agents.y[agent][:, None]) \
+            * np.cos(yaw)
+        left = np.where(gt == GoalType.CHANGE_LEFT, 1.0, np.where(gt == GoalType.CHANGE_RIGHT, -1.0,
+                                                                  np.where(across >= 0, 1.0, -1.0)))
+        block = np.stack([flag, nb.side_dist, bd, agents.speed[j], agents.accel[j], class_code(agents.cls[j]), left],
                          axis=-1)
         block[~ok] = 0.0
         x[:, SIDE_START:SIDE_START + n_s * N_SIDE] = block.reshape(m, -1)

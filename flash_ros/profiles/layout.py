@@ -29,8 +29,11 @@ EGO_FIELDS = ('speed', 'accel', 'cls', 'mean_speed_0.5s', 'mean_speed_1s', 'mean
 #: One front agent ahead in the followed lane: speed, acceleration, class code, bumper-to-bumper gap along the lane [m].
 FRONT_FIELDS = ('speed', 'accel', 'cls', 'gap')
 #: One side agent in the lane the change goes to: +1 ahead / -1 behind, centre-to-centre distance [m],
-#: shortest distance between the two oriented boxes [m], speed, acceleration, class code.
-SIDE_FIELDS = ('front', 'centre_dist', 'box_dist', 'speed', 'accel', 'cls')
+#: shortest distance between the two oriented boxes [m], speed, acceleration, class code, and which
+#: neighbouring side it is on, +1 left / -1 right of the agent's heading (paper, "Motion Profile Prediction").
+SIDE_FIELDS = ('front', 'centre_dist', 'box_dist', 'speed', 'accel', 'cls', 'left')
+#: Side fields of experts trained before the side input (their weights still load, without the `left` column).
+LEGACY_SIDE_FIELDS = SIDE_FIELDS[:-1]
 
 MAX_FRONT = 3
 MAX_SIDE = 3
@@ -77,6 +80,12 @@ class ExpertSpec:
         cols += list(range(FRONT_START, FRONT_START + self.n_front * N_FRONT))
         cols += list(range(SIDE_START, SIDE_START + self.n_side * N_SIDE))
         return np.array(cols, dtype=np.int64)
+
+    @property
+    def legacy_columns(self) -> np.ndarray:
+        """`columns` without the side blocks' `left` column: the inputs of weights trained before it existed."""
+        left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(self.n_side)]
+        return np.array([c for c in self.columns if c not in left], dtype=np.int64)
 
 
 def expert_spec(index: int) -> ExpertSpec:

@@ -312,7 +312,7 @@ def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.nda
 # --------------------------------------------------------------------------- sources
 
 #: Bump when the sample definition changes, so stale caches are rebuilt.
-SAMPLE_VERSION = 4
+SAMPLE_VERSION = 5  # 5: side agents carry which neighbouring side they are on (layout.SIDE_FIELDS)
 _SITE_KEYS = {'us101': ('us101', '0750am', '0805am', '0820am'), 'i80': ('i80', '0400', '0500', '0515')}
 
 
