@@ -189,3 +189,38 @@ def test_expert_masks_augment_with_more_agents():
     np.testing.assert_array_equal(by['change_f0_s0'], [0, 0, 0, 1, 1, 1])
     np.testing.assert_array_equal(by['change_f1_s2'], [0, 0, 0, 0, 1, 0])
     np.testing.assert_array_equal(by['change_f3_s1'], [0, 0, 0, 0, 0, 1])
+
+
+def test_search_picks_each_experts_best_trial_and_writes_it_into_the_card():
+    from flash_ros.profiles.training import sample_settings, select_per_expert, train_collection
+    rng = np.random.default_rng(5)
+    n = 4000
+    x, d = _synthetic(n, 0)
+    change = rng.random(n) < 0.4
+    n_front = rng.integers(0, 4, n)
+    n_side = np.where(change, rng.integers(0, 4, n), 0)
+    xv, dv = _synthetic(1500, 1)
+    cv_ = rng.random(1500) < 0.4
+    fv, sv = rng.integers(0, 4, 1500), np.where(cv_, rng.integers(0, 4, 1500), 0)
+    draws = np.random.default_rng(0)
+    trials = []
+    for k in range(2):
+        if k == 0:
+            follow, chg = TrainSettings(512, 1, 1e-3, 0), TrainSettings(256, 1, 1e-3, 0)
+        else:  # a draw from the search space, cut to 1 epoch and large batches to keep the test short
+            f, c = sample_settings(draws, 0)
+            follow, chg = TrainSettings(1024, 1, f.lr, 0), TrainSettings(512, 1, c.lr, 0)
+        experts = train_collection(x, d, change, n_front, n_side, xv, dv, cv_, fv, sv, follow, chg, jobs=1,
+                                   min_samples=50)
+        trials.append({'trial': k, 'seed': 0, 'follow': follow, 'change': chg, 'experts': experts, 'seconds': 0.0})
+    chosen = select_per_expert(trials)
+    assert len(chosen) == len(EXPERTS)
+    for i, e in enumerate(chosen):
+        s = e.card['search']
+        assert s['trials'] == 2 and len(s['candidates']) == 2
+        nll = [c['val_nll'] for c in s['candidates']]
+        assert s['chosen_trial'] == int(np.argmin(nll))
+        assert e is trials[s['chosen_trial']]['experts'][i]
+        assert s['candidates'][1]['lr'] == trials[1]['follow' if not EXPERTS[i].change else 'change'].lr
+    # the draw differs from the defaults
+    assert trials[1]['follow'].lr != trials[0]['follow'].lr

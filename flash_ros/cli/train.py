@@ -8,6 +8,9 @@ Sources: every `trajectories-*.txt.gz` (or `sample-*.txt.gz`) in `--replica` (si
 with neighbours) and the real US-101 subset (`--us101`, no neighbours: its follow
 samples feed the 0-front follow expert). Training uses the protocol's train split,
 the validation NLL in each card its val split; the test split is left to `eval_profiles`.
+`--search N` is the paper's randomised hyper-parameter search: N trials (trial 0 = the
+given settings), each expert keeps its best trial on the validation split, and its card
+records every candidate (`search`); the summary reports the seeds and the time spent.
 """
 
 from __future__ import annotations
@@ -41,6 +44,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--lr', type=float, default=1e-3)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--jobs', type=int, default=2, help='parallel training processes')
+    p.add_argument('--search', type=int, default=0, metavar='N',
+                   help='randomised hyper-parameter search: N trials (trial 0 = the settings above, the others drawn '
+                        'from the search space of profiles.training), each expert takes its best trial on the '
+                        'validation split (default 0: no search)')
+    p.add_argument('--search-seed', type=int, default=0, help='seed of the search draws (default 0)')
+    p.add_argument('--search-budget', type=float, default=3600.0, metavar='SECONDS',
+                   help='no new trial once this much training time is spent or the next one would pass it at the '
+                        "last trial's pace (default 3600)")
     p.add_argument('--real-weight', type=int, default=REAL_WEIGHT,
                    help='repeat the real US-101 training samples this many times (default %(default)s: chosen on '
                         'the real validation vehicles, docs/profiles.md)')
@@ -53,7 +64,13 @@ def main(argv=None) -> int:
         print('train: give --replica and/or --us101', file=sys.stderr)
         return 2
     from flash_ros.profiles.experts import ProfileModel
-    from flash_ros.profiles.training import TrainSettings, fit_baselines, train_collection
+    from flash_ros.profiles.training import (
+        TrainSettings,
+        fit_baselines,
+        sample_settings,
+        select_per_expert,
+        train_collection,
+    )
 
     t0 = time.perf_counter()
     sources = sources_of_args(args, rebuild=args.rebuild)
@@ -74,10 +91,25 @@ def main(argv=None) -> int:
     change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed)
     t1 = time.perf_counter()
     ti, vi = train.inputs, val.inputs
-    with tqdm(total=N_EXPERTS, desc='experts', unit='expert', file=sys.stderr) as bar:
-        experts = train_collection(ti.x, train.dist, ti.change, ti.n_front, ti.n_side,
-                                   vi.x, val.dist, vi.change, vi.n_front, vi.n_side,
-                                   follow, change, jobs=args.jobs, progress=bar)
+    trials = []
+    rng = np.random.default_rng(args.search_seed)
+    for k in range(max(args.search, 1)):
+        spent = time.perf_counter() - t1
+        if k and (spent >= args.search_budget or spent + trials[-1]['seconds'] > args.search_budget):
+            print(f'train: search budget {args.search_budget:.0f} s reached after {k} trials', file=sys.stderr)
+            break
+        if k:
+            follow, change = sample_settings(rng, args.seed)
+        t_k = time.perf_counter()
+        with tqdm(total=N_EXPERTS, desc=f'experts (trial {k})' if args.search else 'experts', unit='expert',
+                  file=sys.stderr) as bar:
+            experts = train_collection(ti.x, train.dist, ti.change, ti.n_front, ti.n_side,
+                                       vi.x, val.dist, vi.change, vi.n_front, vi.n_side,
+                                       follow, change, jobs=args.jobs, progress=bar)
+        trials.append({'trial': k, 'seed': args.seed, 'follow': follow, 'change': change, 'experts': experts,
+                       'seconds': time.perf_counter() - t_k})
+    if args.search:
+        experts = select_per_expert(trials)
     t_train = time.perf_counter() - t1
     per_source = {k: {'samples': int(len(s.of_split('train'))),
                       'change_samples': int(s.of_split('train').inputs.change.sum())} for k, s in sources.items()}
@@ -88,11 +120,20 @@ def main(argv=None) -> int:
                           'real_weight': args.real_weight}
         if 'fallback_of' not in e.card:
             sample_epochs += e.card['train_samples'] * e.card['epochs']
+        if args.search:
+            e.card['search'].update({'search_seed': args.search_seed, 'budget_seconds': args.search_budget,
+                                     'training_seconds_all_trials': round(t_train, 1)})
     model = ProfileModel(experts, baselines, str(args.out))
     model.save(args.out)
     summary = {'train_seconds': round(t_train, 1), 'data_seconds': round(t_data, 1),
-               'sample_epochs': sample_epochs, 'sample_epochs_per_second': round(sample_epochs / t_train, 1),
+               'sample_epochs': sample_epochs,
+               'sample_epochs_per_second': None if args.search else round(sample_epochs / t_train, 1),
                'jobs': args.jobs, 'experts': {EXPERTS[e.index].name: e.card.get('val_nll') for e in experts}}
+    if args.search:
+        summary['search'] = {'trials': [{'trial': t['trial'], 'seconds': round(t['seconds'], 1),
+                                         'follow': vars(t['follow']), 'change': vars(t['change'])} for t in trials],
+                             'search_seed': args.search_seed, 'budget_seconds': args.search_budget,
+                             'chosen': {EXPERTS[e.index].name: e.card['search']['chosen_trial'] for e in experts}}
     print(json.dumps(summary, indent=1))
     return 0
 

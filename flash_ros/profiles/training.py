@@ -255,3 +255,51 @@ def widen(src: Expert, index: int, samples: int) -> Expert:
                          f'extra columns ignored'})
     return Expert(index, w1, src.b1, src.w2, src.b2, src.w3, src.b3, x_mean, x_std, src.y_mean, src.y_std, card)
 
+
+
+# --------------------------------------------------------------------------- randomised search
+
+#: Search space of `train --search` (the paper tunes its hyper-parameters by randomised search): learning rate
+#: log-uniform, batch size and epochs per family from these sets. The architecture (64, 32) stays the paper's.
+SEARCH_LR = (3e-4, 3e-3)
+SEARCH_FOLLOW_BATCH = (256, 512, 1024, 2048)
+SEARCH_FOLLOW_EPOCHS = (6, 10, 14)
+SEARCH_CHANGE_BATCH = (16, 32, 64, 128)
+SEARCH_CHANGE_EPOCHS = (10, 20, 30)
+
+
+def sample_settings(rng: np.random.Generator, seed: int) -> tuple[TrainSettings, TrainSettings]:
+    """One random (follow, change) pair of settings from the search space."""
+    lr = float(np.exp(rng.uniform(np.log(SEARCH_LR[0]), np.log(SEARCH_LR[1]))))
+    follow = TrainSettings(int(rng.choice(SEARCH_FOLLOW_BATCH)), int(rng.choice(SEARCH_FOLLOW_EPOCHS)), round(lr, 6),
+                           seed)
+    change = TrainSettings(int(rng.choice(SEARCH_CHANGE_BATCH)), int(rng.choice(SEARCH_CHANGE_EPOCHS)), round(lr, 6),
+                           seed)
+    return follow, change
+
+
+def select_per_expert(trials: list[dict]) -> list[Expert]:
+    """Per expert, the trial with the lowest validation NLL; its card records every candidate and the choice.
+
+    `trials[k]` = {'trial': k, 'seed', 'follow': TrainSettings, 'change': TrainSettings, 'experts': [Expert],
+    'seconds'}. A fallback expert (a copy of a smaller one, `widen`) carries its source's NLL, so it follows the
+    source's choice.
+    """
+    if not trials:
+        raise ValueError('select_per_expert: no trials')
+    chosen = []
+    for i in range(len(EXPERTS)):
+        cands = []
+        for t in trials:
+            e = t['experts'][i]
+            st = t['change'] if EXPERTS[i].change else t['follow']
+            nll = e.card.get('val_nll', e.card.get('train_nll'))
+            cands.append({'trial': t['trial'], 'seed': t['seed'], 'lr': st.lr, 'batch': st.batch, 'epochs': st.epochs,
+                          'val_nll': nll, 'best_epoch': e.card.get('best_epoch')})
+        best = min(range(len(trials)), key=lambda k: (math.inf if cands[k]['val_nll'] is None
+                                                      else cands[k]['val_nll'], k))
+        e = trials[best]['experts'][i]
+        e.card['search'] = {'method': 'randomised search, chosen per expert on the validation NLL',
+                            'trials': len(trials), 'chosen_trial': trials[best]['trial'], 'candidates': cands}
+        chosen.append(e)
+    return chosen
