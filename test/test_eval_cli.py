@@ -40,6 +40,20 @@ def test_report_structure_and_same_windows(scene_bag, tmp_path):
     follow, change = doc['strata']['follow_lane'], doc['strata']['change_lane']
     assert follow['windows'] + change['windows'] == doc['windows'] and change['windows'] > 0
     assert '| cv |' in md and 'real NGSIM' in md and 'ratio to CV' in md
+    # feasibility and calibration, per method and for the truth (real NGSIM: noisy positions, high jerk rates)
+    for m in ('cv', 'da'):
+        r = doc['methods'][m]
+        assert len(r['coverage_50']) == len(r['coverage_95']) == len(r['coverage_mixture_95']) == 5
+        assert all(a <= b for a, b in zip(r['coverage_50'], r['coverage_95'], strict=True))
+        v = r['violations']
+        assert v['trajectories'] == doc['windows'] and v['accel_limit'] == 8.0
+        assert v['lon_accel']['steps_judged'] == doc['windows'] * 24  # every predicted point, 5 s
+    assert doc['methods']['cv']['violations']['lat_accel']['steps'] == 0  # a straight line
+    truth = doc['ground_truth']['violations']
+    assert truth['lon_jerk']['steps'] > doc['methods']['cv']['violations']['lon_jerk']['steps']
+    assert 0 < truth['lon_accel']['steps_judged'] < doc['windows'] * 24  # the truth ends where the track does
+    assert len(doc['calibration']['reliability']['cv']) == len(doc['calibration']['levels'])
+    assert '## Physical feasibility' in md and '## Calibration' in md and '| ground truth (1400) |' in md
 
 
 def test_parallel_equals_serial_and_protocol_differs_from_stream_setting(scene_bag, tmp_path):
