@@ -44,6 +44,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--lr', type=float, default=1e-3)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--jobs', type=int, default=2, help='parallel training processes')
+    p.add_argument('--without-side', action='store_true',
+                   help="ablation: zero the side agents' left/right input (layout.SIDE_FIELDS 'left'), as if the "
+                        'experts did not have it (a constant column carries nothing after normalisation)')
     p.add_argument('--search', type=int, default=0, metavar='N',
                    help='randomised hyper-parameter search: N trials (trial 0 = the settings above, the others drawn '
                         'from the search space of profiles.training), each expert takes its best trial on the '
@@ -77,6 +80,11 @@ def main(argv=None) -> int:
     t_data = time.perf_counter() - t0
     train = Samples.concat([s.of_split('train') for s in sources.values()])
     val = Samples.concat([s.of_split('val') for s in sources.values()])
+    if args.without_side:
+        from flash_ros.profiles.layout import MAX_SIDE, N_SIDE, SIDE_FIELDS, SIDE_START
+        left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(MAX_SIDE)]
+        train.inputs.x[:, left] = 0.0
+        val.inputs.x[:, left] = 0.0
     # the baselines' error variances are fitted on the training split as it is; the experts see the real
     # samples `real_weight` times (see --real-weight)
     baselines = fit_baselines(train.inputs.speed, train.inputs.accel, train.dist,
