@@ -45,8 +45,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--jobs', type=int, default=2, help='parallel training processes')
     p.add_argument('--without-side', action='store_true',
-                   help="ablation: zero the side agents' left/right input (layout.SIDE_FIELDS 'left'), as if the "
-                        'experts did not have it (a constant column carries nothing after normalisation)')
+                   help="ablation: zero the side agents' left/right input (layout.SIDE_FIELDS 'left') in training "
+                        'and its first-layer weights in the saved experts, as if they did not have it')
     p.add_argument('--search', type=int, default=0, metavar='N',
                    help='randomised hyper-parameter search: N trials (trial 0 = the settings above, the others drawn '
                         'from the search space of profiles.training), each expert takes its best trial on the '
@@ -131,6 +131,9 @@ def main(argv=None) -> int:
         if args.search:
             e.card['search'].update({'search_seed': args.search_seed, 'budget_seconds': args.search_budget,
                                      'training_seconds_all_trials': round(t_train, 1)})
+    if args.without_side:
+        from flash_ros.profiles.training import without_side_input
+        experts = without_side_input(experts)
     model = ProfileModel(experts, baselines, str(args.out))
     model.save(args.out)
     summary = {'train_seconds': round(t_train, 1), 'data_seconds': round(t_data, 1),

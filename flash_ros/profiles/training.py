@@ -303,3 +303,23 @@ def select_per_expert(trials: list[dict]) -> list[Expert]:
                             'trials': len(trials), 'chosen_trial': trials[best]['trial'], 'candidates': cands}
         chosen.append(e)
     return chosen
+
+
+def without_side_input(experts: list[Expert]) -> list[Expert]:
+    """The experts with the first-layer weights of the side agents' `left` column set to 0 (ablation).
+
+    For experts trained on samples whose `left` column was zeroed (`train --without-side`): that input was constant
+    in training, so its weights never moved from their random start and the trained function does not depend on
+    them; zeroing them makes the model ignore the column at run time too, where it is +-1.
+    """
+    from flash_ros.profiles.layout import N_SIDE, SIDE_FIELDS, SIDE_START
+    out = []
+    for e in experts:
+        spec = EXPERTS[e.index]
+        cols = list(spec.columns)
+        rows = [cols.index(SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left')) for j in range(spec.n_side)]
+        w1 = e.w1.copy()
+        w1[rows] = 0.0
+        card = dict(e.card, side_input='zeroed (train --without-side)')
+        out.append(Expert(e.index, w1, e.b1, e.w2, e.b2, e.w3, e.b3, e.x_mean, e.x_std, e.y_mean, e.y_std, card))
+    return out
