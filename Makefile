@@ -7,12 +7,12 @@ REPLICA_DIR ?= data/replica
 SHARED ?= ../shared/ngsim
 export PATH := $(CURDIR)/$(BIN):$(PATH)
 
-.PHONY: demo test lint build venv replica maps bags models bench clean
+.PHONY: demo test test-interfaces lint build venv replica maps bags models bench clean
 
 demo: build
 	@source install/setup.sh && $(BIN)/python -m flash_ros.cli.demo
 
-test: build
+test: build test-interfaces
 	$(BIN)/ruff check flash_ros test benchmarks
 	@source install/setup.sh && $(BIN)/python -m pytest -q test
 
@@ -26,13 +26,27 @@ $(VENV)/.installed: requirements.txt
 	$(BIN)/pip install -q -r requirements.txt
 	@touch $@
 
-# colcon builds the ament_python package into install/ (ament index + lib/flash_ros/<tools>)
+# colcon builds flash_msgs (ament_cmake, rosidl) and flash_ros (ament_python) into install/.
+# AMENT_PREFIX_PATH = the venv: the PyPI wheels' ament index, where rosidl finds its generators.
+# --paths: the two packages only (test/interfaces/ is built by test-interfaces, never into install/).
 build: venv
 	@mkdir -p log
-	@$(BIN)/colcon build --merge-install --paths . > /dev/null 2>log/colcon-build.err \
+	@AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(BIN)/colcon build --merge-install --paths . interfaces/flash_msgs \
+	  --cmake-args -DBUILD_TESTING=OFF > /dev/null 2>log/colcon-build.err \
 	  || { cat log/colcon-build.err; exit 1; }
 	@test -f install/share/ament_index/resource_index/packages/flash_ros \
 	  || { echo "colcon did not build flash_ros as ament_python (no ament index entry)"; exit 1; }
+	@test -f install/share/ament_index/resource_index/rosidl_interfaces/flash_msgs \
+	  || { echo "colcon did not build the flash_msgs interfaces (no ament index entry)"; exit 1; }
+
+# TEST ONLY: the stand-in of Autoware's autoware_perception_msgs (test/interfaces/), in its own
+# prefix test/interfaces/install so that nothing of it lands beside flash_ros in install/.
+TEST_IFACE := test/interfaces
+test-interfaces: venv
+	@mkdir -p log
+	@AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(BIN)/colcon build --merge-install --paths $(TEST_IFACE)/autoware_perception_msgs \
+	  --build-base $(TEST_IFACE)/build --install-base $(TEST_IFACE)/install --cmake-args -DBUILD_TESTING=OFF \
+	  > /dev/null 2>log/colcon-test-interfaces.err || { cat log/colcon-test-interfaces.err; exit 1; }
 
 # The six 15-minute replica files (simulated, not NGSIM): about 2 min on 2 cores.
 replica: $(REPLICA_DIR)/.done
