@@ -55,7 +55,7 @@ def test_layout_matches_rclpy_deserialisation():
     assert (msg.height, msg.width, msg.point_step) == (1, 17, OBJECT_DTYPE.itemsize)
     assert msg.row_step == 17 * OBJECT_DTYPE.itemsize and msg.is_dense and not msg.is_bigendian
     assert [f.name for f in msg.fields] == list(OBJECT_DTYPE.names)
-    assert [f.datatype for f in msg.fields] == [6, 7, 7, 7, 7, 7, 7, 7, 7, 2]
+    assert [f.datatype for f in msg.fields] == [6, 8, 8, 7, 7, 7, 7, 7, 7, 2]  # x, y float64
     assert [f.offset for f in msg.fields] == [OBJECT_DTYPE.fields[n][1] for n in OBJECT_DTYPE.names]
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1118846985, 200_000_000)
     table = np.frombuffer(bytes(msg.data), OBJECT_DTYPE)
@@ -115,9 +115,10 @@ def _msg(objects=None):
     (lambda m: setattr(m.fields[1], 'datatype', 42), 'unknown PointField datatype 42'),
     (lambda m: setattr(m.fields[1], 'count', 3), 'has count 3'),
     (lambda m: setattr(m, 'point_step', 20), 'does not fit in point_step 20'),
-    (lambda m: setattr(m, 'data', m.data[:-1]), 'data has 147 bytes, expected 4 points'),
+    (lambda m: setattr(m, 'data', m.data[:-1]), f'data has {4 * OBJECT_DTYPE.itemsize - 1} bytes, expected 4 points'),
     (lambda m: setattr(m, 'row_step', 1), 'row_step 1 != point_step'),
-    (lambda m: setattr(m, 'width', 5), r'row_step 148 != point_step 37 \* width 5'),
+    (lambda m: setattr(m, 'width', 5),
+     rf'row_step {4 * OBJECT_DTYPE.itemsize} != point_step {OBJECT_DTYPE.itemsize} \* width 5'),
     (lambda m: m.fields.append(m.fields[2]), "field 'y' is declared twice"),
 ])
 def test_structural_errors_raise_codec_error(mutate, reason):
@@ -206,7 +207,7 @@ def test_any_compatible_layout_decodes_like_numpy():
         assert out.size == keep.size == st_['received'] - st_['rejected']
         assert np.array_equal(out['id'], src['id'][keep].astype(np.uint32))
         for k in ('x', 'y', 'yaw', 'vx', 'vy', 'length'):
-            assert np.array_equal(out[k], src[k][keep].astype(np.float32)), k
+            assert np.array_equal(out[k], src[k][keep].astype(OBJECT_DTYPE[k])), k
         assert np.all(out['width'] == np.float32(1.8)) and np.all(out['z'] == 0)
 
     check()

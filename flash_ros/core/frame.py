@@ -2,7 +2,8 @@
 
 Both are numpy structured arrays so that the codec can map them onto PointCloud2
 tables without per-row Python loops, and so that the core, the node and the
-evaluator see exactly the same numbers (float32 on the wire, float32 here).
+evaluator see exactly the same numbers. Positions x, y are float64 (on the wire too): float32
+has about 0.5 m resolution at UTM northings; the other fields are float32.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ MAP_FRAME = 'map'
 #: One row per tracked object. Positions are the vehicle centre in the map frame.
 OBJECT_DTYPE = np.dtype([
     ('id', '<u4'),
-    ('x', '<f4'), ('y', '<f4'), ('z', '<f4'),
+    ('x', '<f8'), ('y', '<f8'), ('z', '<f4'),
     ('yaw', '<f4'),
     ('vx', '<f4'), ('vy', '<f4'),
     ('length', '<f4'), ('width', '<f4'),
@@ -32,7 +33,7 @@ PREDICTION_DTYPE = np.dtype([
     ('goal_type', 'u1'),
     ('probability', '<f4'),
     ('t', '<f4'),
-    ('x', '<f4'), ('y', '<f4'),
+    ('x', '<f8'), ('y', '<f8'),
     ('yaw', '<f4'),
     ('speed', '<f4'),
     ('cov_xx', '<f4'), ('cov_xy', '<f4'), ('cov_yy', '<f4'),

@@ -366,7 +366,7 @@ class Predictor:
         m, k = len(goal_agent), self._t_out.size
         if m == 0:
             return np.zeros(0, dtype=PREDICTION_DTYPE)
-        # every byte of a row is written below (the fields tile the 45-byte record), so no zero fill
+        # every byte of a row is written below (the fields tile the record), so no zero fill
         table = np.empty(m * k, dtype=PREDICTION_DTYPE)
         # per-pair fields repeated into flat field views (much faster than broadcasting into the packed grid);
         # id and goal are adjacent little-endian uint32, written as one uint64 (id | goal << 32)

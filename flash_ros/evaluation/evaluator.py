@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core.frame import Frame, Predictions
+from flash_ros.core.frame import OBJECT_DTYPE, Frame, Predictions
 from flash_ros.data import protocol as P
 
 #: Truth rows built from frames: what the scorer needs of a track.
@@ -229,9 +229,9 @@ def scenes_from_ngsim(path, *, site: str | None = None, data: str | None = None,
         truth = np.zeros(rows.size, TRUTH_DTYPE)
         for k in ('period', 'vehicle', 'frame', 't', 'x', 'y', 'yaw', 'length', 'lane'):
             truth[k] = rows[k]
-        # the same float32 numbers the predictor sees (a bag carries float32 too)
+        # the same numbers the predictor sees (a bag carries OBJECT_DTYPE's types too)
         for k in ('x', 'y', 'yaw'):
-            truth[k] = truth[k].astype(np.float32)
+            truth[k] = truth[k].astype(OBJECT_DTYPE[k])
         name = os.path.basename(str(path))
         pname = tracks.periods[p] if p < len(tracks.periods) and tracks.periods[p] else ''
         scene = Scene(name=f'{name}:{pname}' if pname and len(periods) > 1 else name, site=site, data=label,
