@@ -192,6 +192,8 @@ class Predictor:
         objs = self._clean(frame.objects)
         self._forget(stamp)
         agents = self._observe(objs, stamp)
+        #: AgentState of the last frame (sorted by id): the node's typed output reports speed, accel and lane
+        self.last_agents = agents
         t_data = time.perf_counter()
 
         goal_agent, goal_id, goal_type, traj, t_goals, t_prof = self._trajectories(agents)
@@ -256,7 +258,12 @@ class Predictor:
         ht, hx, hy = (np.full((n, k), np.nan) for _ in range(3))
         if seen.any():
             src = pos[seen]
-            ht[seen, :-1], hx[seen, :-1], hy[seen, :-1] = a.ht[src, 1:], a.hx[src, 1:], a.hy[src, 1:]
+            # a repeated stamp replaces the agent's last sample instead of adding a second one at the same time
+            # (two samples at one instant make the history fit singular)
+            same = a.ht[src, -1] == stamp
+            cols = np.where(same[:, None], np.arange(k - 1)[None, :], np.arange(1, k)[None, :])
+            rows = src[:, None]
+            ht[seen, :-1], hx[seen, :-1], hy[seen, :-1] = a.ht[rows, cols], a.hx[rows, cols], a.hy[rows, cols]
         x = objs['x'].astype(np.float64)
         y = objs['y'].astype(np.float64)
         ht[:, -1], hx[:, -1], hy[:, -1] = stamp, x, y

@@ -1,25 +1,31 @@
-"""The `predictor` ROS 2 node: object tables in, weighted trajectories with covariances out, every frame.
+"""The `predictor` ROS 2 node: tracked objects in, weighted trajectories with covariances out, every frame.
 
-Topics (relative to the node, default name `predictor`):
-  in   ~/input/objects              sensor_msgs/PointCloud2  object table (flash_ros.data.codec)
-  out  ~/output/predictions         sensor_msgs/PointCloud2  prediction table, input's stamp and frame_id
+Topics (relative to the node, default name `predictor`; docs/node.md):
+  in   ~/input/objects              sensor_msgs/PointCloud2 object table (input_type: table, flash_ros.data.codec)
+                                    or autoware_perception_msgs/TrackedObjects (input_type: autoware)
+  out  ~/output/objects             flash_msgs/PredictedAgents: per agent its state and every mode with covariances
+  out  ~/output/predictions         sensor_msgs/PointCloud2 prediction table (publish_table), for bags and tools
+  out  ~/output/predicted_objects   autoware_perception_msgs/PredictedObjects, when that package is importable
   out  ~/output/markers             visualization_msgs/MarkerArray (flash_ros.ros.markers), when subscribed
+  out  /diagnostics                 diagnostic_msgs/DiagnosticArray at 1 Hz (flash_ros.ros.diagnostics)
   out  ~/debug/processing_time_ms   std_msgs/Float64  decode + predict + encode + publish of one frame
   out  ~/debug/input_age_ms         std_msgs/Float64  node clock minus input stamp (sim time check)
   out  ~/debug/counters             std_msgs/String   JSON counters, latched (transient local)
 
 Design, and why:
-- Raw CDR in and out through `flash_ros.data.codec`: the same one definition of the wire format as
-  the bag tools and the evaluator, and no per-row Python to build ROS messages.
+- Raw CDR in and out (flash_ros.data.codec, flash_ros.ros.typed, flash_ros.ros.autoware): one
+  definition of each wire format, vectorised, and no per-row Python to build ROS messages.
 - The subscription callback only queues the bytes (executor thread); the main thread decodes,
-  predicts and publishes in arrival order. So a slow frame never makes DDS drop later input,
-  and SIGINT / SIGTERM (delivered to the main thread) stop the node promptly at any moment.
-- A frame that fails (CodecError, or an exception in the predictor) is logged (throttled),
-  counted and skipped; after a predictor exception its state is reset.
+  predicts and publishes. `input_queue: latest` keeps only the newest waiting frame (a live
+  stack wants the freshest answer; what is dropped is counted), `all` answers every frame in
+  order (replay, evaluation). SIGINT / SIGTERM stop the node promptly at any moment.
+- A frame that fails (undecodable, another frame id than `map_frame`, older than
+  `max_input_age`, or an exception in the predictor) is logged (throttled), counted by reason
+  and skipped; after a predictor exception its state is reset.
 - Map and weights are loaded before any I/O exists: a missing or corrupt file ends the process
   with exit status 1 and a message naming the file. A plain node, not a lifecycle node: see
   docs/node.md for the reasoning.
-- The output header stamp is copied byte-exact from the input message (float seconds cannot
+- Output header stamps are copied byte-exact from the input message (float seconds cannot
   hold a nanosecond epoch stamp).
 """
 
@@ -29,7 +35,6 @@ import argparse
 import difflib
 import json
 import os
-import queue
 import signal
 import struct
 import sys
@@ -37,6 +42,7 @@ import tempfile
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,14 +53,21 @@ from flash_ros.config import NODE_PARAMS, ConfigError, PredictorConfig, field_sp
 NODE_NAME = 'predictor'
 INPUT_TOPIC = '~/input/objects'
 PREDICTIONS_TOPIC = '~/output/predictions'
+OBJECTS_TOPIC = '~/output/objects'
+AUTOWARE_TOPIC = '~/output/predicted_objects'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+#: Seconds between two /diagnostics messages.
+DIAGNOSTICS_PERIOD = 1.0
 MARKERS_TOPIC = '~/output/markers'
 PROCESSING_TOPIC = '~/debug/processing_time_ms'
 AGE_TOPIC = '~/debug/input_age_ms'
 COUNTERS_TOPIC = '~/debug/counters'
 
-#: Frames kept waiting for the main thread; beyond this the oldest is dropped and counted
-#: (the node is then permanently slower than its input, and old frames are worthless).
+#: input_queue: all keeps at most this many frames waiting; beyond it the oldest is dropped and
+#: counted (the node is then permanently slower than its input).
 BACKLOG_LIMIT = 1000
+INPUT_TYPES = ('table', 'autoware')
+INPUT_QUEUES = ('latest', 'all')
 #: Warn when the node clock and the input stamps disagree by more than this [s].
 AGE_WARNING = 5.0
 #: Minimum seconds between two log lines of the same kind of problem.
@@ -64,6 +77,15 @@ LOG_THROTTLE = 2.0
 NODE_PARAM_SPECS: dict[str, tuple[Any, str, tuple[int, int] | None]] = {
     'qos_depth': (10, 'history depth of the reliable input and output queues', (1, 1000)),
     'publish_markers': (True, 'publish the MarkerArray on ~/output/markers (only built when subscribed)', None),
+    'publish_table': (True, 'publish the PointCloud2 prediction table on ~/output/predictions', None),
+    'publish_autoware': (True, 'publish autoware_perception_msgs/PredictedObjects on ~/output/predicted_objects '
+                               '(when the package is importable)', None),
+    'input_type': ('table', 'table (sensor_msgs/PointCloud2 object table) or autoware '
+                            '(autoware_perception_msgs/TrackedObjects) on ~/input/objects', None),
+    'input_queue': ('latest', 'latest: answer the newest frame, drop (and count) older waiting ones (live); '
+                              'all: answer every frame in order (replay, evaluation)', None),
+    'max_input_age': (0.0, 'reject frames older than this by the node clock [s]; 0 = no limit', (0.0, 3600.0)),
+    'map_frame': ('map', 'frame id the input must be in (the frame of the OpenDRIVE map)', None),
 }
 assert set(NODE_PARAM_SPECS) | {'use_sim_time'} == set(NODE_PARAMS), 'node parameters out of step with config.py'
 
@@ -170,15 +192,20 @@ class Counters:
     """What the node did with its input; published as JSON on ~/debug/counters and logged at exit."""
 
     received: int = 0  # messages taken from the input queue (each is then answered or rejected)
-    answered: int = 0  # predictions published (one per valid frame)
-    rejected: int = 0  # frames skipped (rejected_decode + rejected_predict)
-    rejected_decode: int = 0  # CodecError: not an object table (missing / mistyped fields, bad layout)
+    answered: int = 0  # frames answered (every enabled output published)
+    rejected: int = 0  # frames skipped (the sum of the rejected_* reasons)
+    rejected_decode: int = 0  # not a message of input_type (missing / mistyped fields, bad layout, bad CDR)
+    rejected_frame_id: int = 0  # header.frame_id is not map_frame
+    rejected_stale: int = 0  # older than max_input_age
     rejected_predict: int = 0  # the predictor raised; its state was reset
-    dropped_backlog: int = 0  # oldest queued frames dropped because BACKLOG_LIMIT was reached
-    rows_rejected: int = 0  # object rows dropped by the codec inside answered frames (sum of the next two + bad ids)
+    dropped_queue: int = 0  # frames dropped by input_queue (latest: superseded; all: backlog over BACKLOG_LIMIT)
+    rows_rejected: int = 0  # object rows dropped by the decoder inside answered frames
     rows_nonfinite: int = 0  # ... rows with NaN / inf
     rows_duplicate: int = 0  # ... rows repeating an id already in the frame (the first is kept)
+    rows_not_predicted: int = 0  # ... Autoware objects of a class that is not predicted (pedestrian, unknown)
+    off_map: int = 0  # agent-frames that got the CV fallback (off the map)
     time_backwards: int = 0  # frames stamped earlier than the previous one
+    repeated_stamps: int = 0  # frames with the previous frame's stamp (answered, no reset)
     last_error: str = ''
     extra: dict[str, int] = field(default_factory=dict)
 
@@ -186,6 +213,37 @@ class Counters:
         doc = {k: v for k, v in self.__dict__.items() if k != 'extra'}
         doc.update(self.extra)
         return json.dumps(doc, sort_keys=True)
+
+
+class Inbox:
+    """The frames waiting for the main thread, under the input_queue policy (thread safe).
+
+    `dropped` and `arrived` only grow (the diagnostics take differences)."""
+
+    def __init__(self, policy: str) -> None:
+        self.latest = policy == 'latest'
+        self.items: deque[bytes] = deque()
+        self.cond = threading.Condition()
+        self.dropped = 0
+        self.arrived = 0
+
+    def put(self, raw: bytes) -> None:
+        with self.cond:
+            self.arrived += 1
+            if self.items and (self.latest or len(self.items) >= BACKLOG_LIMIT):
+                self.items.popleft()
+                self.dropped += 1
+            self.items.append(raw)
+            self.cond.notify()
+
+    def get(self, timeout: float) -> bytes | None:
+        with self.cond:
+            if not self.items:
+                self.cond.wait(timeout)
+            return self.items.popleft() if self.items else None
+
+    def empty(self) -> bool:
+        return not self.items
 
 
 # --------------------------------------------------------------------------- parameters
@@ -302,105 +360,190 @@ def _load_model(cfg: PredictorConfig):
 
 # --------------------------------------------------------------------------- the node
 
+def autoware_available() -> bool:
+    """True if autoware_perception_msgs (the real package, or the test stand-in) is importable."""
+    try:
+        import autoware_perception_msgs.msg  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def check_node_params(params: dict[str, Any]) -> None:
+    """Values of the string parameters (their type is checked by rclpy)."""
+    if params['input_type'] not in INPUT_TYPES:
+        raise StartupError(f'parameter input_type: {params["input_type"]!r} is not one of {", ".join(INPUT_TYPES)}')
+    if params['input_queue'] not in INPUT_QUEUES:
+        raise StartupError(f'parameter input_queue: {params["input_queue"]!r} is not one of '
+                           f'{", ".join(INPUT_QUEUES)}')
+    if not params['map_frame']:
+        raise StartupError('parameter map_frame: empty')
+    if params['input_type'] == 'autoware' and not autoware_available():
+        raise StartupError('parameter input_type: autoware needs the autoware_perception_msgs package, which is not '
+                           'importable (source the Autoware workspace before this one)')
+
+
 class PredictorNode:
     """rclpy plumbing around a Predictor: queue in the executor thread, process in `run`."""
 
     def __init__(self, node, predictor, cfg: PredictorConfig, params: dict[str, Any]) -> None:
+        from flash_msgs.msg import PredictedAgents
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import PointCloud2
         from std_msgs.msg import Float64, String
         from visualization_msgs.msg import MarkerArray
 
         from flash_ros.data import codec
-        from flash_ros.ros import markers
+        from flash_ros.ros import autoware, diagnostics, markers, typed
 
+        check_node_params(params)
         self.node, self.predictor, self.cfg = node, predictor, cfg
-        self.codec, self.markers = codec, markers
+        self.codec, self.markers, self.typed, self.autoware, self.diag = codec, markers, typed, autoware, diagnostics
         self._Float64, self._String = Float64, String
         self.log = node.get_logger()
         self.publish_markers = bool(params['publish_markers'])
+        self.publish_table = bool(params['publish_table'])
+        self.input_type = params['input_type']
+        self.map_frame = params['map_frame']
+        self.max_input_age = float(params['max_input_age'])
         depth = int(params['qos_depth'])
         reliable = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
         self.counters = Counters()
-        self.inbox: queue.Queue[bytes] = queue.Queue()
+        self.inbox = Inbox(params['input_queue'])
         self._last_stamp: float | None = None
+        self._lock = threading.Lock()
+        self.window = diagnostics.Window()
+        self._diag_mark = (0, 0)  # inbox (dropped, arrived) at the last diagnostics message
+        self.uuid_ids = autoware.UuidIds(drop_after=cfg.drop_after)
+        self.extras = autoware.Extras()
+        self.pub_objects = node.create_publisher(PredictedAgents, OBJECTS_TOPIC, reliable)
         self.pub_predictions = node.create_publisher(PointCloud2, PREDICTIONS_TOPIC, reliable)
+        self.pub_autoware = None
+        if params['publish_autoware'] and autoware_available():
+            from autoware_perception_msgs.msg import PredictedObjects
+
+            self.pub_autoware = node.create_publisher(PredictedObjects, AUTOWARE_TOPIC, reliable)
         self.pub_markers = node.create_publisher(MarkerArray, MARKERS_TOPIC, reliable)
         self.pub_processing = node.create_publisher(Float64, PROCESSING_TOPIC, reliable)
         self.pub_age = node.create_publisher(Float64, AGE_TOPIC, reliable)
         self.pub_counters = node.create_publisher(String, COUNTERS_TOPIC, latched)
-        self.sub = node.create_subscription(PointCloud2, INPUT_TOPIC, self._on_objects, reliable, raw=True)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.pub_diagnostics = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        if self.input_type == 'autoware':
+            from autoware_perception_msgs.msg import TrackedObjects
+
+            autoware.register(codec.TYPESTORE)
+            in_type = TrackedObjects
+        else:
+            in_type = PointCloud2
+        self.sub = node.create_subscription(in_type, INPUT_TOPIC, self._on_objects, reliable, raw=True)
+        self.diag_timer = node.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
         self._publish_counters()
 
     # executor thread: keep it short, the main thread does the work
     def _on_objects(self, raw: bytes) -> None:
-        if self.inbox.qsize() >= BACKLOG_LIMIT:
-            try:
-                self.inbox.get_nowait()
-                self.counters.dropped_backlog += 1
-            except queue.Empty:
-                pass
         self.inbox.put(raw)
 
+    def publish_diagnostics(self) -> None:
+        """Grade the window since the last call and publish it on /diagnostics (executor thread, 1 Hz)."""
+        with self._lock:
+            w, self.window = self.window, self.diag.Window()
+            dropped, arrived = self.inbox.dropped, self.inbox.arrived
+            w.dropped, w.arrived = dropped - self._diag_mark[0], arrived - self._diag_mark[1]
+            self._diag_mark = (dropped, arrived)
+        msg = self.diag.diagnostic_array(self.diag.grade(w), node_name=self.node.get_name(),
+                                         stamp=self.node.get_clock().now().to_msg())
+        self.pub_diagnostics.publish(msg)
+
     def run(self, stop: threading.Event) -> None:
-        """Process queued frames in order until `stop` is set (or _Stop is raised by a signal)."""
+        """Process queued frames until `stop` is set (or _Stop is raised by a signal)."""
         while not stop.is_set():
-            try:
-                raw = self.inbox.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            self.process(raw)
+            raw = self.inbox.get(timeout=0.1)
+            if raw is not None:
+                self.process(raw)
+
+    def _decode(self, raw: bytes, stats: dict):
+        if self.input_type == 'table':
+            return self.codec.decode_objects(raw, stats=stats, what='~/input/objects')
+        try:
+            msg = self.codec.TYPESTORE.deserialize_cdr(raw, self.autoware.TRACKED_OBJECTS)
+        except Exception as exc:  # rosbags raises several types for malformed CDR
+            raise self.codec.CodecError(f'~/input/objects: not a valid TrackedObjects CDR message: {exc}') from None
+        try:
+            return self.autoware.tracked_to_frame(msg, self.uuid_ids, stats=stats, extras=self.extras)
+        except (TypeError, ValueError, AttributeError, OverflowError) as exc:
+            raise self.codec.CodecError(f'~/input/objects: unusable TrackedObjects: {exc}') from None
 
     def process(self, raw: bytes) -> bool:
-        """Decode, predict, publish one frame; False (and counted) if it was rejected."""
+        """Decode, check, predict, publish one frame; False (and counted by reason) if it was rejected."""
         c = self.counters
         c.received += 1
         t0 = time.perf_counter()
         stats: dict[str, int] = {}
         try:
-            frame = self.codec.decode_objects(raw, stats=stats, what='~/input/objects')
             stamp = header_stamp(raw)
-        except (self.codec.CodecError, ValueError) as exc:
-            c.rejected += 1
-            c.rejected_decode += 1
-            return self._reject(f'frame {c.received} rejected: {exc}')
+            frame = self._decode(raw, stats)
+        except (self.codec.CodecError, ValueError, struct.error) as exc:
+            return self._reject('decode', f'frame {c.received} rejected: {exc}')
+        if frame.frame_id != self.map_frame:
+            return self._reject('frame_id', f'frame {c.received} (stamp {frame.stamp:.3f}) is in frame '
+                                f'{frame.frame_id!r}, the map is in {self.map_frame!r} (parameter map_frame): '
+                                f'not predicted')
+        now = self.node.get_clock().now().nanoseconds
+        age_ms = (now - (stamp[0] * 1_000_000_000 + stamp[1])) * 1e-6
+        if self.max_input_age > 0 and age_ms > self.max_input_age * 1e3:
+            return self._reject('stale', f'frame {c.received} (stamp {frame.stamp:.3f}) is {age_ms / 1e3:.3f} s old, '
+                                f'over max_input_age {self.max_input_age} s')
         c.rows_rejected += stats.get('rejected', 0)
         c.rows_nonfinite += stats.get('nonfinite', 0)
         c.rows_duplicate += stats.get('duplicates', 0)
+        c.rows_not_predicted += stats.get('not_predicted', 0)
         if stats.get('rejected'):
-            self.log.warning(f'stamp {frame.stamp:.3f}: dropped {stats["rejected"]} of {stats["received"]} rows '
+            self.log.warning(f'stamp {frame.stamp:.3f}: dropped {stats["rejected"]} of {stats["received"]} objects '
                              f'({stats.get("nonfinite", 0)} non-finite, {stats.get("duplicates", 0)} duplicate ids, '
-                             f'{stats.get("bad_id", 0)} negative ids)', throttle_duration_sec=LOG_THROTTLE)
+                             f'{stats.get("bad_id", 0)} negative ids, {stats.get("not_predicted", 0)} of a class '
+                             f'that is not predicted)', throttle_duration_sec=LOG_THROTTLE)
         if self._last_stamp is not None and frame.stamp < self._last_stamp:
             c.time_backwards += 1
             self.log.warning(f'time went backwards: {frame.stamp:.3f} after {self._last_stamp:.3f} '
                              f'(the predictor resets its agent history)', throttle_duration_sec=LOG_THROTTLE)
+        elif self._last_stamp is not None and frame.stamp == self._last_stamp:
+            c.repeated_stamps += 1
         self._last_stamp = frame.stamp
         try:
             pred = self.predictor.step(frame)
             pred.frame_id = frame.frame_id
-            out = self.codec.encode_predictions(pred, header_stamp=stamp)
+            outputs = self._encode(pred, frame, stamp)
         except Exception as exc:  # a bug or an unforeseen input must not take the node down
-            c.rejected += 1
-            c.rejected_predict += 1
             self.predictor.reset()
             where = traceback.extract_tb(exc.__traceback__)[-1]
-            return self._reject(f'frame {c.received} (stamp {frame.stamp:.3f}, {frame.objects.size} objects) '
-                                f'failed in the predictor at {Path(where.filename).name}:{where.lineno}, '
+            return self._reject('predict', f'frame {c.received} (stamp {frame.stamp:.3f}, {frame.objects.size} '
+                                f'objects) failed in the predictor at {Path(where.filename).name}:{where.lineno}, '
                                 f'state reset: {type(exc).__name__}: {exc}')
-        self.pub_predictions.publish(out)
+        for pub, data in outputs:
+            pub.publish(data)
         c.answered += 1
+        off = int(getattr(self.predictor, 'last_fallback', 0)) if self.cfg.method == 'flash' else 0
+        c.off_map += off
         reason = getattr(self.predictor, 'last_reset', '')
         if reason:
             self.log.info(f'stamp {frame.stamp:.3f}: predictor state reset: {reason}',
                           throttle_duration_sec=LOG_THROTTLE)
-        self.pub_processing.publish(self._Float64(data=(time.perf_counter() - t0) * 1e3))
-        now = self.node.get_clock().now().nanoseconds
-        age_ms = (now - (stamp[0] * 1_000_000_000 + stamp[1])) * 1e-6
+        processing_ms = (time.perf_counter() - t0) * 1e3
+        self.pub_processing.publish(self._Float64(data=processing_ms))
         self.pub_age.publish(self._Float64(data=age_ms))
+        with self._lock:
+            w = self.window
+            w.received += 1
+            w.processing_ms.append(processing_ms)
+            w.age_ms.append(age_ms)
+            w.stamps.append(frame.stamp)
+            w.agents += int(frame.objects.size)
+            w.off_map += off
         if abs(age_ms) > AGE_WARNING * 1e3:
             self.log.warning(f'input stamps are {age_ms / 1e3:.1f} s from the node clock: replaying a bag? '
                              f'run with use_sim_time:=true and `replay --clock`', throttle_duration_sec=60.0)
@@ -410,13 +553,39 @@ class PredictorNode:
         self._publish_counters()
         return True
 
-    def _reject(self, message: str) -> bool:
-        self.counters.last_error = message[:500]
-        self.log.error(message, throttle_duration_sec=LOG_THROTTLE)
+    def _encode(self, pred, frame, stamp: tuple[int, int]) -> list[tuple[Any, bytes]]:
+        """The enabled outputs of one frame as (publisher, CDR bytes); all encoded before any is published."""
+        out = []
+        steps = self.typed.steps_of(pred.table)
+        state = self.predictor.last_agents
+        out.append((self.pub_objects, self.typed.encode_predicted_agents(
+            pred, state, frame.objects, header_stamp=stamp, steps=steps, output_dt=self.cfg.output_dt,
+            fallback_off_map=self.cfg.method == 'flash')))
+        if self.publish_table:
+            out.append((self.pub_predictions, self.codec.encode_predictions(pred, header_stamp=stamp)))
+        if self.pub_autoware is not None:
+            out.append((self.pub_autoware, self.autoware.encode_predicted_objects(
+                pred, frame.objects, self.uuid_ids, header_stamp=stamp, steps=steps,
+                output_dt=self.cfg.output_dt, extras=self.extras if self.input_type == 'autoware' else None)))
+        return out
+
+    def _reject(self, reason: str, message: str) -> bool:
+        c = self.counters
+        c.rejected += 1
+        setattr(c, f'rejected_{reason}', getattr(c, f'rejected_{reason}') + 1)
+        with self._lock:
+            self.window.received += 1
+            self.window.rejected[reason] += 1
+        c.last_error = message[:500]
+        if reason == 'frame_id':
+            self.log.warning(message, throttle_duration_sec=LOG_THROTTLE)
+        else:
+            self.log.error(message, throttle_duration_sec=LOG_THROTTLE)
         self._publish_counters()
         return False
 
     def _publish_counters(self) -> None:
+        self.counters.dropped_queue = self.inbox.dropped
         self.pub_counters.publish(self._String(data=self.counters.to_json()))
 
 

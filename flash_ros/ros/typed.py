@@ -1,0 +1,161 @@
+"""flash_msgs/PredictedAgents: the node's typed output, written as CDR straight from the prediction table.
+
+Why a hand-written encoder: a frame of 150 agents has about 900 modes of 50 points each, and
+building that many rclpy message objects costs tens of milliseconds. The message layout was
+chosen so that the CDR bytes of every mode are one fixed-layout numpy record (see the offsets
+below): each agent block (state + mode count) is 64 bytes and each mode 32 + 40 * k bytes,
+both multiples of 8, so every block starts 8-aligned and has the same padding. The whole
+message is then a few vectorised field assignments and one `bytes.join` of 2 slices per agent.
+The layout is checked against rclpy's deserializer (test_node_typed.py).
+
+Message design (interfaces/flash_msgs/msg, docs/node.md): per agent its state and one mode
+per goal, most probable first; each mode has goal type, goal id, destination lane, posterior,
+time step and one point per output step with x, y (float64), yaw, speed, the 2x2 position
+covariance and t. A planner reads `modes[0]`, a safety layer every mode.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from flash_ros.core.frame import PREDICTION_DTYPE, AgentState, Predictions
+
+PREDICTED_AGENTS = 'flash_msgs/msg/PredictedAgents'
+#: Goal id of the constant-velocity mode (predictor.CV_GOAL_ID, PredictedMode.CONSTANT_VELOCITY_GOAL).
+CV_GOAL = 0xFFFFFFFF
+
+#: TrajectoryPoint in CDR (8-aligned start): 40 bytes, no padding.
+POINT_DTYPE = np.dtype({'names': ['x', 'y', 'yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy', 't'],
+                        'formats': ['<f8', '<f8', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4'],
+                        'offsets': [0, 8, 16, 20, 24, 28, 32, 36], 'itemsize': 40})
+#: PredictedAgent's AgentState plus the mode count, in CDR from an 8-aligned start: 64 bytes.
+AGENT_DTYPE = np.dtype({'names': ['x', 'y', 'z', 'yaw', 'vx', 'vy', 'speed', 'accel', 'length', 'width', 'id', 'lane',
+                                  'object_class', 'off_map', 'n_modes'],
+                        'formats': ['<f8', '<f8', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4', '<u4', '<i4',
+                                    'u1', 'u1', '<u4'],
+                        'offsets': [0, 8, 16, 20, 24, 28, 32, 36, 40, 44, 48, 52, 56, 57, 60], 'itemsize': 64})
+
+
+#: PREDICTION_DTYPE's x .. cov_yy are 36 contiguous bytes laid out as TrajectoryPoint's first 36: one
+#: 36-byte block copy per point instead of seven field copies.
+_X = PREDICTION_DTYPE.fields['x'][1]
+assert [PREDICTION_DTYPE.fields[n][1] - _X for n in POINT_DTYPE.names[:-1]] == \
+    [POINT_DTYPE.fields[n][1] for n in POINT_DTYPE.names[:-1]], 'PREDICTION_DTYPE and TrajectoryPoint out of step'
+assert all(PREDICTION_DTYPE.fields[n][0] == POINT_DTYPE.fields[n][0] for n in POINT_DTYPE.names)
+_BLOCK_SRC = np.dtype({'names': ['b'], 'formats': ['V36'], 'offsets': [_X], 'itemsize': PREDICTION_DTYPE.itemsize})
+_BLOCK_DST = np.dtype({'names': ['b'], 'formats': ['V36'], 'offsets': [0], 'itemsize': POINT_DTYPE.itemsize})
+
+
+def mode_dtype(k: int) -> np.dtype:
+    """PredictedMode with k >= 1 points, in CDR from an 8-aligned start: 32 + 40 k bytes (4 pad bytes at 28)."""
+    if k < 1:
+        raise ValueError(f'a mode needs at least one point, got {k}')
+    return np.dtype({'names': ['goal_type', 'goal_id', 'destination_lane', 'probability', 'sec', 'nanosec', 'n_points',
+                               'points'],
+                     'formats': ['u1', '<u4', '<i4', '<f4', '<i4', '<u4', '<u4', (POINT_DTYPE, (k,))],
+                     'offsets': [0, 4, 8, 12, 16, 20, 24, 32], 'itemsize': 32 + 40 * k})
+
+
+def destination_lane(goal_id: np.ndarray) -> np.ndarray:
+    """Lane number a goal's route ends in (goal ids: lane number, +100 offset, +200 merge); -1 for CV."""
+    gid = np.asarray(goal_id, dtype=np.int64)
+    return np.where(gid == CV_GOAL, -1, gid % 100).astype(np.int32)
+
+
+def steps_of(table: np.ndarray) -> int:
+    """Rows per (agent, goal) pair of a prediction table (every pair has the same output times); 1 if empty."""
+    if table.size == 0:
+        return 1
+    return int(np.count_nonzero((table['id'] == table['id'][0]) & (table['goal'] == table['goal'][0])))
+
+
+def mode_order(table: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the (agent, goal) pairs of a (id, goal, t)-ordered table: by id, most probable first, then goal id."""
+    grid = table.reshape(-1, k)
+    return np.lexsort((grid['goal'][:, 0], -grid['probability'][:, 0].astype(np.float64), grid['id'][:, 0]))
+
+
+def _duration(seconds: float) -> tuple[int, int]:
+    ns = int(round(seconds * 1e9))
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def _header(stamp: tuple[int, int], frame_id: str, n: int) -> bytes:
+    raw = frame_id.encode() + b'\0'
+    head = bytearray(b'\0\x01\0\0')
+    head += struct.pack('<iII', stamp[0], stamp[1], len(raw)) + raw
+    head += b'\0' * (-(len(head) - 4) % 4)
+    head += struct.pack('<I', n)
+    if n:
+        head += b'\0' * (-(len(head) - 4) % 8)  # the first agent starts with a float64
+    return bytes(head)
+
+
+def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.ndarray, *, header_stamp: tuple[int, int],
+                            steps: int, output_dt: float, fallback_off_map: bool = True) -> bytes:
+    """CDR bytes of a flash_msgs/PredictedAgents for one answered frame.
+
+    pred: the Predictor's table (rows by id, goal, t; `steps` rows per pair); state: the
+    predictor's AgentState of the frame (sorted by id; speed, accel, lane); objects: the frame's
+    OBJECT_DTYPE rows of the same agents (z, yaw, vx, vy as received); the header gets
+    `header_stamp` (sec, nanosec) and `pred.frame_id`. `fallback_off_map`: a single CV mode
+    means "off the map" (method flash); with method cv / da every agent has one, and off_map is false.
+    """
+    n = len(state)
+    ids = np.asarray(state.id, dtype=np.uint32)
+    agents = np.zeros(n, AGENT_DTYPE)
+    if n:
+        objs = np.asarray(objects)
+        order = np.argsort(objs['id'], kind='stable')
+        pos = order[np.minimum(np.searchsorted(objs['id'], ids, sorter=order), objs.size - 1)]
+        if not np.array_equal(objs['id'][pos], ids):
+            raise ValueError('encode_predicted_agents: the state has ids that are not in the frame')
+        src = objs[pos]
+        for name in ('x', 'y'):
+            agents[name] = state.x if name == 'x' else state.y
+        for name in ('z', 'yaw', 'vx', 'vy'):
+            agents[name] = src[name]
+        agents['speed'], agents['accel'] = state.speed, state.accel
+        agents['length'], agents['width'] = state.length, state.width
+        agents['id'], agents['lane'], agents['object_class'] = ids, state.lane, state.cls
+    table = np.asarray(pred.table)
+    k = int(steps)
+    m = table.size // k if table.size else 0
+    blocks = [_header(header_stamp, pred.frame_id, n)]
+    if m == 0:
+        blocks += [a.tobytes() for a in agents]
+        return b''.join(blocks)
+    table = np.ascontiguousarray(table, dtype=PREDICTION_DTYPE)
+    order = mode_order(table, k)
+    first = table.reshape(m, k)[:, 0][order]
+    modes = np.empty(m, mode_dtype(k))
+    raw = modes.view(np.uint8).reshape(m, -1)
+    raw[:, 1:4] = 0  # padding
+    raw[:, 28:32] = 0
+    modes['goal_type'] = first['goal_type']
+    modes['goal_id'] = first['goal']
+    modes['destination_lane'] = destination_lane(first['goal'])
+    modes['probability'] = first['probability']
+    modes['sec'], modes['nanosec'] = _duration(output_dt)
+    modes['n_points'] = k
+    points = modes['points']
+    points.view(_BLOCK_DST)['b'] = table.view(_BLOCK_SRC)['b'].reshape(m, k)[order]
+    points['t'] = table['t'][:k][None, :]
+    agent_of = np.searchsorted(ids, first['id'])
+    counts = np.bincount(agent_of, minlength=n)
+    agents['n_modes'] = counts
+    if fallback_off_map:
+        off_map = (first['goal'] == CV_GOAL) & (counts[agent_of] == 1)
+        agents['off_map'][agent_of[off_map]] = 1
+    size = modes.dtype.itemsize
+    ends = np.cumsum(counts) * size
+    mview = memoryview(modes).cast('B')
+    aview = memoryview(agents).cast('B')
+    start = 0
+    for a, end in enumerate(ends.tolist()):
+        blocks.append(aview[a * 64:(a + 1) * 64])
+        blocks.append(mview[start:end])
+        start = end
+    return b''.join(blocks)
