@@ -175,7 +175,7 @@ def test_node_counts_rejections(session):
     assert c['rows_nonfinite'] == 3
     assert c['rows_duplicate'] == 10
     assert c['time_backwards'] == 1
-    assert c['dropped_backlog'] == 0
+    assert c['dropped_queue'] == 0
     assert 'rejected' in c['last_error']
 
 

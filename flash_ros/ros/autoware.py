@@ -297,6 +297,25 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
     return Frame(stamp=stamp, objects=out, frame_id=msg.header.frame_id)
 
 
+def decode_tracked(data: bytes | memoryview, ids: UuidIds, *, stats: dict | None = None,
+                   extras: Extras | None = None, what: str = 'TrackedObjects') -> Frame:
+    """CDR bytes of a TrackedObjects -> Frame; raises CodecError (only) for anything unusable."""
+    from flash_ros.data import codec
+
+    register(codec.TYPESTORE)
+    try:
+        msg = codec.TYPESTORE.deserialize_cdr(data, TRACKED_OBJECTS)
+    except Exception as exc:  # rosbags raises several types for malformed CDR
+        raise CodecError(f'{what}: not a valid TrackedObjects CDR message: {exc}') from None
+    try:
+        with np.errstate(all='ignore'):  # inf / NaN inputs are rejected row by row, not warned about
+            return tracked_to_frame(msg, ids, stats=stats, extras=extras)
+    except (TypeError, ValueError, AttributeError, OverflowError, UnicodeDecodeError) as exc:
+        if isinstance(exc, CodecError):
+            raise
+        raise CodecError(f'{what}: unusable TrackedObjects: {type(exc).__name__}: {exc}') from None
+
+
 # --------------------------------------------------------------------------- Predictions -> PredictedObjects CDR
 
 class _Cdr:

@@ -469,14 +469,8 @@ class PredictorNode:
     def _decode(self, raw: bytes, stats: dict):
         if self.input_type == 'table':
             return self.codec.decode_objects(raw, stats=stats, what='~/input/objects')
-        try:
-            msg = self.codec.TYPESTORE.deserialize_cdr(raw, self.autoware.TRACKED_OBJECTS)
-        except Exception as exc:  # rosbags raises several types for malformed CDR
-            raise self.codec.CodecError(f'~/input/objects: not a valid TrackedObjects CDR message: {exc}') from None
-        try:
-            return self.autoware.tracked_to_frame(msg, self.uuid_ids, stats=stats, extras=self.extras)
-        except (TypeError, ValueError, AttributeError, OverflowError) as exc:
-            raise self.codec.CodecError(f'~/input/objects: unusable TrackedObjects: {exc}') from None
+        return self.autoware.decode_tracked(raw, self.uuid_ids, stats=stats, extras=self.extras,
+                                            what='~/input/objects')
 
     def process(self, raw: bytes) -> bool:
         """Decode, check, predict, publish one frame; False (and counted by reason) if it was rejected."""

@@ -17,6 +17,7 @@ covariance and t. A planner reads `modes[0]`, a safety layer every mode.
 from __future__ import annotations
 
 import struct
+from pathlib import Path
 
 import numpy as np
 
@@ -62,6 +63,36 @@ def destination_lane(goal_id: np.ndarray) -> np.ndarray:
     """Lane number a goal's route ends in (goal ids: lane number, +100 offset, +200 merge); -1 for CV."""
     gid = np.asarray(goal_id, dtype=np.int64)
     return np.where(gid == CV_GOAL, -1, gid % 100).astype(np.int32)
+
+
+MESSAGES = ('AgentState', 'TrajectoryPoint', 'PredictedMode', 'PredictedAgent', 'PredictedAgents')
+
+
+def msg_folder() -> Path:
+    """The flash_msgs .msg files: the installed package (ament index), else this source checkout's interfaces/."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+        return Path(get_package_share_directory('flash_msgs')) / 'msg'
+    except (ImportError, PackageNotFoundError):
+        here = Path(__file__).resolve().parents[2] / 'interfaces' / 'flash_msgs' / 'msg'
+        if here.is_dir():
+            return here
+        raise FileNotFoundError('flash_msgs not found: neither in the ament index (source install/setup.bash) '
+                                f'nor at {here}') from None
+
+
+def register(typestore) -> None:
+    """Add the flash_msgs types to a rosbags typestore, from the package's .msg text (idempotent)."""
+    from rosbags.typesys import get_types_from_msg
+
+    if PREDICTED_AGENTS in typestore.types:
+        return
+    folder = msg_folder()
+    types = {}
+    for name in MESSAGES:
+        types.update(get_types_from_msg((folder / f'{name}.msg').read_text(), f'flash_msgs/msg/{name}'))
+    typestore.register(types)
 
 
 def steps_of(table: np.ndarray) -> int:

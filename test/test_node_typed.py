@@ -1,0 +1,280 @@
+"""The typed outputs and the Autoware conversions, without DDS: CDR bytes checked by rclpy and rosbags.
+
+flash_msgs/PredictedAgents and autoware_perception_msgs/PredictedObjects are written by hand
+(vectorised CDR); these tests decode them with the generated rclpy type (flash_msgs, built by
+colcon) and with rosbags from the .msg text, and compare every field with the prediction table.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flash_ros.config import PredictorConfig
+from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass
+from flash_ros.core.predictor import CV_GOAL_ID, Predictor
+from flash_ros.data import bag as bagio
+from flash_ros.data import codec
+from flash_ros.ros import autoware, diagnostics, typed
+
+ROOT = Path(__file__).resolve().parents[1]
+STAND_IN = ROOT / 'test' / 'interfaces' / 'autoware_perception_msgs' / 'msg'
+
+
+@pytest.fixture(scope='module')
+def predicted():
+    """(Predictions, AgentState, frame) of the 15th frame of the real I-80 bag, with 3 agents moved off the map."""
+    frames = list(bagio.read_frames(ROOT / 'bags' / 'i80_real_scene'))
+    pred = Predictor(PredictorConfig(site='i80'))
+    for f in frames[:15]:
+        objs = f.objects.copy()
+        objs['y'][:3] += 500.0  # far from every lane: the CV fallback
+        out = pred.step(Frame(f.stamp, objs, f.frame_id))
+    return out, pred.last_agents, objs, pred
+
+
+def test_predicted_agents_layout_matches_rclpy(predicted):
+    from flash_msgs.msg import PredictedAgents, PredictedMode
+    from rclpy.serialization import deserialize_message
+
+    pred, state, objs, predictor = predicted
+    k = typed.steps_of(pred.table)
+    assert k == 50
+    raw = typed.encode_predicted_agents(pred, state, objs, header_stamp=(1118846985, 123456789), steps=k,
+                                        output_dt=0.1)
+    msg = deserialize_message(raw, PredictedAgents)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (1118846985, 123456789, 'map')
+    assert [a.state.id for a in msg.agents] == sorted(objs['id'].tolist())
+    table = pred.table
+    by_id = {int(i): objs[objs['id'] == i][0] for i in objs['id']}
+    n_off = 0
+    for a in msg.agents:
+        s = a.state
+        row = by_id[s.id]
+        assert s.x == row['x'] and s.y == row['y']  # float64 on the wire, exact
+        assert np.float32(s.yaw) == row['yaw'] and np.float32(s.vx) == row['vx']
+        i = int(np.searchsorted(state.id, s.id))
+        assert np.float32(s.speed) == np.float32(state.speed[i]) and s.lane == state.lane[i]
+        assert s.object_class == row['class']
+        probs = [m.probability for m in a.modes]
+        assert probs == sorted(probs, reverse=True) and abs(sum(probs) - 1.0) < 1e-5
+        n_off += s.off_map
+        if s.off_map:
+            assert len(a.modes) == 1 and a.modes[0].goal_id == PredictedMode.CONSTANT_VELOCITY_GOAL
+            assert a.modes[0].destination_lane == -1 and s.lane == -1
+        for m in a.modes:
+            rows = table[(table['id'] == s.id) & (table['goal'] == m.goal_id)]
+            assert len(m.points) == k == rows.size
+            assert (m.time_step.sec, m.time_step.nanosec) == (0, 100_000_000)
+            assert m.goal_type == rows['goal_type'][0] and np.float32(m.probability) == rows['probability'][0]
+            if m.goal_id != CV_GOAL_ID:
+                assert m.destination_lane == m.goal_id % 100
+            p = m.points
+            assert [q.x for q in p] == rows['x'].tolist() and [q.y for q in p] == rows['y'].tolist()
+            for name in ('yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy', 't'):
+                assert np.array_equal(np.float32([getattr(q, name) for q in p]), rows[name]), name
+    assert n_off == predictor.last_fallback == 3
+
+
+def test_predicted_agents_edge_cases_decode():
+    from flash_msgs.msg import PredictedAgents
+    from rclpy.serialization import deserialize_message
+
+    from flash_ros.core.frame import AgentState, Predictions, empty_predictions
+
+    none = AgentState(*(np.zeros(0) for _ in range(10)))
+    raw = typed.encode_predicted_agents(Predictions(0.0, empty_predictions()), none, np.zeros(0, OBJECT_DTYPE),
+                                        header_stamp=(3, 4), steps=1, output_dt=0.1)
+    msg = deserialize_message(raw, PredictedAgents)
+    assert msg.agents == [] and msg.header.stamp.sec == 3
+    # odd frame id lengths change the header padding before the first float64
+    pred = Predictor(PredictorConfig(method='cv'))
+    objs = np.zeros(2, OBJECT_DTYPE)
+    objs['id'] = [7, 3]
+    objs['x'] = [1e6 + 0.123456789, 2.0]
+    objs['vx'] = 10.0
+    for fid in ('m', 'ma', 'map', 'mapx', 'odom_frame_x'):
+        out = pred.step(Frame(1.0, objs, fid))
+        raw = typed.encode_predicted_agents(out, pred.last_agents, objs, header_stamp=(1, 0), steps=50, output_dt=0.1,
+                                            fallback_off_map=False)
+        msg = deserialize_message(raw, PredictedAgents)
+        assert msg.header.frame_id == fid and [a.state.id for a in msg.agents] == [3, 7]
+        assert msg.agents[1].state.x == 1e6 + 0.123456789 and not msg.agents[1].state.off_map
+        pred.reset()
+
+
+def test_predicted_agents_read_by_rosbags_from_the_msg_text():
+    """A consumer without flash_msgs installed decodes the bytes from the .msg text (as bags do)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    typed.register(store)
+    pred = Predictor(PredictorConfig(method='cv'))
+    objs = np.zeros(3, OBJECT_DTYPE)
+    objs['id'], objs['x'], objs['vx'] = [1, 2, 3], [0.0, 10.0, 20.0], 5.0
+    out = pred.step(Frame(2.0, objs))
+    raw = typed.encode_predicted_agents(out, pred.last_agents, objs, header_stamp=(2, 0), steps=50, output_dt=0.1)
+    msg = store.deserialize_cdr(raw, typed.PREDICTED_AGENTS)
+    assert [a.state.id for a in msg.agents] == [1, 2, 3]
+    assert abs(msg.agents[2].modes[0].points[-1].x - (20.0 + 5.0 * 5.0)) < 1e-3
+
+
+def _msg_fields(text: str) -> list[str]:
+    lines = [re.sub(r'\s+', ' ', line.split('#')[0]).strip() for line in text.splitlines()]
+    return [re.sub(r'\s*=\s*', '=', line) for line in lines if line]
+
+
+def test_stand_in_package_has_autoware_field_layout():
+    """The test-only package and the definitions flash_ros registers in rosbags are the same fields."""
+    files = sorted(p.stem for p in STAND_IN.glob('*.msg'))
+    assert files == sorted(autoware.MSG_DEFINITIONS)
+    for name, text in autoware.MSG_DEFINITIONS.items():
+        assert _msg_fields((STAND_IN / f'{name}.msg').read_text()) == _msg_fields(text), name
+
+
+def test_quaternion_yaw_and_heading_fallbacks():
+    yaw = np.array([0.3, -2.0, 3.0])
+    q = np.stack([np.zeros(3), np.zeros(3), np.sin(yaw / 2), np.cos(yaw / 2)])
+    assert np.allclose(autoware.quaternion_yaw(*q), yaw)
+    vx, vy = np.array([0.0, 10.0, -10.0]), np.array([5.0, 0.0, 0.0])
+    out = autoware.heading(yaw, vx, vy, [autoware.UNAVAILABLE, autoware.AVAILABLE, autoware.SIGN_UNKNOWN])
+    assert np.allclose(out, [np.pi / 2, -2.0, 3.0])  # unavailable: velocity heading; sign agrees: kept
+    flipped = autoware.heading([0.1], [-10.0], [0.0], [autoware.SIGN_UNKNOWN])
+    assert np.allclose(np.cos(flipped - (0.1 + np.pi)), 1.0)
+    slow = autoware.heading([0.7], [0.1], [0.1], [autoware.UNAVAILABLE])  # too slow for a heading: keep the yaw
+    assert np.allclose(slow, 0.7)
+
+
+def test_twist_rotated_into_the_map_frame():
+    vx, vy = autoware.twist_to_map([10.0, 10.0], [0.0, 1.0], [np.pi / 2, 0.0])
+    assert np.allclose(vx, [0.0, 10.0]) and np.allclose(vy, [10.0, 1.0])
+
+
+def test_shape_and_class_conversions():
+    length, width = autoware.shape_size([0, 1, 2, 0], [4.5, 0.8, 0.0, -1.0], [1.9, 0.0, 0.0, 2.0],
+                                        [[0, 0], [0, 0], [12.0, 2.5], [0, 0]])
+    assert np.allclose(length, [4.5, 0.8, 12.0, 4.6]) and np.allclose(width, [1.9, 0.8, 2.5, 1.8])
+    labels = np.arange(9)  # UNKNOWN .. PEDESTRIAN, then an undefined label
+    assert autoware.classify(labels).tolist() == [-1, ObjectClass.CAR, ObjectClass.TRUCK, ObjectClass.TRUCK,
+                                                  ObjectClass.TRUCK, ObjectClass.MOTORCYCLE, ObjectClass.MOTORCYCLE,
+                                                  -1, -1]
+
+
+def test_uuid_ids_are_stable_and_evicted_after_drop_after():
+    ids = autoware.UuidIds(drop_after=1.0)
+    a, b, c = bytes(range(16)), bytes(16), b'\xff' * 16
+    first = ids.assign([a, b], 10.0)
+    assert first.tolist() == [1, 2] and ids.assign([b, a], 10.1).tolist() == [2, 1]
+    assert ids.assign([c], 11.05).tolist() == [3]  # a and b last seen at 10.1: still kept
+    assert ids.assign([c], 11.2).tolist() == [3] and ids.ids == {c: 3}  # evicted 1.1 s after last seen
+    assert ids.assign([a], 11.3).tolist() == [4]  # a new id, the old one is not reused
+    assert ids.uuid(4) == a and ids.uuid(77) == (77).to_bytes(4, 'little') + bytes(12)
+
+
+def _tracked(store, objects, stamp=(100, 0), frame_id='map'):
+    T = store.types
+    P = autoware.PKG + '/msg/'
+    out = []
+    for o in objects:
+        yaw = o.get('yaw', 0.0)
+        pose = T['geometry_msgs/msg/Pose'](
+            position=T['geometry_msgs/msg/Point'](x=o['x'], y=o['y'], z=0.0),
+            orientation=T['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=np.sin(yaw / 2), w=np.cos(yaw / 2)))
+        vec = T['geometry_msgs/msg/Vector3']
+        twist = T['geometry_msgs/msg/TwistWithCovariance'](
+            twist=T['geometry_msgs/msg/Twist'](linear=vec(x=o.get('v', 10.0), y=0.0, z=0.0),
+                                               angular=vec(x=0.0, y=0.0, z=0.0)), covariance=np.full(36, 0.5))
+        accel = T['geometry_msgs/msg/AccelWithCovariance'](
+            accel=T['geometry_msgs/msg/Accel'](linear=vec(x=0.0, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0)),
+            covariance=np.zeros(36))
+        kin = T[P + 'TrackedObjectKinematics'](
+            pose_with_covariance=T['geometry_msgs/msg/PoseWithCovariance'](pose=pose, covariance=np.eye(6).ravel()),
+            orientation_availability=o.get('avail', autoware.AVAILABLE), twist_with_covariance=twist,
+            acceleration_with_covariance=accel, is_stationary=False)
+        shape = T[P + 'Shape'](type=autoware.BOUNDING_BOX, footprint=T['geometry_msgs/msg/Polygon'](points=[]),
+                               dimensions=vec(x=o.get('length', 4.4), y=1.9, z=1.5))
+        out.append(T[P + 'TrackedObject'](
+            object_id=T['unique_identifier_msgs/msg/UUID'](uuid=np.frombuffer(o['uuid'], np.uint8)),
+            existence_probability=0.9,
+            classification=[T[P + 'ObjectClassification'](label=o.get('label', autoware.CAR), probability=1.0)],
+            kinematics=kin, shape=shape))
+    head = T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](sec=stamp[0], nanosec=stamp[1]),
+                                    frame_id=frame_id)
+    return store.serialize_cdr(T[autoware.TRACKED_OBJECTS](header=head, objects=out), autoware.TRACKED_OBJECTS)
+
+
+def test_tracked_objects_to_frame_and_predicted_objects_back():
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    autoware.register(store)
+    uuids = [bytes([i]) * 16 for i in range(1, 5)]
+    raw = _tracked(store, [dict(uuid=uuids[0], x=100.0, y=-5.0, yaw=0.2),
+                           dict(uuid=uuids[1], x=120.0, y=-5.0, label=autoware.PEDESTRIAN),
+                           dict(uuid=uuids[2], x=140.0, y=-8.0, label=autoware.BUS, length=12.0),
+                           dict(uuid=uuids[3], x=160.0, y=-8.0, label=autoware.BICYCLE, avail=autoware.UNAVAILABLE)])
+    ids, extras, stats = autoware.UuidIds(drop_after=1.0), autoware.Extras(), {}
+    frame = autoware.decode_tracked(raw, ids, stats=stats, extras=extras)
+    assert stats == {'received': 4, 'not_predicted': 1, 'nonfinite': 0, 'rejected': 1}
+    assert frame.stamp == 100.0 and frame.frame_id == 'map'
+    o = frame.objects
+    assert o['id'].tolist() == [1, 3, 4]
+    assert o['class'].tolist() == [ObjectClass.CAR, ObjectClass.TRUCK, ObjectClass.MOTORCYCLE]
+    assert np.allclose(o['yaw'], [0.2, 0.0, 0.0], atol=1e-6) and o['length'][1] == np.float32(12.0)
+    assert np.allclose(o['vx'][0], 10 * np.cos(0.2)) and np.allclose(o['vy'][0], 10 * np.sin(0.2))
+    pred = Predictor(PredictorConfig(method='cv'))
+    out = pred.step(frame)
+    raw_out = autoware.encode_predicted_objects(out, frame.objects, ids, header_stamp=(100, 0), steps=50,
+                                                output_dt=0.1, extras=extras)
+    msg = store.deserialize_cdr(raw_out, autoware.PREDICTED_OBJECTS)
+    assert [bytes(m.object_id.uuid) for m in msg.objects] == [uuids[0], uuids[2], uuids[3]]
+    first = msg.objects[0]
+    assert first.existence_probability == pytest.approx(0.9) and first.classification[0].label == autoware.CAR
+    assert np.array_equal(first.kinematics.initial_twist_with_covariance.covariance, np.full(36, 0.5))
+    (path,) = first.kinematics.predicted_paths
+    assert path.confidence == pytest.approx(1.0) and (path.time_step.sec, path.time_step.nanosec) == (0, 100_000_000)
+    assert len(path.path) == 51 and path.path[0].position.x == 100.0  # starts at the current pose
+    rows = out.table[out.table['id'] == 1]
+    assert [p.position.x for p in path.path[1:]] == rows['x'].tolist()
+    assert msg.objects[1].shape.dimensions.x == pytest.approx(12.0)
+
+
+def test_diagnostics_levels_follow_the_documented_thresholds():
+    def levels(**kw):
+        w = diagnostics.Window(**kw)
+        return {s.name: s.level for s in diagnostics.grade(w)}
+
+    ok = dict(processing_ms=[20.0, 30.0], age_ms=[50.0, 60.0], stamps=[0.0, 0.1, 0.2], arrived=3, received=3,
+              agents=300, off_map=3)
+    assert set(levels(**ok).values()) == {diagnostics.OK}
+    assert levels(**{**ok, 'processing_ms': [60.0]})['processing time'] == diagnostics.WARN
+    assert levels(**{**ok, 'processing_ms': [120.0]})['processing time'] == diagnostics.ERROR
+    assert levels(**{**ok, 'age_ms': [500.0]})['input age'] == diagnostics.WARN
+    assert levels(**{**ok, 'age_ms': [1500.0]})['input age'] == diagnostics.ERROR
+    assert levels(**{**ok, 'arrived': 0})['input'] == diagnostics.WARN
+    assert levels(**{**ok, 'rejected': Counter(frame_id=1)})['rejected frames'] == diagnostics.WARN
+    assert levels(**{**ok, 'rejected': Counter(frame_id=3)})['rejected frames'] == diagnostics.ERROR
+    assert levels(**{**ok, 'off_map': 60})['agents off the map'] == diagnostics.WARN
+    assert levels(**{**ok, 'off_map': 300})['agents off the map'] == diagnostics.ERROR
+    assert levels(**{**ok, 'dropped': 1, 'arrived': 4})['queue drops'] == diagnostics.WARN
+    assert levels(**{**ok, 'dropped': 3, 'arrived': 5})['queue drops'] == diagnostics.ERROR
+    # the cycle comes from the input stamps: 60 ms is fine at 5 Hz
+    assert levels(**{**ok, 'processing_ms': [60.0], 'stamps': [0.0, 0.2, 0.4]})['processing time'] == diagnostics.OK
+
+
+def test_inbox_latest_keeps_the_newest_and_counts():
+    from flash_ros.ros.node import Inbox
+
+    box = Inbox('latest')
+    for i in range(5):
+        box.put(bytes([i]))
+    assert box.get(0.0) == bytes([4]) and box.get(0.0) is None
+    assert (box.dropped, box.arrived) == (4, 5)
+    every = Inbox('all')
+    for i in range(5):
+        every.put(bytes([i]))
+    assert [every.get(0.0) for _ in range(5)] == [bytes([i]) for i in range(5)] and every.dropped == 0
