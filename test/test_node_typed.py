@@ -18,7 +18,6 @@ from flash_ros.config import PredictorConfig
 from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass
 from flash_ros.core.predictor import CV_GOAL_ID, Predictor
 from flash_ros.data import bag as bagio
-from flash_ros.data import codec
 from flash_ros.ros import autoware, diagnostics, typed
 
 ROOT = Path(__file__).resolve().parents[1]
