@@ -25,6 +25,9 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.xml')),
+        # wrappers in bin/ (on PATH once install/setup.bash is sourced) for the executables in lib/flash_ros
+        ('bin', sorted(glob('scripts/*'))),
         ('share/' + PACKAGE + '/config/maps', glob('config/maps/*.xodr')),
         ('share/' + PACKAGE + '/models', glob('flash_ros/models/*')),
     ] + _tree('bags'),

@@ -1,6 +1,8 @@
 # flash_ros predictor: ROS 2 params file, also read by the ROS-free tools (flash_ros.config.load_config).
 # Defaults are the paper's values (Antonello, Dobre et al., Flash).
-predictor:
+# Keyed `/**:` (every node name and namespace), so it keeps applying when the node is renamed or
+# namespaced by a launch file; load it only into the predictor (launch/predictor.launch.xml does).
+/**:
   ros__parameters:
     site: us101            # bundled map (us101 | i80) unless map_path is set
     map_path: ""           # OpenDRIVE file; empty = share/flash_ros/config/maps/<site>.xodr
@@ -11,6 +13,12 @@ predictor:
     output_dt: 0.1         # s: step of the published trajectories
     qos_depth: 10          # node only: depth of the input and output queues
     publish_markers: true  # node only: publish the RViz/Foxglove MarkerArray
+    publish_table: true    # node only: the PointCloud2 prediction table on ~/output/predictions
+    publish_autoware: true # node only: PredictedObjects on ~/output/predicted_objects (if the package is importable)
+    input_type: table      # node only: table (PointCloud2 object table) | autoware (TrackedObjects)
+    input_queue: latest    # node only: latest (live: newest frame, older ones dropped and counted) | all (replay)
+    max_input_age: 0.0     # node only: s; reject older frames (node clock); 0 = no limit
+    map_frame: map         # node only: frame id of the input and of the OpenDRIVE map
     trajectory:
       lookahead: 10.0
       lookahead_time: 2.0   # adaptive lookahead (docs/core.md); 0 = the paper's fixed 10 m

@@ -72,7 +72,7 @@ def test_bad_parameter_is_named(tmp_path: Path, arg: str, name: str):
 
 def test_unknown_parameter_in_params_file_is_named(tmp_path: Path):
     doc = yaml.safe_load(installed_params().read_text())
-    doc['predictor']['ros__parameters']['inference']['sigma_z'] = 0.3  # a typo / stale setting
+    doc['/**']['ros__parameters']['inference']['sigma_z'] = 0.3  # a typo / stale setting
     params = tmp_path / 'typo.yaml'
     params.write_text(yaml.safe_dump(doc))
     log = _fails(tmp_path, params=params)
@@ -87,7 +87,7 @@ def test_typo_outside_groups_is_named_with_a_suggestion(tmp_path: Path):
 def test_unrelated_shared_parameter_is_only_logged(tmp_path: Path):
     """A `/**:` section shared by every node of a launch must not stop this one."""
     doc = yaml.safe_load(installed_params().read_text())
-    doc['/**'] = {'ros__parameters': {'robot_description_topic': '/robot_description'}}
+    doc['/**']['ros__parameters']['robot_description_topic'] = '/robot_description'
     params = tmp_path / 'shared.yaml'
     params.write_text(yaml.safe_dump(doc))
     node = NodeProcess(tmp_path, params=params, name='shared')
