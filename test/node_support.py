@@ -203,3 +203,51 @@ class Probe:
         self.node.destroy_node()
         self.context.try_shutdown()
         self.thread.join(timeout=2.0)
+
+
+OBJECTS = f'/{NODE}/output/objects'
+PREDICTED_OBJECTS = f'/{NODE}/output/predicted_objects'
+DIAGNOSTICS = '/diagnostics'
+TEST_INTERFACES = Path(__file__).resolve().parent / 'interfaces' / 'install'
+
+
+def autoware_env() -> dict[str, str]:
+    """os.environ plus the test-only autoware_perception_msgs stand-in (built by `make test-interfaces`)."""
+    site = TEST_INTERFACES / 'lib' / 'python3.11' / 'site-packages'
+    if not (site / 'autoware_perception_msgs').is_dir():
+        pytest.fail(f'{TEST_INTERFACES}: the test-only autoware_perception_msgs is not built (run `make test-interfaces`)')
+    env = os.environ.copy()
+    for var, path in (('PYTHONPATH', site), ('LD_LIBRARY_PATH', TEST_INTERFACES / 'lib'),
+                      ('AMENT_PREFIX_PATH', TEST_INTERFACES)):
+        env[var] = f'{path}:{env[var]}' if env.get(var) else str(path)
+    return env
+
+
+class TypedProbe(Probe):
+    """A Probe that also records ~/output/objects (flash_msgs, raw) and /diagnostics (deserialized)."""
+
+    def __init__(self, name: str = 'typed_probe') -> None:
+        super().__init__(name=name)
+        from diagnostic_msgs.msg import DiagnosticArray
+        from flash_msgs.msg import PredictedAgents
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.objects: list[bytes] = []
+        self.diagnostics: list = []
+        self.node.create_subscription(PredictedAgents, OBJECTS, self._append(self.objects), reliable, raw=True)
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, lambda m: self._add(self.diagnostics, m), 100)
+
+    def wait_connected(self, timeout: float = 30.0) -> None:
+        super().wait_connected(timeout)
+        end = time.monotonic() + timeout
+        while self.node.count_publishers(OBJECTS) == 0 and time.monotonic() < end:
+            time.sleep(0.02)
+        time.sleep(0.2)
+
+    def levels(self, since: int = 0) -> list[dict[str, int]]:
+        """Per /diagnostics message from index `since`: status name (without the node prefix) -> level."""
+        with self.lock:
+            msgs = self.diagnostics[since:]
+        return [{s.name.split(': ', 1)[1]: s.level[0] if isinstance(s.level, bytes) else int(s.level)
+                 for s in m.status} for m in msgs]
