@@ -61,12 +61,14 @@ def installed_params() -> Path:
 class NodeProcess:
     """The installed predictor as a child process, its output in a log file."""
 
-    def __init__(self, log_dir: Path, *ros_args: str, params: Path | None = None, name: str = 'node') -> None:
+    def __init__(self, log_dir: Path, *ros_args: str, params: Path | None = None, name: str = 'node',
+                 env: dict[str, str] | None = None) -> None:
         self.log_path = log_dir / f'{name}.log'
         self.exe = installed(NODE)
         cmd = [str(self.exe), '--ros-args', '--params-file', str(params or installed_params()), *ros_args]
         self._log = open(self.log_path, 'wb')  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=os.environ.copy())
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=os.environ.copy() if env is None else env)
 
     def log(self) -> str:
         return self.log_path.read_text(errors='replace')
