@@ -17,8 +17,14 @@ import time
 
 import numpy as np
 import rclpy
-from autoware_perception_msgs.msg import (ObjectClassification, PredictedObjects, Shape, TrackedObject,
-                                          TrackedObjectKinematics, TrackedObjects)
+from autoware_perception_msgs.msg import (
+    ObjectClassification,
+    PredictedObjects,
+    Shape,
+    TrackedObject,
+    TrackedObjectKinematics,
+    TrackedObjects,
+)
 from flash_msgs.msg import PredictedAgents
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -87,10 +93,14 @@ def main(argv: list[str]) -> int:
     got_pred: list[bytes] = []
     got_flash: list[bytes] = []
     pub = node.create_publisher(TrackedObjects, INPUT, qos)
-    node.create_subscription(PredictedObjects, PREDICTED, lambda m: (lock.acquire(), got_pred.append(m), lock.release()),
-                             qos, raw=True)
-    node.create_subscription(PredictedAgents, OBJECTS, lambda m: (lock.acquire(), got_flash.append(m), lock.release()),
-                             qos, raw=True)
+    def keep(store):
+        def cb(raw):
+            with lock:
+                store.append(raw)
+        return cb
+
+    node.create_subscription(PredictedObjects, PREDICTED, keep(got_pred), qos, raw=True)
+    node.create_subscription(PredictedAgents, OBJECTS, keep(got_flash), qos, raw=True)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     threading.Thread(target=ex.spin, daemon=True).start()
@@ -108,7 +118,7 @@ def main(argv: list[str]) -> int:
                     break
             time.sleep(0.005)
     report = {'sent': len(frames), 'predicted_objects': [], 'flash': []}
-    for f, raw in zip(frames, got_pred):
+    for f, raw in zip(frames, got_pred, strict=False):
         msg = deserialize_message(raw, PredictedObjects)
         objs = []
         for o in msg.objects:
@@ -127,7 +137,7 @@ def main(argv: list[str]) -> int:
                                                 int(round(f.stamp * 1e6)) * 1000, 1_000_000_000)],
                                             'sent': {uuid_of(i).hex(): [float(x), float(y)]
                                                      for i, x, y in zip(f.objects['id'], f.objects['x'],
-                                                                        f.objects['y'])}})
+                                                                        f.objects['y'], strict=True)}})
     for raw in got_flash:
         msg = deserialize_message(raw, PredictedAgents)
         report['flash'].append({'stamp': [msg.header.stamp.sec, msg.header.stamp.nanosec],

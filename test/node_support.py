@@ -217,7 +217,8 @@ def autoware_env() -> dict[str, str]:
     """os.environ plus the test-only autoware_perception_msgs stand-in (built by `make test-interfaces`)."""
     site = TEST_INTERFACES / 'lib' / 'python3.11' / 'site-packages'
     if not (site / 'autoware_perception_msgs').is_dir():
-        pytest.fail(f'{TEST_INTERFACES}: the test-only autoware_perception_msgs is not built (run `make test-interfaces`)')
+        pytest.fail(f'{TEST_INTERFACES}: the test-only autoware_perception_msgs is not built '
+                    '(run `make test-interfaces`)')
     env = os.environ.copy()
     for var, path in (('PYTHONPATH', site), ('LD_LIBRARY_PATH', TEST_INTERFACES / 'lib'),
                       ('AMENT_PREFIX_PATH', TEST_INTERFACES)):

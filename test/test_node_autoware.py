@@ -36,7 +36,7 @@ def test_tracked_objects_in_predicted_objects_and_covariances_out(tmp_path: Path
     finally:
         node.close()
     assert len(report['predicted_objects']) == len(report['flash']) == N_FRAMES, node.log()
-    for out, flash in zip(report['predicted_objects'], report['flash']):
+    for out, flash in zip(report['predicted_objects'], report['flash'], strict=True):
         assert out['stamp'] == out['sent_stamp'] == flash['stamp'] and out['frame_id'] == 'map'
         # every car predicted under its own UUID; the pedestrian is not
         assert sorted(o['uuid'] for o in out['objects']) == sorted(out['sent'])

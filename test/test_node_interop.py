@@ -66,7 +66,7 @@ def test_table_in_flash_msgs_out(session, frames):
     probe.wait_for(lambda: len(probe.objects) >= 12 and len(probe.predictions) >= 12, 30, '12 typed answers')
     c = probe.counters
     assert c['answered'] == 12 and c['rejected'] == 0 and c['dropped_queue'] == 0
-    for f, raw, table_raw in zip(frames[:12], probe.objects, probe.predictions):
+    for f, raw, table_raw in zip(frames[:12], probe.objects[:12], probe.predictions[:12], strict=True):
         msg = _agents(raw)
         assert header_stamp(raw) == header_stamp(table_raw) == header_stamp(codec.encode_objects(f))
         assert msg.header.frame_id == 'map'
