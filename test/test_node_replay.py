@@ -51,7 +51,9 @@ def _replay(bag: Path, *extra: str) -> subprocess.CompletedProcess:
 def _play(bag: Path, tmp: Path, *node_args: str, replay_args: tuple[str, ...] = ()):
     site = bagio.read_metadata(bag)['site']
     inputs = [m.data for m in bagio.read_raw(bag, [bagio.OBJECTS_TOPIC])]
-    node = NodeProcess(tmp, '-p', f'site:={site}', '-p', f'qos_depth:={QOS_DEPTH}', *node_args)
+    # replay: every frame answered in order (the node's default `latest` is for live stacks)
+    node = NodeProcess(tmp, '-p', f'site:={site}', '-p', f'qos_depth:={QOS_DEPTH}', '-p', 'input_queue:=all',
+                       *node_args)
     probe = None
     try:
         node.wait_ready()

@@ -111,7 +111,8 @@ def run_node_demo(bag: Path, site: str, n_frames: int, out: Path, rate: float) -
     replay = installed('replay')
     replay_cmd = [str(replay)] if replay else [sys.executable, '-m', 'flash_ros.cli.replay']
     print(f'demo: starting {exe} (site {site})', flush=True)
-    node = subprocess.Popen([str(exe), '--ros-args', '-p', f'site:={site}', '-p', 'publish_markers:=false'],
+    node = subprocess.Popen([str(exe), '--ros-args', '-p', f'site:={site}', '-p', 'publish_markers:=false',
+                             '-p', 'input_queue:=all'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     log_lines: list[str] = []
     threading.Thread(target=lambda: log_lines.extend(iter(node.stdout.readline, '')), daemon=True).start()
