@@ -1,5 +1,10 @@
 """End-to-end latency of the installed predictor node: publish an object table -> its predictions received.
 
+Two paths side by side, each in its own node run on the same frames: `table` (the node publishes
+only the PointCloud2 prediction table, ~/output/predictions) and `typed` (only the
+flash_msgs/PredictedAgents on ~/output/objects). Targets: typed median <= 25 ms, and within 3 ms
+of the table path's median.
+
 Starts `lib/flash_ros/predictor` (found through the ament index, as `ros2 run` would; run
 `source install/setup.sh` first, or `make bench`) with the installed params file, then
 publishes real NGSIM frames (bags/i80_real_scene, the first --agents vehicles by id of every
@@ -46,6 +51,9 @@ INPUT = '/predictor/input/objects'
 PREDICTIONS = '/predictor/output/predictions'
 MARKERS = '/predictor/output/markers'
 PROCESSING = '/predictor/debug/processing_time_ms'
+OBJECTS = '/predictor/output/objects'
+#: Node parameters and the topic the probe times, per path.
+PATHS = {'table': (('publish_objects:=false',), PREDICTIONS), 'typed': (('publish_table:=false',), OBJECTS)}
 
 
 def _frames(bag: Path, agents: int, passes: int, gap: float) -> list[bytes]:
@@ -92,12 +100,14 @@ def _timed_node() -> int:
         init(self, node, predictor, cfg, params)
         self.codec.decode_objects = timed(self.codec.decode_objects, 'decode')  # the node process's module
         self.codec.encode_predictions = timed(self.codec.encode_predictions, 'encode')
-        publish = timed(self.pub_predictions.publish, 'publish')
+        self.typed.encode_predicted_agents = timed(self.typed.encode_predicted_agents, 'encode')
+        for pub in (self.pub_predictions, self.pub_objects):
+            publish = timed(pub.publish, 'publish')
 
-        def publish_and_mark(raw):
-            publish(raw)
-            events.append(('published', list(header_stamp(raw)), time.monotonic()))
-        self.pub_predictions.publish = publish_and_mark
+            def publish_and_mark(raw, publish=publish):
+                publish(raw)
+                events.append(('published', list(header_stamp(raw)), time.monotonic()))
+            pub.publish = publish_and_mark
 
     def new_on_objects(self, raw):
         events.append(('callback', list(header_stamp(raw)), time.monotonic()))
@@ -148,15 +158,17 @@ def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
 
 
 def _start_node(log_dir: Path, site: str, qos_depth: int, method: str,
-                timers: Path | None = None) -> tuple[subprocess.Popen, Path]:
+                timers: Path | None = None, extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen, Path]:
     from ament_index_python.packages import get_package_prefix
 
     prefix = Path(get_package_prefix('flash_ros'))
     exe = prefix / 'lib' / 'flash_ros' / 'predictor'
     params = prefix / 'share' / 'flash_ros' / 'config' / 'predictor.yaml'
-    log = log_dir / 'predictor.log'
+    log = log_dir / f'predictor-{len(list(log_dir.glob("predictor*.log")))}.log'
     cmd = [str(exe), '--ros-args', '--params-file', str(params), '-p', f'site:={site}',
-           '-p', f'qos_depth:={qos_depth}', '-p', f'method:={method}']
+           '-p', f'qos_depth:={qos_depth}', '-p', f'method:={method}', '-p', 'input_queue:=all']
+    for p in extra:
+        cmd += ['-p', p]
     env = os.environ.copy()
     if timers is not None:  # the same node code, through the timers of _timed_node
         cmd[:1] = [sys.executable, str(Path(__file__).resolve()), '--timed-node']
@@ -182,6 +194,7 @@ def main() -> int:
     ap.add_argument('--qos-depth', type=int, default=100)
     ap.add_argument('--method', default='flash', help='flash, or cv to measure the node and DDS without the model')
     ap.add_argument('--breakdown', action='store_true', help='time the stages inside the node (see the module doc)')
+    ap.add_argument('--paths', default='table,typed', help='output paths to measure, in this order: table, typed')
     args = ap.parse_args()
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -191,7 +204,23 @@ def main() -> int:
     messages = _frames(args.bag, args.agents, args.passes, gap=5.0)
     n_agents = [codec.decode_objects(m).objects.size for m in messages[:5]]
 
+    results = [_run(args, messages, n_agents, log_dir, path) for path in args.paths.split(',')]
+    by = {r['path']: r for r in results}
+    summary = {p: {k: round(v, 2) for k, v in r['latency_ms'].items()} for p, r in by.items()}
+    if 'table' in by and 'typed' in by:
+        typed, table = by['typed']['latency_ms']['median'], by['table']['latency_ms']['median']
+        summary['typed - table median_ms'] = round(typed - table, 2)
+        summary['targets'] = {'typed median <= 25 ms': typed <= 25.0,
+                              'typed within 3 ms of table': typed - table <= 3.0}
+    print(json.dumps({'runs': results, 'summary': summary}, indent=2))
+    ok = all(r['lost'] == 0 and r['node_exit'] == 0 for r in results)
+    return 0 if ok else 1
+
+
+def _run(args, messages, n_agents, log_dir, path: str) -> dict:
+    """One node run on one output path; the result document of that path."""
     import rclpy
+    from flash_msgs.msg import PredictedAgents
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
@@ -199,11 +228,12 @@ def main() -> int:
     from std_msgs.msg import Float64
     from visualization_msgs.msg import MarkerArray
 
-    timers = log_dir / 'timers.json' if args.breakdown else None
-    proc, log = _start_node(log_dir, args.site, args.qos_depth, args.method, timers)
+    timers = log_dir / f'timers-{path}.json' if args.breakdown else None
+    extra, topic = PATHS[path]
+    proc, log = _start_node(log_dir, args.site, args.qos_depth, args.method, timers, extra)
     load_before = os.getloadavg()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node('bench_node_latency')
+    node = rclpy.create_node(f'bench_node_latency_{path}')
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     sent: dict[tuple[int, int], float] = {}
     received: dict[tuple[int, int], float] = {}
@@ -220,7 +250,7 @@ def main() -> int:
         n_markers[0] += 1
 
     pub = node.create_publisher(PointCloud2, INPUT, qos)
-    node.create_subscription(PointCloud2, PREDICTIONS, on_pred, qos, raw=True)
+    node.create_subscription(PointCloud2 if path == 'table' else PredictedAgents, topic, on_pred, qos, raw=True)
     node.create_subscription(Float64, PROCESSING, lambda m: processing.append(m.data), qos)
     if args.markers:
         node.create_subscription(MarkerArray, MARKERS, on_markers, qos, raw=True)
@@ -229,7 +259,7 @@ def main() -> int:
     threading.Thread(target=executor.spin, daemon=True).start()
     try:
         end = time.monotonic() + 30
-        while pub.get_subscription_count() == 0 or node.count_publishers(PREDICTIONS) == 0:
+        while pub.get_subscription_count() == 0 or node.count_publishers(topic) == 0:
             if time.monotonic() > end:
                 raise SystemExit('bench: node not connected')
             time.sleep(0.02)
@@ -257,6 +287,7 @@ def main() -> int:
     lat = np.array([(received[s] - sent[s]) * 1e3 for s in counted if s in received])
     proc_ms = np.array(processing[args.warmup:])
     result = {
+        'path': path, 'topic': topic,
         'data': f'real NGSIM, {args.bag.name}, first {args.agents} vehicles by id per frame ({n_agents[0]} sent)',
         'method': args.method, 'rate_hz': args.rate, 'frames_sent': len(messages), 'frames_counted': len(counted),
         'answered': len(received), 'lost': len(counted) - lat.size, 'markers_subscribed': args.markers,
@@ -272,8 +303,7 @@ def main() -> int:
     }
     if timers is not None:
         result['breakdown_ms'] = _breakdown(timers, sent, received, counted)
-    print(json.dumps(result, indent=2))
-    return 0 if result['lost'] == 0 and rc == 0 else 1
+    return result
 
 
 if __name__ == '__main__':

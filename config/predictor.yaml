@@ -13,9 +13,10 @@
     output_dt: 0.1         # s: step of the published trajectories
     qos_depth: 10          # node only: depth of the input and output queues
     publish_markers: true  # node only: publish the RViz/Foxglove MarkerArray
+    publish_objects: true  # node only: flash_msgs/PredictedAgents on ~/output/objects
     publish_table: true    # node only: the PointCloud2 prediction table on ~/output/predictions
     publish_autoware: true # node only: PredictedObjects on ~/output/predicted_objects (if the package is importable)
-    input_type: table      # node only: table (PointCloud2 object table) | autoware (TrackedObjects)
+    input_type: table      # node only: table (PointCloud2 object table) | flash (flash_msgs) | autoware (TrackedObjects)
     input_queue: latest    # node only: latest (live: newest frame, older ones dropped and counted) | all (replay)
     max_input_age: 0.0     # node only: s; reject older frames (node clock); 0 = no limit
     map_frame: map         # node only: frame id of the input and of the OpenDRIVE map

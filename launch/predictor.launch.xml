@@ -9,7 +9,7 @@
   <arg name="site" default="us101" description="bundled map us101 | i80, used when map_path is empty"/>
   <arg name="map_path" default="''" description="OpenDRIVE map in the stack's map frame; empty = the bundled map of site"/>
   <arg name="map_frame" default="map" description="frame id of the map and of the input"/>
-  <arg name="input_type" default="table" description="table (PointCloud2 object table) | autoware (TrackedObjects)"/>
+  <arg name="input_type" default="table" description="table (PointCloud2 object table) | flash (flash_msgs/TrackedObjects) | autoware (TrackedObjects)"/>
   <arg name="input_queue" default="latest" description="latest (live) | all (replay, evaluation)"/>
   <arg name="use_sim_time" default="false" description="use /clock (bag replay)"/>
   <arg name="input_objects" default="~/input/objects" description="input topic"/>

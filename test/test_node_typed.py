@@ -18,6 +18,7 @@ from flash_ros.config import PredictorConfig
 from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass
 from flash_ros.core.predictor import CV_GOAL_ID, Predictor
 from flash_ros.data import bag as bagio
+from flash_ros.data import codec
 from flash_ros.ros import autoware, diagnostics, typed
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -218,7 +219,7 @@ def test_tracked_objects_to_frame_and_predicted_objects_back():
                            dict(uuid=uuids[3], x=160.0, y=-8.0, label=autoware.BICYCLE, avail=autoware.UNAVAILABLE)])
     ids, extras, stats = autoware.UuidIds(drop_after=1.0), autoware.Extras(), {}
     frame = autoware.decode_tracked(raw, ids, stats=stats, extras=extras)
-    assert stats == {'received': 4, 'not_predicted': 1, 'nonfinite': 0, 'rejected': 1}
+    assert stats == {'received': 4, 'not_predicted': 1, 'nonfinite': 0, 'duplicates': 0, 'rejected': 1}
     assert frame.stamp == 100.0 and frame.frame_id == 'map'
     o = frame.objects
     assert o['id'].tolist() == [1, 3, 4]
@@ -277,3 +278,23 @@ def test_inbox_latest_keeps_the_newest_and_counts():
     for i in range(5):
         every.put(bytes([i]))
     assert [every.get(0.0) for _ in range(5)] == [bytes([i]) for i in range(5)] and every.dropped == 0
+
+
+def test_tracked_objects_decode_exact_and_padded():
+    objs = np.zeros(3, OBJECT_DTYPE)
+    objs['id'], objs['x'], objs['y'] = [5, 6, 7], [4.2e6 + 0.001, 1.0, 2.0], [3.7e5, 0.0, -1.0]
+    objs['class'] = [2, 3, 1]
+    raw = typed.encode_tracked_objects(Frame(12.5, objs, 'map'))
+    for data in (raw, raw + b'\0' * (-len(raw) % 4)):  # as written, and as DDS delivers it
+        back = typed.decode_tracked_objects(data)
+        assert np.array_equal(back.objects, objs) and back.stamp == 12.5
+    with pytest.raises(codec.CodecError):
+        typed.decode_tracked_objects(raw + b'\0' * 8)
+    with pytest.raises(codec.CodecError):
+        typed.decode_tracked_objects(raw[:-1])
+    from flash_msgs.msg import TrackedObjects
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    msg = deserialize_message(raw, TrackedObjects)
+    assert [o.id for o in msg.objects] == [5, 6, 7] and msg.objects[0].x == 4.2e6 + 0.001
+    assert np.array_equal(typed.decode_tracked_objects(serialize_message(msg)).objects, objs)

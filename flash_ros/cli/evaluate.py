@@ -39,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
                      '(scored as --recorded-method; the other methods are run offline)')
     src.add_argument('--run', action='store_true', help='run the Predictor core offline (the default)')
     ap.add_argument('--predictions-topic', default=None, help='topic of the recorded predictions '
-                    '(default: the only PointCloud2 topic other than /objects)')
+                    '(default: the only prediction topic: a PointCloud2 other than /objects, or a '
+                    'flash_msgs/PredictedAgents)')
     ap.add_argument('--recorded-method', default='flash', choices=METHODS)
     ap.add_argument('--mode', choices=('protocol', 'stream'), default='protocol',
                     help='protocol: every window from an empty posterior 3 s before t; stream: continuous state')
@@ -102,9 +103,10 @@ def _prediction_topic(bag: str, topic: str | None) -> str:
     if topic:
         return topic
     have = topics(bag)
-    cands = [t for t, (ty, _) in have.items() if ty.endswith('PointCloud2') and t != OBJECTS_TOPIC]
+    cands = [t for t, (ty, _) in have.items()
+             if (ty.endswith('PointCloud2') and t != OBJECTS_TOPIC) or ty == 'flash_msgs/msg/PredictedAgents']
     if len(cands) != 1:
-        raise EvaluationError(f'{bag}: cannot tell the predictions topic (PointCloud2 topics: {sorted(cands)}); '
+        raise EvaluationError(f'{bag}: cannot tell the predictions topic (prediction topics: {sorted(cands)}); '
                               'pass --predictions-topic')
     return cands[0]
 

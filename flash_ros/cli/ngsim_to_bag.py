@@ -87,7 +87,7 @@ def select(tracks: Tracks, split: str, start: float | None, duration: float | No
 def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', start: float | None = None,
             duration: float | None = None, strict: bool = True, overwrite: bool = False, data: str = '',
             description: str = '', roadmap=None, progress: bool = True, max_id: int | None = None,
-            sort: bool = False, period: str | None = None, log=print) -> dict:
+            sort: bool = False, period: str | None = None, fmt: str = 'table', log=print) -> dict:
     """Library form of the CLI; returns the bag's metadata dict (plus 'counts' and 'seconds')."""
     t_start = time.perf_counter()
     parts, recordings, sources = [], [], []
@@ -131,7 +131,7 @@ def convert(inputs: list[Path], out: Path, *, site: str, split: str = 'all', sta
 
     try:
         counts = bagio.write_bag(out, all_frames(), site=site, metadata=meta, roadmap=roadmap, overwrite=overwrite,
-                                 on_frame=(lambda _f: bar.update(1)) if bar is not None else None)
+                                 on_frame=(lambda _f: bar.update(1)) if bar is not None else None, fmt=fmt)
     finally:
         if bar is not None:
             bar.close()
@@ -182,6 +182,10 @@ def parser() -> argparse.ArgumentParser:
                    help='accept rows in any order (e.g. a shuffled portal export); only duplicates are errors')
     p.add_argument('--lenient', action='store_true', help='skip bad rows (count them) instead of failing')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output bag')
+    p.add_argument('--format', default='table', choices=tuple(bagio.FORMATS), dest='fmt',
+                   help='message type of /objects: table (sensor_msgs/PointCloud2 object table, the default: '
+                        'the node\'s default input), flash (flash_msgs/TrackedObjects) or autoware '
+                        '(autoware_perception_msgs/TrackedObjects)')
     p.add_argument('--data', default='', help="what the data is, stored in the metadata and shown by `evaluate`: "
                    "'real NGSIM' or 'simulated replica'")
     p.add_argument('--description', default='', help='free text stored in the metadata')
@@ -198,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
                        duration=args.duration, strict=not args.lenient, overwrite=args.overwrite, data=args.data,
                        description=args.description,
                        progress=not args.no_progress, max_id=args.max_id, sort=args.sort,
-                       period=args.period, log=lambda m: print(m, file=sys.stderr))
-    except (NgsimError, bagio.BagError) as exc:
+                       period=args.period, fmt=args.fmt, log=lambda m: print(m, file=sys.stderr))
+    except (NgsimError, bagio.BagError, FileNotFoundError) as exc:
         print(f'ngsim_to_bag: error: {exc}', file=sys.stderr)
         return 1
     n = meta['rows']

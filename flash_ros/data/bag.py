@@ -6,9 +6,11 @@ them, and all must agree on topics, QoS and the codec. Bags are written with ros
 next to the target and renamed into place only when complete, so a failure never leaves a
 partial bag where a user expects one.
 
-Topics (see docs/data.md): `/objects` (PointCloud2 object table, one message per frame,
-log time = header stamp), `/map/markers` (MarkerArray of lane centre lines, latched) and
-`/flash/metadata` (std_msgs/String JSON, latched). Latched topics are offered with
+Topics (see docs/data.md): `/objects` (one message per frame, log time = header stamp; by
+`fmt`: `table` a PointCloud2 object table, `flash` a flash_msgs/TrackedObjects, `autoware` an
+autoware_perception_msgs/TrackedObjects; the MCAP file embeds the schema of each),
+`/map/markers` (MarkerArray of lane centre lines, latched) and `/flash/metadata` (std_msgs/String JSON,
+latched). Latched topics are offered with
 transient-local durability, so `ros2 bag play` and our `replay` re-create them latched.
 """
 
@@ -31,6 +33,48 @@ OBJECTS_TOPIC = '/objects'
 MARKERS_TOPIC = '/map/markers'
 METADATA_TOPIC = '/flash/metadata'
 PREDICTIONS_TOPIC = '/predictions'
+
+#: Object formats of a bag's /objects topic: format -> message type.
+FORMATS = {'table': codec.POINTCLOUD2, 'flash': 'flash_msgs/msg/TrackedObjects',
+           'autoware': 'autoware_perception_msgs/msg/TrackedObjects'}
+FLASH_PREDICTIONS = 'flash_msgs/msg/PredictedAgents'
+AUTOWARE_PREDICTIONS = 'autoware_perception_msgs/msg/PredictedObjects'
+
+
+def register_types() -> None:
+    """Register the flash_msgs and Autoware types in the codec's rosbags typestore (idempotent)."""
+    from flash_ros.ros import autoware, typed
+
+    typed.register(codec.TYPESTORE)
+    autoware.register(codec.TYPESTORE)
+
+
+def encode_frame(frame: Frame, fmt: str = 'table') -> bytes:
+    """CDR bytes of one frame in a bag format (FORMATS)."""
+    if fmt == 'table':
+        return codec.encode_objects(frame)
+    if fmt == 'flash':
+        from flash_ros.ros import typed
+        return typed.encode_tracked_objects(frame)
+    if fmt == 'autoware':
+        from flash_ros.ros import autoware
+        return autoware.encode_tracked_objects(frame)
+    raise BagError(f'unknown object format {fmt!r} (one of {", ".join(FORMATS)})')
+
+
+def decode_frame(data: bytes, msgtype: str, *, stats: dict | None = None, what: str = 'objects',
+                 ids=None) -> Frame:
+    """A Frame from the CDR bytes of any object format; `ids` (autoware.UuidIds) maps Autoware UUIDs."""
+    if msgtype == codec.POINTCLOUD2:
+        return codec.decode_objects(data, stats=stats, what=what)
+    if msgtype == FORMATS['flash']:
+        from flash_ros.ros import typed
+        return typed.decode_tracked_objects(data, stats=stats, what=what)
+    if msgtype == FORMATS['autoware']:
+        from flash_ros.ros import autoware
+        ids = ids if ids is not None else autoware.UuidIds(drop_after=float('inf'), embedded_ids=True)
+        return autoware.decode_tracked(data, ids, stats=stats, what=what)
+    raise BagError(f'{what}: {msgtype} is not an object format (one of {", ".join(FORMATS.values())})')
 
 _ZERO = QosTime(sec=0, nsec=0)
 _INF = QosTime(sec=9223372036, nsec=854775807)  # rmw's "infinite" duration
@@ -112,18 +156,25 @@ class BagWriter:
 
 def write_bag(path: str | Path, frames: Iterable[Frame], *, site: str | None = None, metadata: dict | None = None,
               roadmap=None, topic: str = OBJECTS_TOPIC, overwrite: bool = False, compress: bool = True,
-              on_frame: Callable[[Frame], None] | None = None) -> dict[str, int]:
+              on_frame: Callable[[Frame], None] | None = None, fmt: str = 'table') -> dict[str, int]:
     """Write frames (plus latched metadata JSON and, with a roadmap, lane markers) into a new MCAP bag.
+
+    `fmt` (FORMATS) is the message type of the objects topic; it is stored in the metadata too.
 
     The latched messages get the first frame's stamp, so every reader sees them first.
     `on_frame` is called after each frame is written (progress bars). Returns the message
     count of each topic. Raises BagError for an empty frame stream (nothing is left behind).
     """
+    if fmt not in FORMATS:
+        raise BagError(f'unknown object format {fmt!r} (one of {", ".join(FORMATS)})')
+    if fmt != 'table':
+        register_types()
     meta = dict(metadata or {})
+    meta['format'] = fmt
     if site is not None:
         meta.setdefault('site', site)
     with BagWriter(path, overwrite=overwrite, compress=compress) as bag:
-        bag.add_topic(topic, codec.POINTCLOUD2)
+        bag.add_topic(topic, FORMATS[fmt])
         bag.add_topic(METADATA_TOPIC, codec.STRING, latched=True)
         if roadmap is not None:
             bag.add_topic(MARKERS_TOPIC, codec.MARKER_ARRAY, latched=True)
@@ -141,7 +192,7 @@ def write_bag(path: str | Path, frames: Iterable[Frame], *, site: str | None = N
             if last_ns is not None and ns < last_ns:
                 raise BagError(f'{path}: frame stamps go backwards ({ns} ns after {last_ns} ns)')
             last_ns = ns
-            bag.write(topic, ns, codec.encode_objects(frame))
+            bag.write(topic, ns, encode_frame(frame, fmt))
             if on_frame is not None:
                 on_frame(frame)
         if first:
@@ -208,10 +259,14 @@ def topics(bag: str | Path) -> dict[str, tuple[str, int]]:
 
 
 def read_frames(bag: str | Path, topic: str = OBJECTS_TOPIC, *, stats: dict | None = None) -> Iterator[Frame]:
-    """Decoded object frames of `topic`; `stats` (dict) accumulates the codec's rejected-row counts."""
+    """Decoded object frames of `topic`, in any object format (FORMATS); `stats` accumulates rejected-row counts."""
+    ids = None
     for msg in read_raw(bag, [topic]):
         st: dict = {}
-        frame = codec.decode_objects(msg.data, stats=st, what=f'{bag}:{topic}@{msg.timestamp}')
+        if msg.msgtype == FORMATS['autoware'] and ids is None:
+            from flash_ros.ros import autoware
+            ids = autoware.UuidIds(drop_after=float('inf'), embedded_ids=True)
+        frame = decode_frame(msg.data, msg.msgtype, stats=st, what=f'{bag}:{topic}@{msg.timestamp}', ids=ids)
         if stats is not None:
             for k, v in st.items():
                 stats[k] = stats.get(k, 0) + v
@@ -219,9 +274,23 @@ def read_frames(bag: str | Path, topic: str = OBJECTS_TOPIC, *, stats: dict | No
 
 
 def read_predictions(bag: str | Path, topic: str = PREDICTIONS_TOPIC) -> Iterator[Predictions]:
-    """Decoded prediction tables of `topic` (e.g. a `ros2 bag record` of the node's output)."""
+    """Decoded predictions of `topic` (a recording of the node's ~/output/predictions table or ~/output/objects).
+
+    Autoware's PredictedObjects carry no per-step covariance, so they cannot be evaluated (NLL,
+    covariance metrics): BagError, naming the topics to record instead.
+    """
     for msg in read_raw(bag, [topic]):
-        yield codec.decode_predictions(msg.data, what=f'{bag}:{topic}@{msg.timestamp}')
+        what = f'{bag}:{topic}@{msg.timestamp}'
+        if msg.msgtype == codec.POINTCLOUD2:
+            yield codec.decode_predictions(msg.data, what=what)
+        elif msg.msgtype == FLASH_PREDICTIONS:
+            from flash_ros.ros import typed
+            yield typed.decode_predicted_agents(msg.data, what=what)
+        elif msg.msgtype == AUTOWARE_PREDICTIONS:
+            raise BagError(f'{what}: Autoware PredictedObjects have no per-step covariance and cannot be evaluated; '
+                           'record the node\'s ~/output/objects (flash_msgs) or ~/output/predictions instead')
+        else:
+            raise BagError(f'{what}: {msg.msgtype} is not a prediction type ({codec.POINTCLOUD2}, {FLASH_PREDICTIONS})')
 
 
 def read_metadata(bag: str | Path, topic: str = METADATA_TOPIC) -> dict:

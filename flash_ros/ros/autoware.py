@@ -172,11 +172,17 @@ def classify(labels: np.ndarray) -> np.ndarray:
     return out
 
 
+_ZERO12, _ZERO4 = bytes(12), bytes(4)
+
+
 @dataclass
 class UuidIds:
     """UUID (16 bytes) -> stable uint32 id; forgotten `drop_after` s after the UUID was last seen."""
 
     drop_after: float
+    #: True: a UUID that is a little-endian uint32 followed by 12 zero bytes (what `uuid` and the bag
+    #: writer make of an id) is read back as that id (bags written by ngsim_to_bag --format autoware)
+    embedded_ids: bool = False
     ids: dict[bytes, int] = field(default_factory=dict)
     seen: dict[bytes, float] = field(default_factory=dict)
     uuids: dict[int, bytes] = field(default_factory=dict)
@@ -191,6 +197,9 @@ class UuidIds:
         out = np.empty(len(uuids), np.uint32)
         for i, u in enumerate(uuids):
             key = self.ids.get(u)
+            if key is None and self.embedded_ids and u[4:] == _ZERO12 and u[:4] != _ZERO4:
+                key = self.ids[u] = int.from_bytes(u[:4], 'little')
+                self.uuids[key] = u
             if key is None:
                 while self.next_id in self.uuids or self.next_id == 0:
                     self.next_id = (self.next_id + 1) & 0xFFFFFFFF
@@ -223,7 +232,8 @@ class Extras:
 def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Extras | None = None) -> Frame:
     """A deserialized TrackedObjects (rosbags or rclpy object) -> Frame of the predictable objects.
 
-    stats receives received / not_predicted (pedestrians, unknowns) / nonfinite / rejected counts.
+    stats receives received / not_predicted (pedestrians, unknowns) / nonfinite / duplicates (a UUID
+    repeated in the message; the first is kept) / rejected counts.
     """
     stamp = ns_to_stamp(msg.header.stamp.sec, msg.header.stamp.nanosec)
     objs = list(msg.objects)
@@ -262,19 +272,29 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
     vx, vy = twist_to_map(tw[:, 0], tw[:, 1], yaw_q)
     yaw = heading(yaw_q, vx, vy, avail)
     length, width = shape_size(stype, dims[:, 0], dims[:, 1], ext)
-    finite = np.isfinite(pos[:, :2]).all(1) & np.isfinite(yaw) & np.isfinite(vx) & np.isfinite(vy)
-    keep = (cls_code >= 0) & finite
     all_ids = ids.assign(uuids, stamp)
-    out = np.zeros(int(keep.sum()), OBJECT_DTYPE)
-    out['id'] = all_ids[keep]
-    out['x'], out['y'], out['z'] = pos[keep, 0], pos[keep, 1], pos[keep, 2]
-    out['yaw'], out['vx'], out['vy'] = yaw[keep], vx[keep], vy[keep]
-    out['length'], out['width'] = length[keep], width[keep]
-    out['class'] = cls_code[keep]
+    full = np.zeros(n, OBJECT_DTYPE)
+    full['id'] = all_ids
+    full['x'], full['y'] = pos[:, 0], pos[:, 1]
+    full['z'] = np.where(np.isfinite(pos[:, 2]), pos[:, 2], 0.0)  # a height is not needed to predict
+    full['yaw'], full['vx'], full['vy'] = yaw, vx, vy
+    full['length'], full['width'] = length, width
+    full['class'] = np.maximum(cls_code, 0)
+    finite = np.ones(n, bool)
+    for name in ('x', 'y', 'yaw', 'vx', 'vy', 'length', 'width'):  # after the cast: 1e39 is inf in float32
+        finite &= np.isfinite(full[name])
+    keep = (cls_code >= 0) & finite
+    _, first = np.unique(all_ids, return_index=True)
+    unique = np.zeros(n, bool)
+    unique[first] = True  # a UUID repeated in the message: the first object is kept
+    duplicates = keep & ~unique
+    keep &= unique
+    out = full[keep]
     if stats is not None:
         not_predicted = int(np.count_nonzero(cls_code < 0))
         nonfinite = int(np.count_nonzero((cls_code >= 0) & ~finite))
-        stats.update(received=n, not_predicted=not_predicted, nonfinite=nonfinite, rejected=n - int(keep.sum()))
+        stats.update(received=n, not_predicted=not_predicted, nonfinite=nonfinite,
+                     duplicates=int(np.count_nonzero(duplicates)), rejected=n - int(keep.sum()))
     if extras is not None:
         extras.__init__()
         for i in np.flatnonzero(keep).tolist():
@@ -419,3 +439,72 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
         w.buf += np.ascontiguousarray(fp, dtype='<f4').tobytes()
         w.f64(dims)
     return bytes(w.buf)
+
+
+# --------------------------------------------------------------------------- Frame -> TrackedObjects CDR (bags)
+
+#: TrackedObject with one classification and no footprint points: (name, numpy format, CDR alignment).
+_TRACKED_FIELDS = (('uuid', ('u1', (16,)), 1), ('existence', '<f4', 4), ('n_cls', '<u4', 4), ('label', 'u1', 1),
+                   ('cls_prob', '<f4', 4), ('pose', ('<f8', (7,)), 8), ('pose_cov', ('<f8', (36,)), 8),
+                   ('avail', 'u1', 1), ('twist', ('<f8', (6,)), 8), ('twist_cov', ('<f8', (36,)), 8),
+                   ('accel', ('<f8', (6,)), 8), ('accel_cov', ('<f8', (36,)), 8), ('stationary', 'u1', 1),
+                   ('shape_type', 'u1', 1), ('n_points', '<u4', 4), ('dims', ('<f8', (3,)), 8))
+#: Height written for every object (the NGSIM data has none) [m].
+DEFAULT_HEIGHT = 1.5
+
+
+def _tracked_dtype(phase: int) -> np.dtype:
+    """The CDR record of one such TrackedObject starting at `phase` (offset mod 8 after the encapsulation)."""
+    names, formats, offsets, r = [], [], [], 0
+    for name, fmt, align in _TRACKED_FIELDS:
+        r += -(phase + r) % align
+        names.append(name)
+        formats.append(fmt)
+        offsets.append(r)
+        r += np.dtype(fmt).itemsize
+    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets, 'itemsize': r})
+
+
+def encode_tracked_objects(frame: Frame) -> bytes:
+    """Frame -> CDR bytes of an autoware_perception_msgs/TrackedObjects (vectorised; for bags and tests).
+
+    UUID = the id as a little-endian uint32 + 12 zero bytes; orientation AVAILABLE from yaw; the
+    twist in the object frame; classification from the class (probability 1); a bounding box
+    length x width x DEFAULT_HEIGHT; zero covariances.
+    """
+    objs = np.asarray(frame.objects, dtype=OBJECT_DTYPE)
+    n = objs.size
+    w = _Cdr()
+    ns = int(round(frame.stamp * 1e6)) * 1000
+    w.pack('iI', ns // 1_000_000_000, ns % 1_000_000_000, align=4)
+    w.string(frame.frame_id)
+    w.pack('I', n, align=4)
+    if n == 0:
+        return bytes(w.buf)
+    phase0 = (len(w.buf) - 4) % 8
+    first = _tracked_dtype(phase0)
+    rest = _tracked_dtype((phase0 + first.itemsize) % 8)
+    assert ((phase0 + first.itemsize) % 8 + rest.itemsize) % 8 == (phase0 + first.itemsize) % 8
+    yaw = objs['yaw'].astype(np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx, vy = objs['vx'].astype(np.float64), objs['vy'].astype(np.float64)
+    label = np.zeros(256, np.uint8)
+    for cls, lab in CLASS_LABEL.items():
+        label[cls] = lab
+    blocks = []
+    for dt, sl in ((first, slice(0, 1)), (rest, slice(1, n))):
+        o = objs[sl]
+        rec = np.zeros(o.size, dt)
+        rec['uuid'][:, :4] = o['id'].astype('<u4').view(np.uint8).reshape(-1, 4)
+        rec['existence'], rec['n_cls'], rec['cls_prob'] = 1.0, 1, 1.0
+        rec['label'] = label[o['class']]
+        pose = rec['pose']
+        pose[:, 0], pose[:, 1], pose[:, 2] = o['x'], o['y'], o['z']
+        pose[:, 5], pose[:, 6] = np.sin(yaw[sl] / 2.0), np.cos(yaw[sl] / 2.0)
+        rec['avail'] = AVAILABLE
+        rec['twist'][:, 0] = c[sl] * vx[sl] + s[sl] * vy[sl]
+        rec['twist'][:, 1] = -s[sl] * vx[sl] + c[sl] * vy[sl]
+        rec['shape_type'] = BOUNDING_BOX
+        rec['dims'][:, 0], rec['dims'][:, 1], rec['dims'][:, 2] = o['length'], o['width'], DEFAULT_HEIGHT
+        blocks.append(rec.tobytes())
+    return bytes(w.buf) + b''.join(blocks)

@@ -1,8 +1,9 @@
 """The `predictor` ROS 2 node: tracked objects in, weighted trajectories with covariances out, every frame.
 
 Topics (relative to the node, default name `predictor`; docs/node.md):
-  in   ~/input/objects              sensor_msgs/PointCloud2 object table (input_type: table, flash_ros.data.codec)
-                                    or autoware_perception_msgs/TrackedObjects (input_type: autoware)
+  in   ~/input/objects              sensor_msgs/PointCloud2 object table (input_type: table, flash_ros.data.codec),
+                                    flash_msgs/TrackedObjects (flash) or autoware_perception_msgs/TrackedObjects
+                                    (autoware)
   out  ~/output/objects             flash_msgs/PredictedAgents: per agent its state and every mode with covariances
   out  ~/output/predictions         sensor_msgs/PointCloud2 prediction table (publish_table), for bags and tools
   out  ~/output/predicted_objects   autoware_perception_msgs/PredictedObjects, when that package is importable
@@ -66,7 +67,7 @@ COUNTERS_TOPIC = '~/debug/counters'
 #: input_queue: all keeps at most this many frames waiting; beyond it the oldest is dropped and
 #: counted (the node is then permanently slower than its input).
 BACKLOG_LIMIT = 1000
-INPUT_TYPES = ('table', 'autoware')
+INPUT_TYPES = ('table', 'flash', 'autoware')
 INPUT_QUEUES = ('latest', 'all')
 #: Warn when the node clock and the input stamps disagree by more than this [s].
 AGE_WARNING = 5.0
@@ -77,11 +78,12 @@ LOG_THROTTLE = 2.0
 NODE_PARAM_SPECS: dict[str, tuple[Any, str, tuple[int, int] | None]] = {
     'qos_depth': (10, 'history depth of the reliable input and output queues', (1, 1000)),
     'publish_markers': (True, 'publish the MarkerArray on ~/output/markers (only built when subscribed)', None),
+    'publish_objects': (True, 'publish flash_msgs/PredictedAgents on ~/output/objects', None),
     'publish_table': (True, 'publish the PointCloud2 prediction table on ~/output/predictions', None),
     'publish_autoware': (True, 'publish autoware_perception_msgs/PredictedObjects on ~/output/predicted_objects '
                                '(when the package is importable)', None),
-    'input_type': ('table', 'table (sensor_msgs/PointCloud2 object table) or autoware '
-                            '(autoware_perception_msgs/TrackedObjects) on ~/input/objects', None),
+    'input_type': ('table', 'table (sensor_msgs/PointCloud2 object table), flash (flash_msgs/TrackedObjects) or '
+                            'autoware (autoware_perception_msgs/TrackedObjects) on ~/input/objects', None),
     'input_queue': ('latest', 'latest: answer the newest frame, drop (and count) older waiting ones (live); '
                               'all: answer every frame in order (replay, evaluation)', None),
     'max_input_age': (0.0, 'reject frames older than this by the node clock [s]; 0 = no limit', (0.0, 3600.0)),
@@ -316,6 +318,45 @@ def _check_unknown(node, declared: set[str]) -> None:
                            f'(see config/predictor.yaml for the known ones)')
 
 
+def _cmdline_params(args: Sequence[str]) -> dict[str, str]:
+    """name -> value text of the `-p name:=value` / `--param name:=value` rules of the --ros-args sections."""
+    out, inside, i = {}, False, 0
+    while i < len(args):
+        a = args[i]
+        if a == '--ros-args':
+            inside = True
+        elif a == '--':
+            inside = False
+        elif inside and a in ('-p', '--param') and i + 1 < len(args):
+            name, sep, value = args[i + 1].partition(':=')
+            if sep:
+                out[name.split(':')[-1]] = value  # `node:name:=value` applies to this node too
+            i += 1
+        i += 1
+    return out
+
+
+def check_cmdline_types(node, args: Sequence[str]) -> None:
+    """Fail on a `-p name:=value` whose type is not the parameter's.
+
+    rcl silently keeps the params file's value when both are keyed `/**` and the types differ
+    (checked with rclpy 7.1.6), so without this `-p qos_depth:=1.5` would be ignored.
+    """
+    import yaml
+
+    for name, text in _cmdline_params(args).items():
+        if not node.has_parameter(name):
+            continue
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            value = text
+        have = node.get_parameter(name).value
+        if type(value) is not type(have) and not (isinstance(have, str) and value is None):
+            raise StartupError(f'parameter {name}: -p {name}:={text} is a {type(value).__name__}, the parameter is '
+                               f'a {type(have).__name__} (value in use: {have!r})')
+
+
 # --------------------------------------------------------------------------- predictor
 
 def load_predictor(cfg: PredictorConfig):
@@ -403,6 +444,7 @@ class PredictorNode:
         self.log = node.get_logger()
         self.publish_markers = bool(params['publish_markers'])
         self.publish_table = bool(params['publish_table'])
+        self.publish_objects = bool(params['publish_objects'])
         self.input_type = params['input_type']
         self.map_frame = params['map_frame']
         self.max_input_age = float(params['max_input_age'])
@@ -438,6 +480,10 @@ class PredictorNode:
 
             autoware.register(codec.TYPESTORE)
             in_type = TrackedObjects
+        elif self.input_type == 'flash':
+            from flash_msgs.msg import TrackedObjects as FlashTrackedObjects
+
+            in_type = FlashTrackedObjects
         else:
             in_type = PointCloud2
         self.sub = node.create_subscription(in_type, INPUT_TOPIC, self._on_objects, reliable, raw=True)
@@ -469,6 +515,8 @@ class PredictorNode:
     def _decode(self, raw: bytes, stats: dict):
         if self.input_type == 'table':
             return self.codec.decode_objects(raw, stats=stats, what='~/input/objects')
+        if self.input_type == 'flash':
+            return self.typed.decode_tracked_objects(raw, stats=stats, what='~/input/objects')
         return self.autoware.decode_tracked(raw, self.uuid_ids, stats=stats, extras=self.extras,
                                             what='~/input/objects')
 
@@ -551,10 +599,10 @@ class PredictorNode:
         """The enabled outputs of one frame as (publisher, CDR bytes); all encoded before any is published."""
         out = []
         steps = self.typed.steps_of(pred.table)
-        state = self.predictor.last_agents
-        out.append((self.pub_objects, self.typed.encode_predicted_agents(
-            pred, state, frame.objects, header_stamp=stamp, steps=steps, output_dt=self.cfg.output_dt,
-            fallback_off_map=self.cfg.method == 'flash')))
+        if self.publish_objects:
+            out.append((self.pub_objects, self.typed.encode_predicted_agents(
+                pred, self.predictor.last_agents, frame.objects, header_stamp=stamp, steps=steps,
+                output_dt=self.cfg.output_dt, fallback_off_map=self.cfg.method == 'flash')))
         if self.publish_table:
             out.append((self.pub_predictions, self.codec.encode_predictions(pred, header_stamp=stamp)))
         if self.pub_autoware is not None:
@@ -633,6 +681,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except Exception as exc:  # malformed --ros-args, bad remap or node name: rcl says what
             raise StartupError(f'ROS initialisation failed: {exc}') from None
         cfg, params = declare_parameters(node)
+        check_cmdline_types(node, args)
         predictor = load_predictor(cfg)
         app = PredictorNode(node, predictor, cfg, params)
         executor = SingleThreadedExecutor()

@@ -21,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from flash_ros.core.frame import PREDICTION_DTYPE, AgentState, Predictions
+from flash_ros.core.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, Predictions
+from flash_ros.data.codec import CodecError, stamp_to_ns
 
 PREDICTED_AGENTS = 'flash_msgs/msg/PredictedAgents'
+TRACKED_OBJECTS = 'flash_msgs/msg/TrackedObjects'
 #: Goal id of the constant-velocity mode (predictor.CV_GOAL_ID, PredictedMode.CONSTANT_VELOCITY_GOAL).
 CV_GOAL = 0xFFFFFFFF
 
@@ -31,6 +33,10 @@ CV_GOAL = 0xFFFFFFFF
 POINT_DTYPE = np.dtype({'names': ['x', 'y', 'yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy', 't'],
                         'formats': ['<f8', '<f8', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4'],
                         'offsets': [0, 8, 16, 20, 24, 28, 32, 36], 'itemsize': 40})
+#: TrackedObject in a CDR sequence (8-aligned start): 45 bytes of fields, the next element 8-aligned at 48.
+OBJECT_MSG_DTYPE = np.dtype({'names': ['x', 'y', 'z', 'yaw', 'vx', 'vy', 'length', 'width', 'id', 'class'],
+                             'formats': ['<f8', '<f8', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4', '<u4', 'u1'],
+                             'offsets': [0, 8, 16, 20, 24, 28, 32, 36, 40, 44], 'itemsize': 48})
 #: PredictedAgent's AgentState plus the mode count, in CDR from an 8-aligned start: 64 bytes.
 AGENT_DTYPE = np.dtype({'names': ['x', 'y', 'z', 'yaw', 'vx', 'vy', 'speed', 'accel', 'length', 'width', 'id', 'lane',
                                   'object_class', 'off_map', 'n_modes'],
@@ -65,7 +71,8 @@ def destination_lane(goal_id: np.ndarray) -> np.ndarray:
     return np.where(gid == CV_GOAL, -1, gid % 100).astype(np.int32)
 
 
-MESSAGES = ('AgentState', 'TrajectoryPoint', 'PredictedMode', 'PredictedAgent', 'PredictedAgents')
+MESSAGES = ('TrackedObject', 'TrackedObjects', 'AgentState', 'TrajectoryPoint', 'PredictedMode', 'PredictedAgent',
+            'PredictedAgents')
 
 
 def msg_folder() -> Path:
@@ -190,3 +197,89 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
         blocks.append(mview[start:end])
         start = end
     return b''.join(blocks)
+
+
+# --------------------------------------------------------------------------- reading
+
+def _read_header(raw: bytes | memoryview, what: str) -> tuple[float, str, int, int]:
+    """(stamp [s], frame_id, element count, offset of the first element if 8-aligned) of header + sequence."""
+    buf = memoryview(raw)
+    if len(buf) < 20 or bytes(buf[:2]) != b'\0\x01':
+        raise CodecError(f'{what}: not a little-endian CDR message ({len(buf)} bytes)')
+    sec, nsec, slen = struct.unpack_from('<iII', buf, 4)
+    end = 16 + slen
+    if slen == 0 or end > len(buf) or buf[end - 1] != 0:
+        raise CodecError(f'{what}: bad frame_id string (length {slen})')
+    try:
+        frame_id = bytes(buf[16:end - 1]).decode()
+    except UnicodeDecodeError:
+        raise CodecError(f'{what}: frame_id is not UTF-8') from None
+    pos = end + (-(end - 4) % 4)
+    if pos + 4 > len(buf):
+        raise CodecError(f'{what}: truncated before the element count')
+    (n,) = struct.unpack_from('<I', buf, pos)
+    pos += 4
+    if n:
+        pos += -(pos - 4) % 8
+    return sec + nsec * 1e-9, frame_id, n, pos
+
+
+def encode_tracked_objects(frame: Frame) -> bytes:
+    """Frame -> CDR bytes of a flash_msgs/TrackedObjects (vectorised)."""
+    objs = np.asarray(frame.objects, dtype=OBJECT_DTYPE)
+    ns = stamp_to_ns(frame.stamp)
+    head = _header((ns // 1_000_000_000, ns % 1_000_000_000), frame.frame_id, objs.size)
+    rec = np.zeros(objs.size, OBJECT_MSG_DTYPE)
+    for name in OBJECT_MSG_DTYPE.names:
+        rec[name] = objs[name]
+    return head + rec.tobytes()[:max(objs.size * 48 - 3, 0)]
+
+
+def decode_tracked_objects(raw: bytes | memoryview, *, stats: dict | None = None,
+                           what: str = 'TrackedObjects') -> Frame:
+    """CDR bytes of a flash_msgs/TrackedObjects -> Frame; CodecError if malformed; bad / repeated rows dropped."""
+    from flash_ros.data.codec import _clean
+
+    stamp, frame_id, n, pos = _read_header(raw, what)
+    need = pos + n * 48 - 3 if n else pos
+    if not need <= len(raw) <= need + 3:  # DDS pads a serialized message to a multiple of 4 bytes
+        raise CodecError(f'{what}: {len(raw)} bytes for {n} objects, expected {need}')
+    body = (bytes(raw[pos:need]) + b'\0' * 3) if n else b''
+    rec = np.frombuffer(body, OBJECT_MSG_DTYPE, count=n)
+    out = np.zeros(n, OBJECT_DTYPE)
+    for name in OBJECT_MSG_DTYPE.names:
+        out[name] = rec[name]
+    out = _clean(out, out, 'id', stats)
+    return Frame(stamp=stamp, objects=out, frame_id=frame_id)
+
+
+def decode_predicted_agents(raw: bytes | memoryview, what: str = 'PredictedAgents') -> Predictions:
+    """CDR bytes of a flash_msgs/PredictedAgents -> Predictions (the table rows, by id, goal, t)."""
+    stamp, frame_id, n, pos = _read_header(raw, what)
+    buf = memoryview(raw)
+    tables = []
+    for _ in range(n):
+        if pos + 64 > len(buf):
+            raise CodecError(f'{what}: truncated agent at byte {pos}')
+        agent = np.frombuffer(buf[pos:pos + 64], AGENT_DTYPE)[0]
+        pos += 64
+        for _ in range(int(agent['n_modes'])):
+            if pos + 28 > len(buf):
+                raise CodecError(f'{what}: truncated mode at byte {pos}')
+            (k,) = struct.unpack_from('<I', buf, pos + 24)
+            size = 32 + 40 * k
+            if k == 0 or pos + size > len(buf):
+                raise CodecError(f'{what}: mode at byte {pos} has {k} points that do not fit')
+            mode = np.frombuffer(buf[pos:pos + size], mode_dtype(k))[0]
+            pos += size
+            rows = np.zeros(k, PREDICTION_DTYPE)
+            rows['id'], rows['goal'] = agent['id'], mode['goal_id']
+            rows['goal_type'], rows['probability'] = mode['goal_type'], mode['probability']
+            for name in POINT_DTYPE.names:
+                rows[name] = mode['points'][name]
+            tables.append(rows)
+    if not pos <= len(buf) <= pos + 3:  # DDS pads a serialized message to a multiple of 4 bytes
+        raise CodecError(f'{what}: {len(buf) - pos} bytes after the last agent')
+    table = np.concatenate(tables) if tables else np.zeros(0, PREDICTION_DTYPE)
+    table = table[np.lexsort((table['t'], table['goal'], table['id']))]
+    return Predictions(stamp=stamp, table=table, frame_id=frame_id)

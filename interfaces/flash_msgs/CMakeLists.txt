@@ -7,6 +7,8 @@ find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/TrackedObject.msg"
+  "msg/TrackedObjects.msg"
   "msg/AgentState.msg"
   "msg/TrajectoryPoint.msg"
   "msg/PredictedMode.msg"
