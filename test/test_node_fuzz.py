@@ -27,7 +27,7 @@ FIELD_TYPES = {'f': ['<f4', '>f4', '<f8', '>f8'], 'i': ['<u4', '>u4', '<i4', '>i
 
 @pytest.fixture(scope='module')
 def node_app():
-    """A PredictorNode of the real code on an rclpy node of this process (no executor: process() is called)."""
+    """PredictorNodes of the real code on an rclpy node of this process (no executor: process() is called)."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -41,11 +41,11 @@ def node_app():
     params = {name: spec[0] for name, spec in node_mod.NODE_PARAM_SPECS.items()}
     apps = {}
     for kind in ('table', 'autoware'):
-        p = dict(params, input_type=kind)
-        if kind == 'autoware':  # the node checks the package is importable; the decoder itself needs only rosbags
-            node_mod.autoware_available = lambda: True
-            p['publish_autoware'] = False
-        apps[kind] = node_mod.PredictorNode(rnode, node_mod.load_predictor(cfg), cfg, p)
+        apps[kind] = node_mod.PredictorNode(rnode, node_mod.load_predictor(cfg), cfg,
+                                            dict(params, publish_autoware=False))
+    # the Autoware subscription needs the package (not importable in this process); process() only reads
+    # input_type to pick the decoder, so the second node object decodes TrackedObjects like a real one
+    apps['autoware'].input_type = 'autoware'
     yield apps
     rnode.destroy_node()
     ctx.try_shutdown()
@@ -85,7 +85,8 @@ def odd_tables(draw):
     table = np.zeros(n, np.dtype(dtypes))
     for name, dt in dtypes:
         if np.dtype(dt).kind == 'f':
-            table[name] = draw(st.lists(FLOATS, min_size=n, max_size=n))
+            with np.errstate(over='ignore'):  # 1e39 as float32 is inf: one of the odd values wanted
+                table[name] = draw(st.lists(FLOATS, min_size=n, max_size=n))
         else:
             info = np.iinfo(np.dtype(dt))
             table[name] = draw(st.lists(st.integers(max(info.min, -5), min(info.max, 60)), min_size=n, max_size=n))
