@@ -7,21 +7,24 @@
   <maintainer email="maintainers@flash-ros.dev">flash_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- rosdep keys only (ROS packages, rosdistro's python.yaml); the pip-only dependencies (rosbags,
+       mcap, mcap-ros2-support, pyxodr) are listed with their pins in requirements.txt. torch is not a
+       run dependency: the node runs the experts in numpy; only `train` imports torch (pip). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>flash_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-pytorch-pip</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-pyxodr-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

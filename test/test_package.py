@@ -13,10 +13,22 @@ def test_package_xml_is_format_3_ament_python(repo_root):
     assert pkg.get_build_type() == 'ament_python'
     assert [str(lic) for lic in pkg.licenses] == ['Apache-2.0']
     exec_deps = {d.name for d in pkg.exec_depends}
-    for dep in ('rclpy', 'std_msgs', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'visualization_msgs',
-                'builtin_interfaces'):
+    for dep in ('rclpy', 'flash_msgs', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'visualization_msgs',
+                'diagnostic_msgs', 'builtin_interfaces'):
         assert dep in exec_deps
     assert 'python3-pytest' in {d.name for d in pkg.test_depends}
+    # rosdep keys only: no invented `-pip` keys (the pip-only packages are in requirements.txt), no torch
+    assert not [d for d in exec_deps if d.endswith('-pip') or 'torch' in d]
+    python_keys = {d for d in exec_deps if d.startswith('python3-')}
+    assert python_keys == {'python3-numpy', 'python3-yaml', 'python3-tqdm', 'python3-matplotlib'}
+
+
+def test_flash_msgs_is_an_interface_package(repo_root):
+    pkg = parse_package(str(repo_root / 'interfaces' / 'flash_msgs' / 'package.xml'))
+    assert pkg.name == 'flash_msgs' and pkg.get_build_type() == 'ament_cmake'
+    assert 'rosidl_interface_packages' in [g.name for g in pkg.member_of_groups]
+    listed = re.findall(r'"msg/(\w+)\.msg"', (repo_root / 'interfaces' / 'flash_msgs' / 'CMakeLists.txt').read_text())
+    assert sorted(listed) == sorted(p.stem for p in (repo_root / 'interfaces' / 'flash_msgs' / 'msg').glob('*.msg'))
 
 
 def test_setup_cfg_installs_scripts_where_ros2_run_looks(repo_root):
