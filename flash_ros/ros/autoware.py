@@ -339,26 +339,46 @@ def decode_tracked(data: bytes | memoryview, ids: UuidIds, *, stats: dict | None
 # --------------------------------------------------------------------------- Predictions -> PredictedObjects CDR
 
 class _Cdr:
-    """Little-endian CDR writer (alignment counted from after the 4-byte encapsulation)."""
+    """Little-endian CDR writer (alignment counted from after the 4-byte encapsulation).
+
+    Pieces are collected and joined once (a growing bytearray re-copies itself many times over
+    a 2 MB message); `n` is the length written so far."""
 
     def __init__(self) -> None:
-        self.buf = bytearray(b'\0\x01\0\0')
+        self.parts: list = [b'\0\x01\0\0']
+        self.n = 4
 
-    def align(self, n: int) -> None:
-        self.buf += b'\0' * (-(len(self.buf) - 4) % n)
+    def add(self, data) -> None:
+        self.parts.append(data)
+        self.n += len(data) if not isinstance(data, memoryview) else data.nbytes
+
+    def align(self, k: int) -> None:
+        pad = -(self.n - 4) % k
+        if pad:
+            self.add(bytes(pad))
 
     def pack(self, fmt: str, *values, align: int) -> None:
         self.align(align)
-        self.buf += struct.pack('<' + fmt, *values)
+        self.add(struct.pack('<' + fmt, *values))
 
     def string(self, text: str) -> None:
         raw = text.encode() + b'\0'
         self.pack('I', len(raw), align=4)
-        self.buf += raw
+        self.add(raw)
 
     def f64(self, arr: np.ndarray) -> None:
         self.align(8)
-        self.buf += np.ascontiguousarray(arr, dtype='<f8').tobytes()
+        self.add(np.ascontiguousarray(arr, dtype='<f8').tobytes())
+
+    def bytes(self) -> bytes:
+        return b''.join(self.parts)
+
+
+def _path_dtype(k: int) -> np.dtype:
+    """PredictedPath with k poses in CDR, starting 4 bytes past an 8-aligned offset: 16 + 56 k bytes."""
+    return np.dtype({'names': ['n_poses', 'poses', 'sec', 'nanosec', 'confidence'],
+                     'formats': ['<u4', ('<f8', (k, 7)), '<i4', '<u4', '<f4'],
+                     'offsets': [0, 4, 4 + 56 * k, 8 + 56 * k, 12 + 56 * k], 'itemsize': 16 + 56 * k})
 
 
 _ZERO36 = np.zeros(36)
@@ -401,44 +421,67 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
         yaw[:, 1:] = grid['yaw'][:, :kp - 1]
         poses[:, :, 2] = objs['z'][agent_of][:, None]
         poses[:, :, 5], poses[:, :, 6] = np.sin(yaw / 2.0), np.cos(yaw / 2.0)
-        path_bytes = poses.reshape(m, -1)
-        conf = first['probability']
+        # every PredictedPath starts 4 bytes after an 8-aligned offset (its object's paths count follows the
+        # float64 acceleration covariance), so all paths share one fixed layout: one vectorised record array
+        ns = int(round(output_dt * 1e9))
+        dt = _path_dtype(kp)
+        path_size = dt.itemsize
+        raw = np.empty((m, path_size), np.uint8)  # byte-wise row copies: the float64 poses sit at offset 4
+        raw[:, 0:4] = np.frombuffer(struct.pack('<I', kp), np.uint8)
+        raw[:, 4:4 + 56 * kp] = poses.reshape(m, -1).view(np.uint8)
+        raw[:, 4 + 56 * kp:12 + 56 * kp] = np.frombuffer(struct.pack('<iI', ns // 1_000_000_000, ns % 1_000_000_000),
+                                                         np.uint8)
+        raw[:, 12 + 56 * kp:] = first['probability'].astype('<f4').view(np.uint8).reshape(m, 4)
+        path_view = memoryview(raw).cast('B')
     else:
         starts = ends = np.zeros(objs.size, np.int64)
-    ns = int(round(output_dt * 1e9))
-    dur = (ns // 1_000_000_000, ns % 1_000_000_000)
     ex = extras or Extras()
-    for a, row in enumerate(objs):
-        key = int(row['id'])
-        w.buf += ids.uuid(key)
+    # per object: the pose (position + quaternion) and, without an input to copy from, the twist and the shape,
+    # prepared for all objects at once; the loop only appends bytes
+    half = objs['yaw'].astype(np.float64) / 2.0
+    pose = np.zeros((objs.size, 7))
+    pose[:, 0], pose[:, 1], pose[:, 2] = objs['x'], objs['y'], objs['z']
+    pose[:, 5], pose[:, 6] = np.sin(half), np.cos(half)
+    pose_b = [r.tobytes() for r in pose]
+    twist = np.zeros((objs.size, 42))
+    twist[:, 0] = np.hypot(objs['vx'].astype(np.float64), objs['vy'].astype(np.float64))
+    dims = np.stack([objs['length'].astype(np.float64), objs['width'].astype(np.float64),
+                     np.full(objs.size, DEFAULT_HEIGHT)], axis=1)
+    zero36, zero42 = _ZERO36.tobytes(), _ZERO42.tobytes()
+    for a, (key, cls_code) in enumerate(zip(objs['id'].tolist(), objs['class'].tolist(), strict=True)):
+        w.add(ids.uuid(key))
         w.pack('f', ex.existence.get(key, 1.0), align=4)
-        cls = ex.classification.get(key) or [(CLASS_LABEL.get(int(row['class']), UNKNOWN), 1.0)]
+        cls = ex.classification.get(key) or [(CLASS_LABEL.get(cls_code, UNKNOWN), 1.0)]
         w.pack('I', len(cls), align=4)
         for label, prob in cls:
             w.pack('Bxxxf', label, prob, align=4)
-        half = float(row['yaw']) / 2.0
-        w.f64(np.r_[row['x'], row['y'], row['z'], 0.0, 0.0, np.sin(half), np.cos(half)])
-        w.f64(ex.pose_cov.get(key, _ZERO36))
-        twist = ex.twist.get(key)
-        if twist is None:
-            twist = _ZERO42.copy()
-            twist[0] = float(np.hypot(row['vx'], row['vy']))
-        w.f64(twist)
-        w.f64(ex.accel.get(key, _ZERO42))
+        w.align(8)
+        w.add(pose_b[a])
+        cov = ex.pose_cov.get(key)
+        w.add(zero36 if cov is None else np.ascontiguousarray(cov, '<f8').tobytes())
+        tw = ex.twist.get(key)
+        w.add((twist[a] if tw is None else np.ascontiguousarray(tw, '<f8')).tobytes())
+        acc = ex.accel.get(key)
+        w.add(zero42 if acc is None else np.ascontiguousarray(acc, '<f8').tobytes())
         s, e = int(starts[a]), int(ends[a])
         e = min(e, s + MAX_PATHS)
-        w.pack('I', e - s, align=4)
-        for j in range(s, e):
-            w.pack('I', kp, align=4)
-            w.f64(path_bytes[j])
-            w.pack('iIf', dur[0], dur[1], float(conf[j]), align=4)
-        stype, fp, dims = ex.shape.get(key) or (BOUNDING_BOX, np.zeros((0, 3), np.float32),
-                                                np.array([row['length'], row['width'], 1.5]))
-        w.buf += struct.pack('<B', stype)
-        w.pack('I', len(fp), align=4)
-        w.buf += np.ascontiguousarray(fp, dtype='<f4').tobytes()
-        w.f64(dims)
-    return bytes(w.buf)
+        w.add(struct.pack('<I', e - s))  # 8-aligned here: after the float64 covariance
+        if e > s:
+            w.add(path_view[s * path_size:e * path_size])
+        shape = ex.shape.get(key)
+        if shape is None:
+            w.add(b'\0')  # BOUNDING_BOX
+            w.pack('I', 0, align=4)
+            w.f64(dims[a])
+        else:
+            stype, fp, d = shape
+            w.add(struct.pack('<B', stype))
+            w.pack('I', len(fp), align=4)
+            w.add(np.ascontiguousarray(fp, dtype='<f4').tobytes())
+            w.f64(d)
+    return w.bytes()
+
+
 
 
 # --------------------------------------------------------------------------- Frame -> TrackedObjects CDR (bags)
@@ -480,8 +523,8 @@ def encode_tracked_objects(frame: Frame) -> bytes:
     w.string(frame.frame_id)
     w.pack('I', n, align=4)
     if n == 0:
-        return bytes(w.buf)
-    phase0 = (len(w.buf) - 4) % 8
+        return w.bytes()
+    phase0 = (w.n - 4) % 8
     first = _tracked_dtype(phase0)
     rest = _tracked_dtype((phase0 + first.itemsize) % 8)
     assert ((phase0 + first.itemsize) % 8 + rest.itemsize) % 8 == (phase0 + first.itemsize) % 8
@@ -507,4 +550,4 @@ def encode_tracked_objects(frame: Frame) -> bytes:
         rec['shape_type'] = BOUNDING_BOX
         rec['dims'][:, 0], rec['dims'][:, 1], rec['dims'][:, 2] = o['length'], o['width'], DEFAULT_HEIGHT
         blocks.append(rec.tobytes())
-    return bytes(w.buf) + b''.join(blocks)
+    return w.bytes() + b''.join(blocks)
