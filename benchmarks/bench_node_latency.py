@@ -256,7 +256,8 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         node.create_subscription(MarkerArray, MARKERS, on_markers, qos, raw=True)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    threading.Thread(target=executor.spin, daemon=True).start()
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
     try:
         end = time.monotonic() + 30
         while pub.get_subscription_count() == 0 or node.count_publishers(topic) == 0:
@@ -280,6 +281,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=10)
         executor.shutdown(timeout_sec=2)
+        spinner.join(timeout=2)  # before rclpy is shut down (else the C++ side may abort at exit)
         node.destroy_node()
         rclpy.try_shutdown()
 

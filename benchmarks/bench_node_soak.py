@@ -117,7 +117,8 @@ def main() -> int:
     node.create_subscription(PredictedAgents, OBJECTS, on_answer, qos, raw=True)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    threading.Thread(target=executor.spin, daemon=True).start()
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
     end = time.monotonic() + 30
     while pub.get_subscription_count() == 0 or node.count_publishers(OBJECTS) == 0:
         if time.monotonic() > end:
@@ -145,6 +146,7 @@ def main() -> int:
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=20)
         executor.shutdown(timeout_sec=2)
+        spinner.join(timeout=2)  # before the interpreter exits (else the C++ side may abort at exit)
         node.destroy_node()
         rclpy.try_shutdown()
     warm = int(round(args.warmup_minutes * 600))
