@@ -181,3 +181,25 @@ def test_random_tracked_objects(node_app, case):
     _check_counters(app)
     if ok:
         assert app.counters.rows_not_predicted == before + stats['not_predicted']
+
+
+def test_stale_frames_rejected_by_max_input_age(node_app):
+    """max_input_age against the node clock: an old frame is rejected and counted, a fresh one answered."""
+    import time as _time
+
+    from flash_ros.core.frame import Frame
+
+    app = node_app['table']
+    objs = np.zeros(3, OBJECT_DTYPE)
+    objs['id'], objs['x'], objs['vx'] = [1, 2, 3], [0.0, 10.0, 20.0], 5.0
+    app.max_input_age = 0.5
+    try:
+        before = (app.counters.rejected_stale, app.counters.answered)
+        now = _time.time()
+        assert not app.process(codec.encode_objects(Frame(now - 3.0, objs)))
+        assert app.process(codec.encode_objects(Frame(_time.time(), objs)))
+        assert (app.counters.rejected_stale, app.counters.answered) == (before[0] + 1, before[1] + 1)
+        assert 'over max_input_age 0.5 s' in app.counters.last_error
+    finally:
+        app.max_input_age = 0.0
+    _check_counters(app)
