@@ -102,7 +102,7 @@ def test_train_serve_parity_on_one_real_track(shared_ngsim, vehicle):
     checked = 0
     for f in frames(track):
         p.step(f)
-        s = p.last_state
+        s = p.last_agents
         at = np.flatnonzero(track['t'] == f.stamp)
         at = at[np.argsort(track['vehicle'][at], kind='stable')]
         np.testing.assert_array_equal(track['vehicle'][at], s.id)

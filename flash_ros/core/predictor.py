@@ -179,8 +179,7 @@ class Predictor:
         self._stamp: float | None = None
         self.last_reset = ''
         self.last_fallback = 0
-        #: AgentState of the last step's agents (the start state every prediction began from).
-        self.last_state: AgentState | None = None
+        self.last_agents: AgentState | None = None
         self.last_heading_off = 0
         self.last_dropped = 0
         self.last_trajectories = (np.zeros(0, np.uint64), Trajectories.empty(self._t))
@@ -218,7 +217,9 @@ class Predictor:
         objs = self._clean(frame.objects)
         self._forget(stamp)
         agents = self._observe(objs, stamp)
-        self.last_state = agents
+        #: AgentState of the last frame (sorted by id): the start state every prediction began from; the node's
+        #: typed output reports its speed, accel and lane
+        self.last_agents = agents
         t_data = time.perf_counter()
 
         goal_agent, goal_id, goal_type, traj, t_goals, t_prof = self._trajectories(agents)
@@ -285,7 +286,11 @@ class Predictor:
         ht, hx, hy = (np.full((n, k), np.nan) for _ in range(3))
         if seen.any():
             src = pos[seen]
-            ht[seen, :-1], hx[seen, :-1], hy[seen, :-1] = a.ht[src, 1:], a.hx[src, 1:], a.hy[src, 1:]
+            # a repeated stamp replaces the agent's last sample instead of adding a second one at the same time
+            same = a.ht[src, -1] == stamp
+            cols = np.where(same[:, None], np.arange(k - 1)[None, :], np.arange(1, k)[None, :])
+            rows = src[:, None]
+            ht[seen, :-1], hx[seen, :-1], hy[seen, :-1] = a.ht[rows, cols], a.hx[rows, cols], a.hy[rows, cols]
         x = objs['x'].astype(np.float64) - self._origin[0]  # to the map's local frame
         y = objs['y'].astype(np.float64) - self._origin[1]
         ht[:, -1], hx[:, -1], hy[:, -1] = stamp, x, y
@@ -409,7 +414,7 @@ class Predictor:
         m, k = len(goal_agent), self._t_out.size
         if m == 0:
             return np.zeros(0, dtype=PREDICTION_DTYPE)
-        # every byte of a row is written below (the fields tile the 45-byte record), so no zero fill
+        # every byte of a row is written below (the fields tile the record), so no zero fill
         table = np.empty(m * k, dtype=PREDICTION_DTYPE)
         # per-pair fields repeated into flat field views (much faster than broadcasting into the packed grid);
         # id and goal are adjacent little-endian uint32, written as one uint64 (id | goal << 32)
