@@ -180,5 +180,9 @@ def test_output_table_is_the_interpolated_trajectories(rows, output_dt):
     assert np.array_equal(grid['goal'][:, 0], (keys & np.uint64(0xFFFFFFFF)).astype(np.uint32))
     for name in ('x', 'y', 'yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy'):
         arr = getattr(traj, name)
-        want = ((1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]).astype(np.float32)
-        assert np.array_equal(grid[name].view(np.uint32), want.view(np.uint32)), name
+        got = np.ascontiguousarray(grid[name])
+        want = ((1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]).astype(got.dtype)
+        if got.dtype == np.float32:  # bit for bit
+            assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), name
+        else:  # float64 x, y on the wire: the table's interpolation may round the last bit differently
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=name)

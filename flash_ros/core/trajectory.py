@@ -477,7 +477,8 @@ def road_lateral_demand(traj: Trajectories, kappa: np.ndarray, spacing: np.ndarr
     dt = np.diff(traj.t)
     s = np.zeros_like(traj.speed)
     np.cumsum(0.5 * (traj.speed[:, 1:] + traj.speed[:, :-1]) * dt, axis=1, out=s[:, 1:])
-    idx = np.minimum(np.rint(s / spacing[:, None]).astype(np.int64), p - 1)
+    # a non-finite rollout (dropped later by the predictor's guard) reads point 0 and stays non-finite
+    idx = np.clip(np.rint(np.where(np.isfinite(s), s, 0.0) / spacing[:, None]), 0, p - 1).astype(np.int64)
     idx += (np.arange(m) * p)[:, None]
     return traj.speed * traj.speed * kappa.reshape(-1)[idx]
 
