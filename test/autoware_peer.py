@@ -103,7 +103,8 @@ def main(argv: list[str]) -> int:
     node.create_subscription(PredictedAgents, OBJECTS, keep(got_flash), qos, raw=True)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    threading.Thread(target=ex.spin, daemon=True).start()
+    spinner = threading.Thread(target=ex.spin, daemon=True)
+    spinner.start()
     end = time.monotonic() + 60
     while (pub.get_subscription_count() == 0 or node.count_publishers(PREDICTED) == 0
            or node.count_publishers(OBJECTS) == 0) and time.monotonic() < end:
@@ -146,6 +147,7 @@ def main(argv: list[str]) -> int:
                                                     for m in a.modes for p in m.points)})
     print(json.dumps(report))
     ex.shutdown(timeout_sec=1.0)
+    spinner.join(timeout=2.0)  # before rclpy is shut down (else the C++ side may abort at exit)
     node.destroy_node()
     ctx.try_shutdown()
     return 0

@@ -179,5 +179,8 @@ def test_output_table_is_the_interpolated_trajectories(rows, output_dt):
     assert np.array_equal(grid['goal'][:, 0], (keys & np.uint64(0xFFFFFFFF)).astype(np.uint32))
     for name in ('x', 'y', 'yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy'):
         arr = getattr(traj, name)
-        want = ((1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]).astype(np.float32)
-        assert np.array_equal(grid[name].view(np.uint32), want.view(np.uint32)), name
+        want = ((1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]).astype(out.table.dtype[name])
+        if want.dtype == np.float32:  # bit-exact after the rounding to the wire type
+            assert np.array_equal(grid[name].view(np.uint32), want.view(np.uint32)), name
+        else:  # x, y are float64 on the wire: the same interpolation up to the order of the float64 operations
+            np.testing.assert_allclose(grid[name], want, rtol=1e-12, atol=0, err_msg=name)
