@@ -1,9 +1,9 @@
 """End-to-end latency of the installed predictor node: publish an object table -> its predictions received.
 
-Two paths side by side, each in its own node run on the same frames: `table` (the node publishes
+Two paths side by side, each in its own node runs on the same frames: `table` (the node publishes
 only the PointCloud2 prediction table, ~/output/predictions) and `typed` (only the
-flash_msgs/PredictedAgents on ~/output/objects). Targets: typed median <= 25 ms, and within 3 ms
-of the table path's median.
+flash_msgs/PredictedAgents on ~/output/objects), in the order table, typed, typed, table (pooled
+per path). Targets: typed median <= 25 ms, and within 3 ms of the table path's median.
 
 Starts `lib/flash_ros/predictor` (found through the ament index, as `ros2 run` would; run
 `source install/setup.sh` first, or `make bench`) with the installed params file, then
@@ -194,7 +194,10 @@ def main() -> int:
     ap.add_argument('--qos-depth', type=int, default=100)
     ap.add_argument('--method', default='flash', help='flash, or cv to measure the node and DDS without the model')
     ap.add_argument('--breakdown', action='store_true', help='time the stages inside the node (see the module doc)')
-    ap.add_argument('--paths', default='table,typed', help='output paths to measure, in this order: table, typed')
+    ap.add_argument('--paths', default='table,typed,typed,table',
+                    help='node runs in this order (table, typed; repeated paths are pooled). The default ABBA '
+                         'order cancels the drift between runs (the second run in one process was about 5 ms '
+                         'slower, whichever path it was)')
     args = ap.parse_args()
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -205,10 +208,14 @@ def main() -> int:
     n_agents = [codec.decode_objects(m).objects.size for m in messages[:5]]
 
     results = [_run(args, messages, n_agents, log_dir, path) for path in args.paths.split(',')]
-    by = {r['path']: r for r in results}
-    summary = {p: {k: round(v, 2) for k, v in r['latency_ms'].items()} for p, r in by.items()}
-    if 'table' in by and 'typed' in by:
-        typed, table = by['typed']['latency_ms']['median'], by['table']['latency_ms']['median']
+    pooled: dict[str, list[float]] = {}
+    for r in results:
+        pooled.setdefault(r['path'], []).extend(r.pop('_latencies'))
+    summary = {p: {'runs': sum(r['path'] == p for r in results), 'median': round(float(np.median(v)), 2),
+                   'p90': round(float(np.percentile(v, 90)), 2), 'p99': round(float(np.percentile(v, 99)), 2)}
+               for p, v in pooled.items()}
+    if 'table' in pooled and 'typed' in pooled:
+        typed, table = summary['typed']['median'], summary['table']['median']
         summary['typed - table median_ms'] = round(typed - table, 2)
         summary['targets'] = {'typed median <= 25 ms': typed <= 25.0,
                               'typed within 3 ms of table': typed - table <= 3.0}
@@ -305,6 +312,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     }
     if timers is not None:
         result['breakdown_ms'] = _breakdown(timers, sent, received, counted)
+    result['_latencies'] = lat.tolist()
     return result
 
 
