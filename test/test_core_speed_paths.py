@@ -17,7 +17,7 @@ from flash_ros.data.ngsim import frame_groups, frames, read_ngsim
 from flash_ros.map.goals import extract_goals
 from flash_ros.map.roadmap import RoadMap
 from flash_ros.profiles.features import _point_box_dist, box_corners, box_distance, lane_lines, neighbours, on_line
-from flash_ros.profiles.samples import track_state
+from flash_ros.profiles.samples import track_kinematics
 
 SAMPLE = 'replica/sample-us101-0750am-0752am.txt.gz'
 
@@ -30,8 +30,7 @@ def rows(shared_ngsim):
 @pytest.fixture(scope='module')
 def scene(rows):
     roadmap = RoadMap.for_site('us101')
-    state = track_state(rows)
-    speed, accel, yaw = state.speed, state.accel, state.yaw
+    speed, accel, yaw = track_kinematics(rows)
     order, starts = frame_groups(rows)
     ends = np.r_[starts[1:], order.size]
     g = int(np.argmax(ends - starts))
@@ -180,9 +179,8 @@ def test_output_table_is_the_interpolated_trajectories(rows, output_dt):
     assert np.array_equal(grid['goal'][:, 0], (keys & np.uint64(0xFFFFFFFF)).astype(np.uint32))
     for name in ('x', 'y', 'yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy'):
         arr = getattr(traj, name)
-        got = np.ascontiguousarray(grid[name])
-        want = ((1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]).astype(got.dtype)
-        if got.dtype == np.float32:  # bit for bit
-            assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), name
-        else:  # float64 x, y on the wire: the table's interpolation may round the last bit differently
-            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=name)
+        want = ((1.0 - w) * arr[:, i0] + w * arr[:, i0 + 1]).astype(out.table.dtype[name])
+        if want.dtype == np.float32:  # bit-exact after the rounding to the wire type
+            assert np.array_equal(grid[name].view(np.uint32), want.view(np.uint32)), name
+        else:  # x, y are float64 on the wire: the same interpolation up to the order of the float64 operations
+            np.testing.assert_allclose(grid[name], want, rtol=1e-12, atol=0, err_msg=name)
