@@ -113,7 +113,8 @@ def load_scenes(args) -> list[Scene]:
     scenes = []
     for path in args.inputs:
         if is_ngsim_file(path):
-            scenes += scenes_from_ngsim(path, site=args.site, data=args.data, leaders=args.leaders_from_headway)
+            scenes += scenes_from_ngsim(path, site=args.site, data=args.data,
+                                        leaders=getattr(args, 'leaders_from_headway', False))
         else:
             scenes.append(scene_from_bag(path, data=args.data))
     return scenes
