@@ -17,7 +17,7 @@ from flash_ros.data.ngsim import frame_groups, frames, read_ngsim
 from flash_ros.map.goals import extract_goals
 from flash_ros.map.roadmap import RoadMap
 from flash_ros.profiles.features import _point_box_dist, box_corners, box_distance, lane_lines, neighbours, on_line
-from flash_ros.profiles.samples import track_kinematics
+from flash_ros.profiles.samples import track_state
 
 SAMPLE = 'replica/sample-us101-0750am-0752am.txt.gz'
 
@@ -30,7 +30,8 @@ def rows(shared_ngsim):
 @pytest.fixture(scope='module')
 def scene(rows):
     roadmap = RoadMap.for_site('us101')
-    speed, accel, yaw = track_kinematics(rows)
+    state = track_state(rows)
+    speed, accel, yaw = state.speed, state.accel, state.yaw
     order, starts = frame_groups(rows)
     ends = np.r_[starts[1:], order.size]
     g = int(np.argmax(ends - starts))
