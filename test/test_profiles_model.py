@@ -63,6 +63,24 @@ def test_training_beats_constant_velocity_on_held_out_data():
     assert e.card['train_samples'] == 6000 and e.card['epochs'] == 8 and len(e.card['nll_per_epoch']) == 8
 
 
+def test_distance_target_ablation_learns_the_distances_themselves(tmp_path):
+    """`train --target distance`: the network's output is the distance, not the residual over CV (the card says so,
+    and the numpy decoder adds no CV term, also after a save and load)."""
+    x, d = _synthetic(6000)
+    xv, dv = _synthetic(2000, seed=9)
+    e = fit_expert(0, x, d, xv, dv, TrainSettings(batch=256, epochs=8, seed=0, residual=False))
+    assert e.card['residual_over_cv'] is False
+    np.testing.assert_allclose(e.y_mean, d.mean(axis=0), rtol=1e-5)  # normalised on the distances
+    mean, _ = e.predict(xv.astype(np.float64))
+    assert np.sqrt(((mean - dv) ** 2).mean(axis=0))[-1] < np.sqrt(((xv[:, :1] * HORIZONS - dv) ** 2).mean(axis=0))[-1]
+    r = fit_expert(0, x, d, xv, dv, TrainSettings(batch=256, epochs=8, seed=0))
+    assert r.card['residual_over_cv'] is True and not np.allclose(r.y_mean, e.y_mean)
+    # the same raw network output decodes with, resp. without, the CV term
+    head = e.raw_head(xv[:5].astype(np.float64))
+    np.testing.assert_allclose(mean[:5], np.maximum.accumulate(np.clip(e.y_mean + e.y_std * head[:, :5], 0, None),
+                                                               axis=1), rtol=1e-6, atol=0.5)
+
+
 def test_numpy_inference_matches_torch_and_survives_save_load(tmp_path):
     x, d = _synthetic(3000)
     experts = [fit_expert(i, x, d, x[:200], d[:200], TrainSettings(batch=512, epochs=1, seed=i)) for i in range(4)]

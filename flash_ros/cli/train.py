@@ -37,6 +37,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     add_source_arguments(p)
     p.add_argument('--out', type=Path, required=True, help='model folder to write')
     p.add_argument('--rebuild', action='store_true', help='rebuild cached samples')
+    p.add_argument('--target', choices=('residual', 'distance'), default='residual',
+                   help='what the networks learn: the residual over constant velocity (default) or the distances '
+                   "themselves (the paper's target; an ablation, docs/profiles.md)")
     p.add_argument('--follow-batch', type=int, default=1024)
     p.add_argument('--follow-epochs', type=int, default=10)
     p.add_argument('--change-batch', type=int, default=32)
@@ -95,8 +98,9 @@ def main(argv=None) -> int:
         train = Samples.concat([train] + extra)
     print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
           f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
-    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed)
-    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed)
+    over_cv = args.target == 'residual'
+    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv)
+    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv)
     t1 = time.perf_counter()
     ti, vi = train.inputs, val.inputs
     trials = []

@@ -100,6 +100,8 @@ class Expert:
         self._w2, self._b2 = self.w2.astype(np.float64), self.b2.astype(np.float64)
         self._w3, self._b3 = self.w3.astype(np.float64), self.b3.astype(np.float64)
         self._ym, self._ys = self.y_mean.astype(np.float64), self.y_std.astype(np.float64)
+        #: 1: the network predicts the residual over CV (the default), 0: the distances themselves (an ablation)
+        self._cv = 1.0 if self.card.get('residual_over_cv', True) else 0.0
 
     def raw_head(self, x: np.ndarray) -> np.ndarray:
         """Network output (n, 10) in normalised residual units for raw feature rows (n, N_FEATURES)."""
@@ -116,7 +118,8 @@ class Expert:
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and variance (n, 5) of the distance along the path at 1..5 s [m, m^2]."""
         n = len(x)
-        return _decode(x, self.raw_head(x), np.broadcast_to(self._ym, (n, 5)), np.broadcast_to(self._ys, (n, 5)))
+        return _decode(x, self.raw_head(x), np.broadcast_to(self._ym, (n, 5)), np.broadcast_to(self._ys, (n, 5)),
+                       self._cv)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(getattr(self, k), dtype=np.float32) for k in _ARRAYS}
@@ -220,10 +223,10 @@ def gaussian_nll(y, mean, var) -> np.ndarray:
     return 0.5 * (np.log(2 * math.pi * var) + (y - mean) ** 2 / var)
 
 
-def _decode(x: np.ndarray, out: np.ndarray, ym: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Network outputs (normalised residuals over CV) to mean and variance of the distances."""
+def _decode(x: np.ndarray, out: np.ndarray, ym: np.ndarray, ys: np.ndarray, cv=1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Network outputs (normalised residuals over CV; `cv` 0 where they are the distances) to mean and variance."""
     speed = np.maximum(x[:, 0].astype(np.float64), 0.0)[:, None]
-    mean = speed * HORIZONS + ym + ys * out[:, :5]
+    mean = cv * speed * HORIZONS + ym + ys * out[:, :5]
     sd = ys * np.exp(np.clip(out[:, 5:], *LOG_SD_RANGE))
     hi = speed * HORIZONS + 0.5 * MAX_ACCEL * HORIZONS ** 2
     t_stop = np.minimum(HORIZONS, speed / MAX_DECEL)
@@ -244,6 +247,7 @@ class ProfileModel:
         self.source = source
         self._ym = np.stack([e._ym for e in experts])
         self._ys = np.stack([e._ys for e in experts])
+        self._cv = np.array([e._cv for e in experts])
 
     @classmethod
     def load(cls, dir: str | Path | None = None) -> ProfileModel:
@@ -281,7 +285,7 @@ class ProfileModel:
         for e in np.flatnonzero(np.diff(bounds)):
             rows = order[bounds[e]:bounds[e + 1]]
             out[rows] = self.experts[e].raw_head(x[rows])
-        return _decode(x, out, self._ym[expert], self._ys[expert])
+        return _decode(x, out, self._ym[expert], self._ys[expert], self._cv[expert][:, None])
 
     def cv(self, inputs: ProfileInputs) -> tuple[np.ndarray, np.ndarray]:
         return cv_profile(inputs.speed, self.baselines)

@@ -32,6 +32,9 @@ class TrainSettings:
     epochs: int
     lr: float = 1e-3
     seed: int = 0
+    #: The networks learn the residual over constant velocity (default); False = the distances themselves (the
+    #: paper's target; an ablation, `train --target distance`).
+    residual: bool = True
 
 
 class MDN(nn.Module):
@@ -53,8 +56,10 @@ def mdn_nll(out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return (0.5 * z * z + log_sd + 0.5 * math.log(2 * math.pi)).sum(dim=1).mean()
 
 
-def residual(x: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Target of the network: distance minus the constant-velocity distance [m]."""
+def residual(x: np.ndarray, dist: np.ndarray, over_cv: bool = True) -> np.ndarray:
+    """Target of the network: distance minus the constant-velocity distance [m] (the distance if not `over_cv`)."""
+    if not over_cv:
+        return np.asarray(dist, np.float64)
     return dist - np.maximum(x[:, 0].astype(np.float64), 0.0)[:, None] * HORIZONS
 
 
@@ -72,7 +77,7 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
     t0 = time.perf_counter()
     cols = spec.columns
     xs = x[:, cols].astype(np.float64)
-    r = residual(x, dist)
+    r = residual(x, dist, settings.residual)
     x_mean, x_std = xs.mean(axis=0), np.maximum(xs.std(axis=0), SD_FLOOR)
     y_mean, y_std = r.mean(axis=0), np.maximum(r.std(axis=0), SD_FLOOR)
 
@@ -83,7 +88,7 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
     xt, yt = prep(xs, r)
     has_val = len(x_val) > 0
     if has_val:
-        xv, yv = prep(x_val[:, cols].astype(np.float64), residual(x_val, dist_val))
+        xv, yv = prep(x_val[:, cols].astype(np.float64), residual(x_val, dist_val, settings.residual))
     torch.manual_seed(settings.seed + index)
     gen = torch.Generator().manual_seed(settings.seed + index)
     model = MDN(len(cols))
@@ -121,7 +126,9 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
         'expert': index, 'name': spec.name, 'family': 'change-lane' if spec.change else 'follow-lane',
         'front_agents': spec.n_front, 'side_agents': spec.n_side,
         'inputs': len(cols), 'architecture': f'{len(cols)}-64-32 ReLU, MDN M=1 diagonal over 5 distances',
-        'target': 'distance travelled along the path at 1..5 s, as residual over constant velocity',
+        'target': 'distance travelled along the path at 1..5 s' + (', as residual over constant velocity'
+                                                                   if settings.residual else ''),
+        'residual_over_cv': bool(settings.residual),
         'train_samples': int(n), 'val_samples': int(len(x_val)), 'epochs': settings.epochs,
         'batch': settings.batch, 'lr': settings.lr, 'optimizer': 'Adam (fused)', 'seed': settings.seed + index,
         'best_epoch': int(np.argmin(history)) + 1,
