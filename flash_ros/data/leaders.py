@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flash_ros.data.kinematics import segments
+from flash_ros.data.kinematics import ACCEL_FRAMES, causal_slope, segments
 
 FT = 0.3048  #: metres per foot
 
@@ -151,7 +151,8 @@ def reconstruct_leaders(rows: np.ndarray, headway: np.ndarray, roadmap) -> np.nd
     out['vx'] = np.where(cont, np.diff(out['x'], prepend=out['x'][0]) * inv, rows['vx'][idx])
     out['vy'] = np.where(cont, np.diff(out['y'], prepend=out['y'][0]) * inv, rows['vy'][idx])
     out['speed'] = np.hypot(out['vx'], out['vy'])
-    out['accel'] = rows['accel'][idx]
+    seg_starts = np.flatnonzero(seg_first)
+    out['accel'] = causal_slope(out['speed'], out['t'], seg_starts, np.diff(np.r_[seg_starts, out.size]), ACCEL_FRAMES)
     keep = ~_present(rows, out)
     out = out[keep]
     return out[np.lexsort((out['frame'], out['vehicle'], out['period']))]
