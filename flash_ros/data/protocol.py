@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from flash_ros.data.leaders import is_leader
+
 #: History length in frames (3 s at 10 Hz: states t-30 ... t, 31 states).
 HISTORY = 30
 #: Future length in frames (5 s at 10 Hz).
@@ -100,8 +102,6 @@ def row_split_code(rows: np.ndarray) -> np.ndarray:
     bag's metadata instead (`windows(..., labels=...)`). Reconstructed leaders (`data.leaders`)
     are in no split (-1) and do not count towards the largest id.
     """
-    from flash_ros.data.leaders import is_leader
-
     _check_rows(rows, 'row_split_code')
     if rows.size == 0:
         return np.zeros(0, dtype=np.int8)

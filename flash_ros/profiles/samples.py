@@ -130,15 +130,12 @@ def track_state(rows: np.ndarray, *, chunk: int = 100_000) -> StartState:
     ox, oy = obj['x'].astype(np.float64), obj['y'].astype(np.float64)
     offsets = np.arange(-(history.HISTORY_LEN - 1), 1)
     parts = []
-    for a in range(0, rows.size, chunk):
+    for a in range(0, max(rows.size, 1), chunk):  # one (empty) chunk for no rows
         idx = np.arange(a, min(a + chunk, rows.size))
         win, found = protocol.lookup(rows, idx, offsets)
         ht = np.where(found, t[win], np.nan)
         parts.append(history.kinematics(ht, np.where(found, ox[win], np.nan), np.where(found, oy[win], np.nan),
                                         t[idx], obj['vx'][idx], obj['vy'][idx], obj['yaw'][idx]))
-    if not parts:
-        return history.kinematics(np.zeros((0, history.HISTORY_LEN)), *(np.zeros((0, history.HISTORY_LEN)),) * 2,
-                                  np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
     return StartState(*(np.concatenate([getattr(p, k) for p in parts]) for k in ('speed', 'accel', 'yaw',
                                                                                   'mean_speed')))
 
