@@ -147,15 +147,17 @@ def test_box_distance_matches_dense_boundary_sampling():
     assert (got == 0).any() and (got > 0).any()
 
 
-def test_ego_block_carries_the_mean_speeds(scene):
+def test_ego_block_carries_the_speed_gains(scene):
     roadmap, agents, goals = scene
     inputs = profile_inputs(agents, goals, roadmap, FeatureConfig())
-    np.testing.assert_allclose(inputs.x[:, 3:N_EGO], np.repeat(agents.speed[goals.agent][:, None], 3, 1), rtol=1e-6)
+    np.testing.assert_array_equal(inputs.x[:, 3:N_EGO], 0.0)  # no history: no gain
     scaled = np.stack([agents.speed * f for f in (0.9, 1.0, 1.1)], axis=1)
     with_hist = AgentState(**{**agents.__dict__, 'mean_speed': scaled})
     x = profile_inputs(with_hist, goals, roadmap, FeatureConfig()).x
-    np.testing.assert_allclose(x[:, 3], 0.9 * agents.speed[goals.agent], rtol=1e-6)
-    np.testing.assert_allclose(x[:, 5], 1.1 * agents.speed[goals.agent], rtol=1e-6)
+    v = agents.speed[goals.agent]
+    np.testing.assert_allclose(x[:, 3], 0.1 * v, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(x[:, 4], 0.0, atol=1e-5)
+    np.testing.assert_allclose(x[:, 5], -0.1 * v, rtol=1e-5, atol=1e-5)
 
 
 def test_an_overlapping_vehicle_ahead_is_not_a_front_agent(scene):

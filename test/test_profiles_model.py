@@ -17,7 +17,7 @@ from flash_ros.profiles.experts import (
     da_profile,
     gaussian_nll,
 )
-from flash_ros.profiles.layout import EXPERTS, HORIZONS, N_EGO, N_EXPERTS, N_FEATURES, ProfileInputs
+from flash_ros.profiles.layout import EXPERTS, HORIZONS, N_EGO, N_EXPERTS, N_FEATURES, ProfileInputs, card_columns
 from flash_ros.profiles.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
 
 
@@ -98,13 +98,14 @@ def test_numpy_inference_matches_torch_and_survives_save_load(tmp_path):
     # reference: torch network on explicitly normalised inputs, then de-normalised residual over CV
     for i in (0, 2, 3, 7):
         e = loaded.experts[i]
-        net = MDN(len(EXPERTS[i].columns)).double()
+        cols = card_columns(i, e.card)
+        net = MDN(len(cols)).double()
         lin = [m for m in net.net if isinstance(m, torch.nn.Linear)]
         for layer, w, bias in zip(lin, (e.w1, e.w2, e.w3), (e.b1, e.b2, e.b3), strict=True):
             layer.weight.data = torch.tensor(w.T, dtype=torch.float64)
             layer.bias.data = torch.tensor(bias, dtype=torch.float64)
         rows = expert == i
-        z = (xs[rows][:, EXPERTS[i].columns].astype(np.float64) - e.x_mean) / e.x_std
+        z = (xs[rows][:, cols].astype(np.float64) - e.x_mean) / e.x_std
         out = net(torch.tensor(z)).detach().numpy()
         np.testing.assert_allclose(e.raw_head(xs[rows].astype(np.float64)), out, rtol=1e-5, atol=1e-5)
         ref = xs[rows, :1] * HORIZONS + e.y_mean + e.y_std * out[:, :5]
@@ -158,7 +159,7 @@ def test_bundled_model_predicts_sane_profiles():
     x = np.zeros((n, N_FEATURES), np.float32)
     x[:, 0] = rng.uniform(0, 30, n)
     x[:, 2] = 2
-    x[:, 3:N_EGO] = x[:, :1]  # steady: the mean speeds of the last 0.5 / 1 / 2 s equal the speed
+    x[:, 3:N_EGO] = 0.0  # steady: no speed gain over the last 0.5 / 1 / 2 s
     expert = rng.integers(0, N_EXPERTS, n)
     mean, var = model.predict(ProfileInputs(x, expert, expert >= 4, np.zeros(n, int), np.zeros(n, int)))
     assert mean.shape == var.shape == (n, 5)
@@ -166,7 +167,7 @@ def test_bundled_model_predicts_sane_profiles():
     assert np.all(np.diff(mean, axis=1) >= 0) and np.all(mean >= 0)
     # a faster vehicle travels further (same expert, no neighbours)
     fast = ProfileInputs(x[:2].copy(), np.zeros(2, int), np.zeros(2, bool), np.zeros(2, int), np.zeros(2, int))
-    fast.x[0, [0, 3, 4, 5]], fast.x[1, [0, 3, 4, 5]] = 5.0, 25.0
+    fast.x[0, 0], fast.x[1, 0] = 5.0, 25.0
     m2, _ = model.predict(fast)
     assert m2[1, -1] > m2[0, -1] + 50
 
@@ -242,3 +243,65 @@ def test_search_picks_each_experts_best_trial_and_writes_it_into_the_card():
         assert s['candidates'][1]['lr'] == trials[1]['follow' if not EXPERTS[i].change else 'change'].lr
     # the draw differs from the defaults
     assert trials[1]['follow'].lr != trials[0]['follow'].lr
+
+
+def test_the_context_free_expert_reads_no_speed_level():
+    """follow_f0 sees the speed gains and the acceleration, not the speed: its residual over CV is the same at any
+    speed level; the experts with a vehicle in view still read the speed."""
+    assert 0 not in EXPERTS[0].columns and EXPERTS[0].context_free
+    assert all(0 in EXPERTS[i].columns for i in range(1, N_EXPERTS))
+    x, d = _synthetic(3000)
+    e = fit_expert(0, x, d, x[:300], d[:300], TrainSettings(batch=512, epochs=2, seed=0))
+    assert e.card['input_names'] == ['ego.accel', 'ego.cls', 'ego.speed_gain_0.5s', 'ego.speed_gain_1s',
+                                     'ego.speed_gain_2s']
+    q = np.zeros((2, N_FEATURES))
+    q[:, 0], q[:, 1], q[:, 2] = (12.0, 24.0), 0.3, 2
+    mean, _ = e.predict(q)
+    np.testing.assert_allclose(mean[0] - 12.0 * HORIZONS, mean[1] - 24.0 * HORIZONS, atol=1e-9)
+    e1 = fit_expert(1, x, d, x[:300], d[:300], TrainSettings(batch=512, epochs=2, seed=0))
+    assert e1.card['input_names'][0] == 'ego.speed'
+
+
+def test_each_recordings_stream_mean_is_removed_for_the_context_free_expert_only():
+    from flash_ros.profiles.training import stream_means, stream_offset, train_collection
+    rng = np.random.default_rng(3)
+    n = 4000
+    x, d = _synthetic(n, 4)
+    x[:, 1] = 0.0  # no acceleration: the residual is the noise plus the recording's stream mean
+    d = np.maximum(x[:, :1] * HORIZONS + rng.normal(0, 0.2, (n, 5)), 0.0)
+    source = np.where(rng.random(n) < 0.75, 'real:a', 'replica:b')
+    shift = np.where(source == 'real:a', 2.0, -2.0)[:, None] * HORIZONS / 5.0  # speeding up / slowing down
+    d = d + shift
+    change = rng.random(n) < 0.2
+    n_front = rng.integers(0, 2, n)
+    n_side = np.where(change, rng.integers(0, 4, n), 0)
+    means = stream_means(source, x, d, change)
+    assert set(means) == {'real:a', 'replica:b'}
+    np.testing.assert_allclose(means['real:a'], 2.0 * HORIZONS / 5.0, atol=0.05)
+    np.testing.assert_allclose(means['replica:b'], -2.0 * HORIZONS / 5.0, atol=0.05)
+    off = stream_offset(source, means)
+    np.testing.assert_array_equal(stream_offset(np.array(['other']), means), 0.0)
+    st = TrainSettings(256, 4, 3e-3, 0)
+    experts = train_collection(x, d, change, n_front, n_side, x[:500], d[:500], change[:500],
+                               n_front[:500], n_side[:500], st, st, jobs=1, min_samples=50, offset=off,
+                               offset_v=off[:500])
+    q = np.zeros((1, N_FEATURES))
+    q[:, 0], q[:, 2] = 15.0, 2
+    r0 = experts[0].predict(q)[0][0, -1] - 15.0 * 5
+    r1 = experts[1].predict(q)[0][0, -1] - 15.0 * 5
+    assert abs(r0) < 0.4, r0  # context-free: the recordings' means are gone
+    assert abs(r1 - 1.0) < 0.4, r1  # with a vehicle in view: 0.75 * 2 - 0.25 * 2 at 5 s, as trained
+
+
+def test_a_model_of_another_feature_layout_is_refused(tmp_path):
+    x, d = _synthetic(1000)
+    experts = [fit_expert(0, x, d, x[:100], d[:100], TrainSettings(batch=512, epochs=1, seed=0))]
+    experts += [widen(experts[0], i, 0) for i in range(1, N_EXPERTS)]
+    ProfileModel(experts, fit_baselines(x[:, 0], x[:, 1], d)).save(tmp_path)
+    ProfileModel.load(tmp_path)
+    card = tmp_path / 'expert_03.json'
+    doc = json.loads(card.read_text())
+    doc['feature_layout'] = 1
+    card.write_text(json.dumps(doc))
+    with pytest.raises(ModelError, match=r'expert_03\.json: trained for feature layout 1'):
+        ProfileModel.load(tmp_path)

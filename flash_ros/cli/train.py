@@ -30,6 +30,10 @@ from flash_ros.profiles.samples import Samples, add_source_arguments, sources_of
 #: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
 #: the only real traffic; the simulated drivers' speed profiles do not transfer to it (docs/profiles.md).
 REAL_WEIGHT = 100
+#: Centred smoothing windows [frames] of the extra copies of the real subset: the two smoothings that real
+#: recordings here carry at the source (the I-80 scene's 7-frame average, the ego scenes' ~+-1 s), so that the
+#: experts know real motion both as raw detections and as a smoothing source or tracker shows it (docs/profiles.md).
+SMOOTH_FRAMES = (7, 21)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -61,6 +65,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--real-weight', type=int, default=REAL_WEIGHT,
                    help='repeat the real US-101 training samples this many times (default %(default)s: chosen on '
                         'the real validation vehicles, docs/profiles.md)')
+    p.add_argument('--smooth-frames', type=int, nargs='*', default=list(SMOOTH_FRAMES), metavar='K',
+                   help='add the real subset once more per centred smoothing window of K frames (odd), weighted as '
+                        'the real samples (default %(default)s; none: no smoothed copies)')
+    p.add_argument('--speed-level', action='store_true',
+                   help='ablation: the context-free expert reads the speed level too (by default it reads the speed '
+                        'gains only, docs/profiles.md "Decisions")')
+    p.add_argument('--keep-stream-mean', action='store_true',
+                   help="ablation: the context-free expert learns each recording's mean residual too (by default "
+                        'it is removed, docs/profiles.md "Decisions")')
     return p.parse_args(argv)
 
 
@@ -75,6 +88,8 @@ def main(argv=None) -> int:
         fit_baselines,
         sample_settings,
         select_per_expert,
+        stream_means,
+        stream_offset,
         train_collection,
     )
 
@@ -83,6 +98,8 @@ def main(argv=None) -> int:
     t_data = time.perf_counter() - t0
     train = Samples.concat([s.of_split('train') for s in sources.values()])
     val = Samples.concat([s.of_split('val') for s in sources.values()])
+    # each recording's mean residual, from its training split, removed for the context-free expert
+    means = {} if args.keep_stream_mean else stream_means(train.source, train.inputs.x, train.dist, train.inputs.change)
     if args.without_side:
         from flash_ros.profiles.layout import MAX_SIDE, N_SIDE, SIDE_FIELDS, SIDE_START
         left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(MAX_SIDE)]
@@ -98,9 +115,11 @@ def main(argv=None) -> int:
         train = Samples.concat([train] + extra)
     print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
           f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
+    offset, offset_v = stream_offset(train.source, means), stream_offset(val.source, means)
     over_cv = args.target == 'residual'
-    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv)
-    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv)
+    level = True if args.speed_level else None
+    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level)
+    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv, level)
     t1 = time.perf_counter()
     ti, vi = train.inputs, val.inputs
     trials = []
@@ -117,7 +136,8 @@ def main(argv=None) -> int:
                   file=sys.stderr) as bar:
             experts = train_collection(ti.x, train.dist, ti.change, ti.n_front, ti.n_side,
                                        vi.x, val.dist, vi.change, vi.n_front, vi.n_side,
-                                       follow, change, jobs=args.jobs, progress=bar)
+                                       follow, change, jobs=args.jobs, progress=bar, offset=offset,
+                                       offset_v=offset_v)
         trials.append({'trial': k, 'seed': args.seed, 'follow': follow, 'change': change, 'experts': experts,
                        'seconds': time.perf_counter() - t_k})
     if args.search:
@@ -129,7 +149,9 @@ def main(argv=None) -> int:
     for e in experts:
         e.card['data'] = {'sources': per_source, 'split': 'train (protocol split_of by vehicle id, per file)',
                           'follow_stride': args.follow_stride, 'change_stride': args.change_stride,
-                          'real_weight': args.real_weight}
+                          'real_weight': args.real_weight, 'smooth_frames': list(args.smooth_frames)}
+        if EXPERTS[e.index].context_free:
+            e.card['stream_mean_removed'] = {k: [round(float(v), 4) for v in mu] for k, mu in means.items()}
         if 'fallback_of' not in e.card:
             sample_epochs += e.card['train_samples'] * e.card['epochs']
         if args.search:

@@ -119,3 +119,32 @@ def derive_kinematics(rows: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> None:
     rows['vy'] = (rows['y'] - rows['y'][prev]) * inv
     rows['speed'] = np.hypot(rows['vx'], rows['vy'])
     rows['accel'] = causal_slope(rows['speed'], t, start, length, ACCEL_FRAMES)
+
+
+def smoothed_positions(rows: np.ndarray, frames: int) -> np.ndarray:
+    """A copy of `rows` whose recorded positions are smoothed with a centred moving average of `frames` rows.
+
+    NOT causal, on purpose: it re-creates recordings that were smoothed at the source (the real I-80
+    scene: a 7-frame moving average; the real US-101 ego scenes: about +-1 s) for training only, so
+    that the experts learn from real motion as raw detections and as a smoothing source or tracker
+    show it (docs/profiles.md, "Decisions"). The front centre (the recorded point) is averaged per
+    segment; near a segment's ends the window shrinks symmetrically (to the rows there are on both
+    sides), so that motion at constant velocity stays exactly as recorded. Yaw, centre, velocity and
+    acceleration are then derived from it as the reader does (`derive_kinematics`).
+    """
+    if frames < 1 or frames % 2 == 0:
+        raise ValueError(f'smoothed_positions: frames must be odd and >= 1, got {frames}')
+    out = rows.copy()
+    half_len = 0.5 * rows['length'].astype(np.float64)
+    fx = rows['x'] + half_len * np.cos(rows['yaw'])
+    fy = rows['y'] + half_len * np.sin(rows['yaw'])
+    start, length = segments(rows)
+    seg = np.repeat(np.arange(start.size), length)
+    pos = np.arange(rows.size) - start[seg]
+    hw = np.minimum(frames // 2, np.minimum(pos, length[seg] - 1 - pos))  # half-window of each row
+    for v in (fx, fy):
+        c = np.r_[0.0, np.cumsum(v)]
+        i = np.arange(rows.size)
+        v[:] = (c[i + hw + 1] - c[i - hw]) / (2 * hw + 1)
+    derive_kinematics(out, fx, fy)
+    return out

@@ -29,7 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-from flash_ros.profiles.layout import EXPERTS, HORIZONS, N_EXPERTS, N_FEATURES, ProfileInputs
+from flash_ros.profiles.layout import (
+    FEATURE_LAYOUT,
+    HORIZONS,
+    N_EXPERTS,
+    N_FEATURES,
+    ProfileInputs,
+    card_columns,
+)
 
 #: The shipped weights.
 BUNDLED_DIR = Path(__file__).resolve().parents[1] / 'models'
@@ -73,10 +80,7 @@ class Expert:
     card: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        cols = EXPERTS[self.index].columns
-        legacy = EXPERTS[self.index].legacy_columns
-        if self.w1.shape[:1] == (len(legacy),) and len(legacy) != len(cols):
-            cols = legacy  # trained before the side agents' `left` input (layout.LEGACY_SIDE_FIELDS)
+        cols = card_columns(self.index, self.card)
         f = len(cols)
         shapes = {'w1': (f, None), 'b1': (None,), 'w2': (None, None), 'b2': (None,), 'w3': (None, 10),
                   'b3': (10,), 'x_mean': (f,), 'x_std': (f,), 'y_mean': (5,), 'y_std': (5,)}
@@ -307,6 +311,10 @@ def _load_expert(d: Path, index: int) -> Expert:
         raise ModelError(f'{path}: cannot read expert weight file: {exc}') from None
     card_path = d / card_file(index)
     card = _read_json(card_path, 'expert card')
+    layout = card.get('feature_layout', 1) if isinstance(card, dict) else None
+    if layout != FEATURE_LAYOUT:
+        raise ModelError(f'{card_path}: trained for feature layout {layout}, this code reads layout {FEATURE_LAYOUT} '
+                         f'(profiles.layout.FEATURE_LAYOUT): retrain with `train`')
     try:
         return Expert(index, **arrays, card=card)
     except ValueError as exc:

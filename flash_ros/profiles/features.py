@@ -27,7 +27,7 @@ Definitions (all vectorised over the m goal rows x n agents of the frame):
   already in). Off-map agents (lane -1) have no lane line, hence no front agents.
 
 The kinematics in the AgentState (speed, acceleration, the ego's mean speeds over the
-last 0.5, 1 and 2 s) are causal and come from one function for node and training alike,
+last 0.5, 1 and 2 s, read as speed gains) are causal and come from one function for node and training alike,
 `core.history.kinematics`.
 """
 
@@ -191,13 +191,13 @@ def box_distance(xa, ya, ha, la, wa, xb, yb, hb, lb, wb) -> np.ndarray:
 # --------------------------------------------------------------------------- features
 
 def ego_block(agents: AgentState, agent: np.ndarray) -> np.ndarray:
-    """(m, N_EGO) ego features of the goal rows' agents (mean speeds = speed if the state has no history)."""
+    """(m, N_EGO) ego features of the goal rows' agents (speed gains 0 if the state has no history)."""
     speed = agents.speed[agent]
     if agents.mean_speed is None:
-        ms = np.repeat(speed[:, None], len(MEAN_SPEED_WINDOWS), axis=1)
+        gain = np.zeros((len(speed), len(MEAN_SPEED_WINDOWS)))
     else:
-        ms = agents.mean_speed[agent]
-    return np.column_stack([speed, agents.accel[agent], class_code(agents.cls[agent]), ms])
+        gain = speed[:, None] - agents.mean_speed[agent]
+    return np.column_stack([speed, agents.accel[agent], class_code(agents.cls[agent]), gain])
 
 
 def goal_family(goal_type: np.ndarray, agent_lane: np.ndarray, goal_lane: np.ndarray, reach: np.ndarray

@@ -21,19 +21,20 @@ HORIZONS = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
 #: Windows [s] of the ego's mean speeds over its recent past (straight displacement / window).
 MEAN_SPEED_WINDOWS = (0.5, 1.0, 2.0)
 #: Ego block: own speed [m/s], longitudinal acceleration [m/s^2], class code (1 moto, 2 car, 3 truck), and its
-#: mean speeds over the last 0.5, 1 and 2 s [m/s]. The fitted speed alone is a noisy estimate of where a real
-#: vehicle is going: on the real US-101 subset the mean speed of the last 0.5 s predicts the 1-s distance with
-#: 0.79 m RMSE against 0.95 m for the 2-s quadratic fit's end speed, and the three windows together tell
-#: a network whether the vehicle is in a speed oscillation (docs/profiles.md).
-EGO_FIELDS = ('speed', 'accel', 'cls', 'mean_speed_0.5s', 'mean_speed_1s', 'mean_speed_2s')
+#: speed gains over the last 0.5, 1 and 2 s [m/s]: the speed now minus the mean speed over that window (straight
+#: displacement / window). The fitted speed alone is a noisy estimate of where a real vehicle is going; the three
+#: gains tell a network whether the vehicle is in a speed oscillation (docs/profiles.md). They are differences,
+#: not levels, so that an expert can read them without the speed level (`ExpertSpec.reads_speed_level`).
+EGO_FIELDS = ('speed', 'accel', 'cls', 'speed_gain_0.5s', 'speed_gain_1s', 'speed_gain_2s')
+#: Version of the feature layout above; a model trained for another one cannot be loaded.
+#: 2: speed gains instead of mean speeds, the context-free expert without the speed level.
+FEATURE_LAYOUT = 2
 #: One front agent ahead in the followed lane: speed, acceleration, class code, bumper-to-bumper gap along the lane [m].
 FRONT_FIELDS = ('speed', 'accel', 'cls', 'gap')
 #: One side agent in the lane the change goes to: +1 ahead / -1 behind, centre-to-centre distance [m],
 #: shortest distance between the two oriented boxes [m], speed, acceleration, class code, and which
 #: neighbouring side it is on, +1 left / -1 right of the agent's heading (paper, "Motion Profile Prediction").
 SIDE_FIELDS = ('front', 'centre_dist', 'box_dist', 'speed', 'accel', 'cls', 'left')
-#: Side fields of experts trained before the side input (their weights still load, without the `left` column).
-LEGACY_SIDE_FIELDS = SIDE_FIELDS[:-1]
 
 MAX_FRONT = 3
 MAX_SIDE = 3
@@ -74,18 +75,38 @@ class ExpertSpec:
         return f'follow_f{self.n_front}'
 
     @property
+    def context_free(self) -> bool:
+        """The follow-lane expert without front agents: it sees the vehicle's own motion only."""
+        return not self.change and self.n_front == 0
+
+    @property
+    def reads_speed_level(self) -> bool:
+        """False for the context-free expert: how fast traffic flows is a property of the site and the hour, and
+        with no vehicle in view the speed level only carries the training recordings' habits (docs/profiles.md,
+        "Decisions"). It still predicts over constant velocity at that speed (column 0)."""
+        return not self.context_free
+
+    @property
     def columns(self) -> np.ndarray:
         """Feature columns this expert reads (ego, its front blocks, its side blocks)."""
-        cols = list(range(N_EGO))
+        return self.input_columns(over_cv=True)
+
+    def input_columns(self, *, over_cv: bool = True, speed_level: bool | None = None) -> np.ndarray:
+        """`columns` of an expert that predicts the residual over CV (`over_cv`) or, in the distance-target
+        ablation, the distances themselves (then every expert needs the speed); `speed_level` True / False
+        overrides `reads_speed_level` (the ablation `train --speed-level`)."""
+        if speed_level is None:
+            speed_level = self.reads_speed_level or not over_cv
+        cols = list(range(0 if speed_level else 1, N_EGO))
         cols += list(range(FRONT_START, FRONT_START + self.n_front * N_FRONT))
         cols += list(range(SIDE_START, SIDE_START + self.n_side * N_SIDE))
         return np.array(cols, dtype=np.int64)
 
-    @property
-    def legacy_columns(self) -> np.ndarray:
-        """`columns` without the side blocks' `left` column: the inputs of weights trained before it existed."""
-        left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(self.n_side)]
-        return np.array([c for c in self.columns if c not in left], dtype=np.int64)
+
+def card_columns(index: int, card: dict) -> np.ndarray:
+    """Feature columns of trained expert `index` as its card describes it (target, speed level)."""
+    return EXPERTS[index].input_columns(over_cv=card.get('residual_over_cv', True),
+                                        speed_level=card.get('speed_level'))
 
 
 def expert_spec(index: int) -> ExpertSpec:

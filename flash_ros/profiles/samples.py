@@ -193,6 +193,8 @@ def build_samples(rows: np.ndarray, roadmap, site: str, split: str | None = None
         idx, fut, change, goal_lane, goal_type, dist = (v[keep] for v in (idx, fut, change, goal_lane, goal_type,
                                                                           dist))
 
+    if idx.size == 0:
+        return empty_samples()
     # group the samples by frame; every vehicle of the frame is an agent
     from flash_ros.data.ngsim import frame_groups
 
@@ -245,7 +247,8 @@ def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.nda
 # --------------------------------------------------------------------------- sources
 
 #: Bump when the sample definition changes, so stale caches are rebuilt.
-SAMPLE_VERSION = 6  # 6: causal start state, leaders of partial files, side agents' side (layout.SIDE_FIELDS)
+SAMPLE_VERSION = 7  # 7: speed gains (layout.FEATURE_LAYOUT 2); 6: causal start state, leaders of partial
+#                      files, side agents' side (layout.SIDE_FIELDS)
 _SITE_KEYS = {'us101': ('us101', '0750am', '0805am', '0820am'), 'i80': ('i80', '0400', '0500', '0515')}
 
 
@@ -267,14 +270,18 @@ def replica_files(folder: Path) -> list[Path]:
 
 
 def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_stride: int,
-                    cache: Path | None = None, rebuild: bool = False, site: str | None = None) -> Samples:
+                    cache: Path | None = None, rebuild: bool = False, site: str | None = None,
+                    smooth: int = 0) -> Samples:
     """Samples of every split of one NGSIM file, cached as npz under `cache`.
 
     `leaders` (a partial file such as the real US-101 subset): each vehicle's leader is
     reconstructed from Space_Headway (`data.leaders`), exactly as `ngsim_to_bag
     --leaders-from-headway` puts it into a bag, and only follow-lane samples are kept (the
-    side vehicles of a lane change are missing from such a file).
+    side vehicles of a lane change are missing from such a file). `smooth` > 0: the
+    recording as a smoothing source would publish it, positions averaged over `smooth`
+    centred frames (`kinematics.smoothed_positions`; training only), labelled `...:smooth<k>`.
     """
+    from flash_ros.data.kinematics import smoothed_positions
     from flash_ros.data.leaders import with_leaders
     from flash_ros.data.ngsim import read_ngsim
     from flash_ros.map.roadmap import RoadMap
@@ -282,7 +289,8 @@ def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_str
     path = Path(path)
     site = site or site_of(path)
     stem = path.name.split('.')[0]
-    tag = f'{stem}_v{SAMPLE_VERSION}_f{follow_stride}_c{change_stride}_{"leaders" if leaders else "scene"}.npz'
+    kind = ('leaders' if leaders else 'scene') + (f'_smooth{smooth}' if smooth else '')
+    tag = f'{stem}_v{SAMPLE_VERSION}_f{follow_stride}_c{change_stride}_{kind}.npz'
     cpath = Path(cache) / tag if cache else None
     if cpath is not None and cpath.is_file() and not rebuild:
         return Samples.load(cpath)
@@ -290,8 +298,9 @@ def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_str
     tracks = read_ngsim(path, site=site)
     if leaders:
         tracks = with_leaders(tracks, path, roadmap)
-    label = ('real:' if leaders else 'replica:') + stem
-    out = build_samples(tracks.rows, roadmap, site, None, follow_stride=follow_stride, change_stride=change_stride,
+    rows = smoothed_positions(tracks.rows, smooth) if smooth else tracks.rows
+    label = ('real:' if leaders else 'replica:') + stem + (f':smooth{smooth}' if smooth else '')
+    out = build_samples(rows, roadmap, site, None, follow_stride=follow_stride, change_stride=change_stride,
                         follow_only=leaders, source=label)
     if cpath is not None:
         cpath.parent.mkdir(parents=True, exist_ok=True)
@@ -315,23 +324,26 @@ def add_source_arguments(parser) -> None:
 
 
 def sources_of_args(args, rebuild: bool = False) -> dict[str, Samples]:
-    """`load_sources` with the options of `add_source_arguments`."""
+    """`load_sources` with the options of `add_source_arguments` (and `--smooth-frames` where a tool has it)."""
     return load_sources(args.replica, args.us101, args.cache, follow_stride=args.follow_stride,
-                        change_stride=args.change_stride, rebuild=rebuild)
+                        change_stride=args.change_stride, rebuild=rebuild, smooth=getattr(args, 'smooth_frames', ()))
 
 
 def load_sources(replica: Path | None, us101: Path | None, cache: Path | None, *, follow_stride: int,
-                 change_stride: int, rebuild: bool = False) -> dict[str, Samples]:
-    """Samples of all replica files (whole scenes) and of the real US-101 subset (with its reconstructed leaders)."""
+                 change_stride: int, rebuild: bool = False, smooth=()) -> dict[str, Samples]:
+    """Samples of all replica files (whole scenes) and of the real US-101 subset (with its reconstructed leaders);
+    `smooth`: the real subset once more for each of these centred smoothing windows [frames] (`samples_of_file`)."""
     from tqdm import tqdm
 
     jobs = []
     if replica is not None:
-        jobs += [(f'replica:{p.name.split(".")[0]}', p, True) for p in replica_files(replica)]
+        jobs += [(f'replica:{p.name.split(".")[0]}', p, True, 0) for p in replica_files(replica)]
     if us101 is not None:
-        jobs.append((f'real:{Path(us101).name.split(".")[0]}', Path(us101), False))
+        stem = Path(us101).name.split(".")[0]
+        jobs += [(f'real:{stem}' + (f':smooth{k}' if k else ''), Path(us101), False, int(k))
+                 for k in (0, *smooth)]
     out = {}
-    for key, path, nb in tqdm(jobs, desc='samples', unit='file'):
+    for key, path, nb, k in tqdm(jobs, desc='samples', unit='file'):
         out[key] = samples_of_file(path, leaders=not nb, follow_stride=follow_stride, change_stride=change_stride,
-                                   cache=cache, rebuild=rebuild, site='us101' if not nb else None)
+                                   cache=cache, rebuild=rebuild, site='us101' if not nb else None, smooth=k)
     return out

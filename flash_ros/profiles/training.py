@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from flash_ros.profiles.experts import LOG_SD_RANGE, Baselines, Expert, cv_mean, da_mean, gaussian_nll
-from flash_ros.profiles.layout import EXPERTS, HORIZONS
+from flash_ros.profiles.layout import EXPERTS, FEATURE_LAYOUT, HORIZONS, card_columns, feature_names
 
 HIDDEN = (64, 32)
 #: Grid of decay times [s] searched for the DA baseline.
@@ -35,6 +35,9 @@ class TrainSettings:
     #: The networks learn the residual over constant velocity (default); False = the distances themselves (the
     #: paper's target; an ablation, `train --target distance`).
     residual: bool = True
+    #: None: each expert reads the speed level as its spec says (`ExpertSpec.reads_speed_level`); True: every
+    #: expert reads it (the ablation `train --speed-level`).
+    speed_level: bool | None = None
 
 
 class MDN(nn.Module):
@@ -75,7 +78,7 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
     if len(x) == 0:
         raise ValueError(f'expert {index} ({spec.name}): no training samples')
     t0 = time.perf_counter()
-    cols = spec.columns
+    cols = spec.input_columns(over_cv=settings.residual, speed_level=settings.speed_level)
     xs = x[:, cols].astype(np.float64)
     r = residual(x, dist, settings.residual)
     x_mean, x_std = xs.mean(axis=0), np.maximum(xs.std(axis=0), SD_FLOOR)
@@ -125,10 +128,11 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
     card = {
         'expert': index, 'name': spec.name, 'family': 'change-lane' if spec.change else 'follow-lane',
         'front_agents': spec.n_front, 'side_agents': spec.n_side,
+        'feature_layout': FEATURE_LAYOUT, 'input_names': [feature_names()[c] for c in cols],
         'inputs': len(cols), 'architecture': f'{len(cols)}-64-32 ReLU, MDN M=1 diagonal over 5 distances',
         'target': 'distance travelled along the path at 1..5 s' + (', as residual over constant velocity'
                                                                    if settings.residual else ''),
-        'residual_over_cv': bool(settings.residual),
+        'residual_over_cv': bool(settings.residual), 'speed_level': bool(0 in cols),
         'train_samples': int(n), 'val_samples': int(len(x_val)), 'epochs': settings.epochs,
         'batch': settings.batch, 'lr': settings.lr, 'optimizer': 'Adam (fused)', 'seed': settings.seed + index,
         'best_epoch': int(np.argmin(history)) + 1,
@@ -163,6 +167,34 @@ def fit_baselines(speed: np.ndarray, accel: np.ndarray, dist: np.ndarray, card: 
     return Baselines(cv_var, da_var, tau, meta)
 
 
+# --------------------------------------------------------------------------- the stream's mean
+
+def stream_means(source: np.ndarray, x: np.ndarray, dist: np.ndarray, change: np.ndarray) -> dict[str, np.ndarray]:
+    """Mean residual over CV (5,) [m] of the follow-lane samples of each recording (`source` label).
+
+    It is how much the traffic stream of that recording sped up or slowed down on average
+    (congestion dissolving or building over its 15 minutes): a property of the site and the
+    hour, not of a vehicle. The context-free expert learns the residuals without it
+    (`train_collection`), so its prediction for a vehicle with no one in view carries no
+    training recording's mean acceleration (docs/profiles.md, "Decisions").
+    """
+    r = residual(x, dist)
+    out = {}
+    for src in np.unique(source):
+        m = (source == src) & ~change
+        if m.any():
+            out[str(src)] = r[m].mean(axis=0)
+    return out
+
+
+def stream_offset(source: np.ndarray, means: dict[str, np.ndarray]) -> np.ndarray:
+    """(n, 5) the stream mean of each sample's recording (0 for a recording without one)."""
+    out = np.zeros((len(source), 5))
+    for src, mu in means.items():
+        out[source == src] = mu
+    return out
+
+
 # --------------------------------------------------------------------------- the collection
 
 def expert_mask(spec, change: np.ndarray, n_front: np.ndarray, n_side: np.ndarray) -> np.ndarray:
@@ -184,11 +216,13 @@ def _fit_task(args):
 
 def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_front_v, n_side_v,
                      follow: TrainSettings, change_settings: TrainSettings, jobs: int = 1, progress=None,
-                     max_val: int = 20000, min_samples: int = 200) -> list[Expert]:
+                     max_val: int = 20000, min_samples: int = 200, offset=None, offset_v=None) -> list[Expert]:
     """Train all experts (largest first across `jobs` processes); returns them in index order.
 
     An expert with fewer than `min_samples` samples is not trained: it becomes a copy
     of the nearest expert with fewer agents that was (`widen`), and its card says so.
+    `offset` / `offset_v` (n, 5) [m], if given, are subtracted from the distances of the
+    context-free expert's samples (`stream_offset`: each recording's stream mean).
     """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -199,10 +233,16 @@ def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_f
         if m.sum() < min_samples:
             sparse.append((spec, int(m.sum())))
             continue
-        mv = np.flatnonzero(expert_mask(spec, change_v, n_front_v, n_side_v))[:max_val]
+        mv = np.flatnonzero(expert_mask(spec, change_v, n_front_v, n_side_v))
+        if mv.size > max_val:  # evenly spaced: every recording keeps its share of the validation samples
+            mv = mv[np.linspace(0, mv.size - 1, max_val).round().astype(np.int64)]
         st = change_settings if spec.change else follow
         cost = m.sum() * st.epochs / st.batch
-        tasks.append((cost, (spec.index, x[m], dist[m], xv[mv], dist_v[mv], st)))
+        d, dv = dist[m], dist_v[mv]
+        if spec.context_free and offset is not None:
+            d = d - offset[m]
+            dv = dv - (offset_v[mv] if offset_v is not None else 0.0)
+        tasks.append((cost, (spec.index, x[m], d, xv[mv], dv, st)))
     tasks.sort(key=lambda t: -t[0])
     out: dict[int, Expert] = {}
     if jobs <= 1:
@@ -245,8 +285,8 @@ def _fallback_source(spec, trained: dict[int, Expert]) -> int:
 
 def widen(src: Expert, index: int, samples: int) -> Expert:
     """Expert `index` that computes exactly what `src` computes, ignoring its extra columns."""
-    cols_src = list(EXPERTS[src.index].columns)
-    cols = EXPERTS[index].columns
+    cols_src = list(card_columns(src.index, src.card))
+    cols = card_columns(index, src.card)
     pos = {c: i for i, c in enumerate(cols_src)}
     w1 = np.zeros((len(cols), src.w1.shape[1]), np.float32)
     x_mean = np.zeros(len(cols), np.float32)
@@ -323,7 +363,7 @@ def without_side_input(experts: list[Expert]) -> list[Expert]:
     out = []
     for e in experts:
         spec = EXPERTS[e.index]
-        cols = list(spec.columns)
+        cols = list(card_columns(e.index, e.card))
         rows = [cols.index(SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left')) for j in range(spec.n_side)]
         w1 = e.w1.copy()
         w1[rows] = 0.0
