@@ -68,3 +68,26 @@ def test_real_subset_samples_see_the_reconstructed_leader(shared_ngsim):
     err = np.abs(s.inputs.x[one, FRONT_START + 3] - (gap[at][one] - DEFAULT_LENGTH_M))
     assert np.median(err) < 0.02 and np.quantile(err, 0.95) < 0.1
     np.testing.assert_array_equal(s.inputs.expert, expert_index(s.inputs.change, s.inputs.n_front, s.inputs.n_side))
+
+
+def test_a_track_too_short_for_a_sample_gives_none(replica):
+    rows, _ = replica
+    first = rows[rows['vehicle'] == rows['vehicle'][0]][:60]  # 6 s: 3 s of history + 5 s of future do not fit
+    s = build_samples(first, RoadMap.for_site('i80'), 'i80', None, split_labels=np.zeros(first.size, np.int8))
+    assert len(s) == 0 and s.dist.shape == (0, 5)
+
+
+def test_smoothed_copies_of_the_real_subset_are_their_own_cached_source(shared_ngsim, tmp_path):
+    from flash_ros.profiles.samples import samples_of_file
+    path = shared_ngsim / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
+    raw = samples_of_file(path, leaders=True, follow_stride=50, change_stride=50, cache=tmp_path, site='us101')
+    sm = samples_of_file(path, leaders=True, follow_stride=50, change_stride=50, cache=tmp_path, site='us101',
+                         smooth=21)
+    assert set(raw.source) == {'real:us101_subset_0750am-0805am'}
+    assert set(sm.source) == {'real:us101_subset_0750am-0805am:smooth21'}
+    assert sorted(p.name.split('_')[-1] for p in tmp_path.iterdir()) == ['leaders.npz', 'smooth21.npz']
+    # the same windows, smoother motion: the 1-s distances barely move, the speed gains shrink
+    common = np.intersect1d(raw.vehicle.astype(np.int64) * 100000 + raw.frame, sm.vehicle.astype(np.int64) * 100000
+                            + sm.frame)
+    assert common.size > 0.9 * len(raw)
+    assert np.abs(sm.inputs.x[:, 3]).mean() < np.abs(raw.inputs.x[:, 3]).mean()
