@@ -1,0 +1,44 @@
+"""`train` end to end on small real and replica data: what the cards say of the context-free decisions."""
+
+import json
+
+import numpy as np
+
+from flash_ros.cli import train
+from flash_ros.profiles.experts import ProfileModel
+from flash_ros.profiles.layout import N_FEATURES
+
+
+def _cards(folder):
+    return [json.loads((folder / f'expert_{i:02d}.json').read_text()) for i in range(20)]
+
+
+def test_train_records_the_context_free_decisions_and_their_ablations(shared_ngsim, tmp_path):
+    us101 = shared_ngsim / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
+    common = ['--replica', str(shared_ngsim / 'replica'), '--us101', str(us101), '--cache', str(tmp_path / 'cache'),
+              '--follow-stride', '30', '--change-stride', '10', '--follow-epochs', '1', '--change-epochs', '1',
+              '--real-weight', '2', '--jobs', '1']
+    assert train.main([*common, '--out', str(tmp_path / 'shipped'), '--smooth-frames', '21']) == 0
+    cards = _cards(tmp_path / 'shipped')
+    c0 = cards[0]
+    assert c0['feature_layout'] == 2 and c0['speed_level'] is False and 'ego.speed' not in c0['input_names']
+    assert all(c['speed_level'] for c in cards[1:] if 'fallback_of' not in c)
+    real = 'real:us101_subset_0750am-0805am'
+    assert set(c0['data']['sources']) >= {real, real + ':smooth21'} and c0['data']['smooth_frames'] == [21]
+    means = c0['stream_mean_removed']
+    assert set(means) >= {real, real + ':smooth21'} and all(len(v) == 5 for v in means.values())
+    assert means[real][4] > 0.5  # the real training vehicles' stream sped up (+2.25 m at 5 s at full stride)
+    assert all('stream_mean_removed' not in c for c in cards[1:])
+    model = ProfileModel.load(tmp_path / 'shipped')
+    assert model.experts[0].w1.shape[0] == len(c0['input_names']) == 5
+    # the ablations: speed level read, the stream mean kept, no smoothed copies
+    assert train.main([*common, '--out', str(tmp_path / 'ablated'), '--smooth-frames', '--speed-level',
+                       '--keep-stream-mean']) == 0
+    a0 = _cards(tmp_path / 'ablated')[0]
+    assert a0['speed_level'] is True and a0['input_names'][0] == 'ego.speed'
+    assert a0['stream_mean_removed'] == {} and a0['data']['smooth_frames'] == []
+    assert not any(k.endswith(':smooth21') for k in a0['data']['sources'])
+    a = ProfileModel.load(tmp_path / 'ablated')
+    x = np.zeros((1, N_FEATURES))
+    x[0, 0], x[0, 2] = 10.0, 2
+    assert a.experts[0].w1.shape[0] == 6 and np.isfinite(a.experts[0].predict(x)[0]).all()
