@@ -38,6 +38,11 @@ def test_train_records_the_context_free_decisions_and_their_ablations(shared_ngs
     assert a0['speed_level'] is True and a0['input_names'][0] == 'ego.speed'
     assert a0['stream_mean_removed'] == {} and a0['data']['smooth_frames'] == []
     assert not any(k.endswith(':smooth21') for k in a0['data']['sources'])
+    # the smoothed copies train the context-free expert only
+    ablated = _cards(tmp_path / 'ablated')
+    assert c0['train_samples'] > a0['train_samples']
+    assert [c['train_samples'] for c in cards[1:]] == [c['train_samples'] for c in ablated[1:]]
+    assert cards[1]['val_samples'] == ablated[1]['val_samples']
     a = ProfileModel.load(tmp_path / 'ablated')
     x = np.zeros((1, N_FEATURES))
     x[0, 0], x[0, 2] = 10.0, 2

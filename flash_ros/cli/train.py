@@ -67,7 +67,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         'the real validation vehicles, docs/profiles.md)')
     p.add_argument('--smooth-frames', type=int, nargs='*', default=list(SMOOTH_FRAMES), metavar='K',
                    help='add the real subset once more per centred smoothing window of K frames (odd), weighted as '
-                        'the real samples (default %(default)s; none: no smoothed copies)')
+                        'the real samples, for the context-free expert (default %(default)s; none: no smoothed '
+                        'copies)')
     p.add_argument('--speed-level', action='store_true',
                    help='ablation: the context-free expert reads the speed level too (by default it reads the speed '
                         'gains only, docs/profiles.md "Decisions")')
@@ -105,10 +106,11 @@ def main(argv=None) -> int:
         left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(MAX_SIDE)]
         train.inputs.x[:, left] = 0.0
         val.inputs.x[:, left] = 0.0
-    # the baselines' error variances are fitted on the training split as it is; the experts see the real
-    # samples `real_weight` times (see --real-weight)
-    baselines = fit_baselines(train.inputs.speed, train.inputs.accel, train.dist,
-                              {'data': sorted(sources), 'split': 'train'})
+    # the baselines' error variances are fitted on the recordings' training split as it is (not on the smoothed
+    # copies); the experts see the real samples `real_weight` times (see --real-weight)
+    recorded = sorted(k for k in sources if ':smooth' not in k)
+    rec = Samples.concat([sources[k].of_split('train') for k in recorded])
+    baselines = fit_baselines(rec.inputs.speed, rec.inputs.accel, rec.dist, {'data': recorded, 'split': 'train'})
     real = [k for k in sources if k.startswith('real')]
     if args.real_weight > 1 and real:
         extra = [sources[k].of_split('train') for k in real] * (args.real_weight - 1)
@@ -116,6 +118,9 @@ def main(argv=None) -> int:
     print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
           f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
     offset, offset_v = stream_offset(train.source, means), stream_offset(val.source, means)
+    # the smoothed copies teach the context-free expert, whose inputs are the vehicle's own motion, to read it on
+    # smooth positions; the experts with a vehicle in view keep the real share chosen on validation
+    smoothed, smoothed_v = np.char.find(train.source, ':smooth') >= 0, np.char.find(val.source, ':smooth') >= 0
     over_cv = args.target == 'residual'
     level = True if args.speed_level else None
     follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level)
@@ -137,7 +142,7 @@ def main(argv=None) -> int:
             experts = train_collection(ti.x, train.dist, ti.change, ti.n_front, ti.n_side,
                                        vi.x, val.dist, vi.change, vi.n_front, vi.n_side,
                                        follow, change, jobs=args.jobs, progress=bar, offset=offset,
-                                       offset_v=offset_v)
+                                       offset_v=offset_v, context_free_only=smoothed, context_free_only_v=smoothed_v)
         trials.append({'trial': k, 'seed': args.seed, 'follow': follow, 'change': change, 'experts': experts,
                        'seconds': time.perf_counter() - t_k})
     if args.search:

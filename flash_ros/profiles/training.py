@@ -216,13 +216,16 @@ def _fit_task(args):
 
 def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_front_v, n_side_v,
                      follow: TrainSettings, change_settings: TrainSettings, jobs: int = 1, progress=None,
-                     max_val: int = 20000, min_samples: int = 200, offset=None, offset_v=None) -> list[Expert]:
+                     max_val: int = 20000, min_samples: int = 200, offset=None, offset_v=None,
+                     context_free_only=None, context_free_only_v=None) -> list[Expert]:
     """Train all experts (largest first across `jobs` processes); returns them in index order.
 
     An expert with fewer than `min_samples` samples is not trained: it becomes a copy
     of the nearest expert with fewer agents that was (`widen`), and its card says so.
     `offset` / `offset_v` (n, 5) [m], if given, are subtracted from the distances of the
     context-free expert's samples (`stream_offset`: each recording's stream mean).
+    `context_free_only` / `context_free_only_v` (n,) bool, if given, mark samples that only the
+    context-free expert learns from (the smoothed copies of the real subset, `train`).
     """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -230,10 +233,14 @@ def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_f
     tasks, sparse = [], []
     for spec in EXPERTS:
         m = expert_mask(spec, change, n_front, n_side)
+        mv = expert_mask(spec, change_v, n_front_v, n_side_v)
+        if not spec.context_free:
+            m = m & ~context_free_only if context_free_only is not None else m
+            mv = mv & ~context_free_only_v if context_free_only_v is not None else mv
         if m.sum() < min_samples:
             sparse.append((spec, int(m.sum())))
             continue
-        mv = np.flatnonzero(expert_mask(spec, change_v, n_front_v, n_side_v))
+        mv = np.flatnonzero(mv)
         if mv.size > max_val:  # evenly spaced: every recording keeps its share of the validation samples
             mv = mv[np.linspace(0, mv.size - 1, max_val).round().astype(np.int64)]
         st = change_settings if spec.change else follow
