@@ -8,9 +8,10 @@ Runs `evaluate` (protocol mode) on
 - the real I-80 scene, every vehicle x 21 prediction times, full horizon, each vehicle alone;
 - the three real US-101 ego scenes, stride 1, the egos scored, every vehicle predicted together
   (`--targets ego`; positions smoothed at the source);
-writes each JSON under --out and prints one Markdown table (RMSE of the most likely trajectory
-at 1-5 s and RMSE@5s / CV@5s). CV is the wire velocity = the last-frame difference of the
-recorded positions, i.e. the textbook CV (docs/evaluation.md).
+writes each JSON (and its plots, plots_<set>/) under --out and prints one Markdown table (RMSE of the most
+likely trajectory at 1-5 s and RMSE@5s / CV@5s). CV is the wire velocity = the last-frame difference of the
+recorded positions, i.e. the textbook CV (docs/evaluation.md). The README's picture is
+plots_us101_leaders/eval_rmse.png.
 """
 
 from __future__ import annotations
@@ -53,7 +54,8 @@ def main() -> int:
             continue
         js = args.out / f'{name}.json'
         cmd = [sys.executable, '-m', 'flash_ros.cli.evaluate', *map(str, inputs), '--run', '--mode', 'protocol',
-               '--jobs', args.jobs, '--quiet', '--json', str(js), *opts]
+               '--jobs', args.jobs, '--quiet', '--json', str(js), '--plots', str(args.out / f'plots_{name}'),
+               '--title', f'Real NGSIM: {label}', *opts]
         for s in args.set:
             cmd += ['--set', s]
         print(' '.join(cmd), file=sys.stderr, flush=True)
