@@ -168,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='demo', description=__doc__.split('\n\n')[0])
     ap.add_argument('--bag', type=Path, default=None, help=f'bag to replay (default: bags/{DEMO_BAG})')
     ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'demo')
-    ap.add_argument('--rate', type=float, default=5.0, help='replay rate (default 5: 279 s of traffic in ~1 min)')
+    ap.add_argument('--rate', type=float, default=5.0, help='replay rate (default 5; docs/evaluation.md gives the last '
+                    'run\'s wall time)')
     args = ap.parse_args(argv)
     from flash_ros.cli import evaluate
     from flash_ros.data.bag import read_metadata, topics
