@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from flash_ros.profiles.layout import EXPERTS, N_EXPERTS
-from flash_ros.profiles.samples import Samples, add_source_arguments, sources_of_args
+from flash_ros.profiles.samples import Samples, add_source_arguments, is_smoothed_copy, sources_of_args
 
 #: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
 #: the only real traffic; the simulated drivers' speed profiles do not transfer to it (docs/profiles.md).
@@ -108,7 +108,8 @@ def main(argv=None) -> int:
         val.inputs.x[:, left] = 0.0
     # the baselines' error variances are fitted on the recordings' training split as it is (not on the smoothed
     # copies); the experts see the real samples `real_weight` times (see --real-weight)
-    recorded = sorted(k for k in sources if ':smooth' not in k)
+    recorded = sorted(k for k in sources if not is_smoothed_copy(k))
+    copies = [k for k in sources if is_smoothed_copy(k)]
     rec = Samples.concat([sources[k].of_split('train') for k in recorded])
     baselines = fit_baselines(rec.inputs.speed, rec.inputs.accel, rec.dist, {'data': recorded, 'split': 'train'})
     real = [k for k in sources if k.startswith('real')]
@@ -120,7 +121,7 @@ def main(argv=None) -> int:
     offset, offset_v = stream_offset(train.source, means), stream_offset(val.source, means)
     # the smoothed copies teach the context-free expert, whose inputs are the vehicle's own motion, to read it on
     # smooth positions; the experts with a vehicle in view keep the real share chosen on validation
-    smoothed, smoothed_v = np.char.find(train.source, ':smooth') >= 0, np.char.find(val.source, ':smooth') >= 0
+    smoothed, smoothed_v = np.isin(train.source, copies), np.isin(val.source, copies)
     over_cv = args.target == 'residual'
     level = True if args.speed_level else None
     follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level)

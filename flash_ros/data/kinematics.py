@@ -140,11 +140,11 @@ def smoothed_positions(rows: np.ndarray, frames: int) -> np.ndarray:
     fy = rows['y'] + half_len * np.sin(rows['yaw'])
     start, length = segments(rows)
     seg = np.repeat(np.arange(start.size), length)
-    pos = np.arange(rows.size) - start[seg]
+    i = np.arange(rows.size)
+    pos = i - start[seg]
     hw = np.minimum(frames // 2, np.minimum(pos, length[seg] - 1 - pos))  # half-window of each row
     for v in (fx, fy):
         c = np.r_[0.0, np.cumsum(v)]
-        i = np.arange(rows.size)
         v[:] = (c[i + hw + 1] - c[i - hw]) / (2 * hw + 1)
     derive_kinematics(out, fx, fy)
     return out

@@ -269,6 +269,17 @@ def replica_files(folder: Path) -> list[Path]:
     return files
 
 
+def source_label(stem: str, *, real: bool, smooth: int = 0) -> str:
+    """The `source` label of a file's samples, also its key in `load_sources`: `real:<stem>` (a partial real file,
+    leaders reconstructed) or `replica:<stem>`, with `:smooth<k>` for a smoothed copy (`samples_of_file`)."""
+    return ('real:' if real else 'replica:') + stem + (f':smooth{smooth}' if smooth else '')
+
+
+def is_smoothed_copy(label: str) -> bool:
+    """True for the label of a smoothed copy (`source_label` with `smooth`)."""
+    return ':smooth' in label
+
+
 def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_stride: int,
                     cache: Path | None = None, rebuild: bool = False, site: str | None = None,
                     smooth: int = 0) -> Samples:
@@ -299,7 +310,7 @@ def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_str
     if leaders:
         tracks = with_leaders(tracks, path, roadmap)
     rows = smoothed_positions(tracks.rows, smooth) if smooth else tracks.rows
-    label = ('real:' if leaders else 'replica:') + stem + (f':smooth{smooth}' if smooth else '')
+    label = source_label(stem, real=leaders, smooth=smooth)
     out = build_samples(rows, roadmap, site, None, follow_stride=follow_stride, change_stride=change_stride,
                         follow_only=leaders, source=label)
     if cpath is not None:
@@ -337,11 +348,10 @@ def load_sources(replica: Path | None, us101: Path | None, cache: Path | None, *
 
     jobs = []
     if replica is not None:
-        jobs += [(f'replica:{p.name.split(".")[0]}', p, True, 0) for p in replica_files(replica)]
+        jobs += [(source_label(p.name.split('.')[0], real=False), p, True, 0) for p in replica_files(replica)]
     if us101 is not None:
-        stem = Path(us101).name.split(".")[0]
-        jobs += [(f'real:{stem}' + (f':smooth{k}' if k else ''), Path(us101), False, int(k))
-                 for k in (0, *smooth)]
+        stem = Path(us101).name.split('.')[0]
+        jobs += [(source_label(stem, real=True, smooth=int(k)), Path(us101), False, int(k)) for k in (0, *smooth)]
     out = {}
     for key, path, nb, k in tqdm(jobs, desc='samples', unit='file'):
         out[key] = samples_of_file(path, leaders=not nb, follow_stride=follow_stride, change_stride=change_stride,
