@@ -5,8 +5,11 @@
 /**:
   ros__parameters:
     site: us101            # bundled map (us101 | i80) unless map_path is set
-    map_path: ""           # OpenDRIVE file; empty = share/flash_ros/config/maps/<site>.xodr
+    map_path: ""           # .xodr (OpenDRIVE) or .osm (Lanelet2); empty = share/flash_ros/config/maps/<site>.xodr
     map_origin: auto       # local-frame origin of map_path: auto (its centre when over 10 km out) or "x,y" [m]
+    map_projector: Local   # Lanelet2 nodes without local_x/local_y: Local (needs them) | LocalCartesianUTM (UTM) | LocalCartesian
+    map_origin_lat: 0.0    # deg, [-90, 90]: Lanelet2 projector origin (not for Local)
+    map_origin_lon: 0.0    # deg, [-180, 180]
     model_dir: ""          # expert weights; empty = the bundled weights
     method: flash          # flash | cv | da
     drop_after: 1.0        # s: forget agents unseen for this long

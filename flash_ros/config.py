@@ -85,9 +85,16 @@ class PredictorConfig:
     """Everything `Predictor` needs; `site` picks a bundled map unless `map_path` is set."""
 
     site: str = _f('us101', doc='bundled map: us101 or i80')
-    map_path: str = _f('', doc='OpenDRIVE file; empty = the bundled map of `site`')
+    map_path: str = _f('', doc='map file by suffix: .xodr (OpenDRIVE) or .osm (Lanelet2); empty = the bundled map '
+                       'of `site`')
     map_origin: str = _f('auto', doc="local-frame origin of map_path: 'auto' (the map's centre if it lies "
                          "over 10 km from its frame's origin, else 0,0) or 'x,y' in map coordinates [m]")
+    map_projector: str = _f('Local', doc="Lanelet2 only, for nodes without local_x / local_y (Autoware "
+                            "map_projector_info names): Local (local_x / local_y required), LocalCartesianUTM "
+                            "(= UTM; lanelet2 UtmProjector) or LocalCartesian, at map_origin_lat / _lon; MGRS "
+                            "and TransverseMercator are not in lanelet2 1.2.3 and refused")
+    map_origin_lat: float = _f(0.0, -90.0, 90.0, 'Lanelet2 only: latitude of the projector origin [deg]')
+    map_origin_lon: float = _f(0.0, -180.0, 180.0, 'Lanelet2 only: longitude of the projector origin [deg]')
     model_dir: str = _f('', doc='expert weights folder; empty = the bundled weights')
     method: str = _f('flash', doc='flash, cv (constant velocity) or da (decaying acceleration)')
     drop_after: float = _f(1.0, 0.0, 60.0, 'forget an agent unseen for this long [s]')
@@ -158,6 +165,12 @@ def from_flat(values: dict[str, Any], source: str = '<dict>') -> PredictorConfig
         raise ConfigError(f"{source}: site must be 'us101' or 'i80' (or set map_path), got {cfg.site!r}")
     if cfg.method not in ('flash', 'cv', 'da'):
         raise ConfigError(f"{source}: method must be flash, cv or da, got {cfg.method!r}")
+    from flash_ros.map.lanelet2_map import check_projector
+
+    try:
+        check_projector(cfg.map_projector)
+    except ValueError as exc:
+        raise ConfigError(f'{source}: {exc}') from None
     return cfg
 
 

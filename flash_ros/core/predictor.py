@@ -134,8 +134,8 @@ class Predictor:
         self.roadmap = roadmap
         self.model = model
         if self.cfg.method == 'flash' and self.roadmap is None:
-            from flash_ros.map.roadmap import load_configured
-            self.roadmap = load_configured(self.cfg.map_path, self.cfg.site, self.cfg.map_origin)
+            from flash_ros.map.roadmap import load_for_config
+            self.roadmap = load_for_config(self.cfg)
         # the map's local frame: every internal position is relative to it (float64), outputs are not
         self._origin = np.zeros(2) if self.roadmap is None else np.asarray(self.roadmap.origin, np.float64)
         self._shift = {k: float(v) for k, v in zip('xy', self._origin, strict=True) if v != 0.0}

@@ -33,6 +33,8 @@ DRIVABLE_TYPES = frozenset({'driving', 'entry', 'exit', 'onRamp', 'offRamp', 'co
 MAINLINE_TYPES = frozenset({'driving', 'HOV', 'bus', 'taxi'})
 
 SITES = ('us101', 'i80')
+#: map file suffixes RoadMap.load reads, and their formats
+MAP_SUFFIXES = {'.xodr': 'OpenDRIVE', '.osm': 'Lanelet2'}
 _CHUNK = 16384
 #: lane_at looks only at segments near the point: cell size of that index [m], and how far outside a lane's
 #: edge a segment is still a candidate [m] (the largest usable `margin`).
@@ -48,7 +50,7 @@ HEADING_GATE_SPEED = 2.0
 
 
 class MapError(ValueError):
-    """The OpenDRIVE file cannot be used: what is wrong and where (file, road, lane)."""
+    """The map file cannot be used: what is wrong and where (file; road and lane, or lanelet, way or node)."""
 
 
 @dataclass
@@ -127,7 +129,7 @@ def _wrap(a):
 
 
 class RoadMap:
-    """Lanes of an OpenDRIVE map with vectorised pose queries. Build with `load` or `for_site`."""
+    """Lanes of an OpenDRIVE or Lanelet2 map with vectorised pose queries. Build with `load` or `for_site`."""
 
     def __init__(self, lanes: list[Lane], source: str = '<memory>', skipped: list[str] | None = None, *,
                  origin: tuple[float, float] = (0.0, 0.0)):
@@ -150,27 +152,33 @@ class RoadMap:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def load(cls, path: str | Path, resolution: float = 0.1, *, origin: str | tuple[float, float] = 'auto'
-             ) -> RoadMap:
-        """Read an OpenDRIVE file (pyxodr geometry sampled every `resolution` m, lane graph from the XML).
+    def load(cls, path: str | Path, resolution: float = 0.1, *, origin: str | tuple[float, float] = 'auto',
+             projector: str = 'Local', origin_lat: float = 0.0, origin_lon: float = 0.0) -> RoadMap:
+        """Read a map by its suffix: `.xodr` OpenDRIVE, `.osm` Lanelet2.
+
+        OpenDRIVE: pyxodr geometry sampled every `resolution` m, lane graph from the XML. Lanelet2
+        (flash_ros.map.lanelet2_map): lanelets and the lanelet2 routing graph; nodes at their
+        local_x / local_y, else lat/lon projected with `projector` ('Local', 'LocalCartesianUTM' /
+        'UTM', 'LocalCartesian') at (`origin_lat`, `origin_lon`).
 
         `origin` is the map-frame point that becomes (0, 0) of the map's local frame, where all geometry
         is held and every query works (float64): 'auto' (the centre of the map's extent, rounded to
         100 m, when the map lies farther than `AUTO_ORIGIN_RADIUS` from its frame's origin, else (0, 0)),
         or (x, y). Callers convert with `to_local` / `to_map`.
         """
-        from pyxodr.road_objects.network import RoadNetwork
-
         path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in MAP_SUFFIXES:
+            raise MapError(f"{path}: unknown map format {path.suffix!r}: expected .xodr (OpenDRIVE) or .osm (Lanelet2)")
         if not path.is_file():
-            raise MapError(f'{path}: OpenDRIVE file not found')
-        with _readable_copy(path) as readable:
-            try:
-                network = RoadNetwork(str(readable), resolution=resolution)
-                roads = network.get_roads()
-            except Exception as exc:  # lxml / pyxodr errors: say which file
-                raise MapError(f'{path}: cannot read OpenDRIVE: {exc}') from exc
-            lanes, skipped = _lanes_from_network(network, roads, str(path))
+            raise MapError(f'{path}: {MAP_SUFFIXES[suffix]} file not found')
+        if suffix == '.osm':
+            from flash_ros.map.lanelet2_map import read_lanelet2
+
+            lanes, skipped = read_lanelet2(path, projector=projector, origin_lat=origin_lat, origin_lon=origin_lon,
+                                           error=MapError)
+        else:
+            lanes, skipped = _read_opendrive(path, resolution)
         centre = _auto_origin(lanes) if isinstance(origin, str) and origin == 'auto' else origin
         try:
             ox, oy = (float(v) for v in centre)
@@ -456,6 +464,19 @@ class RoadMap:
 
 
 # ---------------------------------------------------------------------- XML graph
+def _read_opendrive(path: Path, resolution: float) -> tuple[list[Lane], list[str]]:
+    """Lanes (map frame) and skipped lanes of an OpenDRIVE file."""
+    from pyxodr.road_objects.network import RoadNetwork
+
+    with _readable_copy(path) as readable:
+        try:
+            network = RoadNetwork(str(readable), resolution=resolution)
+            roads = network.get_roads()
+        except Exception as exc:  # lxml / pyxodr errors: say which file
+            raise MapError(f'{path}: cannot read OpenDRIVE: {exc}') from exc
+        return _lanes_from_network(network, roads, str(path))
+
+
 def _auto_origin(lanes: list[Lane]) -> tuple[float, float]:
     """The 'auto' origin: the extent's centre rounded to 100 m, or (0, 0) for a map near its frame's origin."""
     xy = np.concatenate([ln.centre for ln in lanes])
@@ -692,16 +713,30 @@ def parse_origin(text: str) -> str | tuple[float, float]:
     return x, y
 
 
-def load_configured(map_path: str, site: str, origin: str = 'auto') -> RoadMap:
-    """The map a configuration names: `map_path` with `origin`, else the bundled map of `site`."""
-    return RoadMap.load(map_path, origin=parse_origin(origin)) if map_path else RoadMap.for_site(site)
+def load_configured(map_path: str, site: str, origin: str = 'auto', *, projector: str = 'Local',
+                    origin_lat: float = 0.0, origin_lon: float = 0.0) -> RoadMap:
+    """The map a configuration names: `map_path` (.xodr or .osm) with `origin` and, for Lanelet2, the
+    projector and its lat/lon origin; else the bundled map of `site`."""
+    if not map_path:
+        return RoadMap.for_site(site)
+    return RoadMap.load(map_path, origin=parse_origin(origin), projector=projector, origin_lat=origin_lat,
+                        origin_lon=origin_lon)
 
 
-def site_map_path(site: str) -> Path:
-    """Path of the bundled map of `site`: the ament share dir when installed, else the source tree."""
+def load_for_config(cfg) -> RoadMap:
+    """The map of a PredictorConfig (map_path, map_origin, map_projector, map_origin_lat / _lon, site)."""
+    return load_configured(cfg.map_path, cfg.site, cfg.map_origin, projector=cfg.map_projector,
+                           origin_lat=cfg.map_origin_lat, origin_lon=cfg.map_origin_lon)
+
+
+def site_map_path(site: str, suffix: str = '.xodr') -> Path:
+    """Path of the bundled map of `site` (`.xodr` OpenDRIVE or `.osm` Lanelet2): the ament share dir when
+    installed, else the source tree."""
     if site not in SITES:
         raise MapError(f"unknown site {site!r}: expected one of {', '.join(SITES)}")
-    name = f'{site}.xodr'
+    if suffix not in MAP_SUFFIXES:
+        raise MapError(f"unknown map suffix {suffix!r}: expected one of {', '.join(MAP_SUFFIXES)}")
+    name = f'{site}{suffix}'
     try:
         from ament_index_python.packages import get_package_share_directory
 

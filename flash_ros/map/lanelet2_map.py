@@ -1,0 +1,300 @@
+"""Lanelet2 maps (`.osm`, Autoware's `lanelet2_map.osm`): reader into `Lane`s, and a small writer for built maps.
+
+Read with the `lanelet2` library (1.2.3): every lanelet a vehicle may pass (the library's German
+vehicle traffic rules: subtype road / highway / ..., `one_way`, `participant:*`) becomes a lane in
+its own direction (a lanelet with `one_way=no` gives two lanes, one per direction). The lane graph
+is the library's routing graph with those rules:
+
+- successors / predecessors: `following` / `previous` (no lane changes), so forks and merges are
+  found by topology (flash_ros.map.goals);
+- left / right neighbours: `left` / `right`, the lanelets a vehicle may change into (a shared
+  dashed boundary allows it, a solid one does not).
+
+Coordinates follow Autoware: a node's `local_x` / `local_y` tags are its map-frame position and
+`ele` its height; where the nodes carry them they are used. Otherwise lat/lon are projected with
+the configured projector and origin (`PROJECTORS`, named as Autoware's `map_projector_info`).
+Optional lanelet tags of flash_ros's own maps: `lane_type` (an OpenDRIVE lane type such as onRamp,
+offRamp, entry, exit, HOV; default driving) and `ngsim_lane_id` (default: 1 + the lanes to its left).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+#: map_projector values this reader implements (Autoware map_projector_info names) -> lanelet2 projector.
+#: 'Local': the nodes' local_x / local_y (required on every node); 'LocalCartesianUTM' (alias 'UTM'):
+#: lanelet2's UtmProjector, UTM relative to the origin; 'LocalCartesian': lanelet2's
+#: LocalCartesianProjector, east-north-up at the origin.
+PROJECTORS = ('Local', 'LocalCartesianUTM', 'UTM', 'LocalCartesian')
+#: Autoware projector names lanelet2 1.2.3 does not offer (Autoware's own lanelet2_extension does).
+REFUSED = ('MGRS', 'TransverseMercator')
+#: Lanelet lane_type values accepted (the OpenDRIVE types flash_ros.map.goals understands).
+LANE_TYPES = ('driving', 'entry', 'exit', 'onRamp', 'offRamp', 'connectingRamp', 'HOV', 'bus', 'taxi')
+
+
+def check_projector(projector: str) -> None:
+    """Raise ValueError unless `projector` is one of PROJECTORS (MGRS / TransverseMercator are refused by name)."""
+    if projector in PROJECTORS:
+        return
+    if projector in REFUSED:
+        raise ValueError(f'map_projector {projector!r} is not offered by lanelet2 1.2.3: use a map whose nodes carry '
+                         f"local_x / local_y (map_projector 'Local'), or one of {', '.join(PROJECTORS[1:])} with "
+                         'map_origin_lat / map_origin_lon')
+    raise ValueError(f"map_projector must be one of {', '.join(PROJECTORS)}, got {projector!r}")
+
+
+def _projector(projector: str, lat: float, lon: float):
+    from lanelet2.io import Origin
+    from lanelet2.projection import LocalCartesianProjector, UtmProjector
+
+    if projector in ('LocalCartesianUTM', 'UTM'):
+        return UtmProjector(Origin(lat, lon))
+    # 'Local' reads local_x / local_y; lanelet2 still projects lat/lon on loading (the result is replaced)
+    return LocalCartesianProjector(Origin(lat, lon))
+
+
+def _float_tag(attrs, key: str, where: str, error) -> float | None:
+    if key not in attrs:
+        return None
+    text = attrs[key]
+    try:
+        value = float(text)
+    except ValueError:
+        raise error(f'{where}: {key} {text!r} is not a number') from None
+    if not np.isfinite(value):
+        raise error(f'{where}: {key} {text!r} is not finite')
+    return value
+
+
+def _apply_local_coordinates(lmap, projector: str, source: str, error) -> None:
+    """Put every node at its local_x / local_y (and ele) where the nodes carry them; check the frame is one."""
+    points = sorted(lmap.pointLayer, key=lambda p: p.id)
+    if not points:
+        raise error(f'{source}: the map has no nodes')
+    local = ['local_x' in p.attributes or 'local_y' in p.attributes for p in points]
+    if not any(local):
+        if projector == 'Local':
+            raise error(f"{source}: map_projector is 'Local' but no node carries local_x / local_y: set "
+                        f"map_projector to one of {', '.join(PROJECTORS[1:])} and map_origin_lat / map_origin_lon")
+        for p in points:
+            if not (np.isfinite(p.x) and np.isfinite(p.y)):
+                raise error(f'{source}: node {p.id}: lat/lon project to a non-finite position')
+        return
+    if not all(local):
+        missing = [p.id for p, has in zip(points, local, strict=True) if not has]
+        raise error(f'{source}: node {missing[0]} has no local_x / local_y while {sum(local)} other nodes do '
+                    f'({len(missing)} nodes without): one frame per map')
+    for p in points:
+        where = f'{source}: node {p.id}'
+        attrs = p.attributes
+        x, y = _float_tag(attrs, 'local_x', where, error), _float_tag(attrs, 'local_y', where, error)
+        if x is None or y is None:
+            raise error(f"{where}: has {'local_x' if y is None else 'local_y'} without "
+                        f"{'local_y' if y is None else 'local_x'}")
+        z = _float_tag(attrs, 'ele', where, error)
+        p.x, p.y = x, y
+        if z is not None:
+            p.z = z
+
+
+def _xy(line) -> np.ndarray:
+    return np.array([(p.x, p.y) for p in line], dtype=np.float64).reshape(-1, 2)
+
+
+def _distance_to_polyline(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance of each point (n, 2) to a polyline (m, 2) [m]."""
+    if len(line) == 1:
+        return np.hypot(*(pts - line[0]).T)
+    a, ab = line[:-1], np.diff(line, axis=0)
+    ab2 = np.maximum(np.einsum('ij,ij->i', ab, ab), 1e-18)
+    out = np.empty(len(pts))
+    for i in range(0, len(pts), 256):  # (256, m) blocks
+        rel = pts[i:i + 256, None, :] - a[None]
+        t = np.clip(np.einsum('nij,ij->ni', rel, ab) / ab2, 0.0, 1.0)
+        d = rel - t[..., None] * ab[None]
+        out[i:i + 256] = np.sqrt(np.einsum('nij,nij->ni', d, d).min(axis=1))
+    return out
+
+
+def _bound_ids(ll) -> str:
+    return f'left bound way {ll.leftBound.id}, right bound way {ll.rightBound.id}'
+
+
+def _check_bounds(ll, left: np.ndarray, right: np.ndarray, where: str, error) -> None:
+    """The two bounds run the same way and the left one lies on the left."""
+    if len(left) < 2 or len(right) < 2:
+        raise error(f'{where}: a bound has fewer than 2 nodes ({_bound_ids(ll)})')
+    same = np.hypot(*(left[0] - right[0])) + np.hypot(*(left[-1] - right[-1]))
+    crossed = np.hypot(*(left[0] - right[-1])) + np.hypot(*(left[-1] - right[0]))
+    if crossed < same - 1e-6:
+        raise error(f'{where}: its bounds run in opposite directions ({_bound_ids(ll)}): invert one way')
+    mid_l, mid_r = 0.5 * (left[0] + left[-1]), 0.5 * (right[0] + right[-1])
+    ahead = 0.5 * (left[-1] + right[-1]) - 0.5 * (left[0] + right[0])
+    side = mid_l - mid_r
+    if ahead[0] * side[1] - ahead[1] * side[0] < 0.0:
+        raise error(f'{where}: its left bound lies right of its right bound ({_bound_ids(ll)}): swap them')
+
+
+def read_lanelet2(path: str | Path, *, projector: str = 'Local', origin_lat: float = 0.0, origin_lon: float = 0.0,
+                  error=ValueError):
+    """Lanes (flash_ros.map.roadmap.Lane, map frame) and skipped lanelets of a Lanelet2 file.
+
+    `error` is the exception class raised (RoadMap passes MapError); every message names the file and
+    the lanelet, way or node.
+    """
+    import lanelet2
+    import lanelet2.routing as routing
+    import lanelet2.traffic_rules as traffic_rules
+
+    from flash_ros.map.roadmap import Lane, _simplify
+
+    source = str(path)
+    try:
+        check_projector(projector)
+    except ValueError as exc:
+        raise error(f'{source}: {exc}') from None
+    if not (-90.0 <= origin_lat <= 90.0 and -180.0 <= origin_lon <= 180.0):
+        raise error(f'{source}: map origin lat {origin_lat}, lon {origin_lon} is outside [-90, 90] x [-180, 180]')
+    try:
+        lmap, errors = lanelet2.io.loadRobust(source, _projector(projector, origin_lat, origin_lon))
+    except Exception as exc:  # lanelet2 raises its own types for unreadable files
+        raise error(f'{source}: cannot read Lanelet2: {exc}') from None
+    if errors:
+        more = f' (and {len(errors) - 5} more)' if len(errors) > 5 else ''
+        raise error(f"{source}: Lanelet2 reports {len(errors)} error(s): {'; '.join(errors[:5])}{more}")
+    _apply_local_coordinates(lmap, projector, source, error)
+    rules = traffic_rules.create(traffic_rules.Locations.Germany, traffic_rules.Participants.Vehicle)
+    graph = routing.RoutingGraph(lmap, rules)
+
+    def key(ll) -> tuple[int, bool]:
+        return int(ll.id), bool(ll.inverted())
+
+    chosen, skipped = [], []
+    for ll in sorted(lmap.laneletLayer, key=lambda x: x.id):
+        both = [c for c in (ll, ll.invert()) if rules.canPass(c)]
+        if not both:
+            sub = ll.attributes['subtype'] if 'subtype' in ll.attributes else 'no subtype'
+            skipped.append(f'{source}: lanelet {ll.id} ({sub}: not passable by vehicles)')
+        chosen += both
+    if not chosen:
+        raise error(f'{source}: no lanelet is passable by vehicles ({len(skipped)} lanelets; vehicle lanelets need '
+                    "type=lanelet with subtype road or highway)")
+    index = {key(ll): i for i, ll in enumerate(chosen)}
+    lanes: list[Lane] = []
+    for i, ll in enumerate(chosen):
+        where = f'{source}: lanelet {ll.id}' + (' (inverted, one_way=no)' if ll.inverted() else '')
+        left, right = _xy(ll.leftBound), _xy(ll.rightBound)
+        _check_bounds(ll, left, right, where, error)
+        try:
+            centre = _xy(ll.centerline)
+        except Exception as exc:
+            raise error(f'{where}: cannot compute its centre line ({_bound_ids(ll)}): {exc}') from None
+        if len(centre) < 2 or not np.isfinite(centre).all():
+            raise error(f'{where}: fewer than 2 finite centre-line points ({_bound_ids(ll)})')
+        keep = np.r_[True, np.hypot(*np.diff(centre, axis=0).T) > 1e-9]
+        centre = centre[keep]
+        if len(centre) < 2:
+            raise error(f'{where}: zero length ({_bound_ids(ll)})')
+        width = _distance_to_polyline(centre, left) + _distance_to_polyline(centre, right)
+        idx = _simplify(centre, width)
+        centre, width = centre[idx], width[idx]
+        s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(centre, axis=0).T))]
+        attrs = ll.attributes
+        ltype = attrs['lane_type'] if 'lane_type' in attrs else 'driving'
+        if ltype not in LANE_TYPES:
+            raise error(f"{where}: lane_type {ltype!r} is not one of {', '.join(LANE_TYPES)}")
+        number = _float_tag(attrs, 'ngsim_lane_id', where, error)
+        lanes.append(Lane(index=i, road=str(ll.id), section=0, odr_id=-1 if ll.inverted() else 1, type=ltype,
+                          number=int(number) if number is not None else _lanes_left(graph, ll) + 1,
+                          centre=centre, s=s, width=width, along=not ll.inverted()))
+    for i, ll in enumerate(chosen):
+        lane = lanes[i]
+        for side in ('left', 'right'):
+            nb = getattr(graph, side)(ll)
+            if nb is not None and key(nb) in index:
+                setattr(lane, side, index[key(nb)])
+        for nxt in graph.following(ll, False):
+            j = index.get(key(nxt), -1)
+            if j >= 0 and j != i and j not in lane.successors:
+                lane.successors.append(j)
+    for lane in lanes:
+        for t in lane.successors:
+            if lane.index not in lanes[t].predecessors:
+                lanes[t].predecessors.append(lane.index)
+    return lanes, skipped
+
+
+def _lanes_left(graph, ll) -> int:
+    """Lanes of the same direction left of `ll` (changeable or not)."""
+    n, seen, cur = 0, {ll.id}, ll
+    while True:
+        nxt = graph.left(cur) or graph.adjacentLeft(cur)
+        if nxt is None or nxt.id in seen:
+            return n
+        seen.add(nxt.id)
+        n, cur = n + 1, nxt
+
+
+# ---------------------------------------------------------------------- writing built maps
+class LaneletBuilder:
+    """Builds a Lanelet2 map with the lanelet2 API: nodes shared by position, ways, lanelets; writes .osm.
+
+    Ids count from 1 in creation order and the file lists them sorted, so the same calls write the same
+    bytes. Nodes carry local_x / local_y (the map frame, Autoware's convention) and ele 0; lat/lon are
+    the map frame taken as UTM metres relative to `origin` (lanelet2's UtmProjector), so the file also
+    reads with map_projector LocalCartesianUTM and that origin.
+    """
+
+    def __init__(self, origin: tuple[float, float] = (0.0, 0.0)):
+        from lanelet2.core import LaneletMap
+
+        self.map = LaneletMap()
+        self.origin = origin
+        self._next = 1
+        self._points: dict[tuple[int, int], object] = {}
+
+    def _id(self) -> int:
+        self._next += 1
+        return self._next - 1
+
+    def point(self, x: float, y: float):
+        """The node at (x, y) [m], shared with every way through the same position (to 1 mm)."""
+        from lanelet2.core import AttributeMap, Point3d
+
+        k = (int(round(x * 1000.0)), int(round(y * 1000.0)))
+        if k not in self._points:
+            attrs = AttributeMap({'local_x': f'{x:.4f}', 'local_y': f'{y:.4f}'})
+            self._points[k] = Point3d(self._id(), float(x), float(y), 0.0, attrs)
+        return self._points[k]
+
+    def way(self, xy, dashed: bool):
+        """A lane line through the points xy (n, 2): dashed (lane change allowed) or solid."""
+        from lanelet2.core import AttributeMap, LineString3d
+
+        attrs = AttributeMap({'type': 'line_thin', 'subtype': 'dashed' if dashed else 'solid'})
+        return LineString3d(self._id(), [self.point(float(x), float(y)) for x, y in np.asarray(xy)], attrs)
+
+    def lanelet(self, left, right, *, subtype: str = 'highway', **tags):
+        """A one-way vehicle lanelet between two ways (in its direction of travel); extra tags as given."""
+        from lanelet2.core import AttributeMap, Lanelet
+
+        attrs = {'type': 'lanelet', 'subtype': subtype, 'location': 'nonurban', 'one_way': 'yes',
+                 'speed_limit': '100'}
+        attrs.update({k: str(v) for k, v in tags.items()})
+        ll = Lanelet(self._id(), left, right, AttributeMap(attrs))
+        self.map.add(ll)
+        return ll
+
+    def write(self, path: str | Path) -> Path:
+        import lanelet2
+        from lanelet2.io import Origin
+        from lanelet2.projection import UtmProjector
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + '.tmp.osm')
+        lanelet2.io.write(str(tmp), self.map, UtmProjector(Origin(*self.origin)))
+        tmp.replace(path)
+        return path
