@@ -28,7 +28,7 @@ setup(
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.xml')),
         # wrappers in bin/ (on PATH once install/setup.bash is sourced) for the executables in lib/flash_ros
         ('bin', sorted(glob('scripts/*'))),
-        ('share/' + PACKAGE + '/config/maps', glob('config/maps/*.xodr')),
+        ('share/' + PACKAGE + '/config/maps', sorted(glob('config/maps/*.xodr') + glob('config/maps/*.osm'))),
         ('share/' + PACKAGE + '/models', glob('flash_ros/models/*')),
     ] + _tree('bags'),
     install_requires=['setuptools'],

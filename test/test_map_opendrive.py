@@ -1,12 +1,15 @@
-"""Maps unlike NGSIM's (issue 18): small OpenDRIVE maps built with scenariogeneration (test/map_builders.py),
-synthetic vehicles driven along lane centres through the real Predictor (bundled experts).
+"""Maps unlike NGSIM's: small OpenDRIVE maps built with scenariogeneration (test/map_builders.py) and, for
+the curve, two-way, LHT and fork maps, their Lanelet2 twins built with the lanelet2 API
+(test/lanelet2_builders.py); synthetic vehicles driven along lane centres through the real Predictor
+(bundled experts).
 
-Asserted per map: no CV fallback, the most likely 5-s point within 1 m of the vehicle's own lane route
-(lateral distance to that route's centre line), EXIT goals before forks, unique goal ids.
+Asserted per map and format: no CV fallback, the most likely 5-s point within 1 m of the vehicle's own
+lane route (lateral distance to that route's centre line), EXIT goals before forks, unique goal ids.
 """
 
 from __future__ import annotations
 
+import lanelet2_builders as lb
 import map_builders as mb
 import numpy as np
 import pytest
@@ -17,6 +20,9 @@ from flash_ros.core.predictor import Predictor
 from flash_ros.map.goals import lane_templates, tables_for
 from flash_ros.map.roadmap import MapError, RoadMap
 
+WIDTH = mb.WIDTH
+
+FORMATS = ['xodr', 'osm']
 SPEED = 20.0
 HISTORY = 3.0
 DT = 0.1
@@ -72,15 +78,37 @@ def lateral_miss(pts: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.hypot(*(a[None] + t[..., None] * ab[None] - p[:, None]).transpose(2, 0, 1)).min(axis=1)
 
 
-def drive(path, model, vehicles, *, origin='auto', shift=(0.0, 0.0), frames=None):
+def builder_of(name: str, fmt: str):
+    """The OpenDRIVE builder `name` of map_builders, or its Lanelet2 twin."""
+    return getattr(mb, name) if fmt == 'xodr' else lb.TWINS[name]
+
+
+def lane_from(rm: RoadMap, start, end_y: float | None = None) -> int:
+    """The lane whose centre line starts nearest `start` (x, y) [m] (of those ending nearest `end_y`, if given)."""
+    d = [np.hypot(*(ln.centre[0] - start)) + (0.0 if end_y is None else abs(ln.centre[-1, 1] - end_y))
+         for ln in rm.lanes]
+    assert min(d) < 0.2, (start, min(d))
+    return int(np.argmin(d))
+
+
+def same_way(rm: RoadMap, a: int, b: int) -> bool:
+    """Whether lanes a and b run the same way where they lie side by side (b's middle projected onto a)."""
+    p, hb = rm.point_at(np.array([b]), np.array([rm.lanes[b].length / 2]))
+    s, _ = rm.frenet(np.array([a]), p[:, 0], p[:, 1])
+    _, ha = rm.point_at(np.array([a]), s)
+    return bool(abs((ha[0] - hb[0] + np.pi) % (2 * np.pi) - np.pi) < np.pi / 2)
+
+
+def drive(path, model, vehicles, *, origin='auto', shift=(0.0, 0.0), frames=None, routes=None):
     """Run the Predictor on vehicles [(lane chain, s at the last frame)] at SPEED for HISTORY s.
 
-    Positions are built in the map's local frame and sent in map coordinates (+ origin + shift as float64).
+    Positions are built in the map's local frame and sent in map coordinates (+ origin + shift as float64);
+    `routes` (dense centre lines, e.g. of another map of the same road) replace the lane chains' own.
     Returns (predictor, roadmap, last Predictions, routes, fallbacks per frame, heading-gated per frame).
     """
     pred = Predictor(PredictorConfig(map_path=str(path), map_origin=origin), model=model)
     rm = pred.roadmap
-    routes = [route(rm, chain) for chain, _ in vehicles]
+    routes = routes or [route(rm, chain) for chain, _ in vehicles]
     n = len(vehicles)
     fallbacks, gated, out = [], [], None
     steps = int(round(HISTORY / DT)) + 1 if frames is None else frames
@@ -122,11 +150,12 @@ def assert_unique_ids(rm: RoadMap) -> None:
 
 
 # ---------------------------------------------------------------------- curves
+@pytest.mark.parametrize('fmt', FORMATS)
 @pytest.mark.parametrize('radius', [300.0, 600.0, 1000.0])
-def test_map_curve_lane_keepers_stay_in_lane(folder, model, radius):
+def test_map_curve_lane_keepers_stay_in_lane(folder, model, radius, fmt):
     """3 lanes on a 60-deg arc: 12 lane-keeping vehicles; every most likely 5-s point within 1 m of its lane
     (before issue 18: 6, 4 and 1 of 12 were 3.5-4 m out, one lane outward)."""
-    path = mb.curve(folder, radius=radius)
+    path = builder_of('curve', fmt)(folder, radius=radius)
     rm = RoadMap.load(path)
     arc_start = 100.0
     vehicles = [([lane], arc_start + 20.0 + 40.0 * k) for lane in range(3) for k in range(4)]
@@ -153,13 +182,17 @@ def test_map_curve_rollout_starts_steering_with_the_road(folder, model):
 
 
 # ---------------------------------------------------------------------- two-way, LHT
-@pytest.mark.parametrize('builder', [mb.two_way, mb.lht], ids=['rht', 'lht'])
-def test_map_two_way_and_lht_no_fallback_own_lanes(folder, model, builder):
+@pytest.mark.parametrize('fmt', FORMATS)
+@pytest.mark.parametrize('name', ['two_way', 'lht'], ids=['rht', 'lht'])
+def test_map_two_way_and_lht_no_fallback_own_lanes(folder, model, name, fmt):
     """2 + 2 lanes, traffic both ways (RHT, then LHT): every vehicle is on a lane of its own direction, none
     falls back to CV, the most likely 5-s point is within 1 m of its own lane."""
-    path = builder(folder)
+    path = builder_of(name, fmt)(folder)
     rm = RoadMap.load(path)
-    assert len(rm.lanes) == 4 and sum(ln.along for ln in rm.lanes) == 2
+    assert len(rm.lanes) == 4 and sum(same_way(rm, 0, j) for j in range(4)) == 2
+    # the lane right of the reference line's start runs along it under RHT, against it under LHT
+    first = lane_from(rm, (0.0, -WIDTH / 2)) if name == 'two_way' else lane_from(rm, (0.0, WIDTH / 2))
+    assert rm.lanes[first].centre[-1, 0] > 300.0
     vehicles = [([lane], s) for lane in range(4) for s in (90.0, 170.0, 250.0)]
     pred, rm, out, routes, fallbacks, gated = drive(path, model, vehicles)
     assert max(fallbacks) == 0 and max(gated) == 0
@@ -168,7 +201,7 @@ def test_map_two_way_and_lht_no_fallback_own_lanes(folder, model, builder):
     # each vehicle's goals target lanes of its direction only
     for i, (chain, _) in enumerate(vehicles):
         lanes = set(out.table['goal'][out.table['id'] == i + 1] // 4)
-        assert all(rm.lanes[j].along == rm.lanes[chain[0]].along for j in lanes), (i, lanes)
+        assert all(same_way(rm, chain[0], j) for j in lanes), (i, lanes)
     assert_unique_ids(rm)
 
 
@@ -194,13 +227,18 @@ def test_map_lane_at_heading_gate(folder):
 
 
 # ---------------------------------------------------------------------- forks, splits, drops
-def test_map_fork_through_junction_exit_and_ramp(folder, model):
+@pytest.mark.parametrize('fmt', FORMATS)
+def test_map_fork_through_junction_exit_and_ramp(folder, model, fmt):
     """Road 1 (3 lanes) forks in a junction: 3 lanes straight on, the right lane also onto a 1-lane ramp; all
     lanes typed 'driving'. The right lane and the middle one have EXIT goals before the fork; a vehicle on
     the ramp is predicted within 1 m of it; through vehicles within 1 m of their lanes."""
-    path = mb.fork(folder)
+    path = builder_of('fork', fmt)(folder)
     rm = RoadMap.load(path)
-    key = {(ln.road, ln.odr_id): ln.index for ln in rm.lanes}
+    key = {('1', -k): lane_from(rm, (0.0, -WIDTH * (k - 0.5))) for k in (1, 2, 3)}
+    key[('101', -3)] = lane_from(rm, (200.0, -2.5 * WIDTH), end_y=-2.5 * WIDTH)
+    key[('102', -1)] = lane_from(rm, (200.0, -2.5 * WIDTH), end_y=-13.8)
+    key[('2', -3)] = lane_from(rm, (240.0, -2.5 * WIDTH))
+    key[('3', -1)] = lane_from(rm, (238.37, -13.80))
     right, middle, ramp_c, ramp = key[('1', -3)], key[('1', -2)], key[('102', -1)], key[('3', -1)]
     assert set(rm.lanes[right].successors) == {key[('101', -3)], ramp_c}
     assert GoalType.EXIT in {g for g, _, _ in lane_templates(rm, right)}
@@ -312,8 +350,8 @@ def test_map_constant_curvature_spiral_reads_as_arc(folder):
     assert '<spiral' in spiral.read_text()
     a, b = RoadMap.load(arc), RoadMap.load(spiral)
     assert len(a.lanes) == len(b.lanes)
-    for la, lb in zip(a.lanes, b.lanes, strict=True):
-        assert np.allclose(la.centre[[0, -1]], lb.centre[[0, -1]], atol=1e-6)
+    for la, lo in zip(a.lanes, b.lanes, strict=True):
+        assert np.allclose(la.centre[[0, -1]], lo.centre[[0, -1]], atol=1e-6)
 
 
 def test_map_errors_name_the_road(folder):

@@ -1,4 +1,4 @@
-"""Console script `build_maps`: write config/maps/<site>.xodr from the site layouts (and check the CAD facts).
+"""Console script `build_maps`: write config/maps/<site>.xodr and <site>.osm (Lanelet2) from the site layouts.
 
     python -m flash_ros.cli.build_maps --geometry ../shared/ngsim/geometry --out config/maps
 
@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from flash_ros.map.build import SITE_SPECS, build_site
+from flash_ros.map.build_lanelet2 import build_site_lanelet2
 from flash_ros.map.cadgeom import report
 
 
@@ -22,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
                     help='NGSIM CAD geometry folder (../shared/ngsim/geometry): prints the facts the maps use')
     ap.add_argument('--out', type=Path, default=Path('config/maps'), help='output folder')
     ap.add_argument('--site', choices=sorted(SITE_SPECS), action='append', help='only this site (repeatable)')
+    ap.add_argument('--format', choices=('xodr', 'osm', 'both'), default='both',
+                    help='OpenDRIVE (.xodr), Lanelet2 (.osm, local_x / local_y nodes) or both (default)')
     args = ap.parse_args(argv)
     if args.geometry is not None and not args.geometry.is_dir():
         print(f'build_maps: geometry folder not found: {args.geometry}', file=sys.stderr)
@@ -29,8 +32,10 @@ def main(argv: list[str] | None = None) -> int:
     for site in args.site or sorted(SITE_SPECS):
         if args.geometry is not None:
             print(report(site, args.geometry))
-        out = build_site(site, args.out)
-        print(f'wrote {out}')
+        if args.format in ('xodr', 'both'):
+            print(f'wrote {build_site(site, args.out)}')
+        if args.format in ('osm', 'both'):
+            print(f'wrote {build_site_lanelet2(site, args.out)}')
     return 0
 
 

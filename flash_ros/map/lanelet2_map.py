@@ -19,6 +19,8 @@ offRamp, entry, exit, HOV; default driving) and `ngsim_lane_id` (default: 1 + th
 
 from __future__ import annotations
 
+import tempfile
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +32,8 @@ import numpy as np
 PROJECTORS = ('Local', 'LocalCartesianUTM', 'UTM', 'LocalCartesian')
 #: Autoware projector names lanelet2 1.2.3 does not offer (Autoware's own lanelet2_extension does).
 REFUSED = ('MGRS', 'TransverseMercator')
+#: spacing of the centre-line samples before simplification (to 1 cm) [m]
+CENTRE_STEP = 1.0
 #: Lanelet lane_type values accepted (the OpenDRIVE types flash_ros.map.goals understands).
 LANE_TYPES = ('driving', 'entry', 'exit', 'onRamp', 'offRamp', 'connectingRamp', 'HOV', 'bus', 'taxi')
 
@@ -68,35 +72,64 @@ def _float_tag(attrs, key: str, where: str, error) -> float | None:
     return value
 
 
-def _apply_local_coordinates(lmap, projector: str, source: str, error) -> None:
-    """Put every node at its local_x / local_y (and ele) where the nodes carry them; check the frame is one."""
-    points = sorted(lmap.pointLayer, key=lambda p: p.id)
-    if not points:
+def _local_coordinates(path: Path, source: str, error) -> dict[int, tuple[float, float, float | None]] | None:
+    """{node id: (local_x, local_y, ele or None)} when the nodes carry local_x / local_y, None when none does.
+
+    One frame per map: a map where some nodes carry them and others do not is refused, naming a node.
+    """
+    from lxml import etree
+
+    try:
+        root = etree.parse(str(path)).getroot()
+    except Exception as exc:
+        raise error(f'{source}: not readable XML: {exc}') from None
+    nodes = root.findall('node')
+    if not nodes:
         raise error(f'{source}: the map has no nodes')
-    local = ['local_x' in p.attributes or 'local_y' in p.attributes for p in points]
-    if not any(local):
-        if projector == 'Local':
-            raise error(f"{source}: map_projector is 'Local' but no node carries local_x / local_y: set "
-                        f"map_projector to one of {', '.join(PROJECTORS[1:])} and map_origin_lat / map_origin_lon")
-        for p in points:
-            if not (np.isfinite(p.x) and np.isfinite(p.y)):
-                raise error(f'{source}: node {p.id}: lat/lon project to a non-finite position')
-        return
-    if not all(local):
-        missing = [p.id for p, has in zip(points, local, strict=True) if not has]
-        raise error(f'{source}: node {missing[0]} has no local_x / local_y while {sum(local)} other nodes do '
-                    f'({len(missing)} nodes without): one frame per map')
-    for p in points:
-        where = f'{source}: node {p.id}'
-        attrs = p.attributes
-        x, y = _float_tag(attrs, 'local_x', where, error), _float_tag(attrs, 'local_y', where, error)
+    out: dict[int, tuple[float, float, float | None]] = {}
+    without = []
+    for node in nodes:
+        tags = {t.attrib.get('k'): t.attrib.get('v') for t in node.findall('tag')}
+        where = f"{source}: node {node.attrib.get('id')}"
+        if 'local_x' not in tags and 'local_y' not in tags:
+            without.append(node.attrib.get('id'))
+            continue
+        x, y = _float_tag(tags, 'local_x', where, error), _float_tag(tags, 'local_y', where, error)
         if x is None or y is None:
-            raise error(f"{where}: has {'local_x' if y is None else 'local_y'} without "
-                        f"{'local_y' if y is None else 'local_x'}")
-        z = _float_tag(attrs, 'ele', where, error)
-        p.x, p.y = x, y
-        if z is not None:
-            p.z = z
+            have, miss = ('local_x', 'local_y') if y is None else ('local_y', 'local_x')
+            raise error(f'{where}: has {have} without {miss}')
+        try:
+            out[int(node.attrib['id'])] = (x, y, _float_tag(tags, 'ele', where, error))
+        except (KeyError, ValueError):
+            raise error(f"{where}: the node id is not an integer") from None
+    if not out:
+        return None
+    if without:
+        raise error(f'{source}: node {without[0]} has no local_x / local_y while {len(out)} other nodes do '
+                    f'({len(without)} nodes without): one frame per map')
+    return out
+
+
+@contextmanager
+def _placed_copy(path: Path, local: dict, projector):
+    """A copy of the map whose lat/lon are its local_x / local_y reverse-projected with `projector`.
+
+    lanelet2's loader orients each lanelet's bounds by their projected geometry, so the geometry it sees
+    must be the map frame's (placeholder or inconsistent lat/lon, common with Autoware's Local
+    projector, would flip bounds).
+    """
+    from lanelet2.core import BasicPoint3d
+    from lxml import etree
+
+    root = etree.parse(str(path)).getroot()
+    for node in root.findall('node'):
+        x, y, _ = local[int(node.attrib['id'])]
+        gps = projector.reverse(BasicPoint3d(x, y, 0.0))
+        node.attrib['lat'], node.attrib['lon'] = repr(gps.lat), repr(gps.lon)
+    with tempfile.TemporaryDirectory(prefix='flash_ros_osm_') as tmp:
+        out = Path(tmp) / path.name
+        etree.ElementTree(root).write(str(out))
+        yield out
 
 
 def _xy(line) -> np.ndarray:
@@ -118,23 +151,26 @@ def _distance_to_polyline(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
     return out
 
 
+def _resample(line: np.ndarray, n: int) -> np.ndarray:
+    """n + 1 points at equal fractions of the polyline's arc length."""
+    cum = np.r_[0.0, np.cumsum(np.hypot(*np.diff(line, axis=0).T))]
+    u = cum[-1] * np.arange(n + 1) / n
+    return np.stack([np.interp(u, cum, line[:, 0]), np.interp(u, cum, line[:, 1])], axis=1)
+
+
+def centre_line(left: np.ndarray, right: np.ndarray, step: float = CENTRE_STEP) -> np.ndarray:
+    """Midpoints of the two bounds resampled at the same fractions of their lengths, about `step` m apart.
+
+    Autoware does the same (its fine centre line); lanelet2's own centerline follows the bound with fewer
+    nodes where the two differ in density (a tapering lane with a straight 2-node left bound: 0.3 m off).
+    """
+    length = max(float(np.hypot(*np.diff(b, axis=0).T).sum()) for b in (left, right))
+    n = max(int(np.ceil(length / step)), 1)
+    return 0.5 * (_resample(left, n) + _resample(right, n))
+
+
 def _bound_ids(ll) -> str:
     return f'left bound way {ll.leftBound.id}, right bound way {ll.rightBound.id}'
-
-
-def _check_bounds(ll, left: np.ndarray, right: np.ndarray, where: str, error) -> None:
-    """The two bounds run the same way and the left one lies on the left."""
-    if len(left) < 2 or len(right) < 2:
-        raise error(f'{where}: a bound has fewer than 2 nodes ({_bound_ids(ll)})')
-    same = np.hypot(*(left[0] - right[0])) + np.hypot(*(left[-1] - right[-1]))
-    crossed = np.hypot(*(left[0] - right[-1])) + np.hypot(*(left[-1] - right[0]))
-    if crossed < same - 1e-6:
-        raise error(f'{where}: its bounds run in opposite directions ({_bound_ids(ll)}): invert one way')
-    mid_l, mid_r = 0.5 * (left[0] + left[-1]), 0.5 * (right[0] + right[-1])
-    ahead = 0.5 * (left[-1] + right[-1]) - 0.5 * (left[0] + right[0])
-    side = mid_l - mid_r
-    if ahead[0] * side[1] - ahead[1] * side[0] < 0.0:
-        raise error(f'{where}: its left bound lies right of its right bound ({_bound_ids(ll)}): swap them')
 
 
 def read_lanelet2(path: str | Path, *, projector: str = 'Local', origin_lat: float = 0.0, origin_lon: float = 0.0,
@@ -157,14 +193,29 @@ def read_lanelet2(path: str | Path, *, projector: str = 'Local', origin_lat: flo
         raise error(f'{source}: {exc}') from None
     if not (-90.0 <= origin_lat <= 90.0 and -180.0 <= origin_lon <= 180.0):
         raise error(f'{source}: map origin lat {origin_lat}, lon {origin_lon} is outside [-90, 90] x [-180, 180]')
-    try:
-        lmap, errors = lanelet2.io.loadRobust(source, _projector(projector, origin_lat, origin_lon))
-    except Exception as exc:  # lanelet2 raises its own types for unreadable files
-        raise error(f'{source}: cannot read Lanelet2: {exc}') from None
+    path = Path(path)
+    local = _local_coordinates(path, source, error)
+    if local is None and projector == 'Local':
+        raise error(f"{source}: map_projector is 'Local' but no node carries local_x / local_y: set "
+                    f"map_projector to one of {', '.join(PROJECTORS[1:])} and map_origin_lat / map_origin_lon")
+    proj = _projector('LocalCartesian' if local else projector, 0.0 if local else origin_lat,
+                      0.0 if local else origin_lon)
+    with (_placed_copy(path, local, proj) if local else nullcontext(path)) as readable:
+        try:
+            lmap, errors = lanelet2.io.loadRobust(str(readable), proj)
+        except Exception as exc:  # lanelet2 raises its own types for unreadable files
+            raise error(f'{source}: cannot read Lanelet2: {exc}') from None
     if errors:
         more = f' (and {len(errors) - 5} more)' if len(errors) > 5 else ''
         raise error(f"{source}: Lanelet2 reports {len(errors)} error(s): {'; '.join(errors[:5])}{more}")
-    _apply_local_coordinates(lmap, projector, source, error)
+    for p in lmap.pointLayer:
+        if local:
+            x, y, z = local[p.id]
+            p.x, p.y = x, y
+            if z is not None:
+                p.z = z
+        elif not (np.isfinite(p.x) and np.isfinite(p.y)):
+            raise error(f'{source}: node {p.id}: lat/lon project to a non-finite position')
     rules = traffic_rules.create(traffic_rules.Locations.Germany, traffic_rules.Participants.Vehicle)
     graph = routing.RoutingGraph(lmap, rules)
 
@@ -186,13 +237,11 @@ def read_lanelet2(path: str | Path, *, projector: str = 'Local', origin_lat: flo
     for i, ll in enumerate(chosen):
         where = f'{source}: lanelet {ll.id}' + (' (inverted, one_way=no)' if ll.inverted() else '')
         left, right = _xy(ll.leftBound), _xy(ll.rightBound)
-        _check_bounds(ll, left, right, where, error)
-        try:
-            centre = _xy(ll.centerline)
-        except Exception as exc:
-            raise error(f'{where}: cannot compute its centre line ({_bound_ids(ll)}): {exc}') from None
-        if len(centre) < 2 or not np.isfinite(centre).all():
-            raise error(f'{where}: fewer than 2 finite centre-line points ({_bound_ids(ll)})')
+        if len(left) < 2 or len(right) < 2:
+            raise error(f'{where}: a bound has fewer than 2 nodes ({_bound_ids(ll)})')
+        if not (np.isfinite(left).all() and np.isfinite(right).all()):
+            raise error(f'{where}: a bound has a non-finite node position ({_bound_ids(ll)})')
+        centre = centre_line(left, right)
         keep = np.r_[True, np.hypot(*np.diff(centre, axis=0).T) > 1e-9]
         centre = centre[keep]
         if len(centre) < 2:
@@ -265,7 +314,7 @@ class LaneletBuilder:
 
         k = (int(round(x * 1000.0)), int(round(y * 1000.0)))
         if k not in self._points:
-            attrs = AttributeMap({'local_x': f'{x:.4f}', 'local_y': f'{y:.4f}'})
+            attrs = AttributeMap({'local_x': f'{x:.4f}', 'local_y': f'{y:.4f}', 'ele': '0.0'})
             self._points[k] = Point3d(self._id(), float(x), float(y), 0.0, attrs)
         return self._points[k]
 
