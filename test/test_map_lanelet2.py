@@ -162,6 +162,11 @@ def test_map_lanelet2_local_xy_and_projectors(placed):
     assert np.allclose(local.lanes[0].width, WIDTH, atol=1e-3)
     again = RoadMap.load(path, projector='LocalCartesian', origin_lat=10.0, origin_lon=10.0)
     assert all(np.array_equal(la.centre, lb_.centre) for la, lb_ in zip(local.lanes, again.lanes, strict=True))
+    # placeholder lat/lon (all 0, as some Local-projector maps have): the bounds still come out as written
+    zero = path.with_name('placed_zero.osm')
+    zero.write_text(re.sub(r'lat="[^"]*" lon="[^"]*"', 'lat="0" lon="0"', path.read_text()))
+    zeroed = RoadMap.load(zero)
+    assert all(np.array_equal(la.centre, lz.centre) for la, lz in zip(local.lanes, zeroed.lanes, strict=True))
     for name in ('LocalCartesianUTM', 'UTM'):
         utm = RoadMap.load(stripped, projector=name, origin_lat=49.0, origin_lon=8.4)
         for la, lu in zip(local.lanes, utm.lanes, strict=True):
@@ -219,6 +224,10 @@ def test_map_lanelet2_errors_name_the_lanelet_way_or_node(folder, placed):
     b.lanelet(b.way([(0, 0)], False), b.way([(0, -WIDTH), (50, -WIDTH)], False))
     with pytest.raises(MapError, match=r'lanelet \d+: a bound has fewer than 2 nodes \(left bound way \d+, right'):
         RoadMap.load(b.write(folder / 'one_node.osm'))
+    b = LaneletBuilder()
+    b.lanelet(b.way([(0, 0), (0, 0)], False), b.way([(0, -WIDTH), (0, -WIDTH)], False))
+    with pytest.raises(MapError, match=r'lanelet \d+: zero length \(left bound way'):
+        RoadMap.load(b.write(folder / 'zero_length.osm'))
     with pytest.raises(MapError, match=r"unknown map format '.xml': expected .xodr \(OpenDRIVE\) or .osm"):
         RoadMap.load(folder / 'map.xml')
     with pytest.raises(MapError, match='Lanelet2 file not found'):
