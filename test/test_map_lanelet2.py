@@ -299,3 +299,34 @@ def test_map_lanelet2_site_predictions_match_opendrive_on_real_frames(site, shar
         if k == 30:
             break
     assert checked == 3
+
+
+def test_map_lanelet2_installed_node_starts_on_the_site_osm(tmp_path, placed):
+    """The installed predictor starts on the installed I-80 Lanelet2 map (map_path:=.../i80.osm) and stops
+    on SIGINT; on a map whose nodes mix local and lat/lon coordinates it exits 1 naming the node."""
+    import signal
+
+    from node_support import NodeProcess, package_prefix
+
+    osm = package_prefix() / 'share' / 'flash_ros' / 'config' / 'maps' / 'i80.osm'
+    assert osm.is_file(), f'{osm}: not installed (setup.py data_files)'
+    node = NodeProcess(tmp_path, '-p', f'map_path:={osm}', name='osm')
+    try:
+        node.wait_ready()
+        assert f'map={osm}' in node.log(), node.log()
+        node.wait_catching(signal.SIGINT)
+        assert node.signal(signal.SIGINT, timeout=30.0) == 0, node.log()
+    finally:
+        node.close()
+    text = placed[0].read_text()
+    first = re.search(r'<node id="(\d+)"', text).group(1)
+    bad = tmp_path / 'mixed.osm'
+    bad.write_text(re.sub(rf'(<node id="{first}".*?)\s*<tag k="local_x"[^>]*/>\s*<tag k="local_y"[^>]*/>', r'\1',
+                          text, count=1, flags=re.S))
+    node = NodeProcess(tmp_path, '-p', f'map_path:={bad}', name='bad_osm')
+    try:
+        assert node.wait_exit(timeout=90.0) == 1
+        log = node.log()
+    finally:
+        node.close()
+    assert str(bad) in log and f'node {first} has no local_x / local_y' in log and 'Traceback' not in log, log
