@@ -117,7 +117,8 @@ def draw(rm: RoadMap, rows: np.ndarray | None, out: Path, *, title: str, xmin: f
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='draw_map', description=__doc__.splitlines()[0])
     ap.add_argument('--site', choices=['us101', 'i80'], required=True)
-    ap.add_argument('--map', type=Path, default=None, help='OpenDRIVE file (default: the bundled map of --site)')
+    ap.add_argument('--map', type=Path, default=None,
+                    help='.xodr (OpenDRIVE) or .osm (Lanelet2) map (default: the bundled map of --site)')
     ap.add_argument('--ngsim', type=Path, default=None, help='NGSIM-format trajectory file (raw or CSV, .gz ok)')
     ap.add_argument('--frame', type=int, default=None, help='Frame_ID to draw (default: the busiest frame)')
     ap.add_argument('--out', type=Path, required=True, help='PNG to write')
