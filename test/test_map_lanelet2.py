@@ -239,11 +239,16 @@ def test_map_lanelet2_errors_name_the_lanelet_way_or_node(folder, placed):
 
 
 def test_map_lanelet2_bidirectional_lanelet_gives_both_directions(folder):
-    """A lanelet tagged one_way=no is a lane each way (vehicles may drive it in both directions)."""
+    """A lanelet tagged one_way=no is a lane each way (vehicles may drive it in both directions); a bicycle
+    lanelet is skipped, and RoadMap.skipped says why."""
     b = LaneletBuilder()
     b.lanelet(b.way([(0, 0), (80, 0)], False), b.way([(0, -WIDTH), (80, -WIDTH)], False), one_way='no',
               subtype='road', location='urban')
+    bike = b.lanelet(b.way([(0, -WIDTH), (80, -WIDTH)], False), b.way([(0, -5.0), (80, -5.0)], False),
+                     subtype='road', **{'participant:bicycle': 'yes'})
     rm = RoadMap.load(b.write(folder / 'both_ways.osm'))
+    assert rm.skipped == [f'{folder}/both_ways.osm: lanelet {bike.id} (subtype road, participant:bicycle=yes: '
+                          'not passable by vehicles)']
     assert len(rm.lanes) == 2 and [ln.along for ln in rm.lanes] == [True, False]
     assert np.allclose(rm.lanes[0].centre[[0, -1]], [[0, -1.75], [80, -1.75]])
     assert np.allclose(rm.lanes[1].centre[[0, -1]], [[80, -1.75], [0, -1.75]])

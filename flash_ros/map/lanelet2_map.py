@@ -226,8 +226,10 @@ def read_lanelet2(path: str | Path, *, projector: str = 'Local', origin_lat: flo
     for ll in sorted(lmap.laneletLayer, key=lambda x: x.id):
         both = [c for c in (ll, ll.invert()) if rules.canPass(c)]
         if not both:
-            sub = ll.attributes['subtype'] if 'subtype' in ll.attributes else 'no subtype'
-            skipped.append(f'{source}: lanelet {ll.id} ({sub}: not passable by vehicles)')
+            attrs = ll.attributes
+            why = [f"subtype {attrs['subtype']}" if 'subtype' in attrs else 'no subtype']
+            why += [f'{k}={attrs[k]}' for k in sorted(attrs.keys()) if k.startswith('participant')]
+            skipped.append(f"{source}: lanelet {ll.id} ({', '.join(why)}: not passable by vehicles)")
         chosen += both
     if not chosen:
         raise error(f'{source}: no lanelet is passable by vehicles ({len(skipped)} lanelets; vehicle lanelets need '
