@@ -335,3 +335,21 @@ def test_map_lanelet2_installed_node_starts_on_the_site_osm(tmp_path, placed):
     finally:
         node.close()
     assert str(bad) in log and f'node {first} has no local_x / local_y' in log and 'Traceback' not in log, log
+
+
+def test_map_lanelet2_utm_sized_local_coordinates(folder):
+    """local_x / local_y of UTM size (500 km E, 5,500 km N, as some exporters write them): the same lanes as
+    the road at (0, 0), in the auto local frame (the map's centre) within 1 mm, the same graph."""
+    maps = []
+    for x0, y0, name in ((0.0, 0.0, 'near'), (500_000.0, 5_500_000.0, 'far')):
+        b = LaneletBuilder()
+        ref = lb.reference(x0, y0, 0.7, [('line', 150.0), ('arc', -1.0 / 300.0, np.radians(25.0))])
+        lines = [b.way(lb.offset(ref, -WIDTH * j), j == 1) for j in range(3)]
+        b.lanelet(lines[0], lines[1])
+        b.lanelet(lines[1], lines[2])
+        maps.append(RoadMap.load(b.write(folder / f'{name}_utm.osm')))
+    near, far = maps
+    assert np.all(np.abs(far.origin - [500_000.0, 5_500_000.0]) < 1_000.0)
+    for ln, lf in zip(near.lanes, far.lanes, strict=True):
+        assert np.abs(ln.centre - (lf.centre + far.origin - [500_000.0, 5_500_000.0])).max() < 1e-3
+        assert (ln.left, ln.right) == (lf.left, lf.right)

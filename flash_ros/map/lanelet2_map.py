@@ -112,7 +112,7 @@ def _local_coordinates(path: Path, source: str, error) -> dict[int, tuple[float,
 
 @contextmanager
 def _placed_copy(path: Path, local: dict, projector):
-    """A copy of the map whose lat/lon are its local_x / local_y reverse-projected with `projector`.
+    """A copy of the map whose lat/lon are its local_x / local_y (less their mean) reverse-projected.
 
     lanelet2's loader orients each lanelet's bounds by their projected geometry, so the geometry it sees
     must be the map frame's (placeholder or inconsistent lat/lon, common with Autoware's Local
@@ -122,9 +122,10 @@ def _placed_copy(path: Path, local: dict, projector):
     from lxml import etree
 
     root = etree.parse(str(path)).getroot()
+    x0, y0 = np.mean([v[:2] for v in local.values()], axis=0)  # near the projector's origin (UTM-size values)
     for node in root.findall('node'):
         x, y, _ = local[int(node.attrib['id'])]
-        gps = projector.reverse(BasicPoint3d(x, y, 0.0))
+        gps = projector.reverse(BasicPoint3d(x - x0, y - y0, 0.0))
         node.attrib['lat'], node.attrib['lon'] = repr(gps.lat), repr(gps.lon)
     with tempfile.TemporaryDirectory(prefix='flash_ros_osm_') as tmp:
         out = Path(tmp) / path.name
