@@ -1,4 +1,5 @@
-"""Lanelet2 twins of the OpenDRIVE test maps of map_builders.py, built with the lanelet2 API (test support).
+"""Lanelet2 twins of the OpenDRIVE test maps of map_builders.py, built with the lanelet2 API (test support):
+curve, two-way, LHT, fork and merge.
 
 Each twin is the same road as its OpenDRIVE builder (same reference line, 3.5-m lanes), written as
 lanelets: one per lane and road in its direction of travel, lane lines dashed between lanes of one
@@ -99,5 +100,20 @@ def fork(folder: Path) -> Path:
     return b.write(Path(folder) / 'fork.osm')
 
 
+def merge(folder: Path) -> Path:
+    """Road 1 (3 lanes, 200 m), 40 m straight on, road 2 (300 m); a 1-lane ramp (150 m straight at 15 deg,
+    then an arc of radius 150 m turning right by 15 deg) ends where road 2's right lane starts."""
+    b = LaneletBuilder()
+    _one_way(b, reference(0.0, 0.0, 0.0, [('line', 200.0)]), 3)
+    _one_way(b, reference(200.0, 0.0, 0.0, [('line', 40.0)]), 3)
+    _one_way(b, reference(240.0, 0.0, 0.0, [('line', 300.0)]), 3)
+    k, h0 = -1.0 / 150.0, np.radians(15.0)
+    arc0 = np.array([240.0 - (0.0 - np.sin(h0)) / k, -2 * WIDTH - (-1.0 + np.cos(h0)) / k])  # the arc ends at (240, -7)
+    line0 = arc0 - 150.0 * np.array([np.cos(h0), np.sin(h0)])
+    _one_way(b, reference(*line0, h0, [('line', 150.0)]), 1)
+    _one_way(b, reference(*arc0, h0, [('arc', k, h0)]), 1)
+    return b.write(Path(folder) / 'merge.osm')
+
+
 #: OpenDRIVE builder name -> its Lanelet2 twin
-TWINS = {'curve': curve, 'two_way': two_way, 'lht': lht, 'fork': fork}
+TWINS = {'curve': curve, 'two_way': two_way, 'lht': lht, 'fork': fork, 'merge': merge}

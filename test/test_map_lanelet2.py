@@ -71,6 +71,11 @@ def suite_vehicles(name: str, rm: RoadMap) -> list[tuple[list[int], float]]:
         return [([lane], 120.0 + 40.0 * k) for lane in range(3) for k in range(4)]
     if name in ('two_way', 'lht'):
         return [([lane], s) for lane in range(4) for s in (90.0, 170.0, 250.0)]
+    if name == 'merge':
+        ramp, ramp_c, right = (lane_from(rm, p) for p in ((56.741, -52.624), (201.63, -13.802), (240.0, -8.75)))
+        vehicles = [([ramp, ramp_c, right], 120.0), ([ramp, ramp_c, right], 175.0)]
+        return vehicles + [(through_chain(rm, lane_from(rm, (0.0, -WIDTH * (k - 0.5)))), 150.0 + 9.0 * k)
+                           for k in (1, 2)]
     right = lane_from(rm, (0.0, -2.5 * WIDTH))
     ramp_c = lane_from(rm, (200.0, -2.5 * WIDTH), end_y=-13.8)
     vehicles = [(through_chain(rm, lane_from(rm, (0.0, -WIDTH * (k - 0.5)))), s) for k in (1, 2, 3)
@@ -78,7 +83,7 @@ def suite_vehicles(name: str, rm: RoadMap) -> list[tuple[list[int], float]]:
     return vehicles + [([right, ramp_c, lane_from(rm, (238.37, -13.80))], 268.0)]
 
 
-@pytest.mark.parametrize('name', ['curve', 'two_way', 'lht', 'fork'])
+@pytest.mark.parametrize('name', ['curve', 'two_way', 'lht', 'fork', 'merge'])
 def test_map_lanelet2_twin_agrees_with_opendrive(folder, model, name):
     """Same lanes, same goal types per lane, and the same vehicles (positions from the OpenDRIVE lanes) get
     the same goal types and most likely 5-s points within 0.2 m on both maps; no CV fallback on either."""

@@ -1,5 +1,5 @@
 """Maps unlike NGSIM's: small OpenDRIVE maps built with scenariogeneration (test/map_builders.py) and, for
-the curve, two-way, LHT and fork maps, their Lanelet2 twins built with the lanelet2 API
+the curve, two-way, LHT, fork and merge maps, their Lanelet2 twins built with the lanelet2 API
 (test/lanelet2_builders.py); synthetic vehicles driven along lane centres through the real Predictor
 (bundled experts).
 
@@ -391,13 +391,18 @@ def test_map_junction_connecting_road_driven_against_its_reference_line(folder, 
     assert_unique_ids(rm)
 
 
-def test_map_merge_through_junction_is_enter(folder, model):
+@pytest.mark.parametrize('fmt', FORMATS)
+def test_map_merge_through_junction_is_enter(folder, model, fmt):
     """A 1-lane ramp joins the right lane of a 3-lane road through a junction, every lane typed 'driving':
     the ramp's follow goal is ENTER (topology), the main lanes keep FOLLOW_LANE; ramp and main vehicles
     within 1 m of their routes, no fallback."""
-    path = mb.merge(folder)
+    path = builder_of('merge', fmt)(folder)
     rm = RoadMap.load(path)
-    key = {(ln.road, ln.odr_id): ln.index for ln in rm.lanes}
+    key = {('1', -k): lane_from(rm, (0.0, -WIDTH * (k - 0.5))) for k in (1, 2, 3)}
+    key[('101', -3)] = lane_from(rm, (200.0, -2.5 * WIDTH))
+    key[('2', -3)] = lane_from(rm, (240.0, -2.5 * WIDTH))
+    key[('3', -1)] = lane_from(rm, (56.741, -52.624))
+    key[('102', -1)] = lane_from(rm, (201.63, -13.802))
     ramp, ramp_c, right = key[('3', -1)], key[('102', -1)], key[('2', -3)]
     assert sorted(rm.lanes[right].predecessors) == sorted([key[('101', -3)], ramp_c])
     assert rm.lanes[ramp].centre[0, 1] < -20.0  # the ramp comes in from the right
