@@ -1,9 +1,13 @@
-"""`make demo`: replay a bundled real NGSIM bag through the installed predictor node, record, evaluate.
+"""`make demo`: replay a minute of real NGSIM through the installed predictor node, record, evaluate.
 
-The default bag is the real US-101 subset's test vehicles with their leaders reconstructed from
-Space_Headway (bags/us101_real_test_leaders): real traffic, each vehicle with the one neighbour
-the file records, so the comparison with constant velocity (the wire's last-frame velocity, the
-textbook CV) is a meaningful one.
+The default input is the densest minute (`--seconds`) of the real US-101 subset's test vehicles
+with their leaders reconstructed from Space_Headway (bags/us101_real_test_leaders): real traffic,
+each vehicle with the one neighbour the file records, so the comparison with constant velocity
+(the wire's last-frame velocity, the textbook CV) is a meaningful one. That minute is cut into
+out/demo/input, a bag of its own (the same messages), so that the printed command reproduces it.
+
+The demo runs on a DDS domain of its own (`isolate_ros`): a random ROS_DOMAIN_ID, discovery on
+localhost only, logs in a temporary folder; it never meets another ROS graph on the machine.
 
 Steps (each prints what it does):
 1. start the INSTALLED `predictor` executable (install/lib/flash_ros/predictor, found through
@@ -15,7 +19,8 @@ Steps (each prints what it does):
    into a bag (out/demo/predictions);
 5. print the evaluation of those recorded predictions (`evaluate BAG --predictions ... --mode
    stream`; CV and DA are run offline on the same windows) and write its pictures (RMSE against
-   horizon, one scene) into out/demo.
+   horizon, the close-ups of a lane changer and of one agent of each kind, the lane change's
+   posterior over time) into out/demo.
 
 When the node cannot be run (not installed, not built yet), the demo says so and falls
 back to `evaluate BAG --run` so that it still shows the numbers of the shared core.
@@ -25,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -40,6 +46,58 @@ OUTPUT = f'/{NODE}/output/predictions'
 
 #: The demo bag (bags/README.md): real US-101 test vehicles with their reconstructed leaders.
 DEMO_BAG = 'us101_real_test_leaders'
+
+
+def isolate_ros(env=os.environ) -> dict[str, str]:
+    """A DDS domain of our own: random ROS_DOMAIN_ID (1-100), localhost discovery, ROS_LOG_DIR in a temp folder.
+
+    Set in `env` (this process and every child it starts) before rclpy is initialised; returns what was set.
+    """
+    import tempfile
+    iso = {'ROS_DOMAIN_ID': str(random.SystemRandom().randint(1, 100)), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+           'ROS_LOG_DIR': tempfile.mkdtemp(prefix='flash_demo_ros_log_')}
+    env.update(iso)
+    return iso
+
+
+def densest(bag: Path, seconds: float) -> tuple[int, int]:
+    """(first, last) log time [ns] of the `seconds` of /objects with the most real vehicles (leaders not counted)."""
+    import numpy as np
+
+    from flash_ros.data import codec
+    from flash_ros.data.bag import OBJECTS_TOPIC, read_raw
+    from flash_ros.data.leaders import is_leader
+    stamps, counts = [], []
+    for m in read_raw(bag, [OBJECTS_TOPIC]):
+        stamps.append(m.timestamp)
+        counts.append(int((~is_leader(codec.decode_objects(m.data).objects['id'])).sum()))
+    n = max(1, min(len(stamps), int(round(seconds * 10))))
+    total = np.convolve(np.asarray(counts, float), np.ones(n), 'valid')
+    i = int(np.argmax(total))
+    return stamps[i], stamps[i + n - 1]
+
+
+def cut_bag(bag: Path, out: Path, t0: int, t1: int) -> int:
+    """Copy the /objects messages logged in [t0, t1] ns, and the latched topics, into a new bag; returns the frames."""
+    import json
+
+    from flash_ros.data import codec
+    from flash_ros.data.bag import METADATA_TOPIC, OBJECTS_TOPIC, BagWriter, read_raw
+    n = 0
+    with BagWriter(out, overwrite=True) as w:
+        for m in read_raw(bag):
+            if m.topic == OBJECTS_TOPIC and not t0 <= m.timestamp <= t1:
+                continue
+            if m.topic not in w.counts:
+                w.add_topic(m.topic, m.msgtype, latched=m.latched)
+            data = m.data
+            if m.topic == METADATA_TOPIC:
+                meta = json.loads(codec.decode_string(data))
+                meta['segment'] = {'of': str(bag), 'first_ns': t0, 'last_ns': t1}
+                data = codec.encode_string(json.dumps(meta))
+            w.write(m.topic, max(m.timestamp, t0) if m.latched else m.timestamp, data)
+            n += m.topic == OBJECTS_TOPIC
+    return n
 
 
 def bundled_bag() -> Path:
@@ -168,20 +226,33 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='demo', description=__doc__.split('\n\n')[0])
     ap.add_argument('--bag', type=Path, default=None, help=f'bag to replay (default: bags/{DEMO_BAG})')
     ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'demo')
-    ap.add_argument('--rate', type=float, default=5.0, help='replay rate (default 5; docs/evaluation.md gives the last '
-                    'run\'s wall time)')
+    ap.add_argument('--rate', type=float, default=4.0, help='replay rate (default 4)')
+    ap.add_argument('--seconds', type=float, default=60.0,
+                    help='replay the densest SECONDS of the bag (default 60; 0 = all of it)')
     args = ap.parse_args(argv)
+    if args.rate <= 0 or args.seconds < 0:
+        ap.error(f'--rate must be > 0 and --seconds >= 0 (got {args.rate}, {args.seconds})')
+    iso = isolate_ros()
+    print(f'demo: ROS_DOMAIN_ID={iso["ROS_DOMAIN_ID"]}, discovery {iso["ROS_AUTOMATIC_DISCOVERY_RANGE"]}, '
+          f'logs in {iso["ROS_LOG_DIR"]}', flush=True)
     from flash_ros.cli import evaluate
     from flash_ros.data.bag import read_metadata, topics
-    bag = args.bag or bundled_bag()
+    bag = source = args.bag or bundled_bag()
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.seconds:
+        t0, t1 = densest(bag, args.seconds)
+        source, bag = bag, args.out / 'input'
+        n = cut_bag(source, bag, t0, t1)
+        print(f'demo: the densest {n / 10:.0f} s of {source} ({(t1 - t0) / 1e9:.1f} s from log time '
+              f'{t0 / 1e9:.1f}) -> {bag}', flush=True)
     meta = read_metadata(bag)
     n_frames = topics(bag)['/objects'][1]
-    args.out.mkdir(parents=True, exist_ok=True)
     print(f'demo: bag {bag} ({meta.get("site")}, {meta.get("data") or "see metadata"}, {n_frames} frames)', flush=True)
     pred = run_node_demo(bag, meta['site'], n_frames, args.out, args.rate)
     # --jobs 1: this process has run rclpy (DDS threads); forking workers after that can deadlock
+    title = f'Demo: {source.name}' + (f', its densest {n_frames / 10:.0f} s' if args.seconds else '')
     common = [str(bag), '--split', 'all', '--jobs', '1', '--json', str(args.out / 'report.json'), '--markdown',
-              str(args.out / 'report.md'), '--plots', str(args.out), '--title', f'Demo: {bag.name}']
+              str(args.out / 'report.md'), '--plots', str(args.out), '--title', title]
     if pred is not None:
         cmd = common + ['--predictions', str(pred), '--mode', 'stream', '--quiet']
     else:
@@ -197,8 +268,12 @@ def main(argv: list[str] | None = None) -> int:
         print(console(doc))
         print()
         print('\n'.join(metric_table(doc['methods'], 'rmse', counts=True)))
-        print(f'\nfull report: {args.out / "report.md"}; pictures: {args.out / "eval_rmse.png"}, '
-              f'{args.out / "eval_scene.png"}')
+        pictures = [args.out / f'eval_{k}.png' for k in ('rmse', 'closeup', 'agents', 'posterior')]
+        print(f'\nreproduce the table from the recording: {doc["command"]}')
+        if pred is not None:
+            print(f'or offline, the same core on the same frames: evaluate {bag} --run --mode stream --split all')
+        print(f'full report: {args.out / "report.md"}')
+        print('pictures: ' + ', '.join(str(p) for p in pictures if p.exists()))
     return status
 
 

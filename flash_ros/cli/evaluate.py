@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from flash_ros.data import protocol as P
+from flash_ros.evaluation import closeup
 from flash_ros.evaluation.evaluator import (
     METHODS,
     TARGETS,
     EvaluationError,
     Scene,
-    Windows,
     evaluate_scenes,
     is_ngsim_file,
     scene_from_bag,
@@ -65,10 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--json', metavar='OUT', help='write the JSON report')
     ap.add_argument('--markdown', metavar='OUT', help='write the Markdown report')
     ap.add_argument('--plots', metavar='DIR', help='write eval_rmse.png, eval_runtime.png, eval_reliability.png, '
-                    'eval_scene.png')
-    ap.add_argument('--scene-frame', type=int, default=None,
-                    help='frame number of the qualitative scene picture (default: the busiest prediction time)')
-    ap.add_argument('--scene-xlim', default=None, metavar='X0,X1', help='map x range [m] of the scene picture')
+                    'eval_closeup.png (a lane changer), eval_agents.png (one agent of each kind), eval_posterior.png '
+                    '(the lane change over time) and eval_agents.json')
     ap.add_argument('--accel-limit', type=float, default=None, metavar='M_S2',
                     help='feasibility check: |acceleration| limit [m/s^2] (default 8)')
     ap.add_argument('--jerk-limit', type=float, default=None, metavar='M_S3',
@@ -133,61 +131,63 @@ def _prediction_topic(bag: str, topic: str | None) -> str:
     return cands[0]
 
 
-def busiest(frame_no: int | None):
-    """keep-callback: the prediction time with the most windows (or the given frame number)."""
-    def keep(scene: Scene, wins: Windows) -> set[int]:
-        if len(wins) == 0:
-            return set()
-        if frame_no is not None:
-            pos = np.flatnonzero(scene.frame_no == frame_no)
-            if pos.size == 0 or pos[0] not in set(wins.pos.tolist()):
-                raise EvaluationError(f'{scene.name}: --scene-frame {frame_no} is not a prediction time of the '
-                                      f'windows (stride / split)')
-            return {int(pos[0])}
-        u, c = np.unique(wins.pos, return_counts=True)
-        return {int(u[np.argmax(c)])}
-    return keep
-
-
-def write_plots(ev, doc: dict, out: Path, title: str, xlim: tuple[float, float] | None = None) -> list[Path]:
+def write_plots(ev, doc: dict, out: Path, title: str, cfg) -> list[Path]:
+    """The figures of `--plots`; the close-ups re-run the evaluated configuration on the picked agents."""
     from flash_ros.evaluation import plots
     written = [plots.plot_rmse(doc, out / 'eval_rmse.png', title), plots.plot_runtime(doc, out / 'eval_runtime.png'),
                plots.plot_reliability(doc, out / 'eval_reliability.png')]
-    for (i, pos), tables in sorted(ev.kept.items()):
-        if 'flash' not in tables:
-            continue
-        scene = ev.scenes[i]
-        frame = scene.frames[pos]
-        truth = scene_truth(scene, pos)
-        roadmap = _roadmap(scene.site)
-        t_rel = scene.frame_no[pos] - scene.frame_no[0]
-        written.append(plots.plot_scene(
-            frame, tables['flash'], truth, out / 'eval_scene.png', roadmap=roadmap, xlim=xlim,
-            title=f'{scene.name} ({scene.data}), Flash at frame {scene.frame_no[pos]} ({t_rel / 10:.1f} s into the '
-                  f'input, {frame.objects.size} vehicles in the frame), {doc["settings"]["mode"]} mode'))
-        break
+    if 'flash' not in doc['methods']:
+        return written
+    views = agent_views(ev, cfg)
+    if not views:
+        print('evaluate: no agent of any close-up kind in the scored vehicles; no close-ups', file=sys.stderr)
+        return written
+    mode = doc['settings']['mode']
+    alone = ', each vehicle alone' if ev.settings['isolate'] else ''
+    data = ', '.join(doc['data'])
+    main = next((v for v in views if v.pick.kind == 'lane changer'), views[0])
+    written.append(plots.save_figure(plots.closeup_figure(
+        [main], main.roadmap, f'{data}: {main.scene} at {main.stamp - main.start:.1f} s, Flash ({main.pick.kind}, '
+        f'2 s before its lane crossing{alone})' if main.pick.cross >= 0 else f'{data}: {main.scene}{alone}'),
+        out / 'eval_closeup.png'))
+    written.append(plots.save_figure(plots.closeup_figure(
+        views, main.roadmap, f'{data}{alone}: one agent of each kind as Flash saw it (state carried '
+        f'{closeup.BEFORE / 10:.0f} s before each picture; the scores above are {mode} mode)'),
+        out / 'eval_agents.png'))
+    if main.pick.cross >= 0:
+        written.append(plots.save_figure(plots.posterior_figure(
+            main, f'{data}: vehicle {main.pick.vehicle} changes lane ({main.scene}{alone})'),
+            out / 'eval_posterior.png'))
+    summary = [{'scene': v.scene, 'vehicle': v.pick.vehicle, 'kind': v.pick.kind, 'frame_position': v.pick.pos,
+                'crossing_position': v.pick.cross, 'stamp': v.stamp,
+                'goals': [{'goal': g, 'type': plots.GOAL_NAMES.get(t, str(t)), 'posterior': p} for g, t, p in v.goals],
+                'front': v.front, 'side': v.side} for v in views]
+    (out / 'eval_agents.json').write_text(json.dumps(summary, indent=1) + '\n')
+    written.append(out / 'eval_agents.json')
     return written
 
 
-def scene_truth(scene: Scene, pos: int) -> dict[int, np.ndarray]:
-    """id -> true centre positions of the next 5 s of every vehicle present at frame position `pos`."""
-    rows = scene.rows
-    f = scene.frame_no[pos]
-    sel = (rows['frame'] > f) & (rows['frame'] <= f + P.FUTURE)
-    out = {}
-    for v in scene.frames[pos].objects['id']:
-        r = rows[sel & (rows['vehicle'] == v)]
-        out[int(v)] = np.stack([r['x'], r['y']], axis=1)
-    return out
-
-
-def _roadmap(site: str):
-    try:
-        from flash_ros.map.roadmap import RoadMap
-        return RoadMap.for_site(site)
-    except Exception as exc:  # a missing map only costs the lane lines of the picture
-        print(f'evaluate: no lane lines in the scene picture ({exc})', file=sys.stderr)
-        return None
+def agent_views(ev, cfg) -> list:
+    """One AgentView per close-up kind, each from the first scene that has one (closeup.pick_agents)."""
+    from flash_ros.map.roadmap import load_configured
+    isolated = bool(ev.settings['isolate'])
+    views, done, maps = [], set(), {}
+    for scene, wins in zip(ev.scenes, ev.windows, strict=True):
+        if len(wins) == 0:
+            continue
+        for pick in closeup.pick_agents(scene, np.unique(wins.vehicle), isolated=isolated):
+            if pick.kind in done:
+                continue
+            if scene.site not in maps:
+                maps[scene.site] = load_configured(cfg.map_path, scene.site, cfg.map_origin)
+            view = closeup.agent_view(scene, pick, cfg, isolated=isolated, roadmap=maps[scene.site])
+            view.scene, view.roadmap, view.start = scene.name, maps[scene.site], float(scene.frames[0].stamp)
+            views.append(view)
+            done.add(pick.kind)
+        if len(done) == len(closeup.KINDS):
+            break
+    order = {k: i for i, k in enumerate(closeup.KINDS)}
+    return sorted(views, key=lambda v: order[v.pick.kind])
 
 
 def _code_version() -> str:
@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
                              isolate=args.isolate, full_horizon=args.full_horizon, targets=args.targets,
                              jobs=args.jobs, recorded=recorded,
                              recorded_method=args.recorded_method,
-                             keep=busiest(args.scene_frame) if args.plots else None, progress=not args.quiet,
+                             progress=not args.quiet,
                              limits=_limits(args))
     except _input_errors() as exc:
         print(f'evaluate: {exc}', file=sys.stderr)
@@ -254,8 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
         Path(args.markdown).write_text(markdown(doc, args.title, command))
     if args.plots:
-        xlim = tuple(float(v) for v in args.scene_xlim.split(',')) if args.scene_xlim else None
-        write_plots(ev, doc, Path(args.plots), args.title, xlim)
+        write_plots(ev, doc, Path(args.plots), args.title, cfg)
     if not args.quiet:
         from flash_ros.evaluation.report import console
         print(console(doc))

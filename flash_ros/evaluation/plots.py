@@ -1,4 +1,4 @@
-"""PNG figures of an evaluation: RMSE against horizon, runtime breakdown, qualitative scenes.
+"""PNG figures of an evaluation: RMSE against horizon, runtime, reliability, agent close-ups, a lane change.
 
 Matplotlib with the Agg backend (no display on the build machine). Every figure says
 which data it shows, because the replica is simulated and the real sets are small.
@@ -13,8 +13,9 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
+
+from flash_ros.data.leaders import is_leader  # noqa: E402
 
 COLOURS = {'flash': '#1f77b4', 'cv': '#d62728', 'da': '#2ca02c'}
 #: Published RMSE (m) on the full real NGSIM files (BENCHMARK_PROTOCOL.md), for reference lines.
@@ -85,91 +86,181 @@ def plot_runtime(report: dict, path: str | Path, title: str = '') -> Path:
     return _save(fig, path)
 
 
-def lateral_acceleration(table: np.ndarray) -> np.ndarray:
-    """speed * d(yaw)/dt of each row of a prediction table ordered by (id, goal, t); 0 at a goal's first row."""
-    if table.size < 2:
-        return np.zeros(table.size)
-    same = (table['id'][1:] == table['id'][:-1]) & (table['goal'][1:] == table['goal'][:-1])
-    dyaw = np.angle(np.exp(1j * (table['yaw'][1:].astype(float) - table['yaw'][:-1])))
-    dt = np.maximum(table['t'][1:].astype(float) - table['t'][:-1], 1e-6)
-    lat = np.where(same, table['speed'][1:] * dyaw / dt, 0.0)
-    return np.r_[0.0, lat]
+GOAL_NAMES = {0: 'follow lane', 1: 'follow at offset', 2: 'change left', 3: 'change right', 4: 'enter', 5: 'exit'}
+GOAL_COLOURS = {0: '#1f77b4', 1: '#17becf', 2: '#d62728', 3: '#ff7f0e', 4: '#9467bd', 5: '#8c564b'}
+#: The close-up's window around the agent, in its own frame at the pictured time [m].
+VIEW_X = (-25.0, 170.0)
+VIEW_Y = (-10.0, 10.0)
 
 
-def plot_scene(frame, pred, truth: dict[int, np.ndarray], path: str | Path, *, roadmap=None, title: str = '',
-               xlim: tuple[float, float] | None = None, annotate_min: float = 0.02) -> Path:
-    """One prediction time: lanes, vehicles, every goal's trajectory coloured by lateral acceleration.
+def closeup_figure(views, roadmap=None, title: str = ''):
+    """One row per AgentView (closeup.agent_view): the road, neighbours, goals, 95 % ellipses, truth, posterior bars.
 
-    `frame`: the Frame at the prediction time; `pred`: its Predictions (table ordered by
-    id, goal, t); `truth`: id -> (k, 2) true future centre positions. Each goal's end is
-    annotated with its posterior probability (goals below `annotate_min` are drawn but
-    not labelled).
+    Everything is drawn in the agent's frame at the pictured time (x along its heading, y to its left),
+    the lateral axis stretched so that lanes read. Returns the Figure (not saved).
     """
-    objs = frame.objects
-    table = np.sort(pred.table, order=('id', 'goal', 't'))
-    if xlim is None:
-        xlim = (float(objs['x'].min()) - 20, float(objs['x'].max()) + 120)
-    else:  # only the vehicles inside the window, so that the picture stays readable
-        inside = (objs['x'] >= xlim[0]) & (objs['x'] <= xlim[1])
-        table = table[np.isin(table['id'], objs['id'][inside])]
-        truth = {k: v for k, v in truth.items() if k in set(objs['id'][inside].tolist())}
-    span_y = float(objs['y'].max() - objs['y'].min()) + 12.0
-    height = float(np.clip(14.0 * span_y / max(xlim[1] - xlim[0], 1.0) + 2.2, 4.0, 9.0))
-    fig, ax = plt.subplots(figsize=(16, height), dpi=110)
-    if roadmap is not None:
-        _draw_lanes(ax, roadmap, xlim)
-    for o in objs:
-        c, s = np.cos(o['yaw']), np.sin(o['yaw'])
-        half = np.array([[o['length'] / 2, o['width'] / 2]])
-        corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * half
-        rot = corners @ np.array([[c, s], [-s, c]]) + [o['x'], o['y']]
-        ax.add_patch(Polygon(rot, closed=True, fc='#bbbbbb', ec='k', lw=0.5, zorder=3))
-    lat = lateral_acceleration(table)
-    segs, vals = [], []
-    same = (table['id'][1:] == table['id'][:-1]) & (table['goal'][1:] == table['goal'][:-1])
-    pts = np.stack([table['x'], table['y']], axis=1)
-    segs = np.stack([pts[:-1][same], pts[1:][same]], axis=1)
-    vals = np.abs(lat[1:][same])
-    lc = LineCollection(segs, cmap='plasma', norm=plt.Normalize(0, max(2.0, float(np.percentile(vals, 99))
-                                                                        if vals.size else 2.0)),
-                        linewidths=1.4, zorder=4)
-    lc.set_array(vals)
-    ax.add_collection(lc)
-    cb = fig.colorbar(lc, ax=ax, fraction=0.025, pad=0.01)
-    cb.set_label('|lateral acceleration| [m/s$^2$]')
-    last = np.r_[~same, True]
-    for r in table[last]:
-        if r['probability'] >= annotate_min and xlim[0] <= r['x'] <= xlim[1]:
-            ax.annotate(f'{r["probability"]:.2f}', (r['x'], r['y']), fontsize=7, ha='left', va='center',
-                        color='#333333', zorder=6)
-    for tr in truth.values():
-        if len(tr):
-            ax.plot(tr[:, 0], tr[:, 1], '--', color='#00a000', lw=1.0, zorder=5)
-    ax.plot([], [], '--', color='#00a000', label='ground truth (5 s)')
-    ax.plot([], [], '-', color='#7b2a8f', label='predicted goal trajectories; labels = posterior')
-    ax.set_xlim(*xlim)
-    ax.set_aspect('equal')
-    ax.set_xlabel('x [m] (map frame, along travel)')
-    ax.set_ylabel('y [m]')
-    ax.legend(loc='upper left', bbox_to_anchor=(0.0, -0.12), ncol=2, fontsize=8, frameon=False)
-    shown = len(np.unique(table['id']))
-    ax.set_title(title + f'\n{shown} vehicles in view; every goal of each drawn, its end labelled with the posterior',
-                 fontsize=9)
-    return _save(fig, path)
+    from matplotlib.patches import Ellipse
+    n = len(views)
+    fig, axes = plt.subplots(n, 2, figsize=(13, 2.9 * n + 0.6), dpi=110, squeeze=False,
+                             gridspec_kw={'width_ratios': [5.2, 1.0]})
+    for (ax, bx), v in zip(axes, views, strict=True):
+        me = v.frame.objects[v.frame.objects['id'] == v.pick.vehicle][0]
+        to = _agent_frame(float(me['x']), float(me['y']), float(v.heading))
+        if roadmap is not None:
+            _draw_road(ax, roadmap, to, (float(me['x']), float(me['y'])))
+        for o in v.frame.objects:
+            oid = int(o['id'])
+            role = 'agent' if oid == v.pick.vehicle else 'front' if oid in v.front else \
+                'side' if oid in v.side else 'other'
+            box = _box(o, to)
+            if box is None:
+                continue
+            fc = {'agent': '#1f3b73', 'front': '#bcbd22', 'side': '#e377c2', 'other': '#d0d0d0'}[role]
+            ax.add_patch(Polygon(box, closed=True, fc=fc, ec='k', lw=0.5, zorder=3, gid=f'vehicle:{role}',
+                                 hatch='////' if is_leader([oid])[0] else None))
+            if role != 'other':
+                cx, cy = box.mean(axis=0)
+                ax.annotate(f'{float(np.hypot(o["vx"], o["vy"])):.1f}', (cx, cy),
+                            xytext=(0, -9 if role == 'agent' else 6), textcoords='offset points', ha='center',
+                            va='center', fontsize=6.5, zorder=7)
+        for goal, gtype, prob in v.goals:
+            rows = v.table[v.table['goal'] == goal]
+            px, py = to(rows['x'], rows['y'])
+            col = GOAL_COLOURS.get(gtype, 'k')
+            ax.plot(np.r_[0.0, px], np.r_[0.0, py], '-', color=col, lw=0.8 + 2.2 * prob, alpha=0.9, zorder=4,
+                    gid=f'goal:{goal}')
+            sec = np.flatnonzero(np.isclose(rows['t'] % 1.0, 0.0, atol=1e-3) & (rows['t'] > 0.5))
+            for i in sec:
+                w, h, ang = _ellipse(rows[i], to.yaw)
+                ax.add_patch(Ellipse((px[i], py[i]), w, h, angle=ang, fc=col, ec=col, alpha=0.12 + 0.25 * prob,
+                                     lw=0.6, zorder=4, gid=f'ellipse:{goal}'))
+        if len(v.truth):
+            tx, ty = to(v.truth[:, 0], v.truth[:, 1])
+            ax.plot(np.r_[0.0, tx], np.r_[0.0, ty], '--', color='#00a000', lw=1.3, zorder=6, gid='truth')
+            ax.plot(tx[9::10], ty[9::10], 'o', color='#00a000', ms=3, zorder=6)
+        ax.set_xlim(VIEW_X[0], _reach(v, to))
+        ax.set_ylim(*VIEW_Y)
+        ax.set_xlabel('along the heading [m]', fontsize=8)
+        ax.set_ylabel('across [m] (stretched)', fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.set_title(f'{v.pick.kind}: vehicle {v.pick.vehicle}, {len(v.goals)} goals, '
+                     f'{len(v.front)} front and {len(v.side)} side agents shaped it', fontsize=9, loc='left')
+        labels = [GOAL_NAMES.get(t, str(t)) for _, t, _ in v.goals]
+        probs = [p for _, _, p in v.goals]
+        y = np.arange(len(v.goals))[::-1]
+        bx.barh(y, probs, color=[GOAL_COLOURS.get(t, 'k') for _, t, _ in v.goals], gid='posterior')
+        for yi, p in zip(y, probs, strict=True):
+            bx.annotate(f'{p:.2f}', (min(p, 1.0), yi), xytext=(3, 0), textcoords='offset points', va='center',
+                        fontsize=7)
+        bx.set_yticks(y, labels, fontsize=7)
+        bx.set_xlim(0, 1.25)
+        bx.set_xticks([0, 0.5, 1])
+        bx.tick_params(labelsize=7)
+        bx.set_title('posterior', fontsize=8)
+    handles = [plt.Line2D([], [], color='#00a000', ls='--', label='truth (dots every 1 s)'),
+               plt.Line2D([], [], color='#1f77b4', label='a goal\'s trajectory (width: posterior), '
+                          '95 % ellipses at 1-5 s'),
+               Polygon([[0, 0]], fc='#1f3b73', label='the agent'),
+               Polygon([[0, 0]], fc='#bcbd22', label='front agents it saw'),
+               Polygon([[0, 0]], fc='#e377c2', label='side agents it saw'),
+               Polygon([[0, 0]], fc='#d0d0d0', label='other vehicles (numbers: speed [m/s])'),
+               Polygon([[0, 0]], fc='w', ec='k', hatch='////', label='leader reconstructed from Space_Headway')]
+    fig.legend(handles=handles, loc='lower center', ncol=4, fontsize=7.5, frameon=False)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0, 0.05 + 0.1 / n, 1, 0.97))
+    return fig
 
 
-def _draw_lanes(ax, roadmap, xlim) -> None:
-    for lane in roadmap.lanes:
-        c = np.asarray(lane.centre, float)
-        if c.size == 0 or c[:, 0].max() < xlim[0] - 50 or c[:, 0].min() > xlim[1] + 50:
+def posterior_figure(view, title: str = ''):
+    """The posterior of each goal type of one lane changer against time, the lane crossing marked (Figure)."""
+    fig, ax = plt.subplots(figsize=(8.5, 3.6), dpi=110)
+    cross = (view.pick.cross - view.pick.pos) * 0.1  # the crossing relative to the pictured time [s]
+    t = view.times - cross
+    for k in range(view.by_type.shape[1]):
+        p = view.by_type[:, k]
+        if p.max() < 0.01:
             continue
-        d = np.gradient(c, axis=0)
-        n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-        w = np.broadcast_to(np.asarray(lane.width, float), (c.shape[0],))[:, None] / 2
-        for side in (1, -1):
-            b = c + side * n * w
-            ax.plot(b[:, 0], b[:, 1], color='#888888', lw=0.6, zorder=1)
-        ax.plot(c[:, 0], c[:, 1], color='#dddddd', lw=0.5, ls=(0, (4, 6)), zorder=1)
+        ax.plot(t, p, '-', color=GOAL_COLOURS.get(k, 'k'), lw=1.6, label=GOAL_NAMES.get(k, str(k)), gid=f'type:{k}')
+    ax.axvline(0.0, color='k', ls='--', lw=1, gid='crossing')
+    ax.annotate('front centre crosses\nthe lane line', (0.0, 0.5), xytext=(4, 0), textcoords='offset points',
+                fontsize=7, va='center')
+    ax.axvline(-cross, color='grey', ls=':', lw=1)
+    ax.set_xlabel('time relative to the lane crossing [s]')
+    ax.set_ylabel('posterior (sum over goals of a type)')
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc='upper left', bbox_to_anchor=(1.01, 1.0))
+    ax.set_title(title or f'vehicle {view.pick.vehicle}: posterior over time (dotted: the close-up\'s time)',
+                 fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+class _agent_frame:
+    """Map frame -> the agent's frame (origin at its centre, x along its heading)."""
+
+    def __init__(self, x0: float, y0: float, yaw: float):
+        self.x0, self.y0, self.yaw = x0, y0, yaw
+        self.c, self.s = np.cos(yaw), np.sin(yaw)
+
+    def __call__(self, x, y):
+        dx, dy = np.asarray(x, float) - self.x0, np.asarray(y, float) - self.y0
+        return dx * self.c + dy * self.s, -dx * self.s + dy * self.c
+
+
+def _reach(view, to) -> float:
+    """Right end of the close-up [m]: past the farthest trajectory point and truth, within VIEW_X."""
+    x, _ = to(view.table['x'], view.table['y'])
+    far = float(np.max(x)) if x.size else 0.0
+    if len(view.truth):
+        far = max(far, float(np.max(to(view.truth[:, 0], view.truth[:, 1])[0])))
+    return float(np.clip(far + 15.0, 60.0, VIEW_X[1]))
+
+
+def _box(o, to) -> np.ndarray | None:
+    c, s = np.cos(o['yaw']), np.sin(o['yaw'])
+    corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * np.array([[o['length'] / 2, o['width'] / 2]])
+    xy = corners @ np.array([[c, s], [-s, c]]) + [o['x'], o['y']]
+    bx, by = to(xy[:, 0], xy[:, 1])
+    if bx.max() < VIEW_X[0] or bx.min() > VIEW_X[1] or by.max() < VIEW_Y[0] or by.min() > VIEW_Y[1]:
+        return None
+    return np.stack([bx, by], axis=1)
+
+
+def _ellipse(row, yaw: float) -> tuple[float, float, float]:
+    """Width, height and angle [deg] of the 95 % ellipse of a row's covariance, in the agent's frame."""
+    from flash_ros.evaluation.closeup import CHI2_95
+    cov = np.array([[row['cov_xx'], row['cov_xy']], [row['cov_xy'], row['cov_yy']]], float)
+    vals, vecs = np.linalg.eigh(cov)
+    vals = np.maximum(vals, 0.0)
+    ang = np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1]) - yaw)
+    return 2 * np.sqrt(CHI2_95 * vals[1]), 2 * np.sqrt(CHI2_95 * vals[0]), float(ang)
+
+
+def _draw_road(ax, roadmap, to, centre: tuple[float, float]) -> None:
+    """Lane edges (grey) and centre lines (dashed) of the lanes near the agent."""
+    reach = VIEW_X[1] - VIEW_X[0] + 50.0
+    for lane in roadmap.lanes:
+        cx, cy = roadmap.to_map(lane.centre[:, 0], lane.centre[:, 1])
+        if np.min(np.hypot(cx - centre[0], cy - centre[1])) > reach + lane.length:
+            continue
+        w = float(np.max(lane.width))
+        for off, style in ((0.0, dict(color='#e0e0e0', lw=0.6, ls=(0, (4, 6)))),
+                           (w / 2, dict(color='#888888', lw=0.7)), (-w / 2, dict(color='#888888', lw=0.7))):
+            p, _ = roadmap.centreline(lane.index, offset=off, spacing=2.0)
+            mx, my = roadmap.to_map(p[:, 0], p[:, 1])
+            x, y = to(mx, my)
+            inside = (x > VIEW_X[0] - 5) & (x < VIEW_X[1] + 5) & (np.abs(y) < VIEW_Y[1] + 5)
+            if inside.sum() > 1:
+                ax.plot(np.where(inside, x, np.nan), np.where(inside, y, np.nan), zorder=1, gid='lane', **style)
 
 
 def _save(fig, path) -> Path:
