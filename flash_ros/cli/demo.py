@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     if args.seconds:
         t0, t1 = densest(bag, args.seconds)
-        source, bag = bag, args.out / 'input'
+        bag = args.out / f'{source.name}_densest_{args.seconds:g}s'
         n = cut_bag(source, bag, t0, t1)
         print(f'demo: the densest {n / 10:.0f} s of {source} ({(t1 - t0) / 1e9:.1f} s from log time '
               f'{t0 / 1e9:.1f}) -> {bag}', flush=True)

@@ -185,7 +185,7 @@ def posterior_figure(view, title: str = ''):
     ax.annotate('front centre crosses\nthe lane line', (0.0, 0.5), xytext=(4, 0), textcoords='offset points',
                 fontsize=7, va='center')
     ax.axvline(-cross, color='grey', ls=':', lw=1)
-    ax.set_xlabel('time relative to the lane crossing [s]')
+    ax.set_xlabel('time relative to the lane crossing [s] (after it, "follow lane" is the new lane)')
     ax.set_ylabel('posterior (sum over goals of a type)')
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
