@@ -2,7 +2,7 @@
 
     python -m flash_ros.cli.eval_profiles --replica data/replica \\
         --us101 ../shared/ngsim/us101/us101_subset_0750am-0805am.csv.gz \\
-        --report docs/profiles_results.md --img docs/img
+        --report out/profiles_results.md --img docs/img
 
 Writes one Markdown report (the analogues of the paper's Figure 3 and Tables II-III)
 and PNGs. Samples come from the same cache as `train` (same strides).
