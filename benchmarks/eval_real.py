@@ -10,8 +10,7 @@ Runs `evaluate` (protocol mode) on
   (`--targets ego`; positions smoothed at the source);
 writes each JSON (and its plots, plots_<set>/) under --out and prints one Markdown table (RMSE of the most
 likely trajectory at 1-5 s and RMSE@5s / CV@5s). CV is the wire velocity = the last-frame difference of the
-recorded positions, i.e. the textbook CV (docs/evaluation.md). The README's picture is
-plots_us101_leaders/eval_rmse.png.
+recorded positions, i.e. the textbook CV (docs/evaluation.md).
 """
 
 from __future__ import annotations
