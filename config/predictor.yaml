@@ -55,3 +55,11 @@
       max_front: 3
       max_side: 3
       min_front_gap: -1.0
+    gates:                  # plausibility gates at the door (docs/node.md, "Gates")
+      max_speed: 90.0       # m/s: |v| above is rejected; jumps needing more start a fresh track
+      max_accel: 30.0       # m/s^2: a history fit needing more starts a fresh track
+      max_length: 40.0      # m: length in (0, max_length]
+      max_width: 6.0        # m: width in (0, max_width]
+      map_margin: 200.0     # m: positions farther outside the map extent are rejected
+      jump_margin: 5.0      # m: slack of the jump test
+      max_objects: 1000     # rows per frame; beyond: the nearest to the map kept, the rest counted

@@ -81,6 +81,26 @@ class FeatureConfig:
 
 
 @dataclass
+class GateConfig:
+    """Plausibility gates at the predictor's door (flash_ros.core.gates, docs/node.md "Gates")."""
+
+    max_speed: float = _f(90.0, 1.0, 200.0, 'reject a row with |(vx, vy)| above this [m/s] (324 km/h: no road '
+                          'vehicle); also the speed a jump from the last sample may need before a fresh track')
+    max_accel: float = _f(30.0, 1.0, 200.0, 'an agent whose history fit needs |a| above this [m/s^2] (3 g: no '
+                          'road vehicle) starts a fresh track')
+    max_length: float = _f(40.0, 1.0, 200.0, 'reject a row with length outside (0, max_length] [m] (longest '
+                           'road trains are about 40 m)')
+    max_width: float = _f(6.0, 0.5, 50.0, 'reject a row with width outside (0, max_width] [m] (oversize loads)')
+    map_margin: float = _f(200.0, 0.0, 100000.0, 'reject a row farther than this outside the map extent [m] '
+                           '(objects about to enter the map are kept: they get the CV fallback)')
+    jump_margin: float = _f(5.0, 0.0, 1000.0, 'slack of the jump test [m]: a row farther from the agent\'s last '
+                            'sample than max_speed * dt + jump_margin starts a fresh track (tracker noise, '
+                            'a repeated stamp)')
+    max_objects: int = _f(1000, 1, 1000000, 'rows kept per frame; beyond it the nearest to the map extent are '
+                          'kept and the rest counted (bounds memory and time, docs/node.md)')
+
+
+@dataclass
 class PredictorConfig:
     """Everything `Predictor` needs; `site` picks a bundled map unless `map_path` is set."""
 
@@ -97,6 +117,7 @@ class PredictorConfig:
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     goals: GoalConfig = field(default_factory=GoalConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
+    gates: GateConfig = field(default_factory=GateConfig)
 
 
 #: Parameters of the ROS node only (transport), ignored by the ROS-free core.

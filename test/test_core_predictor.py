@@ -52,12 +52,16 @@ def test_empty_frames_and_off_map_agents(flash):
     flash.reset()
     out = flash.step(Frame(0.0, empty_objects(0)))
     assert out.table.size == 0
-    # far away from the map: the CV fallback, probability 1
-    out = flash.step(Frame(0.1, objects([7], 1e5, 1e5, 10.0)))
+    # off the map's lanes but within the gates' margin of its extent: the CV fallback, probability 1
+    x0, y0 = flash.roadmap.bounds[1] + 0.5 * flash.cfg.gates.map_margin
+    out = flash.step(Frame(0.1, objects([7], x0, y0, 10.0)))
     check_contract(out, flash.cfg)
     assert flash.last_fallback == 1
     assert (out.table['goal'] == CV_GOAL_ID).all() and (out.table['probability'] == 1.0).all()
-    np.testing.assert_allclose(out.table['x'][-1], 1e5 + 50.0, rtol=1e-6)
+    np.testing.assert_allclose(out.table['x'][-1], x0 + 50.0, rtol=1e-6)
+    # far beyond it (100 km): rejected at the door and counted, not predicted
+    out = flash.step(Frame(0.2, objects([7, 8], [x0 + 0.1, 1e5], [y0, 1e5], 10.0)))
+    assert set(out.table['id'].tolist()) == {7} and flash.last_gates['off_extent'] == 1
 
 
 def test_on_map_agent_gets_goals_and_bad_rows_are_dropped(flash):

@@ -19,6 +19,12 @@ a causal fit of it, history.py), and per (agent, goal) pair its posterior and th
 first seconds of its last trajectory, against which the next observation is scored at
 the actual elapsed time. Agents unseen for `cfg.drop_after` are forgotten; time going
 backwards or a gap over `cfg.max_gap` resets everything (`last_reset` says why).
+
+Bad input (docs/node.md, "Gates"): every frame first goes through `gates.admit` (rejected rows are
+counted by reason in `last_gates`; their ids keep their old state, as if the row were absent); an
+admitted row whose motion from the agent's history is impossible starts a fresh track for its id
+(`gates.implausible_motion`, counted); after inference a pair with any non-finite number is
+dropped (`last_dropped`) and an agent left with no pair gets the CV fallback (`last_guarded`).
 """
 
 from __future__ import annotations
@@ -29,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core import history, inference
-from flash_ros.core.frame import PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
+from flash_ros.core import gates, history, inference
+from flash_ros.core.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
 from flash_ros.core.trajectory import Trajectories, rollout, straight_rollout, time_grid
 
 #: Goal id of the single baseline goal (CV/DA, and the Flash fallback off the map).
@@ -169,6 +175,8 @@ class Predictor:
         self._out_runs = None if regular else _runs(i0)
         self._out_wa, self._out_wb = 1.0 - w, w
         self._out_tiled = (np.zeros(0), np.zeros(0))
+        #: (lo, hi) corners of the map in its local frame for the position gate; None = no map
+        self._extent = None if self.roadmap is None else tuple(np.asarray(b, np.float64) for b in self.roadmap.bounds)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -182,6 +190,9 @@ class Predictor:
         self.last_agents: AgentState | None = None
         self.last_heading_off = 0
         self.last_dropped = 0
+        self.last_guarded = 0
+        self.last_gates = gates.empty_counts()
+        self.last_objects = np.zeros(0, OBJECT_DTYPE)
         self.last_trajectories = (np.zeros(0, np.uint64), Trajectories.empty(self._t))
 
     @property
@@ -214,8 +225,11 @@ class Predictor:
             elif stamp - last > self.cfg.max_gap:
                 self.reset()
                 self.last_reset = f'gap of {stamp - last:.3f} s > max_gap {self.cfg.max_gap}'
-        objs = self._clean(frame.objects)
+        objs, self.last_gates = gates.admit(frame.objects, self.cfg.gates, self._extent, self._origin)
+        #: the admitted rows of the last frame (sorted by id, yaw wrapped)
+        self.last_objects = objs
         self._forget(stamp)
+        self._fresh_tracks(objs, stamp)
         agents = self._observe(objs, stamp)
         #: AgentState of the last frame (sorted by id): the start state every prediction began from; the node's
         #: typed output reports its speed, accel and lane
@@ -236,6 +250,8 @@ class Predictor:
         # the bias: the paper's |lateral acceleration|, or (default) what a goal demands beyond following the road
         lat = traj.max_abs_lat_acc if self.cfg.trajectory.paper_exact else traj.max_excess_lat_acc
         prob, renew = self._infer(keys, goal_agent, agents, stamp, lat)
+        keys, goal_agent, goal_id, goal_type, prob, renew, traj = self._guard(
+            agents, keys, goal_agent, goal_id, goal_type, prob, renew, traj)
         table = self._table(agents, goal_agent, goal_id, goal_type, prob, traj)
         self._remember(keys, prob, traj, renew, stamp, agents)
         self._stamp = stamp
@@ -250,21 +266,36 @@ class Predictor:
         return Predictions(stamp=stamp, table=table, frame_id=frame.frame_id, timings_ms=timings)
 
     # ------------------------------------------------------------------ parts
-    @staticmethod
-    def _clean(objects: np.ndarray) -> np.ndarray:
-        """Finite rows only, one per id (the first), sorted by id."""
-        objs = np.asarray(objects)
-        if objs.size == 0:
-            return objs.reshape(0)
-        finite = np.ones(objs.size, bool)
-        for k in ('x', 'y', 'yaw', 'vx', 'vy', 'length', 'width'):
-            finite &= np.isfinite(objs[k])
-        objs = objs[finite] if not finite.all() else objs.copy()
+    def _fresh_tracks(self, objs: np.ndarray, stamp: float) -> None:
+        """Forget the state of every id whose admitted row cannot continue its history (gates.implausible_motion):
+        the row then starts a fresh track, as a new agent would."""
+        a = self._agents
         ids = objs['id']
-        if ids.size > 1 and not (ids[1:] > ids[:-1]).all():  # the usual frame is already sorted and unique
-            _, first = np.unique(ids, return_index=True)
-            objs = objs[np.sort(first)][np.argsort(ids[np.sort(first)], kind='stable')]
-        return objs
+        self.last_gates['fresh_jump'] = self.last_gates['fresh_accel'] = 0
+        if not len(a.ids) or not ids.size:
+            return
+        pos = np.minimum(np.searchsorted(a.ids, ids), len(a.ids) - 1)
+        seen = np.flatnonzero(a.ids[pos] == ids)
+        if not seen.size:
+            return
+        src = pos[seen]
+        x = objs['x'][seen].astype(np.float64) - self._origin[0]
+        y = objs['y'][seen].astype(np.float64) - self._origin[1]
+        # the history the row would join (the oldest sample leaves; a repeated stamp replaces the newest)
+        ht, hx, hy = a.ht[src], a.hx[src], a.hy[src]
+        same = (ht[:, -1] == stamp)[:, None]
+        jt, jx, jy = (np.where(same, h, np.roll(h, -1, axis=1)) for h in (ht, hx, hy))
+        jt[:, -1], jx[:, -1], jy[:, -1] = stamp, x, y
+        ax, ay, n_used = history.fit_acceleration(jt, jx, jy, stamp, history.ACCEL_SPAN)
+        fitted = np.where(n_used >= history.MIN_FIT_POINTS, np.hypot(ax, ay), 0.0)
+        jump, accel = gates.implausible_motion(ht, hx, hy, stamp, x, y, self.cfg.gates, fitted)
+        self.last_gates['fresh_jump'] = int(jump.sum())
+        self.last_gates['fresh_accel'] = int(accel.sum())
+        fresh = jump | accel
+        if fresh.any():
+            gone = a.ids[src[fresh]]
+            self._agents = a.take(~np.isin(a.ids, gone))
+            self._pairs = self._pairs.take(~np.isin(inference.key_agent(self._pairs.keys), gone))
 
     def _forget(self, stamp: float) -> None:
         """Drop agents unseen for longer than drop_after, with their pairs."""
@@ -409,6 +440,40 @@ class Predictor:
         # twice at the same stamp keeps the trajectories its next observation must be compared with)
         return post, ~matched | scored_agent
 
+    def _guard(self, agents: AgentState, keys, goal_agent, goal_id, goal_type, prob, renew, traj: Trajectories):
+        """The output guard: a pair with any non-finite number (trajectory or posterior) is dropped and counted
+        (`last_dropped`); an agent left with no pair gets the CV fallback with probability 1 (`last_guarded`; its
+        CV mode marks it as off the map in the typed output), or, if even that is not finite, no prediction."""
+        ok = _finite_rows(traj) & np.isfinite(prob)
+        self.last_guarded = 0
+        if ok.all():
+            return keys, goal_agent, goal_id, goal_type, prob, renew, traj
+        self.last_dropped += int((~ok).sum())
+        keys, goal_agent, goal_id, goal_type, prob, renew = (v[ok] for v in (keys, goal_agent, goal_id, goal_type,
+                                                                            prob, renew))
+        traj = traj.take(ok)
+        left = np.ones(len(agents), bool)
+        left[goal_agent] = False
+        idx = np.flatnonzero(left)
+        if idx.size:
+            cv = self._baseline(agents.take(idx))
+            fine = _finite_rows(cv)
+            idx, cv = idx[fine], cv.take(fine)
+            self.last_guarded = int(idx.size)
+            traj = Trajectories.concatenate([traj, cv])
+            cv_goal = np.full(idx.size, CV_GOAL_ID, np.uint32)
+            keys = np.concatenate([keys, inference.pair_keys(agents.id[idx], cv_goal)])
+            goal_agent = np.concatenate([goal_agent, idx])
+            goal_id = np.concatenate([goal_id, cv_goal])
+            goal_type = np.concatenate([goal_type, np.full(idx.size, GoalType.FOLLOW_LANE, np.uint8)])
+            prob = np.concatenate([prob, np.ones(idx.size)])
+            renew = np.concatenate([renew, np.ones(idx.size, bool)])
+            order = np.argsort(keys, kind='stable')
+            keys, goal_agent, goal_id, goal_type, prob, renew = (v[order] for v in (keys, goal_agent, goal_id,
+                                                                                    goal_type, prob, renew))
+            traj = traj.take(order)
+        return keys, goal_agent, goal_id, goal_type, prob, renew, traj
+
     def _table(self, agents: AgentState, goal_agent, goal_id, goal_type, prob, traj: Trajectories) -> np.ndarray:
         """PREDICTION_DTYPE rows, ordered by (id, goal, t): trajectories sampled at the output times."""
         m, k = len(goal_agent), self._t_out.size
@@ -469,7 +534,7 @@ class Predictor:
             rows = np.flatnonzero(~renew)
             for k in _Pairs.FIELDS[2:]:
                 getattr(new, k)[rows] = getattr(old, k)[pos]
-        # pairs of agents not in this frame (the frame's ids are sorted by `_clean`: a searchsorted membership test)
+        # pairs of agents not in this frame (the frame's ids are sorted by `gates.admit`: a searchsorted test)
         if old.keys.size:
             old_agent = inference.key_agent(old.keys)
             ids = agents.id
