@@ -192,6 +192,7 @@ def test_stale_frames_rejected_by_max_input_age(node_app):
     app = node_app['table']
     objs = np.zeros(3, OBJECT_DTYPE)
     objs['id'], objs['x'], objs['vx'] = [1, 2, 3], [0.0, 10.0, 20.0], 5.0
+    objs['length'], objs['width'] = 4.5, 1.8  # a 0 x 0 m object is rejected by the gates
     app.max_input_age = 0.5
     try:
         before = (app.counters.rejected_stale, app.counters.answered)

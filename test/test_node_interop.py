@@ -135,7 +135,7 @@ def test_diagnostics_levels(session, frames):
     since = len(probe.diagnostics)
     f = frames[14]
     far = f.objects.copy()
-    far['y'] += 2000.0
+    far['y'] += 150.0  # off every lane, but within the gates' map_margin (farther rows are rejected at the door)
     probe.send(codec.encode_objects(Frame(f.stamp, far, f.frame_id)))
     lv = _wait_levels(probe, since, lambda lv: lv['agents off the map'] == diagnostics.ERROR, 5, 'agents off the map')
     assert lv['input'] == diagnostics.OK

@@ -32,7 +32,7 @@ def predicted():
     pred = Predictor(PredictorConfig(site='i80'))
     for f in frames[:15]:
         objs = f.objects.copy()
-        objs['y'][:3] += 500.0  # far from every lane: the CV fallback
+        objs['y'][:3] += 150.0  # far from every lane (within the gates' map_margin): the CV fallback
         out = pred.step(Frame(f.stamp, objs, f.frame_id))
     return out, pred.last_agents, objs, pred
 
@@ -97,6 +97,7 @@ def test_predicted_agents_edge_cases_decode():
     objs['id'] = [7, 3]
     objs['x'] = [1e6 + 0.123456789, 2.0]
     objs['vx'] = 10.0
+    objs['length'], objs['width'] = 4.5, 1.8  # a 0 x 0 m object is rejected by the gates
     for fid in ('m', 'ma', 'map', 'mapx', 'odom_frame_x'):
         out = pred.step(Frame(1.0, objs, fid))
         raw = typed.encode_predicted_agents(out, pred.last_agents, objs, header_stamp=(1, 0), steps=50, output_dt=0.1,
@@ -116,6 +117,7 @@ def test_predicted_agents_read_by_rosbags_from_the_msg_text():
     pred = Predictor(PredictorConfig(method='cv'))
     objs = np.zeros(3, OBJECT_DTYPE)
     objs['id'], objs['x'], objs['vx'] = [1, 2, 3], [0.0, 10.0, 20.0], 5.0
+    objs['length'], objs['width'] = 4.5, 1.8  # a 0 x 0 m object is rejected by the gates
     out = pred.step(Frame(2.0, objs))
     raw = typed.encode_predicted_agents(out, pred.last_agents, objs, header_stamp=(2, 0), steps=50, output_dt=0.1)
     msg = store.deserialize_cdr(raw, typed.PREDICTED_AGENTS)

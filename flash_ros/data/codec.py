@@ -228,7 +228,12 @@ def _convert(view: np.ndarray, target: np.dtype, required: tuple[str, ...], defa
             src = view[name]
             if want.kind in 'ui' and src.dtype.kind == 'f':
                 raise CodecError(f'{what}: field {name!r} must be an integer type, got {src.dtype.name}')
-            out[name] = src  # numpy casts (byte order, width); negative ids are dropped by _clean
+            if want.kind == 'f' and src.dtype.itemsize > want.itemsize:
+                # a float64 beyond float32's range becomes inf here and is then dropped (counted) by _clean
+                with np.errstate(over='ignore', invalid='ignore'):
+                    out[name] = src
+            else:
+                out[name] = src  # numpy casts (byte order, width); negative ids are dropped by _clean
         else:
             out[name] = defaults.get(name, 0)
     return out

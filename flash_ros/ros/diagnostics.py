@@ -12,6 +12,8 @@ starts a new window. Thresholds (docs/node.md, "Diagnostics"):
 | rejected frames | none | some | every received frame |
 | agents off the map (CV fallback) | <= 10 % of the agents | more | every agent (>= 1) |
 | queue drops (input_queue: latest) | none | some | more than half of the frames |
+| input rows (rejected by the decoder or the gates, by reason; fresh tracks) | none | some | every row |
+| output guard (non-finite modes dropped, agents given the CV fallback) | none | some | - |
 
 The cycle is the median spacing of the input stamps in the window (10 Hz = 0.1 s if unknown).
 """
@@ -45,6 +47,11 @@ class Window:
     dropped: int = 0  # frames dropped by the queue policy
     agents: int = 0  # agents predicted (sum over frames)
     off_map: int = 0  # of which off the map (CV fallback)
+    rows: int = 0  # object rows received in answered frames
+    rows_rejected: Counter = field(default_factory=Counter)  # reason -> rows dropped (decoder and gates)
+    fresh_tracks: int = 0  # admitted rows that started a fresh track (impossible motion)
+    modes_dropped: int = 0  # (agent, goal) pairs dropped by the output guard (non-finite)
+    guarded: int = 0  # agents given the CV fallback by the output guard
 
 
 @dataclass
@@ -101,6 +108,16 @@ def grade(w: Window) -> list[Status]:
     level = OK if w.dropped == 0 else ERROR if w.dropped > DROP_ERROR * max(w.arrived, 1) else WARN
     out.append(Status('queue drops', level, f'{w.dropped} of {w.arrived} frames dropped by input_queue',
                       {'dropped': str(w.dropped), 'arrived': str(w.arrived)}))
+    n_rows = sum(w.rows_rejected.values())
+    level = OK if n_rows == 0 and w.fresh_tracks == 0 else ERROR if w.rows and n_rows >= w.rows else WARN
+    reasons = ', '.join(f'{k}: {v}' for k, v in sorted(w.rows_rejected.items()) if v) or 'none'
+    out.append(Status('input rows', level, f'{n_rows} of {w.rows} object rows rejected ({reasons}), '
+                      f'{w.fresh_tracks} fresh tracks', {k: str(v) for k, v in sorted(w.rows_rejected.items())}
+                      | {'rows': str(w.rows), 'fresh_tracks': str(w.fresh_tracks)}))
+    level = OK if w.modes_dropped == 0 and w.guarded == 0 else WARN
+    out.append(Status('output guard', level, f'{w.modes_dropped} non-finite modes dropped, {w.guarded} agents given '
+                      f'the constant-velocity fallback', {'modes_dropped': str(w.modes_dropped),
+                                                          'guarded': str(w.guarded)}))
     return out
 
 

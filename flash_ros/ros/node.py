@@ -205,6 +205,19 @@ class Counters:
     rows_nonfinite: int = 0  # ... rows with NaN / inf
     rows_duplicate: int = 0  # ... rows repeating an id already in the frame (the first is kept)
     rows_not_predicted: int = 0  # ... Autoware objects of a class that is not predicted (pedestrian, unknown)
+    rows_gated: int = 0  # object rows rejected by the predictor's gates (the sum of the gate_* reasons)
+    gate_nonfinite: int = 0  # ... a NaN / inf the decoder let through (other input paths)
+    gate_off_extent: int = 0  # ... position beyond the map's extent plus gates.map_margin
+    gate_speed: int = 0  # ... |v| over gates.max_speed
+    gate_size: int = 0  # ... length or width outside (0, gates.max_length] / (0, gates.max_width]
+    gate_class: int = 0  # ... an object class the predictor does not know
+    gate_duplicate: int = 0  # ... an id repeated in the frame (the first is kept)
+    gate_over_capacity: int = 0  # ... beyond gates.max_objects (the nearest to the map are kept)
+    fresh_tracks: int = 0  # admitted rows that started a fresh track (fresh_jump + fresh_accel)
+    fresh_jump: int = 0  # ... jump from the last sample needs more than gates.max_speed
+    fresh_accel: int = 0  # ... the history fit needs more than gates.max_accel
+    modes_dropped: int = 0  # (agent, goal) modes with a non-finite number, dropped by the output guard
+    agents_guarded: int = 0  # agents left with no mode by the guard: given the CV fallback (flagged off_map)
     off_map: int = 0  # agent-frames that got the CV fallback (off the map)
     time_backwards: int = 0  # frames stamped earlier than the previous one
     repeated_stamps: int = 0  # frames with the previous frame's stamp (answered, no reset)
@@ -569,6 +582,7 @@ class PredictorNode:
         for pub, data in outputs:
             pub.publish(data)
         c.answered += 1
+        gated = self._count_gates(stats, frame.stamp)
         off = int(getattr(self.predictor, 'last_fallback', 0)) if self.cfg.method == 'flash' else 0
         c.off_map += off
         reason = getattr(self.predictor, 'last_reset', '')
@@ -586,6 +600,14 @@ class PredictorNode:
             w.stamps.append(frame.stamp)
             w.agents += int(frame.objects.size)
             w.off_map += off
+            w.rows += int(stats.get('received', frame.objects.size))
+            for reason in ('nonfinite', 'duplicates', 'bad_id', 'not_predicted'):
+                w.rows_rejected[f'decoder_{reason}'] += int(stats.get(reason, 0))
+            for reason, n in gated.items():
+                w.rows_rejected[reason] += n
+            w.fresh_tracks += int(self.predictor.last_gates['fresh_jump'] + self.predictor.last_gates['fresh_accel'])
+            w.modes_dropped += int(self.predictor.last_dropped)
+            w.guarded += int(self.predictor.last_guarded)
         if abs(age_ms) > AGE_WARNING * 1e3:
             self.log.warning(f'input stamps are {age_ms / 1e3:.1f} s from the node clock: replaying a bag? '
                              f'run with use_sim_time:=true and `replay --clock`', throttle_duration_sec=60.0)
@@ -595,13 +617,38 @@ class PredictorNode:
         self._publish_counters()
         return True
 
+    def _count_gates(self, stats: dict[str, int], stamp: float) -> dict[str, int]:
+        """Add the predictor's gate and guard counts of the last step to the counters; {gate_<reason>: rows}."""
+        from flash_ros.core import gates
+
+        c, p = self.counters, self.predictor
+        out = {}
+        for reason in gates.REASONS:
+            n = int(p.last_gates[reason])
+            out[f'gate_{reason}'] = n
+            setattr(c, f'gate_{reason}', getattr(c, f'gate_{reason}') + n)
+        c.rows_gated += sum(out.values())
+        c.fresh_jump += int(p.last_gates['fresh_jump'])
+        c.fresh_accel += int(p.last_gates['fresh_accel'])
+        c.fresh_tracks = c.fresh_jump + c.fresh_accel
+        c.modes_dropped += int(p.last_dropped)
+        c.agents_guarded += int(p.last_guarded)
+        parts = [f'{n} {r[5:]}' for r, n in out.items() if n]
+        parts += [f'{p.last_gates[r]} {r}' for r in gates.FRESH_REASONS if p.last_gates[r]]
+        parts += [f'{n} {what}' for n, what in ((p.last_dropped, 'non-finite modes dropped'),
+                                                 (p.last_guarded, 'agents given the CV fallback by the guard')) if n]
+        if parts:
+            self.log.warning(f'stamp {stamp:.3f}: {", ".join(parts)} (of {stats.get("received", "?")} rows; '
+                             f'docs/node.md, "Gates")', throttle_duration_sec=LOG_THROTTLE)
+        return out
+
     def _encode(self, pred, frame, stamp: tuple[int, int]) -> list[tuple[Any, bytes]]:
         """The enabled outputs of one frame as (publisher, CDR bytes); all encoded before any is published."""
         out = []
         steps = self.typed.steps_of(pred.table)
         if self.publish_objects:
             out.append((self.pub_objects, self.typed.encode_predicted_agents(
-                pred, self.predictor.last_agents, frame.objects, header_stamp=stamp, steps=steps,
+                pred, self.predictor.last_agents, self.predictor.last_objects, header_stamp=stamp, steps=steps,
                 output_dt=self.cfg.output_dt, fallback_off_map=self.cfg.method == 'flash')))
         if self.publish_table:
             out.append((self.pub_predictions, self.codec.encode_predictions(pred, header_stamp=stamp)))
