@@ -119,7 +119,8 @@ class NodeProcess:
 class Probe:
     """An rclpy node in the test process: publishes raw object tables and records the predictor's topics."""
 
-    def __init__(self, markers: bool = False, name: str = 'probe') -> None:
+    def __init__(self, markers: bool = False, name: str = 'probe', input_class: type | None = None) -> None:
+        """`input_class`: the message class published on the node's input (default PointCloud2)."""
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -140,7 +141,7 @@ class Probe:
         self.processing: list[float] = []
         self.age: list[float] = []
         self.counters: dict = {}
-        self.pub = self.node.create_publisher(PointCloud2, INPUT, reliable)
+        self.pub = self.node.create_publisher(input_class or PointCloud2, INPUT, reliable)
         self.node.create_subscription(PointCloud2, PREDICTIONS, self._append(self.predictions), reliable, raw=True)
         self.node.create_subscription(Float64, PROCESSING, lambda m: self._add(self.processing, m.data), reliable)
         self.node.create_subscription(Float64, AGE, lambda m: self._add(self.age, m.data), reliable)
@@ -229,8 +230,8 @@ def autoware_env() -> dict[str, str]:
 class TypedProbe(Probe):
     """A Probe that also records ~/output/objects (flash_msgs, raw) and /diagnostics (deserialized)."""
 
-    def __init__(self, name: str = 'typed_probe') -> None:
-        super().__init__(name=name)
+    def __init__(self, name: str = 'typed_probe', input_class: type | None = None) -> None:
+        super().__init__(name=name, input_class=input_class)
         from diagnostic_msgs.msg import DiagnosticArray
         from flash_msgs.msg import PredictedAgents
         from rclpy.qos import QoSProfile, ReliabilityPolicy
