@@ -3,6 +3,8 @@
 import os
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')  # as flash_ros/__init__.py, before numpy loads
+# pytest.ini makes a RuntimeWarning an error in this process; the node and CLI processes the tests start too
+os.environ['PYTHONWARNINGS'] = ','.join(w for w in (os.environ.get('PYTHONWARNINGS'), 'error::RuntimeWarning') if w)
 import random
 import tempfile
 from pathlib import Path
