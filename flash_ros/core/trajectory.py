@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,8 +45,28 @@ CURVATURE_CHORD = 20.0
 #: Below this speed [m/s] a measured yaw rate says little about the steering (tan = L r / v blows up).
 YAW_RATE_MIN_SPEED = 2.0
 
-#: The ufunc behind np.clip, min(max(x, lo), hi), without np.clip's Python-level wrapper (hot loops).
-_clip = np._core.umath.clip
+
+class _UfuncOf:
+    """An operand that hands back the ufunc numpy applies to it (the public `__array_ufunc__` protocol)."""
+
+    def __array_ufunc__(self, ufunc: np.ufunc, method: str, *args: object, **kwargs: object) -> np.ufunc:
+        return ufunc
+
+
+def _clip_ufunc() -> Callable[..., np.ndarray]:
+    """The ufunc behind np.clip, min(max(x, lo), hi), without np.clip's Python-level wrapper (hot loops).
+
+    Asked of np.clip itself through `__array_ufunc__` (numpy 1.26 and 2.x alike), so the hot loops call
+    the very function np.clip would: the same values, bit for bit. np.clip itself where a numpy computes
+    clip otherwise. Positional `out` works for both.
+    """
+    found = np.clip(np.zeros(1), _UfuncOf(), 1.0)
+    if isinstance(found, np.ufunc) and found.__name__ == 'clip' and found.nin == 3:
+        return found
+    return np.clip
+
+
+_clip = _clip_ufunc()
 
 
 class TrajectoryError(ValueError):
