@@ -109,8 +109,8 @@ def test_trajectory_clip_is_the_ufunc_of_np_clip_bit_for_bit():
     rng = np.random.default_rng(3)
     special = np.array([np.nan, -np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, -1.0])
     x = np.concatenate([rng.normal(size=500), special, special])
-    lo = np.concatenate([rng.normal(size=500) - 0.5, np.zeros(8), -np.zeros(8)])
-    hi = lo + np.concatenate([np.abs(rng.normal(size=500)), special])
+    lo = np.concatenate([rng.normal(size=500) - 0.5, np.zeros(8), -np.zeros(8)])  # x == lo at both zeros
+    hi = lo + np.concatenate([np.abs(rng.normal(size=500)), special, np.ones(8)])
     out = np.empty_like(x)
     _clip(x, lo, hi, out)
     assert out.tobytes() == np.clip(x, lo, hi).tobytes()
