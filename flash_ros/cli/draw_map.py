@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flash_ros.cli import given
 from flash_ros.config import GoalConfig
 from flash_ros.core.frame import AgentState, GoalType
 from flash_ros.map.goals import extract_goals
@@ -124,8 +125,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--xmin', type=float, default=None, help='left end of the drawing [m] (default: map start)')
     ap.add_argument('--xmax', type=float, default=None, help='right end [m] (default: study area end)')
     ap.add_argument('--panels', type=int, default=3, help='stacked strips the x range is cut into')
-    ap.add_argument('--horizon', type=float, default=5.0, help='goal paths drawn over speed x horizon [s]')
+    ap.add_argument('--horizon', type=float, default=None,
+                    help="vehicles' goal paths drawn over speed x horizon [s] (default 5)")
     args = ap.parse_args(argv)
+    if args.ngsim is None and (named := given(args, '--frame', '--horizon')):
+        ap.error(f'{named}: choose the vehicles drawn, which only --ngsim FILE gives')
+    if args.horizon is None:
+        args.horizon = 5.0
     rm = RoadMap.load(args.map) if args.map else RoadMap.for_site(args.site)
     rows = None
     label = 'no vehicles'

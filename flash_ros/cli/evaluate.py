@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flash_ros.cli import given
 from flash_ros.data import protocol as P
 from flash_ros.evaluation.evaluator import (
     METHODS,
@@ -42,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--predictions-topic', default=None, help='topic of the recorded predictions '
                     '(default: the only prediction topic: a PointCloud2 other than /objects, or a '
                     'flash_msgs/PredictedAgents)')
-    ap.add_argument('--recorded-method', default='flash', choices=METHODS)
+    ap.add_argument('--recorded-method', default=None, choices=METHODS,
+                    help='method the --predictions were made by (default flash)')
     ap.add_argument('--mode', choices=('protocol', 'stream'), default='protocol',
                     help='protocol: every window from an empty posterior 3 s before t; stream: continuous state')
     ap.add_argument('--split', choices=('test', 'val', 'train', 'all'), default='test')
@@ -73,9 +75,31 @@ def build_parser() -> argparse.ArgumentParser:
                     help='feasibility check: |acceleration| limit [m/s^2] (default 8)')
     ap.add_argument('--jerk-limit', type=float, default=None, metavar='M_S3',
                     help='feasibility check: |jerk| limit [m/s^3] (default 10)')
-    ap.add_argument('--title', default='Evaluation')
+    ap.add_argument('--title', default=None, help='title of the Markdown report and the plots (default Evaluation)')
     ap.add_argument('--quiet', action='store_true', help='no progress bar, no table')
     return ap
+
+
+def refuse_clashes(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """argparse error (exit 2) for an option the other options would make `evaluate` ignore."""
+    ngsim = [p for p in args.inputs if is_ngsim_file(p)]
+    if args.isolate and args.leaders_from_headway:
+        ap.error('--isolate predicts each vehicle alone, so the leaders that --leaders-from-headway adds would be '
+                 'dropped: choose one')
+    if args.leaders_from_headway and not ngsim:
+        ap.error('--leaders-from-headway reconstructs leaders of NGSIM-file inputs and all inputs are bags (a bag '
+                 'has them if ngsim_to_bag --leaders-from-headway wrote it)')
+    if args.site and not ngsim:
+        ap.error('--site names the site of NGSIM-file inputs and all inputs are bags (a bag stores its site)')
+    if not args.predictions and (named := given(args, '--predictions-topic', '--recorded-method')):
+        ap.error(f'{named}: only for recorded --predictions, and none are given')
+    if args.predictions and args.isolate:
+        ap.error('--isolate predicts the offline methods alone, but the recorded --predictions were made with '
+                 'every neighbour: the figures would compare different runs')
+    if not args.plots and (named := given(args, '--scene-frame', '--scene-xlim')):
+        ap.error(f'{named}: choose the scene picture, which only --plots DIR draws')
+    if args.title is not None and not (args.markdown or args.plots):
+        ap.error('--title titles the Markdown report and the plots: give --markdown OUT or --plots DIR')
 
 
 def _config(args):
@@ -215,7 +239,11 @@ def _input_errors() -> tuple[type[Exception], ...]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    refuse_clashes(ap, args)
+    args.recorded_method = args.recorded_method or 'flash'
+    args.title = args.title or 'Evaluation'
     try:
         methods = [m.strip() for m in args.methods.split(',') if m.strip()]
         bad = [m for m in methods if m not in METHODS]

@@ -152,7 +152,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--topics', nargs='+', default=None, help='play only these bag topics')
     p.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N',
                    help='wait until every timed topic has N subscribers before starting')
-    p.add_argument('--wait-timeout', type=float, default=10.0, metavar='S')
+    p.add_argument('--wait-timeout', type=float, default=None, metavar='S',
+                   help='give up waiting for the subscribers after S seconds (default 10)')
     p.add_argument('--ack-timeout', type=float, default=10.0, metavar='S',
                    help='wait this long for reliable subscribers to acknowledge everything before exiting')
     p.add_argument('--qos-depth', type=int, default=1000, help='keep-last depth of the timed topics')
@@ -165,6 +166,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.rate <= 0:
         parser().error('--rate must be > 0')
+    if args.wait_timeout is not None and args.wait_for_subscribers <= 0:
+        parser().error('--wait-timeout bounds the wait for subscribers, which only --wait-for-subscribers N (N > 0) '
+                       'makes')
+    if args.wait_timeout is None:
+        args.wait_timeout = 10.0
     try:
         remap = parse_remaps(args.topic_remap)
     except ValueError as exc:

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from flash_ros.cli import given
 from flash_ros.profiles.layout import EXPERTS, N_EXPERTS
 from flash_ros.profiles.samples import Samples, add_source_arguments, is_smoothed_copy, sources_of_args
 
@@ -58,24 +59,39 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help='randomised hyper-parameter search: N trials (trial 0 = the settings above, the others drawn '
                         'from the search space of profiles.training), each expert takes its best trial on the '
                         'validation split (default 0: no search)')
-    p.add_argument('--search-seed', type=int, default=0, help='seed of the search draws (default 0)')
-    p.add_argument('--search-budget', type=float, default=3600.0, metavar='SECONDS',
+    p.add_argument('--search-seed', type=int, default=None, help='seed of the search draws (default 0)')
+    p.add_argument('--search-budget', type=float, default=None, metavar='SECONDS',
                    help='no new trial once this much training time is spent or the next one would pass it at the '
                         "last trial's pace (default 3600)")
-    p.add_argument('--real-weight', type=int, default=REAL_WEIGHT,
-                   help='repeat the real US-101 training samples this many times (default %(default)s: chosen on '
+    p.add_argument('--real-weight', type=int, default=None,
+                   help=f'repeat the real US-101 training samples this many times (default {REAL_WEIGHT}: chosen on '
                         'the real validation vehicles, docs/profiles.md)')
-    p.add_argument('--smooth-frames', type=int, nargs='*', default=list(SMOOTH_FRAMES), metavar='K',
+    p.add_argument('--smooth-frames', type=int, nargs='*', default=None, metavar='K',
                    help='add the real subset once more per centred smoothing window of K frames (odd), weighted as '
-                        'the real samples, for the context-free expert (default %(default)s; none: no smoothed '
-                        'copies)')
+                        f'the real samples, for the context-free expert (default {list(SMOOTH_FRAMES)}; none: no '
+                        'smoothed copies)')
     p.add_argument('--speed-level', action='store_true',
                    help='ablation: the context-free expert reads the speed level too (by default it reads the speed '
                         'gains only, docs/profiles.md "Decisions")')
     p.add_argument('--keep-stream-mean', action='store_true',
                    help="ablation: the context-free expert learns each recording's mean residual too (by default "
                         'it is removed, docs/profiles.md "Decisions")')
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    refuse_clashes(p, args)
+    defaults = {'search_seed': 0, 'search_budget': 3600.0, 'real_weight': REAL_WEIGHT,
+                'smooth_frames': list(SMOOTH_FRAMES)}
+    for name, value in defaults.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    return args
+
+
+def refuse_clashes(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """argparse error (exit 2) for an option the other options would make `train` ignore."""
+    if not args.search and (named := given(args, '--search-seed', '--search-budget')):
+        p.error(f'{named}: steer the hyper-parameter search, which only --search N (N > 0) runs')
+    if args.us101 is None and (named := given(args, '--real-weight', '--smooth-frames')):
+        p.error(f'{named}: weight and smooth the real US-101 samples, which only --us101 CSV reads')
 
 
 def main(argv=None) -> int:
