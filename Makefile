@@ -7,7 +7,7 @@ REPLICA_DIR ?= data/replica
 SHARED ?= ../shared/ngsim
 export PATH := $(CURDIR)/$(BIN):$(PATH)
 
-.PHONY: demo test test-interfaces lint build venv replica maps bags models bench clean
+.PHONY: demo test test-noble test-interfaces lint build venv replica maps bags models bench clean
 
 demo: build
 	@source install/setup.sh && $(BIN)/python -m flash_ros.cli.demo
@@ -15,6 +15,27 @@ demo: build
 test: build test-interfaces
 	$(BIN)/ruff check flash_ros test benchmarks
 	@source install/setup.sh && $(BIN)/python -m pytest -q test
+	@$(MAKE) --no-print-directory test-noble
+
+# The ROS-free suite again on ROS 2 Jazzy's platform, Ubuntu 24.04: Python 3.12 and apt's numpy 1.26.4 etc.
+# (requirements-noble.txt) in .venv-noble. The tests marked ros / torch are skipped there and reported as such;
+# the run fails unless tests of every ROS-free area passed (test/conftest.py).
+NOBLE_VENV := .venv-noble
+NOBLE_PY_VERSION := 3.12.1
+test-noble: $(NOBLE_VENV)/.installed
+	@PATH=$(CURDIR)/$(NOBLE_VENV)/bin:$$PATH PYTHONPATH=$(CURDIR) \
+	  $(NOBLE_VENV)/bin/python -m pytest -q --without ros,torch test
+
+$(NOBLE_VENV)/.installed: requirements-noble.txt
+	@for py in "$${NOBLE_PY:-}" "$$(pyenv root 2>/dev/null)/versions/$(NOBLE_PY_VERSION)/bin/python" \
+	    "$$HOME/.pyenv/versions/$(NOBLE_PY_VERSION)/bin/python" "$$(command -v python3.12)"; do \
+	  test -n "$$py" && "$$py" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 12))' 2>/dev/null && break; py=; \
+	done; \
+	test -n "$$py" || { echo "test-noble: no Python 3.12 found (NOBLE_PY, pyenv's $(NOBLE_PY_VERSION), python3.12 on" \
+	  "PATH): pyenv install $(NOBLE_PY_VERSION), or make test-noble NOBLE_PY=/path/to/python3.12" >&2; exit 1; }; \
+	echo "test-noble: $$py ($$("$$py" --version)) -> $(NOBLE_VENV)"; rm -rf $(NOBLE_VENV) && "$$py" -m venv $(NOBLE_VENV)
+	$(NOBLE_VENV)/bin/pip install -q -r requirements-noble.txt
+	@touch $@
 
 lint: venv
 	$(BIN)/ruff check flash_ros test benchmarks

@@ -31,7 +31,21 @@ setup(
         ('share/' + PACKAGE + '/config/maps', glob('config/maps/*.xodr')),
         ('share/' + PACKAGE + '/models', glob('flash_ros/models/*')),
     ] + _tree('bags'),
-    install_requires=['setuptools'],
+    # Python and lower bounds as on ROS 2 Jazzy's Ubuntu 24.04 (Python 3.12, apt's numpy 1.26.4, matplotlib 3.6.3,
+    # PyYAML 6.0.1, tqdm 4.66.2; `make test-noble`) up to the pins of requirements.txt (Python 3.11, numpy 2).
+    # rosdep installs the python3-* keys of package.xml; the pip-only packages: README "In a ROS 2 Jazzy workspace".
+    python_requires='>=3.11, <3.13',
+    install_requires=[
+        'setuptools',
+        'numpy>=1.26',
+        'pyyaml>=6.0.1',
+        'tqdm>=4.66',
+        'matplotlib>=3.6',
+        'rosbags>=0.11.9',
+        'mcap>=1.6.0',
+        'mcap-ros2-support>=0.6.0',
+        'pyxodr>=0.1.3',
+    ],
     zip_safe=True,
     maintainer='flash_ros maintainers',
     maintainer_email='maintainers@flash-ros.dev',

@@ -25,6 +25,8 @@ from flash_ros.data import bag as bagio
 from flash_ros.evaluation.evaluator import scene_from_bag
 from flash_ros.ros import autoware, typed
 
+pytestmark = pytest.mark.ros
+
 I80_SCENE = 'i80/i80_0400-0415_scene_200veh_10s.csv.gz'
 FORMATS = ('table', 'flash', 'autoware')
 

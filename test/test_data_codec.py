@@ -46,6 +46,7 @@ def test_predictions_round_trip_exact():
     assert np.array_equal(back.table, pred.table) and back.frame_id == 'odom' and back.stamp == 12.5
 
 
+@pytest.mark.ros
 def test_layout_matches_rclpy_deserialisation():
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import PointCloud2

@@ -16,6 +16,8 @@ from flash_ros.cli.replay import parse_remaps
 from flash_ros.data import bag as bagio
 from flash_ros.data.codec import decode_objects
 
+pytestmark = pytest.mark.ros
+
 
 @pytest.fixture(scope='module')
 def short_bag(shared_ngsim, tmp_path_factory):

@@ -21,6 +21,8 @@ from flash_ros.core.predictor import Predictor
 from flash_ros.data import codec
 from flash_ros.data.bag import BagWriter, read_frames
 
+pytestmark = pytest.mark.ros
+
 
 @pytest.fixture(scope='module')
 def scene_bag(shared_ngsim, tmp_path_factory):

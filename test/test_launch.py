@@ -16,11 +16,14 @@ import subprocess
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import pytest
 import yaml
 from node_support import NodeProcess, installed, package_prefix
 
 from flash_ros.config import field_specs
 from flash_ros.ros import node as node_mod
+
+pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = 'predictor.launch.xml'

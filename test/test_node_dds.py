@@ -17,6 +17,8 @@ from flash_ros.ros.node import (
     fastdds_profile_done,
 )
 
+pytestmark = pytest.mark.ros
+
 NS = '{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}'
 
 

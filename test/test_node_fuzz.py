@@ -20,6 +20,8 @@ from flash_ros.data import codec
 from flash_ros.data.codec import CodecError
 from flash_ros.ros import autoware
 
+pytestmark = pytest.mark.ros
+
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_from([0.0, 1e39, -1e39, 5e5, 4.2e6])
 FIELD_TYPES = {'f': ['<f4', '>f4', '<f8', '>f8'], 'i': ['<u4', '>u4', '<i4', '>i4', '<u2', '<i2', 'u1', 'i1']}

@@ -22,6 +22,8 @@ from flash_ros.data import codec
 from flash_ros.ros import diagnostics
 from flash_ros.ros.node import header_stamp
 
+pytestmark = pytest.mark.ros
+
 ROOT = Path(__file__).resolve().parents[1]
 N_AGENTS = 150
 

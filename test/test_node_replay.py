@@ -24,6 +24,8 @@ from flash_ros.data import bag as bagio
 from flash_ros.data import codec
 from flash_ros.ros.node import header_stamp, load_predictor
 
+pytestmark = pytest.mark.ros
+
 #: The bundled bag the process test plays (committed under bags/, installed under share/flash_ros/bags/).
 BAG = 'i80_real_scene'
 RATE = 4.0

@@ -23,6 +23,8 @@ from flash_ros.data import codec, ngsim
 from flash_ros.ros import markers
 from flash_ros.ros.node import header_stamp
 
+pytestmark = pytest.mark.ros
+
 I80_SCENE = 'i80/i80_0400-0415_scene_200veh_10s.csv.gz'
 
 

@@ -17,6 +17,8 @@ from node_support import NodeProcess, installed_params
 
 from flash_ros.profiles.experts import BUNDLED_DIR, weight_file
 
+pytestmark = pytest.mark.ros
+
 
 def _fails(tmp: Path, *ros_args: str, params: Path | None = None) -> str:
     node = NodeProcess(tmp, *ros_args, params=params, name='startup')

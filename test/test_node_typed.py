@@ -37,6 +37,7 @@ def predicted():
     return out, pred.last_agents, objs, pred
 
 
+@pytest.mark.ros
 def test_predicted_agents_layout_matches_rclpy(predicted):
     from flash_msgs.msg import PredictedAgents, PredictedMode
     from rclpy.serialization import deserialize_message
@@ -80,6 +81,7 @@ def test_predicted_agents_layout_matches_rclpy(predicted):
     assert n_off == predictor.last_fallback == 3
 
 
+@pytest.mark.ros
 def test_predicted_agents_edge_cases_decode():
     from flash_msgs.msg import PredictedAgents
     from rclpy.serialization import deserialize_message
@@ -107,6 +109,7 @@ def test_predicted_agents_edge_cases_decode():
         pred.reset()
 
 
+@pytest.mark.ros
 def test_predicted_agents_read_by_rosbags_from_the_msg_text():
     """A consumer without flash_msgs installed decodes the bytes from the .msg text (as bags do)."""
     from rosbags.typesys import Stores, get_typestore
@@ -280,6 +283,7 @@ def test_inbox_latest_keeps_the_newest_and_counts():
     assert [every.get(0.0) for _ in range(5)] == [bytes([i]) for i in range(5)] and every.dropped == 0
 
 
+@pytest.mark.ros
 def test_tracked_objects_decode_exact_and_padded():
     objs = np.zeros(3, OBJECT_DTYPE)
     objs['id'], objs['x'], objs['y'] = [5, 6, 7], [4.2e6 + 0.001, 1.0, 2.0], [3.7e5, 0.0, -1.0]

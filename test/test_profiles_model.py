@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from flash_ros.profiles.experts import (
     BUNDLED_DIR,
@@ -18,7 +17,14 @@ from flash_ros.profiles.experts import (
     gaussian_nll,
 )
 from flash_ros.profiles.layout import EXPERTS, HORIZONS, N_EGO, N_EXPERTS, N_FEATURES, ProfileInputs, card_columns
-from flash_ros.profiles.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
+
+try:  # training needs torch; the Noble run (`make test-noble`: --without torch) has none and skips the tests marked so
+    import torch
+
+    from flash_ros.profiles.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
+except ModuleNotFoundError as exc:
+    if exc.name != 'torch':
+        raise
 
 
 def _synthetic(n, seed=0):
@@ -34,6 +40,7 @@ def _synthetic(n, seed=0):
     return x, np.maximum(dist, 0.0)
 
 
+@pytest.mark.torch
 def test_mdn_nll_is_the_diagonal_gaussian_nll():
     rng = np.random.default_rng(1)
     out = torch.tensor(rng.normal(size=(7, 10)), dtype=torch.float64)
@@ -50,6 +57,7 @@ def test_mdn_nll_is_the_diagonal_gaussian_nll():
     assert float(mdn_nll(wide, y)) < float(mdn_nll(out, y))
 
 
+@pytest.mark.torch
 def test_training_beats_constant_velocity_on_held_out_data():
     x, d = _synthetic(6000)
     xv, dv = _synthetic(2000, seed=9)
@@ -63,6 +71,7 @@ def test_training_beats_constant_velocity_on_held_out_data():
     assert e.card['train_samples'] == 6000 and e.card['epochs'] == 8 and len(e.card['nll_per_epoch']) == 8
 
 
+@pytest.mark.torch
 def test_distance_target_ablation_learns_the_distances_themselves(tmp_path):
     """`train --target distance`: the network's output is the distance, not the residual over CV (the card says so,
     and the numpy decoder adds no CV term, also after a save and load)."""
@@ -81,6 +90,7 @@ def test_distance_target_ablation_learns_the_distances_themselves(tmp_path):
                                                                axis=1), rtol=1e-6, atol=0.5)
 
 
+@pytest.mark.torch
 def test_numpy_inference_matches_torch_and_survives_save_load(tmp_path):
     x, d = _synthetic(3000)
     experts = [fit_expert(i, x, d, x[:200], d[:200], TrainSettings(batch=512, epochs=1, seed=i)) for i in range(4)]
@@ -172,6 +182,7 @@ def test_bundled_model_predicts_sane_profiles():
     assert m2[1, -1] > m2[0, -1] + 50
 
 
+@pytest.mark.torch
 def test_cv_and_da_profiles():
     b = Baselines(np.arange(1.0, 6.0), np.arange(2.0, 7.0), 2.0)
     speed = np.array([10.0, 0.0, 20.0])
@@ -198,6 +209,7 @@ def test_cv_and_da_profiles():
     assert np.all(fb.cv_var > fb.da_var)
 
 
+@pytest.mark.torch
 def test_expert_masks_augment_with_more_agents():
     change = np.array([0, 0, 0, 1, 1, 1], bool)
     nf = np.array([0, 2, 3, 0, 1, 3])
@@ -210,6 +222,7 @@ def test_expert_masks_augment_with_more_agents():
     np.testing.assert_array_equal(by['change_f3_s1'], [0, 0, 0, 0, 0, 1])
 
 
+@pytest.mark.torch
 def test_search_picks_each_experts_best_trial_and_writes_it_into_the_card():
     from flash_ros.profiles.training import sample_settings, select_per_expert, train_collection
     rng = np.random.default_rng(5)
@@ -245,6 +258,7 @@ def test_search_picks_each_experts_best_trial_and_writes_it_into_the_card():
     assert trials[1]['follow'].lr != trials[0]['follow'].lr
 
 
+@pytest.mark.torch
 def test_the_context_free_expert_reads_no_speed_level():
     """follow_f0 sees the speed gains and the acceleration, not the speed: its residual over CV is the same at any
     speed level; the experts with a vehicle in view still read the speed."""
@@ -262,6 +276,7 @@ def test_the_context_free_expert_reads_no_speed_level():
     assert e1.card['input_names'][0] == 'ego.speed'
 
 
+@pytest.mark.torch
 def test_each_recordings_stream_mean_is_removed_for_the_context_free_expert_only():
     from flash_ros.profiles.training import stream_means, stream_offset, train_collection
     rng = np.random.default_rng(3)
@@ -293,6 +308,7 @@ def test_each_recordings_stream_mean_is_removed_for_the_context_free_expert_only
     assert abs(r1 - 1.0) < 0.4, r1  # with a vehicle in view: 0.75 * 2 - 0.25 * 2 at 5 s, as trained
 
 
+@pytest.mark.torch
 def test_a_model_of_another_feature_layout_is_refused(tmp_path):
     x, d = _synthetic(1000)
     experts = [fit_expert(0, x, d, x[:100], d[:100], TrainSettings(batch=512, epochs=1, seed=0))]

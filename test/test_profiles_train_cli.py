@@ -3,10 +3,13 @@
 import json
 
 import numpy as np
+import pytest
 
 from flash_ros.cli import train
 from flash_ros.profiles.experts import ProfileModel
 from flash_ros.profiles.layout import N_FEATURES
+
+pytestmark = pytest.mark.torch
 
 
 def _cards(folder):

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 from node_support import INPUT, PREDICTIONS, NodeProcess, Probe, installed, package_prefix
 
+pytestmark = pytest.mark.ros
+
 
 def test_ros_run_resolves_to_the_installed_predictor(repo_root: Path):
     prefix = package_prefix()
