@@ -105,3 +105,29 @@ def test_noble_pins_are_noble_versions(repo_root):
     assert (pins['numpy'], pins['pyyaml'], pins['tqdm']) == ('1.26.4', '6.0.1', '4.66.2')
     assert pins['matplotlib'].startswith(('3.6.', '3.7.', '3.8.'))
     assert 'torch' not in pins and not [p for p in pins if p.startswith('ros-')]
+
+
+def test_readme_no_deps_pip_line_is_complete(repo_root):
+    """The README's `pip install --no-deps` list plus package.xml's python3-* keys hold every dependency of the
+    pip-only packages (as installed here), at the versions requirements-noble.txt pins."""
+    from importlib.metadata import requires
+
+    text = (repo_root / 'README.md').read_text().replace('\\\n', ' ')
+    (line,) = [ln for ln in text.splitlines() if ln.startswith('pip install') and '--no-deps' in ln]
+    listed = dict(a.split('==') for a in line.split() if '==' in a)
+    listed = {k.lower().replace('_', '-'): v for k, v in listed.items()}
+    assert {'rosbags', 'mcap', 'mcap-ros2-support', 'pyxodr', 'lanelet2'} <= set(listed)
+    noble = _pins(repo_root / 'requirements-noble.txt')
+    assert {k: noble.get(k) for k in listed} == listed, 'README pins differ from requirements-noble.txt'
+    keys = {d.name for d in parse_package(str(repo_root / 'package.xml')).exec_depends}
+    uncovered = []
+    for pkg in listed:
+        for spec in requires(pkg) or []:
+            req = Requirement(spec)
+            if req.marker and not req.marker.evaluate({'extra': ''}):
+                continue
+            name = req.name.lower().replace('_', '-')
+            key = {'pyyaml': 'python3-yaml'}.get(name, 'python3-' + name)
+            if name not in listed and key not in keys:
+                uncovered.append(f'{pkg} needs {req}')
+    assert not uncovered, uncovered
