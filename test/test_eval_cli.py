@@ -97,3 +97,21 @@ def test_memoryless_baselines_merged_runs_equal_protocol_runs(scene_bag, method)
     b, _, _ = E.execute_runs(scene, wins, merged, make(method), 'merged')
     assert a.found.all() and b.found.all()
     assert np.array_equal(a.ml, b.ml, equal_nan=True) and np.array_equal(a.nll, b.nll, equal_nan=True)
+
+
+def test_workers_fork_from_a_single_threaded_process():
+    """tqdm's monitor thread is ended before the fork (Python 3.12 warns: a fork beside threads can deadlock)."""
+    import io
+
+    from tqdm import tqdm
+
+    from flash_ros.evaluation.evaluator import _stop_tqdm_monitor
+    tqdm.monitor_interval, before = 10, tqdm.monitor_interval
+    try:
+        with tqdm(total=1, file=io.StringIO()):
+            monitor = tqdm.monitor
+            assert monitor is not None and monitor.is_alive()
+            _stop_tqdm_monitor()
+            assert not monitor.is_alive()
+    finally:
+        tqdm.monitor_interval = before

@@ -656,6 +656,14 @@ def score_recorded(scene: Scene, wins: Windows, predictions: Iterable[Prediction
     return scores, timing, kept
 
 
+def _stop_tqdm_monitor() -> None:
+    """End tqdm's monitor thread before a fork: forking a process with threads can deadlock the child (a lock
+    held by the thread stays held; Python 3.12 warns). tqdm starts a new one with its next bar."""
+    from tqdm import tqdm
+    if tqdm.monitor is not None:
+        tqdm.monitor.exit()
+
+
 # worker processes inherit these through fork (nothing is pickled but run lists and results)
 _JOB: dict = {}
 
@@ -722,6 +730,7 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
                 tasks += [(m, int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
             _JOB.clear()
             _JOB.update(scene=scene, wins=wins, runs=runs, factory=factory, limits=limits)
+            _stop_tqdm_monitor()
             ctx = mp.get_context('fork')
             with ctx.Pool(jobs, initializer=_limit_threads) as pool:
                 for m, a, b, sel, s, t in pool.imap_unordered(_worker, tasks):
