@@ -16,8 +16,6 @@ from flash_ros.cli.replay import parse_remaps
 from flash_ros.data import bag as bagio
 from flash_ros.data.codec import decode_objects
 
-pytestmark = pytest.mark.ros
-
 
 @pytest.fixture(scope='module')
 def short_bag(shared_ngsim, tmp_path_factory):
@@ -27,6 +25,7 @@ def short_bag(shared_ngsim, tmp_path_factory):
     return out
 
 
+@pytest.mark.ros
 def test_live_subscriber_receives_every_message(short_bag, repo_root):
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -95,6 +94,7 @@ def test_remap_syntax():
         parse_remaps(['/objects=/a'])
 
 
+@pytest.mark.ros
 def test_missing_topic_and_bag_fail_clearly(short_bag, tmp_path):
     from flash_ros.cli.replay import main
 
@@ -103,6 +103,7 @@ def test_missing_topic_and_bag_fail_clearly(short_bag, tmp_path):
     assert np.isfinite(bagio.topics(short_bag)['/objects'][1])
 
 
+@pytest.mark.ros
 def test_late_subscriber_gets_the_latched_topics(short_bag, repo_root):
     """A subscriber that joins after the replay started still gets /flash/metadata and /map/markers."""
     import rclpy

@@ -21,8 +21,6 @@ from flash_ros.core.predictor import Predictor
 from flash_ros.data import codec
 from flash_ros.data.bag import BagWriter, read_frames
 
-pytestmark = pytest.mark.ros
-
 
 @pytest.fixture(scope='module')
 def scene_bag(shared_ngsim, tmp_path_factory):
@@ -73,6 +71,7 @@ def test_codec_recorded_predictions_equal_run(scene_bag, run_doc, tmp_path):
     assert run['windows'] == 200 * 29
 
 
+@pytest.mark.ros
 def test_live_node_recording_equals_run(scene_bag, run_doc, tmp_path):
     if demo.installed('predictor') is None:
         pytest.skip('predictor not installed (make build)')

@@ -17,8 +17,6 @@ from flash_ros.ros.node import (
     fastdds_profile_done,
 )
 
-pytestmark = pytest.mark.ros
-
 NS = '{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}'
 
 
@@ -76,6 +74,7 @@ def test_unwritable_temporary_folder_falls_back_to_defaults(tmp_path: Path, monk
     assert env == {}
 
 
+@pytest.mark.ros
 def test_installed_node_reports_its_profile(tmp_path: Path, monkeypatch):
     for name in FASTDDS_USER_SETTINGS:
         monkeypatch.delenv(name, raising=False)
