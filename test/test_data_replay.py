@@ -25,6 +25,7 @@ def short_bag(shared_ngsim, tmp_path_factory):
     return out
 
 
+@pytest.mark.ros
 def test_live_subscriber_receives_every_message(short_bag, repo_root):
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -93,6 +94,7 @@ def test_remap_syntax():
         parse_remaps(['/objects=/a'])
 
 
+@pytest.mark.ros
 def test_missing_topic_and_bag_fail_clearly(short_bag, tmp_path):
     from flash_ros.cli.replay import main
 
@@ -101,6 +103,7 @@ def test_missing_topic_and_bag_fail_clearly(short_bag, tmp_path):
     assert np.isfinite(bagio.topics(short_bag)['/objects'][1])
 
 
+@pytest.mark.ros
 def test_late_subscriber_gets_the_latched_topics(short_bag, repo_root):
     """A subscriber that joins after the replay started still gets /flash/metadata and /map/markers."""
     import rclpy

@@ -74,6 +74,7 @@ def test_unwritable_temporary_folder_falls_back_to_defaults(tmp_path: Path, monk
     assert env == {}
 
 
+@pytest.mark.ros
 def test_installed_node_reports_its_profile(tmp_path: Path, monkeypatch):
     for name in FASTDDS_USER_SETTINGS:
         monkeypatch.delenv(name, raising=False)

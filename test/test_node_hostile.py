@@ -31,6 +31,8 @@ from flash_ros.data import bag, codec
 from flash_ros.ros import diagnostics, typed
 from flash_ros.ros.node import header_stamp
 
+pytestmark = pytest.mark.ros  # the installed node over real DDS
+
 
 @dataclass
 class Input:
