@@ -1,10 +1,10 @@
 """Autoware interop: autoware_perception_msgs/TrackedObjects in, PredictedObjects out, as pure conversions.
 
-Message layouts are Autoware's documented field lists (autoware_msgs, autoware_perception_msgs),
-kept here as .msg text (`MSG_DEFINITIONS`): rosbags registers them to read and write bags
-without the package, and the test-only stand-in package (test/interfaces/) must have exactly
-these fields (test_node_autoware.py checks it), so its DDS type names and CDR layout are
-Autoware's.
+Layouts and constants come from Autoware's own package (autoware_perception_msgs, built from
+its upstream sources): rosbags registers its installed .msg files (flash_ros.ros.interfaces) to
+read TrackedObjects, and the CDR writers below lay their bytes out with flash_ros.data.cdr from
+the same definitions. Labels, shape types and orientation availabilities are the package's
+constants (`constant('CAR')`, or `autoware.CAR` as a module attribute), read on first use.
 
 Conversions (each a pure function of arrays, vectorised):
 - `UuidIds`: UUID -> stable uint32 id; an id is forgotten `drop_after` seconds after its UUID
@@ -17,111 +17,89 @@ Conversions (each a pure function of arrays, vectorised):
 - `shape_size`: bounding box -> (dimensions.x, dimensions.y); cylinder -> diameter for both;
   polygon -> extent of the footprint; unusable sizes -> the codec's defaults.
 - `classify`: most probable label; CAR -> car, TRUCK / BUS / TRAILER -> truck,
-  MOTORCYCLE / BICYCLE -> motorcycle; PEDESTRIAN and UNKNOWN are not predicted (counted).
+  MOTORCYCLE / BICYCLE -> motorcycle; every other label of the package (PEDESTRIAN, UNKNOWN,
+  ANIMAL, HAZARD, ...) is not predicted (counted).
 """
 
 from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
 from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass, Predictions
+from flash_ros.data import cdr
 from flash_ros.data.codec import OBJECT_DEFAULTS, CodecError, ns_to_stamp
 
 PKG = 'autoware_perception_msgs'
 TRACKED_OBJECTS = f'{PKG}/msg/TrackedObjects'
+TRACKED_OBJECT = f'{PKG}/msg/TrackedObject'
 PREDICTED_OBJECTS = f'{PKG}/msg/PredictedObjects'
-
-#: Autoware's message definitions (the fields flash_ros reads and writes; constants included).
-MSG_DEFINITIONS: dict[str, str] = {
-    'ObjectClassification': """uint8 UNKNOWN=0
-uint8 CAR=1
-uint8 TRUCK=2
-uint8 BUS=3
-uint8 TRAILER=4
-uint8 MOTORCYCLE=5
-uint8 BICYCLE=6
-uint8 PEDESTRIAN=7
-
-uint8 label
-float32 probability
-""",
-    'Shape': """uint8 BOUNDING_BOX=0
-uint8 CYLINDER=1
-uint8 POLYGON=2
-
-uint8 type
-geometry_msgs/Polygon footprint
-geometry_msgs/Vector3 dimensions
-""",
-    'TrackedObjectKinematics': """uint8 UNAVAILABLE=0
-uint8 SIGN_UNKNOWN=1
-uint8 AVAILABLE=2
-
-geometry_msgs/PoseWithCovariance pose_with_covariance
-uint8 orientation_availability
-geometry_msgs/TwistWithCovariance twist_with_covariance
-geometry_msgs/AccelWithCovariance acceleration_with_covariance
-bool is_stationary
-""",
-    'TrackedObject': """unique_identifier_msgs/UUID object_id
-float32 existence_probability
-ObjectClassification[] classification
-TrackedObjectKinematics kinematics
-Shape shape
-""",
-    'TrackedObjects': """std_msgs/Header header
-TrackedObject[] objects
-""",
-    'PredictedPath': """geometry_msgs/Pose[<=100] path
-builtin_interfaces/Duration time_step
-float32 confidence
-""",
-    'PredictedObjectKinematics': """geometry_msgs/PoseWithCovariance initial_pose_with_covariance
-geometry_msgs/TwistWithCovariance initial_twist_with_covariance
-geometry_msgs/AccelWithCovariance initial_acceleration_with_covariance
-PredictedPath[<=100] predicted_paths
-""",
-    'PredictedObject': """unique_identifier_msgs/UUID object_id
-float32 existence_probability
-ObjectClassification[] classification
-PredictedObjectKinematics kinematics
-Shape shape
-""",
-    'PredictedObjects': """std_msgs/Header header
-PredictedObject[] objects
-""",
-}
-
-UNKNOWN, CAR, TRUCK, BUS, TRAILER, MOTORCYCLE, BICYCLE, PEDESTRIAN = range(8)
-BOUNDING_BOX, CYLINDER, POLYGON = range(3)
-UNAVAILABLE, SIGN_UNKNOWN, AVAILABLE = range(3)
-#: Poses of a PredictedPath (Pose[<=100]); longer predictions are cut there.
-MAX_PATH_POSES = 100
-MAX_PATHS = 100
+PREDICTED_OBJECT = f'{PKG}/msg/PredictedObject'
+#: Which message of the package defines each constant flash_ros uses.
+CONSTANT_OWNERS = {**dict.fromkeys(('UNKNOWN', 'CAR', 'TRUCK', 'BUS', 'TRAILER', 'MOTORCYCLE', 'BICYCLE',
+                                    'PEDESTRIAN', 'ANIMAL', 'HAZARD', 'OVER_DRIVABLE', 'UNDER_DRIVABLE'),
+                                   'ObjectClassification'),
+                   **dict.fromkeys(('BOUNDING_BOX', 'CYLINDER', 'POLYGON'), 'Shape'),
+                   **dict.fromkeys(('UNAVAILABLE', 'SIGN_UNKNOWN', 'AVAILABLE'), 'TrackedObjectKinematics')}
+#: Predicted Autoware labels (by the package's constant names) -> ObjectClass; every other label is not predicted.
+PREDICTED_LABELS = {'CAR': ObjectClass.CAR, 'TRUCK': ObjectClass.TRUCK, 'BUS': ObjectClass.TRUCK,
+                    'TRAILER': ObjectClass.TRUCK, 'MOTORCYCLE': ObjectClass.MOTORCYCLE,
+                    'BICYCLE': ObjectClass.MOTORCYCLE}
+#: ObjectClass -> Autoware label name (for the output of a table or flash input).
+CLASS_LABEL_NAMES = {ObjectClass.UNKNOWN: 'UNKNOWN', ObjectClass.CAR: 'CAR', ObjectClass.TRUCK: 'TRUCK',
+                     ObjectClass.MOTORCYCLE: 'MOTORCYCLE'}
 #: Below this speed [m/s] the velocity's direction is noise (as core/history.py).
 MIN_HEADING_SPEED = 0.5
-
-#: Autoware label -> ObjectClass; -1 = not predicted.
-LABEL_CLASS = np.array([-1, ObjectClass.CAR, ObjectClass.TRUCK, ObjectClass.TRUCK, ObjectClass.TRUCK,
-                        ObjectClass.MOTORCYCLE, ObjectClass.MOTORCYCLE, -1], dtype=np.int16)
-#: ObjectClass -> Autoware label (for the output of a table input).
-CLASS_LABEL = {int(ObjectClass.UNKNOWN): UNKNOWN, int(ObjectClass.CAR): CAR, int(ObjectClass.TRUCK): TRUCK,
-               int(ObjectClass.MOTORCYCLE): MOTORCYCLE}
+#: Height written for objects without one (NGSIM has none) [m].
+DEFAULT_HEIGHT = 1.5
 
 
 def register(typestore) -> None:
-    """Add Autoware's types (MSG_DEFINITIONS) to a rosbags typestore (idempotent)."""
-    from rosbags.typesys import get_types_from_msg
+    """Add Autoware's types to a rosbags typestore, from the installed package's .msg files (idempotent)."""
+    from flash_ros.ros import interfaces
 
-    if TRACKED_OBJECTS in typestore.types:
-        return
-    types = {}
-    for name, text in MSG_DEFINITIONS.items():
-        types.update(get_types_from_msg(text, f'{PKG}/msg/{name}'))
-    typestore.register(types)
+    interfaces.register(typestore, PKG)
+
+
+def typestore():
+    """The codec's typestore with Autoware's types registered."""
+    from flash_ros.data import codec
+
+    register(codec.TYPESTORE)
+    return codec.TYPESTORE
+
+
+@lru_cache(maxsize=None)
+def constant(name: str) -> int:
+    """A constant of the package (label, shape type, orientation availability), from its .msg files."""
+    owner = CONSTANT_OWNERS.get(name)
+    if owner is None:
+        raise KeyError(f'{name}: not a constant flash_ros reads from {PKG}')
+    return int(getattr(typestore().types[f'{PKG}/msg/{owner}'], name))
+
+
+def __getattr__(name: str) -> int:
+    if name in CONSTANT_OWNERS:
+        return constant(name)
+    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+
+
+@lru_cache(maxsize=1)
+def label_classes() -> np.ndarray:
+    """Autoware label -> ObjectClass code (-1 = not predicted), over every label the package defines."""
+    labels = {n: constant(n) for n, owner in CONSTANT_OWNERS.items() if owner == 'ObjectClassification'}
+    out = np.full(max(labels.values()) + 1, -1, np.int16)
+    for name, cls in PREDICTED_LABELS.items():
+        out[labels[name]] = cls
+    return out
+
+
+def class_label(cls_code: int) -> int:
+    """The Autoware label of an ObjectClass code."""
+    return constant(CLASS_LABEL_NAMES.get(ObjectClass(cls_code), 'UNKNOWN'))
 
 
 # --------------------------------------------------------------------------- pure conversions
@@ -146,8 +124,8 @@ def heading(yaw, vx, vy, availability) -> np.ndarray:
     avail = np.asarray(availability)
     moving = np.hypot(vx, vy) >= MIN_HEADING_SPEED
     course = np.arctan2(vy, vx)
-    out = np.where((avail == UNAVAILABLE) & moving, course, yaw)
-    against = (avail == SIGN_UNKNOWN) & moving & (np.cos(yaw - course) < 0.0)
+    out = np.where((avail == constant('UNAVAILABLE')) & moving, course, yaw)
+    against = (avail == constant('SIGN_UNKNOWN')) & moving & (np.cos(yaw - course) < 0.0)
     out = np.where(against, yaw + np.pi, out)
     return np.arctan2(np.sin(out), np.cos(out))
 
@@ -157,8 +135,9 @@ def shape_size(shape_type, dims_x, dims_y, footprint_extent) -> tuple[np.ndarray
     t = np.asarray(shape_type)
     dx, dy = np.asarray(dims_x, np.float64), np.asarray(dims_y, np.float64)
     ext = np.asarray(footprint_extent, np.float64).reshape(-1, 2)
-    length = np.where(t == POLYGON, ext[:, 0], dx)
-    width = np.where(t == POLYGON, ext[:, 1], np.where(t == CYLINDER, dx, dy))
+    polygon, cylinder = t == constant('POLYGON'), t == constant('CYLINDER')
+    length = np.where(polygon, ext[:, 0], dx)
+    width = np.where(polygon, ext[:, 1], np.where(cylinder, dx, dy))
     good = np.isfinite(length) & np.isfinite(width) & (length > 0) & (width > 0)
     return (np.where(good, length, OBJECT_DEFAULTS['length']), np.where(good, width, OBJECT_DEFAULTS['width']))
 
@@ -167,8 +146,9 @@ def classify(labels: np.ndarray) -> np.ndarray:
     """Autoware labels (the most probable of each object) -> ObjectClass codes; -1 = not predicted."""
     lab = np.asarray(labels, dtype=np.int64)
     out = np.full(lab.shape, -1, np.int16)
-    ok = (lab >= 0) & (lab < LABEL_CLASS.size)
-    out[ok] = LABEL_CLASS[lab[ok]]
+    table = label_classes()
+    ok = (lab >= 0) & (lab < table.size)
+    out[ok] = table[lab[ok]]
     return out
 
 
@@ -256,11 +236,11 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
         tw[i] = (lin.x, lin.y)
         avail[i] = k.orientation_availability
         cls = list(o.classification)
-        labels[i] = max(cls, key=lambda c: c.probability).label if cls else UNKNOWN
+        labels[i] = max(cls, key=lambda c: c.probability).label if cls else constant('UNKNOWN')
         sh = o.shape
         stype[i] = sh.type
         dims[i] = (sh.dimensions.x, sh.dimensions.y)
-        if sh.type == POLYGON and len(sh.footprint.points):
+        if sh.type == constant('POLYGON') and len(sh.footprint.points):
             fx = [pt.x for pt in sh.footprint.points]
             fy = [pt.y for pt in sh.footprint.points]
             ext[i] = (max(fx) - min(fx), max(fy) - min(fy))
@@ -336,176 +316,124 @@ def decode_tracked(data: bytes | memoryview, ids: UuidIds, *, stats: dict | None
         raise CodecError(f'{what}: unusable TrackedObjects: {type(exc).__name__}: {exc}') from None
 
 
-# --------------------------------------------------------------------------- Predictions -> PredictedObjects CDR
+# --------------------------------------------------------------------------- CDR writers (layouts from the package)
 
-class _Cdr:
-    """Little-endian CDR writer (alignment counted from after the 4-byte encapsulation).
-
-    Pieces are collected and joined once (a growing bytearray re-copies itself many times over
-    a 2 MB message); `n` is the length written so far."""
-
-    def __init__(self) -> None:
-        self.parts: list = [b'\0\x01\0\0']
-        self.n = 4
-
-    def add(self, data) -> None:
-        self.parts.append(data)
-        self.n += len(data) if not isinstance(data, memoryview) else data.nbytes
-
-    def align(self, k: int) -> None:
-        pad = -(self.n - 4) % k
-        if pad:
-            self.add(bytes(pad))
-
-    def pack(self, fmt: str, *values, align: int) -> None:
-        self.align(align)
-        self.add(struct.pack('<' + fmt, *values))
-
-    def string(self, text: str) -> None:
-        raw = text.encode() + b'\0'
-        self.pack('I', len(raw), align=4)
-        self.add(raw)
-
-    def f64(self, arr: np.ndarray) -> None:
-        self.align(8)
-        self.add(np.ascontiguousarray(arr, dtype='<f8').tobytes())
-
-    def bytes(self) -> bytes:
-        return b''.join(self.parts)
+def _header_record(msgtype: str, stamp: tuple[int, int], frame_id: str, n: int) -> np.ndarray:
+    """header + element count of a `std_msgs/Header header` + `X[] objects` message, as one CDR record."""
+    raw = frame_id.encode()
+    rec = np.zeros(1, cdr.record_dtype(typestore(), msgtype, lengths={'header.frame_id': len(raw), 'objects': 0}))
+    h = rec['header']
+    h['stamp']['sec'], h['stamp']['nanosec'] = stamp
+    h['#frame_id'], h['frame_id'] = len(raw) + 1, raw
+    rec['#objects'] = n
+    return rec
 
 
-def _path_dtype(k: int) -> np.dtype:
-    """PredictedPath with k poses in CDR, starting 4 bytes past an 8-aligned offset: 16 + 56 k bytes."""
-    return np.dtype({'names': ['n_poses', 'poses', 'sec', 'nanosec', 'confidence'],
-                     'formats': ['<u4', ('<f8', (k, 7)), '<i4', '<u4', '<f4'],
-                     'offsets': [0, 4, 4 + 56 * k, 8 + 56 * k, 12 + 56 * k], 'itemsize': 16 + 56 * k})
+def _set_pose(view, x, y, z, yaw) -> None:
+    """geometry_msgs/Pose fields of a record view from positions and yaw (rotation about z only)."""
+    view['position']['x'], view['position']['y'], view['position']['z'] = x, y, z
+    half = np.asarray(yaw, np.float64) / 2.0
+    view['orientation']['z'], view['orientation']['w'] = np.sin(half), np.cos(half)
 
 
-_ZERO36 = np.zeros(36)
-_ZERO42 = np.zeros(42)
+def _set_vector6(view, linear_angular: np.ndarray) -> None:
+    """linear.x .. angular.z of a Twist / Accel record view from 6 values."""
+    for i, (part, axis) in enumerate((p, a) for p in ('linear', 'angular') for a in 'xyz'):
+        view[part][axis] = linear_angular[i]
 
 
 def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidIds, *, header_stamp: tuple[int, int],
                              steps: int, output_dt: float, extras: Extras | None = None) -> bytes:
-    """CDR bytes of a PredictedObjects: per object one PredictedPath per goal.
+    """CDR bytes of a PredictedObjects: per object one PredictedPath per goal (most likely first).
 
     Each path starts at the object's current pose (x, y, z, yaw of `objects`), then one pose
-    per output step (cut at MAX_PATH_POSES), `time_step` = output_dt, confidence = the goal's
-    posterior. Existence, classification, shape and the initial covariances / twist / accel
-    are copied from the input when it was a TrackedObjects (`extras`), else derived from the
-    table row (bounding box length x width, object-frame speed, zero covariances).
+    per output step, `time_step` = output_dt, confidence = the goal's posterior. Existence,
+    classification, shape and the initial covariances / twist / accel are copied from the
+    input when it was a TrackedObjects (`extras`), else derived from the table row (bounding
+    box length x width, object-frame speed, zero covariances).
     """
     from flash_ros.ros.typed import mode_order
 
+    ts = typestore()
     objs = np.asarray(objects)
     objs = objs[np.argsort(objs['id'], kind='stable')]
     table = np.asarray(pred.table)
     k = int(steps)
     m = table.size // k if table.size else 0
-    w = _Cdr()
-    w.pack('iI', *header_stamp, align=4)
-    w.string(pred.frame_id)
-    w.pack('I', objs.size, align=4)
+    head = _header_record(PREDICTED_OBJECTS, header_stamp, pred.frame_id, objs.size)
+    parts, pos = [head.tobytes()], head.itemsize
+    kp = k + 1
     if m:
         grid = table.reshape(m, k)[mode_order(table, k)]
         first = grid[:, 0]
         starts = np.searchsorted(first['id'], objs['id'], side='left')
         ends = np.searchsorted(first['id'], objs['id'], side='right')
-        kp = min(k + 1, MAX_PATH_POSES)
-        poses = np.zeros((m, kp, 7))
         agent_of = np.searchsorted(objs['id'], first['id'])
-        poses[:, 0, 0], poses[:, 0, 1] = objs['x'][agent_of], objs['y'][agent_of]
-        yaw = np.empty((m, kp))
-        yaw[:, 0] = objs['yaw'][agent_of]
-        poses[:, 1:, 0], poses[:, 1:, 1] = grid['x'][:, :kp - 1], grid['y'][:, :kp - 1]
-        yaw[:, 1:] = grid['yaw'][:, :kp - 1]
-        poses[:, :, 2] = objs['z'][agent_of][:, None]
-        poses[:, :, 5], poses[:, :, 6] = np.sin(yaw / 2.0), np.cos(yaw / 2.0)
-        # every PredictedPath starts 4 bytes after an 8-aligned offset (its object's paths count follows the
-        # float64 acceleration covariance), so all paths share one fixed layout: one vectorised record array
-        ns = int(round(output_dt * 1e9))
-        dt = _path_dtype(kp)
-        path_size = dt.itemsize
-        raw = np.empty((m, path_size), np.uint8)  # byte-wise row copies: the float64 poses sit at offset 4
-        raw[:, 0:4] = np.frombuffer(struct.pack('<I', kp), np.uint8)
-        raw[:, 4:4 + 56 * kp] = poses.reshape(m, -1).view(np.uint8)
-        raw[:, 4 + 56 * kp:12 + 56 * kp] = np.frombuffer(struct.pack('<iI', ns // 1_000_000_000, ns % 1_000_000_000),
-                                                         np.uint8)
-        raw[:, 12 + 56 * kp:] = first['probability'].astype('<f4').view(np.uint8).reshape(m, 4)
-        path_view = memoryview(raw).cast('B')
+        px, py, pyaw = (np.empty((m, kp)) for _ in range(3))
+        px[:, 0], py[:, 0], pyaw[:, 0] = objs['x'][agent_of], objs['y'][agent_of], objs['yaw'][agent_of]
+        px[:, 1:], py[:, 1:], pyaw[:, 1:] = grid['x'], grid['y'], grid['yaw']
+        pz = np.repeat(objs['z'][agent_of].astype(np.float64)[:, None], kp, axis=1)
+        confidence = first['probability'].astype(np.float32)
     else:
         starts = ends = np.zeros(objs.size, np.int64)
+    ns = int(round(output_dt * 1e9))
+    step = (ns // 1_000_000_000, ns % 1_000_000_000)
     ex = extras or Extras()
-    # per object: the pose (position + quaternion) and, without an input to copy from, the twist and the shape,
-    # prepared for all objects at once; the loop only appends bytes
-    half = objs['yaw'].astype(np.float64) / 2.0
-    pose = np.zeros((objs.size, 7))
-    pose[:, 0], pose[:, 1], pose[:, 2] = objs['x'], objs['y'], objs['z']
-    pose[:, 5], pose[:, 6] = np.sin(half), np.cos(half)
-    pose_b = [r.tobytes() for r in pose]
-    twist = np.zeros((objs.size, 42))
-    twist[:, 0] = np.hypot(objs['vx'].astype(np.float64), objs['vy'].astype(np.float64))
-    dims = np.stack([objs['length'].astype(np.float64), objs['width'].astype(np.float64),
-                     np.full(objs.size, DEFAULT_HEIGHT)], axis=1)
-    zero36, zero42 = _ZERO36.tobytes(), _ZERO42.tobytes()
+    speed = np.hypot(objs['vx'].astype(np.float64), objs['vy'].astype(np.float64))
     for a, (key, cls_code) in enumerate(zip(objs['id'].tolist(), objs['class'].tolist(), strict=True)):
-        w.add(ids.uuid(key))
-        w.pack('f', ex.existence.get(key, 1.0), align=4)
-        cls = ex.classification.get(key) or [(CLASS_LABEL.get(cls_code, UNKNOWN), 1.0)]
-        w.pack('I', len(cls), align=4)
-        for label, prob in cls:
-            w.pack('Bxxxf', label, prob, align=4)
-        w.align(8)
-        w.add(pose_b[a])
-        cov = ex.pose_cov.get(key)
-        w.add(zero36 if cov is None else np.ascontiguousarray(cov, '<f8').tobytes())
-        tw = ex.twist.get(key)
-        w.add((twist[a] if tw is None else np.ascontiguousarray(tw, '<f8')).tobytes())
-        acc = ex.accel.get(key)
-        w.add(zero42 if acc is None else np.ascontiguousarray(acc, '<f8').tobytes())
-        s, e = int(starts[a]), int(ends[a])
-        e = min(e, s + MAX_PATHS)
-        w.add(struct.pack('<I', e - s))  # 8-aligned here: after the float64 covariance
-        if e > s:
-            w.add(path_view[s * path_size:e * path_size])
+        cls = ex.classification.get(key) or [(class_label(cls_code), 1.0)]
         shape = ex.shape.get(key)
-        if shape is None:
-            w.add(b'\0')  # BOUNDING_BOX
-            w.pack('I', 0, align=4)
-            w.f64(dims[a])
+        fp = shape[1] if shape is not None else np.zeros((0, 3), np.float32)
+        s, e = int(starts[a]), int(ends[a])
+        lengths = {'classification': len(cls), 'kinematics.predicted_paths': e - s, 'shape.footprint.points': len(fp)}
+        if e > s:
+            lengths['kinematics.predicted_paths.path'] = kp
+        rec = np.zeros(1, cdr.record_dtype(ts, PREDICTED_OBJECT, phase=pos % 8, lengths=lengths))
+        rec['object_id']['uuid'] = np.frombuffer(ids.uuid(key), np.uint8)
+        rec['existence_probability'] = ex.existence.get(key, 1.0)
+        rec['#classification'] = len(cls)
+        rec['classification']['label'] = [c[0] for c in cls]
+        rec['classification']['probability'] = [c[1] for c in cls]
+        kin = rec['kinematics']
+        pose = kin['initial_pose_with_covariance']
+        _set_pose(pose['pose'], objs['x'][a], objs['y'][a], objs['z'][a], objs['yaw'][a])
+        cov = ex.pose_cov.get(key)
+        if cov is not None:
+            pose['covariance'] = cov
+        tw = ex.twist.get(key)
+        twist = kin['initial_twist_with_covariance']
+        if tw is None:
+            twist['twist']['linear']['x'] = speed[a]
         else:
-            stype, fp, d = shape
-            w.add(struct.pack('<B', stype))
-            w.pack('I', len(fp), align=4)
-            w.add(np.ascontiguousarray(fp, dtype='<f4').tobytes())
-            w.f64(d)
-    return w.bytes()
-
-
-
-
-# --------------------------------------------------------------------------- Frame -> TrackedObjects CDR (bags)
-
-#: TrackedObject with one classification and no footprint points: (name, numpy format, CDR alignment).
-_TRACKED_FIELDS = (('uuid', ('u1', (16,)), 1), ('existence', '<f4', 4), ('n_cls', '<u4', 4), ('label', 'u1', 1),
-                   ('cls_prob', '<f4', 4), ('pose', ('<f8', (7,)), 8), ('pose_cov', ('<f8', (36,)), 8),
-                   ('avail', 'u1', 1), ('twist', ('<f8', (6,)), 8), ('twist_cov', ('<f8', (36,)), 8),
-                   ('accel', ('<f8', (6,)), 8), ('accel_cov', ('<f8', (36,)), 8), ('stationary', 'u1', 1),
-                   ('shape_type', 'u1', 1), ('n_points', '<u4', 4), ('dims', ('<f8', (3,)), 8))
-#: Height written for every object (the NGSIM data has none) [m].
-DEFAULT_HEIGHT = 1.5
-
-
-def _tracked_dtype(phase: int) -> np.dtype:
-    """The CDR record of one such TrackedObject starting at `phase` (offset mod 8 after the encapsulation)."""
-    names, formats, offsets, r = [], [], [], 0
-    for name, fmt, align in _TRACKED_FIELDS:
-        r += -(phase + r) % align
-        names.append(name)
-        formats.append(fmt)
-        offsets.append(r)
-        r += np.dtype(fmt).itemsize
-    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets, 'itemsize': r})
+            _set_vector6(twist['twist'], tw[:6])
+            twist['covariance'] = tw[6:]
+        acc = ex.accel.get(key)
+        if acc is not None:
+            accel = kin['initial_acceleration_with_covariance']
+            _set_vector6(accel['accel'], acc[:6])
+            accel['covariance'] = acc[6:]
+        kin['#predicted_paths'] = e - s
+        if e > s:
+            paths = kin['predicted_paths']
+            paths['#path'] = kp
+            _set_pose(paths['path'], px[s:e], py[s:e], pz[s:e], pyaw[s:e])
+            paths['time_step']['sec'], paths['time_step']['nanosec'] = step
+            paths['confidence'] = confidence[s:e]
+        sh = rec['shape']
+        if shape is None:
+            sh['type'] = constant('BOUNDING_BOX')
+            sh['dimensions']['x'], sh['dimensions']['y'] = objs['length'][a], objs['width'][a]
+            sh['dimensions']['z'] = DEFAULT_HEIGHT
+        else:
+            sh['type'] = shape[0]
+            sh['footprint']['#points'] = len(fp)
+            if len(fp):
+                pts = sh['footprint']['points']
+                pts['x'], pts['y'], pts['z'] = fp[:, 0], fp[:, 1], fp[:, 2]
+            sh['dimensions']['x'], sh['dimensions']['y'], sh['dimensions']['z'] = shape[2]
+        parts.append(rec.tobytes())
+        pos += rec.itemsize
+    return b'\0\x01\0\0' + b''.join(parts)
 
 
 def encode_tracked_objects(frame: Frame) -> bytes:
@@ -517,37 +445,33 @@ def encode_tracked_objects(frame: Frame) -> bytes:
     """
     objs = np.asarray(frame.objects, dtype=OBJECT_DTYPE)
     n = objs.size
-    w = _Cdr()
     ns = int(round(frame.stamp * 1e6)) * 1000
-    w.pack('iI', ns // 1_000_000_000, ns % 1_000_000_000, align=4)
-    w.string(frame.frame_id)
-    w.pack('I', n, align=4)
+    head = _header_record(TRACKED_OBJECTS, (ns // 1_000_000_000, ns % 1_000_000_000), frame.frame_id, n)
     if n == 0:
-        return w.bytes()
-    phase0 = (w.n - 4) % 8
-    first = _tracked_dtype(phase0)
-    rest = _tracked_dtype((phase0 + first.itemsize) % 8)
-    assert ((phase0 + first.itemsize) % 8 + rest.itemsize) % 8 == (phase0 + first.itemsize) % 8
+        return b'\0\x01\0\0' + head.tobytes()
+    first, rest = cdr.sequence_dtypes(typestore(), TRACKED_OBJECT, phase=head.itemsize % 8,
+                                      lengths={'classification': 1, 'shape.footprint.points': 0})
     yaw = objs['yaw'].astype(np.float64)
     c, s = np.cos(yaw), np.sin(yaw)
     vx, vy = objs['vx'].astype(np.float64), objs['vy'].astype(np.float64)
-    label = np.zeros(256, np.uint8)
-    for cls, lab in CLASS_LABEL.items():
-        label[cls] = lab
-    blocks = []
+    labels = np.array([class_label(v) for v in range(max(ObjectClass) + 1)], np.uint8)
+    label = labels[np.minimum(objs['class'], labels.size - 1)]
+    blocks = [head.tobytes()]
     for dt, sl in ((first, slice(0, 1)), (rest, slice(1, n))):
         o = objs[sl]
         rec = np.zeros(o.size, dt)
-        rec['uuid'][:, :4] = o['id'].astype('<u4').view(np.uint8).reshape(-1, 4)
-        rec['existence'], rec['n_cls'], rec['cls_prob'] = 1.0, 1, 1.0
-        rec['label'] = label[o['class']]
-        pose = rec['pose']
-        pose[:, 0], pose[:, 1], pose[:, 2] = o['x'], o['y'], o['z']
-        pose[:, 5], pose[:, 6] = np.sin(yaw[sl] / 2.0), np.cos(yaw[sl] / 2.0)
-        rec['avail'] = AVAILABLE
-        rec['twist'][:, 0] = c[sl] * vx[sl] + s[sl] * vy[sl]
-        rec['twist'][:, 1] = -s[sl] * vx[sl] + c[sl] * vy[sl]
-        rec['shape_type'] = BOUNDING_BOX
-        rec['dims'][:, 0], rec['dims'][:, 1], rec['dims'][:, 2] = o['length'], o['width'], DEFAULT_HEIGHT
+        rec['object_id']['uuid'][:, :4] = o['id'].astype('<u4').view(np.uint8).reshape(-1, 4)
+        rec['existence_probability'], rec['#classification'] = 1.0, 1
+        rec['classification']['label'][:, 0] = label[sl]
+        rec['classification']['probability'] = 1.0
+        kin = rec['kinematics']
+        _set_pose(kin['pose_with_covariance']['pose'], o['x'], o['y'], o['z'], yaw[sl])
+        kin['orientation_availability'] = constant('AVAILABLE')
+        lin = kin['twist_with_covariance']['twist']['linear']
+        lin['x'] = c[sl] * vx[sl] + s[sl] * vy[sl]
+        lin['y'] = -s[sl] * vx[sl] + c[sl] * vy[sl]
+        rec['shape']['type'] = constant('BOUNDING_BOX')
+        dims = rec['shape']['dimensions']
+        dims['x'], dims['y'], dims['z'] = o['length'], o['width'], DEFAULT_HEIGHT
         blocks.append(rec.tobytes())
-    return w.bytes() + b''.join(blocks)
+    return b'\0\x01\0\0' + b''.join(blocks)
