@@ -160,4 +160,55 @@ def sequence_dtypes(typestore, msgtype: str, *, phase: int, lengths: Mapping[str
 
 
 def _leading_pad(dt: np.dtype) -> int:
-    return min((dt.fields[n][1] for n in dt.names), default=0)
+    """Bytes before the first primitive of a (nested) record dtype."""
+    if not dt.names:
+        return 0
+    name = min(dt.names, key=lambda n: dt.fields[n][1])
+    sub, offset = dt.fields[name][:2]
+    return offset + _leading_pad(sub.base)
+
+
+ENCAPSULATION = b'\0\x01\0\0'  # CDR little-endian, after which the alignment is counted
+
+
+def header_record(typestore, msgtype: str, *, stamp: tuple[int, int], frame_id: str, seq: str, n: int) -> np.ndarray:
+    """The `header` and the count of sequence `seq` of a message (`std_msgs/Header header` then `X[] seq`)."""
+    raw = frame_id.encode()
+    rec = np.zeros(1, record_dtype(typestore, msgtype, lengths={'header.frame_id': len(raw), seq: 0}))
+    h = rec['header']
+    h['stamp']['sec'], h['stamp']['nanosec'] = stamp
+    h['#frame_id'], h['frame_id'] = len(raw) + 1, raw
+    rec['#' + seq] = n
+    return rec
+
+
+def read_header(typestore, msgtype: str, raw: bytes | memoryview, *, seq: str, what: str
+                ) -> tuple[float, str, int, int]:
+    """(stamp [s], frame_id, count of `seq`, byte position after the count) of such a message's CDR bytes."""
+    from flash_ros.data.codec import CodecError
+
+    buf = memoryview(raw).cast('B')
+    if len(buf) < 4 or bytes(buf[:2]) != ENCAPSULATION[:2]:
+        raise CodecError(f'{what}: not a little-endian CDR message ({len(buf)} bytes)')
+    empty = record_dtype(typestore, msgtype, lengths={'header.frame_id': 0, seq: 0})
+    at = 4 + empty.fields['header'][1] + empty['header'].fields['#frame_id'][1]
+    if at + 4 > len(buf):
+        raise CodecError(f'{what}: truncated header ({len(buf)} bytes)')
+    slen = int(np.frombuffer(buf, '<u4', count=1, offset=at)[0])
+    if slen == 0 or at + 4 + slen > len(buf) or buf[at + 4 + slen - 1] != 0:
+        raise CodecError(f'{what}: bad frame_id string (length {slen})')
+    dt = record_dtype(typestore, msgtype, lengths={'header.frame_id': slen - 1, seq: 0})
+    if 4 + dt.itemsize > len(buf):
+        raise CodecError(f'{what}: truncated before the element count')
+    rec = np.frombuffer(buf, dt, count=1, offset=4)[0]
+    try:
+        frame_id = bytes(buf[at + 4:at + 3 + slen]).decode()
+    except UnicodeDecodeError:
+        raise CodecError(f'{what}: frame_id is not UTF-8') from None
+    stamp = rec['header']['stamp']
+    return int(stamp['sec']) + int(stamp['nanosec']) * 1e-9, frame_id, int(rec['#' + seq]), 4 + dt.itemsize
+
+
+def leading_pad(typestore, msgtype: str, pos: int, lengths: Mapping[str, int] | None = None) -> int:
+    """Padding bytes before msgtype's first field when it starts at stream position `pos` (after the encapsulation)."""
+    return _leading_pad(record_dtype(typestore, msgtype, phase=pos % 8, lengths=lengths))

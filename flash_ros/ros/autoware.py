@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -72,7 +72,7 @@ def typestore():
     return codec.TYPESTORE
 
 
-@lru_cache(maxsize=None)
+@cache
 def constant(name: str) -> int:
     """A constant of the package (label, shape type, orientation availability), from its .msg files."""
     owner = CONSTANT_OWNERS.get(name)
@@ -319,14 +319,7 @@ def decode_tracked(data: bytes | memoryview, ids: UuidIds, *, stats: dict | None
 # --------------------------------------------------------------------------- CDR writers (layouts from the package)
 
 def _header_record(msgtype: str, stamp: tuple[int, int], frame_id: str, n: int) -> np.ndarray:
-    """header + element count of a `std_msgs/Header header` + `X[] objects` message, as one CDR record."""
-    raw = frame_id.encode()
-    rec = np.zeros(1, cdr.record_dtype(typestore(), msgtype, lengths={'header.frame_id': len(raw), 'objects': 0}))
-    h = rec['header']
-    h['stamp']['sec'], h['stamp']['nanosec'] = stamp
-    h['#frame_id'], h['frame_id'] = len(raw) + 1, raw
-    rec['#objects'] = n
-    return rec
+    return cdr.header_record(typestore(), msgtype, stamp=stamp, frame_id=frame_id, seq='objects', n=n)
 
 
 def _set_pose(view, x, y, z, yaw) -> None:
@@ -433,7 +426,7 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
             sh['dimensions']['x'], sh['dimensions']['y'], sh['dimensions']['z'] = shape[2]
         parts.append(rec.tobytes())
         pos += rec.itemsize
-    return b'\0\x01\0\0' + b''.join(parts)
+    return cdr.ENCAPSULATION + b''.join(parts)
 
 
 def encode_tracked_objects(frame: Frame) -> bytes:
@@ -448,7 +441,7 @@ def encode_tracked_objects(frame: Frame) -> bytes:
     ns = int(round(frame.stamp * 1e6)) * 1000
     head = _header_record(TRACKED_OBJECTS, (ns // 1_000_000_000, ns % 1_000_000_000), frame.frame_id, n)
     if n == 0:
-        return b'\0\x01\0\0' + head.tobytes()
+        return cdr.ENCAPSULATION + head.tobytes()
     first, rest = cdr.sequence_dtypes(typestore(), TRACKED_OBJECT, phase=head.itemsize % 8,
                                       lengths={'classification': 1, 'shape.footprint.points': 0})
     yaw = objs['yaw'].astype(np.float64)
@@ -474,4 +467,4 @@ def encode_tracked_objects(frame: Frame) -> bytes:
         dims = rec['shape']['dimensions']
         dims['x'], dims['y'], dims['z'] = o['length'], o['width'], DEFAULT_HEIGHT
         blocks.append(rec.tobytes())
-    return b'\0\x01\0\0' + b''.join(blocks)
+    return cdr.ENCAPSULATION + b''.join(blocks)

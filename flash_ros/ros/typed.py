@@ -1,12 +1,11 @@
 """flash_msgs/PredictedAgents: the node's typed output, written as CDR straight from the prediction table.
 
-Why a hand-written encoder: a frame of 150 agents has about 900 modes of 50 points each, and
-building that many rclpy message objects costs tens of milliseconds. The message layout was
-chosen so that the CDR bytes of every mode are one fixed-layout numpy record (see the offsets
-below): each agent block (state + mode count) is 64 bytes and each mode 32 + 40 * k bytes,
-both multiples of 8, so every block starts 8-aligned and has the same padding. The whole
-message is then a few vectorised field assignments and one `bytes.join` of 2 slices per agent.
-The layout is checked against rclpy's deserializer (test_node_typed.py).
+Why not rclpy message objects: a frame of 150 agents has about 900 modes of 50 points each,
+and building that many rclpy message objects costs tens of milliseconds. The CDR layout of
+every record (agent block, mode with k points, tracked object) is derived from the package's
+own .msg files (flash_ros.data.cdr, flash_ros.ros.interfaces), so the bytes of all modes are one
+numpy record array filled by vectorised field assignments and joined once. Checked against
+rclpy's deserializer (test_node_typed.py).
 
 Message design (interfaces/flash_msgs/msg, docs/node.md): per agent its state and one mode
 per goal, most probable first; each mode has goal type, goal id, destination lane, posterior,
@@ -16,90 +15,106 @@ covariance and t. A planner reads `modes[0]`, a safety layer every mode.
 
 from __future__ import annotations
 
-import struct
-from pathlib import Path
+from functools import lru_cache
 
 import numpy as np
 
 from flash_ros.core.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, Predictions
+from flash_ros.data import cdr
 from flash_ros.data.codec import CodecError, stamp_to_ns
 
-PREDICTED_AGENTS = 'flash_msgs/msg/PredictedAgents'
-TRACKED_OBJECTS = 'flash_msgs/msg/TrackedObjects'
+PKG = 'flash_msgs'
+PREDICTED_AGENTS = f'{PKG}/msg/PredictedAgents'
+PREDICTED_AGENT = f'{PKG}/msg/PredictedAgent'
+PREDICTED_MODE = f'{PKG}/msg/PredictedMode'
+TRAJECTORY_POINT = f'{PKG}/msg/TrajectoryPoint'
+TRACKED_OBJECTS = f'{PKG}/msg/TrackedObjects'
+TRACKED_OBJECT = f'{PKG}/msg/TrackedObject'
 #: Goal id of the constant-velocity mode (predictor.CV_GOAL_ID, PredictedMode.CONSTANT_VELOCITY_GOAL).
 CV_GOAL = 0xFFFFFFFF
-
-#: TrajectoryPoint in CDR (8-aligned start): 40 bytes, no padding.
-POINT_DTYPE = np.dtype({'names': ['x', 'y', 'yaw', 'speed', 'cov_xx', 'cov_xy', 'cov_yy', 't'],
-                        'formats': ['<f8', '<f8', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4'],
-                        'offsets': [0, 8, 16, 20, 24, 28, 32, 36], 'itemsize': 40})
-#: TrackedObject in a CDR sequence (8-aligned start): 45 bytes of fields, the next element 8-aligned at 48.
-OBJECT_MSG_DTYPE = np.dtype({'names': ['x', 'y', 'z', 'yaw', 'vx', 'vy', 'length', 'width', 'id', 'class'],
-                             'formats': ['<f8', '<f8', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4', '<u4', 'u1'],
-                             'offsets': [0, 8, 16, 20, 24, 28, 32, 36, 40, 44], 'itemsize': 48})
-#: PredictedAgent's AgentState plus the mode count, in CDR from an 8-aligned start: 64 bytes.
-AGENT_DTYPE = np.dtype({'names': ['x', 'y', 'z', 'yaw', 'vx', 'vy', 'speed', 'accel', 'length', 'width', 'id', 'lane',
-                                  'object_class', 'off_map', 'n_modes'],
-                        'formats': ['<f8', '<f8', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4', '<f4', '<u4', '<i4',
-                                    'u1', 'u1', '<u4'],
-                        'offsets': [0, 8, 16, 20, 24, 28, 32, 36, 40, 44, 48, 52, 56, 57, 60], 'itemsize': 64})
+#: OBJECT_DTYPE field -> flash_msgs/TrackedObject field (the same name where not listed).
+_OBJECT_FIELDS = {'class': 'object_class'}
+#: AgentState field -> source (state: AgentState attribute; objects: the frame's row).
+_STATE_FROM_STATE = {'x': 'x', 'y': 'y', 'speed': 'speed', 'accel': 'accel', 'length': 'length', 'width': 'width',
+                     'id': 'id', 'lane': 'lane', 'object_class': 'cls'}
+_STATE_FROM_OBJECTS = ('z', 'yaw', 'vx', 'vy')
 
 
-#: PREDICTION_DTYPE's x .. cov_yy are 36 contiguous bytes laid out as TrajectoryPoint's first 36: one
-#: 36-byte block copy per point instead of seven field copies.
-_X = PREDICTION_DTYPE.fields['x'][1]
-assert [PREDICTION_DTYPE.fields[n][1] - _X for n in POINT_DTYPE.names[:-1]] == \
-    [POINT_DTYPE.fields[n][1] for n in POINT_DTYPE.names[:-1]], 'PREDICTION_DTYPE and TrajectoryPoint out of step'
-assert all(PREDICTION_DTYPE.fields[n][0] == POINT_DTYPE.fields[n][0] for n in POINT_DTYPE.names)
-_BLOCK_SRC = np.dtype({'names': ['b'], 'formats': ['V36'], 'offsets': [_X], 'itemsize': PREDICTION_DTYPE.itemsize})
-_BLOCK_DST = np.dtype({'names': ['b'], 'formats': ['V36'], 'offsets': [0], 'itemsize': POINT_DTYPE.itemsize})
+def register(typestore) -> None:
+    """Add the flash_msgs types to a rosbags typestore, from the package's .msg files (idempotent)."""
+    from flash_ros.ros import interfaces
+
+    interfaces.register(typestore, PKG)
+
+
+def msg_folder():
+    """The flash_msgs .msg files: the installed package (ament index), else this source checkout's interfaces/."""
+    from flash_ros.ros import interfaces
+
+    return interfaces.msg_folder(PKG)
+
+
+@lru_cache(maxsize=1)
+def _store():
+    from flash_ros.data import codec
+
+    register(codec.TYPESTORE)
+    return codec.TYPESTORE
+
+
+def point_dtype() -> np.dtype:
+    """TrajectoryPoint in CDR from an 8-aligned start (from the .msg file)."""
+    return cdr.record_dtype(_store(), TRAJECTORY_POINT)
+
+
+def agent_dtype() -> np.dtype:
+    """PredictedAgent's state plus the mode count (`#modes`), from an 8-aligned start."""
+    return _block(PREDICTED_AGENT, {'modes': 0})
 
 
 def mode_dtype(k: int) -> np.dtype:
-    """PredictedMode with k >= 1 points, in CDR from an 8-aligned start: 32 + 40 k bytes (4 pad bytes at 28)."""
+    """PredictedMode with k >= 1 points, from an 8-aligned start."""
     if k < 1:
         raise ValueError(f'a mode needs at least one point, got {k}')
-    return np.dtype({'names': ['goal_type', 'goal_id', 'destination_lane', 'probability', 'sec', 'nanosec', 'n_points',
-                               'points'],
-                     'formats': ['u1', '<u4', '<i4', '<f4', '<i4', '<u4', '<u4', (POINT_DTYPE, (k,))],
-                     'offsets': [0, 4, 8, 12, 16, 20, 24, 32], 'itemsize': 32 + 40 * k})
+    return _block(PREDICTED_MODE, {'points': k})
+
+
+@lru_cache(maxsize=256)
+def _block_cached(msgtype: str, lengths: tuple) -> np.dtype:
+    dt = cdr.record_dtype(_store(), msgtype, lengths=dict(lengths))
+    if dt.itemsize % 8:  # then the next agent or mode would start with another padding
+        raise cdr.LayoutError(f'{msgtype}: {dt.itemsize} bytes from an 8-aligned start, not a multiple of 8; the '
+                              'vectorised PredictedAgents writer needs every agent block and mode to keep 8-alignment')
+    return dt
+
+
+def _block(msgtype: str, lengths: dict) -> np.dtype:
+    return _block_cached(msgtype, tuple(sorted(lengths.items())))
+
+
+@lru_cache(maxsize=1)
+def _point_blocks() -> tuple[np.dtype, np.dtype, int]:
+    """PREDICTION_DTYPE's x .. (last field before t) and TrajectoryPoint's, when they are the same bytes.
+
+    Both lay out x, y, yaw, speed, cov_xx, cov_xy, cov_yy the same way: one block copy per point
+    instead of seven field copies. Returns (source view, destination view, block length)."""
+    pt = point_dtype()
+    names = [n for n in pt.names if n != 't']
+    x_src, x_dst = PREDICTION_DTYPE.fields['x'][1], pt.fields['x'][1]
+    same = all(n in PREDICTION_DTYPE.names and PREDICTION_DTYPE.fields[n][0] == pt.fields[n][0]
+               and PREDICTION_DTYPE.fields[n][1] - x_src == pt.fields[n][1] - x_dst for n in names)
+    if not same:
+        raise cdr.LayoutError('PREDICTION_DTYPE and flash_msgs/TrajectoryPoint are out of step (x .. cov_yy)')
+    size = max(pt.fields[n][1] + pt.fields[n][0].itemsize for n in names) - x_dst
+    src = np.dtype({'names': ['b'], 'formats': [f'V{size}'], 'offsets': [x_src], 'itemsize': PREDICTION_DTYPE.itemsize})
+    dst = np.dtype({'names': ['b'], 'formats': [f'V{size}'], 'offsets': [x_dst], 'itemsize': pt.itemsize})
+    return src, dst, size
 
 
 def destination_lane(goal_id: np.ndarray) -> np.ndarray:
     """Lane number a goal's route ends in (goal ids: lane number, +100 offset, +200 merge); -1 for CV."""
     gid = np.asarray(goal_id, dtype=np.int64)
     return np.where(gid == CV_GOAL, -1, gid % 100).astype(np.int32)
-
-
-MESSAGES = ('TrackedObject', 'TrackedObjects', 'AgentState', 'TrajectoryPoint', 'PredictedMode', 'PredictedAgent',
-            'PredictedAgents')
-
-
-def msg_folder() -> Path:
-    """The flash_msgs .msg files: the installed package (ament index), else this source checkout's interfaces/."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        return Path(get_package_share_directory('flash_msgs')) / 'msg'
-    except (ImportError, PackageNotFoundError):
-        here = Path(__file__).resolve().parents[2] / 'interfaces' / 'flash_msgs' / 'msg'
-        if here.is_dir():
-            return here
-        raise FileNotFoundError('flash_msgs not found: neither in the ament index (source install/setup.bash) '
-                                f'nor at {here}') from None
-
-
-def register(typestore) -> None:
-    """Add the flash_msgs types to a rosbags typestore, from the package's .msg text (idempotent)."""
-    from rosbags.typesys import get_types_from_msg
-
-    if PREDICTED_AGENTS in typestore.types:
-        return
-    folder = msg_folder()
-    types = {}
-    for name in MESSAGES:
-        types.update(get_types_from_msg((folder / f'{name}.msg').read_text(), f'flash_msgs/msg/{name}'))
-    typestore.register(types)
 
 
 def steps_of(table: np.ndarray) -> int:
@@ -120,17 +135,6 @@ def _duration(seconds: float) -> tuple[int, int]:
     return ns // 1_000_000_000, ns % 1_000_000_000
 
 
-def _header(stamp: tuple[int, int], frame_id: str, n: int) -> bytes:
-    raw = frame_id.encode() + b'\0'
-    head = bytearray(b'\0\x01\0\0')
-    head += struct.pack('<iII', stamp[0], stamp[1], len(raw)) + raw
-    head += b'\0' * (-(len(head) - 4) % 4)
-    head += struct.pack('<I', n)
-    if n:
-        head += b'\0' * (-(len(head) - 4) % 8)  # the first agent starts with a float64
-    return bytes(head)
-
-
 def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.ndarray, *, header_stamp: tuple[int, int],
                             steps: int, output_dt: float, fallback_off_map: bool = True) -> bytes:
     """CDR bytes of a flash_msgs/PredictedAgents for one answered frame.
@@ -141,9 +145,11 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
     `header_stamp` (sec, nanosec) and `pred.frame_id`. `fallback_off_map`: a single CV mode
     means "off the map" (method flash); with method cv / da every agent has one, and off_map is false.
     """
+    ts = _store()
     n = len(state)
     ids = np.asarray(state.id, dtype=np.uint32)
-    agents = np.zeros(n, AGENT_DTYPE)
+    agents = np.zeros(n, agent_dtype())
+    st = agents['state']
     if n:
         objs = np.asarray(objects)
         order = np.argsort(objs['id'], kind='stable')
@@ -151,88 +157,73 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
         if not np.array_equal(objs['id'][pos], ids):
             raise ValueError('encode_predicted_agents: the state has ids that are not in the frame')
         src = objs[pos]
-        for name in ('x', 'y'):
-            agents[name] = state.x if name == 'x' else state.y
-        for name in ('z', 'yaw', 'vx', 'vy'):
-            agents[name] = src[name]
-        agents['speed'], agents['accel'] = state.speed, state.accel
-        agents['length'], agents['width'] = state.length, state.width
-        agents['id'], agents['lane'], agents['object_class'] = ids, state.lane, state.cls
+        for name, attr in _STATE_FROM_STATE.items():
+            st[name] = ids if name == 'id' else getattr(state, attr)
+        for name in _STATE_FROM_OBJECTS:
+            st[name] = src[name]
+    head = cdr.header_record(ts, PREDICTED_AGENTS, stamp=header_stamp, frame_id=pred.frame_id, seq='agents', n=n)
+    blocks = [cdr.ENCAPSULATION, head.tobytes()]
+    if n:
+        blocks.append(bytes(cdr.leading_pad(ts, PREDICTED_AGENT, head.itemsize, {'modes': 0})))
     table = np.asarray(pred.table)
     k = int(steps)
     m = table.size // k if table.size else 0
-    blocks = [_header(header_stamp, pred.frame_id, n)]
     if m == 0:
         blocks += [a.tobytes() for a in agents]
         return b''.join(blocks)
     table = np.ascontiguousarray(table, dtype=PREDICTION_DTYPE)
     order = mode_order(table, k)
     first = table.reshape(m, k)[:, 0][order]
-    modes = np.empty(m, mode_dtype(k))
-    raw = modes.view(np.uint8).reshape(m, -1)
-    raw[:, 1:4] = 0  # padding
-    raw[:, 28:32] = 0
+    modes = np.zeros(m, mode_dtype(k))
     modes['goal_type'] = first['goal_type']
     modes['goal_id'] = first['goal']
     modes['destination_lane'] = destination_lane(first['goal'])
     modes['probability'] = first['probability']
-    modes['sec'], modes['nanosec'] = _duration(output_dt)
-    modes['n_points'] = k
+    modes['time_step']['sec'], modes['time_step']['nanosec'] = _duration(output_dt)
+    modes['#points'] = k
     points = modes['points']
-    points.view(_BLOCK_DST)['b'] = table.view(_BLOCK_SRC)['b'].reshape(m, k)[order]
+    src_block, dst_block, _ = _point_blocks()
+    points.view(dst_block)['b'] = table.view(src_block)['b'].reshape(m, k)[order]
     points['t'] = table['t'][:k][None, :]
     agent_of = np.searchsorted(ids, first['id'])
     counts = np.bincount(agent_of, minlength=n)
-    agents['n_modes'] = counts
+    agents['#modes'] = counts
     if fallback_off_map:
         off_map = (first['goal'] == CV_GOAL) & (counts[agent_of] == 1)
-        agents['off_map'][agent_of[off_map]] = 1
-    size = modes.dtype.itemsize
+        st['off_map'][agent_of[off_map]] = 1
+    size, asize = modes.dtype.itemsize, agents.dtype.itemsize
     ends = np.cumsum(counts) * size
     mview = memoryview(modes).cast('B')
     aview = memoryview(agents).cast('B')
     start = 0
     for a, end in enumerate(ends.tolist()):
-        blocks.append(aview[a * 64:(a + 1) * 64])
+        blocks.append(aview[a * asize:(a + 1) * asize])
         blocks.append(mview[start:end])
         start = end
     return b''.join(blocks)
 
 
-# --------------------------------------------------------------------------- reading
+# --------------------------------------------------------------------------- tracked objects
 
-def _read_header(raw: bytes | memoryview, what: str) -> tuple[float, str, int, int]:
-    """(stamp [s], frame_id, element count, offset of the first element if 8-aligned) of header + sequence."""
-    buf = memoryview(raw)
-    if len(buf) < 20 or bytes(buf[:2]) != b'\0\x01':
-        raise CodecError(f'{what}: not a little-endian CDR message ({len(buf)} bytes)')
-    sec, nsec, slen = struct.unpack_from('<iII', buf, 4)
-    end = 16 + slen
-    if slen == 0 or end > len(buf) or buf[end - 1] != 0:
-        raise CodecError(f'{what}: bad frame_id string (length {slen})')
-    try:
-        frame_id = bytes(buf[16:end - 1]).decode()
-    except UnicodeDecodeError:
-        raise CodecError(f'{what}: frame_id is not UTF-8') from None
-    pos = end + (-(end - 4) % 4)
-    if pos + 4 > len(buf):
-        raise CodecError(f'{what}: truncated before the element count')
-    (n,) = struct.unpack_from('<I', buf, pos)
-    pos += 4
-    if n:
-        pos += -(pos - 4) % 8
-    return sec + nsec * 1e-9, frame_id, n, pos
+def _object_dtypes(phase: int) -> tuple[np.dtype, np.dtype]:
+    return cdr.sequence_dtypes(_store(), TRACKED_OBJECT, phase=phase)
 
 
 def encode_tracked_objects(frame: Frame) -> bytes:
     """Frame -> CDR bytes of a flash_msgs/TrackedObjects (vectorised)."""
     objs = np.asarray(frame.objects, dtype=OBJECT_DTYPE)
     ns = stamp_to_ns(frame.stamp)
-    head = _header((ns // 1_000_000_000, ns % 1_000_000_000), frame.frame_id, objs.size)
-    rec = np.zeros(objs.size, OBJECT_MSG_DTYPE)
-    for name in OBJECT_MSG_DTYPE.names:
-        rec[name] = objs[name]
-    return head + rec.tobytes()[:max(objs.size * 48 - 3, 0)]
+    head = cdr.header_record(_store(), TRACKED_OBJECTS, stamp=(ns // 1_000_000_000, ns % 1_000_000_000),
+                             frame_id=frame.frame_id, seq='objects', n=objs.size)
+    blocks = [cdr.ENCAPSULATION, head.tobytes()]
+    if objs.size:
+        first, rest = _object_dtypes(head.itemsize)
+        for dt, sl in ((first, slice(0, 1)), (rest, slice(1, None))):
+            rec = np.zeros(objs[sl].size, dt)
+            for name in OBJECT_DTYPE.names:
+                rec[_OBJECT_FIELDS.get(name, name)] = objs[sl][name]
+            blocks.append(rec.tobytes())
+    return b''.join(blocks)
 
 
 def decode_tracked_objects(raw: bytes | memoryview, *, stats: dict | None = None,
@@ -240,42 +231,55 @@ def decode_tracked_objects(raw: bytes | memoryview, *, stats: dict | None = None
     """CDR bytes of a flash_msgs/TrackedObjects -> Frame; CodecError if malformed; bad / repeated rows dropped."""
     from flash_ros.data.codec import _clean
 
-    stamp, frame_id, n, pos = _read_header(raw, what)
-    need = pos + n * 48 - 3 if n else pos
-    if not need <= len(raw) <= need + 3:  # DDS pads a serialized message to a multiple of 4 bytes
-        raise CodecError(f'{what}: {len(raw)} bytes for {n} objects, expected {need}')
-    body = (bytes(raw[pos:need]) + b'\0' * 3) if n else b''
-    rec = np.frombuffer(body, OBJECT_MSG_DTYPE, count=n)
+    stamp, frame_id, n, pos = cdr.read_header(_store(), TRACKED_OBJECTS, raw, seq='objects', what=what)
     out = np.zeros(n, OBJECT_DTYPE)
-    for name in OBJECT_MSG_DTYPE.names:
-        out[name] = rec[name]
+    need = pos
+    if n:
+        first, rest = _object_dtypes(pos - 4)
+        need = pos + first.itemsize + (n - 1) * rest.itemsize
+        if not need <= len(raw) <= need + 3:  # DDS pads a serialized message to a multiple of 4 bytes
+            raise CodecError(f'{what}: {len(raw)} bytes for {n} objects, expected {need}')
+        head = np.frombuffer(raw, first, count=1, offset=pos)
+        tail = np.frombuffer(raw, rest, count=n - 1, offset=pos + first.itemsize)
+        for name in OBJECT_DTYPE.names:
+            field_name = _OBJECT_FIELDS.get(name, name)
+            out[name][:1], out[name][1:] = head[field_name], tail[field_name]
+    elif not need <= len(raw) <= need + 3:
+        raise CodecError(f'{what}: {len(raw)} bytes for {n} objects, expected {need}')
     out = _clean(out, out, 'id', stats)
     return Frame(stamp=stamp, objects=out, frame_id=frame_id)
 
 
 def decode_predicted_agents(raw: bytes | memoryview, what: str = 'PredictedAgents') -> Predictions:
     """CDR bytes of a flash_msgs/PredictedAgents -> Predictions (the table rows, by id, goal, t)."""
-    stamp, frame_id, n, pos = _read_header(raw, what)
-    buf = memoryview(raw)
+    ts = _store()
+    stamp, frame_id, n, pos = cdr.read_header(ts, PREDICTED_AGENTS, raw, seq='agents', what=what)
+    buf = memoryview(raw).cast('B')
+    if n:
+        pos += cdr.leading_pad(ts, PREDICTED_AGENT, pos - 4, {'modes': 0})
+    adt = agent_dtype()
+    empty_mode = cdr.record_dtype(ts, PREDICTED_MODE, lengths={'points': 0})
+    count_at = empty_mode.fields['#points'][1]
+    pt_names = point_dtype().names
     tables = []
     for _ in range(n):
-        if pos + 64 > len(buf):
+        if pos + adt.itemsize > len(buf):
             raise CodecError(f'{what}: truncated agent at byte {pos}')
-        agent = np.frombuffer(buf[pos:pos + 64], AGENT_DTYPE)[0]
-        pos += 64
-        for _ in range(int(agent['n_modes'])):
-            if pos + 28 > len(buf):
+        agent = np.frombuffer(buf, adt, count=1, offset=pos)[0]
+        pos += adt.itemsize
+        for _ in range(int(agent['#modes'])):
+            if pos + empty_mode.itemsize > len(buf):
                 raise CodecError(f'{what}: truncated mode at byte {pos}')
-            (k,) = struct.unpack_from('<I', buf, pos + 24)
-            size = 32 + 40 * k
-            if k == 0 or pos + size > len(buf):
+            k = int(np.frombuffer(buf, '<u4', count=1, offset=pos + count_at)[0])
+            mdt = mode_dtype(k) if k else None
+            if k == 0 or pos + mdt.itemsize > len(buf):
                 raise CodecError(f'{what}: mode at byte {pos} has {k} points that do not fit')
-            mode = np.frombuffer(buf[pos:pos + size], mode_dtype(k))[0]
-            pos += size
+            mode = np.frombuffer(buf, mdt, count=1, offset=pos)[0]
+            pos += mdt.itemsize
             rows = np.zeros(k, PREDICTION_DTYPE)
-            rows['id'], rows['goal'] = agent['id'], mode['goal_id']
+            rows['id'], rows['goal'] = agent['state']['id'], mode['goal_id']
             rows['goal_type'], rows['probability'] = mode['goal_type'], mode['probability']
-            for name in POINT_DTYPE.names:
+            for name in pt_names:
                 rows[name] = mode['points'][name]
             tables.append(rows)
     if not pos <= len(buf) <= pos + 3:  # DDS pads a serialized message to a multiple of 4 bytes
