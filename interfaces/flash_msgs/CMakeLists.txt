@@ -31,4 +31,10 @@ foreach(_target IN LISTS _flash_imported)
   endif()
 endforeach()
 
+# Sourced by install/setup.bash: when this was built by a venv's Python (ROS 2 from PyPI wheels), put the
+# venv on AMENT_PREFIX_PATH (`ros2 launch` finds launch's XML grammar through the ament index) and its
+# bin/ on PATH (`ros2`). A no-op with a ROS 2 installation (its Python is not a venv).
+find_package(Python3 REQUIRED COMPONENTS Interpreter)
+ament_environment_hooks("${CMAKE_CURRENT_SOURCE_DIR}/venv_hook.sh.in")
+
 ament_package()
