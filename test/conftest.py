@@ -3,18 +3,16 @@
 import os
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')  # as flash_ros/__init__.py, before numpy loads
-import random
-import tempfile
 from pathlib import Path
 
 import pytest
 
+from flash_ros.ros.domain import isolate
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_NGSIM = Path(os.environ.get('FLASH_NGSIM_DIR', ROOT.parent / 'shared' / 'ngsim'))
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(random.randint(1, 101))
-os.environ['ROS_LOG_DIR'] = tempfile.mkdtemp(prefix='flash_ros_log_')
+isolate()  # a DDS domain no other flash_ros run holds (test processes and their children inherit it)
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 
 

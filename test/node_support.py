@@ -210,20 +210,25 @@ class Probe:
 OBJECTS = f'/{NODE}/output/objects'
 PREDICTED_OBJECTS = f'/{NODE}/output/predicted_objects'
 DIAGNOSTICS = '/diagnostics'
-TEST_INTERFACES = Path(__file__).resolve().parent / 'interfaces' / 'install'
+AUTOWARE_VERSION = '1.12.0'  # ../shared/ros/autoware_msgs: upstream tag 1.12.0, commit 7025d8f7
 
 
 def autoware_env() -> dict[str, str]:
-    """os.environ plus the test-only autoware_perception_msgs stand-in (built by `make test-interfaces`)."""
-    site = TEST_INTERFACES / 'lib' / 'python3.11' / 'site-packages'
-    if not (site / 'autoware_perception_msgs').is_dir():
-        pytest.fail(f'{TEST_INTERFACES}: the test-only autoware_perception_msgs is not built '
-                    '(run `make test-interfaces`)')
-    env = os.environ.copy()
-    for var, path in (('PYTHONPATH', site), ('LD_LIBRARY_PATH', TEST_INTERFACES / 'lib'),
-                      ('AMENT_PREFIX_PATH', TEST_INTERFACES)):
-        env[var] = f'{path}:{env[var]}' if env.get(var) else str(path)
-    return env
+    """os.environ, after checking that Autoware's real autoware_perception_msgs is installed and importable."""
+    import xml.etree.ElementTree as ET
+
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+    try:
+        share = Path(get_package_share_directory('autoware_perception_msgs'))
+    except PackageNotFoundError:
+        pytest.fail('autoware_perception_msgs is not in the ament index: `make build` builds it from '
+                    '../shared/ros/autoware_msgs into install/, then `source install/setup.sh`')
+    version = ET.parse(share / 'package.xml').getroot().findtext('version')
+    assert version == AUTOWARE_VERSION, f'{share}: autoware_perception_msgs {version}, expected {AUTOWARE_VERSION}'
+    import autoware_perception_msgs.msg  # noqa: F401 - the rclpy classes, built from the package
+
+    return os.environ.copy()
 
 
 class TypedProbe(Probe):

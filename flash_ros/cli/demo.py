@@ -171,6 +171,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--rate', type=float, default=5.0, help='replay rate (default 5; docs/evaluation.md gives the last '
                     'run\'s wall time)')
     args = ap.parse_args(argv)
+    from flash_ros.ros.domain import isolate
+    domain = isolate()  # before rclpy starts: the node, replay and the recorder share a domain no other run uses
+    print(f'demo: DDS domain {domain} (ROS_DOMAIN_ID), localhost only', flush=True)
     from flash_ros.cli import evaluate
     from flash_ros.data.bag import read_metadata, topics
     bag = args.bag or bundled_bag()
