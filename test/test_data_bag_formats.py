@@ -1,9 +1,9 @@
 """ngsim_to_bag --format table | flash | autoware: typed bags read back by rosbags and mcap, replayed and evaluated.
 
 Data: the real NGSIM I-80 scene (../shared/ngsim, 200 vehicles, 101 frames). rosbags reads the
-typed messages with the types registered from the .msg text (flash_msgs' installed .msg files,
-Autoware's documented definitions in flash_ros.ros.autoware); `mcap` decodes them from the
-schemas embedded in the file, with no package installed.
+typed messages with the types registered from the installed packages' .msg files (flash_msgs and
+Autoware's real autoware_perception_msgs, built by `make build`); rclpy reads them with the
+packages' own classes; `mcap` decodes them from the schemas embedded in the file.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from flash_ros.cli import ngsim_to_bag
 from flash_ros.config import PredictorConfig
+from flash_ros.core.frame import ObjectClass
 from flash_ros.core.predictor import Predictor
 from flash_ros.data import bag as bagio
 from flash_ros.evaluation.evaluator import scene_from_bag
@@ -70,6 +71,39 @@ def test_rosbags_reads_typed_bags_from_the_msg_text(bags):
     assert obj.kinematics.pose_with_covariance.pose.position.x == frame.objects['x'][0]
     assert int.from_bytes(bytes(obj.object_id.uuid[:4]), 'little') == frame.objects['id'][0]
     assert obj.classification[0].label == autoware.CAR
+
+
+def test_autoware_bag_reads_back_with_the_real_class(bags):
+    from autoware_perception_msgs.msg import ObjectClassification, TrackedObjectKinematics, TrackedObjects
+    from node_support import autoware_env
+    from rclpy.serialization import deserialize_message
+
+    autoware_env()  # the real package, version checked
+    frames = list(bagio.read_frames(bags['table']))
+    msgs = list(bagio.read_raw(bags['autoware'], ['/objects']))
+    assert len(msgs) == len(frames) == 101
+    for raw, frame in zip(msgs[::25], frames[::25], strict=True):
+        msg = deserialize_message(bytes(raw.data), TrackedObjects)
+        sec, nsec = divmod(bagio_ns(frame.stamp), 1_000_000_000)
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (sec, nsec, 'map')
+        assert [o.kinematics.pose_with_covariance.pose.position.x for o in msg.objects] == frame.objects['x'].tolist()
+        assert [int.from_bytes(bytes(o.object_id.uuid[:4]), 'little') for o in msg.objects] == \
+            frame.objects['id'].tolist()
+        assert {o.kinematics.orientation_availability for o in msg.objects} == {TrackedObjectKinematics.AVAILABLE}
+        labels = [o.classification[0].label for o in msg.objects]
+        want = {ObjectClass.MOTORCYCLE: ObjectClassification.MOTORCYCLE, ObjectClass.CAR: ObjectClassification.CAR,
+                ObjectClass.TRUCK: ObjectClassification.TRUCK}
+        assert labels == [want[int(c)] for c in frame.objects['class']]
+        yaw = [2 * np.arctan2(o.kinematics.pose_with_covariance.pose.orientation.z,
+                              o.kinematics.pose_with_covariance.pose.orientation.w) for o in msg.objects]
+        np.testing.assert_allclose(np.angle(np.exp(1j * np.array(yaw))), frame.objects['yaw'], atol=1e-6)
+        assert [o.shape.dimensions.x for o in msg.objects] == frame.objects['length'].tolist()
+
+
+def bagio_ns(stamp: float) -> int:
+    from flash_ros.data.codec import stamp_to_ns
+
+    return stamp_to_ns(stamp)
 
 
 def test_mcap_decodes_typed_bags_from_the_embedded_schemas(bags):

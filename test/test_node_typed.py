@@ -1,13 +1,14 @@
 """The typed outputs and the Autoware conversions, without DDS: CDR bytes checked by rclpy and rosbags.
 
-flash_msgs/PredictedAgents and autoware_perception_msgs/PredictedObjects are written by hand
-(vectorised CDR); these tests decode them with the generated rclpy type (flash_msgs, built by
-colcon) and with rosbags from the .msg text, and compare every field with the prediction table.
+flash_msgs/PredictedAgents and autoware_perception_msgs/PredictedObjects are written as
+vectorised CDR whose layouts come from the packages' .msg files (flash_ros.data.cdr); these tests
+decode them with the packages' generated rclpy types (flash_msgs and Autoware's real package,
+built by colcon) and with rosbags from the installed .msg files, check that rclpy re-serializes
+them to the same bytes, and compare every field with the prediction table.
 """
 
 from __future__ import annotations
 
-import re
 from collections import Counter
 from pathlib import Path
 
@@ -22,7 +23,6 @@ from flash_ros.data import codec
 from flash_ros.ros import autoware, diagnostics, typed
 
 ROOT = Path(__file__).resolve().parents[1]
-STAND_IN = ROOT / 'test' / 'interfaces' / 'autoware_perception_msgs' / 'msg'
 
 
 @pytest.fixture(scope='module')
@@ -123,17 +123,77 @@ def test_predicted_agents_read_by_rosbags_from_the_msg_text():
     assert abs(msg.agents[2].modes[0].points[-1].x - (20.0 + 5.0 * 5.0)) < 1e-3
 
 
-def _msg_fields(text: str) -> list[str]:
-    lines = [re.sub(r'\s+', ' ', line.split('#')[0]).strip() for line in text.splitlines()]
-    return [re.sub(r'\s*=\s*', '=', line) for line in lines if line]
+def test_autoware_types_come_from_the_installed_package():
+    """rosbags registers exactly the installed package's messages, and reads the same constants as rclpy."""
+    from ament_index_python.packages import get_package_share_directory
+    from autoware_perception_msgs.msg import ObjectClassification, Shape, TrackedObjectKinematics
+    from rosbags.typesys import Stores, get_typestore
+
+    from flash_ros.ros import interfaces
+
+    share = Path(get_package_share_directory(autoware.PKG))
+    assert interfaces.msg_folder(autoware.PKG) == share / 'msg'
+    store = get_typestore(Stores.ROS2_JAZZY)
+    autoware.register(store)
+    assert {n for n in store.types if n.startswith(autoware.PKG)} == {f'{autoware.PKG}/msg/{p.stem}'
+                                                                      for p in (share / 'msg').glob('*.msg')}
+    for name, owner in autoware.CONSTANT_OWNERS.items():
+        cls = {'ObjectClassification': ObjectClassification, 'Shape': Shape,
+               'TrackedObjectKinematics': TrackedObjectKinematics}[owner]
+        assert getattr(autoware, name) == getattr(cls, name), name
 
 
-def test_stand_in_package_has_autoware_field_layout():
-    """The test-only package and the definitions flash_ros registers in rosbags are the same fields."""
-    files = sorted(p.stem for p in STAND_IN.glob('*.msg'))
-    assert files == sorted(autoware.MSG_DEFINITIONS)
-    for name, text in autoware.MSG_DEFINITIONS.items():
-        assert _msg_fields((STAND_IN / f'{name}.msg').read_text()) == _msg_fields(text), name
+def test_autoware_writers_are_byte_exact_with_the_real_typesupport():
+    """rclpy (Autoware's generated C typesupport) reads our bytes and writes as many back; rosbags (its own
+    serializer, from the installed .msg files) writes the very same bytes back (rclpy's padding is not zeroed)."""
+    from autoware_perception_msgs.msg import PredictedObjects, TrackedObjects
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    store = autoware.typestore()
+
+    def same_bytes(raw: bytes, msgtype: str, cls) -> object:
+        msg = deserialize_message(raw, cls)
+        assert len(serialize_message(msg)) == len(raw) + (-len(raw) % 4)
+        assert bytes(store.serialize_cdr(store.deserialize_cdr(raw, msgtype), msgtype)) == raw
+        return msg
+
+    objs = np.zeros(4, OBJECT_DTYPE)
+    objs['id'], objs['x'], objs['y'], objs['vx'] = [3, 9, 4, 12], [1e5, 2e5, 3.5, 4.0], [1.0, -2.0, 3.0, 4.0], 7.0
+    objs['yaw'], objs['class'], objs['length'], objs['width'] = [0.1, 2.0, -1.0, 3.0], [2, 3, 1, 0], 4.5, 1.8
+    for frame_id in ('map', 'odom_frame'):  # two header lengths: the objects start at two alignments
+        raw = autoware.encode_tracked_objects(Frame(7.25, objs, frame_id))
+        msg = same_bytes(raw, autoware.TRACKED_OBJECTS, TrackedObjects)
+        assert [o.kinematics.pose_with_covariance.pose.position.x for o in msg.objects] == objs['x'].tolist()
+        ids, extras = autoware.UuidIds(drop_after=1.0, embedded_ids=True), autoware.Extras()
+        frame = autoware.decode_tracked(raw, ids, extras=extras)
+        assert frame.objects['id'].tolist() == [3, 9, 4]  # in input order; the unknown-class object (12) is dropped
+        pred = Predictor(PredictorConfig(method='cv')).step(frame)
+        for ex in (extras, None):
+            out = autoware.encode_predicted_objects(pred, frame.objects, ids, header_stamp=(7, 250_000_000),
+                                                    steps=50, output_dt=0.1, extras=ex)
+            back = same_bytes(out, autoware.PREDICTED_OBJECTS, PredictedObjects)
+            assert [len(o.kinematics.predicted_paths[0].path) for o in back.objects] == [51, 51, 51]
+
+
+def test_a_long_prediction_is_not_cut():
+    """PredictedPath.path is unbounded in Autoware's package: 150 steps give 151 poses (flash_ros once cut at 100)."""
+    from autoware_perception_msgs.msg import PredictedObjects
+    from rclpy.serialization import deserialize_message
+
+    from flash_ros.core.frame import PREDICTION_DTYPE, Predictions
+
+    k = 150
+    objs = np.zeros(2, OBJECT_DTYPE)
+    objs['id'], objs['x'], objs['vx'], objs['class'] = [1, 2], [0.0, 30.0], 10.0, 2
+    table = np.zeros(2 * k, PREDICTION_DTYPE)
+    table['id'], table['goal'], table['probability'] = np.repeat([1, 2], k), 7, 1.0
+    table['t'] = np.tile(np.arange(1, k + 1) * 0.1, 2)
+    table['x'] = np.repeat(objs['x'], k) + 10.0 * table['t']
+    out = autoware.encode_predicted_objects(Predictions(1.0, table, 'map'), objs, autoware.UuidIds(drop_after=1.0),
+                                            header_stamp=(1, 0), steps=k, output_dt=0.1)
+    msg = deserialize_message(out, PredictedObjects)
+    assert [len(o.kinematics.predicted_paths[0].path) for o in msg.objects] == [k + 1, k + 1]
+    assert msg.objects[1].kinematics.predicted_paths[0].path[-1].position.x == pytest.approx(30.0 + 150.0, abs=1e-3)
 
 
 def test_quaternion_yaw_and_heading_fallbacks():
@@ -158,10 +218,13 @@ def test_shape_and_class_conversions():
     length, width = autoware.shape_size([0, 1, 2, 0], [4.5, 0.8, 0.0, -1.0], [1.9, 0.0, 0.0, 2.0],
                                         [[0, 0], [0, 0], [12.0, 2.5], [0, 0]])
     assert np.allclose(length, [4.5, 0.8, 12.0, 4.6]) and np.allclose(width, [1.9, 0.8, 2.5, 1.8])
-    labels = np.arange(9)  # UNKNOWN .. PEDESTRIAN, then an undefined label
+    from autoware_perception_msgs.msg import ObjectClassification as OC
+
+    labels = [OC.UNKNOWN, OC.CAR, OC.TRUCK, OC.BUS, OC.TRAILER, OC.MOTORCYCLE, OC.BICYCLE, OC.PEDESTRIAN, OC.ANIMAL,
+              OC.HAZARD, OC.OVER_DRIVABLE, OC.UNDER_DRIVABLE, OC.UNDER_DRIVABLE + 1]  # the last: not defined
     assert autoware.classify(labels).tolist() == [-1, ObjectClass.CAR, ObjectClass.TRUCK, ObjectClass.TRUCK,
                                                   ObjectClass.TRUCK, ObjectClass.MOTORCYCLE, ObjectClass.MOTORCYCLE,
-                                                  -1, -1]
+                                                  -1, -1, -1, -1, -1, -1]
 
 
 def test_uuid_ids_are_stable_and_evicted_after_drop_after():
