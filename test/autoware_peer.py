@@ -178,7 +178,8 @@ def main(argv: list[str]) -> int:
     for raw, raw_pred in zip(got_flash, got_pred, strict=False):
         msg = deserialize_message(raw, PredictedAgents)
         checked, same = paths_match(deserialize_message(raw_pred, PredictedObjects), msg)
-        report['flash'].append({'paths_checked': checked, 'paths_match': same, 'stamp': [msg.header.stamp.sec, msg.header.stamp.nanosec],
+        report['flash'].append({'paths_checked': checked, 'paths_match': same,
+                                'stamp': [msg.header.stamp.sec, msg.header.stamp.nanosec],
                                 'n_agents': len(msg.agents),
                                 'cov_positive': all(p.cov_xx > 0 and p.cov_yy > 0 for a in msg.agents
                                                     for m in a.modes for p in m.points)})

@@ -1,25 +1,31 @@
-"""The launch file, the `/**:` params file and the README's commands, checked without `ros2 launch`.
+"""The README's stack commands, run as printed with the real `ros2 launch` and `ros2 run`; the launch file.
 
-`launch` / `launch_ros` are not on PyPI, so the launch file cannot run here. It is parsed and
-everything it names must exist in the colcon install: the executable, the files its arguments
-point to, every parameter (a declared parameter of the node, with a default of the right type)
-and every remapped topic. The node is then started the way the launch file starts it (same
-params file, parameters and remaps, another name and a namespace), which shows the `/**:`
-keying applies whatever the node is called.
+The `ros2 launch` / `ros2 run` lines of the README's stack section (its ```bash blocks) are
+extracted, so this test breaks when the README changes, and each runs through `bash` after
+`source install/setup.bash`, in an environment without the venv (what the setup script must
+provide). Each must start, get ready, answer frames over DDS and stop cleanly on Ctrl-C (SIGINT
+to the process group, as a terminal sends it; `ros2 run` does not forward signals). The Autoware
+command answers real TrackedObjects with real PredictedObjects (Autoware's package, built by
+`make build`). The launch file is also checked statically: everything it names exists.
 """
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import pytest
 import yaml
-from node_support import NodeProcess, installed, package_prefix
+from node_support import READY_TIMEOUT, Probe, autoware_env, installed, package_prefix
+from test_node_autoware import check_report, run_peer
 
 from flash_ros.config import field_specs
+from flash_ros.data import bag as bagio
 from flash_ros.ros import node as node_mod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,38 +88,139 @@ def test_launch_file_names_only_what_exists():
     assert remapped <= topics and {node_mod.INPUT_TOPIC, node_mod.OBJECTS_TOPIC} <= remapped
 
 
-def _command_of_launch(args: dict[str, str]) -> list[str]:
-    """The predictor's --ros-args as launch_ros builds them from the launch file (its <param> and <remap>)."""
-    root, defaults = _launch()
-    values = {**defaults, **args}
-    (node,) = root.iter('node')
-    out = ['-r', f'__node:={_resolve(node.get("name"), values)}']
-    ns = _resolve(node.get('namespace'), values)
-    if ns:
-        out += ['-r', f'__ns:={ns}']
-    for p in node.iter('param'):
-        if p.get('name'):
-            out += ['-p', f'{p.get("name")}:={_resolve(p.get("value"), values)}']
-    for r in node.iter('remap'):
-        out += ['-r', f'{r.get("from")}:={_resolve(r.get("to"), values)}']
+# --------------------------------------------------------------------------- the README's stack commands
+
+AUTOWARE_ARGS = ('input_type:=autoware', 'input_objects:=/perception/object_recognition/tracking/objects',
+                 'output_predicted_objects:=/perception/object_recognition/objects')
+N_FRAMES = 5
+
+
+def stack_commands() -> list[str]:
+    """The `ros2 launch` / `ros2 run` commands of the README's stack section, continuation lines joined."""
+    readme = (ROOT / 'README.md').read_text()
+    section = readme.split('\n## In a ROS 2 Jazzy workspace\n', 1)[1].split('\n## ', 1)[0]
+    out = []
+    for block in re.findall(r'```bash\n(.*?)```', section, flags=re.S):
+        for line in block.replace('\\\n', ' ').splitlines():
+            line = ' '.join(line.split('#', 1)[0].split())
+            if line.startswith(('ros2 launch ', 'ros2 run ')):
+                out.append(line)
     return out
 
 
+def _clean_env() -> dict[str, str]:
+    """os.environ as a new terminal has it: no venv, no sourced workspace (the DDS isolation of conftest kept)."""
+    venv = str(ROOT / '.venv')
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('VIRTUAL_ENV', 'AMENT_PREFIX_PATH', 'PYTHONPATH', 'LD_LIBRARY_PATH', 'COLCON_PREFIX_PATH',
+                        'CMAKE_PREFIX_PATH', '_ROS_WHEELS_BOOTSTRAP_COMPLETE')}  # the wheels' re-exec guard
+    env['PATH'] = ':'.join(p for p in env.get('PATH', '').split(':') if p and not p.startswith(venv)
+                           and not p.startswith(str(ROOT / 'install')))
+    return env
+
+
+class Shell:
+    """`bash -c 'source install/setup.bash && <command>'` in its own process group, output to a log."""
+
+    def __init__(self, command: str, log: Path) -> None:
+        self.log_path = log
+        self._log = open(log, 'wb')  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(['bash', '-c', f'source install/setup.bash && {command}'], cwd=ROOT,
+                                     env=_clean_env(), stdout=self._log, stderr=subprocess.STDOUT,
+                                     start_new_session=True)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors='replace')
+
+    def wait_ready(self) -> None:
+        end = time.monotonic() + READY_TIMEOUT
+        while 'ready:' not in self.log():
+            if self.proc.poll() is not None or time.monotonic() > end:
+                pytest.fail(f'not ready (status {self.proc.poll()}):\n{self.log()[-4000:]}')
+            time.sleep(0.1)
+
+    def ctrl_c(self, timeout: float = 20.0) -> int:
+        """SIGINT to the whole process group (a terminal's Ctrl-C); the exit status."""
+        os.killpg(self.proc.pid, signal.SIGINT)
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f'still running {timeout} s after Ctrl-C:\n{self.log()[-4000:]}')
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(timeout=10)
+        self._log.close()
+
+
+def _stopped_cleanly(shell: Shell) -> None:
+    status = shell.ctrl_c()
+    log = shell.log()
+    assert status == 0, f'exit status {status}:\n{log[-4000:]}'
+    assert 'Traceback' not in log and 'process has died' not in log, log[-4000:]
+    assert 'counters ' in log, log[-4000:]  # the node's own shutdown (it logs its counters at exit)
+
+
+def test_readme_has_the_stack_commands():
+    commands = stack_commands()
+    assert any(c.startswith('ros2 launch flash_ros predictor.launch.xml') for c in commands), commands
+    assert any(c.startswith('ros2 run flash_ros predictor') for c in commands), commands
+    (aw,) = [c for c in commands if 'input_type:=autoware' in c]
+    assert aw.startswith('ros2 launch flash_ros predictor.launch.xml ') and all(a in aw.split() for a in AUTOWARE_ARGS)
+    assert any(a.startswith('map_path:=') for a in aw.split()), aw
+
+
+@pytest.mark.parametrize('command', [c for c in stack_commands() if 'input_type:=autoware' not in c])
+def test_readme_stack_command_answers_frames_and_stops_on_ctrl_c(command: str, tmp_path: Path):
+    frames = [m.data for m in bagio.read_raw(ROOT / 'bags' / 'i80_real_scene', ['/objects'])][:N_FRAMES]
+    shell = Shell(command, tmp_path / 'shell.log')
+    probe = None
+    try:
+        shell.wait_ready()
+        probe = Probe()
+        probe.wait_connected()
+        for raw in frames:
+            probe.send(bytes(raw))
+        probe.wait_for(lambda: len(probe.predictions) == N_FRAMES, 60.0, f'{N_FRAMES} predictions')
+        assert probe.counters['answered'] == N_FRAMES and probe.counters['rejected'] == 0
+        _stopped_cleanly(shell)
+    finally:
+        if probe is not None:
+            probe.close()
+        shell.close()
+
+
+def test_readme_autoware_command_answers_tracked_objects_every_frame(tmp_path: Path):
+    """The issue's Autoware command, as the README prints it: real TrackedObjects in, real PredictedObjects out."""
+    (command,) = [c for c in stack_commands() if 'input_type:=autoware' in c]
+    env = autoware_env()
+    shell = Shell(command, tmp_path / 'shell.log')
+    try:
+        shell.wait_ready()
+        n_frames, n_agents = 8, 100
+        report = run_peer(env, n_frames, n_agents, '--input', '/perception/object_recognition/tracking/objects',
+                          '--predicted', '/perception/object_recognition/objects')
+        check_report(report, n_frames, n_agents)
+        _stopped_cleanly(shell)
+    finally:
+        shell.close()
+
+
 def test_params_file_applies_to_a_renamed_namespaced_node(tmp_path: Path):
+    """Through the real `ros2 launch`: the `/**:` file keys apply whatever the node is called."""
     doc = yaml.safe_load((package_prefix() / 'share' / 'flash_ros' / 'config' / 'predictor.yaml').read_text())
     doc['/**']['ros__parameters'].update(method='cv', drop_after=2.5)
     params = tmp_path / 'params.yaml'
     params.write_text(yaml.safe_dump(doc))
-    ros_args = _command_of_launch({'node_name': 'flash', 'namespace': '/perception', 'site': 'i80',
-                                   'input_objects': '/perception/tracking/objects'})
-    node = NodeProcess(tmp_path, *ros_args, params=params, name='launched')
+    shell = Shell(f'ros2 launch flash_ros predictor.launch.xml node_name:=flash namespace:=/perception site:=i80 '
+                  f'params_file:={params}', tmp_path / 'shell.log')
     try:
-        node.wait_ready()
-        log = node.log()
-        assert '[perception.flash]: ready: method=cv site=i80' in log, log  # file (method) and launch (site) both
-        assert node.signal(signal.SIGTERM, timeout=5.0) == 0
+        shell.wait_ready()
+        assert '[perception.flash]: ready: method=cv site=i80' in shell.log()  # file (method) and launch (site)
+        _stopped_cleanly(shell)
     finally:
-        node.close()
+        shell.close()
 
 
 def test_readme_command_runs_as_typed_after_sourcing_setup():
