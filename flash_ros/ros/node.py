@@ -402,7 +402,7 @@ def _load_model(cfg: PredictorConfig):
 # --------------------------------------------------------------------------- the node
 
 def autoware_available() -> bool:
-    """True if autoware_perception_msgs (the real package, or the test stand-in) is importable."""
+    """True if autoware_perception_msgs (Autoware's package, sourced or built by `make build`) is importable."""
     try:
         import autoware_perception_msgs.msg  # noqa: F401
     except ImportError:
