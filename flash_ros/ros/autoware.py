@@ -335,6 +335,22 @@ def _set_vector6(view, linear_angular: np.ndarray) -> None:
         view[part][axis] = linear_angular[i]
 
 
+_NO_POINTS = np.zeros((0, 3), np.float32)
+
+
+@lru_cache(maxsize=1)
+def _class_labels() -> np.ndarray:
+    """ObjectClass code -> Autoware label."""
+    return np.array([class_label(v) for v in range(max(ObjectClass) + 1)], np.uint8)
+
+
+def _object_dtype(ts, phase: int, n_cls: int, n_paths: int, poses: int, n_points: int) -> np.dtype:
+    lengths = {'classification': n_cls, 'kinematics.predicted_paths': n_paths, 'shape.footprint.points': n_points}
+    if n_paths:
+        lengths['kinematics.predicted_paths.path'] = poses
+    return cdr.record_dtype(ts, PREDICTED_OBJECT, phase=phase, lengths=lengths)
+
+
 def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidIds, *, header_stamp: tuple[int, int],
                              steps: int, output_dt: float, extras: Extras | None = None) -> bytes:
     """CDR bytes of a PredictedObjects: per object one PredictedPath per goal (most likely first).
@@ -344,18 +360,21 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
     classification, shape and the initial covariances / twist / accel are copied from the
     input when it was a TrackedObjects (`extras`), else derived from the table row (bounding
     box length x width, object-frame speed, zero covariances).
+
+    Vectorised: each object's record layout (it depends on its counts and on where it starts)
+    is looked up once, then all objects of one layout are filled together.
     """
     from flash_ros.ros.typed import mode_order
 
     ts = typestore()
     objs = np.asarray(objects)
     objs = objs[np.argsort(objs['id'], kind='stable')]
+    n = objs.size
     table = np.asarray(pred.table)
     k = int(steps)
     m = table.size // k if table.size else 0
-    head = _header_record(PREDICTED_OBJECTS, header_stamp, pred.frame_id, objs.size)
-    parts, pos = [head.tobytes()], head.itemsize
     kp = k + 1
+    head = _header_record(PREDICTED_OBJECTS, header_stamp, pred.frame_id, n)
     if m:
         grid = table.reshape(m, k)[mode_order(table, k)]
         first = grid[:, 0]
@@ -365,67 +384,84 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
         px, py, pyaw = (np.empty((m, kp)) for _ in range(3))
         px[:, 0], py[:, 0], pyaw[:, 0] = objs['x'][agent_of], objs['y'][agent_of], objs['yaw'][agent_of]
         px[:, 1:], py[:, 1:], pyaw[:, 1:] = grid['x'], grid['y'], grid['yaw']
-        pz = np.repeat(objs['z'][agent_of].astype(np.float64)[:, None], kp, axis=1)
+        pz = objs['z'][agent_of].astype(np.float64)
         confidence = first['probability'].astype(np.float32)
     else:
-        starts = ends = np.zeros(objs.size, np.int64)
+        starts = ends = np.zeros(n, np.int64)
     ns = int(round(output_dt * 1e9))
-    step = (ns // 1_000_000_000, ns % 1_000_000_000)
     ex = extras or Extras()
-    speed = np.hypot(objs['vx'].astype(np.float64), objs['vy'].astype(np.float64))
-    for a, (key, cls_code) in enumerate(zip(objs['id'].tolist(), objs['class'].tolist(), strict=True)):
-        cls = ex.classification.get(key) or [(class_label(cls_code), 1.0)]
-        shape = ex.shape.get(key)
-        fp = shape[1] if shape is not None else np.zeros((0, 3), np.float32)
-        s, e = int(starts[a]), int(ends[a])
-        lengths = {'classification': len(cls), 'kinematics.predicted_paths': e - s, 'shape.footprint.points': len(fp)}
-        if e > s:
-            lengths['kinematics.predicted_paths.path'] = kp
-        rec = np.zeros(1, cdr.record_dtype(ts, PREDICTED_OBJECT, phase=pos % 8, lengths=lengths))
-        rec['object_id']['uuid'] = np.frombuffer(ids.uuid(key), np.uint8)
-        rec['existence_probability'] = ex.existence.get(key, 1.0)
-        rec['#classification'] = len(cls)
-        rec['classification']['label'] = [c[0] for c in cls]
-        rec['classification']['probability'] = [c[1] for c in cls]
+    keys = objs['id'].tolist()
+    # per object, what the input gave (extras) or the defaults from the table row
+    existence = np.array([ex.existence.get(key, 1.0) for key in keys], np.float32)
+    labels = _class_labels()[np.minimum(objs['class'], _class_labels().size - 1)].tolist()
+    classes = [ex.classification.get(key) or [(label, 1.0)] for key, label in zip(keys, labels, strict=True)]
+    pose_cov, twist, accel = np.zeros((n, 36)), np.zeros((n, 42)), np.zeros((n, 42))
+    twist[:, 0] = np.hypot(objs['vx'].astype(np.float64), objs['vy'].astype(np.float64))
+    for store, out in ((ex.pose_cov, pose_cov), (ex.twist, twist), (ex.accel, accel)):
+        if store:
+            for a, key in enumerate(keys):
+                value = store.get(key)
+                if value is not None:
+                    out[a] = value
+    dims = np.stack([objs['length'], objs['width'], np.full(n, DEFAULT_HEIGHT)], axis=1).astype(np.float64)
+    shape_type = np.full(n, constant('BOUNDING_BOX'), np.uint8)
+    footprints = [_NO_POINTS] * n
+    if ex.shape:
+        for a, key in enumerate(keys):
+            shape = ex.shape.get(key)
+            if shape is not None:
+                shape_type[a], footprints[a], dims[a] = shape
+    # layouts and offsets, object by object; then one vectorised fill per layout
+    counts = (ends - starts).tolist()
+    groups: dict[np.dtype, list[int]] = {}
+    pos = head.itemsize
+    for a in range(n):
+        dt = _object_dtype(ts, pos % 8, len(classes[a]), counts[a], kp, len(footprints[a]))
+        pos += dt.itemsize
+        groups.setdefault(dt, []).append(a)
+    parts: list = [head.tobytes()] + [b''] * n
+    for dt, members in groups.items():
+        idx = np.array(members)
+        o = objs[idx]
+        rec = np.zeros(idx.size, dt)
+        rec['object_id']['uuid'] = np.frombuffer(b''.join(ids.uuid(keys[a]) for a in members), np.uint8).reshape(-1, 16)
+        rec['existence_probability'] = existence[idx]
+        n_cls = len(classes[members[0]])
+        rec['#classification'] = n_cls
+        cls = np.array([classes[a] for a in members], np.float64).reshape(idx.size, n_cls, 2)
+        rec['classification']['label'], rec['classification']['probability'] = cls[:, :, 0], cls[:, :, 1]
         kin = rec['kinematics']
         pose = kin['initial_pose_with_covariance']
-        _set_pose(pose['pose'], objs['x'][a], objs['y'][a], objs['z'][a], objs['yaw'][a])
-        cov = ex.pose_cov.get(key)
-        if cov is not None:
-            pose['covariance'] = cov
-        tw = ex.twist.get(key)
-        twist = kin['initial_twist_with_covariance']
-        if tw is None:
-            twist['twist']['linear']['x'] = speed[a]
-        else:
-            _set_vector6(twist['twist'], tw[:6])
-            twist['covariance'] = tw[6:]
-        acc = ex.accel.get(key)
-        if acc is not None:
-            accel = kin['initial_acceleration_with_covariance']
-            _set_vector6(accel['accel'], acc[:6])
-            accel['covariance'] = acc[6:]
-        kin['#predicted_paths'] = e - s
-        if e > s:
+        _set_pose(pose['pose'], o['x'], o['y'], o['z'], o['yaw'])
+        pose['covariance'] = pose_cov[idx]
+        tw = kin['initial_twist_with_covariance']
+        _set_vector6(tw['twist'], twist[idx, :6].T)
+        tw['covariance'] = twist[idx, 6:]
+        acc = kin['initial_acceleration_with_covariance']
+        _set_vector6(acc['accel'], accel[idx, :6].T)
+        acc['covariance'] = accel[idx, 6:]
+        n_paths = counts[members[0]]
+        kin['#predicted_paths'] = n_paths
+        if n_paths:
+            rows = starts[idx][:, None] + np.arange(n_paths)
             paths = kin['predicted_paths']
             paths['#path'] = kp
-            _set_pose(paths['path'], px[s:e], py[s:e], pz[s:e], pyaw[s:e])
-            paths['time_step']['sec'], paths['time_step']['nanosec'] = step
-            paths['confidence'] = confidence[s:e]
+            _set_pose(paths['path'], px[rows], py[rows], pz[rows][:, :, None], pyaw[rows])
+            paths['time_step']['sec'], paths['time_step']['nanosec'] = ns // 1_000_000_000, ns % 1_000_000_000
+            paths['confidence'] = confidence[rows]
         sh = rec['shape']
-        if shape is None:
-            sh['type'] = constant('BOUNDING_BOX')
-            sh['dimensions']['x'], sh['dimensions']['y'] = objs['length'][a], objs['width'][a]
-            sh['dimensions']['z'] = DEFAULT_HEIGHT
-        else:
-            sh['type'] = shape[0]
-            sh['footprint']['#points'] = len(fp)
-            if len(fp):
-                pts = sh['footprint']['points']
-                pts['x'], pts['y'], pts['z'] = fp[:, 0], fp[:, 1], fp[:, 2]
-            sh['dimensions']['x'], sh['dimensions']['y'], sh['dimensions']['z'] = shape[2]
-        parts.append(rec.tobytes())
-        pos += rec.itemsize
+        sh['type'] = shape_type[idx]
+        n_points = len(footprints[members[0]])
+        sh['footprint']['#points'] = n_points
+        if n_points:
+            fp = np.stack([footprints[a] for a in members])
+            pts = sh['footprint']['points']
+            pts['x'], pts['y'], pts['z'] = fp[:, :, 0], fp[:, :, 1], fp[:, :, 2]
+        d = dims[idx]
+        sh['dimensions']['x'], sh['dimensions']['y'], sh['dimensions']['z'] = d[:, 0], d[:, 1], d[:, 2]
+        raw = memoryview(rec).cast('B')
+        for j, a in enumerate(members):
+            parts[a + 1] = raw[j * dt.itemsize:(j + 1) * dt.itemsize]
     return cdr.ENCAPSULATION + b''.join(parts)
 
 
@@ -447,8 +483,7 @@ def encode_tracked_objects(frame: Frame) -> bytes:
     yaw = objs['yaw'].astype(np.float64)
     c, s = np.cos(yaw), np.sin(yaw)
     vx, vy = objs['vx'].astype(np.float64), objs['vy'].astype(np.float64)
-    labels = np.array([class_label(v) for v in range(max(ObjectClass) + 1)], np.uint8)
-    label = labels[np.minimum(objs['class'], labels.size - 1)]
+    label = _class_labels()[np.minimum(objs['class'], _class_labels().size - 1)]
     blocks = [head.tobytes()]
     for dt, sl in ((first, slice(0, 1)), (rest, slice(1, n))):
         o = objs[sl]

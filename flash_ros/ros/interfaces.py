@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+_REGISTERED: dict[tuple[int, str], list[str]] = {}  # (id of the typestore, package) -> its message names
 SOURCE_FALLBACK = {'flash_msgs': Path(__file__).resolve().parents[2] / 'interfaces' / 'flash_msgs' / 'msg'}
 
 
@@ -34,14 +35,17 @@ def register(typestore, pkg: str) -> list[str]:
     """Register every message of `pkg` in a rosbags typestore from its .msg files (idempotent); their names."""
     from rosbags.typesys import get_types_from_msg
 
+    done = _REGISTERED.get((id(typestore), pkg))
+    if done is not None and all(n in typestore.types for n in done):
+        return done
     folder = msg_folder(pkg)
     names = [f'{pkg}/msg/{p.stem}' for p in sorted(folder.glob('*.msg'))]
     if not names:
         raise FileNotFoundError(f'{folder}: no .msg files')
-    if all(n in typestore.types for n in names):
-        return names
-    types = {}
-    for path, name in zip(sorted(folder.glob('*.msg')), names, strict=True):
-        types.update(get_types_from_msg(path.read_text(), name))
-    typestore.register(types)
+    if not all(n in typestore.types for n in names):
+        types = {}
+        for path, name in zip(sorted(folder.glob('*.msg')), names, strict=True):
+            types.update(get_types_from_msg(path.read_text(), name))
+        typestore.register(types)
+    _REGISTERED[(id(typestore), pkg)] = names
     return names
