@@ -96,7 +96,8 @@ N_FRAMES = 5
 
 
 def stack_commands() -> list[str]:
-    """The `ros2 launch` / `ros2 run` commands of the README's stack section, continuation lines joined."""
+    """The `ros2 launch` / `ros2 run` commands of the README's stack section (code blocks, continuation lines
+    joined, and inline code)."""
     readme = (ROOT / 'README.md').read_text()
     section = readme.split('\n## In a ROS 2 Jazzy workspace\n', 1)[1].split('\n## ', 1)[0]
     out = []
@@ -105,6 +106,8 @@ def stack_commands() -> list[str]:
             line = ' '.join(line.split('#', 1)[0].split())
             if line.startswith(('ros2 launch ', 'ros2 run ')):
                 out.append(line)
+    prose = re.sub(r'```.*?```', '', section, flags=re.S)
+    out += [' '.join(c.split()) for c in re.findall(r'`(ros2 (?:launch|run) [^`]+)`', prose)]  # inline ones too
     return out
 
 

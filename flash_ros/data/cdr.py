@@ -212,3 +212,34 @@ def read_header(typestore, msgtype: str, raw: bytes | memoryview, *, seq: str, w
 def leading_pad(typestore, msgtype: str, pos: int, lengths: Mapping[str, int] | None = None) -> int:
     """Padding bytes before msgtype's first field when it starts at stream position `pos` (after the encapsulation)."""
     return _leading_pad(record_dtype(typestore, msgtype, phase=pos % 8, lengths=lengths))
+
+
+def fill_counts(records: np.ndarray) -> None:
+    """Set every count field (`#s`) of records of a `record_dtype` to what the layout holds (in place).
+
+    A string's count is its bytes with the NUL; a sequence's its number of elements (0 if it has none).
+    """
+    dt = records.dtype
+    for name in dt.names:
+        sub = dt.fields[name][0]
+        if name.startswith('#'):
+            target = dt.fields[name[1:]][0] if name[1:] in dt.names else None
+            if target is None:
+                records[name] = 0
+            elif target.kind == 'S':
+                records[name] = target.itemsize
+            else:
+                records[name] = target.shape[0]
+        elif sub.base.names is not None:
+            fill_counts(records[name])
+
+
+def offset_of(dt: np.dtype, path: str) -> int:
+    """Byte offset of a (dotted, nested) field's first byte of data in a record dtype (after its padding);
+    of the first element for a sequence."""
+    offset = 0
+    for part in path.split('.'):
+        sub, at = dt.fields[part][:2]
+        offset += at
+        dt = sub.base
+    return offset + _leading_pad(dt)

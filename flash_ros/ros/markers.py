@@ -7,12 +7,13 @@ that goal's probability), and the agent id as text. The array starts with a DELE
 marker so every message replaces the previous picture: agents that left never linger,
 and marker ids simply count up within one message.
 
-Why a hand-written CDR writer rather than rosbags message objects: with 150 agents the
+Why a vectorised CDR writer rather than rosbags message objects: with 150 agents the
 array has about 1 400 markers and 40 000 points (1 MB). rosbags' `serialize_cdr` alone
 took 170 ms per message on this 2-core machine, before building the dataclasses, far
 above the 100 ms cycle; this writer takes 18 ms (benchmarks/bench_node_markers.py, figures
 in docs/BENCHMARKS.md). The geometry is computed vectorised with numpy; markers of one
-shape are laid out from cached per-alignment templates and their ids, colours, points and
+shape are laid out from cached per-alignment templates (their layout derived from the message
+definition by flash_ros.data.cdr) and their ids, colours, points and
 texts are scattered in with strided numpy views. The output is standard little-endian CDR
 of the Jazzy message definition: the tests read it back with the rosbags typestore
 deserializer and check that rosbags re-serializes the decoded message to the same bytes.
@@ -20,23 +21,23 @@ deserializer and check that rosbags re-serializes the decoded message to the sam
 
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
 from flash_ros.core.frame import GoalType, Predictions
+from flash_ros.data import cdr
 
 _TS = get_typestore(Stores.ROS2_JAZZY)
 
 MARKER_ARRAY_TYPE = 'visualization_msgs/msg/MarkerArray'
+MARKER_TYPE = 'visualization_msgs/msg/Marker'
 
-# visualization_msgs/msg/Marker constants (Jazzy)
-LINE_STRIP = 4
-TEXT_VIEW_FACING = 9
-ADD = 0
-DELETEALL = 3
+# visualization_msgs/msg/Marker constants, from the message definition
+_MARKER = _TS.types['visualization_msgs/msg/Marker']
+LINE_STRIP, TEXT_VIEW_FACING = _MARKER.LINE_STRIP, _MARKER.TEXT_VIEW_FACING
+ADD, DELETEALL = _MARKER.ADD, _MARKER.DELETEALL
 
 #: Namespaces of the three kinds of marker (RViz can toggle each).
 NS_TRAJECTORY = 'trajectory'
@@ -84,49 +85,6 @@ def stamp_parts(stamp: float) -> tuple[int, int]:
     return sec, nanosec
 
 
-class _CdrWriter:
-    """Little-endian CDR (XCDR1, as ROS 2 uses): alignment is relative to the payload after the 4-byte header."""
-
-    def __init__(self) -> None:
-        self.buf = bytearray(b'\x00\x01\x00\x00')
-
-    def align(self, n: int) -> None:
-        pad = -(len(self.buf) - 4) % n
-        if pad:
-            self.buf += bytes(pad)
-
-    def u8(self, value: int) -> None:
-        self.buf.append(value)
-
-    def i32(self, *values: int) -> None:
-        self.align(4)
-        self.buf += struct.pack(f'<{len(values)}i', *values)
-
-    def u32(self, *values: int) -> None:
-        self.align(4)
-        self.buf += struct.pack(f'<{len(values)}I', *values)
-
-    def f32(self, *values: float) -> None:
-        self.align(4)
-        self.buf += struct.pack(f'<{len(values)}f', *values)
-
-    def f64(self, *values: float) -> None:
-        self.align(8)
-        self.buf += struct.pack(f'<{len(values)}d', *values)
-
-    def string(self, text: str) -> None:
-        data = text.encode() + b'\x00'
-        self.u32(len(data))
-        self.buf += data
-
-    def raw_sequence(self, count: int, data: bytes, alignment: int) -> None:
-        """A sequence whose elements are already packed (aligned only when non-empty, like rosbags)."""
-        self.u32(count)
-        if count:
-            self.align(alignment)
-            self.buf += data
-
-
 @dataclass(frozen=True)
 class _Template:
     """Bytes of one marker at a given start alignment, and where its variable fields sit."""
@@ -141,48 +99,31 @@ class _Template:
 
 def _marker_template(start: int, stamp: tuple[int, int], frame_id: str, ns: str, kind: int, action: int,
                      n_points: int, scale: tuple, text: str) -> _Template:
-    """Serialize a visualization_msgs/Marker with placeholder id, position, colour and points.
+    """A visualization_msgs/Marker with placeholder id, position, colour and points, as CDR bytes.
 
-    CDR padding depends on the offset (mod 8) at which the marker starts, so a template
-    is made per start alignment; `encode_markers` copies it and patches the fields.
+    The layout comes from the message definition (flash_ros.data.cdr on the Jazzy typestore).
+    CDR padding depends on the offset (mod 8) at which the marker starts, so a template is made
+    per start alignment; `encode_markers` copies it and patches the fields.
     """
-    w = _CdrWriter()
-    w.buf += bytes(start)
-    base = len(w.buf)
-    w.i32(stamp[0])
-    w.u32(stamp[1])
-    w.string(frame_id)
-    w.string(ns)
-    w.align(4)
-    ident = len(w.buf) - base
-    w.i32(0, kind, action)
-    w.align(8)
-    position = len(w.buf) - base
-    w.f64(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # pose: position, identity orientation
-    w.f64(*scale)
-    w.align(4)
-    colour = len(w.buf) - base
-    w.f32(0.0, 0.0, 0.0, 0.0)
-    w.i32(0)  # lifetime.sec: 0 = forever (the next message's DELETEALL removes it)
-    w.u32(0)
-    w.u8(0)  # frame_locked
-    w.raw_sequence(n_points, bytes(24 * n_points), 8)
-    points = len(w.buf) - base - 24 * n_points
-    w.u32(0)  # colors (per vertex): none, the marker colour applies
-    w.string('')  # texture_resource
-    w.i32(stamp[0])  # texture: an empty sensor_msgs/CompressedImage
-    w.u32(stamp[1])
-    w.string(frame_id)
-    w.string('')
-    w.u32(0)
-    w.u32(0)  # uv_coordinates
-    w.string(text)
-    text_at = len(w.buf) - base - len(text.encode()) - 1
-    w.string('')  # mesh_resource
-    w.string('')  # mesh_file.filename
-    w.u32(0)  # mesh_file.data
-    w.u8(0)  # mesh_use_embedded_materials
-    return _Template(bytes(w.buf[base:]), ident, position, colour, points, text_at)
+    frame, name, chars = frame_id.encode(), ns.encode(), text.encode()
+    lengths = {'header.frame_id': len(frame), 'ns': len(name), 'points': n_points, 'colors': 0,
+               'texture_resource': 0, 'texture.header.frame_id': len(frame), 'texture.format': 0, 'texture.data': 0,
+               'uv_coordinates': 0, 'text': len(chars), 'mesh_resource': 0, 'mesh_file.filename': 0,
+               'mesh_file.data': 0}
+    dt = cdr.record_dtype(_TS, MARKER_TYPE, phase=start, lengths=lengths)
+    rec = np.zeros(1, dt)
+    cdr.fill_counts(rec)
+    for header in (rec['header'], rec['texture']['header']):  # the texture: an empty CompressedImage
+        header['stamp']['sec'], header['stamp']['nanosec'] = stamp
+        header['frame_id'] = frame
+    rec['ns'], rec['text'] = name, chars
+    rec['type'], rec['action'] = kind, action
+    rec['pose']['orientation']['w'] = 1.0  # identity orientation
+    rec['scale']['x'], rec['scale']['y'], rec['scale']['z'] = scale
+    # lifetime 0 = forever (the next message's DELETEALL removes it); no per-vertex colours
+    return _Template(rec.tobytes(), cdr.offset_of(dt, 'id'), cdr.offset_of(dt, 'pose.position'),
+                     cdr.offset_of(dt, 'color'), cdr.offset_of(dt, 'points') if n_points else
+                     cdr.offset_of(dt, '#points') + 4, cdr.offset_of(dt, 'text'))
 
 
 class _MarkerWriter:
@@ -197,7 +138,9 @@ class _MarkerWriter:
 
     def __init__(self, stamp: tuple[int, int], frame_id: str, count: int) -> None:
         self.stamp, self.frame_id = stamp, frame_id
-        self.parts = [np.frombuffer(b'\x00\x01\x00\x00' + struct.pack('<I', count), np.uint8)]
+        head = np.zeros(1, cdr.record_dtype(_TS, MARKER_ARRAY_TYPE, lengths={'markers': 0}))
+        head['#markers'] = count
+        self.parts = [np.frombuffer(cdr.ENCAPSULATION + head.tobytes(), np.uint8)]
         self.offset = 4  # payload bytes so far (alignment is relative to the payload)
         self.cache: dict[tuple, _Template] = {}
 
