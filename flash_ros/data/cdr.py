@@ -11,8 +11,9 @@ decoders fill and read whole arrays of messages with vectorised field assignment
 Naming: a field keeps its `.msg` name; a sequence `s` of length k becomes the count field
 `#s` (uint32) and, if k > 0, the field `s` with k elements; a string `s` of n characters
 becomes `#s` (n + 1) and `s` (n + 1 bytes, NUL-terminated). Lengths are given by dotted path
-(`'kinematics.predicted_paths'`, `'kinematics.predicted_paths.path'`); one length per path,
-so every element of a sequence has the same inner lengths.
+(`'kinematics.predicted_paths'`, `'kinematics.predicted_paths.path'`); one length per path gives
+every element of a sequence the same inner lengths (one subarray field), a list of one length
+per element gives each its own (fields `s[0]`, `s[1]`, ...).
 """
 
 from __future__ import annotations
@@ -101,10 +102,27 @@ class _Builder:
                     pos = _pad(pos, min(np.dtype(fmt).itemsize, 8))
                     add(name, (fmt, (k,)), pos)
                     pos += k * np.dtype(fmt).itemsize
+                elif any(isinstance(self.lengths.get(p), tuple) for p in self.lengths if p.startswith(sub + '.')):
+                    pos = self.distinct_elements(edesc, k, pos, sub, add)
                 else:
                     pos = self.elements(edesc, k, pos, sub, add)
         return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
                          'itemsize': max(pos - start, 0)}), pos
+
+    def distinct_elements(self, msgtype: str, k: int, pos: int, path: str, add) -> int:
+        """k elements whose inner lengths differ (given as one tuple of k per path): fields `name[i]`."""
+        per_element = {p: v for p, v in self.lengths.items() if p.startswith(path + '.') and isinstance(v, tuple)}
+        for p, v in per_element.items():
+            if len(v) != k:
+                raise LayoutError(f'{p}: {len(v)} lengths for {k} elements')
+        name = path.rsplit('.', 1)[-1]
+        for i in range(k):
+            self.lengths.update({p: v[i] for p, v in per_element.items()})
+            dt, end = self.struct(msgtype, pos, path)
+            add(f'{name}[{i}]', dt, pos)
+            pos = end
+        self.lengths.update(per_element)
+        return pos
 
     def elements(self, msgtype: str, k: int, pos: int, path: str, add) -> int:
         """k elements of msgtype from `pos` as one subarray: after the first element's leading padding,
@@ -140,7 +158,8 @@ def record_dtype(typestore, msgtype: str, *, phase: int = 0, lengths: Mapping[st
     The dtype's offsets are relative to the message's first byte (its leading padding included);
     its itemsize is the message's length. Cached per (type, phase, lengths).
     """
-    return _cached(typestore, msgtype, int(phase) % 8, tuple(sorted((lengths or {}).items())))
+    key = tuple(sorted((p, tuple(v) if isinstance(v, list) else v) for p, v in (lengths or {}).items()))
+    return _cached(typestore, msgtype, int(phase) % 8, key)
 
 
 def sequence_dtypes(typestore, msgtype: str, *, phase: int, lengths: Mapping[str, int] | None = None
@@ -224,8 +243,8 @@ def fill_counts(records: np.ndarray) -> None:
         sub = dt.fields[name][0]
         if name.startswith('#'):
             target = dt.fields[name[1:]][0] if name[1:] in dt.names else None
-            if target is None:
-                records[name] = 0
+            if target is None:  # no elements, or elements of their own layouts (`s[0]`, `s[1]`, ...)
+                records[name] = sum(n.startswith(name[1:] + '[') for n in dt.names)
             elif target.kind == 'S':
                 records[name] = target.itemsize
             else:

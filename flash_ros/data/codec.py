@@ -27,6 +27,7 @@ import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
 from flash_ros.core.frame import MAP_FRAME, OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
+from flash_ros.data import cdr
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -107,43 +108,49 @@ def table_msg(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME):
                        data=data, is_dense=True)
 
 
-def _cdr_string(buf: bytearray, text: str) -> None:
-    raw = text.encode() + b'\0'
-    _align(buf, 4)
-    buf += struct.pack('<I', len(raw)) + raw
-
-
-def _align(buf: bytearray, n: int) -> None:
-    buf += b'\0' * (-(len(buf) - 4) % n)  # CDR alignment counts from after the 4-byte encapsulation
-
-
 @functools.lru_cache(maxsize=16)
-def _fields_cdr(dt: np.dtype, frame_id: str) -> tuple[bytes, bytes]:
-    """The constant parts of a table's PointCloud2 CDR: (frame_id string + padding, fields sequence + is_bigendian).
+def _prefix(dt: np.dtype, frame_id: str) -> tuple[np.ndarray, int]:
+    """A table's PointCloud2 record up to the data count, all constant fields set; the bytes that end it.
 
-    Computed once per (dtype, frame_id): encoding a frame is then a few `struct.pack`s and
-    one `tobytes` of the table, instead of rosbags' generic per-field serializer (about
+    The layout comes from the message definition (flash_ros.data.cdr); computed once per
+    (dtype, frame_id): encoding a frame is then a copy of this small record, three counts and
+    one join with the table's bytes, instead of rosbags' generic per-field serializer (about
     0.25 ms a frame). The bytes are those of rosbags' serializer (checked by the tests).
     """
-    head = bytearray(b'\0' * 12)  # encapsulation + stamp, replaced per message
-    _cdr_string(head, frame_id)
-    _align(head, 4)
-    part = bytearray(head)
-    start = len(part)
-    part += b'\0' * 8  # height, width
-    part += struct.pack('<I', len(dt.names))
-    for name in dt.names:
+    names = list(dt.names)
+    lengths = {'header.frame_id': len(frame_id.encode()), 'fields': len(names),
+               'fields.name': [len(n.encode()) for n in names], 'data': 0}
+    layout = cdr.record_dtype(TYPESTORE, POINTCLOUD2, lengths=lengths)
+    rec = np.zeros(1, layout)
+    cdr.fill_counts(rec)
+    rec['header']['frame_id'] = frame_id.encode()
+    rec['height'], rec['is_bigendian'], rec['point_step'] = 1, False, dt.itemsize
+    for i, name in enumerate(names):
         base, offset = dt.fields[name][:2]
         code = _CODES.get(base.str[1:])
         if code is None or base.shape:
             raise CodecError(f'field {name!r}: dtype {base} has no PointField datatype')
-        _cdr_string(part, name)
-        _align(part, 4)
-        part += struct.pack('<IB', offset, code)
-        _align(part, 4)
-        part += struct.pack('<I', 1)
-    part += b'\0'  # is_bigendian = false
-    return bytes(head[12:]), bytes(part[start + 8:])
+        f = rec[f'fields[{i}]']
+        f['name'], f['offset'], f['datatype'], f['count'] = name.encode(), offset, code, 1
+    return rec, cdr.offset_of(layout, '#data') + 4
+
+
+@functools.lru_cache(maxsize=8)
+def _suffix(phase: int) -> bytes:
+    """The PointCloud2 bytes after the data (is_dense true), the data ending `phase` bytes past an 8-aligned offset."""
+    after = cdr.record_dtype(TYPESTORE, POINTCLOUD2, lengths={'header.frame_id': 0, 'fields': 0, 'data': 0})
+    start = cdr.offset_of(after, '#data') + 4
+    shift = (phase - start) % 8  # data bytes that put the end of the data at `phase`
+    layout = cdr.record_dtype(TYPESTORE, POINTCLOUD2, lengths={'header.frame_id': 0, 'fields': 0, 'data': shift})
+    rec = np.zeros(1, layout)
+    rec['is_dense'] = True
+    return rec.tobytes()[start + shift:]
+
+
+@functools.lru_cache(maxsize=1)
+def header_stamp_offset() -> int:
+    """Byte offset of header.stamp in a message that starts with a std_msgs/Header (after the encapsulation)."""
+    return 4 + cdr.offset_of(cdr.record_dtype(TYPESTORE, 'std_msgs/msg/Header', lengths={'frame_id': 0}), 'stamp')
 
 
 def encode_table(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME,
@@ -160,24 +167,21 @@ def encode_table(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME,
         raw = serialize(table_msg(table, stamp, frame_id), POINTCLOUD2)
         if header_stamp is not None:
             raw = bytearray(raw)
-            struct.pack_into('<iI', raw, 4, *header_stamp)
+            struct.pack_into('<iI', raw, header_stamp_offset(), *header_stamp)
             raw = bytes(raw)
         return raw
-    frame_part, fields_part = _fields_cdr(dt, frame_id)
+    template, cut = _prefix(dt, frame_id)
     if header_stamp is None:
         ns = stamp_to_ns(stamp)
         header_stamp = (ns // 1_000_000_000, ns % 1_000_000_000)
     n = len(table)
     size = dt.itemsize * n
-    head = bytearray(b'\0\x01\0\0')
-    head += struct.pack('<iI', *header_stamp)
-    head += frame_part
-    head += struct.pack('<II', 1, n)
-    head += fields_part
-    _align(head, 4)
-    head += struct.pack('<III', dt.itemsize, size, size)
+    head = bytearray(template.tobytes())  # not template.copy(): numpy need not copy the padding bytes
+    rec = np.frombuffer(head, template.dtype, count=1)
+    rec['header']['stamp']['sec'], rec['header']['stamp']['nanosec'] = header_stamp
+    rec['width'], rec['row_step'], rec['#data'] = n, size, size
     data = memoryview(np.ascontiguousarray(table)).cast('B') if n else b''
-    return b''.join((head, data, b'\x01'))  # is_dense
+    return b''.join((cdr.ENCAPSULATION, memoryview(head)[:cut], data, _suffix((cut + size) % 8)))
 
 
 def _view(msg, what: str) -> tuple[np.ndarray, dict[str, Any]]:

@@ -142,10 +142,13 @@ class _Stop(BaseException):
 
 def header_stamp(raw: bytes | memoryview) -> tuple[int, int]:
     """(sec, nanosec) of a serialized message that starts with a std_msgs/Header (CDR, either endianness)."""
-    if len(raw) < 12:
+    from flash_ros.data.codec import header_stamp_offset
+
+    at = header_stamp_offset()  # from std_msgs/Header's definition
+    if len(raw) < at + 8:
         raise ValueError(f'message of {len(raw)} bytes is too short for a header')
     little = raw[1] & 1  # encapsulation 0x0000 = CDR_BE, 0x0001 = CDR_LE
-    return struct.unpack_from('<iI' if little else '>iI', raw, 4)
+    return struct.unpack_from('<iI' if little else '>iI', raw, at)
 
 
 
