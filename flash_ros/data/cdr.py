@@ -12,8 +12,9 @@ Naming: a field keeps its `.msg` name; a sequence `s` of length k becomes the co
 `#s` (uint32) and, if k > 0, the field `s` with k elements; a string `s` of n characters
 becomes `#s` (n + 1) and `s` (n + 1 bytes, NUL-terminated). Lengths are given by dotted path
 (`'kinematics.predicted_paths'`, `'kinematics.predicted_paths.path'`); one length per path gives
-every element of a sequence the same inner lengths (one subarray field), a list of one length
-per element gives each its own (fields `s[0]`, `s[1]`, ...).
+every element of a sequence the same inner lengths (one subarray field, when the elements
+follow each other without padding), a list of one length per element gives each its own; elements
+of their own layouts become fields `s[0]`, `s[1]`, ...
 """
 
 from __future__ import annotations
@@ -110,7 +111,8 @@ class _Builder:
                          'itemsize': max(pos - start, 0)}), pos
 
     def distinct_elements(self, msgtype: str, k: int, pos: int, path: str, add) -> int:
-        """k elements whose inner lengths differ (given as one tuple of k per path): fields `name[i]`."""
+        """k elements, each with its own layout (inner lengths that differ, given as one tuple of k per path,
+        or padding between elements): fields `name[0]`, `name[1]`, ..."""
         per_element = {p: v for p, v in self.lengths.items() if p.startswith(path + '.') and isinstance(v, tuple)}
         for p, v in per_element.items():
             if len(v) != k:
@@ -135,9 +137,8 @@ class _Builder:
             raise LayoutError(f'{path}: elements of {msgtype} are empty')
         if k > 1:
             again, end2 = self.struct(msgtype, end, path)
-            if again != body or end2 - end != size:
-                raise LayoutError(f'{path}: the elements of {msgtype} do not share one CDR layout from '
-                                  f'position {start % 8}')
+            if again != body or end2 - end != size:  # padding between elements: each laid out on its own
+                return self.distinct_elements(msgtype, k, pos, path, add)
         add(path.rsplit('.', 1)[-1], (body, (k,)), start)
         return start + k * size
 
