@@ -128,7 +128,10 @@ class Shell:
     def __init__(self, command: str, log: Path) -> None:
         self.log_path = log
         self._log = open(log, 'wb')  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(['bash', '-c', f'source install/setup.bash && {command}'], cwd=ROOT,
+        # env --default-signal=INT: a shell that runs these tests in the background (`make test &`) starts them
+        # with SIGINT ignored, and an ignored SIGINT is inherited; a terminal's shell has it at the default
+        self.proc = subprocess.Popen(['env', '--default-signal=INT', 'bash', '-c',
+                                      f'source install/setup.bash && {command}'], cwd=ROOT,
                                      env=_clean_env(), stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True)
 
