@@ -608,7 +608,7 @@ class PredictorNode:
                 output_dt=self.cfg.output_dt, fallback_off_map=self.cfg.method == 'flash')))
         if self.publish_table:
             out.append((self.pub_predictions, self.codec.encode_predictions(pred, header_stamp=stamp)))
-        if self.pub_autoware is not None:
+        if self.pub_autoware is not None and self.pub_autoware.get_subscription_count():  # built only when wanted
             out.append((self.pub_autoware, self.autoware.encode_predicted_objects(
                 pred, frame.objects, self.uuid_ids, header_stamp=stamp, steps=steps,
                 output_dt=self.cfg.output_dt, extras=self.extras if self.input_type == 'autoware' else None)))
