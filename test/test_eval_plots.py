@@ -113,11 +113,7 @@ def test_evaluate_plots_writes_the_closeups_from_a_real_bag(tmp_path):
     assert all(not a['front'] and not a['side'] for a in agents)
 
 
-def test_demo_isolation_and_cut(tmp_path):
-    env = {}
-    iso = demo.isolate_ros(env)
-    assert env == iso and 1 <= int(env['ROS_DOMAIN_ID']) <= 100
-    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+def test_demo_cut_is_the_densest_window(tmp_path):
     t0, t1 = demo.densest(BAG, 10.0)
     assert (t1 - t0) == pytest.approx(9.9e9, abs=1e6)
     from flash_ros.data.bag import read_frames, read_metadata

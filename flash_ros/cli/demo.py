@@ -6,8 +6,9 @@ each vehicle with the one neighbour the file records, so the comparison with con
 (the wire's last-frame velocity, the textbook CV) is a meaningful one. That minute is cut into
 out/demo/input, a bag of its own (the same messages), so that the printed command reproduces it.
 
-The demo runs on a DDS domain of its own (`isolate_ros`): a random ROS_DOMAIN_ID, discovery on
-localhost only, logs in a temporary folder; it never meets another ROS graph on the machine.
+The demo runs on a DDS domain of its own (`flash_ros.ros.domain.isolate`: a ROS_DOMAIN_ID no other
+flash_ros run holds, discovery on localhost only, logs in a temporary folder); two demos at once
+never answer each other's frames.
 
 Steps (each prints what it does):
 1. start the INSTALLED `predictor` executable (install/lib/flash_ros/predictor, found through
@@ -30,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -46,18 +46,6 @@ OUTPUT = f'/{NODE}/output/predictions'
 
 #: The demo bag (bags/README.md): real US-101 test vehicles with their reconstructed leaders.
 DEMO_BAG = 'us101_real_test_leaders'
-
-
-def isolate_ros(env=os.environ) -> dict[str, str]:
-    """A DDS domain of our own: random ROS_DOMAIN_ID (1-100), localhost discovery, ROS_LOG_DIR in a temp folder.
-
-    Set in `env` (this process and every child it starts) before rclpy is initialised; returns what was set.
-    """
-    import tempfile
-    iso = {'ROS_DOMAIN_ID': str(random.SystemRandom().randint(1, 100)), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-           'ROS_LOG_DIR': tempfile.mkdtemp(prefix='flash_demo_ros_log_')}
-    env.update(iso)
-    return iso
 
 
 def densest(bag: Path, seconds: float) -> tuple[int, int]:
@@ -232,9 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.rate <= 0 or args.seconds < 0:
         ap.error(f'--rate must be > 0 and --seconds >= 0 (got {args.rate}, {args.seconds})')
-    iso = isolate_ros()
-    print(f'demo: ROS_DOMAIN_ID={iso["ROS_DOMAIN_ID"]}, discovery {iso["ROS_AUTOMATIC_DISCOVERY_RANGE"]}, '
-          f'logs in {iso["ROS_LOG_DIR"]}', flush=True)
+    from flash_ros.ros.domain import isolate
+    domain = isolate()  # before rclpy starts: the node, replay and the recorder share a domain no other run uses
+    print(f'demo: DDS domain {domain} (ROS_DOMAIN_ID), localhost only', flush=True)
     from flash_ros.cli import evaluate
     from flash_ros.data.bag import read_metadata, topics
     bag = source = args.bag or bundled_bag()

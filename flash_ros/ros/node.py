@@ -142,10 +142,13 @@ class _Stop(BaseException):
 
 def header_stamp(raw: bytes | memoryview) -> tuple[int, int]:
     """(sec, nanosec) of a serialized message that starts with a std_msgs/Header (CDR, either endianness)."""
-    if len(raw) < 12:
+    from flash_ros.data.codec import header_stamp_offset
+
+    at = header_stamp_offset()  # from std_msgs/Header's definition
+    if len(raw) < at + 8:
         raise ValueError(f'message of {len(raw)} bytes is too short for a header')
     little = raw[1] & 1  # encapsulation 0x0000 = CDR_BE, 0x0001 = CDR_LE
-    return struct.unpack_from('<iI' if little else '>iI', raw, 4)
+    return struct.unpack_from('<iI' if little else '>iI', raw, at)
 
 
 
@@ -389,13 +392,13 @@ def load_predictor(cfg: PredictorConfig):
 
 
 def _load_roadmap(cfg: PredictorConfig):
-    from flash_ros.map.roadmap import load_configured
+    from flash_ros.map.roadmap import load_for_config
 
     what = cfg.map_path or f'bundled map of site {cfg.site!r}'
     if cfg.map_path and not Path(cfg.map_path).is_file():
         raise StartupError(f'map file not found: {cfg.map_path} (parameter map_path)')
     try:
-        return load_configured(cfg.map_path, cfg.site, cfg.map_origin)
+        return load_for_config(cfg)  # the projector settings of a Lanelet2 map too
     except Exception as exc:  # parsers raise many types for a corrupt file; all mean "unusable map"
         raise StartupError(f'cannot load map {what}: {type(exc).__name__}: {exc}') from None
 
@@ -415,7 +418,7 @@ def _load_model(cfg: PredictorConfig):
 # --------------------------------------------------------------------------- the node
 
 def autoware_available() -> bool:
-    """True if autoware_perception_msgs (the real package, or the test stand-in) is importable."""
+    """True if autoware_perception_msgs (Autoware's package, sourced or built by `make build`) is importable."""
     try:
         import autoware_perception_msgs.msg  # noqa: F401
     except ImportError:
@@ -652,7 +655,7 @@ class PredictorNode:
                 output_dt=self.cfg.output_dt, fallback_off_map=self.cfg.method == 'flash')))
         if self.publish_table:
             out.append((self.pub_predictions, self.codec.encode_predictions(pred, header_stamp=stamp)))
-        if self.pub_autoware is not None:
+        if self.pub_autoware is not None and self.pub_autoware.get_subscription_count():  # built only when wanted
             out.append((self.pub_autoware, self.autoware.encode_predicted_objects(
                 pred, frame.objects, self.uuid_ids, header_stamp=stamp, steps=steps,
                 output_dt=self.cfg.output_dt, extras=self.extras if self.input_type == 'autoware' else None)))
