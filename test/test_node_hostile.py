@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 from hostile import FAULTS, all_finite, assert_same_predictions, faulty, scene
-from node_support import NodeProcess, TypedProbe
+from node_support import NodeProcess, TypedProbe, autoware_env
 
 from flash_ros.config import PredictorConfig
 from flash_ros.core import gates
 from flash_ros.core.predictor import Predictor
 from flash_ros.data import bag, codec
-from flash_ros.ros import diagnostics, typed
+from flash_ros.ros import autoware, diagnostics, typed
 from flash_ros.ros.node import header_stamp
 
 pytestmark = pytest.mark.ros  # the installed node over real DDS
@@ -53,11 +53,16 @@ def _flash_tracked():
     return TrackedObjects
 
 
+def _autoware_tracked():
+    from autoware_perception_msgs.msg import TrackedObjects  # the real package (make build)
+    return TrackedObjects
+
+
 INPUTS = {
     'table': Input(_pointcloud2, codec.encode_objects, codec.POINTCLOUD2),
     'flash': Input(_flash_tracked, typed.encode_tracked_objects, typed.TRACKED_OBJECTS, ('-p', 'input_type:=flash')),
-    # 'autoware': Input(<autoware_perception_msgs TrackedObjects>, autoware.encode_tracked_objects,
-    #                   autoware.TRACKED_OBJECTS, ('-p', 'input_type:=autoware'), env=<the Autoware environment>),
+    'autoware': Input(_autoware_tracked, autoware.encode_tracked_objects, autoware.TRACKED_OBJECTS,
+                      ('-p', 'input_type:=autoware'), env=autoware_env),
 }
 
 
@@ -93,12 +98,32 @@ def session(request, shared_ngsim, tmp_path_factory):
         node.close()
 
 
+_NODE_IDS: dict[int, int] = {}  # the node's uint32 id of a UUID -> the id the UUID embeds, filled frame by frame
+_UUID_IDS = {}
+
+
+def _embedded_ids(table: np.ndarray, raw: bytes, k: int) -> np.ndarray:
+    """`table` with the node's ids replaced by the embedded ones, re-sorted by (id, goal, t) as the node sorts."""
+    if k == 0:
+        _NODE_IDS.clear()
+        _UUID_IDS['node'] = autoware.UuidIds(drop_after=PredictorConfig().drop_after)  # as the node's
+        _UUID_IDS['embedded'] = autoware.UuidIds(drop_after=float('inf'), embedded_ids=True)
+    node = autoware.decode_tracked(raw, _UUID_IDS['node']).objects['id']
+    embedded = autoware.decode_tracked(raw, _UUID_IDS['embedded']).objects['id']
+    _NODE_IDS.update(zip(node.tolist(), embedded.tolist(), strict=True))
+    out = table.copy()
+    out['id'] = [_NODE_IDS[int(i)] for i in table['id']]
+    return out[np.lexsort((out['t'], out['goal'], out['id']))]
+
+
 def test_every_prediction_equals_the_run_without_the_faulty_row(session):
     kind, hit, where, raws, want, node, probe = session
     assert len(probe.predictions) == len(raws)
     for k, (raw, got_raw) in enumerate(zip(raws, probe.predictions, strict=True)):
         assert header_stamp(got_raw) == header_stamp(raw)
         got = codec.decode_predictions(got_raw).table
+        if kind == 'autoware':  # the node numbers UUIDs as it first sees them: back to the ids they embed
+            got = _embedded_ids(got, raw, k)
         what = f'{kind}, frame {k} ({where[k].name if k in where else "clean"})'
         assert_same_predictions(got, want[k], what)
         if k not in where:  # a clean frame is answered in full
