@@ -32,10 +32,10 @@ sys.path.insert(0, str(ROOT))
 
 from flash_ros.data import protocol  # noqa: E402
 from flash_ros.data.ngsim import read_ngsim  # noqa: E402
+from flash_ros.learning.samples import Samples, build_samples  # noqa: E402
 from flash_ros.map.roadmap import RoadMap  # noqa: E402
 from flash_ros.profiles.experts import ProfileModel  # noqa: E402
 from flash_ros.profiles.layout import HORIZONS  # noqa: E402
-from flash_ros.profiles.samples import Samples, build_samples  # noqa: E402
 
 NGSIM = ROOT.parent / 'shared' / 'ngsim'
 US101 = NGSIM / 'us101' / 'us101_subset_0750am-0805am.csv.gz'

@@ -32,9 +32,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flash_ros.config import PredictorConfig  # noqa: E402
-from flash_ros.core.frame import Frame  # noqa: E402
-from flash_ros.core.predictor import Predictor  # noqa: E402
 from flash_ros.data.ngsim import frames, read_ngsim  # noqa: E402
+from flash_ros.frame import Frame  # noqa: E402
+from flash_ros.predictor import Predictor  # noqa: E402
 
 SAMPLE = 'replica/sample-i80-0400-0401.txt.gz'
 LAYER_SHIFT_S = 10.0

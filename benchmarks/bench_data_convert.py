@@ -44,9 +44,9 @@ def run_cli(src: Path, site: str, out: Path) -> tuple[float, float, float]:
 def stages(src: Path, out: Path) -> dict[str, float]:
     import numpy as np
 
-    from flash_ros.core.frame import OBJECT_DTYPE, Frame
-    from flash_ros.data import bag, codec
     from flash_ros.data.ngsim import frames, read_ngsim
+    from flash_ros.frame import OBJECT_DTYPE, Frame
+    from flash_ros.ros import bag, codec
 
     t0 = time.perf_counter()
     tracks = read_ngsim(src)

@@ -26,8 +26,8 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 import numpy as np  # noqa: E402
 
 from flash_ros.config import GoalConfig  # noqa: E402
-from flash_ros.core.frame import AgentState  # noqa: E402
 from flash_ros.data.ngsim import read_ngsim  # noqa: E402
+from flash_ros.frame import AgentState  # noqa: E402
 from flash_ros.map.goals import build_tables, extract_goals  # noqa: E402
 from flash_ros.map.roadmap import RoadMap  # noqa: E402
 

@@ -42,9 +42,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if sys.argv[1:2] != ['--timed-node']:  # the timed node imports flash_ros from the install, as the node does
     sys.path.insert(0, str(ROOT))
 
-from flash_ros.core.frame import Frame  # noqa: E402
-from flash_ros.data import bag as bagio  # noqa: E402
-from flash_ros.data import codec  # noqa: E402
+from flash_ros.frame import Frame  # noqa: E402
+from flash_ros.ros import bag as bagio  # noqa: E402
+from flash_ros.ros import codec  # noqa: E402
 from flash_ros.ros.node import header_stamp  # noqa: E402
 
 INPUT = '/predictor/input/objects'

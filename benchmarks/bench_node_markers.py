@@ -23,8 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flash_ros.config import load_config  # noqa: E402
-from flash_ros.core.frame import Frame  # noqa: E402
-from flash_ros.data import bag as bagio  # noqa: E402
+from flash_ros.frame import Frame  # noqa: E402
+from flash_ros.ros import bag as bagio  # noqa: E402
 from flash_ros.ros import markers  # noqa: E402
 from flash_ros.ros.node import load_predictor  # noqa: E402
 

@@ -31,10 +31,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from flash_ros.core.frame import Frame  # noqa: E402
-from flash_ros.data import codec  # noqa: E402
 from flash_ros.data.ngsim import frames as ngsim_frames  # noqa: E402
 from flash_ros.data.ngsim import read_ngsim  # noqa: E402
+from flash_ros.frame import Frame  # noqa: E402
+from flash_ros.ros import codec  # noqa: E402
 from flash_ros.ros.node import header_stamp  # noqa: E402
 
 INPUT = '/predictor/input/objects'

@@ -20,14 +20,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flash_ros.config import FeatureConfig, GoalConfig  # noqa: E402
-from flash_ros.core.frame import AgentState  # noqa: E402
 from flash_ros.data.ngsim import frame_groups, read_ngsim  # noqa: E402
+from flash_ros.frame import AgentState  # noqa: E402
+from flash_ros.learning.samples import track_state  # noqa: E402
 from flash_ros.map.goals import extract_goals  # noqa: E402
 from flash_ros.map.roadmap import RoadMap  # noqa: E402
 from flash_ros.profiles.experts import ProfileModel  # noqa: E402
 from flash_ros.profiles.features import profile_inputs  # noqa: E402
 from flash_ros.profiles.layout import ProfileInputs  # noqa: E402
-from flash_ros.profiles.samples import track_state  # noqa: E402
 
 SAMPLE = Path(os.environ.get('FLASH_NGSIM_DIR', ROOT.parent / 'shared' / 'ngsim')) / 'replica' / \
     'sample-us101-0750am-0752am.txt.gz'

@@ -21,9 +21,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from flash_ros.learning.samples import Samples, load_sources  # noqa: E402
+from flash_ros.learning.training import TrainSettings, fit_baselines, train_collection  # noqa: E402
 from flash_ros.profiles.experts import ProfileModel  # noqa: E402
-from flash_ros.profiles.samples import Samples, load_sources  # noqa: E402
-from flash_ros.profiles.training import TrainSettings, fit_baselines, train_collection  # noqa: E402
 
 
 def main() -> int:

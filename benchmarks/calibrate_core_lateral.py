@@ -26,9 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flash_ros.config import PredictorConfig  # noqa: E402
-from flash_ros.core.predictor import Predictor  # noqa: E402
 from flash_ros.data.ngsim import frames, read_ngsim  # noqa: E402
 from flash_ros.data.protocol import split_of  # noqa: E402
+from flash_ros.predictor import Predictor  # noqa: E402
 
 HORIZONS = np.arange(0.5, 5.01, 0.5)
 

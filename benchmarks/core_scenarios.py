@@ -19,9 +19,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flash_ros.config import PredictorConfig  # noqa: E402
-from flash_ros.core.predictor import Predictor  # noqa: E402
 from flash_ros.data.ngsim import frames, read_ngsim  # noqa: E402
 from flash_ros.evaluation.scenarios import evaluate, summary  # noqa: E402
+from flash_ros.predictor import Predictor  # noqa: E402
 
 SHARED = ROOT.parent / 'shared' / 'ngsim'
 DATA = [('US-101 replica sample (simulated)', 'replica/sample-us101-0750am-0752am.txt.gz', 'us101'),

@@ -26,11 +26,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flash_ros.config import PredictorConfig  # noqa: E402
-from flash_ros.core.frame import GoalType  # noqa: E402
-from flash_ros.core.inference import key_agent  # noqa: E402
-from flash_ros.core.predictor import Predictor  # noqa: E402
 from flash_ros.data.ngsim import frames, read_ngsim  # noqa: E402
 from flash_ros.evaluation.scenarios import judge, manoeuvre_events  # noqa: E402
+from flash_ros.frame import GoalType  # noqa: E402
+from flash_ros.motion.inference import key_agent  # noqa: E402
+from flash_ros.predictor import Predictor  # noqa: E402
 
 SAMPLES = {'us101': 'replica/sample-us101-0750am-0752am.txt.gz', 'i80': 'replica/sample-i80-0400-0401.txt.gz'}
 OFFSETS = (-2.0, -1.0, 0.0)  # seconds relative to the moment of the manoeuvre

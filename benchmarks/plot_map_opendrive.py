@@ -28,7 +28,7 @@ from test_map_opendrive import drive, through_chain  # noqa: E402
 
 from flash_ros.cli.draw_map import GOAL_COLOURS, lane_polygon  # noqa: E402
 from flash_ros.config import GoalConfig  # noqa: E402
-from flash_ros.core.frame import AgentState, GoalType  # noqa: E402
+from flash_ros.frame import AgentState, GoalType  # noqa: E402
 from flash_ros.map.goals import extract_goals  # noqa: E402
 
 

@@ -22,9 +22,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from flash_ros.learning.samples import Samples, load_sources  # noqa: E402
+from flash_ros.learning.training import TrainSettings, fit_expert  # noqa: E402
 from flash_ros.profiles.experts import cv_mean, gaussian_nll  # noqa: E402
-from flash_ros.profiles.samples import Samples, load_sources  # noqa: E402
-from flash_ros.profiles.training import TrainSettings, fit_expert  # noqa: E402
 
 
 def main() -> int:

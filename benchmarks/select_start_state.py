@@ -24,9 +24,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from flash_ros.core import history  # noqa: E402
 from flash_ros.data import kinematics  # noqa: E402
 from flash_ros.evaluation import evaluator as E  # noqa: E402
+from flash_ros.motion import history  # noqa: E402
 
 
 def rmse_of(path: Path, method: str) -> np.ndarray:

@@ -1,7 +1,9 @@
 """flash_ros: Flash motion prediction (Bayesian inverse planning + learned motion profiles).
 
-The core (``roadmap``, ``goals``, ``features``, ``experts``, ``trajectory``, ``inference``,
-``predictor``) is free of ROS; ``codec``, ``bag`` and ``node`` adapt it to ROS 2 messages.
+Floors (docs/ARCHITECTURE.md, checked by test/test_layers.py), each importing only from below:
+``frame``, ``config``, ``gates`` (ground); ``map``, ``profiles``, ``motion`` (peers); ``predictor`` (the
+composer) with ``data`` beside it (no ROS); ``learning`` (training); ``ros`` (node, codecs, bags);
+``evaluation``; ``cli``. Everything below ``ros`` is free of ROS.
 """
 
 import os

@@ -42,7 +42,7 @@ class TrajectoryConfig:
     lateral_sigma0: float = _f(0.1, 0.0, 10.0, 'lateral sd at t=0 [m] (validation split, docs/core.md)')
     lateral_sigma_rate: float = _f(0.26, 0.0, 10.0, 'growth of lateral sd per second [m/s]')
     calibrated: bool = _f(True, doc='scale the Flash position covariances by the per-horizon factors of '
-                          '<model dir>/calibration.json (flash_ros.core.calibration); no file = no scaling')
+                          '<model dir>/calibration.json (flash_ros.motion.calibration); no file = no scaling')
 
 
 @dataclass
@@ -82,7 +82,7 @@ class FeatureConfig:
 
 @dataclass
 class GateConfig:
-    """Plausibility gates at the predictor's door (flash_ros.core.gates, docs/node.md "Gates")."""
+    """Plausibility gates at the predictor's door (flash_ros.gates, docs/node.md "Gates")."""
 
     max_speed: float = _f(90.0, 1.0, 200.0, 'reject a row with |(vx, vy)| above this [m/s] (324 km/h: no road '
                           'vehicle); also the speed a jump from the last sample may need before a fresh track')
@@ -186,14 +186,32 @@ def from_flat(values: dict[str, Any], source: str = '<dict>') -> PredictorConfig
         raise ConfigError(f"{source}: site must be 'us101' or 'i80' (or set map_path), got {cfg.site!r}")
     if cfg.method not in ('flash', 'cv', 'da'):
         raise ConfigError(f"{source}: method must be flash, cv or da, got {cfg.method!r}")
-    from flash_ros.map.lanelet2_map import check_projector
-
     try:
         check_projector(cfg.map_projector)
     except ValueError as exc:
         raise ConfigError(f'{source}: {exc}') from None
     return cfg
 
+
+
+#: map_projector values this reader implements (Autoware map_projector_info names) -> lanelet2 projector.
+#: 'Local': the nodes' local_x / local_y (required on every node); 'LocalCartesianUTM' (alias 'UTM'):
+#: lanelet2's UtmProjector, UTM relative to the origin; 'LocalCartesian': lanelet2's
+#: LocalCartesianProjector, east-north-up at the origin.
+PROJECTORS = ('Local', 'LocalCartesianUTM', 'UTM', 'LocalCartesian')
+#: Autoware projector names lanelet2 1.2.3 does not offer (Autoware's own lanelet2_extension does).
+REFUSED = ('MGRS', 'TransverseMercator')
+
+
+def check_projector(projector: str) -> None:
+    """Raise ValueError unless `projector` is one of PROJECTORS (MGRS / TransverseMercator are refused by name)."""
+    if projector in PROJECTORS:
+        return
+    if projector in REFUSED:
+        raise ValueError(f'map_projector {projector!r} is not offered by lanelet2 1.2.3: use a map whose nodes carry '
+                         f"local_x / local_y (map_projector 'Local'), or one of {', '.join(PROJECTORS[1:])} with "
+                         'map_origin_lat / map_origin_lon')
+    raise ValueError(f"map_projector must be one of {', '.join(PROJECTORS)}, got {projector!r}")
 
 def _flatten_nested(d: dict, prefix: str = '') -> dict[str, Any]:
     out = {}

@@ -34,7 +34,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
-from flash_ros.data import bag as bagio
+from flash_ros.ros import bag as bagio
 
 #: One pedestrian and one animal per frame, which the node must count and not predict.
 NOT_PREDICTED = {bytes([0xEE]) * 16: 'PEDESTRIAN', bytes([0xEF]) * 16: 'ANIMAL'}

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flash_ros.core.frame import Frame
 from flash_ros.data import ngsim
+from flash_ros.frame import Frame
 
 I80_SCENE = 'i80/i80_0400-0415_scene_200veh_10s.csv.gz'
 N_AGENTS = 60

@@ -1,4 +1,4 @@
-"""The plausibility gates, the fresh-track rule and the output guard (flash_ros.core.gates, Predictor.step).
+"""The plausibility gates, the fresh-track rule and the output guard (flash_ros.gates, Predictor.step).
 
 Real I-80 traffic (../shared/ngsim) with one fault per frame between clean frames, through every input
 path that reaches the core: the NGSIM reader's frames directly, and the CDR of a PointCloud2 table, a
@@ -15,11 +15,11 @@ from hostile import FAULTS, VICTIM, all_finite, assert_same_predictions, faulty,
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from flash_ros import gates
 from flash_ros.config import GateConfig, PredictorConfig
-from flash_ros.core import gates
-from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass, empty_objects
-from flash_ros.core.predictor import CV_GOAL_ID, Predictor
-from flash_ros.data import bag
+from flash_ros.frame import OBJECT_DTYPE, Frame, ObjectClass, empty_objects
+from flash_ros.predictor import CV_GOAL_ID, Predictor
+from flash_ros.ros import bag
 
 MSGTYPES = {'table': 'sensor_msgs/msg/PointCloud2', 'flash': 'flash_msgs/msg/TrackedObjects',
             'autoware': 'autoware_perception_msgs/msg/TrackedObjects'}
@@ -186,7 +186,7 @@ def test_fault_injected_non_finite_profile_gives_the_cv_fallback_flagged(frames,
 def test_fault_injected_non_finite_posterior_is_guarded(frames, i80, monkeypatch):
     """A NaN forced into the posterior of every pair of one agent (inference.update inside the real step): the
     output guard drops those modes, counts them, and gives the agent the CV fallback (`last_guarded`)."""
-    from flash_ros.core import inference
+    from flash_ros.motion import inference
 
     p = _twin(i80)
     victim = int(frames[0].objects['id'][VICTIM])

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core import history
-from flash_ros.core.predictor import Predictor
 from flash_ros.data.leaders import with_leaders
 from flash_ros.data.ngsim import frames, read_ngsim
+from flash_ros.frame import MEAN_SPEED_WINDOWS
+from flash_ros.learning.samples import track_state
 from flash_ros.map.roadmap import RoadMap
-from flash_ros.profiles.layout import MEAN_SPEED_WINDOWS
-from flash_ros.profiles.samples import track_state
+from flash_ros.motion import history
+from flash_ros.predictor import Predictor
 
 
 def _history(t, x, y, i, k=history.HISTORY_LEN):

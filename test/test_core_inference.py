@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flash_ros.config import InferenceConfig
-from flash_ros.core.inference import (
+from flash_ros.motion.inference import (
     InferenceError,
     carry_over,
     log_bias,

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core.frame import PREDICTION_DTYPE, Frame, empty_objects
-from flash_ros.core.predictor import CV_GOAL_ID, Predictor, PredictorError
 from flash_ros.data.ngsim import frames, read_ngsim
+from flash_ros.frame import PREDICTION_DTYPE, Frame, empty_objects
+from flash_ros.predictor import CV_GOAL_ID, Predictor, PredictorError
 
 SAMPLE = 'replica/sample-us101-0750am-0752am.txt.gz'
 
@@ -155,7 +155,7 @@ def test_first_observation_is_weighed_by_the_bias_not_a_tie(flash):
     """Paper, Figure 5: the bias of the plans made at the first observation orders the goals at once, so a new
     agent driving straight in its lane is most likely following it (a uniform first posterior made the first goal
     in id order, CHANGE_LEFT, the most likely goal of every new agent)."""
-    from flash_ros.core.frame import GoalType
+    from flash_ros.frame import GoalType
     for y in (-5.5, -9.0, -12.5):
         flash.reset()
         out = flash.step(Frame(1.0, objects([3], 50.0, y, 15.0)))

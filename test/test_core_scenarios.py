@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core.predictor import Predictor
 from flash_ros.data.ngsim import frames, read_ngsim
 from flash_ros.evaluation.scenarios import evaluate, manoeuvre_events, summary
+from flash_ros.predictor import Predictor
 
 SAMPLES = {'us101': 'replica/sample-us101-0750am-0752am.txt.gz', 'i80': 'replica/sample-i80-0400-0401.txt.gz'}
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from flash_ros.config import FeatureConfig, GoalConfig, PredictorConfig
-from flash_ros.core.frame import AgentState, Frame
-from flash_ros.core.predictor import Predictor
 from flash_ros.data.ngsim import frame_groups, frames, read_ngsim
+from flash_ros.frame import AgentState, Frame
+from flash_ros.learning.samples import track_state
 from flash_ros.map.goals import extract_goals
 from flash_ros.map.roadmap import RoadMap
+from flash_ros.predictor import Predictor
 from flash_ros.profiles.features import _point_box_dist, box_corners, box_distance, lane_lines, neighbours, on_line
-from flash_ros.profiles.samples import track_state
 
 SAMPLE = 'replica/sample-us101-0750am-0752am.txt.gz'
 

@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flash_ros.config import TrajectoryConfig
-from flash_ros.core.frame import AgentState
-from flash_ros.core.trajectory import TrajectoryError, rollout_pairs, straight_rollout, time_grid
+from flash_ros.frame import AgentState
+from flash_ros.motion.trajectory import TrajectoryError, rollout_pairs, straight_rollout, time_grid
 
 CFG = TrajectoryConfig()
 

@@ -11,10 +11,10 @@ import pytest
 import yaml
 
 from flash_ros.cli import ngsim_to_bag
-from flash_ros.core.frame import OBJECT_DTYPE, Frame
-from flash_ros.data import bag as bagio
 from flash_ros.data.ngsim import frames, read_ngsim
 from flash_ros.data.protocol import split_of
+from flash_ros.frame import OBJECT_DTYPE, Frame
+from flash_ros.ros import bag as bagio
 
 I80_SCENE = 'i80/i80_0400-0415_scene_200veh_10s.csv.gz'
 US101_SUBSET = 'us101/us101_subset_0750am-0805am.csv.gz'
@@ -80,8 +80,8 @@ def test_metadata_splits_and_latched_qos(i80_bag, shared_ngsim):
 
 
 def test_map_markers_are_the_lane_centre_lines(i80_bag):
-    from flash_ros.data.codec import MARKER_ARRAY, deserialize
     from flash_ros.map.roadmap import RoadMap
+    from flash_ros.ros.codec import MARKER_ARRAY, deserialize
 
     (raw,) = list(bagio.read_raw(i80_bag, ['/map/markers']))
     markers = deserialize(raw.data, MARKER_ARRAY).markers
@@ -156,8 +156,8 @@ def test_write_failure_mid_stream_leaves_nothing(tmp_path):
 
 
 def test_bag_writer_records_predictions(tmp_path):
-    from flash_ros.core.frame import PREDICTION_DTYPE, Predictions
-    from flash_ros.data.codec import POINTCLOUD2, encode_predictions
+    from flash_ros.frame import PREDICTION_DTYPE, Predictions
+    from flash_ros.ros.codec import POINTCLOUD2, encode_predictions
 
     tab = np.zeros(4, PREDICTION_DTYPE)
     tab['id'] = [1, 1, 2, 2]
@@ -174,7 +174,7 @@ def test_bag_writer_records_predictions(tmp_path):
 
 def test_metadata_is_json_in_the_bag(i80_bag):
     (raw,) = list(bagio.read_raw(i80_bag, ['/flash/metadata']))
-    from flash_ros.data.codec import decode_string
+    from flash_ros.ros.codec import decode_string
 
     assert json.loads(decode_string(raw.data))['sources'][0]['path'].endswith(I80_SCENE.split('/')[1])
 

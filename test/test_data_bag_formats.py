@@ -20,11 +20,11 @@ from rosbags.typesys import Stores, get_typestore
 
 from flash_ros.cli import ngsim_to_bag
 from flash_ros.config import PredictorConfig
-from flash_ros.core.frame import ObjectClass
-from flash_ros.core.predictor import Predictor
-from flash_ros.data import bag as bagio
 from flash_ros.evaluation.evaluator import scene_from_bag
+from flash_ros.frame import ObjectClass
+from flash_ros.predictor import Predictor
 from flash_ros.ros import autoware, typed
+from flash_ros.ros import bag as bagio
 
 pytestmark = pytest.mark.ros
 
@@ -103,7 +103,7 @@ def test_autoware_bag_reads_back_with_the_real_class(bags):
 
 
 def bagio_ns(stamp: float) -> int:
-    from flash_ros.data.codec import stamp_to_ns
+    from flash_ros.ros.codec import stamp_to_ns
 
     return stamp_to_ns(stamp)
 

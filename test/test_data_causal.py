@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from flash_ros.cli.ngsim_to_bag import convert
-from flash_ros.data import bag as bagio
 from flash_ros.data.leaders import LEADER_ID_BASE, is_leader, read_space_headway, reconstruct_leaders
 from flash_ros.data.ngsim import read_ngsim
 from flash_ros.map.roadmap import RoadMap
+from flash_ros.ros import bag as bagio
 
 CASES = {
     'us101 subset (real)': ('us101/us101_subset_0750am-0805am.csv.gz', 'us101', False, 2400),

@@ -1,4 +1,4 @@
-"""flash_ros.data.cdr: CDR layouts derived from message definitions, checked against rosbags' own serializer.
+"""flash_ros.ros.cdr: CDR layouts derived from message definitions, checked against rosbags' own serializer.
 
 For every message of Autoware's real autoware_perception_msgs and of flash_msgs (their installed
 .msg files), and a few Jazzy ones, a record laid out by `record_dtype` at every start phase, with
@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from flash_ros.data import cdr
-from flash_ros.ros import interfaces
+from flash_ros.ros import cdr, interfaces
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 PACKAGES = ('autoware_perception_msgs', 'flash_msgs')

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flash_ros.core.frame import OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
-from flash_ros.data import codec
-from flash_ros.data.codec import CodecError, decode_objects, decode_predictions, encode_objects, encode_predictions
+from flash_ros.frame import OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
+from flash_ros.ros import codec
+from flash_ros.ros.codec import CodecError, decode_objects, decode_predictions, encode_objects, encode_predictions
 
 
 def random_objects(n: int, seed: int = 0) -> np.ndarray:

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flash_ros.core.frame import OBJECT_DTYPE
 from flash_ros.data.kinematics import causal_slope
 from flash_ros.data.ngsim import (
     DEFAULT_CLASS,
@@ -23,6 +22,7 @@ from flash_ros.data.ngsim import (
     read_ngsim,
     segments,
 )
+from flash_ros.frame import OBJECT_DTYPE
 
 PORTAL_COLUMNS = ('Vehicle_ID', 'Frame_ID', 'Total_Frames', 'Global_Time', 'Local_X', 'Local_Y', 'Global_X',
                   'Global_Y', 'v_length', 'v_Width', 'v_Class', 'v_Vel', 'v_Acc', 'Lane_ID', 'O_Zone', 'D_Zone',

@@ -13,8 +13,8 @@ import pytest
 
 from flash_ros.cli import ngsim_to_bag
 from flash_ros.cli.replay import parse_remaps
-from flash_ros.data import bag as bagio
-from flash_ros.data.codec import decode_objects
+from flash_ros.ros import bag as bagio
+from flash_ros.ros.codec import decode_objects
 
 
 @pytest.fixture(scope='module')
@@ -77,7 +77,7 @@ def test_live_subscriber_receives_every_message(short_bag, repo_root):
         assert g[:len(e)] == e and g[len(e):] == b'\0' * (len(g) - len(e)) and len(g) - len(e) < 4
         assert np.array_equal(decode_objects(g).objects, decode_objects(e).objects)
     assert len(meta) == 1 and len(clocks) == len(expected)
-    from flash_ros.data.codec import CLOCK, TYPESTORE
+    from flash_ros.ros.codec import CLOCK, TYPESTORE
 
     times = [TYPESTORE.deserialize_cdr(bytes(c), CLOCK).clock for c in clocks]
     bag_ns = [m.timestamp for m in bagio.read_raw(short_bag, ['/objects'])]
@@ -111,7 +111,7 @@ def test_late_subscriber_gets_the_latched_topics(short_bag, repo_root):
     from std_msgs.msg import String
     from visualization_msgs.msg import MarkerArray
 
-    from flash_ros.data.codec import decode_string
+    from flash_ros.ros.codec import decode_string
 
     env = dict(os.environ, PYTHONPATH=str(repo_root) + os.pathsep + os.environ.get('PYTHONPATH', ''))
     proc = subprocess.Popen([sys.executable, '-m', 'flash_ros.cli.replay', str(short_bag), '--rate', '10',

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core.frame import Frame
 from flash_ros.evaluation import evaluator as E
+from flash_ros.frame import Frame
 
 
 @pytest.fixture(scope='module')

@@ -116,7 +116,7 @@ def test_evaluate_plots_writes_the_closeups_from_a_real_bag(tmp_path):
 def test_demo_cut_is_the_densest_window(tmp_path):
     t0, t1 = demo.densest(BAG, 10.0)
     assert (t1 - t0) == pytest.approx(9.9e9, abs=1e6)
-    from flash_ros.data.bag import read_frames, read_metadata
+    from flash_ros.ros.bag import read_frames, read_metadata
     bag = tmp_path / 'cut'
     assert demo.cut_bag(BAG, bag, t0, t1) == 100
     stamps = np.array([f.stamp for f in read_frames(bag)])

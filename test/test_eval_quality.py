@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from flash_ros.core.calibration import CalibrationError, load_scale, scale_on_grid
 from flash_ros.evaluation import calibration as C
 from flash_ros.evaluation.feasibility import KINDS, summary, violations
+from flash_ros.motion.calibration import CalibrationError, load_scale, scale_on_grid
 
 DT = 0.2
 T = DT * np.arange(1, 26)
@@ -99,8 +99,8 @@ def test_calibration_file_is_read_and_checked(tmp_path):
 
 def test_predictor_scales_the_flash_covariances_by_the_calibration_file(tmp_path):
     from flash_ros.config import PredictorConfig
-    from flash_ros.core.frame import Frame, empty_objects
-    from flash_ros.core.predictor import Predictor
+    from flash_ros.frame import Frame, empty_objects
+    from flash_ros.predictor import Predictor
     from flash_ros.profiles.experts import BUNDLED_DIR
     for f in BUNDLED_DIR.iterdir():
         if f.name != 'calibration.json':

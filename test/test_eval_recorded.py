@@ -17,9 +17,9 @@ import pytest
 from flash_ros.cli import demo, evaluate
 from flash_ros.cli.ngsim_to_bag import convert
 from flash_ros.config import PredictorConfig
-from flash_ros.core.predictor import Predictor
-from flash_ros.data import codec
-from flash_ros.data.bag import BagWriter, read_frames
+from flash_ros.predictor import Predictor
+from flash_ros.ros import codec
+from flash_ros.ros.bag import BagWriter, read_frames
 
 
 @pytest.fixture(scope='module')

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from flash_ros.core.frame import PREDICTION_DTYPE, Predictions
 from flash_ros.data import protocol as P
 from flash_ros.evaluation import evaluator as E
+from flash_ros.frame import PREDICTION_DTYPE, Predictions
 
 
 @pytest.fixture(scope='module')

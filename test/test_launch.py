@@ -25,7 +25,7 @@ from node_support import READY_TIMEOUT, Probe, autoware_env, installed, package_
 from test_node_autoware import check_report, run_peer
 
 from flash_ros.config import field_specs
-from flash_ros.data import bag as bagio
+from flash_ros.ros import bag as bagio
 from flash_ros.ros import node as node_mod
 
 pytestmark = pytest.mark.ros

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from flash_ros.config import GoalConfig
-from flash_ros.core.frame import AgentState, GoalType
 from flash_ros.data.ngsim import read_ngsim
+from flash_ros.frame import AgentState, GoalType
 from flash_ros.map.goals import extract_goals
 from flash_ros.map.roadmap import RoadMap
 

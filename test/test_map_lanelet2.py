@@ -17,11 +17,11 @@ import pytest
 from test_map_opendrive import drive, lane_from, route, through_chain
 
 from flash_ros.config import ConfigError, PredictorConfig, from_flat
-from flash_ros.core.frame import GoalType
-from flash_ros.core.predictor import Predictor
+from flash_ros.frame import GoalType
 from flash_ros.map.goals import lane_templates
 from flash_ros.map.lanelet2_map import LaneletBuilder
 from flash_ros.map.roadmap import MapError, RoadMap, site_map_path
+from flash_ros.predictor import Predictor
 
 WIDTH = mb.WIDTH
 

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from flash_ros.config import GoalConfig, PredictorConfig
-from flash_ros.core.frame import OBJECT_DTYPE, Frame, GoalType
-from flash_ros.core.predictor import Predictor
+from flash_ros.frame import OBJECT_DTYPE, Frame, GoalType
 from flash_ros.map.goals import lane_templates, tables_for
 from flash_ros.map.roadmap import MapError, RoadMap
+from flash_ros.predictor import Predictor
 
 WIDTH = mb.WIDTH
 
@@ -293,7 +293,7 @@ def test_map_split_and_drop(folder, model):
 
 
 def _agent(rm: RoadMap, lane: int, s: float):
-    from flash_ros.core.frame import AgentState
+    from flash_ros.frame import AgentState
     p, h = rm.point_at(np.array([lane]), np.array([s]))
     return AgentState(id=np.array([1], np.uint32), x=p[:, 0], y=p[:, 1], yaw=h, speed=np.array([SPEED]),
                       accel=np.zeros(1), length=np.array([4.5]), width=np.array([1.8]), cls=np.array([2], np.uint8),
@@ -423,14 +423,14 @@ def test_map_curvature_steering_and_road_demand_units():
     """On a 250-m arc: the chord curvature is 1/R within 1 %, the initial steering L / R (or L r / v from a
     yaw rate), the road's lateral demand v^2 / R; on a straight path all zero."""
     from flash_ros.config import TrajectoryConfig
-    from flash_ros.core.trajectory import (
+    from flash_ros.map.goals import chord_curvature
+    from flash_ros.motion.trajectory import (
         Trajectories,
         initial_tan_steer,
         path_curvature,
         road_lateral_demand,
         time_grid,
     )
-    from flash_ros.map.goals import chord_curvature
 
     r, h = 250.0, 1.0
     th = np.arange(221) * h / r

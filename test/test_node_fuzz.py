@@ -15,10 +15,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from flash_ros.core.frame import OBJECT_DTYPE
-from flash_ros.data import codec
-from flash_ros.data.codec import CodecError
-from flash_ros.ros import autoware
+from flash_ros.frame import OBJECT_DTYPE
+from flash_ros.ros import autoware, codec
+from flash_ros.ros.codec import CodecError
 
 pytestmark = pytest.mark.ros
 
@@ -189,7 +188,7 @@ def test_stale_frames_rejected_by_max_input_age(node_app):
     """max_input_age against the node clock: an old frame is rejected and counted, a fresh one answered."""
     import time as _time
 
-    from flash_ros.core.frame import Frame
+    from flash_ros.frame import Frame
 
     app = node_app['table']
     objs = np.zeros(3, OBJECT_DTYPE)

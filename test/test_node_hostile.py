@@ -24,11 +24,10 @@ import pytest
 from hostile import FAULTS, all_finite, assert_same_predictions, faulty, scene
 from node_support import NodeProcess, TypedProbe, autoware_env
 
+from flash_ros import gates
 from flash_ros.config import PredictorConfig
-from flash_ros.core import gates
-from flash_ros.core.predictor import Predictor
-from flash_ros.data import bag, codec
-from flash_ros.ros import autoware, diagnostics, typed
+from flash_ros.predictor import Predictor
+from flash_ros.ros import autoware, bag, codec, diagnostics, typed
 from flash_ros.ros.node import header_stamp
 
 pytestmark = pytest.mark.ros  # the installed node over real DDS

@@ -16,10 +16,9 @@ import numpy as np
 import pytest
 from node_support import NodeProcess, TypedProbe
 
-from flash_ros.core.frame import Frame
-from flash_ros.data import bag as bagio
-from flash_ros.data import codec
-from flash_ros.ros import diagnostics
+from flash_ros.frame import Frame
+from flash_ros.ros import bag as bagio
+from flash_ros.ros import codec, diagnostics
 from flash_ros.ros.node import header_stamp
 
 pytestmark = pytest.mark.ros

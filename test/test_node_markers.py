@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from flash_ros.core.frame import GoalType, Predictions, empty_predictions
+from flash_ros.frame import GoalType, Predictions, empty_predictions
 from flash_ros.ros import markers
 
 

@@ -20,8 +20,8 @@ import pytest
 from node_support import INPUT, NodeProcess, Probe, installed, installed_params
 
 from flash_ros.config import load_config
-from flash_ros.data import bag as bagio
-from flash_ros.data import codec
+from flash_ros.ros import bag as bagio
+from flash_ros.ros import codec
 from flash_ros.ros.node import header_stamp, load_predictor
 
 pytestmark = pytest.mark.ros

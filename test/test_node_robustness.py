@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from node_support import NodeProcess, Probe
 
-from flash_ros.core.frame import Frame
-from flash_ros.data import codec, ngsim
-from flash_ros.ros import markers
+from flash_ros.data import ngsim
+from flash_ros.frame import Frame
+from flash_ros.ros import codec, markers
 from flash_ros.ros.node import header_stamp
 
 pytestmark = pytest.mark.ros

@@ -1,7 +1,7 @@
 """The typed outputs and the Autoware conversions, without DDS: CDR bytes checked by rclpy and rosbags.
 
 flash_msgs/PredictedAgents and autoware_perception_msgs/PredictedObjects are written as
-vectorised CDR whose layouts come from the packages' .msg files (flash_ros.data.cdr); these tests
+vectorised CDR whose layouts come from the packages' .msg files (flash_ros.ros.cdr); these tests
 decode them with the packages' generated rclpy types (flash_msgs and Autoware's real package,
 built by colcon) and with rosbags from the installed .msg files, check that rclpy re-serializes
 them to the same bytes, and compare every field with the prediction table.
@@ -16,11 +16,10 @@ import numpy as np
 import pytest
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass
-from flash_ros.core.predictor import CV_GOAL_ID, Predictor
-from flash_ros.data import bag as bagio
-from flash_ros.data import codec
-from flash_ros.ros import autoware, diagnostics, typed
+from flash_ros.frame import OBJECT_DTYPE, Frame, ObjectClass
+from flash_ros.predictor import CV_GOAL_ID, Predictor
+from flash_ros.ros import autoware, codec, diagnostics, typed
+from flash_ros.ros import bag as bagio
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -86,7 +85,7 @@ def test_predicted_agents_edge_cases_decode():
     from flash_msgs.msg import PredictedAgents
     from rclpy.serialization import deserialize_message
 
-    from flash_ros.core.frame import AgentState, Predictions, empty_predictions
+    from flash_ros.frame import AgentState, Predictions, empty_predictions
 
     none = AgentState(*(np.zeros(0) for _ in range(10)))
     raw = typed.encode_predicted_agents(Predictions(0.0, empty_predictions()), none, np.zeros(0, OBJECT_DTYPE),
@@ -185,7 +184,7 @@ def test_a_long_prediction_is_not_cut():
     from autoware_perception_msgs.msg import PredictedObjects
     from rclpy.serialization import deserialize_message
 
-    from flash_ros.core.frame import PREDICTION_DTYPE, Predictions
+    from flash_ros.frame import PREDICTION_DTYPE, Predictions
 
     k = 150
     objs = np.zeros(2, OBJECT_DTYPE)

@@ -104,7 +104,7 @@ def test_the_scan_accepts_public_names():
 
 
 def test_trajectory_clip_is_the_ufunc_of_np_clip_bit_for_bit():
-    from flash_ros.core.trajectory import _clip
+    from flash_ros.motion.trajectory import _clip
     assert isinstance(_clip, np.ufunc) and _clip.__name__ == 'clip'  # the hot loops' fast path was found
     rng = np.random.default_rng(3)
     special = np.array([np.nan, -np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, -1.0])

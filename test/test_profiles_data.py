@@ -6,9 +6,9 @@ import pytest
 from flash_ros.data import protocol
 from flash_ros.data.leaders import is_leader, read_space_headway, with_leaders
 from flash_ros.data.ngsim import DEFAULT_LENGTH_M, read_ngsim
+from flash_ros.learning.samples import build_samples
 from flash_ros.map.roadmap import RoadMap
 from flash_ros.profiles.layout import FRONT_START, expert_index
-from flash_ros.profiles.samples import build_samples
 
 
 @pytest.fixture(scope='module')
@@ -78,7 +78,7 @@ def test_a_track_too_short_for_a_sample_gives_none(replica):
 
 
 def test_smoothed_copies_of_the_real_subset_are_their_own_cached_source(shared_ngsim, tmp_path):
-    from flash_ros.profiles.samples import samples_of_file
+    from flash_ros.learning.samples import samples_of_file
     path = shared_ngsim / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
     raw = samples_of_file(path, leaders=True, follow_stride=50, change_stride=50, cache=tmp_path, site='us101')
     sm = samples_of_file(path, leaders=True, follow_stride=50, change_stride=50, cache=tmp_path, site='us101',

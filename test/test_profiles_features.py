@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from flash_ros.config import FeatureConfig, GoalConfig
-from flash_ros.core.frame import AgentState, GoalType
 from flash_ros.data.ngsim import frame_groups, read_ngsim
+from flash_ros.frame import AgentState, GoalType
+from flash_ros.learning.samples import track_state
 from flash_ros.map.goals import extract_goals
 from flash_ros.map.roadmap import RoadMap
 from flash_ros.profiles.features import (
@@ -25,7 +26,6 @@ from flash_ros.profiles.layout import (
     expert_index,
     expert_spec,
 )
-from flash_ros.profiles.samples import track_state
 
 
 @pytest.fixture(scope='module')

@@ -21,7 +21,7 @@ from flash_ros.profiles.layout import EXPERTS, HORIZONS, N_EGO, N_EXPERTS, N_FEA
 try:  # training needs torch; the Noble run (`make test-noble`: --without torch) has none and skips the tests marked so
     import torch
 
-    from flash_ros.profiles.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
+    from flash_ros.learning.training import MDN, TrainSettings, expert_mask, fit_baselines, fit_expert, mdn_nll, widen
 except ModuleNotFoundError as exc:
     if exc.name != 'torch':
         raise
@@ -224,7 +224,7 @@ def test_expert_masks_augment_with_more_agents():
 
 @pytest.mark.torch
 def test_search_picks_each_experts_best_trial_and_writes_it_into_the_card():
-    from flash_ros.profiles.training import sample_settings, select_per_expert, train_collection
+    from flash_ros.learning.training import sample_settings, select_per_expert, train_collection
     rng = np.random.default_rng(5)
     n = 4000
     x, d = _synthetic(n, 0)
@@ -278,7 +278,7 @@ def test_the_context_free_expert_reads_no_speed_level():
 
 @pytest.mark.torch
 def test_each_recordings_stream_mean_is_removed_for_the_context_free_expert_only():
-    from flash_ros.profiles.training import stream_means, stream_offset, train_collection
+    from flash_ros.learning.training import stream_means, stream_offset, train_collection
     rng = np.random.default_rng(3)
     n = 4000
     x, d = _synthetic(n, 4)

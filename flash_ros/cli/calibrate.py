@@ -41,9 +41,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     from flash_ros.cli.evaluate import _config, _input_errors, load_scenes
-    from flash_ros.core.calibration import CALIBRATION_FILE
     from flash_ros.evaluation import calibration
     from flash_ros.evaluation.evaluator import evaluate_scenes
+    from flash_ros.motion.calibration import CALIBRATION_FILE
     from flash_ros.profiles.experts import BUNDLED_DIR
     if not 0.5 < args.target < 1.0:
         print(f'calibrate: --target must be in (0.5, 1), got {args.target}', file=sys.stderr)

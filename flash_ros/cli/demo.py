@@ -52,9 +52,9 @@ def densest(bag: Path, seconds: float) -> tuple[int, int]:
     """(first, last) log time [ns] of the `seconds` of /objects with the most real vehicles (leaders not counted)."""
     import numpy as np
 
-    from flash_ros.data import codec
-    from flash_ros.data.bag import OBJECTS_TOPIC, read_raw
     from flash_ros.data.leaders import is_leader
+    from flash_ros.ros import codec
+    from flash_ros.ros.bag import OBJECTS_TOPIC, read_raw
     stamps, counts = [], []
     for m in read_raw(bag, [OBJECTS_TOPIC]):
         stamps.append(m.timestamp)
@@ -69,8 +69,8 @@ def cut_bag(bag: Path, out: Path, t0: int, t1: int) -> int:
     """Copy the /objects messages logged in [t0, t1] ns, and the latched topics, into a new bag; returns the frames."""
     import json
 
-    from flash_ros.data import codec
-    from flash_ros.data.bag import METADATA_TOPIC, OBJECTS_TOPIC, BagWriter, read_raw
+    from flash_ros.ros import codec
+    from flash_ros.ros.bag import METADATA_TOPIC, OBJECTS_TOPIC, BagWriter, read_raw
     n = 0
     with BagWriter(out, overwrite=True) as w:
         for m in read_raw(bag):
@@ -144,8 +144,8 @@ class Recorder:
 
 
 def write_predictions(messages: list[bytes], out: Path, topic: str = '/predictions') -> None:
-    from flash_ros.data import codec
-    from flash_ros.data.bag import BagWriter
+    from flash_ros.ros import codec
+    from flash_ros.ros.bag import BagWriter
     with BagWriter(out, overwrite=True) as bag:
         bag.add_topic(topic, codec.POINTCLOUD2)
         for data in messages:
@@ -224,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     domain = isolate()  # before rclpy starts: the node, replay and the recorder share a domain no other run uses
     print(f'demo: DDS domain {domain} (ROS_DOMAIN_ID), localhost only', flush=True)
     from flash_ros.cli import evaluate
-    from flash_ros.data.bag import read_metadata, topics
+    from flash_ros.ros.bag import read_metadata, topics
     bag = source = args.bag or bundled_bag()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.seconds:

@@ -20,7 +20,7 @@ import numpy as np
 
 from flash_ros.cli import given
 from flash_ros.config import GoalConfig
-from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.frame import AgentState, GoalType
 from flash_ros.map.goals import extract_goals
 from flash_ros.map.roadmap import RoadMap
 

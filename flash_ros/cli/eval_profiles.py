@@ -17,9 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flash_ros.profiles.experts import ProfileModel
-from flash_ros.profiles.samples import Samples, add_source_arguments, sources_of_args
-from flash_ros.profiles.scoring import (
+from flash_ros.learning.samples import Samples, add_source_arguments, sources_of_args
+from flash_ros.learning.scoring import (
     change_grid,
     follow_table,
     horizon_table,
@@ -28,7 +27,8 @@ from flash_ros.profiles.scoring import (
     predictions,
     score,
 )
-from flash_ros.profiles.training import fit_baselines
+from flash_ros.learning.training import fit_baselines
+from flash_ros.profiles.experts import ProfileModel
 
 
 def parse_args(argv=None) -> argparse.Namespace:

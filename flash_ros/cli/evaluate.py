@@ -141,7 +141,7 @@ def load_scenes(args) -> list[Scene]:
 
 
 def _prediction_topic(bag: str, topic: str | None) -> str:
-    from flash_ros.data.bag import OBJECTS_TOPIC, topics
+    from flash_ros.ros.bag import OBJECTS_TOPIC, topics
     if topic:
         return topic
     have = topics(bag)
@@ -229,10 +229,10 @@ def _code_version() -> str:
 def _input_errors() -> tuple[type[Exception], ...]:
     """Errors that mean a bad input or option (exit 2 with the message), not a bug."""
     from flash_ros.config import ConfigError
-    from flash_ros.data.bag import BagError
-    from flash_ros.data.codec import CodecError
     from flash_ros.data.leaders import LeaderError
     from flash_ros.data.ngsim import NgsimError
+    from flash_ros.ros.bag import BagError
+    from flash_ros.ros.codec import CodecError
     return EvaluationError, P.ProtocolError, BagError, CodecError, ConfigError, NgsimError, LeaderError
 
 
@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         scenes = load_scenes(args)
         recorded = None
         if args.predictions:
-            from flash_ros.data.bag import read_predictions
+            from flash_ros.ros.bag import read_predictions
             mode = args.mode
             if mode != 'stream':
                 raise EvaluationError('--predictions are a continuous recording: use --mode stream')

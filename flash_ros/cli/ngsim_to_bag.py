@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from flash_ros.data import bag as bagio
 from flash_ros.data.leaders import LeaderError, follower_of, is_leader, with_leaders
 from flash_ros.data.ngsim import NgsimError, Tracks, frame_groups, frames, read_ngsim
+from flash_ros.ros import bag as bagio
 
 SPLIT_CHOICES = ('train', 'val', 'test', 'all')
 

@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from flash_ros.data import bag as bagio
+from flash_ros.ros import bag as bagio
 
 _TYPES = {
     'sensor_msgs/msg/PointCloud2': ('sensor_msgs.msg', 'PointCloud2'),
@@ -94,7 +94,7 @@ def replay(bag: Path, *, rate: float = 1.0, clock: bool = False, remap: dict[str
         for m in bagio.read_raw(bag, [t for t in wanted if t in latched]) if len(timed) < len(wanted) else ():
             pubs[m.topic].publish(m.data)
             counts[remap.get(m.topic, m.topic)] += 1
-        from flash_ros.data import codec
+        from flash_ros.ros import codec
 
         t0_bag = t0_wall = None
         for m in bagio.read_raw(bag, timed) if timed else ():  # streamed: bounded memory on long bags

@@ -25,8 +25,8 @@ import numpy as np
 from tqdm import tqdm
 
 from flash_ros.cli import given
+from flash_ros.learning.samples import Samples, add_source_arguments, is_smoothed_copy, sources_of_args
 from flash_ros.profiles.layout import EXPERTS, N_EXPERTS
-from flash_ros.profiles.samples import Samples, add_source_arguments, is_smoothed_copy, sources_of_args
 
 #: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
 #: the only real traffic; the simulated drivers' speed profiles do not transfer to it (docs/profiles.md).
@@ -57,7 +57,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         'and its first-layer weights in the saved experts, as if they did not have it')
     p.add_argument('--search', type=int, default=0, metavar='N',
                    help='randomised hyper-parameter search: N trials (trial 0 = the settings above, the others drawn '
-                        'from the search space of profiles.training), each expert takes its best trial on the '
+                        'from the search space of learning.training), each expert takes its best trial on the '
                         'validation split (default 0: no search)')
     p.add_argument('--search-seed', type=int, default=None, help='seed of the search draws (default 0)')
     p.add_argument('--search-budget', type=float, default=None, metavar='SECONDS',
@@ -99,8 +99,7 @@ def main(argv=None) -> int:
     if args.replica is None and args.us101 is None:
         print('train: give --replica and/or --us101', file=sys.stderr)
         return 2
-    from flash_ros.profiles.experts import ProfileModel
-    from flash_ros.profiles.training import (
+    from flash_ros.learning.training import (
         TrainSettings,
         fit_baselines,
         sample_settings,
@@ -109,6 +108,7 @@ def main(argv=None) -> int:
         stream_offset,
         train_collection,
     )
+    from flash_ros.profiles.experts import ProfileModel
 
     t0 = time.perf_counter()
     sources = sources_of_args(args, rebuild=args.rebuild)
@@ -180,7 +180,7 @@ def main(argv=None) -> int:
             e.card['search'].update({'search_seed': args.search_seed, 'budget_seconds': args.search_budget,
                                      'training_seconds_all_trials': round(t_train, 1)})
     if args.without_side:
-        from flash_ros.profiles.training import without_side_input
+        from flash_ros.learning.training import without_side_input
         experts = without_side_input(experts)
     model = ProfileModel(experts, baselines, str(args.out))
     model.save(args.out)

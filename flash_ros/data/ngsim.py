@@ -37,13 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
-from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass
 from flash_ros.data.kinematics import (  # noqa: F401  (re-exported: part of the reader's API)
     FRAME_DT,
     MAX_YAW,
     derive_kinematics,
     segments,
 )
+from flash_ros.frame import OBJECT_DTYPE, Frame, ObjectClass
 
 FT = 0.3048  #: metres per foot
 

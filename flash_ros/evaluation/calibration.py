@@ -11,7 +11,7 @@ the draws' densities.
 
 A per-horizon scale s_h of the covariance (cov * s_h^2) moves d2 to d2 / s_h^2; `fit_scale`
 picks the s_h that puts 95 % of the validation truths inside the most likely goal's 95 %
-ellipse (`calibrate` CLI, docs/evaluation.md); the predictor applies it (`flash_ros.core.calibration`).
+ellipse (`calibrate` CLI, docs/evaluation.md); the predictor applies it (`flash_ros.motion.calibration`).
 """
 
 from __future__ import annotations

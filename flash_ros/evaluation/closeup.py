@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core.frame import Frame, GoalType
+from flash_ros.frame import Frame, GoalType
 
 #: Track before the pictured time / the lane crossing, and after it [frames of 0.1 s].
 BEFORE = 80
@@ -141,8 +141,8 @@ def _behind_slower(scene, ids: np.ndarray, taken: set[int]) -> Pick | None:
 def agent_view(scene, pick: Pick, cfg: PredictorConfig | None = None, *, isolated: bool = False,
                roadmap=None, model=None) -> AgentView:
     """Run a Predictor of `cfg` over the frames up to the picture (and, for a changer, AFTER beyond it)."""
-    from flash_ros.core.predictor import Predictor
     from flash_ros.map import goals as G
+    from flash_ros.predictor import Predictor
     from flash_ros.profiles import features
     c = copy.deepcopy(cfg or PredictorConfig())
     c.site = scene.site

@@ -44,11 +44,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flash_ros.config import PredictorConfig
-from flash_ros.core.frame import OBJECT_DTYPE, Frame, GoalType, Predictions
 from flash_ros.data import protocol as P
 from flash_ros.data.leaders import is_leader
 from flash_ros.evaluation import calibration, feasibility
 from flash_ros.evaluation.feasibility import ACCEL_LIMIT, JERK_LIMIT
+from flash_ros.frame import OBJECT_DTYPE, Frame, GoalType, Predictions
 
 #: (acceleration [m/s^2], jerk [m/s^3]) limits of the feasibility check
 Limits = tuple[float, float]
@@ -192,7 +192,7 @@ def scene_from_frames(frames: Sequence[Frame], *, name: str, site: str, data: st
 
 def scene_from_bag(path, *, data: str | None = None, roadmap=None) -> Scene:
     """Scene of a bag: /objects through the codec, site and split from its metadata."""
-    from flash_ros.data.bag import read_frames, read_metadata
+    from flash_ros.ros.bag import read_frames, read_metadata
     meta = read_metadata(path) or {}
     site = meta.get('site')
     if site not in ('us101', 'i80'):
@@ -572,7 +572,7 @@ PredictorFactory = Callable[[str], object]
 
 def default_factory(cfg: PredictorConfig, roadmap=None, model=None) -> PredictorFactory:
     """method -> Predictor(cfg with that method), sharing one map and one model."""
-    from flash_ros.core.predictor import Predictor
+    from flash_ros.predictor import Predictor
 
     def make(method: str):
         c = copy.deepcopy(cfg)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flash_ros.core.frame import Predictions
+from flash_ros.frame import Predictions
 
 #: Times after the moment [s] at which the lateral position decides the true goal.
 TRUTH_TIMES = (2.0, 3.0, 4.0)

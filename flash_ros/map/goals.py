@@ -6,7 +6,7 @@ path follows) are worked out once per map and config by walking the lane graph;
 a frame then only needs, per agent, a table lookup, one Frenet projection and a
 gather of precomputed route samples. No Python loop runs over agents or goals.
 
-Goal kinds (flash_ros.core.frame.GoalType):
+Goal kinds (flash_ros.frame.GoalType):
 - FOLLOW_LANE: the current lane and its successors (the through successor at a
   fork). Where a lane ends without a successor (I-80 acceleration lane 7) the
   route blends into the neighbour over the last `MERGE_LENGTH` metres.
@@ -39,8 +39,7 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided
 
 from flash_ros.config import GoalConfig
-from flash_ros.core.frame import AgentState, GoalType
-from flash_ros.core.trajectory import CURVATURE_CHORD
+from flash_ros.frame import CURVATURE_CHORD, AgentState, GoalType
 from flash_ros.map.roadmap import RoadMap
 
 #: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).

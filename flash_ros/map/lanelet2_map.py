@@ -25,28 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-#: map_projector values this reader implements (Autoware map_projector_info names) -> lanelet2 projector.
-#: 'Local': the nodes' local_x / local_y (required on every node); 'LocalCartesianUTM' (alias 'UTM'):
-#: lanelet2's UtmProjector, UTM relative to the origin; 'LocalCartesian': lanelet2's
-#: LocalCartesianProjector, east-north-up at the origin.
-PROJECTORS = ('Local', 'LocalCartesianUTM', 'UTM', 'LocalCartesian')
-#: Autoware projector names lanelet2 1.2.3 does not offer (Autoware's own lanelet2_extension does).
-REFUSED = ('MGRS', 'TransverseMercator')
+from flash_ros.config import PROJECTORS, REFUSED, check_projector  # noqa: F401 - the reader's API
+
 #: spacing of the centre-line samples before simplification (to 1 cm) [m]
 CENTRE_STEP = 1.0
 #: Lanelet lane_type values accepted (the OpenDRIVE types flash_ros.map.goals understands).
 LANE_TYPES = ('driving', 'entry', 'exit', 'onRamp', 'offRamp', 'connectingRamp', 'HOV', 'bus', 'taxi')
-
-
-def check_projector(projector: str) -> None:
-    """Raise ValueError unless `projector` is one of PROJECTORS (MGRS / TransverseMercator are refused by name)."""
-    if projector in PROJECTORS:
-        return
-    if projector in REFUSED:
-        raise ValueError(f'map_projector {projector!r} is not offered by lanelet2 1.2.3: use a map whose nodes carry '
-                         f"local_x / local_y (map_projector 'Local'), or one of {', '.join(PROJECTORS[1:])} with "
-                         'map_origin_lat / map_origin_lon')
-    raise ValueError(f"map_projector must be one of {', '.join(PROJECTORS)}, got {projector!r}")
 
 
 def _projector(projector: str, lat: float, lon: float):

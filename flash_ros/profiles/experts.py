@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flash_ros.frame import MODELS_DIR
 from flash_ros.profiles.layout import (
     FEATURE_LAYOUT,
     HORIZONS,
@@ -39,7 +40,7 @@ from flash_ros.profiles.layout import (
 )
 
 #: The shipped weights.
-BUNDLED_DIR = Path(__file__).resolve().parents[1] / 'models'
+BUNDLED_DIR = MODELS_DIR
 BASELINES_FILE = 'baselines.json'
 #: log-sd of the MDN head is clipped to this range (sd factor e^-7 ... e^7 of y_std).
 LOG_SD_RANGE = (-7.0, 7.0)

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flash_ros.config import FeatureConfig
-from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.frame import AgentState, GoalType
 from flash_ros.profiles.layout import (
     FRONT_START,
     MAX_FRONT,

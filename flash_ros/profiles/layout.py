@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flash_ros.frame import MEAN_SPEED_WINDOWS  # noqa: F401 - the ego's mean-speed windows, defined with AgentState
+
 #: Horizons of the predicted distances [s].
 HORIZONS = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
 
-#: Windows [s] of the ego's mean speeds over its recent past (straight displacement / window).
-MEAN_SPEED_WINDOWS = (0.5, 1.0, 2.0)
 #: Ego block: own speed [m/s], longitudinal acceleration [m/s^2], class code (1 moto, 2 car, 3 truck), and its
 #: speed gains over the last 0.5, 1 and 2 s [m/s]: the speed now minus the mean speed over that window (straight
 #: displacement / window). The fitted speed alone is a noisy estimate of where a real vehicle is going; the three

@@ -2,7 +2,7 @@
 
 Layouts and constants come from Autoware's own package (autoware_perception_msgs, built from
 its upstream sources): rosbags registers its installed .msg files (flash_ros.ros.interfaces) to
-read TrackedObjects, and the CDR writers below lay their bytes out with flash_ros.data.cdr from
+read TrackedObjects, and the CDR writers below lay their bytes out with flash_ros.ros.cdr from
 the same definitions. Labels, shape types and orientation availabilities are the package's
 constants (`constant('CAR')`, or `autoware.CAR` as a module attribute), read on first use.
 
@@ -29,9 +29,9 @@ from functools import cache, lru_cache
 
 import numpy as np
 
-from flash_ros.core.frame import OBJECT_DTYPE, Frame, ObjectClass, Predictions
-from flash_ros.data import cdr
-from flash_ros.data.codec import OBJECT_DEFAULTS, CodecError, ns_to_stamp
+from flash_ros.frame import OBJECT_DTYPE, Frame, ObjectClass, Predictions
+from flash_ros.ros import cdr
+from flash_ros.ros.codec import OBJECT_DEFAULTS, CodecError, ns_to_stamp
 
 PKG = 'autoware_perception_msgs'
 TRACKED_OBJECTS = f'{PKG}/msg/TrackedObjects'
@@ -51,7 +51,7 @@ PREDICTED_LABELS = {'CAR': ObjectClass.CAR, 'TRUCK': ObjectClass.TRUCK, 'BUS': O
 #: ObjectClass -> Autoware label name (for the output of a table or flash input).
 CLASS_LABEL_NAMES = {ObjectClass.UNKNOWN: 'UNKNOWN', ObjectClass.CAR: 'CAR', ObjectClass.TRUCK: 'TRUCK',
                      ObjectClass.MOTORCYCLE: 'MOTORCYCLE'}
-#: Below this speed [m/s] the velocity's direction is noise (as core/history.py).
+#: Below this speed [m/s] the velocity's direction is noise (as motion/history.py).
 MIN_HEADING_SPEED = 0.5
 #: Height written for objects without one (NGSIM has none) [m].
 DEFAULT_HEIGHT = 1.5
@@ -66,7 +66,7 @@ def register(typestore) -> None:
 
 def typestore():
     """The codec's typestore with Autoware's types registered."""
-    from flash_ros.data import codec
+    from flash_ros.ros import codec
 
     register(codec.TYPESTORE)
     return codec.TYPESTORE
@@ -300,7 +300,7 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
 def decode_tracked(data: bytes | memoryview, ids: UuidIds, *, stats: dict | None = None,
                    extras: Extras | None = None, what: str = 'TrackedObjects') -> Frame:
     """CDR bytes of a TrackedObjects -> Frame; raises CodecError (only) for anything unusable."""
-    from flash_ros.data import codec
+    from flash_ros.ros import codec
 
     register(codec.TYPESTORE)
     try:

@@ -13,7 +13,7 @@ took 170 ms per message on this 2-core machine, before building the dataclasses,
 above the 100 ms cycle; this writer takes 18 ms (benchmarks/bench_node_markers.py, figures
 in docs/BENCHMARKS.md). The geometry is computed vectorised with numpy; markers of one
 shape are laid out from cached per-alignment templates (their layout derived from the message
-definition by flash_ros.data.cdr) and their ids, colours, points and
+definition by flash_ros.ros.cdr) and their ids, colours, points and
 texts are scattered in with strided numpy views. The output is standard little-endian CDR
 of the Jazzy message definition: the tests read it back with the rosbags typestore
 deserializer and check that rosbags re-serializes the decoded message to the same bytes.
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from flash_ros.core.frame import GoalType, Predictions
-from flash_ros.data import cdr
+from flash_ros.frame import GoalType, Predictions
+from flash_ros.ros import cdr
 
 _TS = get_typestore(Stores.ROS2_JAZZY)
 
@@ -101,7 +101,7 @@ def _marker_template(start: int, stamp: tuple[int, int], frame_id: str, ns: str,
                      n_points: int, scale: tuple, text: str) -> _Template:
     """A visualization_msgs/Marker with placeholder id, position, colour and points, as CDR bytes.
 
-    The layout comes from the message definition (flash_ros.data.cdr on the Jazzy typestore).
+    The layout comes from the message definition (flash_ros.ros.cdr on the Jazzy typestore).
     CDR padding depends on the offset (mod 8) at which the marker starts, so a template is made
     per start alignment; `encode_markers` copies it and patches the fields.
     """

@@ -1,7 +1,7 @@
 """The `predictor` ROS 2 node: tracked objects in, weighted trajectories with covariances out, every frame.
 
 Topics (relative to the node, default name `predictor`; docs/node.md):
-  in   ~/input/objects              sensor_msgs/PointCloud2 object table (input_type: table, flash_ros.data.codec),
+  in   ~/input/objects              sensor_msgs/PointCloud2 object table (input_type: table, flash_ros.ros.codec),
                                     flash_msgs/TrackedObjects (flash) or autoware_perception_msgs/TrackedObjects
                                     (autoware)
   out  ~/output/objects             flash_msgs/PredictedAgents: per agent its state and every mode with covariances
@@ -14,7 +14,7 @@ Topics (relative to the node, default name `predictor`; docs/node.md):
   out  ~/debug/counters             std_msgs/String   JSON counters, latched (transient local)
 
 Design, and why:
-- Raw CDR in and out (flash_ros.data.codec, flash_ros.ros.typed, flash_ros.ros.autoware): one
+- Raw CDR in and out (flash_ros.ros.codec, flash_ros.ros.typed, flash_ros.ros.autoware): one
   definition of each wire format, vectorised, and no per-row Python to build ROS messages.
 - The subscription callback only queues the bytes (executor thread); the main thread decodes,
   predicts and publishes. `input_queue: latest` keeps only the newest waiting frame (a live
@@ -142,7 +142,7 @@ class _Stop(BaseException):
 
 def header_stamp(raw: bytes | memoryview) -> tuple[int, int]:
     """(sec, nanosec) of a serialized message that starts with a std_msgs/Header (CDR, either endianness)."""
-    from flash_ros.data.codec import header_stamp_offset
+    from flash_ros.ros.codec import header_stamp_offset
 
     at = header_stamp_offset()  # from std_msgs/Header's definition
     if len(raw) < at + 8:
@@ -381,7 +381,7 @@ def load_predictor(cfg: PredictorConfig):
     Done before the node creates any publisher or subscription, so a bad install or
     a wrong path ends the process at once instead of a node that never answers.
     """
-    from flash_ros.core.predictor import Predictor
+    from flash_ros.predictor import Predictor
 
     roadmap = _load_roadmap(cfg)
     model = _load_model(cfg) if cfg.method == 'flash' else None
@@ -450,8 +450,7 @@ class PredictorNode:
         from std_msgs.msg import Float64, String
         from visualization_msgs.msg import MarkerArray
 
-        from flash_ros.data import codec
-        from flash_ros.ros import autoware, diagnostics, markers, typed
+        from flash_ros.ros import autoware, codec, diagnostics, markers, typed
 
         check_node_params(params)
         self.node, self.predictor, self.cfg = node, predictor, cfg
@@ -622,7 +621,7 @@ class PredictorNode:
 
     def _count_gates(self, stats: dict[str, int], stamp: float) -> dict[str, int]:
         """Add the predictor's gate and guard counts of the last step to the counters; {gate_<reason>: rows}."""
-        from flash_ros.core import gates
+        from flash_ros import gates
 
         c, p = self.counters, self.predictor
         out = {}

@@ -3,7 +3,7 @@
 Why not rclpy message objects: a frame of 150 agents has about 900 modes of 50 points each,
 and building that many rclpy message objects costs tens of milliseconds. The CDR layout of
 every record (agent block, mode with k points, tracked object) is derived from the package's
-own .msg files (flash_ros.data.cdr, flash_ros.ros.interfaces), so the bytes of all modes are one
+own .msg files (flash_ros.ros.cdr, flash_ros.ros.interfaces), so the bytes of all modes are one
 numpy record array filled by vectorised field assignments and joined once. Checked against
 rclpy's deserializer (test_node_typed.py).
 
@@ -19,9 +19,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from flash_ros.core.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, Predictions
-from flash_ros.data import cdr
-from flash_ros.data.codec import CodecError, stamp_to_ns
+from flash_ros.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, Predictions
+from flash_ros.ros import cdr
+from flash_ros.ros.codec import CodecError, stamp_to_ns
 
 PKG = 'flash_msgs'
 PREDICTED_AGENTS = f'{PKG}/msg/PredictedAgents'
@@ -56,7 +56,7 @@ def msg_folder():
 
 @lru_cache(maxsize=1)
 def _store():
-    from flash_ros.data import codec
+    from flash_ros.ros import codec
 
     register(codec.TYPESTORE)
     return codec.TYPESTORE
@@ -229,7 +229,7 @@ def encode_tracked_objects(frame: Frame) -> bytes:
 def decode_tracked_objects(raw: bytes | memoryview, *, stats: dict | None = None,
                            what: str = 'TrackedObjects') -> Frame:
     """CDR bytes of a flash_msgs/TrackedObjects -> Frame; CodecError if malformed; bad / repeated rows dropped."""
-    from flash_ros.data.codec import _clean
+    from flash_ros.ros.codec import _clean
 
     stamp, frame_id, n, pos = cdr.read_header(_store(), TRACKED_OBJECTS, raw, seq='objects', what=what)
     out = np.zeros(n, OBJECT_DTYPE)

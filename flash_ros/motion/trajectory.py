@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flash_ros.config import TrajectoryConfig
-from flash_ros.core.frame import AgentState
+from flash_ros.frame import CURVATURE_CHORD, AgentState
 
 #: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
 PROFILE_TIMES = np.arange(1.0, 6.0)
@@ -41,7 +41,6 @@ MIN_LENGTH = 1.5
 #: Chord [m] over which a target path's curvature is measured (angle between the chords before and after a
 #: point / the chord): exact on arcs, and blind to the few-cm lateral steps of lane-section joins (a 3 cm step
 #: reads as 1.5e-4 1/m, 0.1 m/s^2 at 25 m/s).
-CURVATURE_CHORD = 20.0
 #: Below this speed [m/s] a measured yaw rate says little about the steering (tan = L r / v blows up).
 YAW_RATE_MIN_SPEED = 2.0
 

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flash_ros.learning.samples import Samples
 from flash_ros.profiles.experts import Baselines, ProfileModel, cv_mean, da_mean, gaussian_nll
 from flash_ros.profiles.layout import EXPERTS, MAX_FRONT, MAX_SIDE, N_FOLLOW
-from flash_ros.profiles.samples import Samples
 
 METHODS = ('CV', 'DA', 'Flash MoE')
 

@@ -34,10 +34,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flash_ros import gates
 from flash_ros.config import PredictorConfig
-from flash_ros.core import gates, history, inference
-from flash_ros.core.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
-from flash_ros.core.trajectory import Trajectories, rollout, straight_rollout, time_grid
+from flash_ros.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
+from flash_ros.motion import history, inference
+from flash_ros.motion.trajectory import Trajectories, rollout, straight_rollout, time_grid
 
 #: Goal id of the single baseline goal (CV/DA, and the Flash fallback off the map).
 CV_GOAL_ID = np.uint32(0xFFFFFFFF)
@@ -157,7 +158,7 @@ class Predictor:
         #: (T+1,) factor of the Flash covariances from calibration.json, None = not scaled
         self._cov_factor = None
         if self.cfg.method == 'flash' and self.cfg.trajectory.calibrated:
-            from flash_ros.core.calibration import load_scale, scale_on_grid
+            from flash_ros.motion.calibration import load_scale, scale_on_grid
             scale = load_scale(self.cfg.model_dir or None)
             self._cov_factor = None if scale is None else scale_on_grid(scale, self._t)
         n_out = int(np.floor(self.cfg.trajectory.horizon / self.cfg.output_dt + 1e-9))

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from flash_ros.core.frame import MAP_FRAME, OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
-from flash_ros.data import cdr
+from flash_ros.frame import MAP_FRAME, OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
+from flash_ros.ros import cdr
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -112,7 +112,7 @@ def table_msg(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME):
 def _prefix(dt: np.dtype, frame_id: str) -> tuple[np.ndarray, int]:
     """A table's PointCloud2 record up to the data count, all constant fields set; the bytes that end it.
 
-    The layout comes from the message definition (flash_ros.data.cdr); computed once per
+    The layout comes from the message definition (flash_ros.ros.cdr); computed once per
     (dtype, frame_id): encoding a frame is then a copy of this small record, three counts and
     one join with the table's bytes, instead of rosbags' generic per-field serializer (about
     0.25 ms a frame). The bytes are those of rosbags' serializer (checked by the tests).

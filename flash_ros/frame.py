@@ -10,11 +10,21 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 #: Frame id of the project's map frame (metres, REP-103, x along travel).
 MAP_FRAME = 'map'
+
+#: Windows [s] of an agent's mean speeds over its recent past (straight displacement / window):
+#: `AgentState.mean_speed` has one column per window; the experts read the speed gains over them.
+MEAN_SPEED_WINDOWS = (0.5, 1.0, 2.0)
+#: Chord [m] before and after a point over which path curvature is measured: the goal paths' lateral
+#: demand (map) and the rollout's road curvature (motion) must agree on it.
+CURVATURE_CHORD = 20.0
+#: The shipped weights, baselines and covariance scale.
+MODELS_DIR = Path(__file__).resolve().parent / 'models'
 
 #: One row per tracked object. Positions are the vehicle centre in the map frame.
 OBJECT_DTYPE = np.dtype([

@@ -205,7 +205,7 @@ def header_record(typestore, msgtype: str, *, stamp: tuple[int, int], frame_id: 
 def read_header(typestore, msgtype: str, raw: bytes | memoryview, *, seq: str, what: str
                 ) -> tuple[float, str, int, int]:
     """(stamp [s], frame_id, count of `seq`, byte position after the count) of such a message's CDR bytes."""
-    from flash_ros.data.codec import CodecError
+    from flash_ros.ros.codec import CodecError
 
     buf = memoryview(raw).cast('B')
     if len(buf) < 4 or bytes(buf[:2]) != ENCAPSULATION[:2]:

@@ -24,7 +24,7 @@ class CalibrationError(ValueError):
 
 def load_scale(model_dir: str | Path | None) -> np.ndarray | None:
     """(5,) per-horizon scale at 1..5 s from `<model_dir>/calibration.json` (bundled weights if None), or None."""
-    from flash_ros.profiles.experts import BUNDLED_DIR
+    from flash_ros.frame import MODELS_DIR as BUNDLED_DIR
     path = Path(model_dir or BUNDLED_DIR) / CALIBRATION_FILE
     if not path.is_file():
         return None

@@ -34,11 +34,11 @@ from pathlib import Path
 import numpy as np
 
 from flash_ros.config import FeatureConfig
-from flash_ros.core import history
-from flash_ros.core.frame import AgentState, GoalType
-from flash_ros.core.history import StartState
 from flash_ros.data import protocol
 from flash_ros.data.leaders import is_leader
+from flash_ros.frame import AgentState, GoalType
+from flash_ros.motion import history
+from flash_ros.motion.history import StartState
 from flash_ros.profiles.features import profile_inputs
 from flash_ros.profiles.layout import (
     HORIZONS,

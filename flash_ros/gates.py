@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from flash_ros.config import GateConfig
-from flash_ros.core.frame import ObjectClass
+from flash_ros.frame import ObjectClass
 
 #: Rejection reasons of `admit`, in the order they are tested (a row counts under the first).
 REASONS = ('nonfinite', 'off_extent', 'speed', 'size', 'class', 'duplicate', 'over_capacity')

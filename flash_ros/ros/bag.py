@@ -26,8 +26,8 @@ from pathlib import Path
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 
-from flash_ros.core.frame import Frame, Predictions
-from flash_ros.data import codec
+from flash_ros.frame import Frame, Predictions
+from flash_ros.ros import codec
 
 OBJECTS_TOPIC = '/objects'
 MARKERS_TOPIC = '/map/markers'

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flash_ros.profiles.layout import MEAN_SPEED_WINDOWS
+from flash_ros.frame import MEAN_SPEED_WINDOWS
 
 #: Samples kept per agent (2 s at 10 Hz plus the current one): the longest mean-speed window.
 HISTORY_LEN = 21

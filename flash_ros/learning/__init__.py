@@ -1,0 +1,1 @@
+"""Training the motion-profile experts: samples from recordings, the torch fit, scoring."""
