@@ -8,7 +8,7 @@ Data: the committed *simulated replica* I-80 sample (../shared/ngsim/replica, 1 
 130-200 vehicles per frame). For N agents a fixed set of N vehicles is followed through
 consecutive frames (30 warm-up steps so the histories and posteriors are filled, then
 `--steps` timed steps). Counts above what one instant holds superpose the same sample at
-instants 10 s apart (ids offset): a denser road than real, for scaling only. The process is
+instants 10 s apart (ids offset; 1000 agents: 6.2 s apart): a denser road than real, for scaling only. The process is
 pinned to one core and BLAS to one thread. Prints a Markdown table: the phase columns are
 medians of `Predictions.timings_ms` (wall clock), `wall min` the fastest step, `CPU time`
 the median process CPU time of a step (less sensitive to other jobs on a shared machine).
@@ -42,8 +42,11 @@ WARMUP = 30
 
 
 def superposed(all_frames: list[Frame], start: int, count: int, layers: int) -> list[Frame]:
-    """Frames start..start+count-1, each the union of `layers` instants LAYER_SHIFT_S apart (ids offset)."""
+    """Frames start..start+count-1, each the union of `layers` instants LAYER_SHIFT_S apart (ids offset; closer
+    when the sample is too short for that many layers)."""
     shift = int(round(LAYER_SHIFT_S / 0.1))
+    if layers > 1:
+        shift = min(shift, (len(all_frames) - start - count) // (layers - 1))
     out = []
     for k in range(start, start + count):
         parts = []
