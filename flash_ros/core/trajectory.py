@@ -20,13 +20,13 @@ centre is taken to be the centre of mass.
 from __future__ import annotations
 
 import functools
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
 
 from flash_ros.config import TrajectoryConfig
 from flash_ros.core.frame import AgentState
+from flash_ros.jit import njit
 
 #: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
 PROFILE_TIMES = np.arange(1.0, 6.0)
@@ -43,9 +43,6 @@ MIN_LENGTH = 1.5
 CURVATURE_CHORD = 20.0
 #: Below this speed [m/s] a measured yaw rate says little about the steering (tan = L r / v blows up).
 YAW_RATE_MIN_SPEED = 2.0
-
-#: The ufunc behind np.clip, min(max(x, lo), hi), without np.clip's Python-level wrapper (hot loops).
-_clip = np._core.umath.clip
 
 
 class TrajectoryError(ValueError):
@@ -196,12 +193,15 @@ def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarray, accel: np.ndarray,
                   length: np.ndarray, path: np.ndarray, mean: np.ndarray, var: np.ndarray,
-                  cfg: TrajectoryConfig, *, tan_steer0: np.ndarray | None = None) -> Trajectories:
+                  cfg: TrajectoryConfig, *, tan_steer0: np.ndarray | None = None,
+                  kappa: np.ndarray | None = None) -> Trajectories:
     """Integrate pure pursuit for m (agent, goal) pairs given per-pair start states, (m,) each.
 
     `path` (m, P, 2) is the target path with uniform spacing (trailing NaN padding
     allowed), `mean`/`var` (m, 5) the profile's distance along the path at 1..5 s and
-    its variance, `tan_steer0` (m,) the steering state at t=0 (tan of the angle; None: straight).
+    its variance, `tan_steer0` (m,) the steering state at t=0 (tan of the angle; None: straight),
+    `kappa` (m, P) the paths' curvature at their points (then `road_lat` is the road's own lateral
+    demand, road_lateral_demand; None: zeros).
     """
     m = len(x)
     mean = np.asarray(mean, dtype=np.float64)
@@ -209,209 +209,241 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     if mean.shape != (m, len(PROFILE_TIMES)) or var.shape != mean.shape:
         raise TrajectoryError(f'rollout: mean and var must be (m, 5), got {mean.shape} and {var.shape}')
     t = time_grid(cfg)
-    n = len(t)
     if m == 0:
         return Trajectories.empty(t)
     if path.shape[0] != m:
         raise TrajectoryError(f'rollout: {path.shape[0]} paths for {m} pairs')
     path, spacing = _prepare_paths(path)
-    wheelbase = cfg.wheelbase_ratio * np.maximum(np.asarray(length, dtype=np.float64), MIN_LENGTH)
-    l_r = cfg.rear_ratio * wheelbase
-    dt, ld = cfg.dt, cfg.lookahead
-    v0 = np.maximum(np.asarray(speed, dtype=np.float64), 0.0)
+    return _rollout_prepared(x, y, yaw, speed, accel, length, path, spacing, mean, var, cfg, tan_steer0, kappa, t)
+
+
+def _rollout_prepared(x, y, yaw, speed, accel, length, path, spacing, mean, var, cfg: TrajectoryConfig,
+                      tan_steer0, kappa, t) -> Trajectories:
+    """rollout_pairs on prepared paths (_prepare_paths): the profile's knots here, the integration compiled."""
+    m, n = len(x), len(t)
+    f64 = np.float64
+    wheelbase = cfg.wheelbase_ratio * np.maximum(np.asarray(length, dtype=f64), MIN_LENGTH)
+    v0 = np.maximum(np.asarray(speed, dtype=f64), 0.0)
     v_ref = speed_reference(v0, mean, t)
-
-    # complex arithmetic keeps the loop free of transcendental functions (the hot path); the
-    # (m, P, 2) float path is viewed as (m*P,) complex without a copy
-    n_pts = path.shape[1]
-    pz = path.view(np.complex128).reshape(-1)
-    last_seg = n_pts - 2
-    base = np.arange(m) * n_pts  # flat index of each path's first point
-    inv_h = 1.0 / spacing
-
-    target_idx = np.minimum(np.arange(n) + cfg.tau, n - 1)  # speed target tau steps ahead, last one held
-    v_tgt = np.ascontiguousarray(v_ref[:, target_idx].T)
-    k_wb = cfg.k_steer * wheelbase
-    # loop constants as 0-d arrays: a Python float operand costs a conversion on every ufunc call (and the
-    # loops pass `out` positionally, except to maximum/minimum where that is deprecated: keyword parsing is
-    # measurable at ~2000 calls per rollout)
-    lo_a, hi_a = np.array(-cfg.max_accel), np.array(cfg.max_accel)
-    dj = np.array(cfg.max_jerk * dt)
-    k_speed, dt0, zero = np.array(float(cfg.k_speed)), np.array(dt), np.array(0.0)
-
-    # longitudinal loop first: the speed loop does not depend on the steering, so every per-step
-    # quantity derived from the speed can then be computed for all steps at once
-    v_all = np.empty((n, m))
-    a_all = np.empty((n, m))
-    v = v_all[0]
-    v[:] = v0
-    a = a_all[0]
-    np.clip(np.asarray(accel, dtype=np.float64), -cfg.max_accel, cfg.max_accel, out=a)
-    tmp, lo_j, hi_j = np.empty(m), np.empty(m), np.empty(m)
-    subtract, multiply, add, maximum = np.subtract, np.multiply, np.add, np.maximum
-    for k in range(n - 1):
-        # P control towards the target tau steps ahead, jerk- then accel-limited (written in place:
-        # each step's state is its row of v_all / a_all)
-        subtract(v_tgt[k], v, tmp)
-        multiply(tmp, k_speed, tmp)
-        a_new = a_all[k + 1]
-        _clip(tmp, subtract(a, dj, lo_j), add(a, dj, hi_j), a_new)
-        _clip(a_new, lo_a, hi_a, a_new)
-        a = a_new
-        v_new = v_all[k + 1]
-        multiply(a, dt0, v_new)
-        add(v_new, v, v_new)
-        maximum(v_new, zero, out=v_new)  # a standing vehicle stays put (brake at standstill)
-        v = v_new
-    # adaptive lookahead: l_d = max(lookahead, lookahead_time * v) (see the note at the top); paper mode: fixed l_d
-    # (each (T+1, m) array is built in place where it can: these passes are memory-bound)
-    paper = bool(cfg.paper_exact)
-    if paper:
-        ld_m = np.full((n, m), float(ld))
-    else:
-        ld_m = float(cfg.lookahead_time) * v_all
-        np.maximum(ld, ld_m, out=ld_m)
-    ld_pts = ld_m * inv_h  # lookahead in path points
-    k_over_ld = np.divide(k_wb, ld_m, ld_m)  # tan(steer) = L kappa = L k_steer sin(err) / l_d
-    if paper:  # the paper has no lateral limits: |tan(steer)| <= k_steer L / l_d by the pursuit law alone
-        bound = np.full((n, m), np.inf)
-        step = bound
-    else:
-        # physical limits on the curvature: |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
-        inv_v2 = v_all * v_all
-        np.maximum(inv_v2, 1e-6, out=inv_v2)
-        np.divide(1.0, inv_v2, inv_v2)
-        bound = cfg.max_accel * wheelbase * inv_v2
-        np.minimum(bound, np.tan(cfg.max_steer), out=bound)
-        step = np.multiply(cfg.max_jerk * dt * wheelbase, inv_v2, inv_v2)
-    neg_bound = -bound
-    # distance of each step with the acceleration term: s dt + a dt^2 / 2 = (v_k + v_k+1) dt / 2 (also right
-    # when the speed stops at 0); the last row only steers
-    ds_all = np.empty((n, m))
-    np.add(v_all[:-1], v_all[1:], out=ds_all[:-1])
-    ds_all[:-1] *= 0.5 * dt
-    np.multiply(v_all[-1], dt, out=ds_all[-1])
-    # minus the half-step heading change per unit tan(steer): the loop turns the conjugate heading
-    nu_gain = ds_all * (-0.5 / wheelbase)
-    # ds as complex (imaginary part 0): ds * heading is then a complex-complex product, the same
-    # operation numpy performs for a real operand (it casts it to complex), without the cast
-    v_dt_c = np.zeros((n, m), dtype=np.complex128)
-    v_dt = v_dt_c.real
-    v_dt[:] = ds_all
-    f_gain = v_dt * inv_h  # progress in points per unit Re(heading * conj(segment)): ds / h^2
-    f_gain *= inv_h
-
-    # lateral loop at the rear axle; the observed yaw is the velocity direction, taken as the body heading at t=0
-    yaw0 = np.asarray(yaw, dtype=np.float64)
-    h = np.exp(1j * yaw0)  # unit heading
-    q = (np.asarray(x, dtype=np.float64) + 1j * np.asarray(y, dtype=np.float64)) - l_r * h
-    # progress f along the path in units of points (arc length / spacing): start at the projection
-    # of the rear axle on the first segment's line
-    seg0 = pz[base + 1] - pz[base]
-    f = ((q - pz[base]) * seg0.conj()).real * inv_h * inv_h
-
-    # The loop carries the conjugate heading hc = conj(h): the pursuit angle needs g * conj(h) and the
-    # progress Re(h_mid * conj(seg)) = Re(conj(h_mid) * seg), so only the position update needs a
-    # conjugate. Conjugation is exact, so every value is the one the plain formulation gives.
-    out_q = np.empty((n, m), dtype=np.complex128)
-    out_hc = np.empty((n, m), dtype=np.complex128)
-    out_tan = np.empty((n, m))
-    out_q[0] = q
-    np.conjugate(h, out_hc[0])
-    q, hc = out_q[0], out_hc[0]
-    # the start state steers as the agent does now (initial_tan_steer), not straight
-    tan_d = np.zeros(m) if tan_steer0 is None else _clip(np.asarray(tan_steer0, np.float64), -bound[0], bound[0])
-    pz1 = pz[1:]  # pz1[j] = pz[j + 1]
-    g, c, u, u2, cmd, r, lower, upper, df = (np.empty(m) for _ in range(9))
-    frac = np.zeros(m, dtype=np.complex128)  # real part = position within the segment, imaginary part stays 0
-    tgt, w, seg, hm, hmc, dq, pr = (np.empty(m, dtype=np.complex128) for _ in range(7))
-    rotc = np.empty(m, dtype=np.complex128)  # conj of the half-step rotation
-    frac_re, rot_re, rot_im, w_im, pr_re = frac.real, rotc.real, rotc.imag, w.imag, pr.real
-    c24, c6, half, one = np.array(24.0), np.array(6.0), np.array(0.5), np.array(1.0)
-    minimum, divide, conjugate, absolute, fmax = np.minimum, np.divide, np.conjugate, np.absolute, np.fmax
-    # per-step rows taken by one zip (cheaper than indexing a dozen arrays every step); the last step only
-    # steers, so the next-state rows get a scratch row there
-    next_q = itertools.chain(out_q[1:], [np.empty(m, np.complex128)])
-    next_hc = itertools.chain(out_hc[1:], [np.empty(m, np.complex128)])
-    steps = zip(ld_pts, k_over_ld, step, neg_bound, bound, out_tan, nu_gain, v_dt_c, f_gain, next_q, next_hc,
-                strict=True)
-    base_f, last_f = base.astype(np.float64), np.full(m, float(last_seg))
-    gm, i_f, jf = np.empty(m), np.empty(m), np.empty(m)
-    trunc = np.trunc
-    for k, (ld_k, kol_k, st, nb_k, b_k, tan_k, nu_k, vdt_k, fg_k, q_next, hc_next) in enumerate(steps):
-        # pure pursuit: goal point `lookahead` ahead of the projection, in the body frame
-        add(f, ld_k, g)
-        fmax(g, zero, out=g)  # fmax: a NaN pair (non-finite input) indexes point 0 and stays NaN, never out of range
-        # segment index i = min(trunc(g), last_seg), as a float (exact), and the position g - i within it
-        minimum(g, last_f, out=gm)
-        trunc(gm, i_f)
-        subtract(g, i_f, frac_re)
-        j = add(i_f, base_f, jf).astype(np.int64)
-        p0 = pz[j]
-        subtract(pz1[j], p0, seg)
-        multiply(frac, seg, tgt)
-        add(tgt, p0, tgt)
-        subtract(tgt, q, tgt)  # g - i > 1: extrapolated past the path's end
-        multiply(tgt, hc, w)
-        multiply(kol_k, w_im, cmd)
-        divide(cmd, absolute(w, r), cmd)
-        maximum(subtract(tan_d, st, lower), nb_k, out=lower)
-        minimum(add(tan_d, st, upper), b_k, out=upper)
-        tan_d = _clip(cmd, lower, upper, tan_k)
-        if k == n - 1:
-            break
-        # bicycle step along the mid-step heading; the half-step rotation by its 4th-order series
-        # (|dtheta| <= ds tan(max_steer) / L, or ds k_steer / l_d in paper mode: inside its accuracy); u is
-        # minus the angle, so the series gives conj(rot) directly: (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
-        multiply(nu_k, tan_d, u)
-        multiply(u, u, u2)
-        divide(u2, c24, c)
-        subtract(half, c, c)
-        multiply(c, u2, c)
-        subtract(one, c, rot_re)
-        divide(u2, c6, c)
-        subtract(one, c, c)
-        multiply(u, c, rot_im)
-        multiply(hc, rotc, hmc)  # conj of the mid-step heading
-        conjugate(hmc, hm)
-        q = add(q, multiply(vdt_k, hm, dq), q_next)
-        hc = multiply(hmc, rotc, hc_next)
-        # progress: speed along the path direction at the goal point (the path is smooth on that scale)
-        multiply(hmc, seg, pr)
-        add(f, multiply(fg_k, pr_re, df), f)
-
-    out_h = np.conjugate(out_hc, out=out_hc)
-    out_v, out_a = v_all, a_all
-    h = out_h.T  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
-    tan_d, v_r = np.ascontiguousarray(out_tan.T), np.ascontiguousarray(out_v.T)
-    wb, lr = wheelbase[:, None], l_r[:, None]
-    centre = out_q.T + lr * h
-    yaw_t = np.empty((m, n))
-    yaw_t[:, 0] = yaw0
-    # heading increments summed along time in the loops' (step, pair) layout, one row at a time (numpy's
-    # cumsum runs one pair at a time over 50 steps, slower than 50 calls over all pairs); the same products
-    # and the same sequential sums as np.cumsum
-    dyaw = ds_all[:-1] * out_tan[:-1]
-    dyaw /= wheelbase
-    for k in range(1, n - 1):
-        add(dyaw[k - 1], dyaw[k], out=dyaw[k])
-    dyaw += yaw0
-    yaw_t[:, 1:] = dyaw.T
-    tan_slip = lr / wb * tan_d
-    lat_acc = v_r * v_r
-    lat_acc *= tan_d
-    lat_acc /= wb
-    speed_c = tan_slip * tan_slip  # the centre moves faster than the rear axle in a turn: v sqrt(1 + tan_slip^2)
-    speed_c += 1.0
-    np.sqrt(speed_c, out=speed_c)
-    speed_c *= v_r
-
-    # covariance: along the body heading (the slip angle is a few hundredths of a radian)
     var_lon = variance_along(var, t)
     sd_lat = cfg.lateral_sigma0 + cfg.lateral_sigma_rate * t
-    cxx, cxy, cyy = _covariance(np.ascontiguousarray(h.real), np.ascontiguousarray(h.imag), var_lon, sd_lat * sd_lat)
-    return Trajectories(t, np.ascontiguousarray(centre.real), np.ascontiguousarray(centre.imag), yaw_t, speed_c,
-                        np.ascontiguousarray(out_a.T), lat_acc, tan_d, tan_slip, cxx, cxy, cyy)
+    target_idx = np.minimum(np.arange(n) + cfg.tau, n - 1)  # speed target tau steps ahead, last one held
+    tan0 = np.zeros(m) if tan_steer0 is None else np.asarray(tan_steer0, f64)
+    with_road = kappa is not None
+    kap = np.ascontiguousarray(kappa, dtype=f64) if with_road else np.zeros((m, 1))
+    out = np.empty((12, m, n))
+    _pursuit_kernel(np.asarray(x, f64), np.asarray(y, f64), np.asarray(yaw, f64), v0, np.asarray(accel, f64),
+                    wheelbase, path, 1.0 / spacing, np.ascontiguousarray(v_ref[:, target_idx]), var_lon,
+                    sd_lat * sd_lat, tan0, kap, spacing, np.diff(t), with_road, bool(cfg.paper_exact),
+                    float(cfg.dt), float(cfg.lookahead), float(cfg.lookahead_time), float(cfg.k_steer),
+                    float(cfg.k_speed), float(cfg.max_accel), float(cfg.max_jerk), float(np.tan(cfg.max_steer)),
+                    float(cfg.rear_ratio), out)
+    # x, y, yaw, speed, accel, lat_acc, tan_steer, tan_slip, cov_xx, cov_xy, cov_yy, road_lat
+    return Trajectories(t, *out)
+
+
+@njit(inline='always')
+def _clip_s(v, lo, hi):
+    """min(max(v, lo), hi) with numpy's NaN propagation (np.clip's ufunc on scalars)."""
+    if v != v or lo != lo or hi != hi:
+        return v + lo + hi
+    if v < lo:
+        v = lo
+    return hi if v > hi else v
+
+
+@njit(inline='always')
+def _rint_index(x, last):
+    """int(clip(np.rint(x), 0, last)) for x >= 0 (round half to even); a non-finite x gives 0."""
+    if not x < 1e18:  # NaN or inf (never from a finite rollout)
+        return 0
+    j = int(x)
+    r = x - j
+    if r > 0.5 or (r == 0.5 and j % 2 == 1):
+        j += 1
+    return min(max(j, 0), last)
+
+
+@njit(inline='always')
+def _max_s(a, b):
+    """np.maximum on scalars (a NaN on either side propagates)."""
+    return a if (a >= b or a != a) else b
+
+
+@njit(inline='always')
+def _min_s(a, b):
+    """np.minimum on scalars."""
+    return a if (a <= b or a != a) else b
+
+
+#: Pairs integrated together (step-major inside a block): enough independent chains for the CPU to overlap,
+#: few enough that the block's output rows stay in the L1/L2 cache between steps.
+_BLOCK = 16
+
+
+@njit
+def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon, var_lat, tan0, kappa, spacing,
+                    dts, with_road, paper, dt, ld, ld_time, k_steer, k_speed, max_accel, max_jerk, max_tan,
+                    rear_ratio, out):
+    """The pure-pursuit integration of every pair over the T steps (see the module doc).
+
+    Step-major with the pairs inside (the pairs are independent, so the CPU overlaps them; a pair's own
+    steps form one long dependency chain). Complex quantities are carried as (real, imaginary) pairs;
+    the loop carries the conjugate heading hc (the pursuit angle needs g * conj(h), the progress
+    Re(conj(h_mid) * seg)); the half-step rotation is its 4th-order series (|dtheta| <= ds tan(max_steer) / L,
+    or ds k_steer / l_d in paper mode). Outputs (12, m, T+1): x, y, yaw, speed, accel, lat_acc, tan_steer,
+    tan_slip, cov_xx, cov_xy, cov_yy, road_lat.
+    """
+    m, n = v_tgt.shape
+    last_seg = float(path.shape[1] - 2)
+    dj = max_jerk * dt
+    half_dt = 0.5 * dt
+    v = out[3]  # rear-axle speed and acceleration, (m, T+1), turned into the outputs at the end
+    a = out[4]
+    ds = np.empty((m, n))
+    qr, qi, hcr, hci = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    f, tan_d = np.empty(m), np.empty(m)
+    # longitudinal loop: P control towards the target tau steps ahead, jerk- then accel-limited
+    for i in range(m):
+        v[i, 0] = v0[i]
+        a[i, 0] = _clip_s(accel[i], -max_accel, max_accel)
+    for k in range(n - 1):
+        for i in range(m):  # (a short loop over all pairs: every row it touches stays in cache)
+            tmp = (v_tgt[i, k] - v[i, k]) * k_speed
+            an = _clip_s(tmp, a[i, k] - dj, a[i, k] + dj)
+            an = _clip_s(an, -max_accel, max_accel)
+            a[i, k + 1] = an
+            v[i, k + 1] = _max_s(an * dt + v[i, k], 0.0)  # a standing vehicle stays put
+    # distance of each step with the acceleration term: (v_k + v_k+1) dt / 2; the last column only steers
+    for i in range(m):
+        for k in range(n - 1):
+            ds[i, k] = (v[i, k] + v[i, k + 1]) * half_dt
+        ds[i, n - 1] = v[i, n - 1] * dt
+    # lateral loop at the rear axle; the observed yaw is taken as the body heading at t=0
+    for i in range(m):
+        wb = wheelbase[i]
+        l_r = rear_ratio * wb
+        hr, hi = np.cos(yaw[i]), np.sin(yaw[i])
+        qr[i] = x[i] - l_r * hr
+        qi[i] = y[i] - l_r * hi
+        p0r, p0i = path[i, 0, 0], path[i, 0, 1]
+        s0r, s0i = path[i, 1, 0] - p0r, path[i, 1, 1] - p0i
+        # progress along the path in points: the projection of the rear axle on the first segment's line
+        f[i] = ((qr[i] - p0r) * s0r + (qi[i] - p0i) * s0i) * inv_h[i] * inv_h[i]
+        hcr[i], hci[i] = hr, -hi
+        out[0, i, 0], out[1, i, 0], out[2, i, 0], out[5, i, 0] = qr[i], qi[i], hcr[i], hci[i]
+        b0 = np.inf if paper else _min_s(max_accel * wb * (1.0 / _max_s(v[i, 0] * v[i, 0], 1e-6)), max_tan)
+        tan_d[i] = _clip_s(tan0[i], -b0, b0)  # the start state steers as the agent does now
+    # per block of pairs and step, three short loops over the block's pairs: each iteration is independent
+    # and short, so the CPU overlaps many pairs (one long loop body per pair-step ran at its dependency
+    # chain's latency); the block's rows stay in the L1 cache
+    kol_b, lo_b, hi_b = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    frac_b, j_b = np.empty(_BLOCK), np.empty(_BLOCK, np.int64)
+    pr_b, pi_b, sr_b, si_b = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    for b0 in range(0, m, _BLOCK):
+        nb = min(_BLOCK, m - b0)
+        for k in range(n):
+            for e in range(nb):
+                i = b0 + e
+                wb = wheelbase[i]
+                vk = v[i, k]
+                if paper:  # the paper's fixed l_d and no lateral limits
+                    ld_k, bnd, st = ld, np.inf, np.inf
+                else:  # l_d = max(lookahead, lookahead_time v); |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
+                    ld_k = _max_s(ld, ld_time * vk)
+                    inv_v2 = 1.0 / _max_s(vk * vk, 1e-6)
+                    bnd = _min_s(max_accel * wb * inv_v2, max_tan)
+                    st = dj * wb * inv_v2
+                td = tan_d[i]
+                lo_b[e] = _max_s(td - st, -bnd)
+                hi_b[e] = _min_s(td + st, bnd)
+                kol_b[e] = k_steer * wb / ld_k
+                # pure pursuit: goal point l_d ahead of the projection, in the body frame
+                g = f[i] + ld_k * inv_h[i]
+                if not g >= 0.0:  # fmax(g, 0): a NaN pair indexes point 0 and stays NaN, never out of range
+                    g = 0.0
+                j = int(_min_s(g, last_seg))  # trunc (g >= 0), the segment index
+                frac_b[e] = g - j
+                j_b[e] = j
+            for e in range(nb):  # the gather of the goal point's segment
+                i = b0 + e
+                j = j_b[e]
+                pr0, pi0 = path[i, j, 0], path[i, j, 1]
+                pr_b[e], pi_b[e] = pr0, pi0
+                sr_b[e], si_b[e] = path[i, j + 1, 0] - pr0, path[i, j + 1, 1] - pi0
+            for e in range(nb):
+                i = b0 + e
+                q_r, q_i, c_r, c_i = qr[i], qi[i], hcr[i], hci[i]
+                sr, si, frac = sr_b[e], si_b[e], frac_b[e]
+                tr = (frac * sr + pr_b[e]) - q_r  # g - i > 1: extrapolated past the path's end
+                ti = (frac * si + pi_b[e]) - q_i
+                wr = tr * c_r - ti * c_i
+                wi = tr * c_i + ti * c_r
+                cmd = kol_b[e] * wi / np.sqrt(wr * wr + wi * wi)  # tan(steer) = L k_steer sin(err) / l_d
+                td = _clip_s(cmd, lo_b[e], hi_b[e])
+                tan_d[i] = td
+                out[6, i, k] = td
+                if k == n - 1:
+                    continue
+                # bicycle step along the mid-step heading; u is minus the half-step angle, so the series gives
+                # conj(rot): (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
+                d = ds[i, k]
+                u = d * (-0.5 / wheelbase[i]) * td
+                u2 = u * u
+                rr = 1.0 - (0.5 - u2 / 24.0) * u2
+                ri = u * (1.0 - u2 / 6.0)
+                mr = c_r * rr - c_i * ri  # conj of the mid-step heading
+                mi = c_r * ri + c_i * rr
+                q_r = q_r + d * mr
+                q_i = q_i + d * (-mi)
+                c_r, c_i = mr * rr - mi * ri, mr * ri + mi * rr
+                # progress: speed along the path direction at the goal point
+                ih = inv_h[i]
+                f[i] = f[i] + ((d * ih) * ih) * (mr * sr - mi * si)
+                qr[i], qi[i], hcr[i], hci[i] = q_r, q_i, c_r, c_i
+                out[0, i, k + 1], out[1, i, k + 1], out[2, i, k + 1], out[5, i, k + 1] = q_r, q_i, c_r, c_i
+    # centre, heading, speeds, lateral terms and covariance from the rear-axle states
+    n_k = kappa.shape[1]
+    last = n_k - 1
+    for i in range(m):
+        wb = wheelbase[i]
+        l_r = rear_ratio * wb
+        lr_wb = l_r / wb
+        y0 = yaw[i]
+        yaw_sum = 0.0
+        s_along = 0.0
+        sp_prev = 0.0
+        for k in range(n):
+            c, s = out[2, i, k], -out[5, i, k]  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
+            tn = out[6, i, k]
+            vk = v[i, k]
+            out[0, i, k] = out[0, i, k] + l_r * c
+            out[1, i, k] = out[1, i, k] + l_r * s
+            if k == 0:
+                out[2, i, k] = y0
+            else:  # heading increments summed in time order (np.cumsum's sums)
+                yaw_sum = yaw_sum + ds[i, k - 1] * out[6, i, k - 1] / wb
+                out[2, i, k] = yaw_sum + y0
+            slip = lr_wb * tn
+            sp = np.sqrt(slip * slip + 1.0) * vk  # the centre moves faster than the rear axle in a turn
+            out[3, i, k] = sp
+            out[5, i, k] = vk * vk * tn / wb
+            out[7, i, k] = slip
+            c2 = c * c
+            s2 = 1.0 - c2
+            vl, vt = var_lon[i, k], var_lat[k]
+            out[8, i, k] = c2 * vl + s2 * vt
+            out[9, i, k] = c * s * (vl - vt)
+            out[10, i, k] = s2 * vl + c2 * vt
+            # the road's own lateral demand v^2 kappa(s) at the distance travelled (paths start at the agent)
+            if with_road:
+                if k > 0:
+                    s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
+                idx = _rint_index(s_along / spacing[i], last)
+                out[11, i, k] = sp * sp * kappa[i, idx]
+            else:
+                out[11, i, k] = 0.0
+            sp_prev = sp
 
 
 def _covariance(c: np.ndarray, s: np.ndarray, var_lon: np.ndarray,
@@ -495,14 +527,31 @@ def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: T
     if idx.size == 0:
         return rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, mean, var, cfg)
     kappa = getattr(goals, 'kappa', None)
-    _, spacing = _prepare_paths(path)
+    m = idx.size
+    mean = np.asarray(mean, dtype=np.float64)
+    var = np.asarray(var, dtype=np.float64)
+    if mean.shape != (m, len(PROFILE_TIMES)) or var.shape != mean.shape or path.shape[0] != m:
+        raise TrajectoryError(f'rollout: {path.shape[0]} paths, mean {mean.shape}, var {var.shape} for {m} pairs')
+    raw = path
+    path, spacing = _prepare_paths(path)
     if kappa is None:
-        kappa = path_curvature(path, spacing, np.arange(path.shape[1])[None, :] * spacing[:, None])
+        kappa = path_curvature(raw, spacing, np.arange(path.shape[1])[None, :] * spacing[:, None])
     wheelbase = cfg.wheelbase_ratio * np.maximum(np.asarray(a.length, dtype=np.float64), MIN_LENGTH)
     tan0 = initial_tan_steer(kappa[:, 0], wheelbase, a.speed, getattr(a, 'yaw_rate', None))
-    traj = rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, mean, var, cfg, tan_steer0=tan0)
-    traj.road_lat = road_lateral_demand(traj, kappa, spacing)
-    return traj
+    return _rollout_prepared(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, spacing, mean, var, cfg, tan0,
+                             kappa, time_grid(cfg))
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the rollout kernel on a two-pair problem."""
+    from flash_ros.config import TrajectoryConfig as _Cfg
+    path = np.stack([np.stack([np.arange(30.0), np.zeros(30)], 1), np.stack([np.arange(30.0), np.ones(30)], 1)])
+    for paper in (False, True):
+        cfg = _Cfg(paper_exact=paper)
+        rollout_pairs(np.zeros(2), np.zeros(2), np.zeros(2), np.full(2, 5.0), np.zeros(2), np.full(2, 4.5), path,
+                      np.tile(np.arange(1.0, 6.0) * 5, (2, 1)), np.ones((2, 5)), cfg, kappa=np.zeros((2, 30)))
+        rollout_pairs(np.zeros(2), np.zeros(2), np.zeros(2), np.full(2, 5.0), np.zeros(2), np.full(2, 4.5), path,
+                      np.tile(np.arange(1.0, 6.0) * 5, (2, 1)), np.ones((2, 5)), cfg)
 
 
 def straight_rollout(agents: AgentState, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:

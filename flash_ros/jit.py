@@ -1,0 +1,76 @@
+"""Compiled kernels of the hot path (numba): one place that configures numba before it is imported.
+
+Decisions:
+- numba's `cache=True` writes compiled kernels next to their source (``__pycache__``), or, where the
+  package is installed read-only, to the user cache; we point it at one writable directory ourselves so
+  the node never fails or recompiles for want of one: ``$NUMBA_CACHE_DIR`` if the user set it, else
+  ``$XDG_CACHE_HOME/flash_ros/numba`` (``~/.cache/flash_ros/numba``), else a directory under the system
+  temporary directory. A cold cache costs a few seconds of compilation at the first `warm()`; a warm
+  one loads in well under a second.
+- `warm()` runs every kernel once on tiny inputs (compiles or loads them), so that no compilation lands in
+  the node's first frame; `Predictor` calls it at construction in 'flash' mode.
+- No fastmath: the kernels perform the same IEEE operations as the numpy formulation they replaced
+  (test/test_core_reference_replay.py holds them to 1e-6 m of the recorded predictions).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+
+def _writable(d: Path) -> bool:
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f'.probe-{os.getpid()}'
+        probe.write_bytes(b'')
+        probe.unlink()
+        return True
+    except OSError:
+        return False
+
+
+def cache_dir() -> Path:
+    """The directory numba caches the kernels in (chosen once, before numba is imported)."""
+    given = os.environ.get('NUMBA_CACHE_DIR')
+    if given:
+        return Path(given)
+    base = Path(os.environ.get('XDG_CACHE_HOME') or Path.home() / '.cache')
+    for d in (base / 'flash_ros' / 'numba', Path(tempfile.gettempdir()) / f'flash_ros-numba-{os.getuid()}'):
+        if _writable(d):
+            return d
+    return Path(tempfile.mkdtemp(prefix='flash_ros-numba-'))
+
+
+if 'numba' not in __import__('sys').modules:
+    os.environ['NUMBA_CACHE_DIR'] = str(cache_dir())
+import numba  # noqa: E402
+
+if not getattr(numba.config, 'CACHE_DIR', ''):  # numba imported before us: its config is read already
+    numba.config.CACHE_DIR = str(cache_dir())
+
+
+def njit(fn=None, **kw):
+    """numba.njit with the project's options: cached, no fastmath, no parallel threads (one core per node)."""
+    opts = {'cache': True, 'nogil': True, 'fastmath': False, 'error_model': 'numpy'}
+    opts.update(kw)
+    return numba.njit(**opts) if fn is None else numba.njit(**opts)(fn)
+
+
+_WARMED: float | None = None
+
+
+def warm() -> float:
+    """Compile or load every kernel of the hot path (idempotent); returns the seconds the first call took."""
+    global _WARMED
+    if _WARMED is not None:
+        return _WARMED
+    t0 = time.perf_counter()
+    from flash_ros.core import trajectory
+    from flash_ros.profiles import features
+    trajectory.warm_kernels()
+    features.warm_kernels()
+    _WARMED = time.perf_counter() - t0
+    return _WARMED
