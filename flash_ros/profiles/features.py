@@ -39,6 +39,7 @@ import numpy as np
 
 from flash_ros.config import FeatureConfig
 from flash_ros.core.frame import AgentState, GoalType
+from flash_ros.jit import njit
 from flash_ros.profiles.layout import (
     FRONT_START,
     MAX_FRONT,
@@ -231,8 +232,8 @@ class Neighbours:
 def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> Neighbours:
     """Front and side agents of every goal row (the selection step of `profile_inputs`).
 
-    Geometry is computed once per agent pair (n x n), and the selection once per distinct
-    (agent, lane) pair, since several goals of an agent share their followed or target lane.
+    Compiled (`_neighbour_kernel`): the selection runs once per distinct (agent, lane) pair, since several goals
+    of an agent share their followed or target lane, over the agents on that lane's line only.
     """
     cfg = cfg or FeatureConfig()
     agent = np.asarray(goals.agent, dtype=np.int64)
@@ -247,75 +248,111 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     lane = np.asarray(agents.lane, dtype=np.int64)
     change = goal_family(goals.goal_type, lane[agent], goal_lane, reach)
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
-    dx = x[None, :] - x[:, None]
-    dy = y[None, :] - y[:, None]
-    # near = hypot(dx, dy) <= radius, decided on the squared distance (hypot, the costly part of the n x n
-    # geometry, is within an ulp, so outside a 1e-9 relative band the answer is certain; inside it, hypot
-    # decides); the centre distances themselves are evaluated only where a selection needs them
-    radius = float(cfg.radius)
-    d2 = dx * dx
-    d2 += dy * dy
-    r2 = radius * radius
-    near = d2 <= r2 * (1.0 - 1e-9)
-    border = (d2 > r2 * (1.0 - 1e-9)) & (d2 <= r2 * (1.0 + 1e-9))
-    if border.any():
-        near[border] = np.hypot(dx[border], dy[border]) <= radius
-    lon = dx * np.cos(agents.yaw)[:, None] + dy * np.sin(agents.yaw)[:, None]
-    np.fill_diagonal(near, False)
+    yaw = np.asarray(agents.yaw, np.float64)
     n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
     member = on_line(reach, np.arange(reach.shape[0]), lane)  # (L, n): agent j is on lane i's line
-    # front agents: ahead on the followed lane line (goal lane for follow, current lane for change)
+    # front agents: ahead on the followed lane line (goal lane for follow, current lane for change); side agents
+    # (change family): on the target lane's line, ahead or behind, nearest centre first
     followed = np.where(change, lane[agent], goal_lane)
-    front, front_valid = _select(agent, followed, np.ones(m, bool), near & (lon > 0), lon, member, n_f)
-    # side agents (change family): on the target lane's line, ahead or behind, nearest centre first
-    side, side_valid = _select(agent, goal_lane, change, near, (dx, dy), member, n_s)
-    rows = agent[:, None]
-    return Neighbours(change, front, front_valid, lon[rows, front], side, side_valid, lon[rows, side],
-                      np.hypot(dx[rows, side], dy[rows, side]))
+    kk = max(n_f, n_s, 1)
+    idx, valid, lon, dist = np.zeros((2, m, kk), np.int64), np.zeros((2, m, kk), bool), np.empty((2, m, kk)), \
+        np.empty((m, kk))
+    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), member, float(cfg.radius),
+                      n_f, n_s, idx, valid, lon, dist)
+    return Neighbours(change, idx[0, :, :n_f], valid[0, :, :n_f], lon[0, :, :n_f], idx[1, :, :n_s],
+                      valid[1, :, :n_s], lon[1, :, :n_s], dist[:, :n_s])
 
 
-def _select(agent, line_lane, active, ok, key, member, k) -> tuple[np.ndarray, np.ndarray]:
-    """Per goal row, the k agents with the smallest `key` among `ok` agents on `line_lane`'s line.
+@njit
+def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, member, radius, n_f, n_s,
+                      idx, valid, lon, dist):
+    """Front (slot 0) and side (slot 1) agents of every goal row, in place (see `neighbours`).
 
-    `member` (L, n) says which agents are on each lane's line; `key` is an (n, n) array or a pair (dx, dy)
-    for the centre distance hypot(dx, dy), then evaluated at the candidates only. Ties go to the lower agent
-    index. Solved once per distinct (agent, line lane) row, by k successive row-wise argmins over the masked
-    keys.
+    For each distinct (agent, line lane) the candidates are scanned once in agent order, keeping the k
+    smallest keys (ahead offset along the heading for the front agents, centre distance for the side ones;
+    a strict comparison, so ties go to the lower agent index, as a stable sort). `near` is decided on the
+    squared distance except within a 1e-9 relative band of the radius, where hypot decides. Invalid slots
+    hold agent 0 (its offset and distance are still filled, as the gathers of the numpy formulation did).
     """
     m = agent.size
-    idx = np.zeros((m, k), np.int64)
-    valid = np.zeros((m, k), bool)
-    if k == 0 or m == 0 or not active.any():
-        return idx, valid
     n_l, n = member.shape
-    live = active & (line_lane >= 0) & (line_lane < n_l)
-    # distinct (agent, line) codes, sorted, and each row's position among them (np.unique through a dense table)
-    code = np.where(live, agent * n_l + line_lane, -1) + 1
-    mark = np.zeros(n * n_l + 1, bool)
-    mark[code] = True
-    inv = np.cumsum(mark) - 1
-    inv = inv[code]
-    uniq = np.flatnonzero(mark) - 1
-    has = int(uniq[0] < 0)  # a leading -1 row (inactive goal rows): no candidates
-    uniq = uniq[1:] if has else uniq
-    ua, ul = uniq // n_l, uniq % n_l
-    if isinstance(key, tuple):
-        masked = np.full((ua.size, n), np.inf)
-        np.hypot(key[0][ua], key[1][ua], out=masked, where=ok[ua] & member[ul])
-    else:
-        masked = key[ua]
-        np.copyto(masked, np.inf, where=~(ok[ua] & member[ul]))
-    u = uniq.size
-    u_idx = np.zeros((u + has, k), np.int64)
-    u_val = np.zeros((u + has, k), bool)
-    r = np.arange(u)
-    for s in range(k):
-        best = masked.argmin(axis=1)  # the first minimum: ties by agent index, as a stable sort
-        u_idx[has:, s] = best
-        u_val[has:, s] = masked[r, best] < np.inf
-        masked[r, best] = np.inf
-    u_idx[~u_val] = 0
-    return u_idx[inv], u_val[inv]
+    r2 = radius * radius
+    near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
+    # memo of solved (agent, line) rows per kind: the goal row holding the answer, -1 = not yet
+    memo = np.full((2, n * n_l), -1, np.int64)
+    best_key = np.empty(max(n_f, n_s, 1))
+    best_j = np.empty(max(n_f, n_s, 1), np.int64)
+    for i in range(m):
+        a = agent[i]
+        for kind in range(2):
+            k = n_f if kind == 0 else n_s
+            if k == 0:
+                continue
+            line = followed[i] if kind == 0 else goal_lane[i]
+            live = (kind == 0 or change[i]) and 0 <= line < n_l
+            if not live:
+                for s in range(k):
+                    idx[kind, i, s] = 0
+                    valid[kind, i, s] = False
+            else:
+                code = a * n_l + line
+                src = memo[kind, code]
+                if src >= 0:  # solved for an earlier goal row of the same agent and line
+                    for s in range(k):
+                        idx[kind, i, s] = idx[kind, src, s]
+                        valid[kind, i, s] = valid[kind, src, s]
+                else:
+                    memo[kind, code] = i
+                    found = 0
+                    for j in range(n):
+                        if j == a or not member[line, j]:
+                            continue
+                        dx = x[j] - x[a]
+                        dy = y[j] - y[a]
+                        d2 = dx * dx + dy * dy
+                        if d2 > near_in and not (d2 <= near_out and np.hypot(dx, dy) <= radius):
+                            continue
+                        if kind == 0:
+                            key = dx * cos_yaw[a] + dy * sin_yaw[a]
+                            if not key > 0.0:
+                                continue
+                        else:
+                            key = np.hypot(dx, dy)
+                        # insert into the sorted best list (strict: an equal key stays behind the earlier agent)
+                        if found < k:
+                            found += 1
+                        elif not key < best_key[k - 1]:
+                            continue
+                        p = found - 1
+                        while p > 0 and key < best_key[p - 1]:
+                            best_key[p] = best_key[p - 1]
+                            best_j[p] = best_j[p - 1]
+                            p -= 1
+                        best_key[p] = key
+                        best_j[p] = j
+                    for s in range(k):
+                        idx[kind, i, s] = best_j[s] if s < found else 0
+                        valid[kind, i, s] = s < found
+            # offset along the heading (and, for side agents, centre distance) of the selected agents
+            for s in range(k):
+                j = idx[kind, i, s]
+                dx = x[j] - x[a]
+                dy = y[j] - y[a]
+                lon[kind, i, s] = dx * cos_yaw[a] + dy * sin_yaw[a]
+                if kind == 1:
+                    dist[i, s] = np.hypot(dx, dy)
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the neighbour kernel on a two-agent problem."""
+    z = np.zeros(2)
+    member = np.ones((1, 2), bool)
+    agent = np.array([0, 1], np.int64)
+    lane = np.zeros(2, np.int64)
+    kk = max(MAX_FRONT, MAX_SIDE)
+    _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z, member, 60.0,
+                      MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool),
+                      np.empty((2, 2, kk)), np.empty((2, kk)))
 
 
 def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
