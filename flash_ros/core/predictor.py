@@ -32,6 +32,7 @@ from flash_ros.config import PredictorConfig
 from flash_ros.core import history, inference
 from flash_ros.core.frame import PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
 from flash_ros.core.trajectory import Trajectories, rollout, straight_rollout, time_grid
+from flash_ros.jit import njit
 
 #: Goal id of the single baseline goal (CV/DA, and the Flash fallback off the map).
 CV_GOAL_ID = np.uint32(0xFFFFFFFF)
@@ -91,24 +92,6 @@ class _Agents:
         return _Agents(self.ids[index], self.last_seen[index], self.ht[index], self.hx[index], self.hy[index])
 
 
-#: The first 8 bytes of a PREDICTION_DTYPE row (id, goal: little-endian uint32 each) as one uint64 field.
-_ID_GOAL = np.dtype({'names': ['id_goal'], 'formats': ['<u8'], 'offsets': [0], 'itemsize': PREDICTION_DTYPE.itemsize})
-assert PREDICTION_DTYPE.fields['id'] == (np.dtype('<u4'), 0) and PREDICTION_DTYPE.fields['goal'] == (np.dtype('<u4'), 4)
-
-
-def _runs(i0: np.ndarray) -> list[tuple[int, int, int, int]]:
-    """Split output columns into runs (c0, c1, first source column, step): i0 advances by a constant step > 0
-    inside a run."""
-    runs, c0 = [], 0
-    while c0 < i0.size:
-        st = int(i0[c0 + 1] - i0[c0]) if c0 + 1 < i0.size else 1
-        c1 = c0 + 1
-        if st > 0:
-            while c1 < i0.size and i0[c1] - i0[c1 - 1] == st:
-                c1 += 1
-        runs.append((c0, c1, int(i0[c0]), max(st, 1)))
-        c0 = c1
-    return runs
 
 
 def _finite_rows(traj: Trajectories) -> np.ndarray:
@@ -117,6 +100,41 @@ def _finite_rows(traj: Trajectories) -> np.ndarray:
     for name in ('x', 'y', 'yaw', 'speed', 'tan_slip', 'lat_acc', 'cov_xx', 'cov_xy', 'cov_yy'):
         total += getattr(traj, name).sum(axis=1)  # NaN and inf propagate through the sums (cheaper than isfinite)
     return np.isfinite(total)
+
+
+@njit
+def _fill_table(table, ids, goals, types, prob, t_out, i0, wa, wb, regular, ox, oy, x, y, yaw, speed, cxx, cxy, cyy):
+    """Write the PREDICTION_DTYPE rows of every pair at the output times (float32 / float64 fields as declared):
+    a copy of step i0[c] where the output times are on the trajectory steps, else (1 - w) a + w b of steps i0, i0+1;
+    x and y shifted back from the map's local frame."""
+    m, k = ids.size, t_out.size
+    for p in range(m):
+        for c in range(k):
+            r = p * k + c
+            row = table[r]
+            row.id = ids[p]
+            row.goal = goals[p]
+            row.goal_type = types[p]
+            row.probability = prob[p]
+            row.t = t_out[c]
+            j = i0[c]
+            if regular:
+                row.x = x[p, j] + ox
+                row.y = y[p, j] + oy
+                row.yaw = yaw[p, j]
+                row.speed = speed[p, j]
+                row.cov_xx = cxx[p, j]
+                row.cov_xy = cxy[p, j]
+                row.cov_yy = cyy[p, j]
+            else:
+                a, b = wa[c], wb[c]
+                row.x = (a * x[p, j] + b * x[p, j + 1]) + ox
+                row.y = (a * y[p, j] + b * y[p, j + 1]) + oy
+                row.yaw = a * yaw[p, j] + b * yaw[p, j + 1]
+                row.speed = a * speed[p, j] + b * speed[p, j + 1]
+                row.cov_xx = a * cxx[p, j] + b * cxx[p, j + 1]
+                row.cov_xy = a * cxy[p, j] + b * cxy[p, j + 1]
+                row.cov_yy = a * cyy[p, j] + b * cyy[p, j + 1]
 
 
 class Predictor:
@@ -164,11 +182,11 @@ class Predictor:
         f = self._t_out / self.cfg.trajectory.dt
         i0 = np.minimum(np.floor(f + 1e-9).astype(np.int64), len(self._t) - 2)
         w = f - i0
-        self._out_step = int(i0[0]) if i0.size else 1
-        regular = bool(np.all(np.abs(w) < 1e-9)) and np.array_equal(i0, self._out_step * np.arange(1, i0.size + 1))
-        self._out_runs = None if regular else _runs(i0)
+        # output times on the trajectory steps: the values are copied, no arithmetic; else (1 - w) a + w b (the
+        # last output time clamps to the last segment with weight 1, so the default grid interpolates too)
+        self._out_regular = bool(np.all(np.abs(w) < 1e-9))
+        self._out_i0 = i0.astype(np.int64)
         self._out_wa, self._out_wb = 1.0 - w, w
-        self._out_tiled = (np.zeros(0), np.zeros(0))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -410,52 +428,17 @@ class Predictor:
         return post, ~matched | scored_agent
 
     def _table(self, agents: AgentState, goal_agent, goal_id, goal_type, prob, traj: Trajectories) -> np.ndarray:
-        """PREDICTION_DTYPE rows, ordered by (id, goal, t): trajectories sampled at the output times."""
+        """PREDICTION_DTYPE rows, ordered by (id, goal, t): trajectories sampled at the output times (compiled)."""
         m, k = len(goal_agent), self._t_out.size
-        if m == 0:
-            return np.zeros(0, dtype=PREDICTION_DTYPE)
-        # every byte of a row is written below (the fields tile the record), so no zero fill
         table = np.empty(m * k, dtype=PREDICTION_DTYPE)
-        # per-pair fields repeated into flat field views (much faster than broadcasting into the packed grid);
-        # id and goal are adjacent little-endian uint32, written as one uint64 (id | goal << 32)
-        id_goal = agents.id[goal_agent].astype(np.uint64) | (goal_id.astype(np.uint64) << np.uint64(32))
-        table.view(_ID_GOAL)['id_goal'] = np.repeat(id_goal, k)
-        table['goal_type'] = np.repeat(goal_type, k)
-        table['probability'] = np.repeat(prob, k)
-        grid = table.reshape(m, k)
-        grid['t'] = self._t_out[None, :]
-        runs = self._out_runs
-        if runs is None:  # output times on the trajectory steps: a strided view, no arithmetic
-            step = self._out_step
-            for name in self._OUT_FIELDS:
-                col = getattr(traj, name)[:, step:step * k + 1:step]
-                grid[name] = col + self._shift[name] if name in self._shift else col
+        if m == 0:
             return table
-        # (1 - w) * arr[:, i0] + w * arr[:, i0 + 1], the same operations as a plain gather-and-interpolate, but
-        # the columns are copied run by run from strided views and the arithmetic is flat (a row of weights
-        # broadcast over the (m, k) grid is several times slower than tiled weights)
-        wa, wb = self._out_weights(m)
-        a, b = np.empty((m, k)), np.empty((m, k))
-        fa, fb = a.reshape(-1), b.reshape(-1)
-        for name in self._OUT_FIELDS:
-            arr = getattr(traj, name)
-            for c0, c1, s0, st in runs:
-                stop = s0 + st * (c1 - c0 - 1) + 1
-                np.copyto(a[:, c0:c1], arr[:, s0:stop:st])
-                np.copyto(b[:, c0:c1], arr[:, s0 + 1:stop + 1:st])
-            np.multiply(wa, fa, out=fa)
-            np.multiply(wb, fb, out=fb)
-            fa += fb
-            grid[name] = a + self._shift[name] if name in self._shift else a
+        f64 = np.float64
+        _fill_table(table, agents.id[goal_agent].astype(np.uint32), np.asarray(goal_id, np.uint32),
+                    np.asarray(goal_type, np.uint8), np.asarray(prob, f64), self._t_out, self._out_i0, self._out_wa,
+                    self._out_wb, self._out_regular, float(self._origin[0]), float(self._origin[1]),
+                    *(np.ascontiguousarray(getattr(traj, name), f64) for name in self._OUT_FIELDS))
         return table
-
-    def _out_weights(self, m: int) -> tuple[np.ndarray, np.ndarray]:
-        """(1 - w) and w of the output interpolation tiled over m pairs, flat (m * k,) (cached, grown as needed)."""
-        k = self._t_out.size
-        if self._out_tiled[0].size < m * k:
-            cap = max(m, 2 * self._out_tiled[0].size // max(k, 1), 64)
-            self._out_tiled = (np.tile(self._out_wa, cap), np.tile(self._out_wb, cap))
-        return self._out_tiled[0][:m * k], self._out_tiled[1][:m * k]
 
     def _remember(self, keys, prob, traj: Trajectories, renew: np.ndarray, stamp: float, agents: AgentState) -> None:
         """Keep this frame's pairs (with the new trajectory where `renew`, else the stored one), and the pairs
