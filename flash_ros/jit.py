@@ -63,14 +63,15 @@ _WARMED: float | None = None
 
 
 def warm() -> float:
-    """Compile or load every kernel of the hot path (idempotent); returns the seconds the first call took."""
+    """Compile or load every kernel of the hot path; returns the seconds it took (0.0 once done in this process)."""
     global _WARMED
     if _WARMED is not None:
-        return _WARMED
+        return 0.0
     t0 = time.perf_counter()
-    from flash_ros.core import trajectory
+    from flash_ros.core import predictor, trajectory
     from flash_ros.profiles import features
     trajectory.warm_kernels()
     features.warm_kernels()
+    predictor.warm_kernels()
     _WARMED = time.perf_counter() - t0
     return _WARMED

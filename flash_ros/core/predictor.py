@@ -137,6 +137,14 @@ def _fill_table(table, ids, goals, types, prob, t_out, i0, wa, wb, regular, ox, 
                 row.cov_yy = a * cyy[p, j] + b * cyy[p, j + 1]
 
 
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the output-table kernel on a one-pair table."""
+    z, u4 = np.zeros((1, 3)), np.zeros(1, np.uint32)
+    for regular in (False, True):
+        _fill_table(np.empty(2, PREDICTION_DTYPE), u4, u4, np.zeros(1, np.uint8), np.ones(1), np.ones(2),
+                    np.array([0, 1]), np.ones(2), np.zeros(2), regular, 0.0, 0.0, *([z] * 7))
+
+
 class Predictor:
     """Stateful multi-agent predictor; see the module docstring."""
 
@@ -144,6 +152,10 @@ class Predictor:
 
     def __init__(self, cfg: PredictorConfig | None = None, roadmap=None, model=None):
         self.cfg = cfg or PredictorConfig()
+        # the compiled kernels load (or compile, cold cache) now, not in the first step
+        from flash_ros import jit
+        #: seconds the kernels took to load or compile in this process (0 after the first Predictor)
+        self.warm_seconds = jit.warm()
         if self.cfg.method not in ('flash', 'cv', 'da'):
             raise PredictorError(f"Predictor: method must be 'flash', 'cv' or 'da', got {self.cfg.method!r}")
         if self.cfg.output_dt < self.cfg.trajectory.dt - 1e-9:
