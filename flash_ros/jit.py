@@ -59,6 +59,24 @@ def njit(fn=None, **kw):
     return numba.njit(**opts) if fn is None else numba.njit(**opts)(fn)
 
 
+@njit(inline='always')
+def maximum(a, b):
+    """np.maximum on two scalars (a NaN on either side propagates)."""
+    return a if (a >= b or a != a) else b
+
+
+@njit(inline='always')
+def minimum(a, b):
+    """np.minimum on two scalars (a NaN on either side propagates)."""
+    return a if (a <= b or a != a) else b
+
+
+@njit(inline='always')
+def clip(v, lo, hi):
+    """np.clip's ufunc on scalars: minimum(maximum(v, lo), hi)."""
+    return minimum(maximum(v, lo), hi)
+
+
 _WARMED: float | None = None
 
 
@@ -68,8 +86,9 @@ def warm() -> float:
     if _WARMED is not None:
         return 0.0
     t0 = time.perf_counter()
-    from flash_ros.core import predictor, trajectory
+    from flash_ros.core import history, predictor, trajectory
     from flash_ros.profiles import features
+    history.warm_kernels()
     trajectory.warm_kernels()
     features.warm_kernels()
     predictor.warm_kernels()

@@ -26,6 +26,9 @@ import numpy as np
 
 from flash_ros.config import TrajectoryConfig
 from flash_ros.core.frame import AgentState
+from flash_ros.jit import clip as _clip
+from flash_ros.jit import maximum as _max
+from flash_ros.jit import minimum as _min
 from flash_ros.jit import njit
 
 #: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
@@ -243,16 +246,6 @@ def _rollout_prepared(x, y, yaw, speed, accel, length, path, spacing, mean, var,
 
 
 @njit(inline='always')
-def _clip_s(v, lo, hi):
-    """min(max(v, lo), hi) with numpy's NaN propagation (np.clip's ufunc on scalars)."""
-    if v != v or lo != lo or hi != hi:
-        return v + lo + hi
-    if v < lo:
-        v = lo
-    return hi if v > hi else v
-
-
-@njit(inline='always')
 def _rint_index(x, last):
     """int(clip(np.rint(x), 0, last)) for x >= 0 (round half to even); a non-finite x gives 0."""
     if not x < 1e18:  # NaN or inf (never from a finite rollout)
@@ -262,18 +255,6 @@ def _rint_index(x, last):
     if r > 0.5 or (r == 0.5 and j % 2 == 1):
         j += 1
     return min(max(j, 0), last)
-
-
-@njit(inline='always')
-def _max_s(a, b):
-    """np.maximum on scalars (a NaN on either side propagates)."""
-    return a if (a >= b or a != a) else b
-
-
-@njit(inline='always')
-def _min_s(a, b):
-    """np.minimum on scalars."""
-    return a if (a <= b or a != a) else b
 
 
 #: Pairs integrated together (step-major inside a block): enough independent chains for the CPU to overlap,
@@ -306,14 +287,14 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
     # longitudinal loop: P control towards the target tau steps ahead, jerk- then accel-limited
     for i in range(m):
         v[i, 0] = v0[i]
-        a[i, 0] = _clip_s(accel[i], -max_accel, max_accel)
+        a[i, 0] = _clip(accel[i], -max_accel, max_accel)
     for k in range(n - 1):
         for i in range(m):  # (a short loop over all pairs: every row it touches stays in cache)
             tmp = (v_tgt[i, k] - v[i, k]) * k_speed
-            an = _clip_s(tmp, a[i, k] - dj, a[i, k] + dj)
-            an = _clip_s(an, -max_accel, max_accel)
+            an = _clip(tmp, a[i, k] - dj, a[i, k] + dj)
+            an = _clip(an, -max_accel, max_accel)
             a[i, k + 1] = an
-            v[i, k + 1] = _max_s(an * dt + v[i, k], 0.0)  # a standing vehicle stays put
+            v[i, k + 1] = _max(an * dt + v[i, k], 0.0)  # a standing vehicle stays put
     # distance of each step with the acceleration term: (v_k + v_k+1) dt / 2; the last column only steers
     for i in range(m):
         for k in range(n - 1):
@@ -332,8 +313,8 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
         f[i] = ((qr[i] - p0r) * s0r + (qi[i] - p0i) * s0i) * inv_h[i] * inv_h[i]
         hcr[i], hci[i] = hr, -hi
         out[0, i, 0], out[1, i, 0], out[2, i, 0], out[5, i, 0] = qr[i], qi[i], hcr[i], hci[i]
-        b0 = np.inf if paper else _min_s(max_accel * wb * (1.0 / _max_s(v[i, 0] * v[i, 0], 1e-6)), max_tan)
-        tan_d[i] = _clip_s(tan0[i], -b0, b0)  # the start state steers as the agent does now
+        b0 = np.inf if paper else _min(max_accel * wb * (1.0 / _max(v[i, 0] * v[i, 0], 1e-6)), max_tan)
+        tan_d[i] = _clip(tan0[i], -b0, b0)  # the start state steers as the agent does now
     # per block of pairs and step, three short loops over the block's pairs: each iteration is independent
     # and short, so the CPU overlaps many pairs (one long loop body per pair-step ran at its dependency
     # chain's latency); the block's rows stay in the L1 cache
@@ -350,19 +331,19 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
                 if paper:  # the paper's fixed l_d and no lateral limits
                     ld_k, bnd, st = ld, np.inf, np.inf
                 else:  # l_d = max(lookahead, lookahead_time v); |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
-                    ld_k = _max_s(ld, ld_time * vk)
-                    inv_v2 = 1.0 / _max_s(vk * vk, 1e-6)
-                    bnd = _min_s(max_accel * wb * inv_v2, max_tan)
+                    ld_k = _max(ld, ld_time * vk)
+                    inv_v2 = 1.0 / _max(vk * vk, 1e-6)
+                    bnd = _min(max_accel * wb * inv_v2, max_tan)
                     st = dj * wb * inv_v2
                 td = tan_d[i]
-                lo_b[e] = _max_s(td - st, -bnd)
-                hi_b[e] = _min_s(td + st, bnd)
+                lo_b[e] = _max(td - st, -bnd)
+                hi_b[e] = _min(td + st, bnd)
                 kol_b[e] = k_steer * wb / ld_k
                 # pure pursuit: goal point l_d ahead of the projection, in the body frame
                 g = f[i] + ld_k * inv_h[i]
                 if not g >= 0.0:  # fmax(g, 0): a NaN pair indexes point 0 and stays NaN, never out of range
                     g = 0.0
-                j = int(_min_s(g, last_seg))  # trunc (g >= 0), the segment index
+                j = int(_min(g, last_seg))  # trunc (g >= 0), the segment index
                 frac_b[e] = g - j
                 j_b[e] = j
             for e in range(nb):  # the gather of the goal point's segment
@@ -380,7 +361,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
                 wr = tr * c_r - ti * c_i
                 wi = tr * c_i + ti * c_r
                 cmd = kol_b[e] * wi / np.sqrt(wr * wr + wi * wi)  # tan(steer) = L k_steer sin(err) / l_d
-                td = _clip_s(cmd, lo_b[e], hi_b[e])
+                td = _clip(cmd, lo_b[e], hi_b[e])
                 tan_d[i] = td
                 out[6, i, k] = td
                 if k == n - 1:
