@@ -147,46 +147,52 @@ def box_distance(xa, ya, ha, la, wa, xb, yb, hb, lb, wb) -> np.ndarray:
 
     Two disjoint convex polygons are closest at a vertex of one of them, so the
     distance is the smallest vertex-to-box distance both ways; overlap is the
-    separating-axis test on the 4 box axes.
+    separating-axis test on the 4 box axes. Compiled (`_box_kernel`), the operations of
+    box_corners and _point_box_dist per pair.
     """
-    xa, ya, ha, la, wa, xb, yb, hb, lb, wb = (np.asarray(v, np.float64) for v in (xa, ya, ha, la, wa, xb, yb, hb,
-                                                                                  lb, wb))
-    k = xa.size
-    if k == 0:
-        return np.zeros(0)
-    # Both directions in one pass over 2k boxes (columns :k: corners of b against box a, columns k: the
-    # reverse), laid out (corner, box) so that every operation runs along the long axis; the element-wise
-    # operations are those of box_corners and _point_box_dist, hence the same values
-    sx, sy, sh, sl, sw = (np.concatenate(p) for p in ((xa, xb), (ya, yb), (ha, hb), (la, lb), (wa, wb)))
-    cos_s, sin_s = np.cos(sh), np.sin(sh)
-    ox, oy, ol, ow = (np.concatenate(p) for p in ((xb, xa), (yb, ya), (lb, la), (wb, wa)))
-    oc, os_ = np.concatenate((cos_s[k:], cos_s[:k])), np.concatenate((sin_s[k:], sin_s[:k]))
-    px = _LX[:, None] * (0.5 * ol)
-    py = _LY[:, None] * (0.5 * ow)
-    cx = ox + oc * px - os_ * py
-    cy = oy + os_ * px + oc * py
-    rx, ry = cx - sx, cy - sy
-    qx = np.abs(rx * cos_s + ry * sin_s) - 0.5 * sl
-    qy = np.abs(-rx * sin_s + ry * cos_s) - 0.5 * sw
-    d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)).min(axis=0)
-    # separating axes ha, ha + pi/2, hb, hb + pi/2, projected half extent of a box on unit axis u: for the box's
-    # own axis h - h_box = 0 exactly, so cos = 1 and sin = 0 and the general formula gives the exact half length
-    axes = np.stack([ha, ha + np.pi / 2, hb, hb + np.pi / 2])
-    c_h = np.cos(axes)
-    s_h = np.sin(axes)
-    rel_a, rel_b = axes - ha, axes - hb
-    ra = la * np.abs(np.cos(rel_a))
-    ra += wa * np.abs(np.sin(rel_a))
-    ra *= 0.5
-    rb = lb * np.abs(np.cos(rel_b))
-    rb += wb * np.abs(np.sin(rel_b))
-    rb *= 0.5
-    ra += rb
-    c_h *= xb - xa
-    s_h *= yb - ya
-    c_h += s_h
-    sep = (np.abs(c_h, out=c_h) > ra).any(axis=0)
-    return np.where(sep, np.minimum(d[:k], d[k:]), 0.0)
+    xa, ya, ha, la, wa, xb, yb, hb, lb, wb = (np.ascontiguousarray(v, np.float64).reshape(-1)
+                                              for v in (xa, ya, ha, la, wa, xb, yb, hb, lb, wb))
+    out = np.empty(xa.size)
+    _box_kernel(xa, ya, ha, la, wa, xb, yb, hb, lb, wb, out)
+    return out
+
+
+@njit
+def _corner_gap(sx, sy, sc, ss, sl, sw, ox, oy, oc, os_, ol, ow):
+    """Smallest distance from the 4 corners of box o to box s (0 for a corner inside)."""
+    best = np.inf
+    for c in range(4):
+        px = _LX[c] * (0.5 * ol)
+        py = _LY[c] * (0.5 * ow)
+        rx = (ox + oc * px - os_ * py) - sx
+        ry = (oy + os_ * px + oc * py) - sy
+        qx = abs(rx * sc + ry * ss) - 0.5 * sl
+        qy = abs(-rx * ss + ry * sc) - 0.5 * sw
+        d = np.hypot(max(qx, 0.0), max(qy, 0.0))
+        best = min(best, d)
+    return best
+
+
+@njit
+def _box_kernel(xa, ya, ha, la, wa, xb, yb, hb, lb, wb, out):
+    half_pi = np.pi / 2
+    for i in range(xa.size):
+        ca, sa, cb, sb = np.cos(ha[i]), np.sin(ha[i]), np.cos(hb[i]), np.sin(hb[i])
+        # separating axes ha, ha + pi/2, hb, hb + pi/2; the projected half extent of each box on each axis
+        sep = False
+        for ax in range(4):
+            ang = ha[i] if ax == 0 else ha[i] + half_pi if ax == 1 else hb[i] if ax == 2 else hb[i] + half_pi
+            ra = (la[i] * abs(np.cos(ang - ha[i])) + wa[i] * abs(np.sin(ang - ha[i]))) * 0.5
+            rb = (lb[i] * abs(np.cos(ang - hb[i])) + wb[i] * abs(np.sin(ang - hb[i]))) * 0.5
+            proj = np.cos(ang) * (xb[i] - xa[i]) + np.sin(ang) * (yb[i] - ya[i])
+            if abs(proj) > ra + rb:
+                sep = True
+        if not sep:
+            out[i] = 0.0
+            continue
+        d_ab = _corner_gap(xa[i], ya[i], ca, sa, la[i], wa[i], xb[i], yb[i], cb, sb, lb[i], wb[i])
+        d_ba = _corner_gap(xb[i], yb[i], cb, sb, lb[i], wb[i], xa[i], ya[i], ca, sa, la[i], wa[i])
+        out[i] = min(d_ab, d_ba)
 
 
 # --------------------------------------------------------------------------- features
@@ -205,14 +211,21 @@ def goal_family(goal_type: np.ndarray, agent_lane: np.ndarray, goal_lane: np.nda
                 ) -> np.ndarray:
     """Change-lane family flag of each goal row (see the module docstring for ENTER / EXIT)."""
     gt = np.asarray(goal_type, dtype=np.int64)
-    known = np.isin(gt, _FOLLOW_TYPES + _CHANGE_TYPES + _GEOMETRIC_TYPES)
+    known = (gt >= 0) & (gt < _KIND.size)
+    known[known] = _KIND[gt[known]] >= 0
     if not known.all():
         raise FeatureError(f'profile_inputs: unknown goal_type {sorted(set(gt[~known].tolist()))}')
     n_l = reach.shape[0]
     al, gl = np.asarray(agent_lane, np.int64), np.asarray(goal_lane, np.int64)
     ok = (al >= 0) & (al < n_l) & (gl >= 0) & (gl < n_l)
     same_line = ok & reach[np.where(ok, al, 0), np.where(ok, gl, 0)]
-    return np.isin(gt, _CHANGE_TYPES) | (np.isin(gt, _GEOMETRIC_TYPES) & ~same_line)
+    kind = _KIND[gt]
+    return (kind == 1) | ((kind == 2) & ~same_line)
+
+
+#: goal type -> 0 follow, 1 change, 2 geometric (ENTER / EXIT: decided by the lane lines), -1 unknown
+_KIND = np.full(max(_FOLLOW_TYPES + _CHANGE_TYPES + _GEOMETRIC_TYPES) + 1, -1, np.int64)
+_KIND[list(_FOLLOW_TYPES)], _KIND[list(_CHANGE_TYPES)], _KIND[list(_GEOMETRIC_TYPES)] = 0, 1, 2
 
 
 @dataclass
@@ -344,7 +357,9 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the neighbour kernel on a two-agent problem."""
+    """Compile (or load from the cache) the neighbour and box kernels on a two-agent problem."""
+    box_distance(*([np.zeros(1)] * 3), np.ones(1), np.ones(1), np.full(1, 5.0), *([np.zeros(1)] * 2), np.ones(1),
+                 np.ones(1))
     z = np.zeros(2)
     member = np.ones((1, 2), bool)
     agent = np.array([0, 1], np.int64)
