@@ -17,6 +17,8 @@
     publish_objects: true  # node only: flash_msgs/PredictedAgents on ~/output/objects
     publish_table: true    # node only: the PointCloud2 prediction table on ~/output/predictions
     publish_autoware: true # node only: PredictedObjects on ~/output/predicted_objects (if the package is importable)
+    publish_modes: all     # node only: all | top_k | most_likely: modes per agent in every output (smaller messages)
+    publish_top_k: 3       # node only: 1 .. 64 modes per agent with publish_modes top_k
     input_type: table      # node only: table (PointCloud2 object table) | flash (flash_msgs) | autoware (TrackedObjects)
     input_queue: latest    # node only: latest (live: newest frame, older ones dropped and counted) | all (replay)
     max_input_age: 0.0     # node only: s; reject older frames (node clock); 0 = no limit

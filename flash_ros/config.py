@@ -101,7 +101,7 @@ class PredictorConfig:
 
 #: Parameters of the ROS node only (transport), ignored by the ROS-free core.
 NODE_PARAMS = ('use_sim_time', 'qos_depth', 'publish_markers', 'publish_objects', 'publish_table', 'publish_autoware',
-               'input_type', 'input_queue', 'max_input_age', 'map_frame')
+               'publish_modes', 'publish_top_k', 'input_type', 'input_queue', 'max_input_age', 'map_frame')
 
 
 class ConfigError(ValueError):

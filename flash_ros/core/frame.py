@@ -105,6 +105,30 @@ def most_likely_rows(table: np.ndarray) -> np.ndarray:
     return out[np.lexsort((out['t'], out['id']))]
 
 
+#: Which modes of each agent an output carries (node parameter publish_modes).
+PUBLISH_MODES = ('all', 'top_k', 'most_likely')
+
+
+def top_modes(table: np.ndarray, steps: int, k: int) -> np.ndarray:
+    """The rows of each agent's `k` most probable goals (ties: lower goal id), in the table's (id, goal, t) order.
+
+    `table`: PREDICTION_DTYPE rows by (id, goal, t), `steps` rows per (agent, goal) pair. Probabilities are kept as
+    the posterior (not renormalised over the kept modes). Vectorised over pairs; k >= the goal count keeps all.
+    """
+    if table.size == 0 or k < 1:
+        return table[:0]
+    grid = table.reshape(-1, steps)
+    first = grid[:, 0]
+    order = np.lexsort((first['goal'], -first['probability'].astype(np.float64), first['id']))
+    ids = first['id'][order]
+    start = np.r_[True, ids[1:] != ids[:-1]]
+    seg = np.cumsum(start) - 1
+    rank = np.arange(ids.size) - np.flatnonzero(start)[seg]
+    keep = np.zeros(ids.size, bool)
+    keep[order] = rank < k
+    return table if keep.all() else grid[keep].reshape(-1)
+
+
 @dataclass
 class AgentState:
     """Per-agent kinematic state the core works on (float64, one entry per agent).

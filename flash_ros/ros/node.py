@@ -45,11 +45,12 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from flash_ros.config import NODE_PARAMS, ConfigError, PredictorConfig, field_specs, from_flat
+from flash_ros.core.frame import PUBLISH_MODES, top_modes
 
 NODE_NAME = 'predictor'
 INPUT_TOPIC = '~/input/objects'
@@ -82,6 +83,9 @@ NODE_PARAM_SPECS: dict[str, tuple[Any, str, tuple[int, int] | None]] = {
     'publish_table': (True, 'publish the PointCloud2 prediction table on ~/output/predictions', None),
     'publish_autoware': (True, 'publish autoware_perception_msgs/PredictedObjects on ~/output/predicted_objects '
                                '(when the package is importable)', None),
+    'publish_modes': ('all', 'modes of each agent in the outputs: all (one per goal), top_k (the publish_top_k most '
+                             'probable) or most_likely (one); probabilities stay the posterior', None),
+    'publish_top_k': (3, 'modes per agent with publish_modes top_k', (1, 64)),
     'input_type': ('table', 'table (sensor_msgs/PointCloud2 object table), flash (flash_msgs/TrackedObjects) or '
                             'autoware (autoware_perception_msgs/TrackedObjects) on ~/input/objects', None),
     'input_queue': ('latest', 'latest: answer the newest frame, drop (and count) older waiting ones (live); '
@@ -419,6 +423,9 @@ def check_node_params(params: dict[str, Any]) -> None:
                            f'{", ".join(INPUT_QUEUES)}')
     if not params['map_frame']:
         raise StartupError('parameter map_frame: empty')
+    if params['publish_modes'] not in PUBLISH_MODES:
+        raise StartupError(f'parameter publish_modes: {params["publish_modes"]!r} is not one of '
+                           f'{", ".join(PUBLISH_MODES)}')
     if params['input_type'] == 'autoware' and not autoware_available():
         raise StartupError('parameter input_type: autoware needs the autoware_perception_msgs package, which is not '
                            'importable (source the Autoware workspace before this one)')
@@ -445,6 +452,8 @@ class PredictorNode:
         self.publish_markers = bool(params['publish_markers'])
         self.publish_table = bool(params['publish_table'])
         self.publish_objects = bool(params['publish_objects'])
+        #: modes per agent kept in every output (None: all)
+        self.keep_modes = {'all': None, 'most_likely': 1}.get(params['publish_modes'], int(params['publish_top_k']))
         self.input_type = params['input_type']
         self.map_frame = params['map_frame']
         self.max_input_age = float(params['max_input_age'])
@@ -599,6 +608,8 @@ class PredictorNode:
         """The enabled outputs of one frame as (publisher, CDR bytes); all encoded before any is published."""
         out = []
         steps = self.typed.steps_of(pred.table)
+        if self.keep_modes is not None:  # smaller messages: only the most probable modes of each agent
+            pred = replace(pred, table=top_modes(pred.table, steps, self.keep_modes))
         if self.publish_objects:
             out.append((self.pub_objects, self.typed.encode_predicted_agents(
                 pred, self.predictor.last_agents, frame.objects, header_stamp=stamp, steps=steps,
