@@ -106,6 +106,10 @@ def steps_of(table: np.ndarray) -> int:
     """Rows per (agent, goal) pair of a prediction table (every pair has the same output times); 1 if empty."""
     if table.size == 0:
         return 1
+    head = table[:4096]  # the first pair's rows are at the start (rows by id, goal, t)
+    k = int(np.count_nonzero((head['id'] == head['id'][0]) & (head['goal'] == head['goal'][0])))
+    if k < head.size:
+        return k
     return int(np.count_nonzero((table['id'] == table['id'][0]) & (table['goal'] == table['goal'][0])))
 
 
@@ -187,16 +191,13 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
     if fallback_off_map:
         off_map = (first['goal'] == CV_GOAL) & (counts[agent_of] == 1)
         agents['off_map'][agent_of[off_map]] = 1
-    size = modes.dtype.itemsize
-    ends = np.cumsum(counts) * size
-    mview = memoryview(modes).cast('B')
-    aview = memoryview(agents).cast('B')
-    start = 0
-    for a, end in enumerate(ends.tolist()):
-        blocks.append(aview[a * 64:(a + 1) * 64])
-        blocks.append(mview[start:end])
-        start = end
-    return b''.join(blocks)
+    # each agent's 64-byte block goes in front of its modes (contiguous, agents in id order): one insert of
+    # the agent bytes into the mode bytes, no per-agent slices
+    # (in 8-byte words: both block sizes are multiples of 8)
+    words = modes.dtype.itemsize // 8
+    before = (np.cumsum(counts) - counts) * words  # word offset in the mode words where agent a's block goes
+    body = np.insert(modes.view(np.uint64).reshape(-1), np.repeat(before, 8), agents.view(np.uint64).reshape(-1))
+    return blocks[0] + body.tobytes()
 
 
 # --------------------------------------------------------------------------- reading
