@@ -284,17 +284,20 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
     ds = np.empty((m, n))
     qr, qi, hcr, hci = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     f, tan_d = np.empty(m), np.empty(m)
+    inv_wb = 1.0 / wheelbase
+    nu_c = -0.5 * inv_wb  # minus the half-step heading change per unit distance and unit tan(steer)
     # longitudinal loop: P control towards the target tau steps ahead, jerk- then accel-limited
     for i in range(m):
         v[i, 0] = v0[i]
         a[i, 0] = _clip(accel[i], -max_accel, max_accel)
-    for k in range(n - 1):
-        for i in range(m):  # (a short loop over all pairs: every row it touches stays in cache)
-            tmp = (v_tgt[i, k] - v[i, k]) * k_speed
-            an = _clip(tmp, a[i, k] - dj, a[i, k] + dj)
-            an = _clip(an, -max_accel, max_accel)
-            a[i, k + 1] = an
-            v[i, k + 1] = _max(an * dt + v[i, k], 0.0)  # a standing vehicle stays put
+    for b0 in range(0, m, _BLOCK):  # step-major inside blocks of pairs (the rows stay in the L1 cache)
+        for k in range(n - 1):
+            for i in range(b0, min(b0 + _BLOCK, m)):
+                tmp = (v_tgt[i, k] - v[i, k]) * k_speed
+                an = _clip(tmp, a[i, k] - dj, a[i, k] + dj)
+                an = _clip(an, -max_accel, max_accel)
+                a[i, k + 1] = an
+                v[i, k + 1] = _max(an * dt + v[i, k], 0.0)  # a standing vehicle stays put
     # distance of each step with the acceleration term: (v_k + v_k+1) dt / 2; the last column only steers
     for i in range(m):
         for k in range(n - 1):
@@ -318,15 +321,21 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
     # per block of pairs and step, three short loops over the block's pairs: each iteration is independent
     # and short, so the CPU overlaps many pairs (one long loop body per pair-step ran at its dependency
     # chain's latency); the block's rows stay in the L1 cache
-    kol_b, lo_b, hi_b = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    lo_b, hi_b = np.empty(_BLOCK), np.empty(_BLOCK)
     frac_b, j_b = np.empty(_BLOCK), np.empty(_BLOCK, np.int64)
     pr_b, pi_b, sr_b, si_b = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    # per block, the step terms that depend on the speed only, one pair at a time along its steps (independent
+    # iterations: the divisions overlap): lookahead in points, pursuit gain k_steer L / l_d, steering bound and
+    # steering step
+    blk = np.empty((4, _BLOCK, n))
+    ldp_b, kol_b, bnd_b, st_b = blk[0], blk[1], blk[2], blk[3]
     for b0 in range(0, m, _BLOCK):
         nb = min(_BLOCK, m - b0)
-        for k in range(n):
-            for e in range(nb):
-                i = b0 + e
-                wb = wheelbase[i]
+        for e in range(nb):
+            i = b0 + e
+            wb = wheelbase[i]
+            k_wb = k_steer * wb
+            for k in range(n):
                 vk = v[i, k]
                 if paper:  # the paper's fixed l_d and no lateral limits
                     ld_k, bnd, st = ld, np.inf, np.inf
@@ -335,12 +344,19 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
                     inv_v2 = 1.0 / _max(vk * vk, 1e-6)
                     bnd = _min(max_accel * wb * inv_v2, max_tan)
                     st = dj * wb * inv_v2
+                ldp_b[e, k] = ld_k * inv_h[i]
+                kol_b[e, k] = k_wb / ld_k
+                bnd_b[e, k] = bnd
+                st_b[e, k] = st
+        for k in range(n):
+            for e in range(nb):
+                i = b0 + e
+                bnd, st, ld_pts = bnd_b[e, k], st_b[e, k], ldp_b[e, k]
                 td = tan_d[i]
                 lo_b[e] = _max(td - st, -bnd)
                 hi_b[e] = _min(td + st, bnd)
-                kol_b[e] = k_steer * wb / ld_k
                 # pure pursuit: goal point l_d ahead of the projection, in the body frame
-                g = f[i] + ld_k * inv_h[i]
+                g = f[i] + ld_pts
                 if not g >= 0.0:  # fmax(g, 0): a NaN pair indexes point 0 and stays NaN, never out of range
                     g = 0.0
                 j = int(_min(g, last_seg))  # trunc (g >= 0), the segment index
@@ -360,7 +376,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
                 ti = (frac * si + pi_b[e]) - q_i
                 wr = tr * c_r - ti * c_i
                 wi = tr * c_i + ti * c_r
-                cmd = kol_b[e] * wi / np.sqrt(wr * wr + wi * wi)  # tan(steer) = L k_steer sin(err) / l_d
+                cmd = kol_b[e, k] * wi / np.sqrt(wr * wr + wi * wi)  # tan(steer) = L k_steer sin(err) / l_d
                 td = _clip(cmd, lo_b[e], hi_b[e])
                 tan_d[i] = td
                 out[6, i, k] = td
@@ -369,10 +385,10 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
                 # bicycle step along the mid-step heading; u is minus the half-step angle, so the series gives
                 # conj(rot): (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
                 d = ds[i, k]
-                u = d * (-0.5 / wheelbase[i]) * td
+                u = d * nu_c[i] * td
                 u2 = u * u
-                rr = 1.0 - (0.5 - u2 / 24.0) * u2
-                ri = u * (1.0 - u2 / 6.0)
+                rr = 1.0 - (0.5 - u2 * (1.0 / 24.0)) * u2
+                ri = u * (1.0 - u2 * (1.0 / 6.0))
                 mr = c_r * rr - c_i * ri  # conj of the mid-step heading
                 mi = c_r * ri + c_i * rr
                 q_r = q_r + d * mr
@@ -388,8 +404,9 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
     last = n_k - 1
     for i in range(m):
         wb = wheelbase[i]
+        iw = inv_wb[i]
         l_r = rear_ratio * wb
-        lr_wb = l_r / wb
+        lr_wb = l_r * iw
         y0 = yaw[i]
         yaw_sum = 0.0
         s_along = 0.0
@@ -403,12 +420,12 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
             if k == 0:
                 out[2, i, k] = y0
             else:  # heading increments summed in time order (np.cumsum's sums)
-                yaw_sum = yaw_sum + ds[i, k - 1] * out[6, i, k - 1] / wb
+                yaw_sum = yaw_sum + ds[i, k - 1] * out[6, i, k - 1] * iw
                 out[2, i, k] = yaw_sum + y0
             slip = lr_wb * tn
             sp = np.sqrt(slip * slip + 1.0) * vk  # the centre moves faster than the rear axle in a turn
             out[3, i, k] = sp
-            out[5, i, k] = vk * vk * tn / wb
+            out[5, i, k] = vk * vk * tn * iw
             out[7, i, k] = slip
             c2 = c * c
             s2 = 1.0 - c2
@@ -420,7 +437,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
             if with_road:
                 if k > 0:
                     s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
-                idx = _rint_index(s_along / spacing[i], last)
+                idx = _rint_index(s_along * inv_h[i], last)
                 out[11, i, k] = sp * sp * kappa[i, idx]
             else:
                 out[11, i, k] = 0.0
