@@ -270,25 +270,27 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     kk = max(n_f, n_s, 1)
     idx, valid, lon, dist = np.zeros((2, m, kk), np.int64), np.zeros((2, m, kk), bool), np.empty((2, m, kk)), \
         np.empty((m, kk))
-    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), member, float(cfg.radius),
-                      n_f, n_s, idx, valid, lon, dist)
+    line_of, members = np.nonzero(member)  # the agents on each lane's line, by line then agent index
+    first = np.searchsorted(line_of, np.arange(member.shape[0] + 1))
+    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), members, first,
+                      float(cfg.radius), n_f, n_s, idx, valid, lon, dist)
     return Neighbours(change, idx[0, :, :n_f], valid[0, :, :n_f], lon[0, :, :n_f], idx[1, :, :n_s],
                       valid[1, :, :n_s], lon[1, :, :n_s], dist[:, :n_s])
 
 
 @njit
-def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, member, radius, n_f, n_s,
+def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, members, first, radius, n_f, n_s,
                       idx, valid, lon, dist):
     """Front (slot 0) and side (slot 1) agents of every goal row, in place (see `neighbours`).
 
-    For each distinct (agent, line lane) the candidates are scanned once in agent order, keeping the k
+    For each distinct (agent, line lane) the candidates (the agents on the line: members[first[l]:first[l + 1]])
+    are scanned once in agent order, keeping the k
     smallest keys (ahead offset along the heading for the front agents, centre distance for the side ones;
     a strict comparison, so ties go to the lower agent index, as a stable sort). `near` is decided on the
     squared distance except within a 1e-9 relative band of the radius, where hypot decides. Invalid slots
     hold agent 0 (its offset and distance are still filled, as the gathers of the numpy formulation did).
     """
-    m = agent.size
-    n_l, n = member.shape
+    m, n, n_l = agent.size, x.size, first.size - 1
     r2 = radius * radius
     near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
     # memo of solved (agent, line) rows per kind: the goal row holding the answer, -1 = not yet
@@ -317,8 +319,9 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
                 else:
                     memo[kind, code] = i
                     found = 0
-                    for j in range(n):
-                        if j == a or not member[line, j]:
+                    for q in range(first[line], first[line + 1]):
+                        j = members[q]
+                        if j == a:
                             continue
                         dx = x[j] - x[a]
                         dy = y[j] - y[a]
@@ -361,13 +364,12 @@ def warm_kernels() -> None:
     box_distance(*([np.zeros(1)] * 3), np.ones(1), np.ones(1), np.full(1, 5.0), *([np.zeros(1)] * 2), np.ones(1),
                  np.ones(1))
     z = np.zeros(2)
-    member = np.ones((1, 2), bool)
     agent = np.array([0, 1], np.int64)
     lane = np.zeros(2, np.int64)
     kk = max(MAX_FRONT, MAX_SIDE)
-    _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z, member, 60.0,
-                      MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool),
-                      np.empty((2, 2, kk)), np.empty((2, kk)))
+    _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z, agent,
+                      np.array([0, 2]), 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
+                      np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)), np.empty((2, kk)))
 
 
 def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
