@@ -2,7 +2,8 @@
 the paper's Table IV (data processing, motion profile prediction, Bayesian inference incl.
 pure pursuit).
 
-    .venv/bin/python benchmarks/bench_core_step.py [--agents 10 50 150 500] [--steps 50] [--method flash]
+    .venv/bin/python benchmarks/bench_core_step.py [--agents 10 50 150 500 1000] [--steps 50] [--method flash]
+        [--plot docs/img/core_scaling.png]
 
 Data: the committed *simulated replica* I-80 sample (../shared/ngsim/replica, 1 min, about
 130-200 vehicles per frame). For N agents a fixed set of N vehicles is followed through
@@ -92,6 +93,7 @@ def main(argv=None) -> None:
     ap.add_argument('--steps', type=int, default=50)
     ap.add_argument('--method', default='flash', choices=['flash', 'cv', 'da'])
     ap.add_argument('--shared', type=Path, default=ROOT.parent / 'shared' / 'ngsim')
+    ap.add_argument('--plot', type=Path, help='also draw ms against agents, per phase, into this PNG')
     args = ap.parse_args(argv)
     if hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -103,11 +105,43 @@ def main(argv=None) -> None:
     print('| agents | goal pairs | data processing | motion profiles | inference + pure pursuit | total | '
           'total per agent | wall min | CPU time |')
     print('|---|---|---|---|---|---|---|---|---|')
+    results = []
     for n in args.agents:
         r = run(n, args.steps, args.method, all_frames)
+        results.append(r)
         print(f"| {r['agents']:.0f} | {r['pairs']:.0f} | {r['data']:.2f} | {r['profiles']:.2f} | "
               f"{r['inference']:.2f} | {r['total']:.2f} | {r['total'] / r['agents']:.3f} | {r['wall_min']:.2f} | "
-              f"{r['cpu']:.2f} |")
+              f"{r['cpu']:.2f} |", flush=True)
+    if args.plot:
+        plot(results, args.plot, f'load average {load:.1f}')
+
+
+def plot(results: list[dict], out: Path, note: str) -> None:
+    """Stacked phase medians (wall, one pinned core) and the median CPU time per step, against agents."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    agents = np.array([r['agents'] for r in results])
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    bottom = np.zeros(agents.size)
+    for key, label in (('data', 'data processing'), ('profiles', 'motion profiles'),
+                       ('inference', 'inference + pure pursuit')):
+        val = np.array([r[key] for r in results])
+        ax.fill_between(agents, bottom, bottom + val, step=None, alpha=0.6, label=label)
+        bottom = bottom + val
+    ax.plot(agents, [r['cpu'] for r in results], 'k.-', label='CPU time per step (median)')
+    for n, target in ((10, 1.5), (150, 4.0), (500, 12.0)):
+        ax.plot([n], [target], 'rx')
+    ax.plot([], [], 'rx', label='targets')
+    ax.set_xlabel('agents')
+    ax.set_ylabel('ms per Predictor.step')
+    ax.set_title(f'Predictor.step on one core (simulated replica I-80), {note}', fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
 
 
 if __name__ == '__main__':

@@ -14,6 +14,7 @@ import cProfile
 import os
 import pstats
 import sys
+import time
 from pathlib import Path
 
 for _v in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
@@ -74,7 +75,7 @@ def main(argv=None) -> None:
     n = args.steps
     cum = {}
     total = 0.0
-    for (file, _, name), (_, _, tt, ct, _) in st.stats.items():
+    for (file, _, name), (_, _, _, ct, _) in st.stats.items():
         cum[(file, name)] = cum.get((file, name), 0.0) + ct
         if name == 'step' and file.endswith('predictor.py'):
             total = ct
@@ -88,11 +89,10 @@ def main(argv=None) -> None:
     print(f'\nTop {args.top} functions by own time (ms per step, calls per step):\n')
     print('| function | own ms | cumulative ms | calls |\n|---|---|---|---|')
     rows = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:args.top]
-    for (file, line, name), (cc, nc, tt, ct, _) in rows:
+    for (file, line, name), (_, nc, tt, ct, _) in rows:
         where = f'{Path(file).name}:{line}' if line else file
         print(f'| `{name}` ({where}) | {1e3 * tt / n:.2f} | {1e3 * ct / n:.2f} | {nc / n:.0f} |')
 
 
 if __name__ == '__main__':
-    import time
     main()
