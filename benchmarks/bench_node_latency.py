@@ -157,8 +157,16 @@ def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
     return out
 
 
+def _rss_mb(pid: int) -> float:
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024
+    return float('nan')
+
+
 def _start_node(log_dir: Path, site: str, qos_depth: int, method: str,
-                timers: Path | None = None, extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen, Path]:
+                timers: Path | None = None, extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen, Path, float]:
+    """The node process, its log, and the seconds from its start to its 'ready:' line."""
     from ament_index_python.packages import get_package_prefix
 
     prefix = Path(get_package_prefix('flash_ros'))
@@ -173,13 +181,14 @@ def _start_node(log_dir: Path, site: str, qos_depth: int, method: str,
     if timers is not None:  # the same node code, through the timers of _timed_node
         cmd[:1] = [sys.executable, str(Path(__file__).resolve()), '--timed-node']
         env[TIMERS_ENV] = str(timers)
+    t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=open(log, 'wb'), stderr=subprocess.STDOUT, env=env)
-    end = time.monotonic() + 120
+    end = t0 + 120
     while 'ready:' not in log.read_text(errors='replace'):
         if proc.poll() is not None or time.monotonic() > end:
             raise SystemExit(f'predictor did not start:\n{log.read_text(errors="replace")}')
-        time.sleep(0.05)
-    return proc, log
+        time.sleep(0.01)
+    return proc, log, time.monotonic() - t0
 
 
 def main() -> int:
@@ -214,11 +223,17 @@ def main() -> int:
     summary = {p: {'runs': sum(r['path'] == p for r in results), 'median': round(float(np.median(v)), 2),
                    'p90': round(float(np.percentile(v, 90)), 2), 'p99': round(float(np.percentile(v, 99)), 2)}
                for p, v in pooled.items()}
+    summary['startup_to_ready_s'] = [r['startup_to_ready_s'] for r in results]
+    summary['first_frame_latency_ms'] = [r['first_frame_latency_ms'] for r in results]
     if 'table' in pooled and 'typed' in pooled:
         typed, table = summary['typed']['median'], summary['table']['median']
         summary['typed - table median_ms'] = round(typed - table, 2)
         summary['targets'] = {'typed median <= 25 ms': typed <= 25.0,
                               'typed within 3 ms of table': typed - table <= 3.0}
+    summary['targets (150 agents)'] = {f'{p} median <= 12 ms, p99 <= 25 ms': summary[p]['median'] <= 12.0
+                                       and summary[p]['p99'] <= 25.0 for p in pooled}
+    summary['targets (150 agents)']['first answered frame within 100 ms'] = all(
+        r['first_frame_latency_ms'] is not None and r['first_frame_latency_ms'] <= 100.0 for r in results)
     print(json.dumps({'runs': results, 'summary': summary}, indent=2))
     ok = all(r['lost'] == 0 and r['node_exit'] == 0 for r in results)
     return 0 if ok else 1
@@ -237,7 +252,8 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
 
     timers = log_dir / f'timers-{path}.json' if args.breakdown else None
     extra, topic = PATHS[path]
-    proc, log = _start_node(log_dir, args.site, args.qos_depth, args.method, timers, extra)
+    proc, log, startup_s = _start_node(log_dir, args.site, args.qos_depth, args.method, timers, extra)
+    rss_ready = _rss_mb(proc.pid)
     load_before = os.getloadavg()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'bench_node_latency_{path}')
@@ -285,6 +301,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
             time.sleep(0.05)
     finally:
         load_after = os.getloadavg()
+        rss_end = _rss_mb(proc.pid) if proc.poll() is None else float('nan')
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=10)
         executor.shutdown(timeout_sec=2)
@@ -306,6 +323,10 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         'node_processing_ms': {'median': float(np.median(proc_ms)), 'p99': float(np.percentile(proc_ms, 99))},
         'machine': f'{platform.processor() or platform.machine()}, {os.cpu_count()} cores, no GPU',
         'load_avg_before_after': [round(load_before[0], 2), round(load_after[0], 2)],
+        'startup_to_ready_s': round(startup_s, 2),
+        'first_frame_latency_ms': round((received[stamps[0]] - sent[stamps[0]]) * 1e3, 2) if stamps[0] in received
+        else None,
+        'rss_mb_ready_end': [round(rss_ready, 1), round(rss_end, 1)],
         'node_exit': rc,
         'node_dds': next((line.split('dds=', 1)[1].strip() for line in log.read_text(errors='replace').splitlines()
                           if 'ready:' in line and 'dds=' in line), 'not logged'),

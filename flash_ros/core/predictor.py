@@ -200,6 +200,37 @@ class Predictor:
         self._out_i0 = i0.astype(np.int64)
         self._out_wa, self._out_wb = 1.0 - w, w
         self.reset()
+        t_warm = time.perf_counter()
+        self.warm_error = self._warm_up()
+        self.warm_seconds += time.perf_counter() - t_warm
+
+    def _warm_up(self) -> str:
+        """Three synthetic frames (two vehicles on the map's longest lane, one off the map), then `reset`: the
+        one-off costs of a first frame (goal tables, lane lines, kernel dispatch on the real argument types) are
+        paid here, at start-up. Returns '' or why the warm-up failed (the predictor itself is unaffected)."""
+        from flash_ros.core.frame import empty_objects
+        try:
+            objs = empty_objects(3)
+            objs['id'] = [1, 2, 3]
+            objs['length'], objs['width'], objs['class'] = 4.5, 1.8, 2
+            x, y, yaw = np.zeros(3), np.zeros(3), np.zeros(3)
+            if self.roadmap is not None and len(self.roadmap.lanes):
+                lane = int(np.argmax([ln.length for ln in self.roadmap.lanes]))
+                pts, _ = self.roadmap.centreline(lane)
+                i = np.minimum([len(pts) // 4, len(pts) // 4 + 15], len(pts) - 2)
+                d = pts[i + 1] - pts[i]
+                x[:2], y[:2], yaw[:2] = pts[i, 0], pts[i, 1], np.arctan2(d[:, 1], d[:, 0])
+                x[2], y[2] = x[0] + 1e4, y[0] + 1e4  # off the map: the constant-velocity fallback
+            for k in range(3):
+                objs['x'] = x + self._origin[0] + 2.0 * k * np.cos(yaw)
+                objs['y'] = y + self._origin[1] + 2.0 * k * np.sin(yaw)
+                objs['yaw'], objs['vx'], objs['vy'] = yaw, 20.0 * np.cos(yaw), 20.0 * np.sin(yaw)
+                self.step(Frame(stamp=0.1 * k, objects=objs))
+            return ''
+        except Exception as exc:  # noqa: BLE001 - an optimisation only: the first real frame then pays instead
+            return f'{type(exc).__name__}: {exc}'
+        finally:
+            self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
