@@ -7,8 +7,8 @@ the profile's speed `tau` steps ahead, under acceleration, jerk and steering lim
 Position advances by s dt + a dt^2 / 2 per step. `paper_exact` is the paper's law as
 published: a fixed l_d = `lookahead` and no lateral-acceleration, lateral-jerk or
 steering caps (the longitudinal acceleration and jerk limits of the speed loop stay).
-All (agent, goal) pairs of a frame are integrated at once: every array is (m,) or
-(m, T+1), and the only Python loop is over the T = horizon / dt time steps.
+All (agent, goal) pairs of a frame are integrated by one compiled kernel (numba,
+`_pursuit_kernel`); its inputs and outputs are (m,) or (m, T+1) arrays.
 
 Geometry (the rule for L and L_r): the wheelbase is `L = wheelbase_ratio * length`
 and the centre of mass sits `L_r = rear_ratio * L` ahead of the rear axle. The
