@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flash_ros.jit import clip, maximum, njit
+
 #: OpenDRIVE lane types a vehicle may drive in.
 DRIVABLE_TYPES = frozenset({'driving', 'entry', 'exit', 'onRamp', 'offRamp', 'connectingRamp', 'HOV', 'bus', 'taxi',
                             'bidirectional'})
@@ -33,7 +35,6 @@ DRIVABLE_TYPES = frozenset({'driving', 'entry', 'exit', 'onRamp', 'offRamp', 'co
 MAINLINE_TYPES = frozenset({'driving', 'HOV', 'bus', 'taxi'})
 
 SITES = ('us101', 'i80')
-_CHUNK = 16384
 #: lane_at looks only at segments near the point: cell size of that index [m], and how far outside a lane's
 #: edge a segment is still a candidate [m] (the largest usable `margin`).
 GRID_CELL = 20.0
@@ -124,6 +125,83 @@ def _simplify(points: np.ndarray, width: np.ndarray, tol: float = 0.01, wtol: fl
 
 def _wrap(a):
     return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(inline='always')
+def _cell(px, py, g0x, g0y, gnx, gny, n_cells):
+    """Grid cell of a point; the last (sentinel) row outside the grid or for a NaN point."""
+    cx = np.floor((px - g0x) / GRID_CELL)
+    cy = np.floor((py - g0y) / GRID_CELL)
+    if cx >= 0 and cx < gnx and cy >= 0 and cy < gny:
+        return int(cy * gnx + cx)
+    return n_cells - 1
+
+
+@njit(inline='always')
+def _rank(px, py, pyaw, g, max_heading):
+    """(rank, heading misfit) of a point against one packed segment g: inside the lane, |d| / half width - 1
+    in [-1, 0]; outside, the distance to the lane's edge or end (> 0). A NaN yaw fits every heading."""
+    rx = px - g[0]
+    ry = py - g[1]
+    ux, uy = g[2], g[3]
+    along = rx * ux + ry * uy  # metres along the segment
+    d = ux * ry - uy * rx  # left positive
+    seg_len = g[4]
+    t = clip(along / seg_len, 0.0, 1.0)
+    half = maximum(0.5 * (g[5] + t * g[6]), 1e-3)
+    # distance beyond the segment ends; interior joints are covered by the next segment
+    excess = maximum(-along, 0.0) + maximum(along - seg_len, 0.0)
+    ad = abs(d)
+    if excess <= 0.0 and ad <= half:
+        rank = ad / half - 1.0
+    else:
+        rank = maximum(ad - half, 0.0) + excess
+    bad = abs((pyaw - g[7] + np.pi) % (2.0 * np.pi) - np.pi) > max_heading
+    return rank, bad
+
+
+@njit(inline='always')
+def _first_min(best, k, value, c):
+    """np.argmin's choice while scanning: the first minimum, or the first NaN."""
+    if best != best:
+        return best, k
+    if value != value or value < best:
+        return value, c
+    return best, k
+
+
+@njit
+def _lane_at_kernel(g0x, g0y, gnx, gny, cand, gpack, glane, x, y, yaw, loose, margin, max_heading, out):
+    """`RoadMap.lane_at` for every point (see its docstring): best fitting candidate, else (loose) the nearest."""
+    n_cells, width = cand.shape
+    for i in range(x.size):
+        cell = _cell(x[i], y[i], g0x, g0y, gnx, gny, n_cells)
+        best, k, best_any, k_any = np.inf, 0, np.inf, 0
+        for c in range(width):
+            rank, bad = _rank(x[i], y[i], yaw[i], gpack[cand[cell, c]], max_heading)
+            ranked = np.inf if bad else rank
+            if c == 0:
+                best, best_any = ranked, rank
+            else:
+                best, k = _first_min(best, k, ranked, c)
+                best_any, k_any = _first_min(best_any, k_any, rank, c)
+        if loose[i] and not best <= margin:
+            k, best = k_any, best_any
+        lane = glane[cand[cell, k]]
+        out[i] = lane if (np.isfinite(best) and best <= margin) else -1
+
+
+@njit
+def _lanes_at_kernel(g0x, g0y, gnx, gny, cand, gpack, glane, x, y, yaw, margin, max_heading, out):
+    """`RoadMap.lanes_at`: every candidate lane within `margin` whose heading fits (last column: the sentinel)."""
+    n_cells, width = cand.shape
+    for i in range(x.size):
+        cell = _cell(x[i], y[i], g0x, g0y, gnx, gny, n_cells)
+        for c in range(width):
+            seg = cand[cell, c]
+            rank, bad = _rank(x[i], y[i], yaw[i], gpack[seg], max_heading)
+            if rank <= margin and not bad:
+                out[i, glane[seg]] = True
 
 
 class RoadMap:
@@ -276,10 +354,9 @@ class RoadMap:
             sp = np.broadcast_to(np.atleast_1d(np.asarray(speed, dtype=np.float64)), x.shape)
             loose = ~(sp >= HEADING_GATE_SPEED)  # NaN speed: unknown, allowed
         out = np.empty(x.shape, dtype=np.int64)
-        fx, fy, fyaw, fl, fo = x.ravel(), y.ravel(), yaw.ravel(), loose.ravel(), out.reshape(-1)
-        for i in range(0, fx.size, _CHUNK):
-            fo[i:i + _CHUNK] = self._lane_at_chunk(fx[i:i + _CHUNK], fy[i:i + _CHUNK], fyaw[i:i + _CHUNK],
-                                                   margin, max_heading, fl[i:i + _CHUNK])
+        _lane_at_kernel(*self._grid_args(), np.ascontiguousarray(x.ravel()), np.ascontiguousarray(y.ravel()),
+                        np.ascontiguousarray(yaw.ravel()), np.ascontiguousarray(loose.ravel()), float(margin),
+                        float(max_heading), out.reshape(-1))
         return out
 
     def lanes_at(self, x, y, yaw=None, *, margin: float = 0.0, max_heading: float = np.pi / 2) -> np.ndarray:
@@ -293,11 +370,8 @@ class RoadMap:
         yaw = np.full(x.shape, np.nan) if yaw is None else \
             np.broadcast_to(np.atleast_1d(np.asarray(yaw, dtype=np.float64)).ravel(), x.shape)
         out = np.zeros((len(x), len(self.lanes) + 1), dtype=bool)  # last column: the grid's sentinel
-        for i in range(0, len(x), _CHUNK):
-            seg, rank, bad = self._candidates(x[i:i + _CHUNK], y[i:i + _CHUNK], yaw[i:i + _CHUNK], max_heading)
-            fit = (rank <= margin) & ~bad
-            rows = np.broadcast_to(np.arange(i, i + len(seg))[:, None], seg.shape)
-            out[rows[fit], self._glane[seg[fit]]] = True
+        _lanes_at_kernel(*self._grid_args(), np.ascontiguousarray(x), np.ascontiguousarray(y),
+                         np.ascontiguousarray(yaw), float(margin), float(max_heading), out)
         return out[:, :-1]
 
     def _build_grid(self) -> None:
@@ -325,45 +399,10 @@ class RoadMap:
         self._gpack = np.concatenate([fields, [[1e12, 1e12, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0]]])
         self._glane = np.r_[self._lane_of, -1]
 
-    def _candidates(self, x, y, yaw, max_heading):
-        """Candidate segments (M, C), their rank (inside: [-1, 0], else distance outside [m]) and heading misfit."""
-        cx = np.floor((x - self._g0[0]) / GRID_CELL)
-        cy = np.floor((y - self._g0[1]) / GRID_CELL)
-        ok = (cx >= 0) & (cx < self._gn[0]) & (cy >= 0) & (cy < self._gn[1])
-        cell = np.where(ok, cy * self._gn[0] + cx, len(self._cand) - 1).astype(np.int64)
-        seg = self._cand[cell]  # (M, C) candidate segments
-        g = self._gpack[seg]  # (M, C, 8): one gather of every segment field
-        rx = x[:, None] - g[..., 0]
-        ry = y[:, None] - g[..., 1]
-        ux, uy = g[..., 2], g[..., 3]
-        along = rx * ux + ry * uy  # (M, C) metres along the segment
-        d = ux * ry - uy * rx  # left positive
-        seg_len = g[..., 4]
-        t = np.clip(along / seg_len, 0.0, 1.0)
-        half = np.maximum(0.5 * (g[..., 5] + t * g[..., 6]), 1e-3)
-        # distance beyond the segment ends; interior joints are covered by the next segment
-        excess = np.maximum(-along, 0.0) + np.maximum(along - seg_len, 0.0)
-        ad = np.abs(d)
-        inside = (excess <= 0.0) & (ad <= half)
-        # inside: rank by |d| / half width (a point on a lane line goes to the nearer centre), in [-1, 0];
-        # outside: the distance to the lane's edge or end, > 0
-        rank = np.where(inside, ad / half - 1.0, np.maximum(ad - half, 0.0) + excess)
-        bad_heading = np.abs(_wrap(yaw[:, None] - g[..., 7])) > max_heading  # NaN yaw -> False
-        return seg, rank, bad_heading
-
-    def _lane_at_chunk(self, x, y, yaw, margin, max_heading, loose) -> np.ndarray:
-        seg, rank, bad_heading = self._candidates(x, y, yaw, max_heading)
-        rows = np.arange(len(x))
-        ranked = np.where(bad_heading, np.inf, rank)
-        k = np.argmin(ranked, axis=1)
-        best = ranked[rows, k]
-        if loose.any():
-            k_any = np.argmin(rank, axis=1)
-            fallback = ~(best <= margin) & loose
-            k = np.where(fallback, k_any, k)
-            best = np.where(fallback, rank[rows, k_any], best)
-        lane = self._glane[seg[rows, k]]
-        return np.where(np.isfinite(best) & (best <= margin), lane, -1)
+    def _grid_args(self) -> tuple:
+        """The candidate grid as the kernels take it: origin, size, candidate rows, packed segments, lanes."""
+        return (float(self._g0[0]), float(self._g0[1]), int(self._gn[0]), int(self._gn[1]), self._cand,
+                self._gpack, self._glane)
 
     def frenet(self, lane, x, y) -> tuple[np.ndarray, np.ndarray]:
         """(s, d) of points relative to `lane` (an index or an array of one index per point).
