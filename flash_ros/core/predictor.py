@@ -219,7 +219,9 @@ class Predictor:
                 pts, _ = self.roadmap.centreline(lane)
                 i = np.minimum([len(pts) // 4, len(pts) // 4 + 15], len(pts) - 2)
                 d = pts[i + 1] - pts[i]
-                x[:2], y[:2], yaw[:2] = pts[i, 0], pts[i, 1], np.arctan2(d[:, 1], d[:, 0])
+                yaw[:2] = np.arctan2(d[:, 1], d[:, 0])
+                # half a metre off the centre line: the offset goals (their shifted paths) are exercised too
+                x[:2], y[:2] = pts[i, 0] - 0.5 * np.sin(yaw[:2]), pts[i, 1] + 0.5 * np.cos(yaw[:2])
                 x[2], y[2] = x[0] + 1e4, y[0] + 1e4  # off the map: the constant-velocity fallback
             for k in range(3):
                 objs['x'] = x + self._origin[0] + 2.0 * k * np.cos(yaw)

@@ -41,6 +41,7 @@ from numpy.lib.stride_tricks import as_strided
 from flash_ros.config import GoalConfig
 from flash_ros.core.frame import AgentState, GoalType
 from flash_ros.core.trajectory import CURVATURE_CHORD
+from flash_ros.jit import njit
 from flash_ros.map.roadmap import RoadMap
 
 #: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).
@@ -336,6 +337,22 @@ def resample_uniform(paths: np.ndarray, h: float) -> np.ndarray:
     return out
 
 
+@njit
+def _shift_rows(path, rows, normals, start, offset, h, bent):
+    """path[rows[r]] += offset[r] * normals[start[r] : start[r] + P], in place; bent[r]: a step of the shifted
+    path differs from h by more than 1e-3 h."""
+    p = path.shape[1]
+    for r in range(rows.size):
+        row, b, off = rows[r], start[r], offset[r]
+        for q in range(p):
+            path[row, q, 0] = path[row, q, 0] + normals[b + q, 0] * off
+            path[row, q, 1] = path[row, q, 1] + normals[b + q, 1] * off
+            if q > 0:
+                step = np.hypot(path[row, q, 0] - path[row, q - 1, 0], path[row, q, 1] - path[row, q - 1, 1])
+                if abs(step - h) > 1e-3 * h:
+                    bent[r] = True
+
+
 def chord_curvature(pts: np.ndarray, h: float) -> np.ndarray:
     """Signed curvature (left > 0) at every point of a polyline sampled every h m: cross(u, v) / chord^3 of the
     chords u, v of CURVATURE_CHORD metres before and after the point (the sine of their angle over the chord);
@@ -559,14 +576,12 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
     path = t.fine_windows[(route * q + phase) * k + i0]
     rows = np.flatnonzero(offset)
     if rows.size:
-        shift = t.normal_windows[route[rows] * k + i0[rows]]  # a fresh gather: scaled in place
-        shift *= offset[rows, None, None]
-        shifted = path[rows] + shift
-        # only paths whose steps are not already uniform (a bend or kink on the way) need re-sampling
-        d = np.diff(shifted, axis=1)
-        bent = np.flatnonzero((np.abs(np.hypot(d[..., 0], d[..., 1]) - h) > 1e-3 * h).any(axis=1))
-        if bent.size:
-            shifted[bent] = resample_uniform(shifted[bent], h)
-        path[rows] = shifted
+        # shifted in place by offset x the route's normals (compiled); only paths whose steps are then not
+        # uniform (a bend or kink on the way) are re-sampled
+        bent = np.zeros(rows.size, bool)
+        _shift_rows(path, rows, t.normals, route[rows] * k + i0[rows], offset[rows], h, bent)
+        if bent.any():
+            sel = rows[bent]
+            path[sel] = resample_uniform(path[sel], h)
     return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], path=path,
                    offset=offset, kappa=t.kappa_windows[route * k + i0])
