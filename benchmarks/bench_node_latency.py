@@ -14,6 +14,7 @@ monotonic clock, so it includes decode, Predictor.step, encode, two DDS hops of 
 and the probe's executor. Passes are separated by a time gap > max_gap (the predictor resets).
 
     python benchmarks/bench_node_latency.py [--agents 150] [--rate 10] [--passes 3] [--markers] [--breakdown]
+        [--param publish_modes:=most_likely]
 
 --breakdown runs the same node code (flash_ros.ros.node.main, from the install) through a wrapper in
 this file that times each stage of the frame (wall and main-thread CPU time) and records, on
@@ -203,6 +204,8 @@ def main() -> int:
     ap.add_argument('--qos-depth', type=int, default=100)
     ap.add_argument('--method', default='flash', help='flash, or cv to measure the node and DDS without the model')
     ap.add_argument('--breakdown', action='store_true', help='time the stages inside the node (see the module doc)')
+    ap.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
+                    help='extra node parameter, e.g. publish_modes:=most_likely (repeatable)')
     ap.add_argument('--paths', default='table,typed,typed,table',
                     help='node runs in this order (table, typed; repeated paths are pooled). The default ABBA '
                          'order cancels the drift between runs (the second run in one process was about 5 ms '
@@ -252,6 +255,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
 
     timers = log_dir / f'timers-{path}.json' if args.breakdown else None
     extra, topic = PATHS[path]
+    extra = tuple(extra) + tuple(args.param)
     proc, log, startup_s = _start_node(log_dir, args.site, args.qos_depth, args.method, timers, extra)
     rss_ready = _rss_mb(proc.pid)
     load_before = os.getloadavg()
