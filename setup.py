@@ -45,6 +45,7 @@ setup(
         'mcap>=1.6.0',
         'mcap-ros2-support>=0.6.0',
         'pyxodr>=0.1.3',
+        'numba>=0.68',
     ],
     zip_safe=True,
     maintainer='flash_ros maintainers',

@@ -103,14 +103,24 @@ def test_the_scan_accepts_public_names():
     assert problems(src, 'x.py') == []
 
 
-def test_trajectory_clip_is_the_ufunc_of_np_clip_bit_for_bit():
-    from flash_ros.motion.trajectory import _clip
-    assert isinstance(_clip, np.ufunc) and _clip.__name__ == 'clip'  # the hot loops' fast path was found
+def test_compiled_clip_is_np_clip_bit_for_bit():
+    """The kernels' scalar clip / minimum / maximum do what numpy's ufuncs do, NaNs and signed zeros included."""
+    from flash_ros.jit import clip, maximum, minimum, njit
+
+    @njit(cache=False)
+    def run(x, lo, hi, out):
+        for i in range(x.size):
+            out[0, i] = clip(x[i], lo[i], hi[i])
+            out[1, i] = maximum(x[i], lo[i])
+            out[2, i] = minimum(x[i], hi[i])
+
     rng = np.random.default_rng(3)
     special = np.array([np.nan, -np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, -1.0])
     x = np.concatenate([rng.normal(size=500), special, special])
     lo = np.concatenate([rng.normal(size=500) - 0.5, np.zeros(8), -np.zeros(8)])  # x == lo at both zeros
     hi = lo + np.concatenate([np.abs(rng.normal(size=500)), special, np.ones(8)])
-    out = np.empty_like(x)
-    _clip(x, lo, hi, out)
-    assert out.tobytes() == np.clip(x, lo, hi).tobytes()
+    out = np.empty((3, x.size))
+    run(x, lo, hi, out)
+    assert out[0].tobytes() == np.clip(x, lo, hi).tobytes()
+    assert out[1].tobytes() == np.maximum(x, lo).tobytes()
+    assert out[2].tobytes() == np.minimum(x, hi).tobytes()

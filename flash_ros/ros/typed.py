@@ -15,6 +15,7 @@ covariance and t. A planner reads `modes[0]`, a safety layer every mode.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -121,6 +122,10 @@ def steps_of(table: np.ndarray) -> int:
     """Rows per (agent, goal) pair of a prediction table (every pair has the same output times); 1 if empty."""
     if table.size == 0:
         return 1
+    head = table[:4096]  # the first pair's rows are at the start (rows by id, goal, t)
+    k = int(np.count_nonzero((head['id'] == head['id'][0]) & (head['goal'] == head['goal'][0])))
+    if k < head.size:
+        return k
     return int(np.count_nonzero((table['id'] == table['id'][0]) & (table['goal'] == table['goal'][0])))
 
 
@@ -191,16 +196,15 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
     if fallback_off_map:
         off_map = (first['goal'] == CV_GOAL) & (counts[agent_of] == 1)
         st['off_map'][agent_of[off_map]] = 1
+    # each agent's block goes in front of its modes (contiguous, agents in id order): one insert of the agent
+    # words into the mode words, no per-agent slices (the word is the largest that divides both block sizes)
     size, asize = modes.dtype.itemsize, agents.dtype.itemsize
-    ends = np.cumsum(counts) * size
-    mview = memoryview(modes).cast('B')
-    aview = memoryview(agents).cast('B')
-    start = 0
-    for a, end in enumerate(ends.tolist()):
-        blocks.append(aview[a * asize:(a + 1) * asize])
-        blocks.append(mview[start:end])
-        start = end
-    return b''.join(blocks)
+    word = math.gcd(size, asize, 8)
+    unit = np.dtype(f'u{word}')
+    per_agent = asize // word
+    before = (np.cumsum(counts) - counts) * (size // word)  # word offset in the modes where agent a's block goes
+    body = np.insert(modes.view(unit).reshape(-1), np.repeat(before, per_agent), agents.view(unit).reshape(-1))
+    return b''.join(blocks) + body.tobytes()
 
 
 # --------------------------------------------------------------------------- tracked objects

@@ -1,0 +1,77 @@
+"""Compiled kernels of the hot path (numba): one place that configures numba before it is imported.
+
+Decisions:
+- numba's `cache=True` writes compiled kernels next to their source (``__pycache__``), or, where the
+  package is installed read-only, to the user cache; we point it at one writable directory ourselves so
+  the node never fails or recompiles for want of one: ``$NUMBA_CACHE_DIR`` if the user set it, else
+  ``$XDG_CACHE_HOME/flash_ros/numba`` (``~/.cache/flash_ros/numba``), else a directory under the system
+  temporary directory. A cold cache costs a few seconds of compilation at the first
+  `flash_ros.predictor.warm()`; a warm
+  one loads in well under a second.
+- `flash_ros.predictor.warm()` runs every kernel once on tiny inputs (compiles or loads them), so that no
+  compilation lands in the node's first frame; `Predictor` calls it at construction.
+- No fastmath: the kernels perform the same IEEE operations as the numpy formulation they replaced
+  (test/test_core_reference_replay.py holds them to 1e-6 m of the recorded predictions).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def _writable(d: Path) -> bool:
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f'.probe-{os.getpid()}'
+        probe.write_bytes(b'')
+        probe.unlink()
+        return True
+    except OSError:
+        return False
+
+
+def cache_dir() -> Path:
+    """The directory numba caches the kernels in (chosen once, before numba is imported)."""
+    given = os.environ.get('NUMBA_CACHE_DIR')
+    if given:
+        return Path(given)
+    base = Path(os.environ.get('XDG_CACHE_HOME') or Path.home() / '.cache')
+    for d in (base / 'flash_ros' / 'numba', Path(tempfile.gettempdir()) / f'flash_ros-numba-{os.getuid()}'):
+        if _writable(d):
+            return d
+    return Path(tempfile.mkdtemp(prefix='flash_ros-numba-'))
+
+
+if 'numba' not in __import__('sys').modules:
+    os.environ['NUMBA_CACHE_DIR'] = str(cache_dir())
+import numba  # noqa: E402
+
+if not getattr(numba.config, 'CACHE_DIR', ''):  # numba imported before us: its config is read already
+    numba.config.CACHE_DIR = str(cache_dir())
+
+
+def njit(fn=None, **kw):
+    """numba.njit with the project's options: cached, no fastmath, no parallel threads (one core per node)."""
+    opts = {'cache': True, 'nogil': True, 'fastmath': False, 'error_model': 'numpy'}
+    opts.update(kw)
+    return numba.njit(**opts) if fn is None else numba.njit(**opts)(fn)
+
+
+@njit(inline='always')
+def maximum(a, b):
+    """np.maximum on two scalars: a NaN on either side propagates, a tie (-0.0 against 0.0) gives b."""
+    return a if (a > b or a != a) else b
+
+
+@njit(inline='always')
+def minimum(a, b):
+    """np.minimum on two scalars: a NaN on either side propagates, a tie (-0.0 against 0.0) gives b."""
+    return a if (a < b or a != a) else b
+
+
+@njit(inline='always')
+def clip(v, lo, hi):
+    """np.clip on scalars: minimum(maximum(v, lo), hi), as numpy's clip loop computes it."""
+    return minimum(maximum(v, lo), hi)
