@@ -91,7 +91,7 @@ def test_implausible_motion_jump_and_accel():
     assert jump.tolist() == [False, True, False] and accel.tolist() == [False, False, True]
 
 
-@pytest.mark.parametrize('fmt', ['reader', 'table', 'flash', 'autoware'])
+@pytest.mark.parametrize('fmt', ['reader', 'table', 'flash', pytest.param('autoware', marks=pytest.mark.ros)])
 def test_each_fault_costs_its_row_and_nothing_else(frames, i80, fmt):
     """One fault per frame, clean frames between: rejected and counted, and every frame's predictions equal
     those of a run in which the faulty row was absent (positions within 1e-9 m)."""

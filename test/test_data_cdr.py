@@ -37,10 +37,15 @@ def _lengths(msgtype: str, prefix: str = '', n: int = 2) -> dict[str, int]:
     return out
 
 
-def _types() -> list[str]:
-    names = list(JAZZY)
+def _types() -> list:
+    """Every message of the packages; a package that is not installed is one `ros` test that fails on it
+    (so a ROS run without Autoware's package fails, and the ROS-free run skips it)."""
+    names: list = list(JAZZY)
     for pkg in PACKAGES:
-        names += interfaces.register(STORE, pkg)
+        try:
+            names += interfaces.register(STORE, pkg)
+        except FileNotFoundError:
+            names.append(pytest.param(pkg, marks=pytest.mark.ros, id=f'{pkg}-not-installed'))
     return names
 
 
@@ -74,6 +79,8 @@ def _wrapped(msgtype: str, phase: int) -> str:
 
 @pytest.mark.parametrize('msgtype', _types())
 def test_layout_equals_rosbags_serializer_at_every_phase(msgtype):
+    if '/' not in msgtype:  # a package that was not found at collection
+        interfaces.register(STORE, msgtype)  # raises: not installed
     rng = np.random.default_rng(7)
     lengths = _lengths(msgtype)
     for phase in range(8):

@@ -13,6 +13,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from flash_ros.ros.domain import isolate
 
 TALKER = textwrap.dedent('''
@@ -41,6 +43,7 @@ TALKER = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.ros
 def test_two_isolated_runs_never_meet_and_two_on_one_domain_do(tmp_path):
     shared_env: dict[str, str] = dict(os.environ)
     shared = isolate(shared_env, lock_dir=None)  # reserved for the control pair, so no isolated run takes it

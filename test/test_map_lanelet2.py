@@ -311,6 +311,7 @@ def test_map_lanelet2_site_predictions_match_opendrive_on_real_frames(site, shar
     assert checked == 3
 
 
+@pytest.mark.ros
 def test_map_lanelet2_installed_node_starts_on_the_site_osm(tmp_path, placed):
     """The installed predictor starts on the installed I-80 Lanelet2 map (map_path:=.../i80.osm) and stops
     on SIGINT; on a map whose nodes mix local and lat/lon coordinates it exits 1 naming the node."""

@@ -78,6 +78,7 @@ def node_factory():
 
 
 @pytest.mark.parametrize('modes, top_k, k', [('all', 3, None), ('top_k', 2, 2), ('most_likely', 3, 1)])
+@pytest.mark.ros
 def test_node_outputs_carry_the_chosen_modes(node_factory, scene, modes, top_k, k):
     from flash_ros.ros import typed
 
@@ -98,6 +99,7 @@ def test_node_outputs_carry_the_chosen_modes(node_factory, scene, modes, top_k, 
     assert per_agent.max() == (k if k is not None else per_agent.max()) and (k is None or per_agent.max() <= k)
 
 
+@pytest.mark.ros
 def test_node_rejects_an_unknown_publish_modes(node_factory):
     _, node_mod = node_factory
     params = {name: spec[0] for name, spec in node_mod.NODE_PARAM_SPECS.items()}

@@ -127,6 +127,7 @@ def test_predicted_agents_read_by_rosbags_from_the_msg_text():
     assert abs(msg.agents[2].modes[0].points[-1].x - (20.0 + 5.0 * 5.0)) < 1e-3
 
 
+@pytest.mark.ros
 def test_autoware_types_come_from_the_installed_package():
     """rosbags registers exactly the installed package's messages, and reads the same constants as rclpy."""
     from ament_index_python.packages import get_package_share_directory
@@ -147,6 +148,7 @@ def test_autoware_types_come_from_the_installed_package():
         assert getattr(autoware, name) == getattr(cls, name), name
 
 
+@pytest.mark.ros
 def test_autoware_writers_are_byte_exact_with_the_real_typesupport():
     """rclpy (Autoware's generated C typesupport) reads our bytes and writes as many back; rosbags (its own
     serializer, from the installed .msg files) writes the very same bytes back (rclpy's padding is not zeroed)."""
@@ -179,6 +181,7 @@ def test_autoware_writers_are_byte_exact_with_the_real_typesupport():
             assert [len(o.kinematics.predicted_paths[0].path) for o in back.objects] == [51, 51, 51]
 
 
+@pytest.mark.ros
 def test_a_long_prediction_is_not_cut():
     """PredictedPath.path is unbounded in Autoware's package: 150 steps give 151 poses (flash_ros once cut at 100)."""
     from autoware_perception_msgs.msg import PredictedObjects
@@ -200,6 +203,7 @@ def test_a_long_prediction_is_not_cut():
     assert msg.objects[1].kinematics.predicted_paths[0].path[-1].position.x == pytest.approx(30.0 + 150.0, abs=1e-3)
 
 
+@pytest.mark.ros
 def test_quaternion_yaw_and_heading_fallbacks():
     yaw = np.array([0.3, -2.0, 3.0])
     q = np.stack([np.zeros(3), np.zeros(3), np.sin(yaw / 2), np.cos(yaw / 2)])
@@ -218,6 +222,7 @@ def test_twist_rotated_into_the_map_frame():
     assert np.allclose(vx, [0.0, 10.0]) and np.allclose(vy, [10.0, 1.0])
 
 
+@pytest.mark.ros
 def test_shape_and_class_conversions():
     length, width = autoware.shape_size([0, 1, 2, 0], [4.5, 0.8, 0.0, -1.0], [1.9, 0.0, 0.0, 2.0],
                                         [[0, 0], [0, 0], [12.0, 2.5], [0, 0]])
@@ -274,6 +279,7 @@ def _tracked(store, objects, stamp=(100, 0), frame_id='map'):
     return store.serialize_cdr(T[autoware.TRACKED_OBJECTS](header=head, objects=out), autoware.TRACKED_OBJECTS)
 
 
+@pytest.mark.ros
 def test_tracked_objects_to_frame_and_predicted_objects_back():
     from rosbags.typesys import Stores, get_typestore
 

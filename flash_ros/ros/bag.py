@@ -42,11 +42,18 @@ AUTOWARE_PREDICTIONS = 'autoware_perception_msgs/msg/PredictedObjects'
 
 
 def register_types() -> None:
-    """Register the flash_msgs and Autoware types in the codec's rosbags typestore (idempotent)."""
+    """Register the flash_msgs and, where installed, Autoware's types in the codec's typestore (idempotent).
+
+    Without autoware_perception_msgs the table and flash formats still work; the autoware format's own
+    encoders and decoders register it and raise FileNotFoundError (saying how to build it) there.
+    """
     from flash_ros.ros import autoware, typed
 
     typed.register(codec.TYPESTORE)
-    autoware.register(codec.TYPESTORE)
+    try:
+        autoware.register(codec.TYPESTORE)
+    except FileNotFoundError:
+        pass
 
 
 def encode_frame(frame: Frame, fmt: str = 'table') -> bytes:

@@ -18,12 +18,15 @@ def msg_folder(pkg: str) -> Path:
     """share/<pkg>/msg of the installed package (ament index); flash_msgs also from the source checkout."""
     try:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        folder = Path(get_package_share_directory(pkg)) / 'msg'
-        if folder.is_dir():
-            return folder
-    except (ImportError, PackageNotFoundError):
+    except ImportError:  # no ROS 2 Python packages here (the ROS-free platform run)
         pass
+    else:
+        try:
+            folder = Path(get_package_share_directory(pkg)) / 'msg'
+            if folder.is_dir():
+                return folder
+        except PackageNotFoundError:
+            pass
     here = SOURCE_FALLBACK.get(pkg)
     if here is not None and here.is_dir():
         return here
