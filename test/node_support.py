@@ -13,7 +13,8 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -56,6 +57,32 @@ def installed_params() -> Path:
     if not path.is_file():
         pytest.fail(f'{path}: params file not installed')
     return path
+
+
+@contextmanager
+def in_process_nodes(name: str, site: str = 'i80') -> Iterator[Callable]:
+    """make(**params) -> a real PredictorNode (the node's defaults, Autoware output off) on one rclpy node of
+    this process, in its own context (no executor: the tests call process() themselves)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from flash_ros.config import PredictorConfig
+    from flash_ros.ros import node as node_mod
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    rnode = rclpy.create_node(name, context=ctx)
+    cfg = PredictorConfig(site=site)
+    defaults = {key: spec[0] for key, spec in node_mod.NODE_PARAM_SPECS.items()}
+
+    def make(**params):
+        return node_mod.PredictorNode(rnode, node_mod.load_predictor(cfg), cfg,
+                                      dict(defaults, publish_autoware=False, **params))
+    try:
+        yield make
+    finally:
+        rnode.destroy_node()
+        ctx.try_shutdown()
 
 
 class NodeProcess:

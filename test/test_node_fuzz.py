@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from node_support import in_process_nodes
 
 from flash_ros.frame import OBJECT_DTYPE
 from flash_ros.ros import autoware, codec
@@ -29,27 +30,12 @@ FIELD_TYPES = {'f': ['<f4', '>f4', '<f8', '>f8'], 'i': ['<u4', '>u4', '<i4', '>i
 @pytest.fixture(scope='module')
 def node_app():
     """PredictorNodes of the real code on an rclpy node of this process (no executor: process() is called)."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    from flash_ros.config import PredictorConfig
-    from flash_ros.ros import node as node_mod
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    rnode = rclpy.create_node('fuzz_predictor', context=ctx)
-    cfg = PredictorConfig(site='i80')
-    params = {name: spec[0] for name, spec in node_mod.NODE_PARAM_SPECS.items()}
-    apps = {}
-    for kind in ('table', 'autoware'):
-        apps[kind] = node_mod.PredictorNode(rnode, node_mod.load_predictor(cfg), cfg,
-                                            dict(params, publish_autoware=False))
-    # the Autoware subscription needs the package (not importable in this process); process() only reads
-    # input_type to pick the decoder, so the second node object decodes TrackedObjects like a real one
-    apps['autoware'].input_type = 'autoware'
-    yield apps
-    rnode.destroy_node()
-    ctx.try_shutdown()
+    with in_process_nodes('fuzz_predictor') as make:
+        apps = {kind: make() for kind in ('table', 'autoware')}
+        # the Autoware subscription needs the package (not importable in this process); process() only reads
+        # input_type to pick the decoder, so the second node object decodes TrackedObjects like a real one
+        apps['autoware'].input_type = 'autoware'
+        yield apps
 
 
 def _check_counters(app) -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from node_support import in_process_nodes
 
 from flash_ros.config import PredictorConfig
 from flash_ros.frame import Frame, most_likely_rows, top_modes
@@ -58,23 +59,10 @@ def test_top_modes_with_k_above_every_goal_count_is_the_table(scene):
 
 @pytest.fixture(scope='module')
 def node_factory():
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
     from flash_ros.ros import node as node_mod
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    rnode = rclpy.create_node('modes_predictor', context=ctx)
-    cfg = PredictorConfig(site='i80')
-    defaults = {name: spec[0] for name, spec in node_mod.NODE_PARAM_SPECS.items()}
-
-    def make(**params):
-        return node_mod.PredictorNode(rnode, node_mod.load_predictor(cfg), cfg,
-                                      dict(defaults, publish_autoware=False, **params))
-    yield make, node_mod
-    rnode.destroy_node()
-    ctx.try_shutdown()
+    with in_process_nodes('modes_predictor') as make:
+        yield make, node_mod
 
 
 @pytest.mark.parametrize('modes, top_k, k', [('all', 3, None), ('top_k', 2, 2), ('most_likely', 3, 1)])
