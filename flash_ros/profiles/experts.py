@@ -9,10 +9,12 @@ The network predicts the *residual* over constant velocity, normalised per horiz
 target near zero mean for every speed, so a 64-32 network trained for a few epochs
 does not spend its capacity learning `v k`.
 
-Inference is numpy, not torch: at 10-500 rows a forward pass is a few tiny matrix
-products, where torch's per-call dispatch dominates (see benchmarks/bench_profiles_
-inference.py), and the node then never imports torch. The input normalisation and
-the column selection of each expert are folded into its first layer at load time.
+Inference is numpy and one compiled kernel, not torch: at 10-500 rows a forward pass is a
+few tiny matrix products, where torch's (and numpy's) per-call dispatch dominates (see
+benchmarks/bench_profiles_inference.py), and the node then never imports torch. The input
+normalisation is folded into each expert's first layer at load time; the first layer reads
+only the expert's own columns. `_experts_kernel` runs every row through its expert and
+decodes it in one call (no per-expert batches, no gathers).
 
 Files of a model folder (all flat, so setup.py's `models/*` ships them):
 `expert_XX.npz` (weights + normalisation), `expert_XX.json` (card),
@@ -30,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from flash_ros.frame import MODELS_DIR
+from flash_ros.jit import clip, maximum, minimum, njit
 from flash_ros.profiles.layout import (
     FEATURE_LAYOUT,
     HORIZONS,
@@ -97,34 +100,24 @@ class Expert:
         for name in _ARRAYS:
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ValueError(f'expert {self.index}: {name} has non-finite values')
-        # fold column selection + input normalisation into a full-width first layer (float64)
-        w1 = self.w1.astype(np.float64) / self.x_std.astype(np.float64)[:, None]
-        self._w1 = np.zeros((N_FEATURES, w1.shape[1]))
-        self._w1[cols] = w1
+        # fold the input normalisation into the first layer (float64); it reads the expert's columns only
+        self._cols = cols
+        self._w1 = self.w1.astype(np.float64) / self.x_std.astype(np.float64)[:, None]
         self._b1 = self.b1.astype(np.float64) - (self.x_mean.astype(np.float64) / self.x_std) @ self.w1
         self._w2, self._b2 = self.w2.astype(np.float64), self.b2.astype(np.float64)
         self._w3, self._b3 = self.w3.astype(np.float64), self.b3.astype(np.float64)
         self._ym, self._ys = self.y_mean.astype(np.float64), self.y_std.astype(np.float64)
         #: 1: the network predicts the residual over CV (the default), 0: the distances themselves (an ablation)
         self._cv = 1.0 if self.card.get('residual_over_cv', True) else 0.0
+        self._pack = _pack([self])
 
     def raw_head(self, x: np.ndarray) -> np.ndarray:
         """Network output (n, 10) in normalised residual units for raw feature rows (n, N_FEATURES)."""
-        h = x @ self._w1
-        h += self._b1
-        np.maximum(h, 0.0, out=h)
-        h = h @ self._w2
-        h += self._b2
-        np.maximum(h, 0.0, out=h)
-        out = h @ self._w3
-        out += self._b3
-        return out
+        return _run(self._pack, x, np.zeros(len(x), np.int64), decode=False)[0]
 
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and variance (n, 5) of the distance along the path at 1..5 s [m, m^2]."""
-        n = len(x)
-        return _decode(x, self.raw_head(x), np.broadcast_to(self._ym, (n, 5)), np.broadcast_to(self._ys, (n, 5)),
-                       self._cv)
+        return _run(self._pack, x, np.zeros(len(x), np.int64), decode=True)[1:]
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(getattr(self, k), dtype=np.float32) for k in _ARRAYS}
@@ -228,17 +221,113 @@ def gaussian_nll(y, mean, var) -> np.ndarray:
     return 0.5 * (np.log(2 * math.pi * var) + (y - mean) ** 2 / var)
 
 
-def _decode(x: np.ndarray, out: np.ndarray, ym: np.ndarray, ys: np.ndarray, cv=1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Network outputs (normalised residuals over CV; `cv` 0 where they are the distances) to mean and variance."""
-    speed = np.maximum(x[:, 0].astype(np.float64), 0.0)[:, None]
-    mean = cv * speed * HORIZONS + ym + ys * out[:, :5]
-    sd = ys * np.exp(np.clip(out[:, 5:], *LOG_SD_RANGE))
-    hi = speed * HORIZONS + 0.5 * MAX_ACCEL * HORIZONS ** 2
-    t_stop = np.minimum(HORIZONS, speed / MAX_DECEL)
-    lo = speed * t_stop - 0.5 * MAX_DECEL * t_stop ** 2
-    # a vehicle does not reverse on a highway: distances are >= 0 and non-decreasing
-    mean = np.maximum.accumulate(np.clip(mean, lo, hi), axis=1)
-    return mean, sd * sd
+def _pack(experts: list[Expert]) -> tuple:
+    """The kernel's view of a list of experts: first-layer rows of all experts stacked with their feature columns
+    (`ptr[e]:ptr[e + 1]` are expert e's), the other layers and the decoding constants stacked per expert, hidden
+    layers zero-padded to the widest (a padded unit is 0 after the ReLU and adds nothing)."""
+    h1 = max(e._w1.shape[1] for e in experts)
+    h2 = max(e._w2.shape[1] for e in experts)
+    k = len(experts)
+    ptr = np.zeros(k + 1, np.int64)
+    ptr[1:] = np.cumsum([e._cols.size for e in experts])
+    cols = np.concatenate([e._cols for e in experts]).astype(np.int64)
+    w1 = np.zeros((ptr[-1], h1))
+    b1, w2, b2 = np.zeros((k, h1)), np.zeros((k, h1, h2)), np.zeros((k, h2))
+    w3, b3 = np.zeros((k, h2, 10)), np.zeros((k, 10))
+    for i, e in enumerate(experts):
+        a, b = e._w1.shape[1], e._w2.shape[1]
+        w1[ptr[i]:ptr[i + 1], :a] = e._w1
+        b1[i, :a], w2[i, :a, :b], b2[i, :b], w3[i, :b], b3[i] = e._b1, e._w2, e._b2, e._w3, e._b3
+    ym, ys = np.stack([e._ym for e in experts]), np.stack([e._ys for e in experts])
+    return ptr, cols, w1, b1, w2, b2, w3, b3, ym, ys, np.array([e._cv for e in experts])
+
+
+def _run(pack: tuple, x: np.ndarray, expert: np.ndarray, decode: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Network output (m, 10) of each row's expert and, if `decode`, the mean and variance (m, 5)."""
+    x = np.ascontiguousarray(x)
+    if x.ndim != 2 or x.shape[1] != N_FEATURES:
+        raise ValueError(f'expert feature rows must be (n, {N_FEATURES}), got {x.shape}')
+    if x.dtype != np.float32:
+        x = x.astype(np.float64, copy=False)
+    m = len(x)
+    out, mean, var = np.empty((m, 10)), np.empty((m, 5)), np.empty((m, 5))
+    _experts_kernel(x, np.ascontiguousarray(expert, np.int64), *pack, decode, out, mean, var)
+    return out, mean, var
+
+
+_HI = 0.5 * MAX_ACCEL * HORIZONS ** 2
+
+
+@njit
+def _experts_kernel(x, expert, ptr, cols, w1, b1, w2, b2, w3, b3, ym, ys, cv, decode, out, mean, var):
+    """Each row through its expert's MLP (two ReLU layers and the MDN head) into `out`; then, if `decode`, the
+    outputs (normalised residuals over CV; `cv` 0 where they are the distances) to mean and variance.
+
+    The layers accumulate one input at a time over all units (vectorises without reassociation); inputs that are
+    exactly 0 (absent features, units cut by the ReLU) are skipped. Decoding: sd = y_std exp(clip(s, LOG_SD_RANGE)),
+    the mean inside the physical envelope (MAX_ACCEL, MAX_DECEL) and, since a vehicle does not reverse on a
+    highway, non-decreasing.
+    """
+    h1, h2 = w1.shape[1], w2.shape[2]
+    a1, a2 = np.empty(h1), np.empty(h2)
+    lo_sd, hi_sd = LOG_SD_RANGE
+    for i in range(x.shape[0]):
+        e = expert[i]
+        a1[:] = 0.0
+        for q in range(ptr[e], ptr[e + 1]):
+            v = np.float64(x[i, cols[q]])
+            if v != 0.0:
+                for u in range(h1):
+                    a1[u] += v * w1[q, u]
+        for u in range(h1):
+            a1[u] = maximum(a1[u] + b1[e, u], 0.0)
+        a2[:] = 0.0
+        for q in range(h1):
+            v = a1[q]
+            if v != 0.0:
+                for u in range(h2):
+                    a2[u] += v * w2[e, q, u]
+        for u in range(h2):
+            a2[u] = maximum(a2[u] + b2[e, u], 0.0)
+        for u in range(10):
+            out[i, u] = 0.0
+        for q in range(h2):
+            v = a2[q]
+            if v != 0.0:
+                for u in range(10):
+                    out[i, u] += v * w3[e, q, u]
+        for u in range(10):
+            out[i, u] += b3[e, u]
+        if not decode:
+            continue
+        speed = maximum(np.float64(x[i, 0]), 0.0)
+        run = 0.0
+        for k in range(5):
+            t = HORIZONS[k]
+            d = cv[e] * speed * t + ym[e, k] + ys[e, k] * out[i, k]
+            t_stop = minimum(t, speed / MAX_DECEL)
+            d = clip(d, speed * t_stop - 0.5 * MAX_DECEL * (t_stop * t_stop), speed * t + _HI[k])
+            run = d if k == 0 else maximum(run, d)
+            mean[i, k] = run
+            sd = ys[e, k] * np.exp(clip(out[i, 5 + k], lo_sd, hi_sd))
+            var[i, k] = sd * sd
+
+
+_WARMED = False
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the experts' kernel for float32 (the node) and float64 feature rows; once
+    per process, at the first ProfileModel (so at a Predictor's construction, not in its first step)."""
+    global _WARMED
+    if _WARMED:
+        return
+    _WARMED = True
+    e = Expert(0, np.zeros((5, 2), np.float32), np.zeros(2, np.float32), np.zeros((2, 2), np.float32),
+               np.zeros(2, np.float32), np.zeros((2, 10), np.float32), np.zeros(10, np.float32),
+               np.zeros(5, np.float32), np.ones(5, np.float32), np.zeros(5, np.float32), np.ones(5, np.float32))
+    for dt in (np.float32, np.float64):
+        e.predict(np.ones((1, N_FEATURES), dt))
 
 
 class ProfileModel:
@@ -250,9 +339,8 @@ class ProfileModel:
         self.experts = experts
         self.baselines = baselines
         self.source = source
-        self._ym = np.stack([e._ym for e in experts])
-        self._ys = np.stack([e._ys for e in experts])
-        self._cv = np.array([e._cv for e in experts])
+        self._pack = _pack(experts)
+        warm_kernels()
 
     @classmethod
     def load(cls, dir: str | Path | None = None) -> ProfileModel:
@@ -273,7 +361,7 @@ class ProfileModel:
         _BASELINE_CACHE.pop(d / BASELINES_FILE, None)
 
     def predict(self, inputs: ProfileInputs) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and variance (m, 5) of the distance along the path at 1..5 s, one batched call per expert."""
+        """Mean and variance (m, 5) of the distance along the path at 1..5 s, every row by its expert."""
         m = len(inputs)
         x = np.asarray(inputs.x)
         if x.shape != (m, N_FEATURES):
@@ -283,14 +371,7 @@ class ProfileModel:
         expert = np.asarray(inputs.expert)
         if expert.min() < 0 or expert.max() >= N_EXPERTS:
             raise ValueError(f'ProfileModel.predict: expert indices must be in 0..{N_EXPERTS - 1}')
-        x = x.astype(np.float64, copy=False)
-        out = np.empty((m, 10))
-        order = np.argsort(expert, kind='stable')
-        bounds = np.searchsorted(expert[order], np.arange(N_EXPERTS + 1))
-        for e in np.flatnonzero(np.diff(bounds)):
-            rows = order[bounds[e]:bounds[e + 1]]
-            out[rows] = self.experts[e].raw_head(x[rows])
-        return _decode(x, out, self._ym[expert], self._ys[expert], self._cv[expert][:, None])
+        return _run(self._pack, x, expert, decode=True)[1:]
 
     def cv(self, inputs: ProfileInputs) -> tuple[np.ndarray, np.ndarray]:
         return cv_profile(inputs.speed, self.baselines)
