@@ -20,7 +20,7 @@ from flash_ros.ros import bag as bagio
 ROOT = Path(__file__).resolve().parents[1]
 KERNELS = (trajectory._pursuit_kernel, features._neighbour_kernel, features._box_kernel, history._fit_kernel,
            history._mean_speed_kernel, predictor._fill_table, roadmap._lane_at_kernel, goals._shift_rows,
-           experts._experts_kernel)
+           experts._experts_kernel, features._rows_kernel)
 
 
 def test_no_kernel_compiles_in_the_first_steps_of_a_real_scene():

@@ -47,13 +47,12 @@ from flash_ros.profiles.layout import (
     MEAN_SPEED_WINDOWS,
     N_EGO,
     N_FEATURES,
+    N_FOLLOW,
     N_FRONT,
     N_SIDE,
     SIDE_START,
     ProfileInputs,
-    class_code,
     empty_inputs,
-    expert_index,
 )
 
 #: Successor / predecessor steps that still count as the same lane line.
@@ -173,39 +172,31 @@ def _corner_gap(sx, sy, sc, ss, sl, sw, ox, oy, oc, os_, ol, ow):
     return best
 
 
+@njit(inline='always')
+def _box_gap(xa, ya, ha, la, wa, xb, yb, hb, lb, wb):
+    """Shortest distance between two oriented boxes (see `box_distance`): separating-axis test on the axes ha,
+    ha + pi/2, hb, hb + pi/2 (stops at the first that separates), then the corner gaps both ways."""
+    half_pi = np.pi / 2
+    for ax in range(4):
+        ang = ha if ax == 0 else ha + half_pi if ax == 1 else hb if ax == 2 else hb + half_pi
+        ra = (la * abs(np.cos(ang - ha)) + wa * abs(np.sin(ang - ha))) * 0.5
+        rb = (lb * abs(np.cos(ang - hb)) + wb * abs(np.sin(ang - hb))) * 0.5
+        proj = np.cos(ang) * (xb - xa) + np.sin(ang) * (yb - ya)
+        if abs(proj) > ra + rb:
+            ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
+            d_ab = _corner_gap(xa, ya, ca, sa, la, wa, xb, yb, cb, sb, lb, wb)
+            d_ba = _corner_gap(xb, yb, cb, sb, lb, wb, xa, ya, ca, sa, la, wa)
+            return min(d_ab, d_ba)
+    return 0.0
+
+
 @njit
 def _box_kernel(xa, ya, ha, la, wa, xb, yb, hb, lb, wb, out):
-    half_pi = np.pi / 2
     for i in range(xa.size):
-        ca, sa, cb, sb = np.cos(ha[i]), np.sin(ha[i]), np.cos(hb[i]), np.sin(hb[i])
-        # separating axes ha, ha + pi/2, hb, hb + pi/2; the projected half extent of each box on each axis
-        sep = False
-        for ax in range(4):
-            ang = ha[i] if ax == 0 else ha[i] + half_pi if ax == 1 else hb[i] if ax == 2 else hb[i] + half_pi
-            ra = (la[i] * abs(np.cos(ang - ha[i])) + wa[i] * abs(np.sin(ang - ha[i]))) * 0.5
-            rb = (lb[i] * abs(np.cos(ang - hb[i])) + wb[i] * abs(np.sin(ang - hb[i]))) * 0.5
-            proj = np.cos(ang) * (xb[i] - xa[i]) + np.sin(ang) * (yb[i] - ya[i])
-            if abs(proj) > ra + rb:
-                sep = True
-        if not sep:
-            out[i] = 0.0
-            continue
-        d_ab = _corner_gap(xa[i], ya[i], ca, sa, la[i], wa[i], xb[i], yb[i], cb, sb, lb[i], wb[i])
-        d_ba = _corner_gap(xb[i], yb[i], cb, sb, lb[i], wb[i], xa[i], ya[i], ca, sa, la[i], wa[i])
-        out[i] = min(d_ab, d_ba)
+        out[i] = _box_gap(xa[i], ya[i], ha[i], la[i], wa[i], xb[i], yb[i], hb[i], lb[i], wb[i])
 
 
 # --------------------------------------------------------------------------- features
-
-def ego_block(agents: AgentState, agent: np.ndarray) -> np.ndarray:
-    """(m, N_EGO) ego features of the goal rows' agents (speed gains 0 if the state has no history)."""
-    speed = agents.speed[agent]
-    if agents.mean_speed is None:
-        gain = np.zeros((len(speed), len(MEAN_SPEED_WINDOWS)))
-    else:
-        gain = speed[:, None] - agents.mean_speed[agent]
-    return np.column_stack([speed, agents.accel[agent], class_code(agents.cls[agent]), gain])
-
 
 def goal_family(goal_type: np.ndarray, agent_lane: np.ndarray, goal_lane: np.ndarray, reach: np.ndarray
                 ) -> np.ndarray:
@@ -243,12 +234,20 @@ class Neighbours:
 
 
 def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> Neighbours:
-    """Front and side agents of every goal row (the selection step of `profile_inputs`).
+    """Front and side agents of every goal row (the selection step of `profile_inputs`)."""
+    change, idx, valid, lon, dist, n_f, n_s = _select(agents, goals, roadmap, cfg or FeatureConfig())
+    return Neighbours(change, idx[0, :, :n_f], valid[0, :, :n_f], lon[0, :, :n_f], idx[1, :, :n_s],
+                      valid[1, :, :n_s], lon[1, :, :n_s], dist[:, :n_s])
+
+
+def _select(agents: AgentState, goals, roadmap, cfg: FeatureConfig) -> tuple:
+    """The selection as the kernel leaves it: change family (m,), then index, valid, offset along the heading of
+    the front (slot 0) and side (slot 1) agents (2, m, k), centre distances of the side agents (m, k), and the
+    numbers of front and side slots in use.
 
     Compiled (`_neighbour_kernel`): the selection runs once per distinct (agent, lane) pair, since several goals
     of an agent share their followed or target lane, over the agents on that lane's line only.
     """
-    cfg = cfg or FeatureConfig()
     agent = np.asarray(goals.agent, dtype=np.int64)
     m, n = agent.size, len(agents)
     if m and (agent.min() < 0 or agent.max() >= n):
@@ -274,8 +273,7 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     first = np.searchsorted(line_of, np.arange(member.shape[0] + 1))
     _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), members, first,
                       float(cfg.radius), n_f, n_s, idx, valid, lon, dist)
-    return Neighbours(change, idx[0, :, :n_f], valid[0, :, :n_f], lon[0, :, :n_f], idx[1, :, :n_s],
-                      valid[1, :, :n_s], lon[1, :, :n_s], dist[:, :n_s])
+    return change, idx, valid, lon, dist, n_f, n_s
 
 
 @njit
@@ -360,7 +358,7 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the neighbour and box kernels on a two-agent problem."""
+    """Compile (or load from the cache) the neighbour, box and row kernels on a two-agent problem."""
     box_distance(*([np.zeros(1)] * 3), np.ones(1), np.ones(1), np.full(1, 5.0), *([np.zeros(1)] * 2), np.ones(1),
                  np.ones(1))
     z = np.zeros(2)
@@ -370,6 +368,10 @@ def warm_kernels() -> None:
     _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z, agent,
                       np.array([0, 2]), 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
                       np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)), np.empty((2, kk)))
+    f64 = [np.ones(2)] * 7
+    _rows_kernel(agent, lane, np.ones(2, bool), np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool),
+                 np.zeros((2, 2, kk)), np.zeros((2, kk)), MAX_FRONT, MAX_SIDE, *f64, lane, np.zeros((2, 3)), True,
+                 -1.0, np.empty((2, N_FEATURES), np.float32), *(np.empty(2, np.int64) for _ in range(3)))
 
 
 def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
@@ -377,60 +379,100 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
 
     `goals` needs `agent (m,)` (index into `agents`), `goal_type (m,)` and `lane (m,)`
     (target lane index); a `GoalSet` has them. `agents.lane` must be RoadMap lane indices.
+    The selection is `_select`'s, the rows are written by `_rows_kernel`.
     """
     agent = np.asarray(goals.agent, dtype=np.int64)
     m = agent.size
     if m == 0:
         return empty_inputs(0)
     cfg = cfg or FeatureConfig()
-    nb = neighbours(agents, goals, roadmap, cfg)
-    x = np.zeros((m, N_FEATURES), np.float64)
-    x[:, :N_EGO] = ego_block(agents, agent)
+    change, idx, valid, lon, dist, n_f, n_s = _select(agents, goals, roadmap, cfg)
+    f64 = [np.ascontiguousarray(getattr(agents, k), np.float64)
+           for k in ('x', 'y', 'yaw', 'speed', 'accel', 'length', 'width')]
+    has_mean = agents.mean_speed is not None
+    mean_speed = np.ascontiguousarray(agents.mean_speed, np.float64) if has_mean else \
+        np.zeros((1, len(MEAN_SPEED_WINDOWS)))
+    x = np.empty((m, N_FEATURES), np.float32)
+    expert, n_front, n_side = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
+    _rows_kernel(agent, np.asarray(goals.goal_type, np.int64), change, idx, valid, lon, dist, n_f, n_s, *f64,
+                 np.asarray(agents.cls, np.int64), mean_speed, has_mean, float(cfg.min_front_gap), x, expert,
+                 n_front, n_side)
+    return ProfileInputs(x, expert, change, n_front, n_side)
 
-    j, ok = nb.front, nb.front_valid
-    n_f = j.shape[1]
-    if n_f:
-        gap = nb.front_lon - 0.5 * (agents.length[agent][:, None] + agents.length[j])
-        # a "leader" overlapping the agent is a ghost or mis-sized track: the experts never saw one (0.05 % of
-        # the training samples), so it is dropped and the ones behind it move up, nearest still first
-        overlap = ok & (gap < cfg.min_front_gap)
-        if overlap.any():
-            ok = ok & ~overlap
-            order = np.argsort(~ok, axis=1, kind='stable')
-            j, ok, gap = (np.take_along_axis(a, order, axis=1) for a in (j, ok, gap))
-        block = np.stack([agents.speed[j], agents.accel[j], class_code(agents.cls[j]), gap], axis=-1)
-        block[~ok] = 0.0
-        x[:, FRONT_START:FRONT_START + n_f * N_FRONT] = block.reshape(m, -1)
-    front_ok = ok
 
-    j, ok = nb.side, nb.side_valid
-    n_s = j.shape[1]
-    if n_s:
-        flag = np.where(nb.side_lon >= 0, 1.0, -1.0)
-        rows, cols = np.nonzero(ok)
-        bd = np.zeros((m, n_s))
-        if rows.size:
-            n = len(agents)
-            pair, inv = np.unique(agent[rows] * n + j[rows, cols], return_inverse=True)
-            ia, ib = pair // n, pair % n
-            bd[rows, cols] = box_distance(agents.x[ia], agents.y[ia], agents.yaw[ia], agents.length[ia],
-                                          agents.width[ia], agents.x[ib], agents.y[ib], agents.yaw[ib],
-                                          agents.length[ib], agents.width[ib])[inv]
-        # which neighbouring side: the side agents are in the goal's target lane, left of the agent's lane for a
-        # change to the left, right of it for a change to the right (the lane graph's answer: near an agent
-        # straddling a line, the sign of the geometric offset is noise); an ENTER / EXIT routed to the change
-        # family takes the side of the agent's offset across the heading (y is to the left)
-        gt = np.asarray(goals.goal_type)[:, None]
-        yaw = agents.yaw[agent][:, None]
-        across = -(agents.x[j] - agents.x[agent][:, None]) * np.sin(yaw) + (agents.y[j] - agents.y[agent][:, None]) \
-            * np.cos(yaw)
-        left = np.where(gt == GoalType.CHANGE_LEFT, 1.0, np.where(gt == GoalType.CHANGE_RIGHT, -1.0,
-                                                                  np.where(across >= 0, 1.0, -1.0)))
-        block = np.stack([flag, nb.side_dist, bd, agents.speed[j], agents.accel[j], class_code(agents.cls[j]), left],
-                         axis=-1)
-        block[~ok] = 0.0
-        x[:, SIDE_START:SIDE_START + n_s * N_SIDE] = block.reshape(m, -1)
+@njit(inline='always')
+def _class_code(c):
+    """`layout.class_code` of one ObjectClass."""
+    return np.float64(c) if 1 <= c <= 3 else 2.0
 
-    n_front = front_ok.sum(axis=1).astype(np.int64)
-    n_side = np.where(nb.change, nb.side_valid.sum(axis=1), 0).astype(np.int64)
-    return ProfileInputs(x.astype(np.float32), expert_index(nb.change, n_front, n_side), nb.change, n_front, n_side)
+
+@njit
+def _rows_kernel(agent, goal_type, change, idx, valid, lon, dist, n_f, n_s, x, y, yaw, speed, accel, length, width,
+                 cls, mean_speed, has_mean, min_front_gap, out, expert, n_front, n_side):
+    """Feature rows (`out`, float32), routing and counts of every goal row, from the selection of `_select`.
+
+    Ego block; front blocks in the selection's order, except that a "leader" overlapping the agent (gap below
+    `min_front_gap`) is a ghost or mis-sized track the experts never saw (0.05 % of the training samples): it is
+    dropped and the ones behind it move up; side blocks with the box distance (computed once per agent and side
+    agent when consecutive rows of an agent share it). Absent blocks are zeros.
+
+    Which neighbouring side: the side agents are in the goal's target lane, left of the agent's lane for a change
+    to the left, right of it for a change to the right (the lane graph's answer: near an agent straddling a line,
+    the sign of the geometric offset is noise); an ENTER / EXIT routed to the change family takes the side of the
+    agent's offset across the heading (y is to the left).
+    """
+    m = agent.size
+    last_a = -1
+    last_j = np.full(MAX_SIDE, -1, np.int64)
+    last_bd = np.zeros(MAX_SIDE)
+    for i in range(m):
+        a = agent[i]
+        row = out[i]
+        row[:] = 0.0
+        row[0], row[1], row[2] = speed[a], accel[a], _class_code(cls[a])
+        if has_mean:
+            for w in range(N_EGO - 3):
+                row[3 + w] = speed[a] - mean_speed[a, w]
+        k = 0
+        for s in range(n_f):
+            if not valid[0, i, s]:
+                continue
+            j = idx[0, i, s]
+            gap = lon[0, i, s] - 0.5 * (length[a] + length[j])
+            if gap < min_front_gap:
+                continue
+            c = FRONT_START + k * N_FRONT
+            row[c], row[c + 1], row[c + 2], row[c + 3] = speed[j], accel[j], _class_code(cls[j]), gap
+            k += 1
+        n_front[i] = k
+        k = 0
+        if a != last_a:
+            last_a = a
+            last_j[:] = -1
+        sin_a, cos_a = np.sin(yaw[a]), np.cos(yaw[a])
+        for s in range(n_s):
+            if not valid[1, i, s]:
+                continue
+            j = idx[1, i, s]
+            if last_j[s] != j:
+                last_j[s] = j
+                last_bd[s] = _box_gap(x[a], y[a], yaw[a], length[a], width[a], x[j], y[j], yaw[j], length[j],
+                                      width[j])
+            if goal_type[i] == _CHANGE_LEFT:
+                left = 1.0
+            elif goal_type[i] == _CHANGE_RIGHT:
+                left = -1.0
+            else:
+                across = -(x[j] - x[a]) * sin_a + (y[j] - y[a]) * cos_a
+                left = 1.0 if across >= 0 else -1.0
+            c = SIDE_START + s * N_SIDE
+            row[c] = 1.0 if lon[1, i, s] >= 0 else -1.0
+            row[c + 1], row[c + 2], row[c + 3], row[c + 4] = dist[i, s], last_bd[s], speed[j], accel[j]
+            row[c + 5], row[c + 6] = _class_code(cls[j]), left
+            k += 1
+        n_side[i] = k if change[i] else 0
+        f = n_front[i]
+        expert[i] = N_FOLLOW + (MAX_SIDE + 1) * f + n_side[i] if change[i] else f
+
+
+_CHANGE_LEFT, _CHANGE_RIGHT = int(GoalType.CHANGE_LEFT), int(GoalType.CHANGE_RIGHT)
