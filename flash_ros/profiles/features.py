@@ -269,28 +269,62 @@ def _select(agents: AgentState, goals, roadmap, cfg: FeatureConfig) -> tuple:
     kk = max(n_f, n_s, 1)
     idx, valid, lon, dist = np.zeros((2, m, kk), np.int64), np.zeros((2, m, kk), bool), np.empty((2, m, kk)), \
         np.empty((m, kk))
-    line_of, members = np.nonzero(member)  # the agents on each lane's line, by line then agent index
+    # the agents on each lane's line, by line, then along the axis the frame spreads most on (the kernel scans only
+    # the radius' window of it); in agent order if a position is not finite (the window needs finite keys)
+    window = bool(np.isfinite(x).all() and np.isfinite(y).all())
+    along = (x if np.ptp(x) >= np.ptp(y) else y) if window and n else x
+    order = np.argsort(along, kind='stable') if window else np.arange(n)
+    line_of, members = np.nonzero(member[:, order])
+    members = order[members]
     first = np.searchsorted(line_of, np.arange(member.shape[0] + 1))
-    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), members, first,
-                      float(cfg.radius), n_f, n_s, idx, valid, lon, dist)
+    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), members, along,
+                      along[members], window, first, float(cfg.radius), n_f, n_s, idx, valid, lon, dist)
     return change, idx, valid, lon, dist, n_f, n_s
 
 
+@njit(inline='always')
+def _before(key, j, other_key, other_j):
+    """(key, j) sorts before (other_key, other_j): a smaller key, or the same key and a lower agent index."""
+    return key < other_key or (key == other_key and j < other_j)
+
+
+@njit(inline='always')
+def _window(along_m, lo, hi, at, reach):
+    """The part [lo, hi) of the sorted `along_m[lo:hi]` with -reach <= along_m - at <= reach (binary searches)."""
+    a, b = lo, hi
+    while a < b:  # first q with along_m[q] - at >= -reach
+        c = (a + b) // 2
+        if along_m[c] - at >= -reach:
+            b = c
+        else:
+            a = c + 1
+    start, b = a, hi
+    while a < b:  # first q with along_m[q] - at > reach
+        c = (a + b) // 2
+        if along_m[c] - at > reach:
+            b = c
+        else:
+            a = c + 1
+    return start, a
+
+
 @njit
-def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, members, first, radius, n_f, n_s,
-                      idx, valid, lon, dist):
+def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, members, along, along_m, window,
+                      first, radius, n_f, n_s, idx, valid, lon, dist):
     """Front (slot 0) and side (slot 1) agents of every goal row, in place (see `neighbours`).
 
     For each distinct (agent, line lane) the candidates (the agents on the line: members[first[l]:first[l + 1]])
-    are scanned once in agent order, keeping the k
-    smallest keys (ahead offset along the heading for the front agents, centre distance for the side ones;
-    a strict comparison, so ties go to the lower agent index, as a stable sort). `near` is decided on the
-    squared distance except within a 1e-9 relative band of the radius, where hypot decides. Invalid slots
+    are scanned once, keeping the k smallest keys (ahead offset along the heading for the front agents, centre
+    distance for the side ones); ties go to the lower agent index, as a stable sort, in any scan order. With
+    `window`, a line's members are sorted by `along_m` (their x or y; `along`, the agents') and only those within
+    the radius of the agent on it are scanned (a neighbour is within the radius on either axis). `near` is decided
+    on the squared distance except within a 1e-9 relative band of the radius, where hypot decides. Invalid slots
     hold agent 0 (its offset and distance are still filled, as the gathers of the numpy formulation did).
     """
     m, n, n_l = agent.size, x.size, first.size - 1
     r2 = radius * radius
     near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
+    reach = radius * (1.0 + 1e-6)  # above the largest |dx| (|dy|) of a near pair, rounding included
     # memo of solved (agent, line) rows per kind: the goal row holding the answer, -1 = not yet
     memo = np.full((2, n * n_l), -1, np.int64)
     best_key = np.empty(max(n_f, n_s, 1))
@@ -317,7 +351,10 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
                 else:
                     memo[kind, code] = i
                     found = 0
-                    for q in range(first[line], first[line + 1]):
+                    lo, hi = first[line], first[line + 1]
+                    if window:  # the members within the radius of the agent along the sorted axis
+                        lo, hi = _window(along_m, lo, hi, along[a], reach)
+                    for q in range(lo, hi):
                         j = members[q]
                         if j == a:
                             continue
@@ -332,13 +369,13 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
                                 continue
                         else:
                             key = np.hypot(dx, dy)
-                        # insert into the sorted best list (strict: an equal key stays behind the earlier agent)
+                        # insert into the sorted best list (an equal key goes behind the lower agent index)
                         if found < k:
                             found += 1
-                        elif not key < best_key[k - 1]:
+                        elif not _before(key, j, best_key[k - 1], best_j[k - 1]):
                             continue
                         p = found - 1
-                        while p > 0 and key < best_key[p - 1]:
+                        while p > 0 and _before(key, j, best_key[p - 1], best_j[p - 1]):
                             best_key[p] = best_key[p - 1]
                             best_j[p] = best_j[p - 1]
                             p -= 1
@@ -366,8 +403,9 @@ def warm_kernels() -> None:
     lane = np.zeros(2, np.int64)
     kk = max(MAX_FRONT, MAX_SIDE)
     _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z, agent,
-                      np.array([0, 2]), 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
-                      np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)), np.empty((2, kk)))
+                      np.array([0.0, 10.0]), np.array([0.0, 10.0]), True, np.array([0, 2]), 60.0, MAX_FRONT, MAX_SIDE,
+                      np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)),
+                      np.empty((2, kk)))
     f64 = [np.ones(2)] * 7
     _rows_kernel(agent, lane, np.ones(2, bool), np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool),
                  np.zeros((2, 2, kk)), np.zeros((2, kk)), MAX_FRONT, MAX_SIDE, *f64, lane, np.zeros((2, 3)), True,
