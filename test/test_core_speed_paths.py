@@ -17,7 +17,7 @@ from flash_ros.learning.samples import track_state
 from flash_ros.map.goals import extract_goals
 from flash_ros.map.roadmap import RoadMap
 from flash_ros.predictor import Predictor
-from flash_ros.profiles.features import _point_box_dist, box_corners, box_distance, lane_lines, neighbours, on_line
+from flash_ros.profiles.features import _point_box_dist, box_corners, box_distance, lane_lines, neighbours
 
 SAMPLE = 'replica/sample-us101-0750am-0752am.txt.gz'
 
@@ -41,6 +41,17 @@ def scene(rows):
                         width=rows['width'][mem].astype(float), cls=rows['cls'][mem],
                         lane=roadmap.lane_at(rows['x'][mem], rows['y'][mem], yaw[mem]))
     return roadmap, agents
+
+
+def on_line(reach: np.ndarray, line_lane: np.ndarray, lane: np.ndarray) -> np.ndarray:
+    """(m, n) bool: agent lane[j] is on the lane line of line_lane[i]; -1 on either side is never."""
+    line_lane = np.asarray(line_lane, dtype=np.int64)
+    lane = np.asarray(lane, dtype=np.int64)
+    n_l = reach.shape[0]
+    ok_i = (line_lane >= 0) & (line_lane < n_l)
+    ok_j = (lane >= 0) & (lane < n_l)
+    out = reach[np.where(ok_i, line_lane, 0)[:, None], np.where(ok_j, lane, 0)[None, :]]
+    return out & ok_i[:, None] & ok_j[None, :]
 
 
 def _reference_select(agent, line_lane, active, ok, key, lane, reach, k):

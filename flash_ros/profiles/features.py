@@ -98,17 +98,6 @@ def lane_lines(roadmap) -> np.ndarray:
     return reach
 
 
-def on_line(reach: np.ndarray, line_lane: np.ndarray, lane: np.ndarray) -> np.ndarray:
-    """(m, n) bool: agent lane[j] is on the lane line of line_lane[i]; -1 on either side is never."""
-    line_lane = np.asarray(line_lane, dtype=np.int64)
-    lane = np.asarray(lane, dtype=np.int64)
-    n_l = reach.shape[0]
-    ok_i = (line_lane >= 0) & (line_lane < n_l)
-    ok_j = (lane >= 0) & (lane < n_l)
-    out = reach[np.where(ok_i, line_lane, 0)[:, None], np.where(ok_j, lane, 0)[None, :]]
-    return out & ok_i[:, None] & ok_j[None, :]
-
-
 # --------------------------------------------------------------------------- geometry
 
 def _corners_xy(x, y, c, s, length, width) -> tuple[np.ndarray, np.ndarray]:
@@ -262,23 +251,14 @@ def _select(agents: AgentState, goals, roadmap, cfg: FeatureConfig) -> tuple:
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
     yaw = np.asarray(agents.yaw, np.float64)
     n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
-    member = on_line(reach, np.arange(reach.shape[0]), lane)  # (L, n): agent j is on lane i's line
     # front agents: ahead on the followed lane line (goal lane for follow, current lane for change); side agents
     # (change family): on the target lane's line, ahead or behind, nearest centre first
     followed = np.where(change, lane[agent], goal_lane)
     kk = max(n_f, n_s, 1)
     idx, valid, lon, dist = np.zeros((2, m, kk), np.int64), np.zeros((2, m, kk), bool), np.empty((2, m, kk)), \
         np.empty((m, kk))
-    # the agents on each lane's line, by line, then along the axis the frame spreads most on (the kernel scans only
-    # the radius' window of it); in agent order if a position is not finite (the window needs finite keys)
-    window = bool(np.isfinite(x).all() and np.isfinite(y).all())
-    along = (x if np.ptp(x) >= np.ptp(y) else y) if window and n else x
-    order = np.argsort(along, kind='stable') if window else np.arange(n)
-    line_of, members = np.nonzero(member[:, order])
-    members = order[members]
-    first = np.searchsorted(line_of, np.arange(member.shape[0] + 1))
-    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), members, along,
-                      along[members], window, first, float(cfg.radius), n_f, n_s, idx, valid, lon, dist)
+    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), reach, lane,
+                      float(cfg.radius), n_f, n_s, idx, valid, lon, dist)
     return change, idx, valid, lon, dist, n_f, n_s
 
 
@@ -309,18 +289,51 @@ def _window(along_m, lo, hi, at, reach):
 
 
 @njit
-def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, members, along, along_m, window,
-                      first, radius, n_f, n_s, idx, valid, lon, dist):
+def _line_members(reach, lane, x, y):
+    """The agents on each lane's line (lane j on line l: reach[l, j]): members[first[l]:first[l + 1]], sorted along
+    the axis the frame spreads most on (`along_m`, their coordinate on it; `along`, every agent's), and whether
+    that order is usable as a window (every position finite; else agent order)."""
+    n, n_l = lane.size, reach.shape[0]
+    window = True
+    for j in range(n):
+        if not (np.isfinite(x[j]) and np.isfinite(y[j])):
+            window = False
+    along = x
+    if window and n:
+        along = x if x.max() - x.min() >= y.max() - y.min() else y
+    order = np.argsort(along, kind='mergesort') if window else np.arange(n)
+    first = np.zeros(n_l + 1, np.int64)
+    for j in range(n):
+        if 0 <= lane[j] < n_l:
+            for line in range(n_l):
+                first[line + 1] += reach[line, lane[j]]
+    for line in range(n_l):
+        first[line + 1] += first[line]
+    fill = first[:-1].copy()
+    members = np.empty(first[n_l], np.int64)
+    for j in order:
+        if 0 <= lane[j] < n_l:
+            for line in range(n_l):
+                if reach[line, lane[j]]:
+                    members[fill[line]] = j
+                    fill[line] += 1
+    return members, first, along, along[members], window
+
+
+@njit
+def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, reach_l, lane, radius, n_f, n_s,
+                      idx, valid, lon, dist):
     """Front (slot 0) and side (slot 1) agents of every goal row, in place (see `neighbours`).
 
-    For each distinct (agent, line lane) the candidates (the agents on the line: members[first[l]:first[l + 1]])
-    are scanned once, keeping the k smallest keys (ahead offset along the heading for the front agents, centre
-    distance for the side ones); ties go to the lower agent index, as a stable sort, in any scan order. With
-    `window`, a line's members are sorted by `along_m` (their x or y; `along`, the agents') and only those within
-    the radius of the agent on it are scanned (a neighbour is within the radius on either axis). `near` is decided
-    on the squared distance except within a 1e-9 relative band of the radius, where hypot decides. Invalid slots
-    hold agent 0 (its offset and distance are still filled, as the gathers of the numpy formulation did).
+    For each distinct (agent, line lane) the candidates (the agents on the line, `_line_members`) are scanned
+    once, keeping the k smallest keys (ahead offset along the heading for the front agents, centre distance for
+    the side ones); ties go to the lower agent index, as a stable sort, in any scan order. With a window, only
+    the members within the radius of the agent along the sorted axis are scanned (a neighbour is within the
+    radius on either axis). `near` is decided on the squared distance except within a 1e-9 relative band of the
+    radius, where hypot decides. Invalid slots hold agent 0 (its offset and distance are still filled, as the
+    gathers of the numpy formulation did).
     """
+    members, first, along, along_m, window = _line_members(reach_l, lane, x, y)
     m, n, n_l = agent.size, x.size, first.size - 1
     r2 = radius * radius
     near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
@@ -402,10 +415,9 @@ def warm_kernels() -> None:
     agent = np.array([0, 1], np.int64)
     lane = np.zeros(2, np.int64)
     kk = max(MAX_FRONT, MAX_SIDE)
-    _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z, agent,
-                      np.array([0.0, 10.0]), np.array([0.0, 10.0]), True, np.array([0, 2]), 60.0, MAX_FRONT, MAX_SIDE,
-                      np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)),
-                      np.empty((2, kk)))
+    _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z,
+                      np.ones((1, 1), bool), lane, 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
+                      np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)), np.empty((2, kk)))
     f64 = [np.ones(2)] * 7
     _rows_kernel(agent, lane, np.ones(2, bool), np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool),
                  np.zeros((2, 2, kk)), np.zeros((2, kk)), MAX_FRONT, MAX_SIDE, *f64, lane, np.zeros((2, 3)), True,
