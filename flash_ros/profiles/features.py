@@ -164,19 +164,33 @@ def _corner_gap(sx, sy, sc, ss, sl, sw, ox, oy, oc, os_, ol, ow):
 @njit(inline='always')
 def _box_gap(xa, ya, ha, la, wa, xb, yb, hb, lb, wb):
     """Shortest distance between two oriented boxes (see `box_distance`): separating-axis test on the axes ha,
-    ha + pi/2, hb, hb + pi/2 (stops at the first that separates), then the corner gaps both ways."""
+    ha + pi/2, hb, hb + pi/2 (stops at the first that separates), then the corner gaps both ways.
+
+    The cosines and sines of ha and hb serve the axes ha and hb too, and cos / sin of an exact 0 are 1 / 0:
+    the values of the one-call-per-term formulation, with fewer calls."""
     half_pi = np.pi / 2
+    ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
     for ax in range(4):
         ang = ha if ax == 0 else ha + half_pi if ax == 1 else hb if ax == 2 else hb + half_pi
-        ra = (la * abs(np.cos(ang - ha)) + wa * abs(np.sin(ang - ha))) * 0.5
-        rb = (lb * abs(np.cos(ang - hb)) + wb * abs(np.sin(ang - hb))) * 0.5
-        proj = np.cos(ang) * (xb - xa) + np.sin(ang) * (yb - ya)
+        c, s = (ca, sa) if ax == 0 else (cb, sb) if ax == 2 else (np.cos(ang), np.sin(ang))
+        ra = (la * abs(_cos(ang - ha)) + wa * abs(_sin(ang - ha))) * 0.5
+        rb = (lb * abs(_cos(ang - hb)) + wb * abs(_sin(ang - hb))) * 0.5
+        proj = c * (xb - xa) + s * (yb - ya)
         if abs(proj) > ra + rb:
-            ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
             d_ab = _corner_gap(xa, ya, ca, sa, la, wa, xb, yb, cb, sb, lb, wb)
             d_ba = _corner_gap(xb, yb, cb, sb, lb, wb, xa, ya, ca, sa, la, wa)
             return min(d_ab, d_ba)
     return 0.0
+
+
+@njit(inline='always')
+def _cos(v):
+    return 1.0 if v == 0.0 else np.cos(v)
+
+
+@njit(inline='always')
+def _sin(v):
+    return v if v == 0.0 else np.sin(v)
 
 
 @njit
