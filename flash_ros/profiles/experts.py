@@ -264,15 +264,29 @@ def _experts_kernel(x, expert, ptr, cols, w1, b1, w2, b2, w3, b3, ym, ys, cv, de
     outputs (normalised residuals over CV; `cv` 0 where they are the distances) to mean and variance.
 
     The layers accumulate one input at a time over all units (vectorises without reassociation); inputs that are
-    exactly 0 (absent features, units cut by the ReLU) are skipped. Decoding: sd = y_std exp(clip(s, LOG_SD_RANGE)),
+    exactly 0 (absent features, units cut by the ReLU) are skipped. A row equal to the one before it (same expert,
+    same features: an agent's goals that share their lane and neighbours, ~20 % of a frame's rows) copies its
+    results. Decoding: sd = y_std exp(clip(s, LOG_SD_RANGE)),
     the mean inside the physical envelope (MAX_ACCEL, MAX_DECEL) and, since a vehicle does not reverse on a
     highway, non-decreasing.
     """
     h1, h2 = w1.shape[1], w2.shape[2]
     a1, a2 = np.empty(h1), np.empty(h2)
     lo_sd, hi_sd = LOG_SD_RANGE
+    nf = x.shape[1]
     for i in range(x.shape[0]):
         e = expert[i]
+        if i > 0 and e == expert[i - 1]:
+            same = True
+            for c in range(nf):
+                if x[i, c] != x[i - 1, c]:
+                    same = False
+                    break
+            if same:
+                out[i] = out[i - 1]
+                mean[i] = mean[i - 1]
+                var[i] = var[i - 1]
+                continue
         a1[:] = 0.0
         for q in range(ptr[e], ptr[e + 1]):
             v = np.float64(x[i, cols[q]])
