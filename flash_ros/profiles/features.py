@@ -201,22 +201,6 @@ def _box_kernel(xa, ya, ha, la, wa, xb, yb, hb, lb, wb, out):
 
 # --------------------------------------------------------------------------- features
 
-def goal_family(goal_type: np.ndarray, agent_lane: np.ndarray, goal_lane: np.ndarray, reach: np.ndarray
-                ) -> np.ndarray:
-    """Change-lane family flag of each goal row (see the module docstring for ENTER / EXIT)."""
-    gt = np.asarray(goal_type, dtype=np.int64)
-    known = (gt >= 0) & (gt < _KIND.size)
-    known[known] = _KIND[gt[known]] >= 0
-    if not known.all():
-        raise FeatureError(f'profile_inputs: unknown goal_type {sorted(set(gt[~known].tolist()))}')
-    n_l = reach.shape[0]
-    al, gl = np.asarray(agent_lane, np.int64), np.asarray(goal_lane, np.int64)
-    ok = (al >= 0) & (al < n_l) & (gl >= 0) & (gl < n_l)
-    same_line = ok & reach[np.where(ok, al, 0), np.where(ok, gl, 0)]
-    kind = _KIND[gt]
-    return (kind == 1) | ((kind == 2) & ~same_line)
-
-
 #: goal type -> 0 follow, 1 change, 2 geometric (ENTER / EXIT: decided by the lane lines), -1 unknown
 _KIND = np.full(max(_FOLLOW_TYPES + _CHANGE_TYPES + _GEOMETRIC_TYPES) + 1, -1, np.int64)
 _KIND[list(_FOLLOW_TYPES)], _KIND[list(_CHANGE_TYPES)], _KIND[list(_GEOMETRIC_TYPES)] = 0, 1, 2
@@ -259,20 +243,19 @@ def _select(agents: AgentState, goals, roadmap, cfg: FeatureConfig) -> tuple:
     goal_lane = np.asarray(goals.lane, dtype=np.int64)
     if goal_lane.shape != (m,) or np.asarray(goals.goal_type).shape != (m,):
         raise FeatureError(f'profile_inputs: goals.lane and goals.goal_type must have shape ({m},)')
-    reach = lane_lines(roadmap)
+    goal_type = np.asarray(goals.goal_type, dtype=np.int64)
     lane = np.asarray(agents.lane, dtype=np.int64)
-    change = goal_family(goals.goal_type, lane[agent], goal_lane, reach)
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
     yaw = np.asarray(agents.yaw, np.float64)
     n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
-    # front agents: ahead on the followed lane line (goal lane for follow, current lane for change); side agents
-    # (change family): on the target lane's line, ahead or behind, nearest centre first
-    followed = np.where(change, lane[agent], goal_lane)
     kk = max(n_f, n_s, 1)
+    change = np.empty(m, bool)
     idx, valid, lon, dist = np.zeros((2, m, kk), np.int64), np.zeros((2, m, kk), bool), np.empty((2, m, kk)), \
         np.empty((m, kk))
-    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), reach, lane,
-                      float(cfg.radius), n_f, n_s, idx, valid, lon, dist)
+    if _neighbour_kernel(agent, goal_type, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), lane_lines(roadmap),
+                         lane, float(cfg.radius), n_f, n_s, idx, valid, lon, dist):
+        unknown = sorted({int(g) for g in goal_type if not (0 <= g < _KIND.size and _KIND[g] >= 0)})
+        raise FeatureError(f'profile_inputs: unknown goal_type {unknown}')
     return change, idx, valid, lon, dist, n_f, n_s
 
 
@@ -335,9 +318,15 @@ def _line_members(reach, lane, x, y):
 
 
 @njit
-def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, reach_l, lane, radius, n_f, n_s,
+def _neighbour_kernel(agent, goal_type, goal_lane, change, x, y, cos_yaw, sin_yaw, reach_l, lane, radius, n_f, n_s,
                       idx, valid, lon, dist):
-    """Front (slot 0) and side (slot 1) agents of every goal row, in place (see `neighbours`).
+    """Change-lane family (`change`) and front (slot 0) and side (slot 1) agents of every goal row, in place (see
+    `neighbours`); returns True if a row has an unknown goal type (then nothing else is done).
+
+    Family: FOLLOW_* follow, CHANGE_* change, ENTER / EXIT a change if the target lane is not on the agent's
+    current lane line (see the module docstring). Front agents: ahead on the followed lane line (goal lane for
+    follow, current lane for change); side agents (change family): on the target lane's line, ahead or behind,
+    nearest centre first.
 
     For each distinct (agent, line lane) the candidates (the agents on the line, `_line_members`) are scanned
     once, keeping the k smallest keys (ahead offset along the heading for the front agents, centre distance for
@@ -347,8 +336,18 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
     radius, where hypot decides. Invalid slots hold agent 0 (its offset and distance are still filled, as the
     gathers of the numpy formulation did).
     """
+    m, n, n_l = agent.size, x.size, reach_l.shape[0]
+    followed = np.empty(m, np.int64)
+    for i in range(m):
+        g = goal_type[i]
+        kind = _KIND[g] if 0 <= g < _KIND.size else -1
+        if kind < 0:
+            return True
+        al, gl = lane[agent[i]], goal_lane[i]
+        same_line = 0 <= al < n_l and 0 <= gl < n_l and reach_l[al, gl]
+        change[i] = kind == 1 or (kind == 2 and not same_line)
+        followed[i] = al if change[i] else gl
     members, first, along, along_m, window = _line_members(reach_l, lane, x, y)
-    m, n, n_l = agent.size, x.size, first.size - 1
     r2 = radius * radius
     near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
     reach = radius * (1.0 + 1e-6)  # above the largest |dx| (|dy|) of a near pair, rounding included
@@ -419,6 +418,7 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
                 lon[kind, i, s] = dx * cos_yaw[a] + dy * sin_yaw[a]
                 if kind == 1:
                     dist[i, s] = np.hypot(dx, dy)
+    return False
 
 
 def warm_kernels() -> None:
@@ -429,8 +429,8 @@ def warm_kernels() -> None:
     agent = np.array([0, 1], np.int64)
     lane = np.zeros(2, np.int64)
     kk = max(MAX_FRONT, MAX_SIDE)
-    _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z,
-                      np.ones((1, 1), bool), lane, 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
+    _neighbour_kernel(agent, np.full(2, _CHANGE_LEFT), lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2),
+                      z, np.ones((1, 1), bool), lane, 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
                       np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)), np.empty((2, kk)))
     f64 = [np.ones(2)] * 7
     _rows_kernel(agent, lane, np.ones(2, bool), np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool),
