@@ -288,16 +288,16 @@ def _window(along_m, lo, hi, at, reach):
 @njit
 def _line_members(reach, lane, x, y):
     """The agents on each lane's line (lane j on line l: reach[l, j]): members[first[l]:first[l + 1]], sorted along
-    the axis the frame spreads most on (`along_m`, their coordinate on it; `along`, every agent's), and whether
-    that order is usable as a window (every position finite; else agent order)."""
+    the axis the frame spreads most on (`along_m`, their coordinate on it; `along`, every agent's), their x and y
+    (gathered for the scans), and whether that order is usable as a window (every position finite; else agent
+    order)."""
     n, n_l = lane.size, reach.shape[0]
     window = True
     for j in range(n):
         if not (np.isfinite(x[j]) and np.isfinite(y[j])):
             window = False
-    along = x
-    if window and n:
-        along = x if x.max() - x.min() >= y.max() - y.min() else y
+    on_x = not (window and n) or x.max() - x.min() >= y.max() - y.min()
+    along = x if on_x else y
     order = np.argsort(along, kind='mergesort') if window else np.arange(n)
     first = np.zeros(n_l + 1, np.int64)
     for j in range(n):
@@ -314,7 +314,8 @@ def _line_members(reach, lane, x, y):
                 if reach[line, lane[j]]:
                     members[fill[line]] = j
                     fill[line] += 1
-    return members, first, along, along[members], window
+    xm, ym = x[members], y[members]
+    return members, first, along, xm if on_x else ym, xm, ym, window
 
 
 @njit
@@ -347,7 +348,7 @@ def _neighbour_kernel(agent, goal_type, goal_lane, change, x, y, cos_yaw, sin_ya
         same_line = 0 <= al < n_l and 0 <= gl < n_l and reach_l[al, gl]
         change[i] = kind == 1 or (kind == 2 and not same_line)
         followed[i] = al if change[i] else gl
-    members, first, along, along_m, window = _line_members(reach_l, lane, x, y)
+    members, first, along, along_m, xm, ym, window = _line_members(reach_l, lane, x, y)
     r2 = radius * radius
     near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
     reach = radius * (1.0 + 1e-6)  # above the largest |dx| (|dy|) of a near pair, rounding included
@@ -357,6 +358,7 @@ def _neighbour_kernel(agent, goal_type, goal_lane, change, x, y, cos_yaw, sin_ya
     best_j = np.empty(max(n_f, n_s, 1), np.int64)
     for i in range(m):
         a = agent[i]
+        xa, ya, ca, sa = x[a], y[a], cos_yaw[a], sin_yaw[a]
         for kind in range(2):
             k = n_f if kind == 0 else n_s
             if k == 0:
@@ -384,13 +386,13 @@ def _neighbour_kernel(agent, goal_type, goal_lane, change, x, y, cos_yaw, sin_ya
                         j = members[q]
                         if j == a:
                             continue
-                        dx = x[j] - x[a]
-                        dy = y[j] - y[a]
+                        dx = xm[q] - xa
+                        dy = ym[q] - ya
                         d2 = dx * dx + dy * dy
                         if d2 > near_in and not (d2 <= near_out and np.hypot(dx, dy) <= radius):
                             continue
                         if kind == 0:
-                            key = dx * cos_yaw[a] + dy * sin_yaw[a]
+                            key = dx * ca + dy * sa
                             if not key > 0.0:
                                 continue
                         else:
