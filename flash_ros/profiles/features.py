@@ -156,7 +156,16 @@ def _corner_gap(sx, sy, sc, ss, sl, sw, ox, oy, oc, os_, ol, ow):
         ry = (oy + os_ * px + oc * py) - sy
         qx = abs(rx * sc + ry * ss) - 0.5 * sl
         qy = abs(-rx * ss + ry * sc) - 0.5 * sw
-        d = np.hypot(max(qx, 0.0), max(qy, 0.0))
+        gx, gy = max(qx, 0.0), max(qy, 0.0)
+        # hypot(g, 0) is |g| (C99), and hypot is at least its larger argument: no call where it cannot matter
+        if gx == 0.0:
+            d = gy
+        elif gy == 0.0:
+            d = gx
+        elif gx >= best or gy >= best:
+            continue
+        else:
+            d = np.hypot(gx, gy)
         best = min(best, d)
     return best
 
@@ -167,16 +176,23 @@ def _box_gap(xa, ya, ha, la, wa, xb, yb, hb, lb, wb):
     ha + pi/2, hb, hb + pi/2 (stops at the first that separates), then the corner gaps both ways.
 
     The cosines and sines of ha and hb serve the axes ha and hb too, and cos / sin of an exact 0 are 1 / 0:
-    the values of the one-call-per-term formulation, with fewer calls."""
+    the values of the one-call-per-term formulation, with fewer calls. An axis whose projected offset exceeds
+    `bound` (the half extents with |cos|, |sin| at 1, sizes >= 0; rounding is monotone, so it is >= ra + rb as
+    computed) separates without the half extents' cosines and sines."""
     half_pi = np.pi / 2
     ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
+    sized = la >= 0 and wa >= 0 and lb >= 0 and wb >= 0
+    bound = (la + wa) * 0.5 + (lb + wb) * 0.5
     for ax in range(4):
         ang = ha if ax == 0 else ha + half_pi if ax == 1 else hb if ax == 2 else hb + half_pi
         c, s = (ca, sa) if ax == 0 else (cb, sb) if ax == 2 else (np.cos(ang), np.sin(ang))
-        ra = (la * abs(_cos(ang - ha)) + wa * abs(_sin(ang - ha))) * 0.5
-        rb = (lb * abs(_cos(ang - hb)) + wb * abs(_sin(ang - hb))) * 0.5
         proj = c * (xb - xa) + s * (yb - ya)
-        if abs(proj) > ra + rb:
+        sep = sized and abs(proj) > bound
+        if not sep:
+            ra = (la * abs(_cos(ang - ha)) + wa * abs(_sin(ang - ha))) * 0.5
+            rb = (lb * abs(_cos(ang - hb)) + wb * abs(_sin(ang - hb))) * 0.5
+            sep = abs(proj) > ra + rb
+        if sep:
             d_ab = _corner_gap(xa, ya, ca, sa, la, wa, xb, yb, cb, sb, lb, wb)
             d_ba = _corner_gap(xb, yb, cb, sb, lb, wb, xa, ya, ca, sa, la, wa)
             return min(d_ab, d_ba)
