@@ -47,13 +47,12 @@ from flash_ros.profiles.layout import (
     MEAN_SPEED_WINDOWS,
     N_EGO,
     N_FEATURES,
+    N_FOLLOW,
     N_FRONT,
     N_SIDE,
     SIDE_START,
     ProfileInputs,
-    class_code,
     empty_inputs,
-    expert_index,
 )
 
 #: Successor / predecessor steps that still count as the same lane line.
@@ -97,17 +96,6 @@ def lane_lines(roadmap) -> np.ndarray:
     except AttributeError:  # slots or frozen: recompute each call
         pass
     return reach
-
-
-def on_line(reach: np.ndarray, line_lane: np.ndarray, lane: np.ndarray) -> np.ndarray:
-    """(m, n) bool: agent lane[j] is on the lane line of line_lane[i]; -1 on either side is never."""
-    line_lane = np.asarray(line_lane, dtype=np.int64)
-    lane = np.asarray(lane, dtype=np.int64)
-    n_l = reach.shape[0]
-    ok_i = (line_lane >= 0) & (line_lane < n_l)
-    ok_j = (lane >= 0) & (lane < n_l)
-    out = reach[np.where(ok_i, line_lane, 0)[:, None], np.where(ok_j, lane, 0)[None, :]]
-    return out & ok_i[:, None] & ok_j[None, :]
 
 
 # --------------------------------------------------------------------------- geometry
@@ -168,60 +156,66 @@ def _corner_gap(sx, sy, sc, ss, sl, sw, ox, oy, oc, os_, ol, ow):
         ry = (oy + os_ * px + oc * py) - sy
         qx = abs(rx * sc + ry * ss) - 0.5 * sl
         qy = abs(-rx * ss + ry * sc) - 0.5 * sw
-        d = np.hypot(max(qx, 0.0), max(qy, 0.0))
+        gx, gy = max(qx, 0.0), max(qy, 0.0)
+        # hypot(g, 0) is |g| (C99), and hypot is at least its larger argument: no call where it cannot matter
+        if gx == 0.0:
+            d = gy
+        elif gy == 0.0:
+            d = gx
+        elif gx >= best or gy >= best:
+            continue
+        else:
+            d = np.hypot(gx, gy)
         best = min(best, d)
     return best
 
 
+@njit(inline='always')
+def _box_gap(xa, ya, ha, la, wa, xb, yb, hb, lb, wb):
+    """Shortest distance between two oriented boxes (see `box_distance`): separating-axis test on the axes ha,
+    ha + pi/2, hb, hb + pi/2 (stops at the first that separates), then the corner gaps both ways.
+
+    The cosines and sines of ha and hb serve the axes ha and hb too, and cos / sin of an exact 0 are 1 / 0:
+    the values of the one-call-per-term formulation, with fewer calls. An axis whose projected offset exceeds
+    `bound` (the half extents with |cos|, |sin| at 1, sizes >= 0; rounding is monotone, so it is >= ra + rb as
+    computed) separates without the half extents' cosines and sines."""
+    half_pi = np.pi / 2
+    ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
+    sized = la >= 0 and wa >= 0 and lb >= 0 and wb >= 0
+    bound = (la + wa) * 0.5 + (lb + wb) * 0.5
+    for ax in range(4):
+        ang = ha if ax == 0 else ha + half_pi if ax == 1 else hb if ax == 2 else hb + half_pi
+        c, s = (ca, sa) if ax == 0 else (cb, sb) if ax == 2 else (np.cos(ang), np.sin(ang))
+        proj = c * (xb - xa) + s * (yb - ya)
+        sep = sized and abs(proj) > bound
+        if not sep:
+            ra = (la * abs(_cos(ang - ha)) + wa * abs(_sin(ang - ha))) * 0.5
+            rb = (lb * abs(_cos(ang - hb)) + wb * abs(_sin(ang - hb))) * 0.5
+            sep = abs(proj) > ra + rb
+        if sep:
+            d_ab = _corner_gap(xa, ya, ca, sa, la, wa, xb, yb, cb, sb, lb, wb)
+            d_ba = _corner_gap(xb, yb, cb, sb, lb, wb, xa, ya, ca, sa, la, wa)
+            return min(d_ab, d_ba)
+    return 0.0
+
+
+@njit(inline='always')
+def _cos(v):
+    return 1.0 if v == 0.0 else np.cos(v)
+
+
+@njit(inline='always')
+def _sin(v):
+    return v if v == 0.0 else np.sin(v)
+
+
 @njit
 def _box_kernel(xa, ya, ha, la, wa, xb, yb, hb, lb, wb, out):
-    half_pi = np.pi / 2
     for i in range(xa.size):
-        ca, sa, cb, sb = np.cos(ha[i]), np.sin(ha[i]), np.cos(hb[i]), np.sin(hb[i])
-        # separating axes ha, ha + pi/2, hb, hb + pi/2; the projected half extent of each box on each axis
-        sep = False
-        for ax in range(4):
-            ang = ha[i] if ax == 0 else ha[i] + half_pi if ax == 1 else hb[i] if ax == 2 else hb[i] + half_pi
-            ra = (la[i] * abs(np.cos(ang - ha[i])) + wa[i] * abs(np.sin(ang - ha[i]))) * 0.5
-            rb = (lb[i] * abs(np.cos(ang - hb[i])) + wb[i] * abs(np.sin(ang - hb[i]))) * 0.5
-            proj = np.cos(ang) * (xb[i] - xa[i]) + np.sin(ang) * (yb[i] - ya[i])
-            if abs(proj) > ra + rb:
-                sep = True
-        if not sep:
-            out[i] = 0.0
-            continue
-        d_ab = _corner_gap(xa[i], ya[i], ca, sa, la[i], wa[i], xb[i], yb[i], cb, sb, lb[i], wb[i])
-        d_ba = _corner_gap(xb[i], yb[i], cb, sb, lb[i], wb[i], xa[i], ya[i], ca, sa, la[i], wa[i])
-        out[i] = min(d_ab, d_ba)
+        out[i] = _box_gap(xa[i], ya[i], ha[i], la[i], wa[i], xb[i], yb[i], hb[i], lb[i], wb[i])
 
 
 # --------------------------------------------------------------------------- features
-
-def ego_block(agents: AgentState, agent: np.ndarray) -> np.ndarray:
-    """(m, N_EGO) ego features of the goal rows' agents (speed gains 0 if the state has no history)."""
-    speed = agents.speed[agent]
-    if agents.mean_speed is None:
-        gain = np.zeros((len(speed), len(MEAN_SPEED_WINDOWS)))
-    else:
-        gain = speed[:, None] - agents.mean_speed[agent]
-    return np.column_stack([speed, agents.accel[agent], class_code(agents.cls[agent]), gain])
-
-
-def goal_family(goal_type: np.ndarray, agent_lane: np.ndarray, goal_lane: np.ndarray, reach: np.ndarray
-                ) -> np.ndarray:
-    """Change-lane family flag of each goal row (see the module docstring for ENTER / EXIT)."""
-    gt = np.asarray(goal_type, dtype=np.int64)
-    known = (gt >= 0) & (gt < _KIND.size)
-    known[known] = _KIND[gt[known]] >= 0
-    if not known.all():
-        raise FeatureError(f'profile_inputs: unknown goal_type {sorted(set(gt[~known].tolist()))}')
-    n_l = reach.shape[0]
-    al, gl = np.asarray(agent_lane, np.int64), np.asarray(goal_lane, np.int64)
-    ok = (al >= 0) & (al < n_l) & (gl >= 0) & (gl < n_l)
-    same_line = ok & reach[np.where(ok, al, 0), np.where(ok, gl, 0)]
-    kind = _KIND[gt]
-    return (kind == 1) | ((kind == 2) & ~same_line)
-
 
 #: goal type -> 0 follow, 1 change, 2 geometric (ENTER / EXIT: decided by the lane lines), -1 unknown
 _KIND = np.full(max(_FOLLOW_TYPES + _CHANGE_TYPES + _GEOMETRIC_TYPES) + 1, -1, np.int64)
@@ -243,12 +237,20 @@ class Neighbours:
 
 
 def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> Neighbours:
-    """Front and side agents of every goal row (the selection step of `profile_inputs`).
+    """Front and side agents of every goal row (the selection step of `profile_inputs`)."""
+    change, idx, valid, lon, dist, n_f, n_s = _select(agents, goals, roadmap, cfg or FeatureConfig())
+    return Neighbours(change, idx[0, :, :n_f], valid[0, :, :n_f], lon[0, :, :n_f], idx[1, :, :n_s],
+                      valid[1, :, :n_s], lon[1, :, :n_s], dist[:, :n_s])
+
+
+def _select(agents: AgentState, goals, roadmap, cfg: FeatureConfig) -> tuple:
+    """The selection as the kernel leaves it: change family (m,), then index, valid, offset along the heading of
+    the front (slot 0) and side (slot 1) agents (2, m, k), centre distances of the side agents (m, k), and the
+    numbers of front and side slots in use.
 
     Compiled (`_neighbour_kernel`): the selection runs once per distinct (agent, lane) pair, since several goals
     of an agent share their followed or target lane, over the agents on that lane's line only.
     """
-    cfg = cfg or FeatureConfig()
     agent = np.asarray(goals.agent, dtype=np.int64)
     m, n = agent.size, len(agents)
     if m and (agent.min() < 0 or agent.max() >= n):
@@ -257,48 +259,122 @@ def neighbours(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = N
     goal_lane = np.asarray(goals.lane, dtype=np.int64)
     if goal_lane.shape != (m,) or np.asarray(goals.goal_type).shape != (m,):
         raise FeatureError(f'profile_inputs: goals.lane and goals.goal_type must have shape ({m},)')
-    reach = lane_lines(roadmap)
+    goal_type = np.asarray(goals.goal_type, dtype=np.int64)
     lane = np.asarray(agents.lane, dtype=np.int64)
-    change = goal_family(goals.goal_type, lane[agent], goal_lane, reach)
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
     yaw = np.asarray(agents.yaw, np.float64)
     n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
-    member = on_line(reach, np.arange(reach.shape[0]), lane)  # (L, n): agent j is on lane i's line
-    # front agents: ahead on the followed lane line (goal lane for follow, current lane for change); side agents
-    # (change family): on the target lane's line, ahead or behind, nearest centre first
-    followed = np.where(change, lane[agent], goal_lane)
     kk = max(n_f, n_s, 1)
+    change = np.empty(m, bool)
     idx, valid, lon, dist = np.zeros((2, m, kk), np.int64), np.zeros((2, m, kk), bool), np.empty((2, m, kk)), \
         np.empty((m, kk))
-    line_of, members = np.nonzero(member)  # the agents on each lane's line, by line then agent index
-    first = np.searchsorted(line_of, np.arange(member.shape[0] + 1))
-    _neighbour_kernel(agent, followed, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), members, first,
-                      float(cfg.radius), n_f, n_s, idx, valid, lon, dist)
-    return Neighbours(change, idx[0, :, :n_f], valid[0, :, :n_f], lon[0, :, :n_f], idx[1, :, :n_s],
-                      valid[1, :, :n_s], lon[1, :, :n_s], dist[:, :n_s])
+    if _neighbour_kernel(agent, goal_type, goal_lane, change, x, y, np.cos(yaw), np.sin(yaw), lane_lines(roadmap),
+                         lane, float(cfg.radius), n_f, n_s, idx, valid, lon, dist):
+        unknown = sorted({int(g) for g in goal_type if not (0 <= g < _KIND.size and _KIND[g] >= 0)})
+        raise FeatureError(f'profile_inputs: unknown goal_type {unknown}')
+    return change, idx, valid, lon, dist, n_f, n_s
+
+
+@njit(inline='always')
+def _before(key, j, other_key, other_j):
+    """(key, j) sorts before (other_key, other_j): a smaller key, or the same key and a lower agent index."""
+    return key < other_key or (key == other_key and j < other_j)
+
+
+@njit(inline='always')
+def _window(along_m, lo, hi, at, reach):
+    """The part [lo, hi) of the sorted `along_m[lo:hi]` with -reach <= along_m - at <= reach (binary searches)."""
+    a, b = lo, hi
+    while a < b:  # first q with along_m[q] - at >= -reach
+        c = (a + b) // 2
+        if along_m[c] - at >= -reach:
+            b = c
+        else:
+            a = c + 1
+    start, b = a, hi
+    while a < b:  # first q with along_m[q] - at > reach
+        c = (a + b) // 2
+        if along_m[c] - at > reach:
+            b = c
+        else:
+            a = c + 1
+    return start, a
 
 
 @njit
-def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw, members, first, radius, n_f, n_s,
-                      idx, valid, lon, dist):
-    """Front (slot 0) and side (slot 1) agents of every goal row, in place (see `neighbours`).
+def _line_members(reach, lane, x, y):
+    """The agents on each lane's line (lane j on line l: reach[l, j]): members[first[l]:first[l + 1]], sorted along
+    the axis the frame spreads most on (`along_m`, their coordinate on it; `along`, every agent's), their x and y
+    (gathered for the scans), and whether that order is usable as a window (every position finite; else agent
+    order)."""
+    n, n_l = lane.size, reach.shape[0]
+    window = True
+    for j in range(n):
+        if not (np.isfinite(x[j]) and np.isfinite(y[j])):
+            window = False
+    on_x = not (window and n) or x.max() - x.min() >= y.max() - y.min()
+    along = x if on_x else y
+    order = np.argsort(along, kind='mergesort') if window else np.arange(n)
+    first = np.zeros(n_l + 1, np.int64)
+    for j in range(n):
+        if 0 <= lane[j] < n_l:
+            for line in range(n_l):
+                first[line + 1] += reach[line, lane[j]]
+    for line in range(n_l):
+        first[line + 1] += first[line]
+    fill = first[:-1].copy()
+    members = np.empty(first[n_l], np.int64)
+    for j in order:
+        if 0 <= lane[j] < n_l:
+            for line in range(n_l):
+                if reach[line, lane[j]]:
+                    members[fill[line]] = j
+                    fill[line] += 1
+    xm, ym = x[members], y[members]
+    return members, first, along, xm if on_x else ym, xm, ym, window
 
-    For each distinct (agent, line lane) the candidates (the agents on the line: members[first[l]:first[l + 1]])
-    are scanned once in agent order, keeping the k
-    smallest keys (ahead offset along the heading for the front agents, centre distance for the side ones;
-    a strict comparison, so ties go to the lower agent index, as a stable sort). `near` is decided on the
-    squared distance except within a 1e-9 relative band of the radius, where hypot decides. Invalid slots
-    hold agent 0 (its offset and distance are still filled, as the gathers of the numpy formulation did).
+
+@njit
+def _neighbour_kernel(agent, goal_type, goal_lane, change, x, y, cos_yaw, sin_yaw, reach_l, lane, radius, n_f, n_s,
+                      idx, valid, lon, dist):
+    """Change-lane family (`change`) and front (slot 0) and side (slot 1) agents of every goal row, in place (see
+    `neighbours`); returns True if a row has an unknown goal type (then nothing else is done).
+
+    Family: FOLLOW_* follow, CHANGE_* change, ENTER / EXIT a change if the target lane is not on the agent's
+    current lane line (see the module docstring). Front agents: ahead on the followed lane line (goal lane for
+    follow, current lane for change); side agents (change family): on the target lane's line, ahead or behind,
+    nearest centre first.
+
+    For each distinct (agent, line lane) the candidates (the agents on the line, `_line_members`) are scanned
+    once, keeping the k smallest keys (ahead offset along the heading for the front agents, centre distance for
+    the side ones); ties go to the lower agent index, as a stable sort, in any scan order. With a window, only
+    the members within the radius of the agent along the sorted axis are scanned (a neighbour is within the
+    radius on either axis). `near` is decided on the squared distance except within a 1e-9 relative band of the
+    radius, where hypot decides. Invalid slots hold agent 0 (its offset and distance are still filled, as the
+    gathers of the numpy formulation did).
     """
-    m, n, n_l = agent.size, x.size, first.size - 1
+    m, n, n_l = agent.size, x.size, reach_l.shape[0]
+    followed = np.empty(m, np.int64)
+    for i in range(m):
+        g = goal_type[i]
+        kind = _KIND[g] if 0 <= g < _KIND.size else -1
+        if kind < 0:
+            return True
+        al, gl = lane[agent[i]], goal_lane[i]
+        same_line = 0 <= al < n_l and 0 <= gl < n_l and reach_l[al, gl]
+        change[i] = kind == 1 or (kind == 2 and not same_line)
+        followed[i] = al if change[i] else gl
+    members, first, along, along_m, xm, ym, window = _line_members(reach_l, lane, x, y)
     r2 = radius * radius
     near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
+    reach = radius * (1.0 + 1e-6)  # above the largest |dx| (|dy|) of a near pair, rounding included
     # memo of solved (agent, line) rows per kind: the goal row holding the answer, -1 = not yet
     memo = np.full((2, n * n_l), -1, np.int64)
     best_key = np.empty(max(n_f, n_s, 1))
     best_j = np.empty(max(n_f, n_s, 1), np.int64)
     for i in range(m):
         a = agent[i]
+        xa, ya, ca, sa = x[a], y[a], cos_yaw[a], sin_yaw[a]
         for kind in range(2):
             k = n_f if kind == 0 else n_s
             if k == 0:
@@ -319,28 +395,31 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
                 else:
                     memo[kind, code] = i
                     found = 0
-                    for q in range(first[line], first[line + 1]):
+                    lo, hi = first[line], first[line + 1]
+                    if window:  # the members within the radius of the agent along the sorted axis
+                        lo, hi = _window(along_m, lo, hi, along[a], reach)
+                    for q in range(lo, hi):
                         j = members[q]
                         if j == a:
                             continue
-                        dx = x[j] - x[a]
-                        dy = y[j] - y[a]
+                        dx = xm[q] - xa
+                        dy = ym[q] - ya
                         d2 = dx * dx + dy * dy
                         if d2 > near_in and not (d2 <= near_out and np.hypot(dx, dy) <= radius):
                             continue
                         if kind == 0:
-                            key = dx * cos_yaw[a] + dy * sin_yaw[a]
+                            key = dx * ca + dy * sa
                             if not key > 0.0:
                                 continue
                         else:
                             key = np.hypot(dx, dy)
-                        # insert into the sorted best list (strict: an equal key stays behind the earlier agent)
+                        # insert into the sorted best list (an equal key goes behind the lower agent index)
                         if found < k:
                             found += 1
-                        elif not key < best_key[k - 1]:
+                        elif not _before(key, j, best_key[k - 1], best_j[k - 1]):
                             continue
                         p = found - 1
-                        while p > 0 and key < best_key[p - 1]:
+                        while p > 0 and _before(key, j, best_key[p - 1], best_j[p - 1]):
                             best_key[p] = best_key[p - 1]
                             best_j[p] = best_j[p - 1]
                             p -= 1
@@ -357,19 +436,24 @@ def _neighbour_kernel(agent, followed, goal_lane, change, x, y, cos_yaw, sin_yaw
                 lon[kind, i, s] = dx * cos_yaw[a] + dy * sin_yaw[a]
                 if kind == 1:
                     dist[i, s] = np.hypot(dx, dy)
+    return False
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the neighbour and box kernels on a two-agent problem."""
+    """Compile (or load from the cache) the neighbour, box and row kernels on a two-agent problem."""
     box_distance(*([np.zeros(1)] * 3), np.ones(1), np.ones(1), np.full(1, 5.0), *([np.zeros(1)] * 2), np.ones(1),
                  np.ones(1))
     z = np.zeros(2)
     agent = np.array([0, 1], np.int64)
     lane = np.zeros(2, np.int64)
     kk = max(MAX_FRONT, MAX_SIDE)
-    _neighbour_kernel(agent, lane, lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2), z, agent,
-                      np.array([0, 2]), 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
+    _neighbour_kernel(agent, np.full(2, _CHANGE_LEFT), lane, np.ones(2, bool), np.array([0.0, 10.0]), z, np.ones(2),
+                      z, np.ones((1, 1), bool), lane, 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
                       np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)), np.empty((2, kk)))
+    f64 = [np.ones(2)] * 7
+    _rows_kernel(agent, lane, np.ones(2, bool), np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool),
+                 np.zeros((2, 2, kk)), np.zeros((2, kk)), MAX_FRONT, MAX_SIDE, *f64, lane, np.zeros((2, 3)), True,
+                 -1.0, np.empty((2, N_FEATURES), np.float32), *(np.empty(2, np.int64) for _ in range(3)))
 
 
 def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
@@ -377,60 +461,100 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
 
     `goals` needs `agent (m,)` (index into `agents`), `goal_type (m,)` and `lane (m,)`
     (target lane index); a `GoalSet` has them. `agents.lane` must be RoadMap lane indices.
+    The selection is `_select`'s, the rows are written by `_rows_kernel`.
     """
     agent = np.asarray(goals.agent, dtype=np.int64)
     m = agent.size
     if m == 0:
         return empty_inputs(0)
     cfg = cfg or FeatureConfig()
-    nb = neighbours(agents, goals, roadmap, cfg)
-    x = np.zeros((m, N_FEATURES), np.float64)
-    x[:, :N_EGO] = ego_block(agents, agent)
+    change, idx, valid, lon, dist, n_f, n_s = _select(agents, goals, roadmap, cfg)
+    f64 = [np.ascontiguousarray(getattr(agents, k), np.float64)
+           for k in ('x', 'y', 'yaw', 'speed', 'accel', 'length', 'width')]
+    has_mean = agents.mean_speed is not None
+    mean_speed = np.ascontiguousarray(agents.mean_speed, np.float64) if has_mean else \
+        np.zeros((1, len(MEAN_SPEED_WINDOWS)))
+    x = np.empty((m, N_FEATURES), np.float32)
+    expert, n_front, n_side = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
+    _rows_kernel(agent, np.asarray(goals.goal_type, np.int64), change, idx, valid, lon, dist, n_f, n_s, *f64,
+                 np.asarray(agents.cls, np.int64), mean_speed, has_mean, float(cfg.min_front_gap), x, expert,
+                 n_front, n_side)
+    return ProfileInputs(x, expert, change, n_front, n_side)
 
-    j, ok = nb.front, nb.front_valid
-    n_f = j.shape[1]
-    if n_f:
-        gap = nb.front_lon - 0.5 * (agents.length[agent][:, None] + agents.length[j])
-        # a "leader" overlapping the agent is a ghost or mis-sized track: the experts never saw one (0.05 % of
-        # the training samples), so it is dropped and the ones behind it move up, nearest still first
-        overlap = ok & (gap < cfg.min_front_gap)
-        if overlap.any():
-            ok = ok & ~overlap
-            order = np.argsort(~ok, axis=1, kind='stable')
-            j, ok, gap = (np.take_along_axis(a, order, axis=1) for a in (j, ok, gap))
-        block = np.stack([agents.speed[j], agents.accel[j], class_code(agents.cls[j]), gap], axis=-1)
-        block[~ok] = 0.0
-        x[:, FRONT_START:FRONT_START + n_f * N_FRONT] = block.reshape(m, -1)
-    front_ok = ok
 
-    j, ok = nb.side, nb.side_valid
-    n_s = j.shape[1]
-    if n_s:
-        flag = np.where(nb.side_lon >= 0, 1.0, -1.0)
-        rows, cols = np.nonzero(ok)
-        bd = np.zeros((m, n_s))
-        if rows.size:
-            n = len(agents)
-            pair, inv = np.unique(agent[rows] * n + j[rows, cols], return_inverse=True)
-            ia, ib = pair // n, pair % n
-            bd[rows, cols] = box_distance(agents.x[ia], agents.y[ia], agents.yaw[ia], agents.length[ia],
-                                          agents.width[ia], agents.x[ib], agents.y[ib], agents.yaw[ib],
-                                          agents.length[ib], agents.width[ib])[inv]
-        # which neighbouring side: the side agents are in the goal's target lane, left of the agent's lane for a
-        # change to the left, right of it for a change to the right (the lane graph's answer: near an agent
-        # straddling a line, the sign of the geometric offset is noise); an ENTER / EXIT routed to the change
-        # family takes the side of the agent's offset across the heading (y is to the left)
-        gt = np.asarray(goals.goal_type)[:, None]
-        yaw = agents.yaw[agent][:, None]
-        across = -(agents.x[j] - agents.x[agent][:, None]) * np.sin(yaw) + (agents.y[j] - agents.y[agent][:, None]) \
-            * np.cos(yaw)
-        left = np.where(gt == GoalType.CHANGE_LEFT, 1.0, np.where(gt == GoalType.CHANGE_RIGHT, -1.0,
-                                                                  np.where(across >= 0, 1.0, -1.0)))
-        block = np.stack([flag, nb.side_dist, bd, agents.speed[j], agents.accel[j], class_code(agents.cls[j]), left],
-                         axis=-1)
-        block[~ok] = 0.0
-        x[:, SIDE_START:SIDE_START + n_s * N_SIDE] = block.reshape(m, -1)
+@njit(inline='always')
+def _class_code(c):
+    """`layout.class_code` of one ObjectClass."""
+    return np.float64(c) if 1 <= c <= 3 else 2.0
 
-    n_front = front_ok.sum(axis=1).astype(np.int64)
-    n_side = np.where(nb.change, nb.side_valid.sum(axis=1), 0).astype(np.int64)
-    return ProfileInputs(x.astype(np.float32), expert_index(nb.change, n_front, n_side), nb.change, n_front, n_side)
+
+@njit
+def _rows_kernel(agent, goal_type, change, idx, valid, lon, dist, n_f, n_s, x, y, yaw, speed, accel, length, width,
+                 cls, mean_speed, has_mean, min_front_gap, out, expert, n_front, n_side):
+    """Feature rows (`out`, float32), routing and counts of every goal row, from the selection of `_select`.
+
+    Ego block; front blocks in the selection's order, except that a "leader" overlapping the agent (gap below
+    `min_front_gap`) is a ghost or mis-sized track the experts never saw (0.05 % of the training samples): it is
+    dropped and the ones behind it move up; side blocks with the box distance (computed once per agent and side
+    agent when consecutive rows of an agent share it). Absent blocks are zeros.
+
+    Which neighbouring side: the side agents are in the goal's target lane, left of the agent's lane for a change
+    to the left, right of it for a change to the right (the lane graph's answer: near an agent straddling a line,
+    the sign of the geometric offset is noise); an ENTER / EXIT routed to the change family takes the side of the
+    agent's offset across the heading (y is to the left).
+    """
+    m = agent.size
+    last_a = -1
+    last_j = np.full(MAX_SIDE, -1, np.int64)
+    last_bd = np.zeros(MAX_SIDE)
+    for i in range(m):
+        a = agent[i]
+        row = out[i]
+        row[:] = 0.0
+        row[0], row[1], row[2] = speed[a], accel[a], _class_code(cls[a])
+        if has_mean:
+            for w in range(N_EGO - 3):
+                row[3 + w] = speed[a] - mean_speed[a, w]
+        k = 0
+        for s in range(n_f):
+            if not valid[0, i, s]:
+                continue
+            j = idx[0, i, s]
+            gap = lon[0, i, s] - 0.5 * (length[a] + length[j])
+            if gap < min_front_gap:
+                continue
+            c = FRONT_START + k * N_FRONT
+            row[c], row[c + 1], row[c + 2], row[c + 3] = speed[j], accel[j], _class_code(cls[j]), gap
+            k += 1
+        n_front[i] = k
+        k = 0
+        if a != last_a:
+            last_a = a
+            last_j[:] = -1
+        sin_a, cos_a = np.sin(yaw[a]), np.cos(yaw[a])
+        for s in range(n_s):
+            if not valid[1, i, s]:
+                continue
+            j = idx[1, i, s]
+            if last_j[s] != j:
+                last_j[s] = j
+                last_bd[s] = _box_gap(x[a], y[a], yaw[a], length[a], width[a], x[j], y[j], yaw[j], length[j],
+                                      width[j])
+            if goal_type[i] == _CHANGE_LEFT:
+                left = 1.0
+            elif goal_type[i] == _CHANGE_RIGHT:
+                left = -1.0
+            else:
+                across = -(x[j] - x[a]) * sin_a + (y[j] - y[a]) * cos_a
+                left = 1.0 if across >= 0 else -1.0
+            c = SIDE_START + s * N_SIDE
+            row[c] = 1.0 if lon[1, i, s] >= 0 else -1.0
+            row[c + 1], row[c + 2], row[c + 3], row[c + 4] = dist[i, s], last_bd[s], speed[j], accel[j]
+            row[c + 5], row[c + 6] = _class_code(cls[j]), left
+            k += 1
+        n_side[i] = k if change[i] else 0
+        f = n_front[i]
+        expert[i] = N_FOLLOW + (MAX_SIDE + 1) * f + n_side[i] if change[i] else f
+
+
+_CHANGE_LEFT, _CHANGE_RIGHT = int(GoalType.CHANGE_LEFT), int(GoalType.CHANGE_RIGHT)
