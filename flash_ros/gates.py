@@ -28,6 +28,7 @@ import numpy as np
 
 from flash_ros.config import GateConfig
 from flash_ros.frame import ObjectClass
+from flash_ros.jit import njit
 
 #: Rejection reasons of `admit`, in the order they are tested (a row counts under the first).
 REASONS = ('nonfinite', 'off_extent', 'speed', 'size', 'class', 'duplicate', 'over_capacity')
@@ -37,7 +38,11 @@ FRESH_REASONS = ('fresh_jump', 'fresh_accel')
 #: every later product of positions far from float64 overflow).
 NO_MAP_EXTENT = 1.0e7
 _FLOATS = ('x', 'y', 'z', 'yaw', 'vx', 'vy', 'length', 'width')
-_KNOWN_CLASSES = np.array(sorted(int(c) for c in ObjectClass), dtype=np.int64)
+#: Row code of `_row_reasons` for an admitted row (one past the last index of REASONS).
+_ADMITTED = len(REASONS)
+#: known[c]: class code c (uint8) is an `ObjectClass` value.
+_KNOWN_CLASS_TABLE = np.zeros(256, np.bool_)
+_KNOWN_CLASS_TABLE[[int(c) for c in ObjectClass]] = True
 
 
 def empty_counts() -> dict[str, int]:
@@ -56,60 +61,99 @@ def admit(objects: np.ndarray, limits: GateConfig, extent: tuple[np.ndarray, np.
     n = objs.size
     if n == 0:
         return objs.copy(), counts
+    if not objs.flags.c_contiguous:  # the kernel's argument type stays the contiguous record array
+        objs = np.ascontiguousarray(objs)
     ox, oy = (0.0, 0.0) if origin is None else (float(origin[0]), float(origin[1]))
-    reason = np.full(n, len(REASONS), np.int8)  # index into REASONS; len(REASONS) = admitted
-
-    def reject(mask: np.ndarray, code: int) -> None:
-        reason[mask & (reason == len(REASONS))] = code
-
-    finite = np.ones(n, bool)
-    for name in _FLOATS:
-        finite &= np.isfinite(objs[name])
-    reject(~finite, 0)
-    # the tests below only look at finite rows (NaN comparisons are False, so no warnings either)
-    x = np.where(finite, objs['x'], 0.0) - ox
-    y = np.where(finite, objs['y'], 0.0) - oy
     if extent is None:  # no map: the region of interest is the local origin
-        roi_lo = roi_hi = np.zeros(2)
-        lo, hi = np.full(2, -NO_MAP_EXTENT), np.full(2, NO_MAP_EXTENT)
+        roi = (0.0, 0.0, 0.0, 0.0)
+        box = (-NO_MAP_EXTENT, -NO_MAP_EXTENT, NO_MAP_EXTENT, NO_MAP_EXTENT)
     else:
-        roi_lo, roi_hi = np.asarray(extent[0], np.float64), np.asarray(extent[1], np.float64)
-        lo, hi = roi_lo - limits.map_margin, roi_hi + limits.map_margin
-    reject((x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1]), 1)
-    vx = np.where(finite, objs['vx'], 0.0).astype(np.float64)
-    vy = np.where(finite, objs['vy'], 0.0).astype(np.float64)
-    reject(np.hypot(vx, vy) > limits.max_speed, 2)
-    length, width = objs['length'], objs['width']
-    reject(~((length > 0) & (length <= limits.max_length) & (width > 0) & (width <= limits.max_width)), 3)
-    reject(~np.isin(objs['class'].astype(np.int64), _KNOWN_CLASSES), 4)
-    ok = reason == len(REASONS)
-    ids = objs['id']
-    # duplicates among the rows still in: the first (in the sender's order) is kept
-    cand = np.flatnonzero(ok)
-    order = cand[np.argsort(ids[cand], kind='stable')]
-    sid = ids[order]
-    dup = np.r_[False, sid[1:] == sid[:-1]] if sid.size else np.zeros(0, bool)
-    reason[order[dup]] = 5
-    order = order[~dup]  # admitted, sorted by id
+        lo, hi = np.asarray(extent[0], np.float64), np.asarray(extent[1], np.float64)
+        roi = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+        m = float(limits.map_margin)
+        box = (float(lo[0] - m), float(lo[1] - m), float(hi[0] + m), float(hi[1] + m))
+    reason, x, y, ascending, wrap = _row_reasons(objs, ox, oy, *box, float(limits.max_speed),
+                                                 np.float32(limits.max_length), np.float32(limits.max_width),
+                                                 _KNOWN_CLASS_TABLE)
+    if ascending:  # the usual case: the admitted ids come strictly increasing, so no duplicate and no sort
+        order = np.flatnonzero(reason == _ADMITTED)
+    else:  # duplicates among the rows still in: the first (in the sender's order) is kept
+        cand = np.flatnonzero(reason == _ADMITTED)
+        order = cand[np.argsort(objs['id'][cand], kind='stable')]
+        sid = objs['id'][order]
+        dup = np.zeros(sid.size, bool)
+        np.equal(sid[1:], sid[:-1], out=dup[1:])
+        reason[order[dup]] = 5
+        order = order[~dup]  # admitted, sorted by id
     if order.size > limits.max_objects:
-        gx = np.maximum(np.maximum(roi_lo[0] - x[order], x[order] - roi_hi[0]), 0.0)
-        gy = np.maximum(np.maximum(roi_lo[1] - y[order], y[order] - roi_hi[1]), 0.0)
+        gx = np.maximum(np.maximum(roi[0] - x[order], x[order] - roi[2]), 0.0)
+        gy = np.maximum(np.maximum(roi[1] - y[order], y[order] - roi[3]), 0.0)
         dist = np.hypot(gx, gy)  # 0 inside the extent
         nearest = np.sort(np.argsort(dist, kind='stable')[:limits.max_objects])  # stable: ties by lower id
         cut = np.ones(order.size, bool)
         cut[nearest] = False
         reason[order[cut]] = 6
         order = order[nearest]
-    for code, name in enumerate(REASONS):
-        counts[name] = int(np.count_nonzero(reason == code))
+    for code, c in enumerate(np.bincount(reason, minlength=_ADMITTED + 1)[:_ADMITTED].tolist()):
+        counts[REASONS[code]] = c
     out = objs[order]  # a copy
-    if out.size and out.flags.owndata is False:
-        out = out.copy()
-    yaw = out['yaw']
-    wrap = (yaw < -np.pi) | (yaw >= np.pi)
-    if wrap.any():  # only the rows outside: a yaw in range keeps its exact value
-        out['yaw'][wrap] = np.remainder(yaw[wrap].astype(np.float64) + np.pi, 2.0 * np.pi) - np.pi
+    if wrap:  # only the rows outside [-pi, pi): a yaw in range keeps its exact value
+        yaw = out['yaw']
+        bad = (yaw < -np.pi) | (yaw >= np.pi)
+        out['yaw'][bad] = np.remainder(yaw[bad].astype(np.float64) + np.pi, 2.0 * np.pi) - np.pi
     return out, counts
+
+
+@njit
+def _row_reasons(objs, ox, oy, lo_x, lo_y, hi_x, hi_y, max_speed, max_length, max_width, known):
+    """One pass over the rows: (reason code (n,) int8 of the first failing row test, `_ADMITTED` if none; x, y
+    in the local frame (n,) float64, 0 - origin where not finite; whether the admitted ids are strictly
+    increasing; whether an admitted yaw lies outside [-pi, pi)). The tests are numpy's: float64 positions and
+    speeds, float32 sizes against float32 limits."""
+    n = objs.size
+    reason = np.full(n, _ADMITTED, np.int8)
+    x, y = np.empty(n), np.empty(n)
+    ascending, wrap = True, False
+    prev = -1
+    for i in range(n):
+        r = objs[i]
+        fin = (np.isfinite(r.x) and np.isfinite(r.y) and np.isfinite(r.z) and np.isfinite(r.yaw)
+               and np.isfinite(r.vx) and np.isfinite(r.vy) and np.isfinite(r.length) and np.isfinite(r.width))
+        xi = (r.x if fin else 0.0) - ox
+        yi = (r.y if fin else 0.0) - oy
+        x[i], y[i] = xi, yi
+        if not fin:
+            code = 0
+        elif xi < lo_x or xi > hi_x or yi < lo_y or yi > hi_y:
+            code = 1
+        elif np.hypot(np.float64(r.vx), np.float64(r.vy)) > max_speed:
+            code = 2
+        elif not (r.length > 0 and r.length <= max_length and r.width > 0 and r.width <= max_width):
+            code = 3
+        elif not known[r['class']]:
+            code = 4
+        else:
+            continue
+        reason[i] = code
+    for i in range(n):  # the admitted rows' ids and yaws
+        if reason[i] == _ADMITTED:
+            r = objs[i]
+            if np.int64(r.id) <= prev:
+                ascending = False
+            prev = np.int64(r.id)
+            if r.yaw < -np.pi or r.yaw >= np.pi:
+                wrap = True
+    return reason, x, y, ascending, wrap
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the row-test kernel on a two-row frame, writable and read-only (rows
+    decoded straight from a message buffer)."""
+    from flash_ros.frame import empty_objects
+    objs = empty_objects(2)
+    admit(objs, GateConfig(), None)
+    objs.flags.writeable = False
+    admit(objs, GateConfig(), None)
 
 
 def implausible_motion(ht: np.ndarray, hx: np.ndarray, hy: np.ndarray, now: float, x: np.ndarray, y: np.ndarray,

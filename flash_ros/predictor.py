@@ -102,11 +102,29 @@ class _Agents:
 
 
 def _finite_rows(traj: Trajectories) -> np.ndarray:
-    """(m,) bool: every published and stored value of the pair's trajectory is finite."""
-    total = np.zeros(len(traj))
-    for name in ('x', 'y', 'yaw', 'speed', 'tan_slip', 'lat_acc', 'cov_xx', 'cov_xy', 'cov_yy'):
-        total += getattr(traj, name).sum(axis=1)  # NaN and inf propagate through the sums (cheaper than isfinite)
-    return np.isfinite(total)
+    """(m,) bool: every published and stored value of the pair's trajectory is finite (compiled, one pass)."""
+    ok = np.empty(len(traj), np.bool_)
+    _finite_kernel(*(np.ascontiguousarray(getattr(traj, name), np.float64) for name in _FINITE_FIELDS), ok)
+    return ok
+
+
+#: Trajectory fields that reach the output table or the stored state.
+_FINITE_FIELDS = ('x', 'y', 'yaw', 'speed', 'tan_slip', 'lat_acc', 'cov_xx', 'cov_xy', 'cov_yy')
+
+
+@njit
+def _finite_kernel(x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy, ok):
+    """ok[p]: every value of row p of the nine (m, T+1) arrays is finite."""
+    for p in range(x.shape[0]):
+        good = True
+        for a in (x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy):
+            for v in a[p]:
+                if not np.isfinite(v):
+                    good = False
+                    break
+            if not good:
+                break
+        ok[p] = good
 
 
 @njit
@@ -145,7 +163,8 @@ def _fill_table(table, ids, goals, types, prob, t_out, i0, wa, wb, regular, ox, 
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the output-table kernel on a one-pair table."""
+    """Compile (or load from the cache) the output-table and finite-row kernels on a one-pair table."""
+    _finite_rows(Trajectories.empty(np.zeros(3)))
     z, u4 = np.zeros((1, 3)), np.zeros(1, np.uint32)
     for regular in (False, True):
         _fill_table(np.empty(2, PREDICTION_DTYPE), u4, u4, np.zeros(1, np.uint8), np.ones(1), np.ones(2),
@@ -162,6 +181,7 @@ def warm() -> float:
         return 0.0
     t0 = time.perf_counter()
     from flash_ros.profiles import features
+    gates.warm_kernels()
     history.warm_kernels()
     trajectory.warm_kernels()
     features.warm_kernels()
