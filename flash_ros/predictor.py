@@ -162,9 +162,68 @@ def _fill_table(table, ids, goals, types, prob, t_out, i0, wa, wb, regular, ox, 
                 row.cov_yy = a * cyy[p, j] + b * cyy[p, j + 1]
 
 
+@njit
+def _join_histories(a_ids, a_ht, a_hx, a_hy, ids, x, y, stamp, ht, hx, hy, src, in_frame):
+    """The frame's rows (ids, x, y; ids sorted, unique) joined to the stored histories (a_ids sorted): row i of
+    ht, hx, hy is the stored history of ids[i] shifted by one sample (the oldest leaves; a repeated stamp
+    replaces the newest instead), or NaN for a new id, with (stamp, x[i], y[i]) as the newest sample.
+    src[i]: the stored row or -1; in_frame[j]: stored agent j is in the frame. Returns the ids seen before."""
+    n, k = ht.shape
+    m = a_ids.size
+    seen = 0
+    for i in range(n):
+        j = np.searchsorted(a_ids, ids[i]) if m else 0
+        if j < m and a_ids[j] == ids[i]:
+            src[i] = j
+            in_frame[j] = True
+            seen += 1
+            lo = 0 if a_ht[j, k - 1] == stamp else 1
+            for c in range(k - 1):
+                ht[i, c], hx[i, c], hy[i, c] = a_ht[j, c + lo], a_hx[j, c + lo], a_hy[j, c + lo]
+        else:
+            src[i] = -1
+            for c in range(k - 1):
+                ht[i, c] = hx[i, c] = hy[i, c] = np.nan
+        ht[i, k - 1], hx[i, k - 1], hy[i, k - 1] = stamp, x[i], y[i]
+    return seen
+
+
+@njit
+def _merge_agents(a_ids, a_last, a_ht, a_hx, a_hy, in_frame, ids, stamp, ht, hx, hy):
+    """The agent table (ids, last_seen, ht, hx, hy) in id order: the frame's agents (ids sorted, seen at
+    `stamp`, histories ht, hx, hy) and the stored agents not in the frame (a_*, sorted; in_frame marks the
+    others)."""
+    n, k = ht.shape
+    keep = 0
+    for j in range(a_ids.size):
+        if not in_frame[j]:
+            keep += 1
+    total = n + keep
+    o_ids = np.empty(total, a_ids.dtype)
+    o_last = np.empty(total)
+    o_ht, o_hx, o_hy = np.empty((total, k)), np.empty((total, k)), np.empty((total, k))
+    i = j = 0
+    for r in range(total):
+        while j < a_ids.size and in_frame[j]:
+            j += 1
+        if j < a_ids.size and (i == n or a_ids[j] < ids[i]):
+            o_ids[r], o_last[r] = a_ids[j], a_last[j]
+            o_ht[r], o_hx[r], o_hy[r] = a_ht[j], a_hx[j], a_hy[j]
+            j += 1
+        else:
+            o_ids[r], o_last[r] = ids[i], stamp
+            o_ht[r], o_hx[r], o_hy[r] = ht[i], hx[i], hy[i]
+            i += 1
+    return o_ids, o_last, o_ht, o_hx, o_hy
+
+
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the output-table and finite-row kernels on a one-pair table."""
+    """Compile (or load from the cache) the state, finite-row and output-table kernels on one agent."""
     _finite_rows(Trajectories.empty(np.zeros(3)))
+    h, u4, no = np.zeros((1, history.HISTORY_LEN)), np.zeros(1, np.uint32), np.zeros(1, np.bool_)
+    _join_histories(u4, h, h, h, u4, np.zeros(1), np.zeros(1), 0.0, h.copy(), h.copy(), h.copy(), np.zeros(1, np.int64),
+                    no.copy())
+    _merge_agents(u4, np.zeros(1), h, h, h, no, u4, 0.0, h, h, h)
     z, u4 = np.zeros((1, 3)), np.zeros(1, np.uint32)
     for regular in (False, True):
         _fill_table(np.empty(2, PREDICTION_DTYPE), u4, u4, np.zeros(1, np.uint8), np.ones(1), np.ones(2),
@@ -330,7 +389,6 @@ class Predictor:
         #: the admitted rows of the last frame (sorted by id, yaw wrapped)
         self.last_objects = objs
         self._forget(stamp)
-        self._fresh_tracks(objs, stamp)
         agents = self._observe(objs, stamp)
         #: AgentState of the last frame (sorted by id): the start state every prediction began from; the node's
         #: typed output reports its speed, accel and lane
@@ -367,36 +425,35 @@ class Predictor:
         return Predictions(stamp=stamp, table=table, frame_id=frame.frame_id, timings_ms=timings)
 
     # ------------------------------------------------------------------ parts
-    def _fresh_tracks(self, objs: np.ndarray, stamp: float) -> None:
-        """Forget the state of every id whose admitted row cannot continue its history (gates.implausible_motion):
-        the row then starts a fresh track, as a new agent would."""
+    def _fresh_tracks(self, ids: np.ndarray, x: np.ndarray, y: np.ndarray, stamp: float):
+        """The frame's histories joined to the stored ones (`_join_histories`), with every id whose admitted row
+        cannot continue its history (gates.implausible_motion) started afresh, as a new agent would be (its pairs
+        are forgotten). Returns (ht, hx, hy (n, HISTORY_LEN), src (n,) row in `_agents` of an id that continues
+        its track or -1, in_frame (len(_agents),) bool: the stored agent is in the frame)."""
         a = self._agents
-        ids = objs['id']
+        n, k = ids.size, history.HISTORY_LEN
+        ht, hx, hy = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
+        src = np.empty(n, np.int64)
+        in_frame = np.zeros(len(a.ids), np.bool_)
         self.last_gates['fresh_jump'] = self.last_gates['fresh_accel'] = 0
-        if not len(a.ids) or not ids.size:
-            return
-        pos = np.minimum(np.searchsorted(a.ids, ids), len(a.ids) - 1)
-        seen = np.flatnonzero(a.ids[pos] == ids)
-        if not seen.size:
-            return
-        src = pos[seen]
-        x = objs['x'][seen].astype(np.float64) - self._origin[0]
-        y = objs['y'][seen].astype(np.float64) - self._origin[1]
-        # the history the row would join (the oldest sample leaves; a repeated stamp replaces the newest)
-        ht, hx, hy = a.ht[src], a.hx[src], a.hy[src]
-        same = (ht[:, -1] == stamp)[:, None]
-        jt, jx, jy = (np.where(same, h, np.roll(h, -1, axis=1)) for h in (ht, hx, hy))
-        jt[:, -1], jx[:, -1], jy[:, -1] = stamp, x, y
-        ax, ay, n_used = history.fit_acceleration(jt, jx, jy, stamp, history.ACCEL_SPAN)
+        if _join_histories(a.ids, a.ht, a.hx, a.hy, ids, x, y, stamp, ht, hx, hy, src, in_frame) == 0:
+            return ht, hx, hy, src, in_frame
+        seen = np.flatnonzero(src >= 0)
+        # the fit of the history each row would join (the oldest sample leaves; a repeated stamp replaces the newest)
+        ax, ay, n_used = history.fit_acceleration(ht[seen], hx[seen], hy[seen], stamp, history.ACCEL_SPAN)
         fitted = np.where(n_used >= history.MIN_FIT_POINTS, np.hypot(ax, ay), 0.0)
-        jump, accel = gates.implausible_motion(ht, hx, hy, stamp, x, y, self.cfg.gates, fitted)
-        self.last_gates['fresh_jump'] = int(jump.sum())
-        self.last_gates['fresh_accel'] = int(accel.sum())
-        fresh = jump | accel
-        if fresh.any():
-            gone = a.ids[src[fresh]]
-            self._agents = a.take(~np.isin(a.ids, gone))
+        old = src[seen]
+        jump, accel = gates.implausible_motion(a.ht[old], a.hx[old], a.hy[old], stamp, x[seen], y[seen],
+                                               self.cfg.gates, fitted)
+        n_jump, n_accel = int(np.count_nonzero(jump)), int(np.count_nonzero(accel))
+        self.last_gates['fresh_jump'], self.last_gates['fresh_accel'] = n_jump, n_accel
+        if n_jump or n_accel:
+            rows = seen[jump | accel]
+            ht[rows, :-1] = hx[rows, :-1] = hy[rows, :-1] = np.nan
+            src[rows] = -1
+            gone = ids[rows]
             self._pairs = self._pairs.take(~np.isin(inference.key_agent(self._pairs.keys), gone))
+        return ht, hx, hy, src, in_frame
 
     def _forget(self, stamp: float) -> None:
         """Drop agents unseen for longer than drop_after, with their pairs."""
@@ -408,31 +465,17 @@ class Predictor:
             self._pairs = self._pairs.take(~gone)
 
     def _observe(self, objs: np.ndarray, stamp: float) -> AgentState:
-        """Append the frame to the histories and build the AgentState of its objects."""
+        """Append the frame to the histories (fresh tracks started, `_fresh_tracks`) and build the AgentState of
+        its objects (sorted by id, as `gates.admit` returns them)."""
         ids = objs['id'].astype(np.uint32)
         n = ids.size
-        a = self._agents
-        pos = np.minimum(np.searchsorted(a.ids, ids), max(len(a.ids) - 1, 0))
-        seen = (a.ids[pos] == ids) if len(a.ids) else np.zeros(n, bool)
-        k = history.HISTORY_LEN
-        ht, hx, hy = (np.full((n, k), np.nan) for _ in range(3))
-        if seen.any():
-            src = pos[seen]
-            # a repeated stamp replaces the agent's last sample instead of adding a second one at the same time
-            same = a.ht[src, -1] == stamp
-            cols = np.where(same[:, None], np.arange(k - 1)[None, :], np.arange(1, k)[None, :])
-            rows = src[:, None]
-            ht[seen, :-1], hx[seen, :-1], hy[seen, :-1] = a.ht[rows, cols], a.hx[rows, cols], a.hy[rows, cols]
-        x = objs['x'].astype(np.float64) - self._origin[0]  # to the map's local frame
-        y = objs['y'].astype(np.float64) - self._origin[1]
-        ht[:, -1], hx[:, -1], hy[:, -1] = stamp, x, y
+        x = objs['x'] - self._origin[0]  # to the map's local frame (float64)
+        y = objs['y'] - self._origin[1]
+        ht, hx, hy, src, in_frame = self._fresh_tracks(ids, x, y, stamp)
         state = history.kinematics(ht, hx, hy, stamp, objs['vx'], objs['vy'], objs['yaw'])
-        # the new agent table: this frame's agents plus the unseen ones not yet dropped
-        others = ~np.isin(a.ids, ids)
-        merged = _Agents(np.concatenate([ids, a.ids[others]]), np.concatenate([np.full(n, stamp), a.last_seen[others]]),
-                         np.concatenate([ht, a.ht[others]]), np.concatenate([hx, a.hx[others]]),
-                         np.concatenate([hy, a.hy[others]]))
-        self._agents = merged.take(np.argsort(merged.ids, kind='stable'))
+        # the new agent table: this frame's agents plus the unseen ones not yet dropped, merged in id order
+        self._agents = _Agents(*_merge_agents(self._agents.ids, self._agents.last_seen, self._agents.ht,
+                                              self._agents.hx, self._agents.hy, in_frame, ids, stamp, ht, hx, hy))
         if self.roadmap is not None and self.cfg.method == 'flash' and n:
             lane = np.asarray(self.roadmap.lane_at(x, y, state.yaw, speed=state.speed), dtype=np.int64)
             # moving vehicles on the map area whose heading fits no lane (wrong way, or a lane we lack)
