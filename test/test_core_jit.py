@@ -20,7 +20,8 @@ from flash_ros.ros import bag as bagio
 ROOT = Path(__file__).resolve().parents[1]
 KERNELS = (trajectory._pursuit_kernel, features._neighbour_kernel, features._box_kernel, history._fit_kernel,
            history._mean_speed_kernel, predictor._fill_table, predictor._finite_kernel, predictor._join_histories,
-           predictor._merge_agents, roadmap._lane_at_kernel, goals._shift_rows, gates._row_reasons)
+           predictor._merge_agents, roadmap._lane_at_kernel, goals._shift_rows, gates._row_reasons,
+           trajectory._path_spacing)
 
 
 def test_no_kernel_compiles_in_the_first_steps_of_a_real_scene():

@@ -124,9 +124,8 @@ class Trajectories:
 
 
 def time_grid(cfg: TrajectoryConfig) -> np.ndarray:
-    """t = 0, dt, ..., horizon (the horizon rounded to whole steps)."""
-    steps = int(round(cfg.horizon / cfg.dt))
-    return np.arange(steps + 1) * cfg.dt
+    """t = 0, dt, ..., horizon (the horizon rounded to whole steps); a fresh copy of `_grid(cfg).t`."""
+    return _grid(cfg).t.copy()
 
 
 @functools.lru_cache(maxsize=32)
@@ -142,27 +141,68 @@ def _interp_matrix(t: np.ndarray, knots: np.ndarray) -> np.ndarray:
     return _interp_matrix_cached(tuple(np.asarray(t, float).tolist()), tuple(np.asarray(knots, float).tolist()))
 
 
-def speed_reference(speed0: np.ndarray, mean: np.ndarray, t: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True)
+class _Grid:
+    """Per-config constants of a rollout (computed once per distinct config values, `_grid`; shared: never
+    written to)."""
+
+    t: np.ndarray  # (T+1,) time grid
+    speed_w: np.ndarray  # (6, T+1) interpolation weights of the speed knots at 0, 0.5, ..., 4.5 s, transposed
+    var_w: np.ndarray  # (6, T+1) interpolation weights of the variance knots at 0, 1, ..., 5 s, transposed
+    target: np.ndarray  # (T+1,) step of the speed target: tau steps ahead, the last one held
+    var_lat: np.ndarray  # (T+1,) lateral variance (lateral_sigma0 + lateral_sigma_rate t)^2
+    dts: np.ndarray  # (T,) step lengths of the grid
+
+
+@functools.lru_cache(maxsize=32)
+def _grid_cached(horizon: float, dt: float, tau: int, sigma0: float, sigma_rate: float) -> _Grid:
+    t = np.arange(int(round(horizon / dt)) + 1) * dt
+    n = len(t)
+    sd_lat = sigma0 + sigma_rate * t
+    # the transposed views numpy's matmul was always given (the same BLAS call, so the same sums)
+    grid = _Grid(t=t, speed_w=_interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES - 0.5])).T,
+                 var_w=_interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES])).T,
+                 target=np.minimum(np.arange(n) + tau, n - 1), var_lat=sd_lat * sd_lat, dts=np.diff(t))
+    return grid
+
+
+def _grid(cfg: TrajectoryConfig) -> _Grid:
+    """The `_Grid` of a config."""
+    return _grid_cached(float(cfg.horizon), float(cfg.dt), int(cfg.tau), float(cfg.lateral_sigma0),
+                        float(cfg.lateral_sigma_rate))
+
+
+def speed_reference(speed0: np.ndarray, mean: np.ndarray, t: np.ndarray, weights: np.ndarray | None = None
+                    ) -> np.ndarray:
     """Speed targets on the 10 Hz grid from 1 Hz profile distances, (m, T+1).
 
     The profile gives distances d_1..d_5 at 1..5 s. Their differences are the mean
     speeds of each second, placed at the middle of the second (0.5, 1.5, ... 4.5 s);
     the current speed anchors t = 0. Speeds are linearly interpolated between these
     knots and the last one is held, so the integral of the reference reproduces the
-    profile's distances closely while starting from the observed speed.
+    profile's distances closely while starting from the observed speed. `weights`: the
+    (6, T+1) interpolation weights on `t` (`_Grid.speed_w`), None = computed here.
     """
-    d = np.concatenate([np.zeros((mean.shape[0], 1)), mean], axis=1)
-    seg_speed = np.maximum(np.diff(d, axis=1), 0.0)  # (m, 5) mean speed of each second
-    knots_v = np.concatenate([speed0[:, None], seg_speed], axis=1)
-    knots_t = np.concatenate([[0.0], PROFILE_TIMES - 0.5])
-    return knots_v @ _interp_matrix(t, knots_t).T
+    m = mean.shape[0]
+    knots_v = np.empty((m, len(PROFILE_TIMES) + 1))
+    knots_v[:, 0] = speed0
+    knots_v[:, 1] = mean[:, 0]  # d_1 - 0
+    np.subtract(mean[:, 1:], mean[:, :-1], out=knots_v[:, 2:])
+    np.maximum(knots_v[:, 1:], 0.0, out=knots_v[:, 1:])  # (m, 5) mean speed of each second
+    if weights is None:
+        weights = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES - 0.5])).T
+    return knots_v @ weights
 
 
-def variance_along(var: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Variance of distance along the path on the grid, (m, T+1): 0 at t=0, linear between the 1 Hz knots."""
-    knots = np.concatenate([np.zeros((var.shape[0], 1)), var], axis=1)
-    w = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES]))
-    out = knots @ w.T
+def variance_along(var: np.ndarray, t: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Variance of distance along the path on the grid, (m, T+1): 0 at t=0, linear between the 1 Hz knots.
+    `weights`: the (6, T+1) interpolation weights on `t` (`_Grid.var_w`), None = computed here."""
+    if weights is None:
+        weights = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES])).T
+    knots = np.empty((var.shape[0], len(PROFILE_TIMES) + 1))
+    knots[:, 0] = 0.0
+    knots[:, 1:] = var
+    out = knots @ weights
     return np.maximum(out, 0.0, out=out)
 
 
@@ -171,12 +211,14 @@ def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     The spacing is the mean length of the first segments (paths are uniformly
     resampled, see goals.GoalSet); only the first ones are measured to keep this
-    O(m) rather than O(m P) per frame.
+    O(m) rather than O(m P) per frame (compiled: `_path_spacing`).
     """
     path = np.ascontiguousarray(path, dtype=np.float64)
     if path.ndim != 3 or path.shape[2] != 2 or path.shape[1] < 2:
         raise TrajectoryError(f'rollout: path must be (m, P>=2, 2), got {path.shape}')
-    if not np.isfinite(path[:, -1]).all() or not np.isfinite(path[:, :2]).all():
+    spacing = np.empty(path.shape[0])
+    status = _path_spacing(path, spacing)
+    if status == 1:  # a NaN end or start: trailing padding, extended (else an error)
         valid = np.isfinite(path).all(axis=2)
         n_valid = valid.sum(axis=1)
         if (n_valid < 2).any() or (valid != (np.arange(path.shape[1]) < n_valid[:, None])).any():
@@ -186,11 +228,60 @@ def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         extra = np.arange(path.shape[1]) - (n_valid[:, None] - 1)  # steps past the last valid point
         ext = last[:, None, :] + extra[..., None] * (last - prev)[:, None, :]
         path = np.where(valid[..., None], path, ext)
-    head = np.diff(path[:, :min(path.shape[1], 11)], axis=1)
-    seg_len = np.hypot(head[..., 0], head[..., 1])
-    if (seg_len <= 1e-9).any():
+        status = _path_spacing(path, spacing)
+    if status == 2:
         raise TrajectoryError('rollout: path has repeated points (zero-length segment)')
-    return path, seg_len.mean(axis=1)
+    return path, spacing
+
+
+@njit
+def _path_spacing(path, spacing):
+    """spacing[i]: mean length of the first (up to 10) segments of path i, summed in numpy's pairwise order
+    (np.mean's). Returns 1 if a path's first two or last point is not finite (nothing computed), 2 if a
+    measured segment has length <= 1e-9 (a repeated point), else 0."""
+    m, p = path.shape[0], path.shape[1]
+    for i in range(m):
+        for j in (0, 1, p - 1):
+            if not (np.isfinite(path[i, j, 0]) and np.isfinite(path[i, j, 1])):
+                return 1
+    n = min(p, 11) - 1
+    seg = np.empty(n)
+    status = 0
+    for i in range(m):
+        for j in range(n):
+            seg[j] = np.hypot(path[i, j + 1, 0] - path[i, j, 0], path[i, j + 1, 1] - path[i, j, 1])
+            if seg[j] <= 1e-9:
+                status = 2
+        spacing[i] = _pairwise_sum(seg) / n
+    return status
+
+
+@njit(inline='always')
+def _pairwise_sum(a):
+    """numpy's pairwise sum of a short (n <= 128) contiguous vector: eight running sums, then the rest."""
+    n = a.size
+    if n < 8:
+        res = 0.0
+        for j in range(n):
+            res += a[j]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    j = 8
+    while j < n - n % 8:
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        j += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while j < n:
+        res += a[j]
+        j += 1
+    return res
 
 
 def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarray, accel: np.ndarray,
@@ -210,38 +301,41 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     var = np.asarray(var, dtype=np.float64)
     if mean.shape != (m, len(PROFILE_TIMES)) or var.shape != mean.shape:
         raise TrajectoryError(f'rollout: mean and var must be (m, 5), got {mean.shape} and {var.shape}')
-    t = time_grid(cfg)
+    grid = _grid(cfg)
     if m == 0:
-        return Trajectories.empty(t)
+        return Trajectories.empty(grid.t)
     if path.shape[0] != m:
         raise TrajectoryError(f'rollout: {path.shape[0]} paths for {m} pairs')
     path, spacing = _prepare_paths(path)
-    return _rollout_prepared(x, y, yaw, speed, accel, length, path, spacing, mean, var, cfg, tan_steer0, kappa, t)
+    return _rollout_prepared(x, y, yaw, speed, accel, _wheelbase(length, cfg), path, spacing, mean, var, cfg,
+                             tan_steer0, kappa, grid)
 
 
-def _rollout_prepared(x, y, yaw, speed, accel, length, path, spacing, mean, var, cfg: TrajectoryConfig,
-                      tan_steer0, kappa, t) -> Trajectories:
-    """rollout_pairs on prepared paths (_prepare_paths): the profile's knots here, the integration compiled."""
-    m, n = len(x), len(t)
+def _wheelbase(length: np.ndarray, cfg: TrajectoryConfig) -> np.ndarray:
+    """L = wheelbase_ratio * max(length, MIN_LENGTH), (m,) float64."""
+    return cfg.wheelbase_ratio * np.maximum(np.asarray(length, dtype=np.float64), MIN_LENGTH)
+
+
+def _rollout_prepared(x, y, yaw, speed, accel, wheelbase, path, spacing, mean, var, cfg: TrajectoryConfig,
+                      tan_steer0, kappa, grid: _Grid) -> Trajectories:
+    """rollout_pairs on prepared paths (_prepare_paths) and wheelbases (_wheelbase): the profile's knots here,
+    the integration compiled."""
+    m, n = len(x), len(grid.t)
     f64 = np.float64
-    wheelbase = cfg.wheelbase_ratio * np.maximum(np.asarray(length, dtype=f64), MIN_LENGTH)
     v0 = np.maximum(np.asarray(speed, dtype=f64), 0.0)
-    v_ref = speed_reference(v0, mean, t)
-    var_lon = variance_along(var, t)
-    sd_lat = cfg.lateral_sigma0 + cfg.lateral_sigma_rate * t
-    target_idx = np.minimum(np.arange(n) + cfg.tau, n - 1)  # speed target tau steps ahead, last one held
+    v_ref = speed_reference(v0, mean, grid.t, grid.speed_w)
+    var_lon = variance_along(var, grid.t, grid.var_w)
     tan0 = np.zeros(m) if tan_steer0 is None else np.asarray(tan_steer0, f64)
     with_road = kappa is not None
     kap = np.ascontiguousarray(kappa, dtype=f64) if with_road else np.zeros((m, 1))
     out = np.empty((12, m, n))
     _pursuit_kernel(np.asarray(x, f64), np.asarray(y, f64), np.asarray(yaw, f64), v0, np.asarray(accel, f64),
-                    wheelbase, path, 1.0 / spacing, np.ascontiguousarray(v_ref[:, target_idx]), var_lon,
-                    sd_lat * sd_lat, tan0, kap, spacing, np.diff(t), with_road, bool(cfg.paper_exact),
-                    float(cfg.dt), float(cfg.lookahead), float(cfg.lookahead_time), float(cfg.k_steer),
-                    float(cfg.k_speed), float(cfg.max_accel), float(cfg.max_jerk), float(np.tan(cfg.max_steer)),
-                    float(cfg.rear_ratio), out)
+                    wheelbase, path, 1.0 / spacing, v_ref[:, grid.target], var_lon, grid.var_lat, tan0, kap, spacing,
+                    grid.dts, with_road, bool(cfg.paper_exact), float(cfg.dt), float(cfg.lookahead),
+                    float(cfg.lookahead_time), float(cfg.k_steer), float(cfg.k_speed), float(cfg.max_accel),
+                    float(cfg.max_jerk), float(np.tan(cfg.max_steer)), float(cfg.rear_ratio), out)
     # x, y, yaw, speed, accel, lat_acc, tan_steer, tan_slip, cov_xx, cov_xy, cov_yy, road_lat
-    return Trajectories(t, *out)
+    return Trajectories(grid.t, *out)
 
 
 @njit(inline='always')
@@ -519,10 +613,9 @@ def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: T
     idx = np.asarray(goals.agent, dtype=np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= len(agents)):
         raise TrajectoryError(f'rollout: goal agent index out of range [0, {len(agents)})')
-    a = agents.take(idx)
     path = np.asarray(goals.path)
     if idx.size == 0:
-        return rollout_pairs(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, mean, var, cfg)
+        return rollout_pairs(*([np.zeros(0)] * 6), path, mean, var, cfg)
     kappa = getattr(goals, 'kappa', None)
     m = idx.size
     mean = np.asarray(mean, dtype=np.float64)
@@ -533,10 +626,14 @@ def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: T
     path, spacing = _prepare_paths(path)
     if kappa is None:
         kappa = path_curvature(raw, spacing, np.arange(path.shape[1])[None, :] * spacing[:, None])
-    wheelbase = cfg.wheelbase_ratio * np.maximum(np.asarray(a.length, dtype=np.float64), MIN_LENGTH)
-    tan0 = initial_tan_steer(kappa[:, 0], wheelbase, a.speed, getattr(a, 'yaw_rate', None))
-    return _rollout_prepared(a.x, a.y, a.yaw, a.speed, a.accel, a.length, path, spacing, mean, var, cfg, tan0,
-                             kappa, time_grid(cfg))
+    # the start state of every pair: only the fields the rollout reads are gathered
+    speed = np.asarray(agents.speed, np.float64)[idx]
+    wheelbase = _wheelbase(np.asarray(agents.length)[idx], cfg)
+    yaw_rate = getattr(agents, 'yaw_rate', None)
+    tan0 = initial_tan_steer(kappa[:, 0], wheelbase, speed, None if yaw_rate is None else np.asarray(yaw_rate)[idx])
+    return _rollout_prepared(np.asarray(agents.x)[idx], np.asarray(agents.y)[idx], np.asarray(agents.yaw)[idx],
+                             speed, np.asarray(agents.accel)[idx], wheelbase, path, spacing, mean, var, cfg, tan0,
+                             kappa, _grid(cfg))
 
 
 def warm_kernels() -> None:
