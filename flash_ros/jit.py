@@ -75,3 +75,32 @@ def minimum(a, b):
 def clip(v, lo, hi):
     """np.clip on scalars: minimum(maximum(v, lo), hi), as numpy's clip loop computes it."""
     return minimum(maximum(v, lo), hi)
+
+
+@njit(inline='always')
+def pairwise_sum(a):
+    """numpy's pairwise sum of a short (n <= 128) contiguous vector, as `a.sum()` and `.sum(axis=-1)` add:
+    eight running sums, then the rest (np.add.reduceat of a segment is a[0] + pairwise_sum(a[1:]))."""
+    n = a.size
+    if n < 8:
+        res = 0.0
+        for j in range(n):
+            res += a[j]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    j = 8
+    while j < n - n % 8:
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        j += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while j < n:
+        res += a[j]
+        j += 1
+    return res

@@ -242,6 +242,7 @@ def warm() -> float:
     from flash_ros.profiles import features
     gates.warm_kernels()
     history.warm_kernels()
+    inference.warm_kernels()
     trajectory.warm_kernels()
     features.warm_kernels()
     warm_kernels()

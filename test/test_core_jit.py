@@ -13,7 +13,7 @@ from flash_ros import gates, predictor
 from flash_ros.config import PredictorConfig
 from flash_ros.frame import Frame
 from flash_ros.map import goals, roadmap
-from flash_ros.motion import history, trajectory
+from flash_ros.motion import history, inference, trajectory
 from flash_ros.profiles import features
 from flash_ros.ros import bag as bagio
 
@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 KERNELS = (trajectory._pursuit_kernel, features._neighbour_kernel, features._box_kernel, history._fit_kernel,
            history._mean_speed_kernel, predictor._fill_table, predictor._finite_kernel, predictor._join_histories,
            predictor._merge_agents, roadmap._lane_at_kernel, goals._shift_rows, gates._row_reasons,
-           trajectory._path_spacing)
+           trajectory._path_spacing, inference._update_kernel)
 
 
 def test_no_kernel_compiles_in_the_first_steps_of_a_real_scene():

@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from flash_ros.config import InferenceConfig
+from flash_ros.jit import maximum, njit, pairwise_sum
 
 
 class InferenceError(ValueError):
@@ -66,21 +67,6 @@ def segments(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     np.subtract(starts[1:], starts[:-1], out=counts[:-1])
     counts[-1] = n - starts[-1]
     return starts, counts
-
-
-def _log0(x: np.ndarray) -> np.ndarray:
-    """np.log with log(0) = -inf and no divide-by-zero warning (cheaper than an errstate context)."""
-    out = np.full(x.shape, -np.inf)
-    return np.log(x, out=out, where=x != 0)
-
-
-def _segment_logsumexp(logp: np.ndarray, starts: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """log sum exp of each segment, (n_segments,); -inf for an all -inf segment. `seg`: the segment of every
-    element (np.repeat(np.arange(n_segments), counts))."""
-    peak = np.maximum.reduceat(logp, starts)
-    safe = np.where(np.isfinite(peak), peak, 0.0)
-    total = np.add.reduceat(np.exp(logp - safe[seg]), starts)
-    return safe + _log0(total)
 
 
 def carry_over(prev_keys: np.ndarray, prev_prob: np.ndarray, keys: np.ndarray,
@@ -146,28 +132,72 @@ def update(prior: np.ndarray, loglik: np.ndarray, has_lik: np.ndarray, starts: n
         return np.zeros(0)
     if not (loglik.size == has_lik.size == m and counts.sum() == m):
         raise InferenceError(f'inference: {m} priors, {loglik.size} likelihoods, {counts.sum()} pairs in segments')
-    has_lik = has_lik & np.isfinite(loglik)
-    seg = np.repeat(np.arange(starts.size), counts)  # x[seg] is np.repeat(x, counts), a cheaper gather
-    if bias is None or biased is None:
-        log_b = np.zeros(m)
-        any_bias = np.zeros(starts.size, bool)
-    else:
-        if bias.size != m or biased.size != m:
-            raise InferenceError(f'inference: {m} priors, {bias.size} biases, {biased.size} bias flags')
-        log_b = np.where(biased & np.isfinite(bias), bias, 0.0)
-        any_bias = np.logical_or.reduceat(biased, starts)
-    log_prior = _log0(prior)
-    lik = np.where(has_lik, loglik, -np.inf)
-    # evidence of the pairs that have a likelihood, normalised by their prior mass
-    log_ev = _segment_logsumexp(log_prior + lik, starts, seg)
-    log_mass = _segment_logsumexp(np.where(has_lik, log_prior, -np.inf), starts, seg)
-    any_lik = np.isfinite(log_mass)
-    neutral = np.where(any_lik, log_ev - np.where(any_lik, log_mass, 0.0), 0.0)
-    lik = np.where(has_lik, loglik, neutral[seg])
-    log_post = log_prior + lik + log_b
-    log_post -= _segment_logsumexp(log_post, starts, seg)[seg]
-    post = np.exp(log_post)
-    post /= np.add.reduceat(post, starts)[seg]  # exact renormalisation after exp rounding
-    # forgetting only where there was evidence: an agent with no likelihood nor bias this step keeps its prior
-    gamma = np.where(any_lik | any_bias, cfg.gamma, 0.0)[seg]
-    return (1.0 - gamma) * post + gamma * (1.0 / counts)[seg]
+    use_bias = bias is not None and biased is not None
+    if use_bias and (bias.size != m or biased.size != m):
+        raise InferenceError(f'inference: {m} priors, {bias.size} biases, {biased.size} bias flags')
+    f64 = np.float64
+    post = np.empty(m)
+    _update_kernel(np.ascontiguousarray(prior, f64), np.ascontiguousarray(loglik, f64),
+                   np.ascontiguousarray(has_lik, np.bool_), np.ascontiguousarray(starts, np.int64),
+                   np.ascontiguousarray(counts, np.int64),
+                   np.ascontiguousarray(bias, f64) if use_bias else np.zeros(m),
+                   np.ascontiguousarray(biased, np.bool_) if use_bias else np.zeros(m, np.bool_),
+                   float(cfg.gamma), post)
+    return post
+
+
+@njit(inline='always')
+def _segment_lse(v, e):
+    """log sum exp of the segment v (-inf if all -inf), as numpy computes it per segment (maximum.reduceat's
+    peak, add.reduceat's sum: v[0] first, then the pairwise sum of the rest); e: scratch of v's size."""
+    peak = v[0]
+    for i in range(1, v.size):
+        peak = maximum(peak, v[i])
+    safe = peak if np.isfinite(peak) else 0.0
+    for i in range(v.size):
+        e[i] = np.exp(v[i] - safe)
+    total = e[0] + pairwise_sum(e[1:])
+    return safe + (np.log(total) if total != 0 else -np.inf)
+
+
+@njit
+def _update_kernel(prior, loglik, has_lik, starts, counts, bias, biased, gamma, post):
+    """`update` one agent segment at a time (same operations, same order as its numpy formulation)."""
+    m = prior.size
+    lp, w, e = np.empty(m), np.empty(m), np.empty(m)
+    for s in range(starts.size):
+        a, c = starts[s], counts[s]
+        b = a + c
+        any_bias = False
+        for i in range(a, b):
+            lp[i] = np.log(prior[i]) if prior[i] != 0 else -np.inf
+            any_bias = any_bias or biased[i]
+        # evidence of the pairs that have a likelihood, normalised by their prior mass
+        for i in range(a, b):
+            w[i] = lp[i] + (loglik[i] if has_lik[i] and np.isfinite(loglik[i]) else -np.inf)
+        log_ev = _segment_lse(w[a:b], e[a:b])
+        for i in range(a, b):
+            w[i] = lp[i] if has_lik[i] and np.isfinite(loglik[i]) else -np.inf
+        log_mass = _segment_lse(w[a:b], e[a:b])
+        any_lik = np.isfinite(log_mass)
+        neutral = log_ev - log_mass if any_lik else 0.0
+        for i in range(a, b):
+            lik = loglik[i] if has_lik[i] and np.isfinite(loglik[i]) else neutral
+            w[i] = (lp[i] + lik) + (bias[i] if biased[i] and np.isfinite(bias[i]) else 0.0)
+        z = _segment_lse(w[a:b], e[a:b])
+        for i in range(a, b):
+            post[i] = np.exp(w[i] - z)
+        norm = post[a] + pairwise_sum(post[a + 1:b])  # exact renormalisation after exp rounding
+        # forgetting only where there was evidence: an agent with no likelihood nor bias this step keeps its prior
+        g = gamma if (any_lik or any_bias) else 0.0
+        u = 1.0 / c
+        for i in range(a, b):
+            post[i] = (1.0 - g) * (post[i] / norm) + g * u
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the update kernel on one agent with two goals."""
+    from flash_ros.config import InferenceConfig as _Cfg
+    starts, counts = np.zeros(1, np.int64), np.full(1, 2, np.int64)
+    update(np.full(2, 0.5), np.array([-1.0, -2.0]), np.array([True, False]), starts, counts, _Cfg(),
+           bias=np.zeros(2), biased=np.ones(2, bool))

@@ -29,7 +29,7 @@ from flash_ros.frame import CURVATURE_CHORD, AgentState
 from flash_ros.jit import clip as _clip
 from flash_ros.jit import maximum as _max
 from flash_ros.jit import minimum as _min
-from flash_ros.jit import njit
+from flash_ros.jit import njit, pairwise_sum
 
 #: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
 PROFILE_TIMES = np.arange(1.0, 6.0)
@@ -252,36 +252,8 @@ def _path_spacing(path, spacing):
             seg[j] = np.hypot(path[i, j + 1, 0] - path[i, j, 0], path[i, j + 1, 1] - path[i, j, 1])
             if seg[j] <= 1e-9:
                 status = 2
-        spacing[i] = _pairwise_sum(seg) / n
+        spacing[i] = pairwise_sum(seg) / n
     return status
-
-
-@njit(inline='always')
-def _pairwise_sum(a):
-    """numpy's pairwise sum of a short (n <= 128) contiguous vector: eight running sums, then the rest."""
-    n = a.size
-    if n < 8:
-        res = 0.0
-        for j in range(n):
-            res += a[j]
-        return res
-    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
-    j = 8
-    while j < n - n % 8:
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-        j += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while j < n:
-        res += a[j]
-        j += 1
-    return res
 
 
 def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarray, accel: np.ndarray,
