@@ -546,44 +546,18 @@ class Predictor:
         starts, counts = inference.segments(keys)
         prev = self._pairs
         prior, prev_idx = inference.carry_over(prev.keys, prev.prob, keys, starts, counts)
-        matched = prev_idx >= 0
-        safe = np.where(matched, prev_idx, 0)
-        elapsed = np.where(matched, stamp - (prev.stamp[safe] if prev.keys.size else 0.0), 0.0)
-        has_lik = matched & (elapsed > 1e-9)  # a repeated stamp carries no new evidence
-        loglik = np.zeros(keys.size)
-        if has_lik.any():
-            rows = np.flatnonzero(has_lik)
-            src = prev_idx[rows]
-            f = np.minimum(elapsed[rows] / self.cfg.trajectory.dt, self._keep - 1)
-            i0 = np.minimum(np.floor(f).astype(np.int64), self._keep - 2)
-            w = f - i0
-            w0 = 1.0 - w
-            c0 = src * self._keep + i0  # flat index of (src, i0) in the C-ordered (k, keep) arrays
-            c1 = c0 + 1
-
-            def at(arr):
-                flat = arr.reshape(-1)
-                return w0 * flat[c0] + w * flat[c1]
-
-            def course(col):  # the course at the stored columns only (the arctan of every kept step is costly)
-                return prev.yaw.reshape(-1)[col] + np.arctan(prev.tan_slip.reshape(-1)[col])
-
-            course_at = w0 * course(c0) + w * course(c1)
-            ag = goal_agent[rows]
-            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), course_at,
-                                                    agents.x[ag], agents.y[ag], agents.yaw[ag], self.cfg.inference)
-        bad = has_lik & ~np.isfinite(loglik)  # guard: no evidence from this pair this step (inference.update)
-        self.last_dropped += int(bad.sum())
-        has_lik &= ~bad
-        # the bias weighs every pair of an agent with new evidence, and of an agent with no goal from t-1 (its
-        # first observation, or none of its goals survived); a repeated stamp adds nothing
-        scored_agent = np.repeat(np.add.reduceat(has_lik.astype(np.int64), starts) > 0, counts)
-        fresh_agent = np.repeat(np.add.reduceat(matched.astype(np.int64), starts) == 0, counts)
+        # the evidence; the bias weighs every pair of an agent with new evidence, and of an agent with no goal from
+        # t-1 (its first observation, or none of its goals survived); a repeated stamp adds nothing
+        loglik, has_lik, biased, n_bad = inference.score_pairs(
+            prev_idx, prev.stamp, prev.x, prev.y, prev.yaw, prev.tan_slip, stamp, self.cfg.trajectory.dt,
+            np.asarray(goal_agent, np.int64), agents.x, agents.y, agents.yaw, starts, counts, self.cfg.inference)
+        self.last_dropped += n_bad
         post = inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference,
-                                bias=inference.log_bias(max_lat, self.cfg.inference), biased=scored_agent | fresh_agent)
+                                bias=inference.log_bias(max_lat, self.cfg.inference), biased=biased)
         # renew the stored trajectory of new pairs and of every pair of an agent that was scored (an agent seen
-        # twice at the same stamp keeps the trajectories its next observation must be compared with)
-        return post, ~matched | scored_agent
+        # twice at the same stamp keeps the trajectories its next observation must be compared with); the pairs
+        # of an agent with no goal from t-1 are all new
+        return post, (prev_idx < 0) | biased
 
     def _guard(self, agents: AgentState, keys, goal_agent, goal_id, goal_type, prob, renew, traj: Trajectories):
         """The output guard: a pair with any non-finite number (trajectory or posterior) is dropped and counted

@@ -52,21 +52,31 @@ def key_agent(keys: np.ndarray) -> np.ndarray:
 
 
 def segments(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start index and length of each agent's run in sorted pair keys."""
-    agent = key_agent(keys)
-    n = agent.size
-    if n == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    if n > 1 and (keys[1:] <= keys[:-1]).any():
+    """Start index and length of each agent's run in sorted pair keys (compiled, one pass)."""
+    keys = np.ascontiguousarray(keys, np.uint64)
+    starts = np.empty(keys.size, np.int64)
+    n_seg = _segments_kernel(keys, starts)
+    if n_seg < 0:
         raise InferenceError('inference: pair keys must be strictly increasing (sorted by agent, goal)')
-    first = np.empty(n, bool)
-    first[0] = True
-    np.not_equal(agent[1:], agent[:-1], out=first[1:])
-    starts = np.flatnonzero(first)
-    counts = np.empty(starts.size, np.int64)
-    np.subtract(starts[1:], starts[:-1], out=counts[:-1])
-    counts[-1] = n - starts[-1]
+    starts = starts[:n_seg]
+    counts = np.empty(n_seg, np.int64)
+    if n_seg:
+        np.subtract(starts[1:], starts[:-1], out=counts[:-1])
+        counts[-1] = keys.size - starts[-1]
     return starts, counts
+
+
+@njit
+def _segments_kernel(keys, starts):
+    """starts[:s] = the first pair of each agent's run; returns s, or -1 if the keys are not strictly increasing."""
+    s = 0
+    for i in range(keys.size):
+        if i and keys[i] <= keys[i - 1]:
+            return -1
+        if i == 0 or (keys[i] >> np.uint64(32)) != (keys[i - 1] >> np.uint64(32)):
+            starts[s] = i
+            s += 1
+    return s
 
 
 def carry_over(prev_keys: np.ndarray, prev_prob: np.ndarray, keys: np.ndarray,
@@ -74,41 +84,126 @@ def carry_over(prev_keys: np.ndarray, prev_prob: np.ndarray, keys: np.ndarray,
     """Prior over the goals of t from the posterior of t-1, matched by pair key.
 
     Returns (prior (m,), index into prev of each matched pair or -1). Agents absent
-    from `prev_keys` start uniform (the paper's prior at the first observation).
+    from `prev_keys` start uniform (the paper's prior at the first observation). Compiled, one agent
+    segment at a time.
     """
     m = keys.size
     if m == 0:
         return np.zeros(0), np.zeros(0, dtype=np.int64)
-    if prev_keys.size:
-        pos = np.minimum(np.searchsorted(prev_keys, keys), prev_keys.size - 1)
-        matched = prev_keys[pos] == keys
-    else:
-        pos = np.zeros(m, dtype=np.int64)
-        matched = np.zeros(m, dtype=bool)
-    p = np.where(matched, prev_prob[pos] if prev_keys.size else 0.0, 0.0)
-    survived_mass = np.add.reduceat(p, starts)
-    n_matched = np.add.reduceat(matched.astype(np.int64), starts)
-    # vanished mass = 1 - survived: shared equally by the survivors; new goals take n_new/count
-    share = np.where(n_matched > 0, (1.0 - survived_mass) / np.maximum(n_matched, 1), 0.0)
-    scale = n_matched / counts
-    rep = np.repeat
-    uniform = rep(1.0 / counts, counts)
-    prior = np.where(matched, (p + rep(share, counts)) * rep(scale, counts), uniform)
-    return prior, np.where(matched, pos, -1)
+    prior, idx = np.empty(m), np.empty(m, np.int64)
+    _carry_kernel(np.ascontiguousarray(prev_keys, np.uint64), np.ascontiguousarray(prev_prob, np.float64),
+                  np.ascontiguousarray(keys, np.uint64), np.ascontiguousarray(starts, np.int64),
+                  np.ascontiguousarray(counts, np.int64), prior, idx)
+    return prior, idx
 
 
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angle difference wrapped to [-pi, pi)."""
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+@njit
+def _carry_kernel(prev_keys, prev_prob, keys, starts, counts, prior, idx):
+    """`carry_over`: the vanished mass (1 - survived) shared equally by the survivors; new goals take n_new/count."""
+    n_prev = prev_keys.size
+    p = np.empty(keys.size)
+    for i in range(keys.size):
+        j = min(np.searchsorted(prev_keys, keys[i]), n_prev - 1) if n_prev else -1
+        hit = j >= 0 and prev_keys[j] == keys[i]
+        idx[i] = j if hit else -1
+        p[i] = prev_prob[j] if hit else 0.0
+    for s in range(starts.size):
+        a, c = starts[s], counts[s]
+        b = a + c
+        survived = p[a] + pairwise_sum(p[a + 1:b])  # np.add.reduceat's order
+        n_matched = 0
+        for i in range(a, b):
+            if idx[i] >= 0:
+                n_matched += 1
+        share = (1.0 - survived) / max(n_matched, 1) if n_matched > 0 else 0.0
+        scale = n_matched / c
+        uniform = 1.0 / c
+        for i in range(a, b):
+            prior[i] = (p[i] + share) * scale if idx[i] >= 0 else uniform
+
+
+@njit(inline='always')
+def _loglik(x_hat, y_hat, phi_hat, x, y, phi, sx, sy, sphi):
+    """Log-likelihood (up to a constant) of one observation; the angle difference wrapped to [-pi, pi)."""
+    ex = (x - x_hat) / sx
+    ey = (y - y_hat) / sy
+    ephi = (((phi - phi_hat) + np.pi) % (2.0 * np.pi) - np.pi) / sphi
+    return -0.5 * (ex * ex + ey * ey + ephi * ephi)
 
 
 def log_likelihood(x_hat: np.ndarray, y_hat: np.ndarray, phi_hat: np.ndarray,
                    x: np.ndarray, y: np.ndarray, phi: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
     """Log-likelihood (up to a constant) of the observation (x, y, phi) for each predicted pair, (m,)."""
-    ex = (x - x_hat) / cfg.sigma_x
-    ey = (y - y_hat) / cfg.sigma_y
-    ephi = wrap_angle(phi - phi_hat) / cfg.sigma_phi
-    return -0.5 * (ex * ex + ey * ey + ephi * ephi)
+    args = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (x_hat, y_hat, phi_hat, x, y, phi)))
+    out = np.empty(args[0].shape)
+    _loglik_kernel(*(np.ascontiguousarray(v).reshape(-1) for v in args), float(cfg.sigma_x), float(cfg.sigma_y),
+                   float(cfg.sigma_phi), out.reshape(-1))
+    return out
+
+
+@njit
+def _loglik_kernel(x_hat, y_hat, phi_hat, x, y, phi, sx, sy, sphi, out):
+    for i in range(out.size):
+        out[i] = _loglik(x_hat[i], y_hat[i], phi_hat[i], x[i], y[i], phi[i], sx, sy, sphi)
+
+
+def score_pairs(prev_idx: np.ndarray, prev_stamp: np.ndarray, prev_x: np.ndarray, prev_y: np.ndarray,
+                prev_yaw: np.ndarray, prev_tan_slip: np.ndarray, stamp: float, dt: float, agent: np.ndarray,
+                x: np.ndarray, y: np.ndarray, phi: np.ndarray, starts: np.ndarray, counts: np.ndarray,
+                cfg: InferenceConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The evidence of this step's m pairs from the trajectories stored at t-1 (compiled).
+
+    `prev_idx` (m,): the stored pair of each pair (carry_over) or -1; `prev_*`: the stored pairs' prediction
+    stamps (k,) and first trajectory columns (k, keep) at steps of `dt`; `agent` (m,): each pair's agent, an
+    index into the observation (x, y, phi) of the agents (phi the course). The stored trajectory is
+    interpolated at the elapsed time (the course as yaw + arctan(tan_slip) at the two columns). Returns
+    (loglik (m,), has_lik (m,): a matched pair with time elapsed and a finite likelihood, biased (m,): every
+    pair of an agent with evidence or with no goal from t-1, n_bad: pairs whose likelihood was not finite
+    (no evidence from them this step))."""
+    m = prev_idx.size
+    loglik, has_lik, biased = np.zeros(m), np.empty(m, np.bool_), np.empty(m, np.bool_)
+    n_bad = _score_kernel(prev_idx, prev_stamp, prev_x, prev_y, prev_yaw, prev_tan_slip, float(stamp), float(dt),
+                          agent, x, y, phi, starts, counts, float(cfg.sigma_x), float(cfg.sigma_y),
+                          float(cfg.sigma_phi), loglik, has_lik, biased)
+    return loglik, has_lik, biased, n_bad
+
+
+@njit
+def _score_kernel(prev_idx, prev_stamp, px, py, pyaw, pslip, stamp, dt, agent, x, y, phi, starts, counts, sx, sy,
+                  sphi, loglik, has_lik, biased):
+    keep = px.shape[1]
+    n_bad = 0
+    for i in range(prev_idx.size):
+        src = prev_idx[i]
+        has_lik[i] = False
+        if src < 0:
+            continue
+        elapsed = stamp - prev_stamp[src]
+        if not elapsed > 1e-9:  # a repeated stamp carries no new evidence
+            continue
+        f = min(elapsed / dt, keep - 1)
+        i0 = min(int(np.floor(f)), keep - 2)
+        w = f - i0
+        w0 = 1.0 - w
+        xh = w0 * px[src, i0] + w * px[src, i0 + 1]
+        yh = w0 * py[src, i0] + w * py[src, i0 + 1]
+        ch = w0 * (pyaw[src, i0] + np.arctan(pslip[src, i0])) + w * (pyaw[src, i0 + 1] + np.arctan(pslip[src, i0 + 1]))
+        g = agent[i]
+        ll = _loglik(xh, yh, ch, x[g], y[g], phi[g], sx, sy, sphi)
+        loglik[i] = ll
+        if np.isfinite(ll):
+            has_lik[i] = True
+        else:  # guard: no evidence from this pair this step (update)
+            n_bad += 1
+    for s in range(starts.size):
+        a, b = starts[s], starts[s] + counts[s]
+        scored, any_matched = False, False
+        for i in range(a, b):
+            scored = scored or has_lik[i]
+            any_matched = any_matched or prev_idx[i] >= 0
+        for i in range(a, b):
+            biased[i] = scored or not any_matched
+    return n_bad
 
 
 def log_bias(max_lat: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
@@ -196,8 +291,13 @@ def _update_kernel(prior, loglik, has_lik, starts, counts, bias, biased, gamma, 
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the update kernel on one agent with two goals."""
+    """Compile (or load from the cache) the inference kernels on one agent with two goals."""
     from flash_ros.config import InferenceConfig as _Cfg
-    starts, counts = np.zeros(1, np.int64), np.full(1, 2, np.int64)
+    keys = pair_keys(np.ones(2, np.uint32), np.arange(2, dtype=np.uint32))
+    starts, counts = segments(keys)
+    _, idx = carry_over(keys, np.full(2, 0.5), keys, starts, counts)
+    z, h = np.zeros(2), np.zeros((2, 3))
+    score_pairs(idx, z, h, h, h, h, 0.1, 0.1, np.zeros(2, np.int64), z, z, z, starts, counts, _Cfg())
+    log_likelihood(z, z, z, z, z, z, _Cfg())
     update(np.full(2, 0.5), np.array([-1.0, -2.0]), np.array([True, False]), starts, counts, _Cfg(),
            bias=np.zeros(2), biased=np.ones(2, bool))
