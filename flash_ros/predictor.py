@@ -71,14 +71,6 @@ class _Pairs:
     def take(self, index) -> _Pairs:
         return _Pairs(*(getattr(self, k)[index] for k in _Pairs.FIELDS))
 
-    @staticmethod
-    def merge(a: _Pairs, b: _Pairs) -> _Pairs:
-        keys = np.concatenate([a.keys, b.keys])
-        order = np.argsort(keys, kind='stable')
-        cat = {k: np.concatenate([getattr(a, k), getattr(b, k)])[order]
-               for k in _Pairs.FIELDS[1:]}
-        return _Pairs(keys[order], **cat)
-
 
 @dataclass
 class _Agents:
@@ -217,6 +209,58 @@ def _merge_agents(a_ids, a_last, a_ht, a_hx, a_hy, in_frame, ids, stamp, ht, hx,
     return o_ids, o_last, o_ht, o_hx, o_hy
 
 
+@njit
+def _keep_pairs(o_keys, o_prob, o_stamp, o_x, o_y, o_yaw, o_slip, ids, keys, prob, renew, stamp, x, y, yaw, slip):
+    """The pair table after a step (keys, prob, stamp, x, y, yaw, tan_slip; the first `keep` = o_x.shape[1]
+    trajectory columns), merged in key order: this frame's pairs (keys sorted; the new trajectory where `renew`,
+    else the stored pair's of the same key, which exists) and the stored pairs of agents not among `ids`."""
+    keep = o_x.shape[1]
+    n_old, m = o_keys.size, keys.size
+    ascending = True
+    for i in range(1, ids.size):
+        if ids[i] < ids[i - 1]:
+            ascending = False
+    stay = np.zeros(n_old, np.bool_)  # stored pairs of agents absent from the frame
+    n_stay = 0
+    for j in range(n_old):
+        agent = np.uint32(o_keys[j] >> np.uint64(32))
+        if ascending:
+            r = np.searchsorted(ids, agent)
+            present = r < ids.size and ids[r] == agent
+        else:
+            present = False
+            for r in range(ids.size):
+                if ids[r] == agent:
+                    present = True
+                    break
+        if not present:
+            stay[j] = True
+            n_stay += 1
+    total = n_stay + m
+    k_out, p_out, s_out = np.empty(total, np.uint64), np.empty(total), np.empty(total)
+    x_out, y_out, yaw_out, slip_out = (np.empty((total, keep)), np.empty((total, keep)), np.empty((total, keep)),
+                                       np.empty((total, keep)))
+    i = j = 0
+    for r in range(total):
+        while j < n_old and not stay[j]:
+            j += 1
+        if j < n_old and (i == m or o_keys[j] <= keys[i]):  # a stored pair (ties: stored first, as a stable sort)
+            k_out[r], p_out[r], s_out[r] = o_keys[j], o_prob[j], o_stamp[j]
+            x_out[r], y_out[r], yaw_out[r], slip_out[r] = o_x[j], o_y[j], o_yaw[j], o_slip[j]
+            j += 1
+            continue
+        k_out[r], p_out[r] = keys[i], prob[i]
+        if renew[i]:
+            s_out[r] = stamp
+            x_out[r], y_out[r], yaw_out[r], slip_out[r] = x[i, :keep], y[i, :keep], yaw[i, :keep], slip[i, :keep]
+        else:  # the stored trajectory its next observation must be compared with
+            q = np.searchsorted(o_keys, keys[i])
+            s_out[r] = o_stamp[q]
+            x_out[r], y_out[r], yaw_out[r], slip_out[r] = o_x[q], o_y[q], o_yaw[q], o_slip[q]
+        i += 1
+    return k_out, p_out, s_out, x_out, y_out, yaw_out, slip_out
+
+
 def warm_kernels() -> None:
     """Compile (or load from the cache) the state, finite-row and output-table kernels on one agent."""
     _finite_rows(Trajectories.empty(np.zeros(3)))
@@ -224,6 +268,8 @@ def warm_kernels() -> None:
     _join_histories(u4, h, h, h, u4, np.zeros(1), np.zeros(1), 0.0, h.copy(), h.copy(), h.copy(), np.zeros(1, np.int64),
                     no.copy())
     _merge_agents(u4, np.zeros(1), h, h, h, no, u4, 0.0, h, h, h)
+    k8, one = np.zeros(1, np.uint64), np.ones(1)
+    _keep_pairs(k8, one, one, h, h, h, h, u4, k8, one, no, 0.0, h, h, h, h)
     z, u4 = np.zeros((1, 3)), np.zeros(1, np.uint32)
     for regular in (False, True):
         _fill_table(np.empty(2, PREDICTION_DTYPE), u4, u4, np.zeros(1, np.uint8), np.ones(1), np.ones(2),
@@ -608,25 +654,12 @@ class Predictor:
 
     def _remember(self, keys, prob, traj: Trajectories, renew: np.ndarray, stamp: float, agents: AgentState) -> None:
         """Keep this frame's pairs (with the new trajectory where `renew`, else the stored one), and the pairs
-        of agents unseen this frame that are not dropped yet."""
-        keep = self._keep
-        new = _Pairs(keys, prob, np.full(keys.size, stamp), *(np.ascontiguousarray(getattr(traj, k)[:, :keep])
-                                                              for k in ('x', 'y', 'yaw', 'tan_slip')))
+        of agents unseen this frame that are not dropped yet, in key order (compiled: `_keep_pairs`)."""
         old = self._pairs
-        if not renew.all():
-            pos = np.searchsorted(old.keys, keys[~renew])  # these keys are all in old (matched pairs)
-            rows = np.flatnonzero(~renew)
-            for k in _Pairs.FIELDS[2:]:
-                getattr(new, k)[rows] = getattr(old, k)[pos]
-        # pairs of agents not in this frame (the frame's ids are sorted by `gates.admit`: a searchsorted test)
-        if old.keys.size:
-            old_agent = inference.key_agent(old.keys)
-            ids = agents.id
-            if ids.size > 1 and (ids[1:] < ids[:-1]).any():
-                seen = np.isin(old_agent, ids)
-            elif ids.size:
-                seen = ids[np.minimum(np.searchsorted(ids, old_agent), ids.size - 1)] == old_agent
-            else:
-                seen = np.zeros(old_agent.size, bool)
-            old = old.take(~seen)
-        self._pairs = _Pairs.merge(old, new) if old.keys.size else new
+        ids = np.ascontiguousarray(agents.id, np.uint32)
+        f64 = np.float64
+        self._pairs = _Pairs(*_keep_pairs(old.keys, old.prob, old.stamp, old.x, old.y, old.yaw, old.tan_slip, ids,
+                                          np.ascontiguousarray(keys, np.uint64), np.ascontiguousarray(prob, f64),
+                                          np.ascontiguousarray(renew, np.bool_), float(stamp),
+                                          *(np.ascontiguousarray(getattr(traj, k), f64)
+                                            for k in ('x', 'y', 'yaw', 'tan_slip'))))
