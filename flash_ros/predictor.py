@@ -96,17 +96,15 @@ class _Agents:
 def _finite_rows(traj: Trajectories) -> np.ndarray:
     """(m,) bool: every published and stored value of the pair's trajectory is finite (compiled, one pass)."""
     ok = np.empty(len(traj), np.bool_)
-    _finite_kernel(*(np.ascontiguousarray(getattr(traj, name), np.float64) for name in _FINITE_FIELDS), ok)
+    _finite_kernel(traj.x, traj.y, traj.yaw, traj.speed, traj.tan_slip, traj.lat_acc, traj.cov_xx, traj.cov_xy,
+                   traj.cov_yy, ok)
     return ok
-
-
-#: Trajectory fields that reach the output table or the stored state.
-_FINITE_FIELDS = ('x', 'y', 'yaw', 'speed', 'tan_slip', 'lat_acc', 'cov_xx', 'cov_xy', 'cov_yy')
 
 
 @njit
 def _finite_kernel(x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy, ok):
-    """ok[p]: every value of row p of the nine (m, T+1) arrays is finite."""
+    """ok[p]: every value of row p of the nine (m, T+1) arrays is finite (the fields that reach the output table
+    or the stored state)."""
     for p in range(x.shape[0]):
         good = True
         for a in (x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy):
@@ -285,8 +283,10 @@ def warm() -> float:
     if _WARMED is not None:
         return 0.0
     t0 = time.perf_counter()
+    from flash_ros.map import roadmap
     from flash_ros.profiles import features
     gates.warm_kernels()
+    roadmap.warm_kernels()
     history.warm_kernels()
     inference.warm_kernels()
     trajectory.warm_kernels()

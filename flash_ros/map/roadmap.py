@@ -206,6 +206,54 @@ def _lanes_at_kernel(g0x, g0y, gnx, gny, cand, gpack, glane, x, y, yaw, margin, 
                 out[i, glane[seg]] = True
 
 
+@njit
+def _frenet_kernel(lane, x, y, seg_table, n_segs, a, u, seg_len, s0, first, last, s_out, d_out):
+    """`RoadMap.frenet` of each point: a lane of one segment directly; on a polyline the nearest segment (first
+    minimum of the squared distance to the segment, as argmin: a NaN wins), extrapolating only the first and
+    last segments."""
+    inf = np.inf
+    for i in range(x.size):
+        ln = lane[i]
+        if n_segs[ln] <= 1:  # a straight lane (nearly all of them): no search over segments
+            g = seg_table[ln, 0]
+            rx, ry = x[i] - a[g, 0], y[i] - a[g, 1]
+            ux, uy = u[g, 0], u[g, 1]
+            s_out[i] = rx * ux + ry * uy
+            d_out[i] = ux * ry - uy * rx
+            continue
+        k_best, best, a_best, d_best = -1, inf, 0.0, 0.0
+        for c in range(seg_table.shape[1]):
+            g = seg_table[ln, c]
+            if g < 0:
+                dist2 = inf
+                along = d = 0.0
+            else:
+                rx, ry = x[i] - a[g, 0], y[i] - a[g, 1]
+                ux, uy = u[g, 0], u[g, 1]
+                along = rx * ux + ry * uy
+                d = ux * ry - uy * rx
+                e = along - clip(along, 0.0, seg_len[g])
+                dist2 = e * e + d * d
+            if k_best < 0 or dist2 < best or dist2 != dist2:
+                k_best, best, a_best, d_best = c, dist2, along, d
+                if dist2 != dist2:
+                    break
+        g = seg_table[ln, k_best]
+        lo = -inf if first[g] else 0.0
+        hi = inf if last[g] else seg_len[g]
+        s_out[i] = s0[g] + clip(a_best, lo, hi)
+        d_out[i] = d_best
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the Frenet kernel on a one-lane, two-segment table."""
+    table = np.array([[0, 1]], np.int64)
+    pts = np.array([[0.0, 0.0], [1.0, 0.0]])
+    one, z, flag = np.ones(2), np.zeros(2), np.ones(2, bool)
+    _frenet_kernel(np.zeros(2, np.int64), z, z, table, np.array([2], np.int64), pts, pts[::-1].copy(), one, one,
+                   flag, flag, np.empty(2), np.empty(2))
+
+
 class RoadMap:
     """Lanes of an OpenDRIVE or Lanelet2 map with vectorised pose queries. Build with `load` or `for_site`."""
 
@@ -422,42 +470,17 @@ class RoadMap:
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         lane = np.asarray(lane, dtype=np.int64)
-        shape = np.broadcast_shapes(x.shape, y.shape, lane.shape)
-        x, y, lane = (np.broadcast_to(v, shape).ravel() for v in (x, y, lane))
+        shape = x.shape
+        if not x.shape == y.shape == lane.shape:
+            shape = np.broadcast_shapes(x.shape, y.shape, lane.shape)
+            x, y, lane = (np.broadcast_to(v, shape) for v in (x, y, lane))
+        x, y, lane = x.ravel(), y.ravel(), lane.ravel()  # contiguous
         if lane.size and (lane.min() < 0 or lane.max() >= len(self.lanes)):
             raise IndexError(f'frenet: lane index out of range [0, {len(self.lanes)}): {lane.min()}..{lane.max()}')
-        # lanes of one straight segment (nearly all of them) need no search over segments
-        seg0 = self._seg_table[lane, 0]
-        rx, ry = x - self._a[seg0, 0], y - self._a[seg0, 1]
-        ux, uy = self._u[seg0, 0], self._u[seg0, 1]
-        s = rx * ux + ry * uy
-        d = ux * ry - uy * rx
-        multi = np.flatnonzero(self._n_segs[lane] > 1)
-        if multi.size:
-            s[multi], d[multi] = self._frenet_multi(lane[multi], x[multi], y[multi])
+        s, d = np.empty(lane.size), np.empty(lane.size)
+        _frenet_kernel(lane, x, y, self._seg_table, self._n_segs, self._a, self._u, self._len, self._s0, self._first,
+                       self._last, s, d)
         return s.reshape(shape), d.reshape(shape)
-
-    def _frenet_multi(self, lane, x, y) -> tuple[np.ndarray, np.ndarray]:
-        """frenet on polylines: the nearest segment, extrapolating only the first and last."""
-        segs = self._seg_table[lane]  # (M, K)
-        valid = segs >= 0
-        sg = np.where(valid, segs, 0)
-        ax, ay = self._a[sg, 0], self._a[sg, 1]
-        ux, uy = self._u[sg, 0], self._u[sg, 1]
-        rx, ry = x[:, None] - ax, y[:, None] - ay
-        along = rx * ux + ry * uy
-        d = ux * ry - uy * rx
-        seg_len = self._len[sg]
-        ac = np.clip(along, 0.0, seg_len)
-        dist2 = (along - ac) ** 2 + d * d
-        dist2 = np.where(valid, dist2, np.inf)
-        k = np.argmin(dist2, axis=1)
-        rows = np.arange(len(x))
-        seg = sg[rows, k]
-        a_best = along[rows, k]
-        lo = np.where(self._first[seg], -np.inf, 0.0)
-        hi = np.where(self._last[seg], np.inf, self._len[seg])
-        return self._s0[seg] + np.clip(a_best, lo, hi), d[rows, k]
 
     def _segment_at(self, lane, s) -> tuple[tuple, np.ndarray, np.ndarray]:
         """Broadcast (lane, s), flatten them, and find the segment of each lane holding each s."""
