@@ -28,7 +28,7 @@ import numpy as np
 
 from flash_ros.config import GateConfig
 from flash_ros.frame import ObjectClass
-from flash_ros.jit import njit
+from flash_ros.jit import maximum, njit
 
 #: Rejection reasons of `admit`, in the order they are tested (a row counts under the first).
 REASONS = ('nonfinite', 'off_extent', 'speed', 'size', 'class', 'duplicate', 'over_capacity')
@@ -148,12 +148,14 @@ def _row_reasons(objs, ox, oy, lo_x, lo_y, hi_x, hi_y, max_speed, max_length, ma
 
 def warm_kernels() -> None:
     """Compile (or load from the cache) the row-test kernel on a two-row frame, writable and read-only (rows
-    decoded straight from a message buffer)."""
+    decoded straight from a message buffer), and the jump test on one history."""
     from flash_ros.frame import empty_objects
     objs = empty_objects(2)
     admit(objs, GateConfig(), None)
     objs.flags.writeable = False
     admit(objs, GateConfig(), None)
+    h = np.zeros((1, 3))
+    implausible_motion(h, h, h, 0.1, np.zeros(1), np.zeros(1), GateConfig())
 
 
 def implausible_motion(ht: np.ndarray, hx: np.ndarray, hy: np.ndarray, now: float, x: np.ndarray, y: np.ndarray,
@@ -165,16 +167,24 @@ def implausible_motion(ht: np.ndarray, hx: np.ndarray, hy: np.ndarray, now: floa
     sample's time; a repeated stamp allows the margin only). accel: `fitted_accel` (the magnitude of the history
     fit's acceleration with the new sample, if given) is over `max_accel`.
     """
-    n = ht.shape[0]
-    jump = np.zeros(n, bool)
-    if n:
-        has = np.isfinite(ht)
-        last = ht.shape[1] - 1 - np.argmax(has[:, ::-1], axis=1)
-        rows = np.arange(n)
-        any_old = has[rows, last]
-        lt = np.where(any_old, ht[rows, last], now)
-        dist = np.hypot(x - np.where(any_old, hx[rows, last], x), y - np.where(any_old, hy[rows, last], y))
-        allowed = limits.max_speed * np.maximum(now - lt, 0.0) + limits.jump_margin
-        jump = any_old & (dist > allowed)
-    accel = np.zeros(n, bool) if fitted_accel is None else np.asarray(fitted_accel) > limits.max_accel
+    ht, hx, hy = (np.ascontiguousarray(v, np.float64) for v in (ht, hx, hy))
+    jump = np.zeros(ht.shape[0], np.bool_)
+    _jump_kernel(ht, hx, hy, float(now), np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
+                 float(limits.max_speed), float(limits.jump_margin), jump)
+    accel = np.zeros(jump.size, bool) if fitted_accel is None else np.asarray(fitted_accel) > limits.max_accel
     return jump, accel & ~jump
+
+
+@njit
+def _jump_kernel(ht, hx, hy, now, x, y, max_speed, jump_margin, jump):
+    """jump[i]: the distance from row i's newest old sample (the last finite time) is over
+    max_speed * max(now - t, 0) + jump_margin; False without an old sample."""
+    n, k = ht.shape
+    for i in range(n):
+        c = k - 1
+        while c >= 0 and not np.isfinite(ht[i, c]):
+            c -= 1
+        if c < 0:
+            continue
+        dist = np.hypot(x[i] - hx[i, c], y[i] - hy[i, c])
+        jump[i] = dist > max_speed * maximum(now - ht[i, c], 0.0) + jump_margin

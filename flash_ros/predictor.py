@@ -476,7 +476,8 @@ class Predictor:
         """The frame's histories joined to the stored ones (`_join_histories`), with every id whose admitted row
         cannot continue its history (gates.implausible_motion) started afresh, as a new agent would be (its pairs
         are forgotten). Returns (ht, hx, hy (n, HISTORY_LEN), src (n,) row in `_agents` of an id that continues
-        its track or -1, in_frame (len(_agents),) bool: the stored agent is in the frame)."""
+        its track or -1, in_frame (len(_agents),) bool: the stored agent is in the frame, the histories'
+        `fit_acceleration` or None)."""
         a = self._agents
         n, k = ids.size, history.HISTORY_LEN
         ht, hx, hy = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
@@ -484,10 +485,11 @@ class Predictor:
         in_frame = np.zeros(len(a.ids), np.bool_)
         self.last_gates['fresh_jump'] = self.last_gates['fresh_accel'] = 0
         if _join_histories(a.ids, a.ht, a.hx, a.hy, ids, x, y, stamp, ht, hx, hy, src, in_frame) == 0:
-            return ht, hx, hy, src, in_frame
+            return ht, hx, hy, src, in_frame, None
         seen = np.flatnonzero(src >= 0)
         # the fit of the history each row would join (the oldest sample leaves; a repeated stamp replaces the newest)
-        ax, ay, n_used = history.fit_acceleration(ht[seen], hx[seen], hy[seen], stamp, history.ACCEL_SPAN)
+        fit = history.fit_acceleration(ht, hx, hy, stamp, history.ACCEL_SPAN)
+        ax, ay, n_used = (v[seen] for v in fit)
         fitted = np.where(n_used >= history.MIN_FIT_POINTS, np.hypot(ax, ay), 0.0)
         old = src[seen]
         jump, accel = gates.implausible_motion(a.ht[old], a.hx[old], a.hy[old], stamp, x[seen], y[seen],
@@ -500,7 +502,8 @@ class Predictor:
             src[rows] = -1
             gone = ids[rows]
             self._pairs = self._pairs.take(~np.isin(inference.key_agent(self._pairs.keys), gone))
-        return ht, hx, hy, src, in_frame
+            fit = None  # the fresh rows' fit changes
+        return ht, hx, hy, src, in_frame, fit
 
     def _forget(self, stamp: float) -> None:
         """Drop agents unseen for longer than drop_after, with their pairs."""
@@ -518,8 +521,8 @@ class Predictor:
         n = ids.size
         x = objs['x'] - self._origin[0]  # to the map's local frame (float64)
         y = objs['y'] - self._origin[1]
-        ht, hx, hy, src, in_frame = self._fresh_tracks(ids, x, y, stamp)
-        state = history.kinematics(ht, hx, hy, stamp, objs['vx'], objs['vy'], objs['yaw'])
+        ht, hx, hy, src, in_frame, fit = self._fresh_tracks(ids, x, y, stamp)
+        state = history.kinematics(ht, hx, hy, stamp, objs['vx'], objs['vy'], objs['yaw'], fit=fit)
         # the new agent table: this frame's agents plus the unseen ones not yet dropped, merged in id order
         self._agents = _Agents(*_merge_agents(self._agents.ids, self._agents.last_seen, self._agents.ht,
                                               self._agents.hx, self._agents.hy, in_frame, ids, stamp, ht, hx, hy))

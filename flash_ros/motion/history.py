@@ -204,15 +204,19 @@ def warm_kernels() -> None:
 
 
 def kinematics(ht: np.ndarray, hx: np.ndarray, hy: np.ndarray, now: float, wire_vx: np.ndarray,
-               wire_vy: np.ndarray, wire_yaw: np.ndarray, *, accel_span: float | None = None) -> StartState:
+               wire_vy: np.ndarray, wire_yaw: np.ndarray, *, accel_span: float | None = None,
+               fit: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> StartState:
     """Start state of each agent: wire speed and velocity heading, causal acceleration and mean speeds.
 
     `ht, hx, hy` (n, K): the agent's samples, oldest first, the last column the current one
-    (NaN time = no sample); `now` a scalar or one time per row. See the module docstring.
+    (NaN time = no sample); `now` a scalar or one time per row. `fit`: `fit_acceleration` of these
+    histories over the accel span if the caller has it already. See the module docstring.
     """
     wire_vx, wire_vy = np.asarray(wire_vx, np.float64), np.asarray(wire_vy, np.float64)
     speed = np.hypot(wire_vx, wire_vy)
     yaw = np.where(speed >= MIN_HEADING_SPEED, np.arctan2(wire_vy, wire_vx), np.asarray(wire_yaw, np.float64))
-    ax, ay, n_used = fit_acceleration(ht, hx, hy, now, ACCEL_SPAN if accel_span is None else accel_span)
+    if fit is None:
+        fit = fit_acceleration(ht, hx, hy, now, ACCEL_SPAN if accel_span is None else accel_span)
+    ax, ay, n_used = fit
     accel = np.where(n_used >= MIN_FIT_POINTS, ax * np.cos(yaw) + ay * np.sin(yaw), 0.0)
     return StartState(speed, np.clip(accel, -20.0, 20.0), yaw, mean_speeds(ht, hx, hy, now, speed))
