@@ -283,10 +283,11 @@ def warm() -> float:
     if _WARMED is not None:
         return 0.0
     t0 = time.perf_counter()
-    from flash_ros.map import roadmap
+    from flash_ros.map import goals, roadmap
     from flash_ros.profiles import features
     gates.warm_kernels()
     roadmap.warm_kernels()
+    goals.warm_kernels()
     history.warm_kernels()
     inference.warm_kernels()
     trajectory.warm_kernels()

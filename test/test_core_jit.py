@@ -23,7 +23,7 @@ KERNELS = (trajectory._pursuit_kernel, features._neighbour_kernel, features._box
            predictor._merge_agents, roadmap._lane_at_kernel, goals._shift_rows, gates._row_reasons,
            trajectory._path_spacing, inference._update_kernel, inference._segments_kernel, inference._carry_kernel,
            inference._score_kernel, inference._loglik_kernel, predictor._keep_pairs,
-           roadmap._frenet_kernel, gates._jump_kernel)
+           roadmap._frenet_kernel, gates._jump_kernel, goals._expand_templates, goals._window_rows)
 
 
 def test_no_kernel_compiles_in_the_first_steps_of_a_real_scene():

@@ -40,7 +40,7 @@ from numpy.lib.stride_tricks import as_strided
 
 from flash_ros.config import GoalConfig
 from flash_ros.frame import CURVATURE_CHORD, AgentState, GoalType
-from flash_ros.jit import njit
+from flash_ros.jit import maximum, njit
 from flash_ros.map.roadmap import RoadMap
 
 #: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).
@@ -337,6 +337,50 @@ def resample_uniform(paths: np.ndarray, h: float) -> np.ndarray:
 
 
 @njit
+def _expand_templates(lane, x, y, tmpl_start, tmpl_count, by_id, use_by_id):
+    """(agent (m,), template (m,)) of every goal: each agent on the map (lane >= 0, finite position) gets its
+    lane's templates, in template order or (use_by_id) in goal-id order through the permutation `by_id`."""
+    n = lane.size
+    m = 0
+    for i in range(n):
+        if lane[i] >= 0 and np.isfinite(x[i]) and np.isfinite(y[i]):
+            m += tmpl_count[lane[i]]
+    agent, tmpl = np.empty(m, np.int64), np.empty(m, np.int64)
+    j = 0
+    for i in range(n):
+        if lane[i] >= 0 and np.isfinite(x[i]) and np.isfinite(y[i]):
+            st = tmpl_start[lane[i]]
+            for r in range(tmpl_count[lane[i]]):
+                agent[j] = i
+                tmpl[j] = by_id[st + r] if use_by_id else st + r
+                j += 1
+    return agent, tmpl
+
+
+@njit
+def _window_rows(s0, route, h, q, k, n_points, pre_margin, fine_row, start):
+    """Rows of the route tables where each path starts: the fine sample nearest the projection s0 (finite) from
+    -pre_margin, as fine_row (a row of `fine_windows`) and start (the coarse sample: `normals`, `kappa_windows`)."""
+    last = (k - n_points) * q
+    for r in range(s0.size):
+        u = (maximum(s0[r], -pre_margin) + pre_margin) / h  # in samples of `spacing` from the route table start
+        j = min(int(np.rint(u * q)), last)
+        i0, phase = j // q, j % q
+        fine_row[r] = (route[r] * q + phase) * k + i0
+        start[r] = route[r] * k + i0
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the goal kernels on one agent with one template."""
+    one = np.ones(1, np.int64)
+    zero = np.zeros(1, np.int64)
+    _expand_templates(zero, np.zeros(1), np.zeros(1), zero, one, zero, True)
+    _window_rows(np.zeros(1), zero, 1.0, 2, 10, 3, PRE_MARGIN, np.empty(1, np.int64), np.empty(1, np.int64))
+    path = np.zeros((1, 3, 2))
+    _shift_rows(path, zero, np.zeros((3, 2)), zero, np.ones(1), 1.0, np.zeros(1, np.bool_))
+
+
+@njit
 def _shift_rows(path, rows, normals, start, offset, h, bent):
     """path[rows[r]] += offset[r] * normals[start[r] : start[r] + P], in place; bent[r]: a step of the shifted
     path differs from h by more than 1e-3 h."""
@@ -545,19 +589,14 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
     n_lanes = len(roadmap.lanes)
     if lane.size and lane.max() >= n_lanes:
         raise IndexError(f'extract_goals: agent lane {lane.max()} is not a lane of {roadmap.source} ({n_lanes})')
-    on = (lane >= 0) & np.isfinite(agents.x) & np.isfinite(agents.y)
-    safe = np.where(on, lane, 0)
-    cnt = np.where(on, t.tmpl_count[safe], 0)
-    m = int(cnt.sum())
+    x_all = np.ascontiguousarray(agents.x, np.float64)
+    y_all = np.ascontiguousarray(agents.y, np.float64)
+    agent, tmpl = _expand_templates(np.ascontiguousarray(lane), x_all, y_all, t.tmpl_start, t.tmpl_count, t.t_by_id,
+                                    bool(by_id))
+    m = agent.size
     if m == 0:
         return empty_goalset(t.n_points)
-    agent = np.repeat(np.arange(len(lane)), cnt)
-    first = np.cumsum(cnt) - cnt
-    tmpl = t.tmpl_start[safe][agent] + (np.arange(m) - first[agent])
-    if by_id:
-        tmpl = t.t_by_id[tmpl]
-    x = np.asarray(agents.x, np.float64)[agent]
-    y = np.asarray(agents.y, np.float64)[agent]
+    x, y = x_all[agent], y_all[agent]
     start_lane = t.t_start_lane[tmpl]
     s0, d0 = roadmap.frenet(start_lane, x, y)
     is_off = t.t_offset[tmpl]
@@ -566,21 +605,20 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
         agent, tmpl, s0, d0, is_off = agent[keep], tmpl[keep], s0[keep], d0[keep], is_off[keep]
     offset = np.where(is_off, d0, 0.0)
     h, k, q, n_points = t.spacing, t.k, t.q, t.n_points
-    u = (np.maximum(s0, -PRE_MARGIN) + PRE_MARGIN) / h  # in samples of `spacing` from the route table start
     route = t.t_route[tmpl]
     # Each path is every q-th fine sample from the one nearest the projection: one row-copy gather, no
     # arithmetic over the (m, P, 2) block (fresh large temporaries cost more than the copy itself).
-    j = np.minimum(np.rint(u * q).astype(np.int64), (k - n_points) * q)
-    i0, phase = np.divmod(j, q)
-    path = t.fine_windows[(route * q + phase) * k + i0]
+    fine_row, start = np.empty(route.size, np.int64), np.empty(route.size, np.int64)
+    _window_rows(s0, route, float(h), int(q), int(k), int(n_points), PRE_MARGIN, fine_row, start)
+    path = t.fine_windows[fine_row]
     rows = np.flatnonzero(offset)
     if rows.size:
         # shifted in place by offset x the route's normals (compiled); only paths whose steps are then not
         # uniform (a bend or kink on the way) are re-sampled
         bent = np.zeros(rows.size, bool)
-        _shift_rows(path, rows, t.normals, route[rows] * k + i0[rows], offset[rows], h, bent)
+        _shift_rows(path, rows, t.normals, start[rows], offset[rows], h, bent)
         if bent.any():
             sel = rows[bent]
             path[sel] = resample_uniform(path[sel], h)
     return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], path=path,
-                   offset=offset, kappa=t.kappa_windows[route * k + i0])
+                   offset=offset, kappa=t.kappa_windows[start])
