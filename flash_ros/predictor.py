@@ -104,17 +104,16 @@ def _finite_rows(traj: Trajectories) -> np.ndarray:
 @njit
 def _finite_kernel(x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy, ok):
     """ok[p]: every value of row p of the nine (m, T+1) arrays is finite (the fields that reach the output table
-    or the stored state)."""
+    or the stored state). v - v is 0 for a finite v and NaN otherwise, and a NaN propagates through the sum:
+    branch-free, independent subtractions per step."""
     for p in range(x.shape[0]):
-        good = True
-        for a in (x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy):
-            for v in a[p]:
-                if not np.isfinite(v):
-                    good = False
-                    break
-            if not good:
-                break
-        ok[p] = good
+        acc = 0.0
+        for k in range(x.shape[1]):
+            acc += (((x[p, k] - x[p, k]) + (y[p, k] - y[p, k])) + ((yaw[p, k] - yaw[p, k])
+                    + (speed[p, k] - speed[p, k]))) + (((tan_slip[p, k] - tan_slip[p, k])
+                    + (lat_acc[p, k] - lat_acc[p, k])) + ((cxx[p, k] - cxx[p, k]) + (cxy[p, k] - cxy[p, k]))
+                    + (cyy[p, k] - cyy[p, k]))
+        ok[p] = acc == 0.0
 
 
 @njit
@@ -443,22 +442,22 @@ class Predictor:
         self.last_agents = agents
         t_data = time.perf_counter()
 
-        goal_agent, goal_id, goal_type, traj, t_goals, t_prof = self._trajectories(agents)
+        goal_agent, goal_id, goal_type, traj, finite, t_goals, t_prof = self._trajectories(agents)
 
         keys = inference.pair_keys(agents.id[goal_agent], goal_id)
         if keys.size > 1 and (keys[1:] < keys[:-1]).any():  # already in key order unless off-map fallbacks
             order = np.argsort(keys, kind='stable')
             keys, goal_agent, goal_id, goal_type = keys[order], goal_agent[order], goal_id[order], goal_type[order]
-            traj = traj.take(order)
+            traj, finite = traj.take(order), finite[order]
         if keys.size > 1 and (keys[1:] == keys[:-1]).any():
             keep = np.r_[True, keys[1:] != keys[:-1]]  # a duplicated goal id: keep the first
             keys, goal_agent, goal_id, goal_type = keys[keep], goal_agent[keep], goal_id[keep], goal_type[keep]
-            traj = traj.take(keep)
+            traj, finite = traj.take(keep), finite[keep]
         # the bias: the paper's |lateral acceleration|, or (default) what a goal demands beyond following the road
         lat = traj.max_abs_lat_acc if self.cfg.trajectory.paper_exact else traj.max_excess_lat_acc
         prob, renew = self._infer(keys, goal_agent, agents, stamp, lat)
         keys, goal_agent, goal_id, goal_type, prob, renew, traj = self._guard(
-            agents, keys, goal_agent, goal_id, goal_type, prob, renew, traj)
+            agents, keys, goal_agent, goal_id, goal_type, prob, renew, traj, finite)
         table = self._table(agents, goal_agent, goal_id, goal_type, prob, traj)
         self._remember(keys, prob, traj, renew, stamp, agents)
         self._stamp = stamp
@@ -547,13 +546,14 @@ class Predictor:
         return straight_rollout(agents, mean, var, self.cfg.trajectory)
 
     def _trajectories(self, agents: AgentState):
-        """(goal agent index, goal id, goal type, Trajectories, goal time, profile time) of all pairs."""
+        """(goal agent index, goal id, goal type, Trajectories, finite rows (_finite_rows), goal time, profile time)
+        of all pairs."""
         n = len(agents)
         if self.cfg.method != 'flash' or n == 0:
             self.last_fallback = 0
             traj = self._baseline(agents) if n else Trajectories.empty(self._t)
             return (np.arange(n), np.full(n, CV_GOAL_ID, np.uint32), np.full(n, GoalType.FOLLOW_LANE, np.uint8),
-                    traj, 0.0, 0.0)
+                    traj, _finite_rows(traj), 0.0, 0.0)
         from flash_ros.map import goals
         from flash_ros.profiles import features
         tg = time.perf_counter()
@@ -574,16 +574,19 @@ class Predictor:
         if not finite.all():  # guard: a non-finite trajectory is dropped here, so it reaches neither output nor state
             self.last_dropped += int((~finite).sum())
             traj, g_agent, g_id, g_type = traj.take(finite), g_agent[finite], g_id[finite], g_type[finite]
+            finite = finite[finite]
         off = np.ones(n, bool)
         off[g_agent] = False
         self.last_fallback = int(off.sum())
         if off.any():
             idx = np.flatnonzero(off)
-            traj = Trajectories.concatenate([traj, self._baseline(agents.take(idx))])
+            cv = self._baseline(agents.take(idx))
+            traj = Trajectories.concatenate([traj, cv])
+            finite = np.concatenate([finite, _finite_rows(cv)])
             g_agent = np.concatenate([g_agent, idx])
             g_id = np.concatenate([g_id, np.full(idx.size, CV_GOAL_ID, np.uint32)])
             g_type = np.concatenate([g_type, np.full(idx.size, GoalType.FOLLOW_LANE, np.uint8)])
-        return g_agent, g_id, g_type, traj, t_goals, t_prof
+        return g_agent, g_id, g_type, traj, finite, t_goals, t_prof
 
     def _infer(self, keys: np.ndarray, goal_agent: np.ndarray, agents: AgentState, stamp: float,
                max_lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -609,11 +612,13 @@ class Predictor:
         # of an agent with no goal from t-1 are all new
         return post, (prev_idx < 0) | biased
 
-    def _guard(self, agents: AgentState, keys, goal_agent, goal_id, goal_type, prob, renew, traj: Trajectories):
+    def _guard(self, agents: AgentState, keys, goal_agent, goal_id, goal_type, prob, renew, traj: Trajectories,
+               finite: np.ndarray):
         """The output guard: a pair with any non-finite number (trajectory or posterior) is dropped and counted
         (`last_dropped`); an agent left with no pair gets the CV fallback with probability 1 (`last_guarded`; its
-        CV mode marks it as off the map in the typed output), or, if even that is not finite, no prediction."""
-        ok = _finite_rows(traj) & np.isfinite(prob)
+        CV mode marks it as off the map in the typed output), or, if even that is not finite, no prediction.
+        `finite`: _finite_rows(traj), known from `_trajectories`."""
+        ok = finite & np.isfinite(prob)
         self.last_guarded = 0
         if ok.all():
             return keys, goal_agent, goal_id, goal_type, prob, renew, traj
