@@ -71,14 +71,6 @@ class _Pairs:
     def take(self, index) -> _Pairs:
         return _Pairs(*(getattr(self, k)[index] for k in _Pairs.FIELDS))
 
-    @staticmethod
-    def merge(a: _Pairs, b: _Pairs) -> _Pairs:
-        keys = np.concatenate([a.keys, b.keys])
-        order = np.argsort(keys, kind='stable')
-        cat = {k: np.concatenate([getattr(a, k), getattr(b, k)])[order]
-               for k in _Pairs.FIELDS[1:]}
-        return _Pairs(keys[order], **cat)
-
 
 @dataclass
 class _Agents:
@@ -102,11 +94,26 @@ class _Agents:
 
 
 def _finite_rows(traj: Trajectories) -> np.ndarray:
-    """(m,) bool: every published and stored value of the pair's trajectory is finite."""
-    total = np.zeros(len(traj))
-    for name in ('x', 'y', 'yaw', 'speed', 'tan_slip', 'lat_acc', 'cov_xx', 'cov_xy', 'cov_yy'):
-        total += getattr(traj, name).sum(axis=1)  # NaN and inf propagate through the sums (cheaper than isfinite)
-    return np.isfinite(total)
+    """(m,) bool: every published and stored value of the pair's trajectory is finite (compiled, one pass)."""
+    ok = np.empty(len(traj), np.bool_)
+    _finite_kernel(traj.x, traj.y, traj.yaw, traj.speed, traj.tan_slip, traj.lat_acc, traj.cov_xx, traj.cov_xy,
+                   traj.cov_yy, ok)
+    return ok
+
+
+@njit
+def _finite_kernel(x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy, ok):
+    """ok[p]: every value of row p of the nine (m, T+1) arrays is finite (the fields that reach the output table
+    or the stored state). v - v is 0 for a finite v and NaN otherwise, and a NaN propagates through the sum:
+    branch-free, independent subtractions per step."""
+    for p in range(x.shape[0]):
+        acc = 0.0
+        for k in range(x.shape[1]):
+            acc += (((x[p, k] - x[p, k]) + (y[p, k] - y[p, k])) + ((yaw[p, k] - yaw[p, k])
+                    + (speed[p, k] - speed[p, k]))) + (((tan_slip[p, k] - tan_slip[p, k])
+                    + (lat_acc[p, k] - lat_acc[p, k])) + ((cxx[p, k] - cxx[p, k]) + (cxy[p, k] - cxy[p, k]))
+                    + (cyy[p, k] - cyy[p, k]))
+        ok[p] = acc == 0.0
 
 
 @njit
@@ -144,8 +151,122 @@ def _fill_table(table, ids, goals, types, prob, t_out, i0, wa, wb, regular, ox, 
                 row.cov_yy = a * cyy[p, j] + b * cyy[p, j + 1]
 
 
+@njit
+def _join_histories(a_ids, a_ht, a_hx, a_hy, ids, x, y, stamp, ht, hx, hy, src, in_frame):
+    """The frame's rows (ids, x, y; ids sorted, unique) joined to the stored histories (a_ids sorted): row i of
+    ht, hx, hy is the stored history of ids[i] shifted by one sample (the oldest leaves; a repeated stamp
+    replaces the newest instead), or NaN for a new id, with (stamp, x[i], y[i]) as the newest sample.
+    src[i]: the stored row or -1; in_frame[j]: stored agent j is in the frame. Returns the ids seen before."""
+    n, k = ht.shape
+    m = a_ids.size
+    seen = 0
+    for i in range(n):
+        j = np.searchsorted(a_ids, ids[i]) if m else 0
+        if j < m and a_ids[j] == ids[i]:
+            src[i] = j
+            in_frame[j] = True
+            seen += 1
+            lo = 0 if a_ht[j, k - 1] == stamp else 1
+            for c in range(k - 1):
+                ht[i, c], hx[i, c], hy[i, c] = a_ht[j, c + lo], a_hx[j, c + lo], a_hy[j, c + lo]
+        else:
+            src[i] = -1
+            for c in range(k - 1):
+                ht[i, c] = hx[i, c] = hy[i, c] = np.nan
+        ht[i, k - 1], hx[i, k - 1], hy[i, k - 1] = stamp, x[i], y[i]
+    return seen
+
+
+@njit
+def _merge_agents(a_ids, a_last, a_ht, a_hx, a_hy, in_frame, ids, stamp, ht, hx, hy):
+    """The agent table (ids, last_seen, ht, hx, hy) in id order: the frame's agents (ids sorted, seen at
+    `stamp`, histories ht, hx, hy) and the stored agents not in the frame (a_*, sorted; in_frame marks the
+    others)."""
+    n, k = ht.shape
+    keep = 0
+    for j in range(a_ids.size):
+        if not in_frame[j]:
+            keep += 1
+    total = n + keep
+    o_ids = np.empty(total, a_ids.dtype)
+    o_last = np.empty(total)
+    o_ht, o_hx, o_hy = np.empty((total, k)), np.empty((total, k)), np.empty((total, k))
+    i = j = 0
+    for r in range(total):
+        while j < a_ids.size and in_frame[j]:
+            j += 1
+        if j < a_ids.size and (i == n or a_ids[j] < ids[i]):
+            o_ids[r], o_last[r] = a_ids[j], a_last[j]
+            o_ht[r], o_hx[r], o_hy[r] = a_ht[j], a_hx[j], a_hy[j]
+            j += 1
+        else:
+            o_ids[r], o_last[r] = ids[i], stamp
+            o_ht[r], o_hx[r], o_hy[r] = ht[i], hx[i], hy[i]
+            i += 1
+    return o_ids, o_last, o_ht, o_hx, o_hy
+
+
+@njit
+def _keep_pairs(o_keys, o_prob, o_stamp, o_x, o_y, o_yaw, o_slip, ids, keys, prob, renew, stamp, x, y, yaw, slip):
+    """The pair table after a step (keys, prob, stamp, x, y, yaw, tan_slip; the first `keep` = o_x.shape[1]
+    trajectory columns), merged in key order: this frame's pairs (keys sorted; the new trajectory where `renew`,
+    else the stored pair's of the same key, which exists) and the stored pairs of agents not among `ids`."""
+    keep = o_x.shape[1]
+    n_old, m = o_keys.size, keys.size
+    ascending = True
+    for i in range(1, ids.size):
+        if ids[i] < ids[i - 1]:
+            ascending = False
+    stay = np.zeros(n_old, np.bool_)  # stored pairs of agents absent from the frame
+    n_stay = 0
+    for j in range(n_old):
+        agent = np.uint32(o_keys[j] >> np.uint64(32))
+        if ascending:
+            r = np.searchsorted(ids, agent)
+            present = r < ids.size and ids[r] == agent
+        else:
+            present = False
+            for r in range(ids.size):
+                if ids[r] == agent:
+                    present = True
+                    break
+        if not present:
+            stay[j] = True
+            n_stay += 1
+    total = n_stay + m
+    k_out, p_out, s_out = np.empty(total, np.uint64), np.empty(total), np.empty(total)
+    x_out, y_out, yaw_out, slip_out = (np.empty((total, keep)), np.empty((total, keep)), np.empty((total, keep)),
+                                       np.empty((total, keep)))
+    i = j = 0
+    for r in range(total):
+        while j < n_old and not stay[j]:
+            j += 1
+        if j < n_old and (i == m or o_keys[j] <= keys[i]):  # a stored pair (ties: stored first, as a stable sort)
+            k_out[r], p_out[r], s_out[r] = o_keys[j], o_prob[j], o_stamp[j]
+            x_out[r], y_out[r], yaw_out[r], slip_out[r] = o_x[j], o_y[j], o_yaw[j], o_slip[j]
+            j += 1
+            continue
+        k_out[r], p_out[r] = keys[i], prob[i]
+        if renew[i]:
+            s_out[r] = stamp
+            x_out[r], y_out[r], yaw_out[r], slip_out[r] = x[i, :keep], y[i, :keep], yaw[i, :keep], slip[i, :keep]
+        else:  # the stored trajectory its next observation must be compared with
+            q = np.searchsorted(o_keys, keys[i])
+            s_out[r] = o_stamp[q]
+            x_out[r], y_out[r], yaw_out[r], slip_out[r] = o_x[q], o_y[q], o_yaw[q], o_slip[q]
+        i += 1
+    return k_out, p_out, s_out, x_out, y_out, yaw_out, slip_out
+
+
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the output-table kernel on a one-pair table."""
+    """Compile (or load from the cache) the state, finite-row and output-table kernels on one agent."""
+    _finite_rows(Trajectories.empty(np.zeros(3)))
+    h, u4, no = np.zeros((1, history.HISTORY_LEN)), np.zeros(1, np.uint32), np.zeros(1, np.bool_)
+    _join_histories(u4, h, h, h, u4, np.zeros(1), np.zeros(1), 0.0, h.copy(), h.copy(), h.copy(), np.zeros(1, np.int64),
+                    no.copy())
+    _merge_agents(u4, np.zeros(1), h, h, h, no, u4, 0.0, h, h, h)
+    k8, one = np.zeros(1, np.uint64), np.ones(1)
+    _keep_pairs(k8, one, one, h, h, h, h, u4, k8, one, no, 0.0, h, h, h, h)
     z, u4 = np.zeros((1, 3)), np.zeros(1, np.uint32)
     for regular in (False, True):
         _fill_table(np.empty(2, PREDICTION_DTYPE), u4, u4, np.zeros(1, np.uint8), np.ones(1), np.ones(2),
@@ -161,10 +282,16 @@ def warm() -> float:
     if _WARMED is not None:
         return 0.0
     t0 = time.perf_counter()
-    from flash_ros.profiles import features
+    from flash_ros.map import goals, roadmap
+    from flash_ros.profiles import experts, features
+    gates.warm_kernels()
+    roadmap.warm_kernels()
+    goals.warm_kernels()
     history.warm_kernels()
+    inference.warm_kernels()
     trajectory.warm_kernels()
     features.warm_kernels()
+    experts.warm_kernels()
     warm_kernels()
     _WARMED = time.perf_counter() - t0
     return _WARMED
@@ -310,29 +437,28 @@ class Predictor:
         #: the admitted rows of the last frame (sorted by id, yaw wrapped)
         self.last_objects = objs
         self._forget(stamp)
-        self._fresh_tracks(objs, stamp)
         agents = self._observe(objs, stamp)
         #: AgentState of the last frame (sorted by id): the start state every prediction began from; the node's
         #: typed output reports its speed, accel and lane
         self.last_agents = agents
         t_data = time.perf_counter()
 
-        goal_agent, goal_id, goal_type, traj, t_goals, t_prof = self._trajectories(agents)
+        goal_agent, goal_id, goal_type, traj, finite, t_goals, t_prof = self._trajectories(agents)
 
         keys = inference.pair_keys(agents.id[goal_agent], goal_id)
         if keys.size > 1 and (keys[1:] < keys[:-1]).any():  # already in key order unless off-map fallbacks
             order = np.argsort(keys, kind='stable')
             keys, goal_agent, goal_id, goal_type = keys[order], goal_agent[order], goal_id[order], goal_type[order]
-            traj = traj.take(order)
+            traj, finite = traj.take(order), finite[order]
         if keys.size > 1 and (keys[1:] == keys[:-1]).any():
             keep = np.r_[True, keys[1:] != keys[:-1]]  # a duplicated goal id: keep the first
             keys, goal_agent, goal_id, goal_type = keys[keep], goal_agent[keep], goal_id[keep], goal_type[keep]
-            traj = traj.take(keep)
+            traj, finite = traj.take(keep), finite[keep]
         # the bias: the paper's |lateral acceleration|, or (default) what a goal demands beyond following the road
         lat = traj.max_abs_lat_acc if self.cfg.trajectory.paper_exact else traj.max_excess_lat_acc
         prob, renew = self._infer(keys, goal_agent, agents, stamp, lat)
         keys, goal_agent, goal_id, goal_type, prob, renew, traj = self._guard(
-            agents, keys, goal_agent, goal_id, goal_type, prob, renew, traj)
+            agents, keys, goal_agent, goal_id, goal_type, prob, renew, traj, finite)
         table = self._table(agents, goal_agent, goal_id, goal_type, prob, traj)
         self._remember(keys, prob, traj, renew, stamp, agents)
         self._stamp = stamp
@@ -347,36 +473,38 @@ class Predictor:
         return Predictions(stamp=stamp, table=table, frame_id=frame.frame_id, timings_ms=timings)
 
     # ------------------------------------------------------------------ parts
-    def _fresh_tracks(self, objs: np.ndarray, stamp: float) -> None:
-        """Forget the state of every id whose admitted row cannot continue its history (gates.implausible_motion):
-        the row then starts a fresh track, as a new agent would."""
+    def _fresh_tracks(self, ids: np.ndarray, x: np.ndarray, y: np.ndarray, stamp: float):
+        """The frame's histories joined to the stored ones (`_join_histories`), with every id whose admitted row
+        cannot continue its history (gates.implausible_motion) started afresh, as a new agent would be (its pairs
+        are forgotten). Returns (ht, hx, hy (n, HISTORY_LEN), src (n,) row in `_agents` of an id that continues
+        its track or -1, in_frame (len(_agents),) bool: the stored agent is in the frame, the histories'
+        `fit_acceleration` or None)."""
         a = self._agents
-        ids = objs['id']
+        n, k = ids.size, history.HISTORY_LEN
+        ht, hx, hy = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
+        src = np.empty(n, np.int64)
+        in_frame = np.zeros(len(a.ids), np.bool_)
         self.last_gates['fresh_jump'] = self.last_gates['fresh_accel'] = 0
-        if not len(a.ids) or not ids.size:
-            return
-        pos = np.minimum(np.searchsorted(a.ids, ids), len(a.ids) - 1)
-        seen = np.flatnonzero(a.ids[pos] == ids)
-        if not seen.size:
-            return
-        src = pos[seen]
-        x = objs['x'][seen].astype(np.float64) - self._origin[0]
-        y = objs['y'][seen].astype(np.float64) - self._origin[1]
-        # the history the row would join (the oldest sample leaves; a repeated stamp replaces the newest)
-        ht, hx, hy = a.ht[src], a.hx[src], a.hy[src]
-        same = (ht[:, -1] == stamp)[:, None]
-        jt, jx, jy = (np.where(same, h, np.roll(h, -1, axis=1)) for h in (ht, hx, hy))
-        jt[:, -1], jx[:, -1], jy[:, -1] = stamp, x, y
-        ax, ay, n_used = history.fit_acceleration(jt, jx, jy, stamp, history.ACCEL_SPAN)
+        if _join_histories(a.ids, a.ht, a.hx, a.hy, ids, x, y, stamp, ht, hx, hy, src, in_frame) == 0:
+            return ht, hx, hy, src, in_frame, None
+        seen = np.flatnonzero(src >= 0)
+        # the fit of the history each row would join (the oldest sample leaves; a repeated stamp replaces the newest)
+        fit = history.fit_acceleration(ht, hx, hy, stamp, history.ACCEL_SPAN)
+        ax, ay, n_used = (v[seen] for v in fit)
         fitted = np.where(n_used >= history.MIN_FIT_POINTS, np.hypot(ax, ay), 0.0)
-        jump, accel = gates.implausible_motion(ht, hx, hy, stamp, x, y, self.cfg.gates, fitted)
-        self.last_gates['fresh_jump'] = int(jump.sum())
-        self.last_gates['fresh_accel'] = int(accel.sum())
-        fresh = jump | accel
-        if fresh.any():
-            gone = a.ids[src[fresh]]
-            self._agents = a.take(~np.isin(a.ids, gone))
+        old = src[seen]
+        jump, accel = gates.implausible_motion(a.ht[old], a.hx[old], a.hy[old], stamp, x[seen], y[seen],
+                                               self.cfg.gates, fitted)
+        n_jump, n_accel = int(np.count_nonzero(jump)), int(np.count_nonzero(accel))
+        self.last_gates['fresh_jump'], self.last_gates['fresh_accel'] = n_jump, n_accel
+        if n_jump or n_accel:
+            rows = seen[jump | accel]
+            ht[rows, :-1] = hx[rows, :-1] = hy[rows, :-1] = np.nan
+            src[rows] = -1
+            gone = ids[rows]
             self._pairs = self._pairs.take(~np.isin(inference.key_agent(self._pairs.keys), gone))
+            fit = None  # the fresh rows' fit changes
+        return ht, hx, hy, src, in_frame, fit
 
     def _forget(self, stamp: float) -> None:
         """Drop agents unseen for longer than drop_after, with their pairs."""
@@ -388,31 +516,17 @@ class Predictor:
             self._pairs = self._pairs.take(~gone)
 
     def _observe(self, objs: np.ndarray, stamp: float) -> AgentState:
-        """Append the frame to the histories and build the AgentState of its objects."""
+        """Append the frame to the histories (fresh tracks started, `_fresh_tracks`) and build the AgentState of
+        its objects (sorted by id, as `gates.admit` returns them)."""
         ids = objs['id'].astype(np.uint32)
         n = ids.size
-        a = self._agents
-        pos = np.minimum(np.searchsorted(a.ids, ids), max(len(a.ids) - 1, 0))
-        seen = (a.ids[pos] == ids) if len(a.ids) else np.zeros(n, bool)
-        k = history.HISTORY_LEN
-        ht, hx, hy = (np.full((n, k), np.nan) for _ in range(3))
-        if seen.any():
-            src = pos[seen]
-            # a repeated stamp replaces the agent's last sample instead of adding a second one at the same time
-            same = a.ht[src, -1] == stamp
-            cols = np.where(same[:, None], np.arange(k - 1)[None, :], np.arange(1, k)[None, :])
-            rows = src[:, None]
-            ht[seen, :-1], hx[seen, :-1], hy[seen, :-1] = a.ht[rows, cols], a.hx[rows, cols], a.hy[rows, cols]
-        x = objs['x'].astype(np.float64) - self._origin[0]  # to the map's local frame
-        y = objs['y'].astype(np.float64) - self._origin[1]
-        ht[:, -1], hx[:, -1], hy[:, -1] = stamp, x, y
-        state = history.kinematics(ht, hx, hy, stamp, objs['vx'], objs['vy'], objs['yaw'])
-        # the new agent table: this frame's agents plus the unseen ones not yet dropped
-        others = ~np.isin(a.ids, ids)
-        merged = _Agents(np.concatenate([ids, a.ids[others]]), np.concatenate([np.full(n, stamp), a.last_seen[others]]),
-                         np.concatenate([ht, a.ht[others]]), np.concatenate([hx, a.hx[others]]),
-                         np.concatenate([hy, a.hy[others]]))
-        self._agents = merged.take(np.argsort(merged.ids, kind='stable'))
+        x = objs['x'] - self._origin[0]  # to the map's local frame (float64)
+        y = objs['y'] - self._origin[1]
+        ht, hx, hy, src, in_frame, fit = self._fresh_tracks(ids, x, y, stamp)
+        state = history.kinematics(ht, hx, hy, stamp, objs['vx'], objs['vy'], objs['yaw'], fit=fit)
+        # the new agent table: this frame's agents plus the unseen ones not yet dropped, merged in id order
+        self._agents = _Agents(*_merge_agents(self._agents.ids, self._agents.last_seen, self._agents.ht,
+                                              self._agents.hx, self._agents.hy, in_frame, ids, stamp, ht, hx, hy))
         if self.roadmap is not None and self.cfg.method == 'flash' and n:
             lane = np.asarray(self.roadmap.lane_at(x, y, state.yaw, speed=state.speed), dtype=np.int64)
             # moving vehicles on the map area whose heading fits no lane (wrong way, or a lane we lack)
@@ -433,13 +547,14 @@ class Predictor:
         return straight_rollout(agents, mean, var, self.cfg.trajectory)
 
     def _trajectories(self, agents: AgentState):
-        """(goal agent index, goal id, goal type, Trajectories, goal time, profile time) of all pairs."""
+        """(goal agent index, goal id, goal type, Trajectories, finite rows (_finite_rows), goal time, profile time)
+        of all pairs."""
         n = len(agents)
         if self.cfg.method != 'flash' or n == 0:
             self.last_fallback = 0
             traj = self._baseline(agents) if n else Trajectories.empty(self._t)
             return (np.arange(n), np.full(n, CV_GOAL_ID, np.uint32), np.full(n, GoalType.FOLLOW_LANE, np.uint8),
-                    traj, 0.0, 0.0)
+                    traj, _finite_rows(traj), 0.0, 0.0)
         from flash_ros.map import goals
         from flash_ros.profiles import features
         tg = time.perf_counter()
@@ -460,16 +575,19 @@ class Predictor:
         if not finite.all():  # guard: a non-finite trajectory is dropped here, so it reaches neither output nor state
             self.last_dropped += int((~finite).sum())
             traj, g_agent, g_id, g_type = traj.take(finite), g_agent[finite], g_id[finite], g_type[finite]
+            finite = finite[finite]
         off = np.ones(n, bool)
         off[g_agent] = False
         self.last_fallback = int(off.sum())
         if off.any():
             idx = np.flatnonzero(off)
-            traj = Trajectories.concatenate([traj, self._baseline(agents.take(idx))])
+            cv = self._baseline(agents.take(idx))
+            traj = Trajectories.concatenate([traj, cv])
+            finite = np.concatenate([finite, _finite_rows(cv)])
             g_agent = np.concatenate([g_agent, idx])
             g_id = np.concatenate([g_id, np.full(idx.size, CV_GOAL_ID, np.uint32)])
             g_type = np.concatenate([g_type, np.full(idx.size, GoalType.FOLLOW_LANE, np.uint8)])
-        return g_agent, g_id, g_type, traj, t_goals, t_prof
+        return g_agent, g_id, g_type, traj, finite, t_goals, t_prof
 
     def _infer(self, keys: np.ndarray, goal_agent: np.ndarray, agents: AgentState, stamp: float,
                max_lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -482,50 +600,26 @@ class Predictor:
         starts, counts = inference.segments(keys)
         prev = self._pairs
         prior, prev_idx = inference.carry_over(prev.keys, prev.prob, keys, starts, counts)
-        matched = prev_idx >= 0
-        safe = np.where(matched, prev_idx, 0)
-        elapsed = np.where(matched, stamp - (prev.stamp[safe] if prev.keys.size else 0.0), 0.0)
-        has_lik = matched & (elapsed > 1e-9)  # a repeated stamp carries no new evidence
-        loglik = np.zeros(keys.size)
-        if has_lik.any():
-            rows = np.flatnonzero(has_lik)
-            src = prev_idx[rows]
-            f = np.minimum(elapsed[rows] / self.cfg.trajectory.dt, self._keep - 1)
-            i0 = np.minimum(np.floor(f).astype(np.int64), self._keep - 2)
-            w = f - i0
-            w0 = 1.0 - w
-            c0 = src * self._keep + i0  # flat index of (src, i0) in the C-ordered (k, keep) arrays
-            c1 = c0 + 1
-
-            def at(arr):
-                flat = arr.reshape(-1)
-                return w0 * flat[c0] + w * flat[c1]
-
-            def course(col):  # the course at the stored columns only (the arctan of every kept step is costly)
-                return prev.yaw.reshape(-1)[col] + np.arctan(prev.tan_slip.reshape(-1)[col])
-
-            course_at = w0 * course(c0) + w * course(c1)
-            ag = goal_agent[rows]
-            loglik[rows] = inference.log_likelihood(at(prev.x), at(prev.y), course_at,
-                                                    agents.x[ag], agents.y[ag], agents.yaw[ag], self.cfg.inference)
-        bad = has_lik & ~np.isfinite(loglik)  # guard: no evidence from this pair this step (inference.update)
-        self.last_dropped += int(bad.sum())
-        has_lik &= ~bad
-        # the bias weighs every pair of an agent with new evidence, and of an agent with no goal from t-1 (its
-        # first observation, or none of its goals survived); a repeated stamp adds nothing
-        scored_agent = np.repeat(np.add.reduceat(has_lik.astype(np.int64), starts) > 0, counts)
-        fresh_agent = np.repeat(np.add.reduceat(matched.astype(np.int64), starts) == 0, counts)
+        # the evidence; the bias weighs every pair of an agent with new evidence, and of an agent with no goal from
+        # t-1 (its first observation, or none of its goals survived); a repeated stamp adds nothing
+        loglik, has_lik, biased, n_bad = inference.score_pairs(
+            prev_idx, prev.stamp, prev.x, prev.y, prev.yaw, prev.tan_slip, stamp, self.cfg.trajectory.dt,
+            np.asarray(goal_agent, np.int64), agents.x, agents.y, agents.yaw, starts, counts, self.cfg.inference)
+        self.last_dropped += n_bad
         post = inference.update(prior, loglik, has_lik, starts, counts, self.cfg.inference,
-                                bias=inference.log_bias(max_lat, self.cfg.inference), biased=scored_agent | fresh_agent)
+                                bias=inference.log_bias(max_lat, self.cfg.inference), biased=biased)
         # renew the stored trajectory of new pairs and of every pair of an agent that was scored (an agent seen
-        # twice at the same stamp keeps the trajectories its next observation must be compared with)
-        return post, ~matched | scored_agent
+        # twice at the same stamp keeps the trajectories its next observation must be compared with); the pairs
+        # of an agent with no goal from t-1 are all new
+        return post, (prev_idx < 0) | biased
 
-    def _guard(self, agents: AgentState, keys, goal_agent, goal_id, goal_type, prob, renew, traj: Trajectories):
+    def _guard(self, agents: AgentState, keys, goal_agent, goal_id, goal_type, prob, renew, traj: Trajectories,
+               finite: np.ndarray):
         """The output guard: a pair with any non-finite number (trajectory or posterior) is dropped and counted
         (`last_dropped`); an agent left with no pair gets the CV fallback with probability 1 (`last_guarded`; its
-        CV mode marks it as off the map in the typed output), or, if even that is not finite, no prediction."""
-        ok = _finite_rows(traj) & np.isfinite(prob)
+        CV mode marks it as off the map in the typed output), or, if even that is not finite, no prediction.
+        `finite`: _finite_rows(traj), known from `_trajectories`."""
+        ok = finite & np.isfinite(prob)
         self.last_guarded = 0
         if ok.all():
             return keys, goal_agent, goal_id, goal_type, prob, renew, traj
@@ -570,25 +664,12 @@ class Predictor:
 
     def _remember(self, keys, prob, traj: Trajectories, renew: np.ndarray, stamp: float, agents: AgentState) -> None:
         """Keep this frame's pairs (with the new trajectory where `renew`, else the stored one), and the pairs
-        of agents unseen this frame that are not dropped yet."""
-        keep = self._keep
-        new = _Pairs(keys, prob, np.full(keys.size, stamp), *(np.ascontiguousarray(getattr(traj, k)[:, :keep])
-                                                              for k in ('x', 'y', 'yaw', 'tan_slip')))
+        of agents unseen this frame that are not dropped yet, in key order (compiled: `_keep_pairs`)."""
         old = self._pairs
-        if not renew.all():
-            pos = np.searchsorted(old.keys, keys[~renew])  # these keys are all in old (matched pairs)
-            rows = np.flatnonzero(~renew)
-            for k in _Pairs.FIELDS[2:]:
-                getattr(new, k)[rows] = getattr(old, k)[pos]
-        # pairs of agents not in this frame (the frame's ids are sorted by `gates.admit`: a searchsorted test)
-        if old.keys.size:
-            old_agent = inference.key_agent(old.keys)
-            ids = agents.id
-            if ids.size > 1 and (ids[1:] < ids[:-1]).any():
-                seen = np.isin(old_agent, ids)
-            elif ids.size:
-                seen = ids[np.minimum(np.searchsorted(ids, old_agent), ids.size - 1)] == old_agent
-            else:
-                seen = np.zeros(old_agent.size, bool)
-            old = old.take(~seen)
-        self._pairs = _Pairs.merge(old, new) if old.keys.size else new
+        ids = np.ascontiguousarray(agents.id, np.uint32)
+        f64 = np.float64
+        self._pairs = _Pairs(*_keep_pairs(old.keys, old.prob, old.stamp, old.x, old.y, old.yaw, old.tan_slip, ids,
+                                          np.ascontiguousarray(keys, np.uint64), np.ascontiguousarray(prob, f64),
+                                          np.ascontiguousarray(renew, np.bool_), float(stamp),
+                                          *(np.ascontiguousarray(getattr(traj, k), f64)
+                                            for k in ('x', 'y', 'yaw', 'tan_slip'))))
