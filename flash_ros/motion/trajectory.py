@@ -315,16 +315,12 @@ def _rint_index(x, last):
     """int(clip(np.rint(x), 0, last)) for x >= 0 (round half to even); a non-finite x gives 0."""
     if not x < 1e18:  # NaN or inf (never from a finite rollout)
         return 0
-    j = int(x)
-    r = x - j
-    if r > 0.5 or (r == 0.5 and j % 2 == 1):
-        j += 1
-    return min(max(j, 0), last)
+    return min(max(int(np.rint(x)), 0), last)  # rint: the CPU's round-half-even, branch-free
 
 
 #: Pairs integrated together (step-major inside a block): enough independent chains for the CPU to overlap,
-#: few enough that the block's output rows stay in the L1/L2 cache between steps.
-_BLOCK = 16
+#: few enough that the block's output rows stay in the L1/L2 cache between steps (32: ~5% faster than 16 or 64).
+_BLOCK = 32
 
 
 @njit
@@ -476,20 +472,14 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
         yaw_sum = 0.0
         s_along = 0.0
         sp_prev = 0.0
-        for k in range(n):
+        for k in range(n):  # independent steps (vectorised)
             c, s = out[2, i, k], -out[5, i, k]  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
             tn = out[6, i, k]
             vk = v[i, k]
             out[0, i, k] = out[0, i, k] + l_r * c
             out[1, i, k] = out[1, i, k] + l_r * s
-            if k == 0:
-                out[2, i, k] = y0
-            else:  # heading increments summed in time order (np.cumsum's sums)
-                yaw_sum = yaw_sum + ds[i, k - 1] * out[6, i, k - 1] * iw
-                out[2, i, k] = yaw_sum + y0
             slip = lr_wb * tn
-            sp = np.sqrt(slip * slip + 1.0) * vk  # the centre moves faster than the rear axle in a turn
-            out[3, i, k] = sp
+            out[3, i, k] = np.sqrt(slip * slip + 1.0) * vk  # the centre moves faster than the rear axle in a turn
             out[5, i, k] = vk * vk * tn * iw
             out[7, i, k] = slip
             c2 = c * c
@@ -498,15 +488,21 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
             out[8, i, k] = c2 * vl + s2 * vt
             out[9, i, k] = c * s * (vl - vt)
             out[10, i, k] = s2 * vl + c2 * vt
-            # the road's own lateral demand v^2 kappa(s) at the distance travelled (paths start at the agent)
-            if with_road:
+        # the running sums: heading increments in time order (np.cumsum's sums) and the road's own lateral
+        # demand v^2 kappa(s) at the distance travelled (paths start at the agent)
+        out[2, i, 0] = y0
+        for k in range(1, n):
+            yaw_sum = yaw_sum + ds[i, k - 1] * out[6, i, k - 1] * iw
+            out[2, i, k] = yaw_sum + y0
+        if with_road:
+            for k in range(n):
+                sp = out[3, i, k]
                 if k > 0:
                     s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
-                idx = _rint_index(s_along * inv_h[i], last)
-                out[11, i, k] = sp * sp * kappa[i, idx]
-            else:
-                out[11, i, k] = 0.0
-            sp_prev = sp
+                out[11, i, k] = sp * sp * kappa[i, _rint_index(s_along * inv_h[i], last)]
+                sp_prev = sp
+        else:
+            out[11, i] = 0.0
 
 
 def _covariance(c: np.ndarray, s: np.ndarray, var_lon: np.ndarray,
