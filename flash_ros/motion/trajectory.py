@@ -340,6 +340,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
     last_seg = float(path.shape[1] - 2)
     dj = max_jerk * dt
     half_dt = 0.5 * dt
+    o_x, o_y, o_c, o_s, o_t = out[0], out[1], out[2], out[5], out[6]  # the rear-axle states' rows
     v = out[3]  # rear-axle speed and acceleration, (m, T+1), turned into the outputs at the end
     a = out[4]
     ds = np.empty((m, n))
@@ -440,7 +441,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
                 cmd = kol_b[e, k] * wi / np.sqrt(wr * wr + wi * wi)  # tan(steer) = L k_steer sin(err) / l_d
                 td = _clip(cmd, lo_b[e], hi_b[e])
                 tan_d[i] = td
-                out[6, i, k] = td
+                o_t[i, k] = td
                 if k == n - 1:
                     continue
                 # bicycle step along the mid-step heading; u is minus the half-step angle, so the series gives
@@ -459,7 +460,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
                 ih = inv_h[i]
                 f[i] = f[i] + ((d * ih) * ih) * (mr * sr - mi * si)
                 qr[i], qi[i], hcr[i], hci[i] = q_r, q_i, c_r, c_i
-                out[0, i, k + 1], out[1, i, k + 1], out[2, i, k + 1], out[5, i, k + 1] = q_r, q_i, c_r, c_i
+                o_x[i, k + 1], o_y[i, k + 1], o_c[i, k + 1], o_s[i, k + 1] = q_r, q_i, c_r, c_i
     # centre, heading, speeds, lateral terms and covariance from the rear-axle states
     n_k = kappa.shape[1]
     last = n_k - 1
@@ -489,20 +490,21 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
             out[9, i, k] = c * s * (vl - vt)
             out[10, i, k] = s2 * vl + c2 * vt
         # the running sums: heading increments in time order (np.cumsum's sums) and the road's own lateral
-        # demand v^2 kappa(s) at the distance travelled (paths start at the agent)
+        # demand v^2 kappa(s) at the distance travelled (paths start at the agent; one loop, the chains overlap)
         out[2, i, 0] = y0
+        if with_road:
+            out[11, i, 0] = out[3, i, 0] * out[3, i, 0] * kappa[i, 0]
+        else:
+            out[11, i] = 0.0
+        sp_prev = out[3, i, 0]
         for k in range(1, n):
             yaw_sum = yaw_sum + ds[i, k - 1] * out[6, i, k - 1] * iw
             out[2, i, k] = yaw_sum + y0
-        if with_road:
-            for k in range(n):
+            if with_road:
                 sp = out[3, i, k]
-                if k > 0:
-                    s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
+                s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
                 out[11, i, k] = sp * sp * kappa[i, _rint_index(s_along * inv_h[i], last)]
                 sp_prev = sp
-        else:
-            out[11, i] = 0.0
 
 
 def _covariance(c: np.ndarray, s: np.ndarray, var_lon: np.ndarray,
