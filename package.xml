@@ -8,8 +8,8 @@
   <license>Apache-2.0</license>
 
   <!-- rosdep keys only (ROS packages, rosdistro's python.yaml); the pip-only dependencies (rosbags,
-       mcap, mcap-ros2-support, pyxodr, lanelet2, numba: Noble's python3-numba 0.58 is older than the
-       kernels need) are listed with their pins in requirements.txt. torch is not a
+       mcap, mcap-ros2-support, pyxodr, lanelet2, numba: tested at 0.68.1, Noble's apt numba not
+       tried) are listed with their pins in requirements.txt. torch is not a
        run dependency: the node runs the experts in numpy and numba; only `train` imports torch (pip). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>flash_msgs</exec_depend>
