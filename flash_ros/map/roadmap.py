@@ -125,10 +125,6 @@ def _simplify(points: np.ndarray, width: np.ndarray, tol: float = 0.01, wtol: fl
     return np.flatnonzero(keep)
 
 
-def _wrap(a):
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 @njit(inline='always')
 def _cell(px, py, g0x, g0y, gnx, gny, n_cells):
     """Grid cell of a point; the last (sentinel) row outside the grid or for a NaN point."""

@@ -39,12 +39,6 @@ MEAN_SPEED_MIN_SPAN = 0.3
 _AGE_SLACK = 0.05
 
 
-def _column(now) -> np.ndarray | float:
-    """`now` as a scalar or an (n, 1) column (training passes one time per row)."""
-    now = np.asarray(now, np.float64)
-    return now[:, None] if now.ndim == 1 else now
-
-
 @dataclass
 class StartState:
     """Kinematic start state of n agents (float64)."""

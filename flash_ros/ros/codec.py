@@ -356,7 +356,7 @@ def decode_predictions(data: bytes | memoryview, *, stats: dict | None = None,
 # --------------------------------------------------------------------------- markers
 
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-LINE_STRIP, DELETEALL = 4, 3
+LINE_STRIP = 4
 
 
 def _marker(stamp: float, frame_id: str, ns: str, mid: int, xy: np.ndarray, color, width: float,
@@ -372,12 +372,6 @@ def _marker(stamp: float, frame_id: str, ns: str, mid: int, xy: np.ndarray, colo
         texture=CompressedImage(header=header(0.0, ''), format='', data=np.zeros(0, np.uint8)),
         uv_coordinates=[], text='', mesh_resource='',
         mesh_file=MeshFile(filename='', data=np.zeros(0, np.uint8)), mesh_use_embedded_materials=False)
-
-
-def _delete_all(stamp: float, frame_id: str, ns: str):
-    m = _marker(stamp, frame_id, ns, 0, np.zeros((0, 2)), (0.0, 0.0, 0.0, 0.0), 0.0)
-    m.action = DELETEALL
-    return m
 
 
 def encode_markers(pred: Predictions, ns: str | None = None, lifetime: float | None = None) -> bytes:
@@ -401,17 +395,7 @@ def map_markers_msg(roadmap, stamp: float = 0.0, frame_id: str = MAP_FRAME, ns: 
     return MarkerArray(markers=markers)
 
 
-def decode_marker_lines(data: bytes | memoryview) -> list[tuple[str, int, np.ndarray]]:
-    """MarkerArray CDR -> [(ns, id, points (k,2))], for tests and tools."""
-    msg = deserialize(data, MARKER_ARRAY, 'markers')
-    return [(m.ns, m.id, np.array([[p.x, p.y] for p in m.points]).reshape(-1, 2)) for m in msg.markers]
-
-
 # --------------------------------------------------------------------------- small messages
-
-def string_msg(text: str):
-    return String(data=text)
-
 
 def encode_string(text: str) -> bytes:
     return serialize(String(data=text), STRING)
