@@ -19,7 +19,6 @@ import json
 import os
 import platform
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -30,6 +29,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import installed_node  # noqa: E402  (benchmarks/)
 
 from flash_ros.data.ngsim import frames as ngsim_frames  # noqa: E402
 from flash_ros.data.ngsim import read_ngsim  # noqa: E402
@@ -42,18 +43,6 @@ OBJECTS = '/predictor/output/objects'
 PROCESSING = '/predictor/debug/processing_time_ms'
 COUNTERS = '/predictor/debug/counters'
 SCENE = ROOT.parent / 'shared' / 'ngsim' / 'i80' / 'i80_0400-0415_scene_200veh_10s.csv.gz'
-
-
-def status_mb(pid: int, key: str) -> float:
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith(key + ':'):
-            return int(line.split()[1]) / 1024.0
-    raise RuntimeError(f'no {key}')
-
-
-def cpu_s(pid: int) -> float:
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')  # utime + stime
 
 
 def big_frame(frame: Frame, n: int, stamp: float) -> Frame:
@@ -75,7 +64,6 @@ def main() -> int:
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
     log_dir = Path(tempfile.mkdtemp(prefix='bench_hostile_'))
     os.environ.setdefault('ROS_LOG_DIR', str(log_dir))
-    from ament_index_python.packages import get_package_prefix
 
     real = list(ngsim_frames(read_ngsim(SCENE, site='i80').rows))
     clean = real[:2 * args.clean]
@@ -83,19 +71,10 @@ def main() -> int:
     frames = clean[:args.clean] + [big_frame(clean[args.clean], args.objects, t_big)] + clean[args.clean:]
     raws = [codec.encode_objects(f) for f in frames]
 
-    prefix = Path(get_package_prefix('flash_ros'))
-    log = log_dir / 'predictor.log'
-    cmd = [str(prefix / 'lib' / 'flash_ros' / 'predictor'), '--ros-args', '--params-file',
-           str(prefix / 'share' / 'flash_ros' / 'config' / 'predictor.yaml'), '-p', 'site:=i80',
-           '-p', 'input_queue:=all', '-p', 'publish_markers:=false']
+    params = ['site:=i80', 'input_queue:=all', 'publish_markers:=false']
     if args.max_objects:
-        cmd += ['-p', f'gates.max_objects:={args.max_objects}']
-    proc = subprocess.Popen(cmd, stdout=open(log, 'wb'), stderr=subprocess.STDOUT)  # noqa: SIM115
-    end = time.monotonic() + 120
-    while 'ready:' not in log.read_text(errors='replace'):
-        if proc.poll() is not None or time.monotonic() > end:
-            raise SystemExit(f'predictor did not start:\n{log.read_text(errors="replace")}')
-        time.sleep(0.05)
+        params.append(f'gates.max_objects:={args.max_objects}')
+    proc, _, _ = installed_node.start(log_dir, params)
 
     import rclpy
     from flash_msgs.msg import PredictedAgents
@@ -137,8 +116,9 @@ def main() -> int:
         for k, raw in enumerate(raws):
             is_big = k == args.clean
             if is_big:
-                hwm_before, rss_before, cpu_before = status_mb(proc.pid, 'VmHWM'), status_mb(proc.pid, 'VmRSS'), \
-                    cpu_s(proc.pid)
+                hwm_before = installed_node.status_mb(proc.pid, 'VmHWM')
+                rss_before = installed_node.status_mb(proc.pid, 'VmRSS')
+                cpu_before = installed_node.cpu_s(proc.pid)
                 t0 = time.monotonic()
             pub.publish(raw)
             ok = answered.acquire(timeout=60.0) and last[0] == header_stamp(raw)
@@ -148,11 +128,11 @@ def main() -> int:
                 time.sleep(0.2)  # the processing-time message follows the answer
                 result['big_frame'] = {
                     'objects': args.objects, 'answered': bool(ok), 'round_trip_wall_s': round(wall, 3),
-                    'node_cpu_s': round(cpu_s(proc.pid) - cpu_before, 3),
+                    'node_cpu_s': round(installed_node.cpu_s(proc.pid) - cpu_before, 3),
                     'node_processing_ms': round(processing[-1], 1) if processing else None,
                     'peak_rss_before_mb': round(hwm_before, 1), 'rss_before_mb': round(rss_before, 1),
-                    'peak_rss_after_mb': round(status_mb(proc.pid, 'VmHWM'), 1),
-                    'rss_after_mb': round(status_mb(proc.pid, 'VmRSS'), 1)}
+                    'peak_rss_after_mb': round(installed_node.status_mb(proc.pid, 'VmHWM'), 1),
+                    'rss_after_mb': round(installed_node.status_mb(proc.pid, 'VmRSS'), 1)}
         time.sleep(0.3)
     finally:
         load_after = os.getloadavg()

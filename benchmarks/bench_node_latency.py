@@ -43,6 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if sys.argv[1:2] != ['--timed-node']:  # the timed node imports flash_ros from the install, as the node does
     sys.path.insert(0, str(ROOT))
 
+import installed_node  # noqa: E402  (benchmarks/)
+
 from flash_ros.frame import Frame  # noqa: E402
 from flash_ros.ros import bag as bagio  # noqa: E402
 from flash_ros.ros import codec  # noqa: E402
@@ -158,38 +160,16 @@ def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
     return out
 
 
-def _rss_mb(pid: int) -> float:
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) / 1024
-    return float('nan')
-
-
 def _start_node(log_dir: Path, site: str, qos_depth: int, method: str,
                 timers: Path | None = None, extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen, Path, float]:
     """The node process, its log, and the seconds from its start to its 'ready:' line."""
-    from ament_index_python.packages import get_package_prefix
-
-    prefix = Path(get_package_prefix('flash_ros'))
-    exe = prefix / 'lib' / 'flash_ros' / 'predictor'
-    params = prefix / 'share' / 'flash_ros' / 'config' / 'predictor.yaml'
-    log = log_dir / f'predictor-{len(list(log_dir.glob("predictor*.log")))}.log'
-    cmd = [str(exe), '--ros-args', '--params-file', str(params), '-p', f'site:={site}',
-           '-p', f'qos_depth:={qos_depth}', '-p', f'method:={method}', '-p', 'input_queue:=all']
-    for p in extra:
-        cmd += ['-p', p]
-    env = os.environ.copy()
-    if timers is not None:  # the same node code, through the timers of _timed_node
-        cmd[:1] = [sys.executable, str(Path(__file__).resolve()), '--timed-node']
-        env[TIMERS_ENV] = str(timers)
-    t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=open(log, 'wb'), stderr=subprocess.STDOUT, env=env)
-    end = t0 + 120
-    while 'ready:' not in log.read_text(errors='replace'):
-        if proc.poll() is not None or time.monotonic() > end:
-            raise SystemExit(f'predictor did not start:\n{log.read_text(errors="replace")}')
-        time.sleep(0.01)
-    return proc, log, time.monotonic() - t0
+    params = [f'site:={site}', f'qos_depth:={qos_depth}', f'method:={method}', 'input_queue:=all', *extra]
+    if timers is None:
+        return installed_node.start(log_dir, params)
+    # the same node code, through the timers of _timed_node
+    env = dict(os.environ, **{TIMERS_ENV: str(timers)})
+    return installed_node.start(log_dir, params, cmd=[sys.executable, str(Path(__file__).resolve()), '--timed-node'],
+                                env=env)
 
 
 def main() -> int:
@@ -257,7 +237,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     extra, topic = PATHS[path]
     extra = tuple(extra) + tuple(args.param)
     proc, log, startup_s = _start_node(log_dir, args.site, args.qos_depth, args.method, timers, extra)
-    rss_ready = _rss_mb(proc.pid)
+    rss_ready = installed_node.status_mb(proc.pid, default=float('nan'))
     load_before = os.getloadavg()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'bench_node_latency_{path}')
@@ -305,7 +285,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
             time.sleep(0.05)
     finally:
         load_after = os.getloadavg()
-        rss_end = _rss_mb(proc.pid) if proc.poll() is None else float('nan')
+        rss_end = installed_node.status_mb(proc.pid, default=float('nan')) if proc.poll() is None else float('nan')
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=10)
         executor.shutdown(timeout_sec=2)

@@ -18,7 +18,6 @@ import json
 import os
 import platform
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -30,6 +29,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import installed_node  # noqa: E402  (benchmarks/)
 
 from flash_ros.data.ngsim import frames as ngsim_frames  # noqa: E402
 from flash_ros.data.ngsim import read_ngsim  # noqa: E402
@@ -62,13 +63,6 @@ def traffic(replica: Path, minutes: float, agents: int) -> Iterator[bytes]:
     raise SystemExit(f'only {int(round(minutes * 600)) - left} frames of traffic in {replica}')
 
 
-def rss_mb(pid: int) -> float:
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) / 1024.0
-    raise RuntimeError('no VmRSS')
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--replica', type=Path, default=ROOT / 'data' / 'replica')
@@ -82,19 +76,7 @@ def main() -> int:
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
     log_dir = Path(tempfile.mkdtemp(prefix='bench_soak_'))
     os.environ.setdefault('ROS_LOG_DIR', str(log_dir))
-    from ament_index_python.packages import get_package_prefix
-
-    prefix = Path(get_package_prefix('flash_ros'))
-    log = log_dir / 'predictor.log'
-    cmd = [str(prefix / 'lib' / 'flash_ros' / 'predictor'), '--ros-args', '--params-file',
-           str(prefix / 'share' / 'flash_ros' / 'config' / 'predictor.yaml'), '-p', 'site:=us101',
-           '-p', 'input_queue:=all', '-p', 'publish_markers:=false']
-    proc = subprocess.Popen(cmd, stdout=open(log, 'wb'), stderr=subprocess.STDOUT)
-    end = time.monotonic() + 120
-    while 'ready:' not in log.read_text(errors='replace'):
-        if proc.poll() is not None or time.monotonic() > end:
-            raise SystemExit(f'predictor did not start:\n{log.read_text(errors="replace")}')
-        time.sleep(0.05)
+    proc, _, _ = installed_node.start(log_dir, ['site:=us101', 'input_queue:=all', 'publish_markers:=false'])
 
     import rclpy
     from flash_msgs.msg import PredictedAgents
@@ -126,7 +108,7 @@ def main() -> int:
         time.sleep(0.02)
     time.sleep(1.0)
     load_before = os.getloadavg()
-    samples: list[tuple[int, float, float]] = [(0, 0.0, rss_mb(proc.pid))]  # (frame, wall s, RSS MB)
+    samples: list[tuple[int, float, float]] = [(0, 0.0, installed_node.status_mb(proc.pid))]  # (frame, wall s, RSS MB)
     sent = n_answered = 0
     lost = []
     t0 = time.monotonic()
@@ -139,7 +121,7 @@ def main() -> int:
             else:
                 lost.append(sent)
             if sent % 600 == 0:
-                samples.append((sent, time.monotonic() - t0, rss_mb(proc.pid)))
+                samples.append((sent, time.monotonic() - t0, installed_node.status_mb(proc.pid)))
     finally:
         wall = time.monotonic() - t0
         load_after = os.getloadavg()
