@@ -37,7 +37,6 @@ FRESH_REASONS = ('fresh_jump', 'fresh_accel')
 #: Without a map: |x|, |y| (local frame) beyond this are rejected [m] (beyond any UTM coordinate; keeps
 #: every later product of positions far from float64 overflow).
 NO_MAP_EXTENT = 1.0e7
-_FLOATS = ('x', 'y', 'z', 'yaw', 'vx', 'vy', 'length', 'width')
 #: Row code of `_row_reasons` for an admitted row (one past the last index of REASONS).
 _ADMITTED = len(REASONS)
 #: known[c]: class code c (uint8) is an `ObjectClass` value.

@@ -91,8 +91,6 @@ class _Agents:
         return _Agents(self.ids[index], self.last_seen[index], self.ht[index], self.hx[index], self.hy[index])
 
 
-
-
 def _finite_rows(traj: Trajectories) -> np.ndarray:
     """(m,) bool: every published and stored value of the pair's trajectory is finite (compiled, one pass)."""
     ok = np.empty(len(traj), np.bool_)
