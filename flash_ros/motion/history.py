@@ -9,7 +9,7 @@ Decisions (docs/core.md, "Start state"):
 - What the wire lacks is derived causally from the last HISTORY_LEN samples: the longitudinal
   acceleration from a least-squares quadratic over the last ACCEL_SPAN seconds of positions,
   and the mean speeds over the last 0.5, 1 and 2 s (`mean_speeds`). ACCEL_SPAN was chosen on
-  the real US-101 validation vehicles (`benchmarks/select_start_state.py`).
+  the real US-101 validation vehicles (`benchmarks/select_on_validation.py`, stage `start`).
 - Training builds the same (n, HISTORY_LEN) windows from its rows and calls `kinematics`, so
   train and serve share every number (tested on one track through the predictor).
 All fits use the actual sample times, so jitter, dropped frames and repeated stamps are handled

@@ -1,0 +1,299 @@
+"""Every trained or tuned setting of Flash, chosen on validation data alone.
+
+    .venv/bin/python benchmarks/select_on_validation.py [--stages start weight decisions trend search calibrate]
+        [--out out/selection] [--redo] [--search-trials 20]
+
+Validation data: the validation vehicles (protocol split `val`) of the real US-101 subset, and the
+validation split of the six simulated replica files. No test split, no real I-80 scene and no ego
+scene is read here: they are scored once, afterwards, by `benchmarks/eval_real.py`.
+
+Stages, in this order (each one takes the choices of the stages before it); each writes
+<out>/<stage>.json and is reused from there unless --redo:
+
+1. `start`: the causal start-state estimators: `data.kinematics.YAW_FRAMES` (scored by CV's RMSE,
+   which reads nothing but the converter's velocity) and `motion.history.ACCEL_SPAN` (by DA's RMSE,
+   which reads nothing but that acceleration); US-101 val vehicles, each alone, stride 10.
+2. `weight`: `train --real-weight`: the context-free expert trained alone per weight (shipped
+   settings), scored on the US-101 val vehicles (alone) and the replica's 0-front val samples.
+3. `decisions`: the three decisions of the context-free expert (docs/profiles.md): every one of the
+   2^3 combinations a full `train`, scored at the expert level.
+4. `trend`: the stream-trend input (benchmarks/select_stream_trend.py), with and without decision 2.
+5. `search`: `train --search N` with the data settings chosen above: each expert takes its trial
+   by validation NLL; the table lists every trial's settings, validation NLL and RMSE.
+6. `calibrate`: the per-horizon covariance scale of the chosen model on the US-101 val vehicles.
+
+Objective of stages 2-4: J = the mean over 1-5 s of RMSE / CV's RMSE (distance along the path,
+same samples) on the real US-101 val vehicles, each alone: the only real traffic with a validation
+split. The replica's figure is printed beside it; a choice within 0.002 of the best J goes to the
+setting with fewer departures from the plain training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flash_ros.data import kinematics, protocol  # noqa: E402
+from flash_ros.data.ngsim import read_ngsim  # noqa: E402
+from flash_ros.learning.samples import Samples, build_samples, load_sources  # noqa: E402
+from flash_ros.map.roadmap import RoadMap  # noqa: E402
+from flash_ros.motion import history  # noqa: E402
+from flash_ros.profiles.layout import HORIZONS  # noqa: E402
+
+US101 = ROOT.parent / 'shared' / 'ngsim' / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
+REPLICA = ROOT / 'data' / 'replica'
+CACHE = ROOT / 'data' / 'profiles'
+STAGES = ('start', 'weight', 'decisions', 'trend', 'search', 'calibrate')
+#: Ties: a J within this of the best goes to the setting with fewer departures.
+TIE = 0.002
+YAW_FRAMES = (3, 5, 10, 15, 20)
+#: 2.0 s is the longest span the history holds (motion.history.HISTORY_LEN).
+ACCEL_SPANS = (0.5, 1.0, 1.5, 2.0)
+REAL_WEIGHTS = (1, 3, 10, 30, 100, 300)
+#: The three decisions, as train options that undo them (docs/profiles.md, "Decisions").
+DECISIONS = {'speed_level': '--speed-level', 'stream_mean': '--keep-stream-mean', 'raw_only': '--smooth-frames'}
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------- validation sets
+
+def us101_val_alone(stride: int = 10) -> Samples:
+    """Follow-lane samples of the real US-101 subset's validation vehicles, each built with no other vehicle."""
+    rows = read_ngsim(US101, site='us101').rows
+    split = protocol.row_split_code(rows)
+    roadmap = RoadMap.for_site('us101')
+    parts = []
+    for v in np.unique(rows['vehicle']):
+        m = rows['vehicle'] == v
+        parts.append(build_samples(rows[m], roadmap, 'us101', None, follow_stride=stride, change_stride=stride,
+                                   follow_only=True, split_labels=split[m]))
+    return Samples.concat(parts).of_split('val')
+
+
+def replica_val_0front() -> Samples:
+    """The replica's validation follow-lane samples with no front agent (the context-free expert's)."""
+    src = load_sources(REPLICA, None, CACHE, follow_stride=10, change_stride=5)
+    s = Samples.concat([x.of_split('val') for x in src.values()])
+    return s.take(~s.inputs.change & (s.inputs.n_front == 0))
+
+
+def ratios(mean: np.ndarray, s: Samples) -> np.ndarray:
+    """RMSE over CV's RMSE at 1..5 s on the samples."""
+    cv = s.inputs.speed[:, None] * HORIZONS
+    f, c = (np.sqrt(((m - s.dist) ** 2).mean(axis=0)) for m in (mean, cv))
+    return f / c
+
+
+def score_model(model_dir: Path, sets: dict[str, Samples]) -> dict[str, dict]:
+    """Expert-level scores of a model folder (samples routed to their experts, as eval_profiles)."""
+    from flash_ros.profiles.experts import ProfileModel, gaussian_nll
+    model = ProfileModel.load(model_dir)
+    out = {}
+    for name, s in sets.items():
+        mean, var = model.predict(s.inputs)
+        r = ratios(mean, s)
+        out[name] = {'samples': len(s), 'ratio': [round(float(v), 4) for v in r], 'J': round(float(r.mean()), 4),
+                     'mnll': round(float(gaussian_nll(s.dist, mean, var).mean()), 4)}
+    return out
+
+
+def choose(rows: list[dict], key: str = 'J') -> dict:
+    """The row of lowest `key`; within TIE of it, the one with the fewest departures (row['departures'])."""
+    best = min(r[key] for r in rows)
+    near = [r for r in rows if r[key] <= best + TIE]
+    return min(near, key=lambda r: (r.get('departures', 0), r[key]))
+
+
+def train(out: Path, flags: list[str], *, jobs: int = 2) -> dict:
+    """One `train` run into out (reused when it holds a model); returns its summary."""
+    summary = out / 'summary.json'
+    if summary.is_file() and (out / 'expert_19.npz').is_file():
+        return json.loads(summary.read_text())
+    cmd = [sys.executable, '-m', 'flash_ros.cli.train', '--replica', str(REPLICA), '--us101', str(US101),
+           '--out', str(out), '--jobs', str(jobs), *flags]
+    log('$ ' + ' '.join(cmd[1:]))
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    doc = json.loads(res.stdout)
+    doc['wall_seconds'] = round(time.perf_counter() - t0, 1)
+    summary.write_text(json.dumps(doc, indent=1))
+    return doc
+
+
+# --------------------------------------------------------------------------- stages
+
+def stage_start(args, chosen: dict) -> dict:
+    from flash_ros.evaluation import evaluator as E
+
+    def rmse(method: str) -> list[float]:
+        scenes = E.scenes_from_ngsim(US101, site='us101')
+        ev = E.evaluate_scenes(scenes, methods=(method,), mode='protocol', split='val', stride=10, isolate=True,
+                               jobs=args.jobs, progress=False)
+        return [round(float(v), 4) for v in ev.report()['methods'][method]['rmse']]
+
+    yaw0, span0 = kinematics.YAW_FRAMES, history.ACCEL_SPAN
+    yaw_rows, span_rows = [], []
+    try:
+        for k in YAW_FRAMES:
+            kinematics.YAW_FRAMES = k
+            yaw_rows.append({'yaw_frames': k, 'cv_rmse': rmse('cv')})
+            yaw_rows[-1]['J'] = round(float(np.mean(yaw_rows[-1]['cv_rmse'])), 4)
+            log(f'YAW_FRAMES {k}: CV RMSE {yaw_rows[-1]["cv_rmse"]}')
+        best_yaw = min(yaw_rows, key=lambda r: r['J'])['yaw_frames']
+        kinematics.YAW_FRAMES = best_yaw
+        for s in ACCEL_SPANS:
+            history.ACCEL_SPAN = s
+            span_rows.append({'accel_span': s, 'da_rmse': rmse('da')})
+            span_rows[-1]['J'] = round(float(np.mean(span_rows[-1]['da_rmse'])), 4)
+            log(f'ACCEL_SPAN {s}: DA RMSE {span_rows[-1]["da_rmse"]}')
+    finally:
+        kinematics.YAW_FRAMES, history.ACCEL_SPAN = yaw0, span0
+    best_span = min(span_rows, key=lambda r: r['J'])['accel_span']
+    return {'yaw_frames': yaw_rows, 'accel_span': span_rows,
+            'chosen': {'YAW_FRAMES': best_yaw, 'ACCEL_SPAN': best_span},
+            'in_code': {'YAW_FRAMES': yaw0, 'ACCEL_SPAN': span0}}
+
+
+def stage_weight(args, chosen: dict) -> dict:
+    import torch
+
+    from flash_ros.learning.training import TrainSettings, fit_expert
+    from flash_ros.profiles.experts import gaussian_nll
+    torch.set_num_threads(1)
+    src = load_sources(REPLICA, US101, CACHE, follow_stride=10, change_stride=5)
+    real = [s for k, s in src.items() if k.startswith('real')]
+    rep = [s for k, s in src.items() if k.startswith('replica')]
+
+    def follow(parts, split):
+        s = Samples.concat([x.of_split(split) for x in parts])
+        return s.take(~s.inputs.change)
+
+    r_train, p_train, p_val = follow(real, 'train'), follow(rep, 'train'), follow(rep, 'val')
+    sets = {'US-101 val, alone': us101_val_alone(), 'replica val, 0 front': p_val.take(p_val.inputs.n_front == 0)}
+    es_val = Samples.concat([p_val.take(np.arange(min(len(p_val), 20000))), follow(real, 'val')])
+    rows = []
+    for w in REAL_WEIGHTS:
+        tr = Samples.concat([p_train] + [r_train] * w)
+        e = fit_expert(0, tr.inputs.x, tr.dist, es_val.inputs.x, es_val.dist, TrainSettings(1024, 10))
+        row = {'real_weight': w, 'departures': int(w != 1)}
+        for name, s in sets.items():
+            mu, var = e.predict(s.inputs.x)
+            r = ratios(mu, s)
+            row[name] = {'ratio': [round(float(v), 4) for v in r], 'mnll': round(float(gaussian_nll(s.dist, mu, var)
+                                                                                        .mean()), 4)}
+        row['J'] = round(float(np.mean(row['US-101 val, alone']['ratio'])), 4)
+        log(f'real weight {w}: J {row["J"]}')
+        rows.append(row)
+    return {'rows': rows, 'chosen': {'real_weight': choose(rows)['real_weight']},
+            'samples': {k: len(s) for k, s in sets.items()}}
+
+
+def _sets() -> dict[str, Samples]:
+    return {'US-101 val, alone': us101_val_alone(), 'replica val, 0 front': replica_val_0front()}
+
+
+def stage_decisions(args, chosen: dict) -> dict:
+    sets = _sets()
+    base = ['--real-weight', str(chosen['real_weight'])]
+    rows = []
+    for undo in itertools.product((False, True), repeat=3):
+        names = [n for n, u in zip(DECISIONS, undo, strict=True) if u]
+        flags = base + [DECISIONS[n] for n in names]
+        tag = '+'.join(names) or 'all_three'
+        summary = train(args.out / 'decisions' / tag, flags, jobs=args.jobs)
+        scores = score_model(args.out / 'decisions' / tag, sets)
+        rows.append({'variant': tag, 'undone': names, 'flags': flags, 'departures': 3 - len(names),
+                     'train_seconds': summary.get('train_seconds'), **scores,
+                     'J': scores['US-101 val, alone']['J']})
+        log(f'decisions {tag}: J {rows[-1]["J"]}')
+    best = choose(rows)
+    return {'rows': rows, 'chosen': {'undone': best['undone'], 'flags': best['flags'][len(base):]},
+            'samples': {k: len(s) for k, s in sets.items()}}
+
+
+def stage_trend(args, chosen: dict) -> dict:
+    sets = _sets()
+    base = ['--real-weight', str(chosen['real_weight']), *chosen['flags']]
+    rows = []
+    variants = {'without': []}
+    variants['stream_trend'] = ['--stream-trend']
+    if '--keep-stream-mean' not in chosen['flags']:
+        variants['stream_trend+stream_mean'] = ['--stream-trend', '--keep-stream-mean']
+    for tag, extra in variants.items():
+        out = args.out / 'trend' / tag
+        if tag == 'without':
+            out = args.out / 'decisions' / ('+'.join(chosen['undone']) or 'all_three')
+        summary = train(out, base + extra, jobs=args.jobs)
+        scores = score_model(out, sets)
+        rows.append({'variant': tag, 'flags': extra, 'departures': len(extra),
+                     'train_seconds': summary.get('train_seconds'), **scores, 'J': scores['US-101 val, alone']['J']})
+        log(f'trend {tag}: J {rows[-1]["J"]}')
+    best = choose(rows)
+    return {'rows': rows, 'chosen': {'trend_flags': best['flags']}}
+
+
+def stage_search(args, chosen: dict) -> dict:
+    flags = ['--real-weight', str(chosen['real_weight']), *chosen['flags'], *chosen.get('trend_flags', []),
+             '--search', str(args.search_trials), '--search-budget', str(args.search_budget)]
+    out = args.out / 'search' / 'models'
+    summary = train(out, flags, jobs=args.jobs)
+    scores = score_model(out, _sets())
+    return {'flags': flags, 'summary': summary, 'scores': scores, 'chosen': {'model_dir': str(out),
+                                                                          'train_flags': flags}}
+
+
+def stage_calibrate(args, chosen: dict) -> dict:
+    model = Path(chosen['model_dir'])
+    cmd = [sys.executable, '-m', 'flash_ros.cli.calibrate', str(US101), '--model-dir', str(model)]
+    log('$ ' + ' '.join(cmd[1:]))
+    subprocess.run(cmd, check=True, cwd=ROOT)
+    return {'calibration': json.loads((model / 'calibration.json').read_text()), 'chosen': {}}
+
+
+RUN = {'start': stage_start, 'weight': stage_weight, 'decisions': stage_decisions, 'trend': stage_trend,
+       'search': stage_search, 'calibrate': stage_calibrate}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument('--stages', nargs='+', choices=STAGES, default=list(STAGES))
+    p.add_argument('--out', type=Path, default=ROOT / 'out' / 'selection')
+    p.add_argument('--redo', action='store_true', help='run the stages again although their JSON exists')
+    p.add_argument('--search-trials', type=int, default=20)
+    p.add_argument('--search-budget', type=float, default=5400.0, help='seconds (default 90 min)')
+    p.add_argument('--jobs', type=int, default=2)
+    args = p.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    chosen: dict = {}
+    for stage in STAGES:
+        path = args.out / f'{stage}.json'
+        if stage in args.stages and (args.redo or not path.is_file()):
+            t0 = time.perf_counter()
+            doc = RUN[stage](args, chosen)
+            doc['seconds'] = round(time.perf_counter() - t0, 1)
+            path.write_text(json.dumps(doc, indent=1))
+            log(f'{stage}: {doc["chosen"]} ({doc["seconds"]:.0f} s)')
+        elif path.is_file():
+            doc = json.loads(path.read_text())
+        else:
+            continue
+        chosen.update(doc['chosen'])
+    print(json.dumps(chosen, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
