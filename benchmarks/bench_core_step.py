@@ -3,7 +3,7 @@ the paper's Table IV (data processing, motion profile prediction, Bayesian infer
 pure pursuit).
 
     .venv/bin/python benchmarks/bench_core_step.py [--agents 10 50 150 500 1000] [--steps 50] [--method flash]
-        [--plot docs/img/core_scaling.png]
+        [--plot docs/img/core_scaling.png] [--gap 0.1]
 
 Data: the committed *simulated replica* I-80 sample (../shared/ngsim/replica, 1 min, about
 130-200 vehicles per frame). For N agents a fixed set of N vehicles is followed through
@@ -13,6 +13,8 @@ instants 10 s apart (ids offset; 1000 agents: 6.2 s apart): a denser road than r
 pinned to one core and BLAS to one thread. Prints a Markdown table: the phase columns are
 medians of `Predictions.timings_ms` (wall clock), `wall min` the fastest step, `CPU time`
 the median process CPU time of a step (less sensitive to other jobs on a shared machine).
+`--gap S` sleeps S seconds before each step, as a node at 10 Hz idles between frames (default 0: steps
+back to back, the caches warm from the step before).
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ def superposed(all_frames: list[Frame], start: int, count: int, layers: int) -> 
     return out
 
 
-def run(n_agents: int, steps: int, method: str, all_frames: list[Frame]) -> dict[str, float]:
+def run(n_agents: int, steps: int, method: str, all_frames: list[Frame], gap: float = 0.0) -> dict[str, float]:
     per_instant = min(f.objects.size for f in all_frames[:WARMUP + steps])
     layers = int(np.ceil(n_agents / per_instant))
     seq = superposed(all_frames, 0, WARMUP + steps, layers)
@@ -69,6 +71,8 @@ def run(n_agents: int, steps: int, method: str, all_frames: list[Frame]) -> dict
     rows, wall, cpu, counts = [], [], [], []
     for i, fr in enumerate(seq):
         fr = Frame(fr.stamp, fr.objects[np.isin(fr.objects['id'], chosen)])
+        if gap > 0.0:
+            time.sleep(gap)
         c0 = time.process_time()
         t0 = time.perf_counter()
         out = pred.step(fr)
@@ -94,6 +98,7 @@ def main(argv=None) -> None:
     ap.add_argument('--method', default='flash', choices=['flash', 'cv', 'da'])
     ap.add_argument('--shared', type=Path, default=ROOT.parent / 'shared' / 'ngsim')
     ap.add_argument('--plot', type=Path, help='also draw ms against agents, per phase, into this PNG')
+    ap.add_argument('--gap', type=float, default=0.0, metavar='S', help='idle seconds before each step (default 0)')
     args = ap.parse_args(argv)
     if hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -101,13 +106,14 @@ def main(argv=None) -> None:
     all_frames = list(frames(rows))
     load = os.getloadavg()[0]
     print(f'method {args.method}, data: simulated replica {SAMPLE}, 1 core pinned, load average {load:.1f} '
-          f'on {os.cpu_count()} cores, {args.steps} timed steps (median ms; wall min = fastest step)')
+          f'on {os.cpu_count()} cores, {args.steps} timed steps, {args.gap:g} s idle before each '
+          '(median ms; wall min = fastest step)')
     print('| agents | goal pairs | data processing | motion profiles | inference + pure pursuit | total | '
           'total per agent | wall min | CPU time |')
     print('|---|---|---|---|---|---|---|---|---|')
     results = []
     for n in args.agents:
-        r = run(n, args.steps, args.method, all_frames)
+        r = run(n, args.steps, args.method, all_frames, args.gap)
         results.append(r)
         print(f"| {r['agents']:.0f} | {r['pairs']:.0f} | {r['data']:.2f} | {r['profiles']:.2f} | "
               f"{r['inference']:.2f} | {r['total']:.2f} | {r['total'] / r['agents']:.3f} | {r['wall_min']:.2f} | "
