@@ -160,6 +160,12 @@ def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
     return out
 
 
+def _ready_field(log: Path, name: str) -> str:
+    """What the node's ready line says after `name=` (to the line's end), or 'not logged'."""
+    return next((line.split(f'{name}=', 1)[1].strip() for line in log.read_text(errors='replace').splitlines()
+                 if 'ready:' in line and f'{name}=' in line), 'not logged')
+
+
 def _start_node(log_dir: Path, site: str, qos_depth: int, method: str,
                 timers: Path | None = None, extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen, Path, float]:
     """The node process, its log, and the seconds from its start to its 'ready:' line."""
@@ -312,8 +318,8 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         else None,
         'rss_mb_ready_end': [round(rss_ready, 1), round(rss_end, 1)],
         'node_exit': rc,
-        'node_dds': next((line.split('dds=', 1)[1].strip() for line in log.read_text(errors='replace').splitlines()
-                          if 'ready:' in line and 'dds=' in line), 'not logged'),
+        'node_dds': _ready_field(log, 'dds').split(' heap=')[0],
+        'node_heap': _ready_field(log, 'heap'),
     }
     if timers is not None:
         result['breakdown_ms'] = _breakdown(timers, sent, received, counted)

@@ -42,6 +42,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'benchmarks'))
 
 from flash_ros.data import kinematics, protocol  # noqa: E402
 from flash_ros.data.ngsim import read_ngsim  # noqa: E402
@@ -201,46 +202,72 @@ def stage_weight(args, chosen: dict) -> dict:
             'samples': {k: len(s) for k, s in sets.items()}}
 
 
+_SETS: dict[str, Samples] = {}
+
+
 def _sets() -> dict[str, Samples]:
-    return {'US-101 val, alone': us101_val_alone(), 'replica val, 0 front': replica_val_0front()}
+    """The validation sets of stages 3-5 (built once)."""
+    if not _SETS:
+        _SETS.update({'US-101 val, alone': us101_val_alone(), 'replica val, 0 front': replica_val_0front()})
+    return _SETS
+
+
+def _context_free_variant(args, tag: str, flags: list[str]) -> Path:
+    """A model folder: the shipped experts with the context-free expert trained alone as `train <flags>` would
+    (select_stream_trend.train_context_free; the decisions and the trend input touch no other expert)."""
+    from select_stream_trend import train_context_free
+
+    from flash_ros.cli.train import SMOOTH_FRAMES
+    from flash_ros.learning.samples import is_smoothed_copy
+    from flash_ros.profiles.experts import ProfileModel
+    folder = args.out / 'context_free' / tag
+    if (folder / 'expert_19.npz').is_file() and not args.redo:
+        return folder
+    sources = load_sources(REPLICA, US101, CACHE, follow_stride=10, change_stride=5, smooth=SMOOTH_FRAMES)
+    if '--smooth-frames' in flags:  # no smoothed copies
+        sources = {k: v for k, v in sources.items() if not is_smoothed_copy(k)}
+    t0 = time.perf_counter()
+    e = train_context_free(flags, sources, REPLICA, US101)
+    e.card['train_wall_seconds'] = round(time.perf_counter() - t0, 1)
+    shipped = ProfileModel.load(ROOT / 'flash_ros' / 'models')
+    ProfileModel([e, *shipped.experts[1:]], shipped.baselines, str(folder)).save(folder)
+    return folder
+
+
+def _variants(args, base: list[str], variants: dict[str, tuple[list[str], int]]) -> list[dict]:
+    """Train and score each variant {tag: (flags, departures)} of the context-free expert."""
+    from flash_ros.profiles.experts import ProfileModel
+    sets = _sets()
+    rows = []
+    for tag, (flags, departures) in variants.items():
+        folder = _context_free_variant(args, tag, base + flags)
+        scores = score_model(folder, sets)
+        card = ProfileModel.load(folder).experts[0].card
+        rows.append({'variant': tag, 'flags': flags, 'departures': departures, **scores,
+                     'J': scores['US-101 val, alone']['J'], 'val_nll': card.get('val_nll'),
+                     'train_seconds': card.get('train_wall_seconds')})
+        log(f'{tag}: J {rows[-1]["J"]}, replica 0-front J {scores["replica val, 0 front"]["J"]}')
+    return rows
 
 
 def stage_decisions(args, chosen: dict) -> dict:
-    sets = _sets()
     base = ['--real-weight', str(chosen['real_weight'])]
-    rows = []
+    variants = {}
     for undo in itertools.product((False, True), repeat=3):
         names = [n for n, u in zip(DECISIONS, undo, strict=True) if u]
-        flags = base + [DECISIONS[n] for n in names]
-        tag = '+'.join(names) or 'all_three'
-        summary = train(args.out / 'decisions' / tag, flags, jobs=args.jobs)
-        scores = score_model(args.out / 'decisions' / tag, sets)
-        rows.append({'variant': tag, 'undone': names, 'flags': flags, 'departures': 3 - len(names),
-                     'train_seconds': summary.get('train_seconds'), **scores,
-                     'J': scores['US-101 val, alone']['J']})
-        log(f'decisions {tag}: J {rows[-1]["J"]}')
+        variants['+'.join(f'undo_{n}' for n in names) or 'all_three'] = ([DECISIONS[n] for n in names],
+                                                                          3 - len(names))
+    rows = _variants(args, base, variants)
     best = choose(rows)
-    return {'rows': rows, 'chosen': {'undone': best['undone'], 'flags': best['flags'][len(base):]},
-            'samples': {k: len(s) for k, s in sets.items()}}
+    return {'rows': rows, 'chosen': {'flags': best['flags']}}
 
 
 def stage_trend(args, chosen: dict) -> dict:
-    sets = _sets()
     base = ['--real-weight', str(chosen['real_weight']), *chosen['flags']]
-    rows = []
-    variants = {'without': []}
-    variants['stream_trend'] = ['--stream-trend']
+    variants = {'without': ([], 0), 'stream_trend': (['--stream-trend'], 1)}
     if '--keep-stream-mean' not in chosen['flags']:
-        variants['stream_trend+stream_mean'] = ['--stream-trend', '--keep-stream-mean']
-    for tag, extra in variants.items():
-        out = args.out / 'trend' / tag
-        if tag == 'without':
-            out = args.out / 'decisions' / ('+'.join(chosen['undone']) or 'all_three')
-        summary = train(out, base + extra, jobs=args.jobs)
-        scores = score_model(out, sets)
-        rows.append({'variant': tag, 'flags': extra, 'departures': len(extra),
-                     'train_seconds': summary.get('train_seconds'), **scores, 'J': scores['US-101 val, alone']['J']})
-        log(f'trend {tag}: J {rows[-1]["J"]}')
+        variants['stream_trend+keep_stream_mean'] = (['--stream-trend', '--keep-stream-mean'], 2)
+    rows = _variants(args, base, variants)
     best = choose(rows)
     return {'rows': rows, 'chosen': {'trend_flags': best['flags']}}
 

@@ -134,6 +134,40 @@ FASTDDS_USER_SETTINGS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROF
 FASTDDS_USER_FILES = ('DEFAULT_FASTRTPS_PROFILES.xml', 'DEFAULT_FASTDDS_PROFILES.xml')
 
 
+#: glibc's mallopt parameters (malloc.h) and the values `keep_heap` sets: blocks up to HEAP_MMAP_THRESHOLD (glibc's
+#: ceiling on 64-bit) come from the heap, and the heap is given back to the system only above HEAP_TRIM_THRESHOLD free.
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+HEAP_MMAP_THRESHOLD = 32 * 1024 * 1024
+HEAP_TRIM_THRESHOLD = 256 * 1024 * 1024
+#: Set by the user: `keep_heap` leaves glibc's malloc alone.
+MALLOC_USER_SETTINGS = ('MALLOC_TRIM_THRESHOLD_', 'MALLOC_MMAP_THRESHOLD_', 'MALLOC_TOP_PAD_', 'MALLOC_MMAP_MAX_',
+                        'GLIBC_TUNABLES')
+
+
+def keep_heap(environ=os.environ) -> str:
+    """Keep the memory of each frame's large blocks for the next frame (glibc), unless the user tuned malloc.
+
+    A frame's output table and messages are 1-2 MB blocks. By default glibc maps such blocks fresh and
+    returns them (or trims the heap's top) when freed, so every frame pays the page faults of touching
+    new pages again: measured 4-5 ms of a 150-agent frame on the 2-core VM (docs/node.md, "Memory").
+    With the mmap threshold at 32 MiB and the trim threshold at 256 MiB they are reused instead, as
+    ROS 2's real-time guidance configures malloc. Returns what was done, for the log.
+    """
+    user = [name for name in MALLOC_USER_SETTINGS if environ.get(name)]
+    if user:
+        return f'user malloc settings ({", ".join(user)})'
+    import ctypes
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+        libc.gnu_get_libc_version  # noqa: B018  (glibc only)
+    except (OSError, AttributeError):
+        return 'malloc defaults (not glibc)'
+    ok = mallopt(M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD) == 1 and mallopt(M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD) == 1
+    return (f'heap kept (mmap {HEAP_MMAP_THRESHOLD >> 20} MiB, trim {HEAP_TRIM_THRESHOLD >> 20} MiB)' if ok
+            else 'malloc defaults (mallopt refused)')
+
+
 class StartupError(RuntimeError):
     """The node cannot start: bad parameter, or a map / model file missing or corrupt."""
 
@@ -724,6 +758,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     node = executor = spinner = app = None
     dds = ''
     rclpy = None
+    heap = keep_heap()
     try:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
@@ -751,7 +786,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         node.get_logger().info(
             f'ready: method={cfg.method} site={cfg.site} map={cfg.map_path or "bundled"} '
             f'model={cfg.model_dir or "bundled"} qos_depth={params["qos_depth"]} '
-            f'use_sim_time={node.get_parameter("use_sim_time").value} dds={dds}')
+            f'use_sim_time={node.get_parameter("use_sim_time").value} dds={dds} heap={heap}')
         app.run(stop)
         return 0
     except _Stop:
