@@ -9,6 +9,7 @@ from flash_ros.frame import AgentState, GoalType
 from flash_ros.learning.samples import track_state
 from flash_ros.map.goals import extract_goals
 from flash_ros.map.roadmap import RoadMap
+from flash_ros.motion import history
 from flash_ros.profiles.features import (
     box_corners,
     box_distance,
@@ -23,6 +24,7 @@ from flash_ros.profiles.layout import (
     N_SIDE,
     SIDE_FIELDS,
     SIDE_START,
+    TREND_START,
     expert_index,
     expert_spec,
 )
@@ -116,7 +118,7 @@ def test_side_agents_are_in_the_target_lane_and_routing_matches_counts(scene):
     assert sides > 20
     # follow rows have no side features at all
     follow = ~inputs.change
-    assert np.all(inputs.x[follow, SIDE_START:] == 0)
+    assert np.all(inputs.x[follow, SIDE_START:TREND_START] == 0)
     assert np.all(inputs.n_side[follow] == 0)
 
 
@@ -179,3 +181,91 @@ def test_an_overlapping_vehicle_ahead_is_not_a_front_agent(scene):
     off = profile_inputs(with_ghost, goals, roadmap, FeatureConfig(min_front_gap=-100.0))
     assert off.n_front[r] == base.n_front[r] + 1
     assert off.x[r, FRONT_START + 3] == pytest.approx(1.0 - agents.length[a], abs=1e-4)
+
+
+def _on_us101(x0, y0, accel, speed):
+    """AgentState of vehicles heading +x on the US-101 map with 2 s of 10-Hz history, each holding its acceleration:
+    x(t) = x0 + v t + a t^2 / 2 for t = -2.0 ... 0 (v the speed now, the wire's), so the mean speed over the last 2 s
+    is v - a and the 2-s speed gain is a."""
+    x0, y0, accel, speed = (np.asarray(v, np.float64) for v in (x0, y0, accel, speed))
+    n = x0.size
+    t = np.round(np.arange(-20, 1) * 0.1, 10)
+    ht = np.full((n, history.HISTORY_LEN), np.nan)
+    ht[:, -t.size:] = t
+    hx = x0[:, None] + speed[:, None] * ht + 0.5 * accel[:, None] * ht ** 2
+    hy = np.repeat(y0[:, None], ht.shape[1], axis=1)
+    st = history.kinematics(ht, hx, hy, 0.0, speed, np.zeros(n), np.zeros(n))
+    roadmap = RoadMap.for_site('us101')
+    agents = AgentState(id=np.arange(1, n + 1, dtype=np.uint32), x=x0, y=y0, yaw=st.yaw, speed=st.speed,
+                        accel=st.accel, length=np.full(n, 4.5), width=np.full(n, 1.8), cls=np.full(n, 2, np.uint8),
+                        lane=roadmap.lane_at(x0, y0, st.yaw), mean_speed=st.mean_speed)
+    goals = extract_goals(roadmap, agents, GoalConfig())
+    return roadmap, agents, goals
+
+
+def test_stream_trend_is_the_mean_2s_gain_of_the_other_vehicles_in_view():
+    """Four vehicles on three lanes: A sees B (30 m, next lane) and C (40 m behind, other side), not D (62 m ahead);
+    B sees A and D, not C (70 m)."""
+    y1, y2, y3 = -1.8288, -5.4864, -9.144  # lane centres of NGSIM lanes 1, 2, 3
+    accel = np.array([0.3, 0.5, -1.0, 2.0])
+    roadmap, agents, goals = _on_us101([0.0, 30.0, -40.0, 62.0], [y2, y3, y1, y2], accel, [20.0, 22.0, 18.0, 25.0])
+    assert (agents.lane >= 0).all() and len(set(agents.lane.tolist())) == 3
+    np.testing.assert_allclose(agents.speed - agents.mean_speed[:, 2], accel, atol=1e-9)  # the known gains
+    x = profile_inputs(agents, goals, roadmap, FeatureConfig()).x
+    want = {0: ((0.5 - 1.0) / 2, 1.0), 1: ((0.3 + 2.0) / 2, 1.0), 2: (0.3, 1.0), 3: (0.5, 1.0)}
+    for a, (gain, flag) in want.items():
+        rows = np.flatnonzero(goals.agent == a)
+        assert rows.size, f'agent {a} has no goal'
+        np.testing.assert_allclose(x[rows, TREND_START], gain, atol=1e-6, err_msg=f'agent {a}')
+        np.testing.assert_array_equal(x[rows, TREND_START + 1], flag, err_msg=f'agent {a}')
+        np.testing.assert_allclose(x[rows, N_EGO - 1], accel[a], atol=1e-6)  # its own gain, in the ego block
+
+
+def test_no_one_in_view_gives_flag_and_value_0():
+    y2 = -5.4864
+    for xs in ([10.0], [0.0, 61.0]):  # alone, or the next vehicle just beyond the radius
+        roadmap, agents, goals = _on_us101(xs, [y2] * len(xs), [0.7] * len(xs), [20.0] * len(xs))
+        x = profile_inputs(agents, goals, roadmap, FeatureConfig()).x
+        assert len(x) >= len(xs)
+        np.testing.assert_array_equal(x[:, TREND_START:TREND_START + 2], 0.0)
+    # a radius of 70 m puts them in view of each other
+    x = profile_inputs(agents, goals, roadmap, FeatureConfig(radius=70.0)).x
+    np.testing.assert_allclose(x[:, TREND_START], 0.7, atol=1e-6)
+    np.testing.assert_array_equal(x[:, TREND_START + 1], 1.0)
+    # without histories every gain is 0 (as in the ego block): someone in view, a steady stream
+    blind = AgentState(**{**agents.__dict__, 'mean_speed': None})
+    x = profile_inputs(blind, goals, roadmap, FeatureConfig(radius=70.0)).x
+    np.testing.assert_array_equal(x[:, TREND_START], 0.0)
+    np.testing.assert_array_equal(x[:, TREND_START + 1], 1.0)
+
+
+def test_stream_trend_on_a_busy_frame_equals_brute_force(shared_ngsim):
+    """Every row of a busy replica frame against the mean over a Python loop of all other agents within 60 m; an
+    agent with a non-finite gain is left out, never poisons its neighbours."""
+    rows = read_ngsim(shared_ngsim / 'replica' / 'sample-us101-0750am-0752am.txt.gz', site='us101').rows
+    roadmap = RoadMap.for_site('us101')
+    st = track_state(rows)
+    order, starts = frame_groups(rows)
+    ends = np.r_[starts[1:], order.size]
+    g = int(np.argmax(ends - starts))
+    m = order[starts[g]:ends[g]]
+    mean_speed = st.mean_speed[m].copy()
+    mean_speed[5, 2] = np.nan
+    agents = AgentState(id=rows['vehicle'][m].astype(np.uint32), x=rows['x'][m], y=rows['y'][m], yaw=st.yaw[m],
+                        speed=st.speed[m], accel=st.accel[m], length=rows['length'][m].astype(float),
+                        width=rows['width'][m].astype(float), cls=rows['cls'][m],
+                        lane=roadmap.lane_at(rows['x'][m], rows['y'][m], st.yaw[m]), mean_speed=mean_speed)
+    goals = extract_goals(roadmap, agents, GoalConfig())
+    x = profile_inputs(agents, goals, roadmap, FeatureConfig()).x
+    gain = agents.speed - mean_speed[:, 2]
+    assert len(agents) > 50 and 0.05 < np.abs(gain[np.isfinite(gain)]).mean()
+    seen = 0
+    for a in np.unique(goals.agent):
+        near = [j for j in range(len(agents)) if j != a and np.isfinite(gain[j])
+                and np.hypot(agents.x[j] - agents.x[a], agents.y[j] - agents.y[a]) <= 60.0]
+        rows_a = goals.agent == a
+        want = np.mean(gain[near]) if near else 0.0
+        np.testing.assert_allclose(x[rows_a, TREND_START], want, atol=1e-5, err_msg=f'agent {a}')
+        np.testing.assert_array_equal(x[rows_a, TREND_START + 1], 1.0 if near else 0.0)
+        seen += len(near)
+    assert seen > 10 * len(np.unique(goals.agent))

@@ -24,7 +24,7 @@ def test_train_records_the_context_free_decisions_and_their_ablations(shared_ngs
     assert train.main([*common, '--out', str(tmp_path / 'shipped'), '--smooth-frames', '21']) == 0
     cards = _cards(tmp_path / 'shipped')
     c0 = cards[0]
-    assert c0['feature_layout'] == 2 and c0['speed_level'] is False and 'ego.speed' not in c0['input_names']
+    assert c0['feature_layout'] == 3 and c0['speed_level'] is False and 'ego.speed' not in c0['input_names']
     assert all(c['speed_level'] for c in cards[1:] if 'fallback_of' not in c)
     real = 'real:us101_subset_0750am-0805am'
     assert set(c0['data']['sources']) >= {real, real + ':smooth21'} and c0['data']['smooth_frames'] == [21]

@@ -23,7 +23,10 @@ whose track also reaches t+50 (the full 5-s future: every target is known).
   the fields a bag carries: train/serve parity by construction.
 - A partial file (the real US-101 subset: most vehicles of the road are absent) gets
   each vehicle's leader reconstructed from Space_Headway (`data.leaders`, as the
-  converter does) and keeps follow-lane samples only (`follow_only`).
+  converter does) and keeps follow-lane samples only (`follow_only`). Its stream trend
+  (`layout.TREND_FIELDS`) is therefore that of the few vehicles present: the other subset
+  vehicles in the frame and the reconstructed leaders, within the radius; most of the
+  road's vehicles are not among them.
 """
 
 from __future__ import annotations
@@ -247,8 +250,8 @@ def _lookup_var(rows: np.ndarray, idx: np.ndarray, offset: np.ndarray) -> np.nda
 # --------------------------------------------------------------------------- sources
 
 #: Bump when the sample definition changes, so stale caches are rebuilt.
-SAMPLE_VERSION = 7  # 7: speed gains (layout.FEATURE_LAYOUT 2); 6: causal start state, leaders of partial
-#                      files, side agents' side (layout.SIDE_FIELDS)
+SAMPLE_VERSION = 8  # 8: the stream-trend block (layout.FEATURE_LAYOUT 3); 7: speed gains (layout 2); 6: causal
+#                      start state, leaders of partial files, side agents' side (layout.SIDE_FIELDS)
 _SITE_KEYS = {'us101': ('us101', '0750am', '0805am', '0820am'), 'i80': ('i80', '0400', '0500', '0515')}
 
 

@@ -34,10 +34,10 @@ import numpy as np
 from flash_ros.frame import MODELS_DIR
 from flash_ros.jit import clip, maximum, minimum, njit
 from flash_ros.profiles.layout import (
-    FEATURE_LAYOUT,
     HORIZONS,
     N_EXPERTS,
     N_FEATURES,
+    READABLE_LAYOUTS,
     ProfileInputs,
     card_columns,
 )
@@ -408,9 +408,10 @@ def _load_expert(d: Path, index: int) -> Expert:
     card_path = d / card_file(index)
     card = _read_json(card_path, 'expert card')
     layout = card.get('feature_layout', 1) if isinstance(card, dict) else None
-    if layout != FEATURE_LAYOUT:
-        raise ModelError(f'{card_path}: trained for feature layout {layout}, this code reads layout {FEATURE_LAYOUT} '
-                         f'(profiles.layout.FEATURE_LAYOUT): retrain with `train`')
+    if layout not in READABLE_LAYOUTS:
+        raise ModelError(f'{card_path}: trained for feature layout {layout}, this code reads layouts '
+                         f'{", ".join(map(str, READABLE_LAYOUTS))} (profiles.layout.READABLE_LAYOUTS): retrain with '
+                         f'`train`')
     try:
         return Expert(index, **arrays, card=card)
     except ValueError as exc:

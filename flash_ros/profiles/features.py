@@ -20,6 +20,11 @@ Definitions (all vectorised over the m goal rows x n agents of the frame):
   the two oriented boxes (0 if they overlap), speed, acceleration, class code, and the
   side, +1 left / -1 right (the paper lists it): the change's direction for CHANGE_LEFT /
   CHANGE_RIGHT, the sign of the offset across the heading for ENTER / EXIT.
+- Stream trend (one per agent, every row of the agent): the mean 2-s speed gain (the ego block's
+  `speed_gain_2s`) of the other agents in view, i.e. every agent of the frame whose centre is within
+  `cfg.radius` (Euclidean, any lane, on the map or not), and a flag, 1 if at least one is in view, else 0
+  with the mean 0. Causal: the gains come from the histories. An agent without a finite gain is not
+  counted; without histories (`mean_speed` None) every gain is 0, as in the ego block.
 - Routing: FOLLOW_LANE and FOLLOW_OFFSET go to the follow family; CHANGE_LEFT and
   CHANGE_RIGHT to the change family. ENTER and EXIT are decided by the geometry:
   a change if the target lane is not on the agent's current lane line (a merge from
@@ -51,12 +56,15 @@ from flash_ros.profiles.layout import (
     N_FRONT,
     N_SIDE,
     SIDE_START,
+    TREND_START,
     ProfileInputs,
     empty_inputs,
 )
 
 #: Successor / predecessor steps that still count as the same lane line.
 LINE_DEPTH = 3
+#: Column of `AgentState.mean_speed` whose speed gain the stream trend averages (the 2-s window).
+TREND_WINDOW = MEAN_SPEED_WINDOWS.index(2.0)
 _FOLLOW_TYPES = (int(GoalType.FOLLOW_LANE), int(GoalType.FOLLOW_OFFSET))
 _CHANGE_TYPES = (int(GoalType.CHANGE_LEFT), int(GoalType.CHANGE_RIGHT))
 _GEOMETRIC_TYPES = (int(GoalType.ENTER), int(GoalType.EXIT))
@@ -439,6 +447,57 @@ def _neighbour_kernel(agent, goal_type, goal_lane, change, x, y, cos_yaw, sin_ya
     return False
 
 
+@njit
+def _trend_kernel(agent, x, y, speed, mean_speed, has_mean, window, radius, out):
+    """Stream trend (`out[a]` = mean 2-s speed gain of the other agents in view, 1 / 0 someone in view) of every agent
+    `a` that some goal row names (`agent`), each computed once; rows of the other agents are left as they are.
+
+    In view: centre within `radius` of the agent's, decided on the squared distance except within a 1e-9 relative
+    band of the radius, where hypot decides (as `_neighbour_kernel`); a non-finite distance is not in view. The gain
+    of agent j is `speed[j] - mean_speed[j, window]` (0 without histories), skipped if not finite. The candidates
+    are the agents within the radius of the agent along the axis the frame spreads most on (binary searches on the
+    sorted positions), all agents if a position is not finite; the gains are summed in the sorted order.
+    """
+    n = x.size
+    window_ok = True
+    for j in range(n):
+        if not (np.isfinite(x[j]) and np.isfinite(y[j])):
+            window_ok = False
+    on_x = not (window_ok and n) or x.max() - x.min() >= y.max() - y.min()
+    along = x if on_x else y
+    order = np.argsort(along, kind='mergesort') if window_ok else np.arange(n)
+    along_m = along[order]
+    r2 = radius * radius
+    near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
+    reach = radius * (1.0 + 1e-6)
+    done = np.zeros(n, np.bool_)
+    for i in range(agent.size):
+        a = agent[i]
+        if done[a]:
+            continue
+        done[a] = True
+        lo, hi = 0, n
+        if window_ok:
+            lo, hi = _window(along_m, 0, n, along[a], reach)
+        total, count = 0.0, 0
+        for q in range(lo, hi):
+            j = order[q]
+            if j == a:
+                continue
+            dx = x[j] - x[a]
+            dy = y[j] - y[a]
+            d2 = dx * dx + dy * dy
+            if not (d2 <= near_in or (d2 <= near_out and np.hypot(dx, dy) <= radius)):
+                continue
+            gain = speed[j] - mean_speed[j, window] if has_mean else 0.0
+            if not np.isfinite(gain):
+                continue
+            total += gain
+            count += 1
+        out[a, 0] = total / count if count else 0.0
+        out[a, 1] = 1.0 if count else 0.0
+
+
 def warm_kernels() -> None:
     """Compile (or load from the cache) the neighbour, box and row kernels on a two-agent problem."""
     box_distance(*([np.zeros(1)] * 3), np.ones(1), np.ones(1), np.full(1, 5.0), *([np.zeros(1)] * 2), np.ones(1),
@@ -451,9 +510,11 @@ def warm_kernels() -> None:
                       z, np.ones((1, 1), bool), lane, 60.0, MAX_FRONT, MAX_SIDE, np.zeros((2, 2, kk), np.int64),
                       np.zeros((2, 2, kk), bool), np.empty((2, 2, kk)), np.empty((2, kk)))
     f64 = [np.ones(2)] * 7
+    trend = np.zeros((2, 2))
+    _trend_kernel(agent, np.array([0.0, 10.0]), z, np.ones(2), np.zeros((2, 3)), True, TREND_WINDOW, 60.0, trend)
     _rows_kernel(agent, lane, np.ones(2, bool), np.zeros((2, 2, kk), np.int64), np.zeros((2, 2, kk), bool),
                  np.zeros((2, 2, kk)), np.zeros((2, kk)), MAX_FRONT, MAX_SIDE, *f64, lane, np.zeros((2, 3)), True,
-                 -1.0, np.empty((2, N_FEATURES), np.float32), *(np.empty(2, np.int64) for _ in range(3)))
+                 trend, -1.0, np.empty((2, N_FEATURES), np.float32), *(np.empty(2, np.int64) for _ in range(3)))
 
 
 def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None = None) -> ProfileInputs:
@@ -461,7 +522,7 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
 
     `goals` needs `agent (m,)` (index into `agents`), `goal_type (m,)` and `lane (m,)`
     (target lane index); a `GoalSet` has them. `agents.lane` must be RoadMap lane indices.
-    The selection is `_select`'s, the rows are written by `_rows_kernel`.
+    The selection is `_select`'s, the stream trend `_trend_kernel`'s, the rows are written by `_rows_kernel`.
     """
     agent = np.asarray(goals.agent, dtype=np.int64)
     m = agent.size
@@ -474,10 +535,12 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
     has_mean = agents.mean_speed is not None
     mean_speed = np.ascontiguousarray(agents.mean_speed, np.float64) if has_mean else \
         np.zeros((1, len(MEAN_SPEED_WINDOWS)))
+    trend = np.zeros((len(agents), 2))
+    _trend_kernel(agent, f64[0], f64[1], f64[3], mean_speed, has_mean, TREND_WINDOW, float(cfg.radius), trend)
     x = np.empty((m, N_FEATURES), np.float32)
     expert, n_front, n_side = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
     _rows_kernel(agent, np.asarray(goals.goal_type, np.int64), change, idx, valid, lon, dist, n_f, n_s, *f64,
-                 np.asarray(agents.cls, np.int64), mean_speed, has_mean, float(cfg.min_front_gap), x, expert,
+                 np.asarray(agents.cls, np.int64), mean_speed, has_mean, trend, float(cfg.min_front_gap), x, expert,
                  n_front, n_side)
     return ProfileInputs(x, expert, change, n_front, n_side)
 
@@ -490,8 +553,9 @@ def _class_code(c):
 
 @njit
 def _rows_kernel(agent, goal_type, change, idx, valid, lon, dist, n_f, n_s, x, y, yaw, speed, accel, length, width,
-                 cls, mean_speed, has_mean, min_front_gap, out, expert, n_front, n_side):
-    """Feature rows (`out`, float32), routing and counts of every goal row, from the selection of `_select`.
+                 cls, mean_speed, has_mean, trend, min_front_gap, out, expert, n_front, n_side):
+    """Feature rows (`out`, float32), routing and counts of every goal row, from the selection of `_select` and
+    the agents' stream trend (`trend`, `_trend_kernel`).
 
     Ego block; front blocks in the selection's order, except that a "leader" overlapping the agent (gap below
     `min_front_gap`) is a ghost or mis-sized track the experts never saw (0.05 % of the training samples): it is
@@ -553,6 +617,7 @@ def _rows_kernel(agent, goal_type, change, idx, valid, lon, dist, n_f, n_s, x, y
             row[c + 5], row[c + 6] = _class_code(cls[j]), left
             k += 1
         n_side[i] = k if change[i] else 0
+        row[TREND_START], row[TREND_START + 1] = trend[a, 0], trend[a, 1]
         f = n_front[i]
         expert[i] = N_FOLLOW + (MAX_SIDE + 1) * f + n_side[i] if change[i] else f
 

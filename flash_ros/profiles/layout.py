@@ -2,7 +2,7 @@
 
 One fixed-width feature row per (agent, goal) pair, shared by training and the
 node: the ego block, then up to 3 front-agent blocks, then up to 3 side-agent
-blocks (paper, "Motion Profile Prediction"). Absent neighbours are zero-filled;
+blocks (paper, "Motion Profile Prediction"), then the stream-trend block. Absent neighbours are zero-filled;
 each expert reads only the blocks it was built for, so padding never reaches a
 network. Keeping the layout in one small module lets `experts.py` (numpy
 inference, no map code) and `features.py` (geometry) agree without importing
@@ -28,13 +28,22 @@ HORIZONS = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
 EGO_FIELDS = ('speed', 'accel', 'cls', 'speed_gain_0.5s', 'speed_gain_1s', 'speed_gain_2s')
 #: Version of the feature layout above; a model trained for another one cannot be loaded.
 #: 2: speed gains instead of mean speeds, the context-free expert without the speed level.
-FEATURE_LAYOUT = 2
+#: 3: the stream-trend block appended (columns 0..38 as in layout 2).
+FEATURE_LAYOUT = 3
+#: Layouts whose experts this code reads: a layout-2 expert reads the columns it was trained on, which layout 3 keeps
+#: where they were (it only appends the stream-trend block).
+READABLE_LAYOUTS = (2, 3)
 #: One front agent ahead in the followed lane: speed, acceleration, class code, bumper-to-bumper gap along the lane [m].
 FRONT_FIELDS = ('speed', 'accel', 'cls', 'gap')
 #: One side agent in the lane the change goes to: +1 ahead / -1 behind, centre-to-centre distance [m],
 #: shortest distance between the two oriented boxes [m], speed, acceleration, class code, and which
 #: neighbouring side it is on, +1 left / -1 right of the agent's heading (paper, "Motion Profile Prediction").
 SIDE_FIELDS = ('front', 'centre_dist', 'box_dist', 'speed', 'accel', 'cls', 'left')
+#: The traffic around the agent (one block per row, after the side blocks): the mean of the 2-s speed gains
+#: (`speed_gain_2s` of the ego block) of the other vehicles in view, every agent of the frame within the radius
+#: (Euclidean, any lane), and 1 if at least one is in view (else 0, and the mean 0). A causal estimate of whether the
+#: stream speeds up or slows down; read only by an expert trained with it (`train --stream-trend`, docs/profiles.md).
+TREND_FIELDS = ('gain_2s', 'in_view')
 
 MAX_FRONT = 3
 MAX_SIDE = 3
@@ -43,7 +52,11 @@ N_FRONT = len(FRONT_FIELDS)
 N_SIDE = len(SIDE_FIELDS)
 FRONT_START = N_EGO
 SIDE_START = N_EGO + MAX_FRONT * N_FRONT
-N_FEATURES = SIDE_START + MAX_SIDE * N_SIDE
+TREND_START = SIDE_START + MAX_SIDE * N_SIDE
+N_TREND = len(TREND_FIELDS)
+#: Columns of the stream-trend block.
+TREND_COLUMNS = np.arange(TREND_START, TREND_START + N_TREND)
+N_FEATURES = TREND_START + N_TREND
 
 #: Experts 0..3: follow-lane family with 0..3 front agents; 4..19: change-lane family, 4 + 4 * front + side.
 N_FOLLOW = MAX_FRONT + 1
@@ -91,22 +104,28 @@ class ExpertSpec:
         """Feature columns this expert reads (ego, its front blocks, its side blocks)."""
         return self.input_columns(over_cv=True)
 
-    def input_columns(self, *, over_cv: bool = True, speed_level: bool | None = None) -> np.ndarray:
+    def input_columns(self, *, over_cv: bool = True, speed_level: bool | None = None,
+                      stream_trend: bool = False) -> np.ndarray:
         """`columns` of an expert that predicts the residual over CV (`over_cv`) or, in the distance-target
         ablation, the distances themselves (then every expert needs the speed); `speed_level` True / False
-        overrides `reads_speed_level` (the ablation `train --speed-level`)."""
+        overrides `reads_speed_level` (the ablation `train --speed-level`); `stream_trend`: the stream-trend block
+        too (`TREND_FIELDS`, `train --stream-trend`)."""
         if speed_level is None:
             speed_level = self.reads_speed_level or not over_cv
         cols = list(range(0 if speed_level else 1, N_EGO))
         cols += list(range(FRONT_START, FRONT_START + self.n_front * N_FRONT))
         cols += list(range(SIDE_START, SIDE_START + self.n_side * N_SIDE))
+        if stream_trend:
+            cols += list(TREND_COLUMNS)
         return np.array(cols, dtype=np.int64)
 
 
 def card_columns(index: int, card: dict) -> np.ndarray:
-    """Feature columns of trained expert `index` as its card describes it (target, speed level)."""
+    """Feature columns of trained expert `index` as its card describes it (target, speed level, stream trend; a
+    card without `stream_trend`, as every layout-2 card, reads no stream-trend column)."""
     return EXPERTS[index].input_columns(over_cv=card.get('residual_over_cv', True),
-                                        speed_level=card.get('speed_level'))
+                                        speed_level=card.get('speed_level'),
+                                        stream_trend=bool(card.get('stream_trend', False)))
 
 
 def expert_spec(index: int) -> ExpertSpec:
@@ -125,6 +144,7 @@ def feature_names() -> list[str]:
     names = [f'ego.{n}' for n in EGO_FIELDS]
     names += [f'front{j}.{n}' for j in range(MAX_FRONT) for n in FRONT_FIELDS]
     names += [f'side{j}.{n}' for j in range(MAX_SIDE) for n in SIDE_FIELDS]
+    names += [f'stream.{n}' for n in TREND_FIELDS]
     return names
 
 
