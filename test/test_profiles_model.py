@@ -16,7 +16,17 @@ from flash_ros.profiles.experts import (
     da_profile,
     gaussian_nll,
 )
-from flash_ros.profiles.layout import EXPERTS, HORIZONS, N_EGO, N_EXPERTS, N_FEATURES, ProfileInputs, card_columns
+from flash_ros.profiles.layout import (
+    EXPERTS,
+    HORIZONS,
+    N_EGO,
+    N_EXPERTS,
+    N_FEATURES,
+    TREND_COLUMNS,
+    TREND_START,
+    ProfileInputs,
+    card_columns,
+)
 
 try:  # training needs torch; the Noble run (`make test-noble`: --without torch) has none and skips the tests marked so
     import torch
@@ -321,3 +331,62 @@ def test_a_model_of_another_feature_layout_is_refused(tmp_path):
     card.write_text(json.dumps(doc))
     with pytest.raises(ModelError, match=r'expert_03\.json: trained for feature layout 1'):
         ProfileModel.load(tmp_path)
+
+
+def test_a_layout_2_card_reads_the_columns_it_was_trained_on():
+    """The shipped cards (feature layout 2, no `stream_trend`) read no stream-trend column; their experts load."""
+    card = json.loads((BUNDLED_DIR / 'expert_00.json').read_text())
+    assert card['feature_layout'] == 2 and 'stream_trend' not in card
+    for i in range(N_EXPERTS):
+        doc = json.loads((BUNDLED_DIR / f'expert_{i:02d}.json').read_text())
+        cols = card_columns(i, doc)
+        assert cols.max() < TREND_START and cols.size == len(doc['input_names']), f'expert {i}'
+    model = ProfileModel.load()
+    assert all(e._cols.max() < TREND_START for e in model.experts)
+    assert list(card_columns(0, {'speed_level': False, 'stream_trend': True})[-2:]) == list(TREND_COLUMNS)
+
+
+@pytest.mark.torch
+def test_with_stream_trend_the_context_free_expert_also_learns_no_one_in_view():
+    """`train --stream-trend`: the context-free expert's training and validation rows are its samples twice, the
+    second time with the stream-trend block 0; it reads the block, and the flag tells "no one in view" from "a
+    steady stream". The other experts neither read it nor get copies."""
+    from flash_ros.learning.training import expert_rows, no_one_in_view, train_collection
+    rng = np.random.default_rng(7)
+    n = 6000
+    x, d = _synthetic(n, 2)
+    x[:, 1] = 0.0
+    # the stream's trend drives the vehicle: +-1 m/s gain of the neighbours, d gains 0.5 * trend * t^2
+    x[:, TREND_START] = rng.choice([-1.0, 1.0], n)
+    x[:, TREND_START + 1] = 1.0
+    d = np.maximum(x[:, :1] * HORIZONS + 0.5 * x[:, TREND_START:TREND_START + 1] * HORIZONS ** 2
+                   + rng.normal(0, 0.2, (n, 5)), 0.0)
+    change = rng.random(n) < 0.1
+    n_front = rng.integers(0, 2, n)
+    n_side = np.where(change, rng.integers(0, 4, n), 0)
+    f0 = ~change & (n_front == 0)
+    xe, de = expert_rows(EXPERTS[0], x, d, f0, stream_trend=True)
+    k = int(f0.sum())
+    assert len(xe) == len(de) == 2 * k
+    np.testing.assert_array_equal(xe[:k], x[f0])
+    np.testing.assert_array_equal(xe[k:], no_one_in_view(x[f0]))
+    np.testing.assert_array_equal(xe[k:, TREND_COLUMNS], 0.0)
+    np.testing.assert_array_equal(np.delete(xe[k:], TREND_COLUMNS, axis=1), np.delete(x[f0], TREND_COLUMNS, axis=1))
+    np.testing.assert_array_equal(de[:k], de[k:])
+    for spec, trend in ((EXPERTS[1], True), (EXPERTS[0], False)):
+        xo, _ = expert_rows(spec, x, d, f0, stream_trend=trend)
+        np.testing.assert_array_equal(xo, x[f0])
+    st = TrainSettings(256, 6, 3e-3, 0, stream_trend=True)
+    experts = train_collection(x, d, change, n_front, n_side, x[:600], d[:600], change[:600], n_front[:600],
+                               n_side[:600], st, st, jobs=1, min_samples=50)
+    c0, c1 = experts[0].card, experts[1].card
+    assert c0['stream_trend'] is True and c0['input_names'][-2:] == ['stream.gain_2s', 'stream.in_view']
+    # every follow sample, twice
+    assert c0['train_samples'] == 2 * int((~change).sum()) and c0['val_samples'] == 2 * int((~change[:600]).sum())
+    assert c1['stream_trend'] is False and not any(m.startswith('stream.') for m in c1['input_names'])
+    assert c1['train_samples'] == int((~change & (n_front >= 1)).sum())
+    q = np.zeros((3, N_FEATURES))
+    q[:, 0], q[:, 2] = 15.0, 2
+    q[:, TREND_START], q[:, TREND_START + 1] = (1.0, -1.0, 0.0), (1.0, 1.0, 0.0)
+    r = experts[0].predict(q)[0][:, -1] - 15.0 * 5
+    assert r[0] > 8.0 and r[1] < -8.0 and abs(r[2]) < 3.0, r  # +-12.5 m at 5 s; no one in view: the mean, 0

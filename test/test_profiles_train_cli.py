@@ -25,6 +25,7 @@ def test_train_records_the_context_free_decisions_and_their_ablations(shared_ngs
     cards = _cards(tmp_path / 'shipped')
     c0 = cards[0]
     assert c0['feature_layout'] == 3 and c0['speed_level'] is False and 'ego.speed' not in c0['input_names']
+    assert c0['stream_trend'] is False and not any(n.startswith('stream.') for n in c0['input_names'])
     assert all(c['speed_level'] for c in cards[1:] if 'fallback_of' not in c)
     real = 'real:us101_subset_0750am-0805am'
     assert set(c0['data']['sources']) >= {real, real + ':smooth21'} and c0['data']['smooth_frames'] == [21]
@@ -50,3 +51,18 @@ def test_train_records_the_context_free_decisions_and_their_ablations(shared_ngs
     x = np.zeros((1, N_FEATURES))
     x[0, 0], x[0, 2] = 10.0, 2
     assert a.experts[0].w1.shape[0] == 6 and np.isfinite(a.experts[0].predict(x)[0]).all()
+    # --stream-trend: the context-free expert reads the trend block and learns every sample twice (the second time
+    # with no one in view); with --keep-stream-mean its recordings' means stay; the other experts are as shipped
+    assert train.main([*common, '--out', str(tmp_path / 'trend'), '--smooth-frames', '21', '--stream-trend',
+                       '--keep-stream-mean']) == 0
+    trend = _cards(tmp_path / 'trend')
+    t0 = trend[0]
+    assert t0['stream_trend'] is True and t0['input_names'][-2:] == ['stream.gain_2s', 'stream.in_view']
+    assert t0['train_samples'] == 2 * c0['train_samples'] and 'no_one_in_view_copies' in t0
+    assert t0['stream_mean_removed'] == {}
+    assert all(c['stream_trend'] is False for c in trend[1:] if 'fallback_of' not in c)
+    assert [c['train_samples'] for c in trend[1:]] == [c['train_samples'] for c in cards[1:]]
+    t = ProfileModel.load(tmp_path / 'trend')
+    assert t.experts[0].w1.shape[0] == 7
+    x[0, -1] = 1.0
+    assert np.isfinite(t.experts[0].predict(x)[0]).all()

@@ -76,6 +76,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--keep-stream-mean', action='store_true',
                    help="ablation: the context-free expert learns each recording's mean residual too (by default "
                         'it is removed, docs/profiles.md "Decisions")')
+    p.add_argument('--stream-trend', action='store_true',
+                   help='the context-free expert reads the stream trend (the mean 2-s speed gain of the vehicles in '
+                        'view and whether there are any, layout.TREND_FIELDS) and learns from every sample once more '
+                        'as if no one were in view (default off: docs/profiles.md "Decisions")')
     args = p.parse_args(argv)
     refuse_clashes(p, args)
     defaults = {'search_seed': 0, 'search_budget': 3600.0, 'real_weight': REAL_WEIGHT,
@@ -140,8 +144,10 @@ def main(argv=None) -> int:
     smoothed, smoothed_v = np.isin(train.source, copies), np.isin(val.source, copies)
     over_cv = args.target == 'residual'
     level = True if args.speed_level else None
-    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level)
-    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv, level)
+    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level,
+                           stream_trend=args.stream_trend)
+    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv, level,
+                           stream_trend=args.stream_trend)
     t1 = time.perf_counter()
     ti, vi = train.inputs, val.inputs
     trials = []
@@ -174,6 +180,9 @@ def main(argv=None) -> int:
                           'real_weight': args.real_weight, 'smooth_frames': list(args.smooth_frames)}
         if EXPERTS[e.index].context_free:
             e.card['stream_mean_removed'] = {k: [round(float(v), 4) for v in mu] for k, mu in means.items()}
+            if args.stream_trend:
+                e.card['no_one_in_view_copies'] = ('every training and validation sample twice: as recorded and with '
+                                                   'the stream-trend block 0 (learning.training.expert_rows)')
         if 'fallback_of' not in e.card:
             sample_epochs += e.card['train_samples'] * e.card['epochs']
         if args.search:

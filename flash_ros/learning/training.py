@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from flash_ros.profiles.experts import LOG_SD_RANGE, Baselines, Expert, cv_mean, da_mean, gaussian_nll
-from flash_ros.profiles.layout import EXPERTS, FEATURE_LAYOUT, HORIZONS, card_columns, feature_names
+from flash_ros.profiles.layout import EXPERTS, FEATURE_LAYOUT, HORIZONS, TREND_COLUMNS, card_columns, feature_names
 
 HIDDEN = (64, 32)
 #: Grid of decay times [s] searched for the DA baseline.
@@ -38,6 +38,9 @@ class TrainSettings:
     #: None: each expert reads the speed level as its spec says (`ExpertSpec.reads_speed_level`); True: every
     #: expert reads it (the ablation `train --speed-level`).
     speed_level: bool | None = None
+    #: The context-free expert reads the stream-trend block (`layout.TREND_FIELDS`) and, in `train_collection`, learns
+    #: from every sample once more as if no one were in view (`expert_rows`; `train --stream-trend`).
+    stream_trend: bool = False
 
 
 class MDN(nn.Module):
@@ -78,7 +81,8 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
     if len(x) == 0:
         raise ValueError(f'expert {index} ({spec.name}): no training samples')
     t0 = time.perf_counter()
-    cols = spec.input_columns(over_cv=settings.residual, speed_level=settings.speed_level)
+    trend = settings.stream_trend and spec.context_free
+    cols = spec.input_columns(over_cv=settings.residual, speed_level=settings.speed_level, stream_trend=trend)
     xs = x[:, cols].astype(np.float64)
     r = residual(x, dist, settings.residual)
     x_mean, x_std = xs.mean(axis=0), np.maximum(xs.std(axis=0), SD_FLOOR)
@@ -132,7 +136,7 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
         'inputs': len(cols), 'architecture': f'{len(cols)}-64-32 ReLU, MDN M=1 diagonal over 5 distances',
         'target': 'distance travelled along the path at 1..5 s' + (', as residual over constant velocity'
                                                                    if settings.residual else ''),
-        'residual_over_cv': bool(settings.residual), 'speed_level': bool(0 in cols),
+        'residual_over_cv': bool(settings.residual), 'speed_level': bool(0 in cols), 'stream_trend': trend,
         'train_samples': int(n), 'val_samples': int(len(x_val)), 'epochs': settings.epochs,
         'batch': settings.batch, 'lr': settings.lr, 'optimizer': 'Adam (fused)', 'seed': settings.seed + index,
         'best_epoch': int(np.argmin(history)) + 1,
@@ -208,6 +212,31 @@ def expert_mask(spec, change: np.ndarray, n_front: np.ndarray, n_side: np.ndarra
     return ~change & (n_front >= spec.n_front)
 
 
+def no_one_in_view(x: np.ndarray) -> np.ndarray:
+    """Copies of feature rows (n, N_FEATURES) as if no other vehicle were in view: the stream-trend block (flag and
+    mean gain) 0, everything else as it is."""
+    out = np.array(x, copy=True)
+    out[:, TREND_COLUMNS] = 0.0
+    return out
+
+
+def expert_rows(spec, x: np.ndarray, dist: np.ndarray, rows, offset: np.ndarray | None = None, *,
+                stream_trend: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Feature rows and target distances that expert `spec` learns from, of the samples `rows` (mask or indices).
+
+    For the context-free expert: the distances less each sample's `offset` (its recording's stream mean,
+    `stream_offset`) if given and, with `stream_trend`, every sample twice, as recorded and as if no one were in
+    view (`no_one_in_view`), so that "no one in view" and "a steady stream" are different inputs.
+    """
+    xe, d = x[rows], dist[rows]
+    if spec.context_free:
+        if offset is not None:
+            d = d - offset[rows]
+        if stream_trend:
+            xe, d = np.concatenate([xe, no_one_in_view(xe)]), np.concatenate([d, d])
+    return xe, d
+
+
 def _fit_task(args):
     index, x, d, xv, dv, settings = args
     torch.set_num_threads(1)
@@ -225,7 +254,8 @@ def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_f
     `offset` / `offset_v` (n, 5) [m], if given, are subtracted from the distances of the
     context-free expert's samples (`stream_offset`: each recording's stream mean).
     `context_free_only` / `context_free_only_v` (n,) bool, if given, mark samples that only the
-    context-free expert learns from (the smoothed copies of the real subset, `train`).
+    context-free expert learns from (the smoothed copies of the real subset, `train`). The rows of each
+    expert are `expert_rows`' (with `follow.stream_trend`, the context-free expert's twice).
     """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -244,12 +274,11 @@ def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_f
         if mv.size > max_val:  # evenly spaced: every recording keeps its share of the validation samples
             mv = mv[np.linspace(0, mv.size - 1, max_val).round().astype(np.int64)]
         st = change_settings if spec.change else follow
-        cost = m.sum() * st.epochs / st.batch
-        d, dv = dist[m], dist_v[mv]
-        if spec.context_free and offset is not None:
-            d = d - offset[m]
-            dv = dv - (offset_v[mv] if offset_v is not None else 0.0)
-        tasks.append((cost, (spec.index, x[m], d, xv[mv], dv, st)))
+        xe, d = expert_rows(spec, x, dist, m, offset, stream_trend=st.stream_trend)
+        xev, dv = expert_rows(spec, xv, dist_v, mv, offset_v if offset is not None else None,
+                              stream_trend=st.stream_trend)
+        cost = len(xe) * st.epochs / st.batch
+        tasks.append((cost, (spec.index, xe, d, xev, dv, st)))
     tasks.sort(key=lambda t: -t[0])
     out: dict[int, Expert] = {}
     if jobs <= 1:
