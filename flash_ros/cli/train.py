@@ -103,6 +103,8 @@ def main(argv=None) -> int:
     if args.replica is None and args.us101 is None:
         print('train: give --replica and/or --us101', file=sys.stderr)
         return 2
+    from dataclasses import replace
+
     from flash_ros.learning.training import (
         TrainSettings,
         fit_baselines,
@@ -157,8 +159,9 @@ def main(argv=None) -> int:
         if k and (spent >= args.search_budget or spent + trials[-1]['seconds'] > args.search_budget):
             print(f'train: search budget {args.search_budget:.0f} s reached after {k} trials', file=sys.stderr)
             break
-        if k:
-            follow, change = sample_settings(rng, args.seed)
+        if k:  # the draw sets lr, batch and epochs; what the networks learn and read stays as given
+            follow, change = (replace(st, residual=over_cv, speed_level=level, stream_trend=args.stream_trend)
+                              for st in sample_settings(rng, args.seed))
         t_k = time.perf_counter()
         with tqdm(total=N_EXPERTS, desc=f'experts (trial {k})' if args.search else 'experts', unit='expert',
                   file=sys.stderr) as bar:
