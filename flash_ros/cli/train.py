@@ -19,6 +19,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,48 @@ def refuse_clashes(p: argparse.ArgumentParser, args: argparse.Namespace) -> None
         p.error(f'{named}: weight and smooth the real US-101 samples, which only --us101 CSV reads')
 
 
+@dataclass
+class TrainingData:
+    """What `train` trains the experts on: the training split (real samples repeated `--real-weight` times) and the
+    validation split of every source, each recording's stream mean (`means`, empty with `--keep-stream-mean`) as the
+    (n, 5) offsets of the context-free expert's distances, and which samples are smoothed copies (the context-free
+    expert's only)."""
+
+    train: Samples
+    val: Samples
+    means: dict
+    offset: np.ndarray
+    offset_v: np.ndarray
+    smoothed: np.ndarray
+    smoothed_v: np.ndarray
+
+
+def training_data(args: argparse.Namespace, sources: dict[str, Samples]) -> TrainingData:
+    """`TrainingData` of `parse_args` options and the samples of `sources_of_args` (also for benchmarks that train one
+    expert as `train` would, benchmarks/select_stream_trend.py)."""
+    from flash_ros.learning.training import stream_means, stream_offset
+
+    train = Samples.concat([s.of_split('train') for s in sources.values()])
+    val = Samples.concat([s.of_split('val') for s in sources.values()])
+    # each recording's mean residual, from its training split, removed for the context-free expert
+    means = {} if args.keep_stream_mean else stream_means(train.source, train.inputs.x, train.dist, train.inputs.change)
+    if args.without_side:
+        from flash_ros.profiles.layout import MAX_SIDE, N_SIDE, SIDE_FIELDS, SIDE_START
+        left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(MAX_SIDE)]
+        train.inputs.x[:, left] = 0.0
+        val.inputs.x[:, left] = 0.0
+    # the experts see the real samples `real_weight` times (see --real-weight)
+    real = [k for k in sources if k.startswith('real')]
+    if args.real_weight > 1 and real:
+        extra = [sources[k].of_split('train') for k in real] * (args.real_weight - 1)
+        train = Samples.concat([train] + extra)
+    # the smoothed copies teach the context-free expert, whose inputs are the vehicle's own motion, to read it on
+    # smooth positions; the experts with a vehicle in view keep the real share chosen on validation
+    copies = [k for k in sources if is_smoothed_copy(k)]
+    return TrainingData(train, val, means, stream_offset(train.source, means), stream_offset(val.source, means),
+                        np.isin(train.source, copies), np.isin(val.source, copies))
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.replica is None and args.us101 is None:
@@ -110,8 +153,6 @@ def main(argv=None) -> int:
         fit_baselines,
         sample_settings,
         select_per_expert,
-        stream_means,
-        stream_offset,
         train_collection,
     )
     from flash_ros.profiles.experts import ProfileModel
@@ -119,31 +160,16 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     sources = sources_of_args(args, rebuild=args.rebuild)
     t_data = time.perf_counter() - t0
-    train = Samples.concat([s.of_split('train') for s in sources.values()])
-    val = Samples.concat([s.of_split('val') for s in sources.values()])
-    # each recording's mean residual, from its training split, removed for the context-free expert
-    means = {} if args.keep_stream_mean else stream_means(train.source, train.inputs.x, train.dist, train.inputs.change)
-    if args.without_side:
-        from flash_ros.profiles.layout import MAX_SIDE, N_SIDE, SIDE_FIELDS, SIDE_START
-        left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(MAX_SIDE)]
-        train.inputs.x[:, left] = 0.0
-        val.inputs.x[:, left] = 0.0
+    data = training_data(args, sources)
+    train, val, means = data.train, data.val, data.means
+    offset, offset_v, smoothed, smoothed_v = data.offset, data.offset_v, data.smoothed, data.smoothed_v
     # the baselines' error variances are fitted on the recordings' training split as it is (not on the smoothed
-    # copies); the experts see the real samples `real_weight` times (see --real-weight)
+    # copies)
     recorded = sorted(k for k in sources if not is_smoothed_copy(k))
-    copies = [k for k in sources if is_smoothed_copy(k)]
     rec = Samples.concat([sources[k].of_split('train') for k in recorded])
     baselines = fit_baselines(rec.inputs.speed, rec.inputs.accel, rec.dist, {'data': recorded, 'split': 'train'})
-    real = [k for k in sources if k.startswith('real')]
-    if args.real_weight > 1 and real:
-        extra = [sources[k].of_split('train') for k in real] * (args.real_weight - 1)
-        train = Samples.concat([train] + extra)
     print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
           f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
-    offset, offset_v = stream_offset(train.source, means), stream_offset(val.source, means)
-    # the smoothed copies teach the context-free expert, whose inputs are the vehicle's own motion, to read it on
-    # smooth positions; the experts with a vehicle in view keep the real share chosen on validation
-    smoothed, smoothed_v = np.isin(train.source, copies), np.isin(val.source, copies)
     over_cv = args.target == 'residual'
     level = True if args.speed_level else None
     follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level,
