@@ -19,6 +19,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +77,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--keep-stream-mean', action='store_true',
                    help="ablation: the context-free expert learns each recording's mean residual too (by default "
                         'it is removed, docs/profiles.md "Decisions")')
+    p.add_argument('--stream-trend', action='store_true',
+                   help='the context-free expert reads the stream trend (the mean 2-s speed gain of the vehicles in '
+                        'view and whether there are any, layout.TREND_FIELDS) and learns from every sample once more '
+                        'as if no one were in view (default off: docs/profiles.md "Decisions")')
     args = p.parse_args(argv)
     refuse_clashes(p, args)
     defaults = {'search_seed': 0, 'search_budget': 3600.0, 'real_weight': REAL_WEIGHT,
@@ -94,25 +99,27 @@ def refuse_clashes(p: argparse.ArgumentParser, args: argparse.Namespace) -> None
         p.error(f'{named}: weight and smooth the real US-101 samples, which only --us101 CSV reads')
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
-    if args.replica is None and args.us101 is None:
-        print('train: give --replica and/or --us101', file=sys.stderr)
-        return 2
-    from flash_ros.learning.training import (
-        TrainSettings,
-        fit_baselines,
-        sample_settings,
-        select_per_expert,
-        stream_means,
-        stream_offset,
-        train_collection,
-    )
-    from flash_ros.profiles.experts import ProfileModel
+@dataclass
+class TrainingData:
+    """What `train` trains the experts on: the training split (real samples repeated `--real-weight` times) and the
+    validation split of every source, each recording's stream mean (`means`, empty with `--keep-stream-mean`) as the
+    (n, 5) offsets of the context-free expert's distances, and which samples are smoothed copies (the context-free
+    expert's only)."""
 
-    t0 = time.perf_counter()
-    sources = sources_of_args(args, rebuild=args.rebuild)
-    t_data = time.perf_counter() - t0
+    train: Samples
+    val: Samples
+    means: dict
+    offset: np.ndarray
+    offset_v: np.ndarray
+    smoothed: np.ndarray
+    smoothed_v: np.ndarray
+
+
+def training_data(args: argparse.Namespace, sources: dict[str, Samples]) -> TrainingData:
+    """`TrainingData` of `parse_args` options and the samples of `sources_of_args` (also for benchmarks that train one
+    expert as `train` would, benchmarks/select_stream_trend.py)."""
+    from flash_ros.learning.training import stream_means, stream_offset
+
     train = Samples.concat([s.of_split('train') for s in sources.values()])
     val = Samples.concat([s.of_split('val') for s in sources.values()])
     # each recording's mean residual, from its training split, removed for the context-free expert
@@ -122,26 +129,53 @@ def main(argv=None) -> int:
         left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(MAX_SIDE)]
         train.inputs.x[:, left] = 0.0
         val.inputs.x[:, left] = 0.0
-    # the baselines' error variances are fitted on the recordings' training split as it is (not on the smoothed
-    # copies); the experts see the real samples `real_weight` times (see --real-weight)
-    recorded = sorted(k for k in sources if not is_smoothed_copy(k))
-    copies = [k for k in sources if is_smoothed_copy(k)]
-    rec = Samples.concat([sources[k].of_split('train') for k in recorded])
-    baselines = fit_baselines(rec.inputs.speed, rec.inputs.accel, rec.dist, {'data': recorded, 'split': 'train'})
+    # the experts see the real samples `real_weight` times (see --real-weight)
     real = [k for k in sources if k.startswith('real')]
     if args.real_weight > 1 and real:
         extra = [sources[k].of_split('train') for k in real] * (args.real_weight - 1)
         train = Samples.concat([train] + extra)
-    print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
-          f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
-    offset, offset_v = stream_offset(train.source, means), stream_offset(val.source, means)
     # the smoothed copies teach the context-free expert, whose inputs are the vehicle's own motion, to read it on
     # smooth positions; the experts with a vehicle in view keep the real share chosen on validation
-    smoothed, smoothed_v = np.isin(train.source, copies), np.isin(val.source, copies)
+    copies = [k for k in sources if is_smoothed_copy(k)]
+    return TrainingData(train, val, means, stream_offset(train.source, means), stream_offset(val.source, means),
+                        np.isin(train.source, copies), np.isin(val.source, copies))
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.replica is None and args.us101 is None:
+        print('train: give --replica and/or --us101', file=sys.stderr)
+        return 2
+    from dataclasses import replace
+
+    from flash_ros.learning.training import (
+        TrainSettings,
+        fit_baselines,
+        sample_settings,
+        select_per_expert,
+        train_collection,
+    )
+    from flash_ros.profiles.experts import ProfileModel
+
+    t0 = time.perf_counter()
+    sources = sources_of_args(args, rebuild=args.rebuild)
+    t_data = time.perf_counter() - t0
+    data = training_data(args, sources)
+    train, val, means = data.train, data.val, data.means
+    offset, offset_v, smoothed, smoothed_v = data.offset, data.offset_v, data.smoothed, data.smoothed_v
+    # the baselines' error variances are fitted on the recordings' training split as it is (not on the smoothed
+    # copies)
+    recorded = sorted(k for k in sources if not is_smoothed_copy(k))
+    rec = Samples.concat([sources[k].of_split('train') for k in recorded])
+    baselines = fit_baselines(rec.inputs.speed, rec.inputs.accel, rec.dist, {'data': recorded, 'split': 'train'})
+    print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
+          f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
     over_cv = args.target == 'residual'
     level = True if args.speed_level else None
-    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level)
-    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv, level)
+    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level,
+                           stream_trend=args.stream_trend)
+    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv, level,
+                           stream_trend=args.stream_trend)
     t1 = time.perf_counter()
     ti, vi = train.inputs, val.inputs
     trials = []
@@ -151,8 +185,9 @@ def main(argv=None) -> int:
         if k and (spent >= args.search_budget or spent + trials[-1]['seconds'] > args.search_budget):
             print(f'train: search budget {args.search_budget:.0f} s reached after {k} trials', file=sys.stderr)
             break
-        if k:
-            follow, change = sample_settings(rng, args.seed)
+        if k:  # the draw sets lr, batch and epochs; what the networks learn and read stays as given
+            follow, change = (replace(st, residual=over_cv, speed_level=level, stream_trend=args.stream_trend)
+                              for st in sample_settings(rng, args.seed))
         t_k = time.perf_counter()
         with tqdm(total=N_EXPERTS, desc=f'experts (trial {k})' if args.search else 'experts', unit='expert',
                   file=sys.stderr) as bar:
@@ -174,6 +209,9 @@ def main(argv=None) -> int:
                           'real_weight': args.real_weight, 'smooth_frames': list(args.smooth_frames)}
         if EXPERTS[e.index].context_free:
             e.card['stream_mean_removed'] = {k: [round(float(v), 4) for v in mu] for k, mu in means.items()}
+            if args.stream_trend:
+                e.card['no_one_in_view_copies'] = ('every training and validation sample twice: as recorded and with '
+                                                   'the stream-trend block 0 (learning.training.expert_rows)')
         if 'fallback_of' not in e.card:
             sample_epochs += e.card['train_samples'] * e.card['epochs']
         if args.search:
