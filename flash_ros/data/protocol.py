@@ -212,8 +212,10 @@ def future_xy(rows: np.ndarray, idx) -> tuple[np.ndarray, np.ndarray]:
     return xy, valid
 
 
-def _label_lane(lane: np.ndarray, site: str) -> np.ndarray:
-    lane = lane.astype(np.int64)
+def label_lane(lane: np.ndarray, site: str) -> np.ndarray:
+    """NGSIM Lane_ID as the behaviour label counts it: on US-101 lanes 6, 7 and 8 (auxiliary, on-ramp,
+    off-ramp) are one lane (6); on I-80 every lane is its own. `site` is 'us101' or 'i80'."""
+    lane = np.asarray(lane).astype(np.int64)
     site_key = site.lower().replace('-', '').replace('_', '')
     if site_key == 'us101':
         lane = np.where(np.isin(lane, (6, 7, 8)), 6, lane)
@@ -222,26 +224,37 @@ def _label_lane(lane: np.ndarray, site: str) -> np.ndarray:
     return lane
 
 
-def behaviour_labels(rows: np.ndarray, site: str) -> np.ndarray:
-    """Change-lane flag of every row: Lane_ID at t differs from t-40 or t+40.
+def label_lanes(rows: np.ndarray, site: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three lanes (`label_lane` numbers) of every row the behaviour label compares: at t-40, t, t+40.
 
     The +-40 frames are clipped to the track (its first / last row when the track is
-    shorter). On US-101, lanes 6, 7 and 8 (auxiliary, on-ramp, off-ramp) count as one.
-    `site` is 'us101' or 'i80'. Every other row is follow-lane.
+    shorter). Returns `(before, now, after)`, each (n,) int64.
     """
     if 'lane' not in (rows.dtype.names or ()):
         raise ProtocolError('behaviour_labels: rows need field lane (NGSIM Lane_ID)')
     keys = _keys(rows)
     _check_sorted(keys, 'behaviour_labels')
     if rows.size == 0:
-        return np.zeros(0, dtype=bool)
+        z = np.zeros(0, dtype=np.int64)
+        return z, z.copy(), z.copy()
     track = keys // _KEY_STRIDE
     # first row with frame >= f-40 in the same track, last row with frame <= f+40 in the same track
     lo = np.searchsorted(keys, keys - LABEL_SPAN, side='left')
     lo = np.where(track[lo] == track, lo, np.arange(rows.size))
     hi = np.searchsorted(keys, keys + LABEL_SPAN, side='right') - 1
-    lane = _label_lane(rows['lane'], site)
-    return (lane[lo] != lane) | (lane[hi] != lane)
+    lane = label_lane(rows['lane'], site)
+    return lane[lo], lane, lane[hi]
+
+
+def behaviour_labels(rows: np.ndarray, site: str) -> np.ndarray:
+    """Change-lane flag of every row: Lane_ID at t differs from t-40 or t+40 (`label_lanes`).
+
+    The +-40 frames are clipped to the track (its first / last row when the track is
+    shorter). On US-101, lanes 6, 7 and 8 (auxiliary, on-ramp, off-ramp) count as one.
+    `site` is 'us101' or 'i80'. Every other row is follow-lane.
+    """
+    before, now, after = label_lanes(rows, site)
+    return (before != now) | (after != now)
 
 
 def horizon_errors(pred, true, valid) -> np.ndarray:
