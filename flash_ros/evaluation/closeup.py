@@ -153,7 +153,7 @@ def agent_view(scene, pick: Pick, cfg: PredictorConfig | None = None, *, isolate
     lo = max(0, pick.pos - BEFORE)
     hi = min(len(scene.frames) - 1, max(pick.pos, pick.cross + AFTER) if pick.cross >= 0 else pick.pos)
     frames = scene.frames[lo:hi + 1]
-    members = _members(frames, pick.vehicle, c.features.radius + 50.0, isolated)
+    members = members_near(frames, pick.vehicle, c.features.radius + 50.0, isolated)
     times, by_type = [], []
     view = None
     for k, fr in enumerate(frames):
@@ -189,7 +189,7 @@ def agent_view(scene, pick: Pick, cfg: PredictorConfig | None = None, *, isolate
     return view
 
 
-def _members(frames: list[Frame], vehicle: int, radius: float, isolated: bool) -> np.ndarray:
+def members_near(frames: list[Frame], vehicle: int, radius: float, isolated: bool) -> np.ndarray:
     """The agent and every vehicle within `radius` of it in any of the frames (all of them fed from the start)."""
     if isolated:
         return np.array([vehicle])

@@ -328,6 +328,14 @@ class Windows:
         lo, hi = np.searchsorted(self.pos, [pos, pos + 1])
         return slice(int(lo), int(hi))
 
+    def take(self, keep: np.ndarray) -> Windows:
+        """The windows where `keep` (n,) bool is True, in the same order."""
+        keep = np.asarray(keep)
+        if keep.dtype != bool or keep.shape != (len(self),):
+            raise EvaluationError(f'Windows.take: keep must be a bool array of shape ({len(self)},), got '
+                                  f'{keep.dtype} {keep.shape}')
+        return Windows(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
+
 
 def scene_windows(scene: Scene, split: str | None, stride: int, full_horizon: bool = False,
                   targets: str = 'all') -> Windows:
@@ -407,12 +415,13 @@ class Scores:
         return Scores(*(np.concatenate([getattr(p, k) for p in parts]) for k in Scores.FIELDS))
 
 
-def mixture_arrays(table: np.ndarray, vehicles: np.ndarray):
+def mixture_arrays(table: np.ndarray, vehicles: np.ndarray, *, with_ids: bool = False):
     """Pad a prediction table to per-window arrays at the 25 scored times.
 
     `vehicles` (n,) sorted ascending: the windows of one prediction time. Returns
     `pred (n, G, 25, 2)`, `prob (n, G)`, `cov (n, G, 25, 2, 2)`, `goal_valid (n, G)`,
     `goal_type (n, G)`; goals in ascending goal id. Scored points a goal lacks are NaN.
+    `with_ids` appends `goal_id (n, G)` (int64, -1 for padding).
     """
     n = vehicles.size
     step = np.rint(table['t'].astype(np.float64) / SCORE_DT).astype(np.int64)
@@ -443,6 +452,10 @@ def mixture_arrays(table: np.ndarray, vehicles: np.ndarray):
     prob[w, r] = tab['probability']
     goal_valid[w, r] = True
     goal_type[w, r] = tab['goal_type']
+    if with_ids:
+        goal_id = np.full((n, g), -1, np.int64)
+        goal_id[w, r] = tab['goal']
+        return pred, prob, cov, goal_valid, goal_type, goal_id
     return pred, prob, cov, goal_valid, goal_type
 
 
@@ -568,6 +581,11 @@ class Timing:
 
 
 PredictorFactory = Callable[[str], object]
+#: Called by `execute_runs` with (window indices, Predictions) at every scored time: the analyses that need
+#: more of a prediction than `score_table` keeps (e.g. one goal's trajectory) read it here.
+RunTap = Callable[[np.ndarray, Predictions], None]
+#: `evaluate_scenes`' tap: (scene index, scene, its windows, method, window indices, Predictions).
+SceneTap = Callable[[int, Scene, Windows, str, np.ndarray, Predictions], None]
 
 
 def default_factory(cfg: PredictorConfig, roadmap=None, model=None) -> PredictorFactory:
@@ -583,8 +601,11 @@ def default_factory(cfg: PredictorConfig, roadmap=None, model=None) -> Predictor
 
 def execute_runs(scene: Scene, wins: Windows, runs: Sequence[Run], predictor, where: str,
                  keep_tables: set[int] | None = None, progress=None,
-                 limits: Limits = LIMITS) -> tuple[Scores, Timing, dict[int, Predictions]]:
-    """Execute runs with one predictor; returns scores for every window (NaN where no run scored it)."""
+                 limits: Limits = LIMITS, *,
+                 tap: RunTap | None = None) -> tuple[Scores, Timing, dict[int, Predictions]]:
+    """Execute runs with one predictor; returns scores for every window (NaN where no run scored it).
+
+    `tap(sel, predictions)` is called wherever windows `sel` are scored, with the step's Predictions."""
     scores = Scores.empty(len(wins))
     timing = Timing()
     kept: dict[int, Predictions] = {}
@@ -619,6 +640,8 @@ def execute_runs(scene: Scene, wins: Windows, runs: Sequence[Run], predictor, wh
                 scores.put(sel, score_table(out.table, wins.vehicle[sel], wins.true[sel], wins.valid[sel],
                                             f'{where} frame {scene.frame_no[pos]}', wins.heading[sel],
                                             wins.start[sel], limits))
+                if tap is not None:
+                    tap(sel, out)
                 if keep_tables is not None and pos in keep_tables and run.vehicle is None:
                     kept[pos] = out
         timing.wall_s += time.perf_counter() - t0
@@ -702,9 +725,17 @@ def merge_runs(runs: list[Run]) -> list[Run]:
 def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: PredictorFactory, *, mode: str,
                 isolate: bool = False, jobs: int = 1, keep_tables: set[int] | None = None,
                 progress_desc: str | None = None,
-                limits: Limits = LIMITS) -> tuple[dict[str, Scores], dict[str, Timing], dict]:
-    """Run every method over the scene's windows; returns scores, timings and kept tables (pos -> Predictions)."""
+                limits: Limits = LIMITS,
+                tap: Callable[[str, np.ndarray, Predictions], None] | None = None,
+                ) -> tuple[dict[str, Scores], dict[str, Timing], dict]:
+    """Run every method over the scene's windows; returns scores, timings and kept tables (pos -> Predictions).
+
+    `tap(method, sel, predictions)` sees every scored step (`execute_runs`); it runs in this process only, so
+    it needs `jobs` 1."""
     from tqdm import tqdm
+    if tap is not None and jobs > 1:
+        raise EvaluationError(f'run_methods: a tap sees the predictions in this process only; got jobs={jobs}, '
+                              'use jobs=1')
     base = plan_runs(scene, wins, mode, isolate)
     merged = merge_runs(base) if mode == 'protocol' else base
     runs = {m: merged if m in MEMORYLESS else base for m in methods}
@@ -718,7 +749,7 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
         if jobs <= 1 or not base:
             for m in methods:
                 s, t, k = execute_runs(scene, wins, runs[m], factory(m), f'{scene.name} [{m}]', keep_tables, bar,
-                                       limits)
+                                       limits, tap=None if tap is None else _method_tap(tap, m))
                 scores[m], timings[m], kept[m] = s, t, k
         else:
             import multiprocessing as mp
@@ -748,6 +779,12 @@ def run_methods(scene: Scene, wins: Windows, methods: Sequence[str], factory: Pr
     finally:
         bar.close()
     return scores, timings, kept
+
+
+def _method_tap(tap: Callable[[str, np.ndarray, Predictions], None], method: str) -> RunTap:
+    def run_tap(sel: np.ndarray, out: Predictions) -> None:
+        tap(method, sel, out)
+    return run_tap
 
 
 def _limit_threads() -> None:
@@ -897,6 +934,12 @@ def _jsonable(x):
     return x
 
 
+def _scene_tap(tap: SceneTap, index: int, scene: Scene, wins: Windows):
+    def method_tap(method: str, sel: np.ndarray, out: Predictions) -> None:
+        tap(index, scene, wins, method, sel, out)
+    return method_tap
+
+
 def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS,
                     factory: PredictorFactory | None = None, cfg: PredictorConfig | None = None,
                     mode: str = 'protocol', split: str | None = 'test', stride: int = 10, isolate: bool | str = False,
@@ -904,7 +947,9 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
                     recorded: dict[int, Iterable] | None = None,
                     recorded_method: str = 'flash',
                     keep: Callable[[Scene, Windows], set[int]] | None = None,
-                    progress: bool = True, limits: Limits = LIMITS) -> Evaluation:
+                    progress: bool = True, limits: Limits = LIMITS,
+                    select: Callable[[Scene, Windows], np.ndarray] | None = None,
+                    tap: SceneTap | None = None, model=None) -> Evaluation:
     """Evaluate scenes; `recorded[i]` (prediction stream of scene i) replaces running `recorded_method`.
 
     Sites differ between scenes, so the default factory builds predictors per scene with
@@ -915,9 +960,18 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
     another (goals, profiles, trajectories and the posterior are per agent otherwise);
     `'exact'`: one predictor run per vehicle on frames holding only it (slow; the test
     `test_eval_isolate.py` checks that both agree).
+
+    `select(scene, windows) -> keep (n,) bool` scores only some windows (a window's prediction does not
+    depend on which others are scored, so a stratum's figures are unchanged; in protocol mode fewer
+    prediction times are run). `tap(scene index, scene, windows, method, sel, predictions)` sees every
+    scored step of the run methods (`execute_runs`; `jobs` 1 only), the scene being the one predicted
+    (with `isolate`, its frames hold only the scored vehicles). `model`: the profile model of the default
+    factory's predictors (default: `cfg.model_dir`'s).
     """
     if isolate not in (False, True, 'exact'):
         raise EvaluationError(f"isolate must be False, True or 'exact', got {isolate!r}")
+    if factory is not None and model is not None:
+        raise EvaluationError('evaluate_scenes: model is for the default factory; a custom factory makes its own')
     if isolate is True and factory is not None:
         raise EvaluationError("isolate=True needs the default predictor factory (it sets the neighbour counts to 0); "
                               "use isolate='exact' with a custom factory")
@@ -929,6 +983,8 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
     kept = {}
     for i, scene in enumerate(scenes):
         wins = scene_windows(scene, split, stride, full_horizon, targets)
+        if select is not None:
+            wins = wins.take(select(scene, wins))
         wins_list.append(wins)
         if isolate:
             scene = only_vehicles(scene, np.unique(wins.vehicle))  # nobody else matters when nobody interacts
@@ -941,10 +997,11 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
             if isolate is True:
                 c.features.max_front = 0
                 c.features.max_side = 0
-            fac = default_factory(c)
+            fac = default_factory(c, model=model)
+        scene_tap = None if tap is None else _scene_tap(tap, i, scene, wins)
         s, t, k = run_methods(scene, wins, run_m, fac, mode=mode, isolate=isolate == 'exact', jobs=jobs,
                               keep_tables=keep_pos, progress_desc=None if progress else '',
-                              limits=limits) if run_m else ({}, {}, {})
+                              limits=limits, tap=scene_tap) if run_m else ({}, {}, {})
         if recorded is not None and i in recorded:
             s[recorded_method], t[recorded_method], k[recorded_method] = score_recorded(
                 scene, wins, recorded[i], f'{scene.name} [recorded]', keep_pos, limits)
