@@ -15,9 +15,10 @@ Stages, in this order (each one takes the choices of the stages before it); each
    which reads nothing but that acceleration); US-101 val vehicles, each alone, stride 10.
 2. `weight`: `train --real-weight`: the context-free expert trained alone per weight (shipped
    settings), scored on the US-101 val vehicles (alone) and the replica's 0-front val samples.
-3. `decisions`: the three decisions of the context-free expert (docs/profiles.md): every one of the
-   2^3 combinations a full `train`, scored at the expert level.
-4. `trend`: the stream-trend input (benchmarks/select_stream_trend.py), with and without decision 2.
+3. `decisions`: the three decisions of the context-free expert (docs/profiles.md): all three, each
+   undone alone, and the undoings that helped together; the context-free expert trained alone as
+   `train` trains it (the other 19 experts do not depend on them), scored at the expert level.
+4. `trend`: the stream-trend input (`train --stream-trend`), with and without decision 2.
 5. `search`: `train --search N` with the data settings chosen above: each expert takes its trial
    by validation NLL; the table lists every trial's settings, validation NLL and RMSE.
 6. `calibrate`: the per-horizon covariance scale of the chosen model on the US-101 val vehicles.
@@ -31,7 +32,6 @@ setting with fewer departures from the plain training.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import subprocess
 import sys
@@ -251,13 +251,16 @@ def _variants(args, base: list[str], variants: dict[str, tuple[list[str], int]])
 
 
 def stage_decisions(args, chosen: dict) -> dict:
+    """All three decisions, then each undone alone; then every decision whose undoing lowered J undone together
+    (one at a time, then their combination: 4-5 trainings instead of the 8 of the full grid)."""
     base = ['--real-weight', str(chosen['real_weight'])]
-    variants = {}
-    for undo in itertools.product((False, True), repeat=3):
-        names = [n for n, u in zip(DECISIONS, undo, strict=True) if u]
-        variants['+'.join(f'undo_{n}' for n in names) or 'all_three'] = ([DECISIONS[n] for n in names],
-                                                                          3 - len(names))
+    variants = {'all_three': ([], 3)} | {f'undo_{n}': ([flag], 2) for n, flag in DECISIONS.items()}
     rows = _variants(args, base, variants)
+    ref = rows[0]['J']
+    hurting = [n for n, r in zip(DECISIONS, rows[1:], strict=True) if r['J'] < ref - TIE]
+    if len(hurting) > 1:
+        rows += _variants(args, base, {'+'.join(f'undo_{n}' for n in hurting): ([DECISIONS[n] for n in hurting],
+                                                                            3 - len(hurting))})
     best = choose(rows)
     return {'rows': rows, 'chosen': {'flags': best['flags']}}
 
