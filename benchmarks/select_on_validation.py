@@ -220,7 +220,8 @@ def _context_free_variant(args, tag: str, flags: list[str]) -> Path:
     from flash_ros.cli.train import SMOOTH_FRAMES
     from flash_ros.learning.samples import is_smoothed_copy
     from flash_ros.profiles.experts import ProfileModel
-    folder = args.out / 'context_free' / tag
+    del tag  # the folder is named by the flags: one training per distinct set of options
+    folder = args.out / 'context_free' / ('_'.join(f.lstrip('-') for f in flags) or 'plain')
     if (folder / 'expert_19.npz').is_file() and not args.redo:
         return folder
     sources = load_sources(REPLICA, US101, CACHE, follow_stride=10, change_stride=5, smooth=SMOOTH_FRAMES)
