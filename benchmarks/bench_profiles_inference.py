@@ -68,20 +68,23 @@ def torch_predictor(model):
 
     torch.set_num_threads(1)
     nets = []
-    for e in model.experts:
-        nets.append([torch.tensor(a, dtype=torch.float32) for a in (e._w1, e._b1, e._w2, e._b2, e._w3, e._b3)])
+    for e in model.experts:  # the layers with the input normalisation folded into the first, as the kernel runs them
+        nets.append([(torch.tensor(w, dtype=torch.float32), torch.tensor(b, dtype=torch.float32))
+                     for w, b in e._layers])
+    heads = max(net[-1][0].shape[1] for net in nets)
 
     def predict(inputs: ProfileInputs):
         x = torch.from_numpy(inputs.x)
-        out = torch.empty(len(inputs), 10)
+        out = torch.zeros(len(inputs), heads)
         ex = torch.from_numpy(inputs.expert)
         with torch.no_grad():
             for i in torch.unique(ex).tolist():
                 rows = (ex == i).nonzero().squeeze(1)
-                w1, b1, w2, b2, w3, b3 = nets[i]
-                h = torch.relu(x[rows] @ w1 + b1)
-                h = torch.relu(h @ w2 + b2)
-                out[rows] = h @ w3 + b3
+                h = x[rows][:, torch.from_numpy(model.experts[i]._cols)]
+                for w, b in nets[i][:-1]:
+                    h = torch.relu(h @ w + b)
+                w, b = nets[i][-1]
+                out[rows, :w.shape[1]] = h @ w + b
         return out
 
     return predict

@@ -121,7 +121,7 @@ def test_numpy_inference_matches_torch_and_survives_save_load(tmp_path):
         cols = card_columns(i, e.card)
         net = MDN(len(cols)).double()
         lin = [m for m in net.net if isinstance(m, torch.nn.Linear)]
-        for layer, w, bias in zip(lin, (e.w1, e.w2, e.w3), (e.b1, e.b2, e.b3), strict=True):
+        for layer, w, bias in zip(lin, e.weights, e.biases, strict=True):
             layer.weight.data = torch.tensor(w.T, dtype=torch.float64)
             layer.bias.data = torch.tensor(bias, dtype=torch.float64)
         rows = expert == i
@@ -390,3 +390,177 @@ def test_with_stream_trend_the_context_free_expert_also_learns_no_one_in_view():
     q[:, TREND_START], q[:, TREND_START + 1] = (1.0, -1.0, 0.0), (1.0, 1.0, 0.0)
     r = experts[0].predict(q)[0][:, -1] - 15.0 * 5
     assert r[0] > 8.0 and r[1] < -8.0 and abs(r[2]) < 3.0, r  # +-12.5 m at 5 s; no one in view: the mean, 0
+
+
+# --------------------------------------------------------------------------- architectures: depth, widths, components
+
+def _random_expert(index, hidden, components, rng, residual=True):
+    """An expert of the given architecture with random float32 weights (no training: torch-free)."""
+    from flash_ros.profiles.experts import Expert, head_width
+    from flash_ros.profiles.layout import FEATURE_LAYOUT
+    card = {'residual_over_cv': residual, 'feature_layout': FEATURE_LAYOUT}
+    f = len(card_columns(index, card))
+    sizes = [f, *hidden, head_width(components)]
+    z = np.float32
+    w = [rng.normal(0, 1 / math.sqrt(a), (a, b)).astype(z) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
+    b = [rng.normal(0, 0.3, s).astype(z) for s in sizes[1:]]
+    return Expert(index, w, b, rng.normal(0, 2, f).astype(z), rng.uniform(0.5, 3, f).astype(z),
+                  rng.normal(0, 3, 5).astype(z), rng.uniform(0.5, 4, 5).astype(z), card, components=components)
+
+
+def _reference(e, x):
+    """Plain numpy: the network on explicitly normalised inputs, the mixture's moments per horizon (law of total
+    variance, as the docs state it), the residual decoding and the safety net (envelope, non-decreasing)."""
+    z = (x[:, card_columns(e.index, e.card)].astype(np.float64) - e.x_mean) / e.x_std
+    for w, b in zip(e.weights[:-1], e.biases[:-1], strict=True):
+        z = np.maximum(z @ w.astype(np.float64) + b, 0.0)
+    head = z @ e.weights[-1].astype(np.float64) + e.biases[-1]
+    m = e.components
+    comp = head[:, :10 * m].reshape(-1, m, 10)
+    mu, sd = comp[:, :, :5], np.exp(np.clip(comp[:, :, 5:], -7, 7))
+    if m == 1:
+        pi = np.ones((len(x), 1))
+    else:
+        logit = head[:, 10 * m:]
+        pi = np.exp(logit - logit.max(axis=1, keepdims=True))
+        pi /= pi.sum(axis=1, keepdims=True)
+    mean_n = (pi[:, :, None] * mu).sum(axis=1)
+    var_n = (pi[:, :, None] * (sd ** 2 + mu ** 2)).sum(axis=1) - mean_n ** 2
+    v = np.maximum(x[:, :1].astype(np.float64), 0.0)
+    cv = v * HORIZONS if e.card.get('residual_over_cv', True) else 0.0
+    d = cv + e.y_mean + e.y_std * mean_n
+    t_stop = np.minimum(HORIZONS, v / 9.0)
+    d = np.clip(d, v * t_stop - 4.5 * t_stop ** 2, v * HORIZONS + 2.0 * HORIZONS ** 2)
+    return head, np.maximum.accumulate(d, axis=1), e.y_std.astype(np.float64) ** 2 * var_n
+
+
+def _rows(n, rng):
+    x = rng.normal(0, 2, (n, N_FEATURES))
+    x[:, 0] = rng.uniform(0, 35, n)
+    x[rng.random(x.shape) < 0.3] = 0.0  # absent features, as in real rows
+    return x
+
+
+@pytest.mark.parametrize(('hidden', 'components'), [((32,), 1), ((32,), 2), ((16, 24, 8), 1), ((48, 16, 40), 3),
+                                                    ((64, 32), 2), ((128,), 3)])
+def test_kernel_equals_a_numpy_network_and_mixture_moments(hidden, components):
+    rng = np.random.default_rng(len(hidden) * 10 + components)
+    e = _random_expert(5, hidden, components, rng)
+    assert e.hidden == hidden and e.components == components
+    x = _rows(400, rng)
+    head, mean, var = _reference(e, x)
+    np.testing.assert_allclose(e.raw_head(x), head, rtol=1e-9, atol=1e-9)
+    got_mean, got_var = e.predict(x)
+    np.testing.assert_allclose(got_mean, mean, rtol=1e-9, atol=1e-7)
+    np.testing.assert_allclose(got_var, var, rtol=1e-7, atol=1e-9)
+    assert np.all(got_var > 0) and np.all(np.diff(got_mean, axis=1) >= 0)
+    if components > 1:  # the mixture's variance is more than its mean component variance where the means differ
+        assert np.any(got_var > 1.01 * (e.y_std ** 2 * np.exp(2 * np.clip(head[:, 5:10], -7, 7))))
+
+
+def test_a_model_mixing_architectures_runs_each_row_through_its_own():
+    """One kernel call over experts of different depths, widths and components (what a search can choose per
+    expert) equals each expert alone; float32 rows (the node) too."""
+    rng = np.random.default_rng(7)
+    archs = [((64, 32), 1), ((32,), 2), ((16, 24, 8), 3), ((128, 64, 32), 1), ((8,), 1)]
+    experts = [_random_expert(i, *archs[i % len(archs)], rng, residual=i != 3) for i in range(N_EXPERTS)]
+    model = ProfileModel(experts, Baselines(np.ones(5), np.ones(5), 1.0))
+    x = _rows(600, rng)
+    x[1::7] = x[0::7][:len(x[1::7])]  # repeated rows (the kernel copies a row equal to the one before)
+    expert = rng.integers(0, N_EXPERTS, 600)
+    expert[1::7] = expert[0::7][:len(expert[1::7])]
+    for dt in (np.float64, np.float32):
+        xs = x.astype(dt)
+        mean, var = model.predict(ProfileInputs(xs, expert, expert >= 4, np.zeros(600, int), np.zeros(600, int)))
+        for i, e in enumerate(experts):
+            rows = expert == i
+            if rows.any():
+                want = _reference(e, xs[rows])
+                np.testing.assert_allclose(mean[rows], want[1], rtol=1e-9, atol=1e-7, err_msg=f'expert {i}')
+                np.testing.assert_allclose(var[rows], want[2], rtol=1e-7, atol=1e-9, err_msg=f'expert {i}')
+
+
+def test_density_is_the_mixture_whose_moments_predict_gives():
+    rng = np.random.default_rng(11)
+    archs = [((32,), 1), ((32, 16), 2), ((16,), 3)]
+    experts = [_random_expert(i, *archs[i % 3], rng) for i in range(N_EXPERTS)]
+    model = ProfileModel(experts, Baselines(np.ones(5), np.ones(5), 1.0))
+    x = _rows(500, rng)
+    expert = rng.integers(0, N_EXPERTS, 500)
+    inputs = ProfileInputs(x, expert, expert >= 4, np.zeros(500, int), np.zeros(500, int))
+    mean, var, mix = model.density(inputs)
+    np.testing.assert_array_equal(mean, model.predict(inputs)[0])
+    assert mix.weight.shape == (500, 3) and mix.mean.shape == mix.var.shape == (500, 3, 5)
+    np.testing.assert_allclose(mix.weight.sum(axis=1), 1.0, rtol=1e-12)
+    ncomp = np.array([experts[i].components for i in expert])
+    for c in (1, 2):
+        assert np.all(mix.weight[ncomp <= c, c] == 0.0)
+    m1 = ncomp == 1  # one component: exactly the profile's mean and variance
+    np.testing.assert_array_equal(mix.mean[m1, 0], mean[m1])
+    np.testing.assert_array_equal(mix.var[m1, 0], var[m1])
+    # the mixture's moments are predict's (the mean moved by the safety net with its components)
+    mm = (mix.weight[:, :, None] * mix.mean).sum(axis=1)
+    mv = (mix.weight[:, :, None] * (mix.var + mix.mean ** 2)).sum(axis=1) - mm ** 2
+    np.testing.assert_allclose(mm, mean, rtol=1e-9, atol=1e-7)
+    np.testing.assert_allclose(mv, var, rtol=1e-6, atol=1e-6)
+
+
+def _save_legacy(model, d):
+    """The model as files of the fixed 64-32, M = 1 architecture: no `hidden` / `components` arrays or card keys."""
+    model.save(d)
+    for e in model.experts:
+        np.savez(d / f'expert_{e.index:02d}.npz', **e.arrays())
+        card = json.loads((d / f'expert_{e.index:02d}.json').read_text())
+        card.pop('hidden', None)
+        card.pop('components', None)
+        (d / f'expert_{e.index:02d}.json').write_text(json.dumps(card))
+
+
+def test_an_old_format_file_loads_as_64_32_with_one_component(tmp_path):
+    bundled = ProfileModel.load()
+    _save_legacy(bundled, tmp_path)
+    with np.load(tmp_path / 'expert_04.npz') as z:
+        assert set(z.files) == {'w1', 'b1', 'w2', 'b2', 'w3', 'b3', 'x_mean', 'x_std', 'y_mean', 'y_std'}
+    old = ProfileModel.load(tmp_path)
+    assert all(e.hidden == (64, 32) and e.components == 1 for e in old.experts)
+    rng = np.random.default_rng(3)
+    x = _rows(300, rng).astype(np.float32)
+    expert = rng.integers(0, N_EXPERTS, 300)
+    inputs = ProfileInputs(x, expert, expert >= 4, np.zeros(300, int), np.zeros(300, int))
+    for a, b in zip(old.predict(inputs), bundled.predict(inputs), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # saved again, the files say what they are
+    old.save(tmp_path / 'new')
+    with np.load(tmp_path / 'new' / 'expert_04.npz') as z:
+        assert z['hidden'].tolist() == [64, 32] and int(z['components']) == 1
+
+
+def test_a_bad_or_unsupported_architecture_is_refused_naming_the_file(tmp_path):
+    rng = np.random.default_rng(4)
+    experts = [_random_expert(i, (16, 8), 2, rng) for i in range(N_EXPERTS)]
+    ProfileModel(experts, Baselines(np.ones(5), np.ones(5), 1.0)).save(tmp_path)
+    loaded = ProfileModel.load(tmp_path)
+    assert loaded.experts[6].hidden == (16, 8) and loaded.experts[6].components == 2
+    good = dict(np.load(tmp_path / 'expert_06.npz'))
+    cases = [({'hidden': np.array([16, 8, 8, 8])}, r'expert_06\.npz: unsupported architecture: hidden \[16, 8, 8, 8\]'),
+             ({'components': np.array(4)}, r'expert_06\.npz: unsupported architecture: .*components 4'),
+             ({'hidden': np.array([16.0, 8.0])}, r'expert_06\.npz: unsupported architecture'),
+             ({'components': np.array(1)}, r'expert_06\.npz: expert 6: head w3 has 22 outputs, M = 1 needs 10'),
+             ({'hidden': np.array([16])}, r"expert_06\.npz: expert weight file has layers \['b3', 'w3'\] beyond"),
+             ({'hidden': np.array([16, 9])}, r'expert_06\.npz: hidden says \[16, 9\], the weights have layers of '
+                                             r'\[16, 8\]')]
+    for change, message in cases:
+        np.savez(tmp_path / 'expert_06.npz', **{**good, **change})
+        with pytest.raises(ModelError, match=message):
+            ProfileModel.load(tmp_path)
+    np.savez(tmp_path / 'expert_06.npz', **{k: v for k, v in good.items() if k != 'components'})
+    with pytest.raises(ModelError, match=r'expert_06\.npz: expert weight file has `hidden` but not `components`'):
+        ProfileModel.load(tmp_path)
+    np.savez(tmp_path / 'expert_06.npz', **{k: v for k, v in good.items() if k != 'w3'})
+    with pytest.raises(ModelError, match=r"expert_06\.npz: expert weight file lacks array 'w3'"):
+        ProfileModel.load(tmp_path)
+    np.savez(tmp_path / 'expert_06.npz', **good)
+    card = json.loads((tmp_path / 'expert_06.json').read_text())
+    (tmp_path / 'expert_06.json').write_text(json.dumps({**card, 'components': 3}))
+    with pytest.raises(ModelError, match=r'expert_06\.json: components 3, its weight file expert_06\.npz has 2'):
+        ProfileModel.load(tmp_path)

@@ -144,8 +144,8 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
         'nll_unit': 'nats per sample, sum over the 5 horizons, distances in metres',
         'train_seconds': round(time.perf_counter() - t0, 2),
     }
-    return Expert(index, w[0], b[0], w[1], b[1], w[2], b[2], x_mean.astype(np.float32),
-                  x_std.astype(np.float32), y_mean.astype(np.float32), y_std.astype(np.float32), card)
+    return Expert(index, w, b, x_mean.astype(np.float32), x_std.astype(np.float32), y_mean.astype(np.float32),
+                  y_std.astype(np.float32), card)
 
 
 def fit_baselines(speed: np.ndarray, accel: np.ndarray, dist: np.ndarray, card: dict | None = None) -> Baselines:
@@ -336,7 +336,8 @@ def widen(src: Expert, index: int, samples: int) -> Expert:
                  'inputs': len(cols), 'fallback_of': src.index, 'own_samples': samples,
                  'note': f'fewer than the minimum samples: copy of expert {src.index} ({src.card["name"]}), '
                          f'extra columns ignored'})
-    return Expert(index, w1, src.b1, src.w2, src.b2, src.w3, src.b3, x_mean, x_std, src.y_mean, src.y_std, card)
+    return Expert(index, (w1, *src.weights[1:]), src.biases, x_mean, x_std, src.y_mean, src.y_std, card,
+                  components=src.components)
 
 
 
@@ -404,5 +405,6 @@ def without_side_input(experts: list[Expert]) -> list[Expert]:
         w1 = e.w1.copy()
         w1[rows] = 0.0
         card = dict(e.card, side_input='zeroed (train --without-side)')
-        out.append(Expert(e.index, w1, e.b1, e.w2, e.b2, e.w3, e.b3, e.x_mean, e.x_std, e.y_mean, e.y_std, card))
+        out.append(Expert(e.index, (w1, *e.weights[1:]), e.biases, e.x_mean, e.x_std, e.y_mean, e.y_std, card,
+                          components=e.components))
     return out

@@ -1,13 +1,15 @@
 """The mixture of motion-profile experts (numpy inference) and the CV / DA profile baselines.
 
-Each expert is a small MDN (paper, "Motion Profile Prediction"): two fully connected
-layers of 64 and 32 units with ReLU and a head with one Gaussian component (M = 1)
-of diagonal covariance over the distances travelled along the path at 1..5 s.
+Each expert is a small MDN (paper, "Motion Profile Prediction"): 1-3 fully connected ReLU
+layers (the shipped weights: 64 and 32 units) and a head with M Gaussian components of
+diagonal covariance over the distances travelled along the path at 1..5 s (shipped: M = 1).
+The head is, per component, 5 means and 5 log-sds, then M mixing logits when M > 1.
 
 The network predicts the *residual* over constant velocity, normalised per horizon:
 `d_k = v k + y_mean_k + y_std_k * mu_k`, `sd_k = y_std_k * exp(s_k)`. This keeps the
 target near zero mean for every speed, so a 64-32 network trained for a few epochs
-does not spend its capacity learning `v k`.
+does not spend its capacity learning `v k`. With M > 1 a row's profile is the mixture's
+mean and variance per horizon (law of total variance).
 
 Inference is numpy and one compiled kernel, not torch: at 10-500 rows a forward pass is a
 few tiny matrix products, where torch's (and numpy's) per-call dispatch dominates (see
@@ -17,8 +19,9 @@ only the expert's own columns. `_experts_kernel` runs every row through its expe
 decodes it in one call (no per-expert batches, no gathers).
 
 Files of a model folder (all flat, so setup.py's `models/*` ships them):
-`expert_XX.npz` (weights + normalisation), `expert_XX.json` (card),
-`baselines.json` (CV/DA variances and the DA decay time).
+`expert_XX.npz` (weights `w1`, `b1`, ... per layer, the head last; normalisation; `hidden`
+widths and `components` M, absent in files of the fixed 64-32, M = 1 architecture),
+`expert_XX.json` (card), `baselines.json` (CV/DA variances and the DA decay time).
 """
 
 from __future__ import annotations
@@ -51,7 +54,18 @@ LOG_SD_RANGE = (-7.0, 7.0)
 #: than braking at MAX_DECEL to a stop [m/s^2]. A safety net for inputs far outside the training data.
 MAX_ACCEL = 4.0
 MAX_DECEL = 9.0
-_ARRAYS = ('w1', 'b1', 'w2', 'b2', 'w3', 'b3', 'x_mean', 'x_std', 'y_mean', 'y_std')
+#: Normalisation arrays of an expert file (the layers are `w1`, `b1`, ... `wL`, `bL`, the head last).
+_NORMS = ('x_mean', 'x_std', 'y_mean', 'y_std')
+#: Architecture of a weight file without `hidden` / `components` (every file before they were recorded).
+LEGACY_HIDDEN = (64, 32)
+#: Supported architectures: 1..MAX_DEPTH hidden layers, 1..MAX_COMPONENTS mixture components.
+MAX_DEPTH = 3
+MAX_COMPONENTS = 3
+
+
+def head_width(components: int) -> int:
+    """Outputs of the MDN head: per component 5 means and 5 log-sds, then the mixing logits if M > 1."""
+    return 10 if components == 1 else 11 * components
 
 
 class ModelError(RuntimeError):
@@ -68,51 +82,84 @@ def card_file(index: int) -> str:
 
 @dataclass
 class Expert:
-    """One trained expert: MLP weights (float32 as stored) and its normalisation."""
+    """One trained expert: MLP weights (float32 as stored) and its normalisation.
+
+    `weights[l]` (inputs, units) and `biases[l]` (units,) are layer l; the last is the MDN head,
+    (hidden[-1], head_width(components)).
+    """
 
     index: int
-    w1: np.ndarray  # (F_e, 64)
-    b1: np.ndarray
-    w2: np.ndarray  # (64, 32)
-    b2: np.ndarray
-    w3: np.ndarray  # (32, 10): 5 means then 5 log-sds
-    b3: np.ndarray
+    weights: tuple[np.ndarray, ...]  # (F_e, h1), (h1, h2), ..., (h_L, head_width(components))
+    biases: tuple[np.ndarray, ...]
     x_mean: np.ndarray  # (F_e,)
     x_std: np.ndarray
     y_mean: np.ndarray  # (5,) residual over CV [m]
     y_std: np.ndarray
     card: dict = field(default_factory=dict)
+    components: int = field(default=1, kw_only=True)
 
     def __post_init__(self) -> None:
+        self.weights, self.biases = tuple(self.weights), tuple(self.biases)
         cols = card_columns(self.index, self.card)
         f = len(cols)
-        shapes = {'w1': (f, None), 'b1': (None,), 'w2': (None, None), 'b2': (None,), 'w3': (None, 10),
-                  'b3': (10,), 'x_mean': (f,), 'x_std': (f,), 'y_mean': (5,), 'y_std': (5,)}
+        m = self.components
+        if not (isinstance(m, int | np.integer) and 1 <= m <= MAX_COMPONENTS):
+            raise ValueError(f'expert {self.index}: {m!r} mixture components, supported 1..{MAX_COMPONENTS}')
+        self.components = m = int(m)
+        depth = len(self.weights) - 1
+        if not 1 <= depth <= MAX_DEPTH or len(self.biases) != len(self.weights):
+            raise ValueError(f'expert {self.index}: {len(self.weights)} weight and {len(self.biases)} bias arrays, '
+                             f'supported: 2..{MAX_DEPTH + 1} of each (1..{MAX_DEPTH} hidden layers and the head)')
+        shapes = {'x_mean': (f,), 'x_std': (f,), 'y_mean': (5,), 'y_std': (5,)}
         for name, want in shapes.items():
-            got = getattr(self, name).shape
-            if len(got) != len(want) or any(w is not None and w != g for w, g in zip(want, got, strict=True)):
-                raise ValueError(f'expert {self.index}: {name} has shape {got}, expected {want} (None = any)')
-        if self.w1.shape[1] != self.w2.shape[0] or self.w2.shape[1] != self.w3.shape[0]:
-            raise ValueError(f'expert {self.index}: layer sizes do not chain: {self.w1.shape} {self.w2.shape} '
-                             f'{self.w3.shape}')
+            if getattr(self, name).shape != want:
+                raise ValueError(f'expert {self.index}: {name} has shape {getattr(self, name).shape}, expected {want}')
+        for k, w in enumerate(self.weights, 1):
+            if w.ndim != 2 or 0 in w.shape:
+                raise ValueError(f'expert {self.index}: w{k} has shape {w.shape}, expected (inputs, units)')
+        if self.weights[0].shape[0] != f:
+            raise ValueError(f'expert {self.index}: w1 has shape {self.weights[0].shape}, expected ({f}, units) for '
+                             f'its {f} input columns')
+        if any(a.shape[1] != b.shape[0] for a, b in zip(self.weights[:-1], self.weights[1:], strict=True)):
+            raise ValueError(f'expert {self.index}: layer sizes do not chain: '
+                             + ' '.join(str(w.shape) for w in self.weights))
+        for k, (w, bias) in enumerate(zip(self.weights, self.biases, strict=True), 1):
+            if bias.shape != w.shape[1:]:
+                raise ValueError(f'expert {self.index}: b{k} has shape {bias.shape}, w{k} {w.shape} needs '
+                                 f'{w.shape[1:]}')
+        if self.weights[-1].shape[1] != head_width(m):
+            raise ValueError(f'expert {self.index}: head w{depth + 1} has {self.weights[-1].shape[1]} outputs, '
+                             f'M = {m} needs {head_width(m)}')
         if np.any(self.x_std <= 0) or np.any(self.y_std <= 0):
             raise ValueError(f'expert {self.index}: normalisation sd must be positive')
-        for name in _ARRAYS:
-            if not np.all(np.isfinite(getattr(self, name))):
+        for name, a in self.arrays().items():
+            if not np.all(np.isfinite(a)):
                 raise ValueError(f'expert {self.index}: {name} has non-finite values')
         # fold the input normalisation into the first layer (float64); it reads the expert's columns only
         self._cols = cols
-        self._w1 = self.w1.astype(np.float64) / self.x_std.astype(np.float64)[:, None]
-        self._b1 = self.b1.astype(np.float64) - (self.x_mean.astype(np.float64) / self.x_std) @ self.w1
-        self._w2, self._b2 = self.w2.astype(np.float64), self.b2.astype(np.float64)
-        self._w3, self._b3 = self.w3.astype(np.float64), self.b3.astype(np.float64)
+        w1, b1 = self.weights[0], self.biases[0]
+        first = (w1.astype(np.float64) / self.x_std.astype(np.float64)[:, None],
+                 b1.astype(np.float64) - (self.x_mean.astype(np.float64) / self.x_std) @ w1)
+        #: (weights, bias) per layer in float64, the normalisation folded into the first
+        self._layers = [first] + [(w.astype(np.float64), bias.astype(np.float64))
+                                  for w, bias in zip(self.weights[1:], self.biases[1:], strict=True)]
         self._ym, self._ys = self.y_mean.astype(np.float64), self.y_std.astype(np.float64)
         #: 1: the network predicts the residual over CV (the default), 0: the distances themselves (an ablation)
         self._cv = 1.0 if self.card.get('residual_over_cv', True) else 0.0
         self._pack = _pack([self])
 
+    @property
+    def w1(self) -> np.ndarray:
+        """The first layer's weights (F_e, h1): one row per input column."""
+        return self.weights[0]
+
+    @property
+    def hidden(self) -> tuple[int, ...]:
+        """Widths of the hidden layers."""
+        return tuple(int(w.shape[1]) for w in self.weights[:-1])
+
     def raw_head(self, x: np.ndarray) -> np.ndarray:
-        """Network output (n, 10) in normalised residual units for raw feature rows (n, N_FEATURES)."""
+        """Network output (n, head_width(M)) in normalised residual units for raw feature rows (n, N_FEATURES)."""
         return _run(self._pack, x, np.zeros(len(x), np.int64), decode=False)[0]
 
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +167,17 @@ class Expert:
         return _run(self._pack, x, np.zeros(len(x), np.int64), decode=True)[1:]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(getattr(self, k), dtype=np.float32) for k in _ARRAYS}
+        """The float32 arrays of the weight file (`w1`, `b1`, ..., the normalisation)."""
+        out = {}
+        for k, (w, bias) in enumerate(zip(self.weights, self.biases, strict=True), 1):
+            out[f'w{k}'], out[f'b{k}'] = np.asarray(w, np.float32), np.asarray(bias, np.float32)
+        out.update({k: np.asarray(getattr(self, k), dtype=np.float32) for k in _NORMS})
+        return out
+
+    def file_arrays(self) -> dict[str, np.ndarray]:
+        """What `ProfileModel.save` writes: `arrays()` plus the architecture (`hidden` widths, `components`)."""
+        return {**self.arrays(), 'hidden': np.asarray(self.hidden, np.int64),
+                'components': np.asarray(self.components, np.int64)}
 
 
 @dataclass
@@ -221,37 +278,56 @@ def gaussian_nll(y, mean, var) -> np.ndarray:
     return 0.5 * (np.log(2 * math.pi * var) + (y - mean) ** 2 / var)
 
 
-def _pack(experts: list[Expert]) -> tuple:
-    """The kernel's view of a list of experts: first-layer rows of all experts stacked with their feature columns
-    (`ptr[e]:ptr[e + 1]` are expert e's), the other layers and the decoding constants stacked per expert, hidden
-    layers zero-padded to the widest (a padded unit is 0 after the ReLU and adds nothing)."""
-    h1 = max(e._w1.shape[1] for e in experts)
-    h2 = max(e._w2.shape[1] for e in experts)
+def _pack(experts: list[Expert]) -> tuple[int, tuple]:
+    """The kernel's view of a list of experts: the widest head, and the kernel's arguments.
+
+    First-layer rows of all experts stacked with their feature columns (`ptr[e]:ptr[e + 1]` are expert e's); the
+    further hidden layers (`wm[e, j - 1]` is layer j), the heads and the decoding constants stacked per expert;
+    `depth[e]` hidden layers of `width[e, j]` units, `ncomp[e]` mixture components, `nhead[e]` outputs. Layers are
+    zero-padded to the widest (a padded unit is 0 after the ReLU and adds nothing; the kernel loops over each
+    expert's own units only).
+    """
     k = len(experts)
+    dmax = max(len(e.hidden) for e in experts)
+    mid = [w.shape for e in experts for w, _ in e._layers[1:-1]] or [(1, 1)]
+    nh = max(head_width(e.components) for e in experts)
     ptr = np.zeros(k + 1, np.int64)
     ptr[1:] = np.cumsum([e._cols.size for e in experts])
     cols = np.concatenate([e._cols for e in experts]).astype(np.int64)
-    w1 = np.zeros((ptr[-1], h1))
-    b1, w2, b2 = np.zeros((k, h1)), np.zeros((k, h1, h2)), np.zeros((k, h2))
-    w3, b3 = np.zeros((k, h2, 10)), np.zeros((k, 10))
+    depth = np.array([len(e.hidden) for e in experts], np.int64)
+    width = np.zeros((k, dmax), np.int64)
+    # each array padded to its own widest layer (no wider: the weights of 20 experts stay close in memory)
+    h1, hl = max(e.hidden[0] for e in experts), max(e.hidden[-1] for e in experts)
+    w1, b1 = np.zeros((ptr[-1], h1)), np.zeros((k, h1))
+    wm = np.zeros((k, max(dmax - 1, 1), max(r for r, _ in mid), max(c for _, c in mid)))
+    bm = np.zeros((k, max(dmax - 1, 1), wm.shape[3]))
+    wo, bo = np.zeros((k, hl, nh)), np.zeros((k, nh))
     for i, e in enumerate(experts):
-        a, b = e._w1.shape[1], e._w2.shape[1]
-        w1[ptr[i]:ptr[i + 1], :a] = e._w1
-        b1[i, :a], w2[i, :a, :b], b2[i, :b], w3[i, :b], b3[i] = e._b1, e._w2, e._b2, e._w3, e._b3
+        width[i, :depth[i]] = e.hidden
+        (w, bias), *inner, (w_out, b_out) = e._layers
+        w1[ptr[i]:ptr[i + 1], :w.shape[1]], b1[i, :bias.size] = w, bias
+        for j, (w, bias) in enumerate(inner):
+            wm[i, j, :w.shape[0], :w.shape[1]], bm[i, j, :bias.size] = w, bias
+        wo[i, :w_out.shape[0], :w_out.shape[1]], bo[i, :b_out.size] = w_out, b_out
+    ncomp = np.array([e.components for e in experts], np.int64)
+    nhead = np.array([head_width(e.components) for e in experts], np.int64)
     ym, ys = np.stack([e._ym for e in experts]), np.stack([e._ys for e in experts])
-    return ptr, cols, w1, b1, w2, b2, w3, b3, ym, ys, np.array([e._cv for e in experts])
+    return nh, (ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, ncomp, nhead, ym, ys,
+                np.array([e._cv for e in experts]))
 
 
 def _run(pack: tuple, x: np.ndarray, expert: np.ndarray, decode: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Network output (m, 10) of each row's expert and, if `decode`, the mean and variance (m, 5)."""
+    """Network output (m, widest head) of each row's expert (0 past its own head) and, if `decode`, the mean and
+    variance (m, 5)."""
     x = np.ascontiguousarray(x)
     if x.ndim != 2 or x.shape[1] != N_FEATURES:
         raise ValueError(f'expert feature rows must be (n, {N_FEATURES}), got {x.shape}')
     if x.dtype != np.float32:
         x = x.astype(np.float64, copy=False)
     m = len(x)
-    out, mean, var = np.empty((m, 10)), np.empty((m, 5)), np.empty((m, 5))
-    _experts_kernel(x, np.ascontiguousarray(expert, np.int64), *pack, decode, out, mean, var)
+    heads, args = pack
+    out, mean, var = np.empty((m, heads)), np.empty((m, 5)), np.empty((m, 5))
+    _experts_kernel(x, np.ascontiguousarray(expert, np.int64), *args, decode, out, mean, var)
     return out, mean, var
 
 
@@ -259,21 +335,23 @@ _HI = 0.5 * MAX_ACCEL * HORIZONS ** 2
 
 
 @njit
-def _experts_kernel(x, expert, ptr, cols, w1, b1, w2, b2, w3, b3, ym, ys, cv, decode, out, mean, var):
-    """Each row through its expert's MLP (two ReLU layers and the MDN head) into `out`; then, if `decode`, the
+def _experts_kernel(x, expert, ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, ncomp, nhead, ym, ys, cv, decode,
+                    out, mean, var):
+    """Each row through its expert's MLP (its ReLU layers and the MDN head) into `out`; then, if `decode`, the
     outputs (normalised residuals over CV; `cv` 0 where they are the distances) to mean and variance.
 
     The layers accumulate one input at a time over all units (vectorises without reassociation); inputs that are
     exactly 0 (absent features, units cut by the ReLU) are skipped. A row equal to the one before it (same expert,
     same features: an agent's goals that share their lane and neighbours, ~20 % of a frame's rows) copies its
-    results. Decoding: sd = y_std exp(clip(s, LOG_SD_RANGE)),
-    the mean inside the physical envelope (MAX_ACCEL, MAX_DECEL) and, since a vehicle does not reverse on a
-    highway, non-decreasing.
+    results. Decoding: per component sd = y_std exp(clip(s, LOG_SD_RANGE)); with M > 1 components of weights
+    pi = softmax(logits) the mixture's mean sum pi_m mu_m and variance sum pi_m (sd_m^2 + (mu_m - mean)^2)
+    (law of total variance); the mean inside the physical envelope (MAX_ACCEL, MAX_DECEL) and, since a vehicle does
+    not reverse on a highway, non-decreasing.
     """
-    h1, h2 = w1.shape[1], w2.shape[2]
-    a1, a2 = np.empty(h1), np.empty(h2)
+    act = np.empty((width.shape[1], width.max()))  # act[j]: the output of hidden layer j
+    pi = np.empty(ncomp.max())
     lo_sd, hi_sd = LOG_SD_RANGE
-    nf = x.shape[1]
+    nf, heads = x.shape[1], out.shape[1]
     for i in range(x.shape[0]):
         e = expert[i]
         if i > 0 and e == expert[i - 1]:
@@ -287,44 +365,95 @@ def _experts_kernel(x, expert, ptr, cols, w1, b1, w2, b2, w3, b3, ym, ys, cv, de
                 mean[i] = mean[i - 1]
                 var[i] = var[i - 1]
                 continue
-        a1[:] = 0.0
+        n = width[e, 0]
+        for u in range(n):
+            act[0, u] = 0.0
         for q in range(ptr[e], ptr[e + 1]):
             v = np.float64(x[i, cols[q]])
             if v != 0.0:
-                for u in range(h1):
-                    a1[u] += v * w1[q, u]
-        for u in range(h1):
-            a1[u] = maximum(a1[u] + b1[e, u], 0.0)
-        a2[:] = 0.0
-        for q in range(h1):
-            v = a1[q]
-            if v != 0.0:
-                for u in range(h2):
-                    a2[u] += v * w2[e, q, u]
-        for u in range(h2):
-            a2[u] = maximum(a2[u] + b2[e, u], 0.0)
-        for u in range(10):
+                for u in range(n):
+                    act[0, u] += v * w1[q, u]
+        for u in range(n):
+            act[0, u] = maximum(act[0, u] + b1[e, u], 0.0)
+        for j in range(1, depth[e]):
+            n_in, n = n, width[e, j]
+            for u in range(n):
+                act[j, u] = 0.0
+            for q in range(n_in):
+                v = act[j - 1, q]
+                if v != 0.0:
+                    for u in range(n):
+                        act[j, u] += v * wm[e, j - 1, q, u]
+            for u in range(n):
+                act[j, u] = maximum(act[j, u] + bm[e, j - 1, u], 0.0)
+        j, nh = depth[e] - 1, nhead[e]
+        for u in range(nh, heads):
             out[i, u] = 0.0
-        for q in range(h2):
-            v = a2[q]
-            if v != 0.0:
-                for u in range(10):
-                    out[i, u] += v * w3[e, q, u]
-        for u in range(10):
-            out[i, u] += b3[e, u]
+        if nh == 10:  # M = 1: the loops below with a constant trip count, which LLVM unrolls (~10 % of a row)
+            for u in range(10):
+                out[i, u] = 0.0
+            for q in range(n):
+                v = act[j, q]
+                if v != 0.0:
+                    for u in range(10):
+                        out[i, u] += v * wo[e, q, u]
+            for u in range(10):
+                out[i, u] += bo[e, u]
+        else:
+            for u in range(nh):
+                out[i, u] = 0.0
+            for q in range(n):
+                v = act[j, q]
+                if v != 0.0:
+                    for u in range(nh):
+                        out[i, u] += v * wo[e, q, u]
+            for u in range(nh):
+                out[i, u] += bo[e, u]
         if not decode:
             continue
         speed = maximum(np.float64(x[i, 0]), 0.0)
+        mc = ncomp[e]
+        if mc == 1:
+            run = 0.0
+            for k in range(5):
+                d = _envelope(cv[e] * speed * HORIZONS[k] + ym[e, k] + ys[e, k] * out[i, k], speed, k)
+                run = d if k == 0 else maximum(run, d)
+                mean[i, k] = run
+                sd = ys[e, k] * np.exp(clip(out[i, 5 + k], lo_sd, hi_sd))
+                var[i, k] = sd * sd
+            continue
+        top = out[i, 10 * mc]
+        for c in range(1, mc):
+            top = maximum(top, out[i, 10 * mc + c])
+        tot = 0.0
+        for c in range(mc):
+            pi[c] = np.exp(out[i, 10 * mc + c] - top)
+            tot += pi[c]
+        for c in range(mc):
+            pi[c] /= tot
         run = 0.0
         for k in range(5):
-            t = HORIZONS[k]
-            d = cv[e] * speed * t + ym[e, k] + ys[e, k] * out[i, k]
-            t_stop = minimum(t, speed / MAX_DECEL)
-            d = clip(d, speed * t_stop - 0.5 * MAX_DECEL * (t_stop * t_stop), speed * t + _HI[k])
+            mu = 0.0
+            for c in range(mc):
+                mu += pi[c] * out[i, 10 * c + k]
+            s2 = 0.0
+            for c in range(mc):
+                sd = np.exp(clip(out[i, 10 * c + 5 + k], lo_sd, hi_sd))
+                dm = out[i, 10 * c + k] - mu
+                s2 += pi[c] * (sd * sd + dm * dm)
+            d = _envelope(cv[e] * speed * HORIZONS[k] + ym[e, k] + ys[e, k] * mu, speed, k)
             run = d if k == 0 else maximum(run, d)
             mean[i, k] = run
-            sd = ys[e, k] * np.exp(clip(out[i, 5 + k], lo_sd, hi_sd))
-            var[i, k] = sd * sd
+            var[i, k] = ys[e, k] * ys[e, k] * s2
+
+
+@njit(inline='always')
+def _envelope(d, speed, k):
+    """A distance at horizon k [m] inside the physical envelope: no further than holding +MAX_ACCEL, no shorter
+    than braking at MAX_DECEL to a stop."""
+    t = HORIZONS[k]
+    t_stop = minimum(t, speed / MAX_DECEL)
+    return clip(d, speed * t_stop - 0.5 * MAX_DECEL * (t_stop * t_stop), speed * t + _HI[k])
 
 
 _WARMED = False
@@ -337,11 +466,30 @@ def warm_kernels() -> None:
     if _WARMED:
         return
     _WARMED = True
-    e = Expert(0, np.zeros((5, 2), np.float32), np.zeros(2, np.float32), np.zeros((2, 2), np.float32),
-               np.zeros(2, np.float32), np.zeros((2, 10), np.float32), np.zeros(10, np.float32),
-               np.zeros(5, np.float32), np.ones(5, np.float32), np.zeros(5, np.float32), np.ones(5, np.float32))
+    z = np.float32
+    e = Expert(0, (np.zeros((5, 2), z), np.zeros((2, 2), z), np.zeros((2, 10), z)),
+               (np.zeros(2, z), np.zeros(2, z), np.zeros(10, z)), np.zeros(5, z), np.ones(5, z), np.zeros(5, z),
+               np.ones(5, z))
     for dt in (np.float32, np.float64):
         e.predict(np.ones((1, N_FEATURES), dt))
+
+
+@dataclass
+class Mixture:
+    """Each row's predictive mixture over the 5 distances [m]: component weights (m, M), means and variances
+    (m, M, 5), M the most components of any expert (an expert with fewer has weight 0 on the others).
+
+    The components are the network's, de-normalised, moved by what the safety net moved the row's mean
+    (`_experts_kernel`: the envelope, non-decreasing), so that the mixture's mean is the profile's mean; for
+    M = 1 the one component is the profile's mean and variance exactly.
+    """
+
+    weight: np.ndarray
+    mean: np.ndarray
+    var: np.ndarray
+
+    def take(self, rows) -> Mixture:
+        return Mixture(self.weight[rows], self.mean[rows], self.var[rows])
 
 
 class ProfileModel:
@@ -369,23 +517,52 @@ class ProfileModel:
         d = Path(dir)
         d.mkdir(parents=True, exist_ok=True)
         for e in self.experts:
-            np.savez(d / weight_file(e.index), **e.arrays())
+            np.savez(d / weight_file(e.index), **e.file_arrays())
             (d / card_file(e.index)).write_text(json.dumps(e.card, indent=1) + '\n')
         (d / BASELINES_FILE).write_text(json.dumps(self.baselines.to_json(), indent=1) + '\n')
         _BASELINE_CACHE.pop(d / BASELINES_FILE, None)
 
-    def predict(self, inputs: ProfileInputs) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and variance (m, 5) of the distance along the path at 1..5 s, every row by its expert."""
+    def _rows(self, inputs: ProfileInputs, what: str) -> tuple[np.ndarray, np.ndarray]:
         m = len(inputs)
         x = np.asarray(inputs.x)
         if x.shape != (m, N_FEATURES):
-            raise ValueError(f'ProfileModel.predict: x must be ({m}, {N_FEATURES}), got {x.shape}')
-        if m == 0:
-            return np.empty((0, 5)), np.empty((0, 5))
+            raise ValueError(f'ProfileModel.{what}: x must be ({m}, {N_FEATURES}), got {x.shape}')
         expert = np.asarray(inputs.expert)
-        if expert.min() < 0 or expert.max() >= N_EXPERTS:
-            raise ValueError(f'ProfileModel.predict: expert indices must be in 0..{N_EXPERTS - 1}')
+        if m and (expert.min() < 0 or expert.max() >= N_EXPERTS):
+            raise ValueError(f'ProfileModel.{what}: expert indices must be in 0..{N_EXPERTS - 1}')
+        return x, expert
+
+    def predict(self, inputs: ProfileInputs) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and variance (m, 5) of the distance along the path at 1..5 s, every row by its expert."""
+        x, expert = self._rows(inputs, 'predict')
+        if len(x) == 0:
+            return np.empty((0, 5)), np.empty((0, 5))
         return _run(self._pack, x, expert, decode=True)[1:]
+
+    def density(self, inputs: ProfileInputs) -> tuple[np.ndarray, np.ndarray, Mixture]:
+        """`predict`'s mean and variance (m, 5) and each row's mixture (`Mixture`, for scoring its likelihood)."""
+        x, expert = self._rows(inputs, 'density')
+        m, mc = len(x), max(e.components for e in self.experts)
+        weight, mu, v = np.zeros((m, mc)), np.zeros((m, mc, 5)), np.ones((m, mc, 5))
+        if m == 0:
+            return np.empty((0, 5)), np.empty((0, 5)), Mixture(weight, mu, v)
+        head, mean, var = _run(self._pack, x, expert, decode=True)
+        for i in np.unique(expert):
+            e, rows = self.experts[i], expert == i
+            c = e.components
+            if c == 1:
+                weight[rows, 0], mu[rows, 0], v[rows, 0] = 1.0, mean[rows], var[rows]
+                continue
+            h = head[rows]
+            logit = h[:, 10 * c:11 * c]
+            p = np.exp(logit - logit.max(axis=1, keepdims=True))
+            p /= p.sum(axis=1, keepdims=True)
+            comp = h[:, :10 * c].reshape(-1, c, 10)
+            centre = (p[:, :, None] * comp[:, :, :5]).sum(axis=1)  # the mixture's mean, normalised, unclipped
+            weight[rows, :c] = p
+            mu[rows, :c] = mean[rows][:, None, :] + e._ys * (comp[:, :, :5] - centre[:, None, :])
+            v[rows, :c] = (e._ys * np.exp(np.clip(comp[:, :, 5:], *LOG_SD_RANGE))) ** 2
+        return mean, var, Mixture(weight, mu, v)
 
     def cv(self, inputs: ProfileInputs) -> tuple[np.ndarray, np.ndarray]:
         return cv_profile(inputs.speed, self.baselines)
@@ -394,17 +571,42 @@ class ProfileModel:
         return da_profile(inputs.speed, inputs.accel, self.baselines)
 
 
+def _architecture(arrays: dict[str, np.ndarray], path: Path) -> tuple[tuple[int, ...], int]:
+    """Hidden widths and mixture components a weight file declares (LEGACY_HIDDEN, 1 if it declares neither)."""
+    if 'hidden' not in arrays and 'components' not in arrays:
+        return LEGACY_HIDDEN, 1
+    if 'hidden' not in arrays or 'components' not in arrays:
+        have, lack = ('hidden', 'components') if 'hidden' in arrays else ('components', 'hidden')
+        raise ModelError(f'{path}: expert weight file has `{have}` but not `{lack}`')
+    h, c = arrays['hidden'], arrays['components']
+    ok = (h.ndim == 1 and 1 <= h.size <= MAX_DEPTH and h.dtype.kind in 'iu' and bool(np.all(h > 0))
+          and c.ndim == 0 and c.dtype.kind in 'iu' and 1 <= int(c) <= MAX_COMPONENTS)
+    if not ok:
+        raise ModelError(f'{path}: unsupported architecture: hidden {h.tolist()} ({h.dtype}), components '
+                         f'{c.tolist()} ({c.dtype}); supported: 1..{MAX_DEPTH} hidden layers of positive integer '
+                         f'width, 1..{MAX_COMPONENTS} components')
+    return tuple(int(u) for u in h), int(c)
+
+
 def _load_expert(d: Path, index: int) -> Expert:
     path = d / weight_file(index)
     try:
         with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in _ARRAYS}
+            arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise ModelError(f'{path}: expert weight file not found (run `train` or set model_dir)') from None
-    except KeyError as exc:
-        raise ModelError(f'{path}: expert weight file lacks array {exc}') from None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ModelError(f'{path}: cannot read expert weight file: {exc}') from None
+    hidden, components = _architecture(arrays, path)
+    n = len(hidden) + 1
+    layers = [f'{p}{k}' for k in range(1, n + 1) for p in 'wb']
+    for name in (*layers, *_NORMS):
+        if name not in arrays:
+            raise ModelError(f'{path}: expert weight file lacks array {name!r} (hidden {list(hidden)}: {n} layers '
+                             f'w1, b1 ... w{n}, b{n})')
+    extra = sorted(k for k in arrays if k[:1] in 'wb' and k[1:].isdigit() and k not in layers)
+    if extra:
+        raise ModelError(f'{path}: expert weight file has layers {extra} beyond the {n} of hidden {list(hidden)}')
     card_path = d / card_file(index)
     card = _read_json(card_path, 'expert card')
     layout = card.get('feature_layout', 1) if isinstance(card, dict) else None
@@ -413,6 +615,13 @@ def _load_expert(d: Path, index: int) -> Expert:
                          f'{", ".join(map(str, READABLE_LAYOUTS))} (profiles.layout.READABLE_LAYOUTS): retrain with '
                          f'`train`')
     try:
-        return Expert(index, **arrays, card=card)
+        e = Expert(index, [arrays[f'w{k}'] for k in range(1, n + 1)], [arrays[f'b{k}'] for k in range(1, n + 1)],
+                   *(arrays[k] for k in _NORMS), card=card, components=components)
     except ValueError as exc:
         raise ModelError(f'{path}: {exc}') from None
+    if e.hidden != hidden:
+        raise ModelError(f'{path}: hidden says {list(hidden)}, the weights have layers of {list(e.hidden)} units')
+    for key, have in (('hidden', list(hidden)), ('components', components)):
+        if key in card and card[key] != have:
+            raise ModelError(f'{card_path}: {key} {card[key]!r}, its weight file {path.name} has {have!r}')
+    return e
