@@ -564,3 +564,68 @@ def test_a_bad_or_unsupported_architecture_is_refused_naming_the_file(tmp_path):
     (tmp_path / 'expert_06.json').write_text(json.dumps({**card, 'components': 3}))
     with pytest.raises(ModelError, match=r'expert_06\.json: components 3, its weight file expert_06\.npz has 2'):
         ProfileModel.load(tmp_path)
+
+
+# --------------------------------------------------------------------------- mixtures: training, storage, scoring
+
+def _bimodal(n, seed):
+    """Half the vehicles accelerate at +2, half brake at -2 m/s^2, nothing in the features tells which: two modes."""
+    rng = np.random.default_rng(seed)
+    x = np.zeros((n, N_FEATURES), np.float32)
+    x[:, 0] = rng.uniform(15, 30, n)
+    x[:, 1] = rng.normal(0, 0.5, n)
+    x[:, 2] = 2
+    sign = np.where(rng.random(n) < 0.5, 1.0, -1.0)[:, None]
+    dist = x[:, :1] * HORIZONS + sign * HORIZONS ** 2 + rng.normal(0, 0.3, (n, 5)) * HORIZONS
+    return x, dist
+
+
+@pytest.fixture(scope='module')
+def mixture_expert():
+    x, d = _bimodal(4000, 0)
+    xv, dv = _bimodal(1500, 1)
+    st = TrainSettings(batch=128, epochs=4, lr=3e-3, seed=0, hidden=(32, 16), components=2)
+    return fit_expert(1, x, d, xv, dv, st), (xv, dv)
+
+
+@pytest.mark.torch
+def test_mdn_nll_of_a_mixture_is_torchs_mixture_density():
+    from torch.distributions import Categorical, Independent, MixtureSameFamily, Normal
+    rng = np.random.default_rng(2)
+    for m in (2, 3):
+        out = torch.tensor(rng.normal(0, 1.5, (9, 11 * m)), dtype=torch.float64)
+        y = torch.tensor(rng.normal(0, 2, (9, 5)), dtype=torch.float64)
+        comp = out[:, :10 * m].reshape(9, m, 10)
+        dens = MixtureSameFamily(Categorical(logits=out[:, 10 * m:]),
+                                 Independent(Normal(comp[..., :5], torch.exp(comp[..., 5:])), 1))
+        assert float(mdn_nll(out, y, components=m)) == pytest.approx(float(-dens.log_prob(y).mean()), rel=1e-12)
+    out = torch.tensor(rng.normal(size=(4, 10)))
+    with pytest.raises(ValueError, match='M = 2 needs 22 outputs, got 10'):
+        mdn_nll(out, y[:4], components=2)
+
+
+@pytest.mark.torch
+def test_a_two_component_expert_beats_one_on_two_modes_and_round_trips_save_load(mixture_expert, tmp_path):
+    e, (xv, dv) = mixture_expert
+    assert e.hidden == (32, 16) and e.components == 2 and e.weights[-1].shape == (16, 22)
+    assert e.card['hidden'] == [32, 16] and e.card['components'] == 2
+    assert e.card['architecture'].endswith('-32-16 ReLU, MDN M=2 diagonal over 5 distances')
+    x, d = _bimodal(4000, 0)
+    one = fit_expert(1, x, d, xv, dv, TrainSettings(batch=128, epochs=4, lr=3e-3, seed=0, hidden=(32, 16)))
+    assert e.card['val_nll'] < one.card['val_nll'] - 1.0  # the mixture finds the two modes
+    experts = [widen(e, i, 0) if i != 1 else e for i in range(N_EXPERTS)]
+    experts[0] = fit_expert(0, x, d, xv, dv, TrainSettings(batch=512, epochs=1, seed=0))  # M = 1 beside M = 2
+    model = ProfileModel(experts, fit_baselines(x[:, 0], x[:, 1], d))
+    model.save(tmp_path)
+    with np.load(tmp_path / 'expert_01.npz') as z:
+        assert z['hidden'].tolist() == [32, 16] and int(z['components']) == 2
+    loaded = ProfileModel.load(tmp_path)
+    assert loaded.experts[1].components == 2 and loaded.experts[1].hidden == (32, 16)
+    assert loaded.experts[7].components == 2 and loaded.experts[0].components == 1
+    expert = np.arange(len(xv)) % N_EXPERTS
+    inputs = ProfileInputs(xv, expert, expert >= 4, np.zeros(len(xv), int), np.zeros(len(xv), int))
+    for a, b in zip(model.density(inputs)[:2], loaded.density(inputs)[:2], strict=True):
+        np.testing.assert_array_equal(a, b)
+    mix_a, mix_b = model.density(inputs)[2], loaded.density(inputs)[2]
+    for name in ('weight', 'mean', 'var'):
+        np.testing.assert_array_equal(getattr(mix_a, name), getattr(mix_b, name))

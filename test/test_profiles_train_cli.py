@@ -66,3 +66,15 @@ def test_train_records_the_context_free_decisions_and_their_ablations(shared_ngs
     assert t.experts[0].w1.shape[0] == 7
     x[0, -1] = 1.0
     assert np.isfinite(t.experts[0].predict(x)[0]).all()
+
+
+def test_train_takes_the_architecture_of_every_expert(capsys):
+    args = train.parse_args(['--replica', 'r', '--out', 'o', '--hidden', '128', '32', '--components', '2'])
+    assert args.hidden == [128, 32] and args.components == 2
+    args = train.parse_args(['--replica', 'r', '--out', 'o'])
+    assert args.hidden is None and args.components == 1  # the shipped 64-32, M = 1
+    for argv, message in ((['--hidden', '64', '64', '64', '64'], '--hidden 64 64 64 64: give 1 to 3 positive widths'),
+                          (['--hidden', '0'], '--hidden 0: give 1 to 3'), (['--components', '4'], 'supported 1 to 3')):
+        with pytest.raises(SystemExit) as exc:
+            train.parse_args(['--replica', 'r', '--out', 'o', *argv])
+        assert exc.value.code == 2 and message in capsys.readouterr().err

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from flash_ros.cli import given
 from flash_ros.learning.samples import Samples, add_source_arguments, is_smoothed_copy, sources_of_args
+from flash_ros.profiles.experts import MAX_COMPONENTS, MAX_DEPTH
 from flash_ros.profiles.layout import EXPERTS, N_EXPERTS
 
 #: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
@@ -51,6 +52,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--change-batch', type=int, default=32)
     p.add_argument('--change-epochs', type=int, default=20)
     p.add_argument('--lr', type=float, default=1e-3)
+    p.add_argument('--hidden', type=int, nargs='+', default=None, metavar='UNITS',
+                   help='widths of the 1-3 hidden layers of every expert (default 64 32, the shipped experts)')
+    p.add_argument('--components', type=int, default=1, metavar='M',
+                   help="mixture components of every expert's MDN head, 1-3 (default 1: the paper's single Gaussian)")
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--jobs', type=int, default=2, help='parallel training processes')
     p.add_argument('--without-side', action='store_true',
@@ -82,6 +87,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                         'view and whether there are any, layout.TREND_FIELDS) and learns from every sample once more '
                         'as if no one were in view (default off: docs/profiles.md "Decisions")')
     args = p.parse_args(argv)
+    if args.hidden is not None and not (1 <= len(args.hidden) <= MAX_DEPTH and min(args.hidden) > 0):
+        p.error(f'--hidden {" ".join(map(str, args.hidden))}: give 1 to {MAX_DEPTH} positive widths')
+    if not 1 <= args.components <= MAX_COMPONENTS:
+        p.error(f'--components {args.components}: supported 1 to {MAX_COMPONENTS}')
     refuse_clashes(p, args)
     defaults = {'search_seed': 0, 'search_budget': 3600.0, 'real_weight': REAL_WEIGHT,
                 'smooth_frames': list(SMOOTH_FRAMES)}
@@ -149,6 +158,7 @@ def main(argv=None) -> int:
     from dataclasses import replace
 
     from flash_ros.learning.training import (
+        HIDDEN,
         TrainSettings,
         fit_baselines,
         sample_settings,
@@ -172,10 +182,11 @@ def main(argv=None) -> int:
           f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
     over_cv = args.target == 'residual'
     level = True if args.speed_level else None
+    arch = {'hidden': tuple(args.hidden or HIDDEN), 'components': args.components}
     follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level,
-                           stream_trend=args.stream_trend)
+                           stream_trend=args.stream_trend, **arch)
     change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv, level,
-                           stream_trend=args.stream_trend)
+                           stream_trend=args.stream_trend, **arch)
     t1 = time.perf_counter()
     ti, vi = train.inputs, val.inputs
     trials = []

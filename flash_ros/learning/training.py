@@ -1,9 +1,9 @@
 """Training of one motion-profile expert (torch) and fitting of the CV / DA baselines.
 
 Only the `train` tool imports this module (and so torch); inference is numpy
-(`experts.py`). The loss is the MDN negative log-likelihood of the paper with
-M = 1 and a diagonal covariance, i.e. the sum over the 5 horizons of a 1-D
-Gaussian NLL, on the normalised residual over constant velocity.
+(`experts.py`). The loss is the MDN negative log-likelihood of the paper: a mixture of
+M diagonal Gaussians over the 5 horizons (the shipped experts: M = 1, i.e. the sum over
+the horizons of a 1-D Gaussian NLL), on the normalised residual over constant velocity.
 """
 
 from __future__ import annotations
@@ -16,9 +16,20 @@ import numpy as np
 import torch
 from torch import nn
 
-from flash_ros.profiles.experts import LOG_SD_RANGE, Baselines, Expert, cv_mean, da_mean, gaussian_nll
+from flash_ros.profiles.experts import (
+    LOG_SD_RANGE,
+    MAX_COMPONENTS,
+    MAX_DEPTH,
+    Baselines,
+    Expert,
+    cv_mean,
+    da_mean,
+    gaussian_nll,
+    head_width,
+)
 from flash_ros.profiles.layout import EXPERTS, FEATURE_LAYOUT, HORIZONS, TREND_COLUMNS, card_columns, feature_names
 
+#: Hidden layer widths of the shipped experts (the paper's).
 HIDDEN = (64, 32)
 #: Grid of decay times [s] searched for the DA baseline.
 DA_TAU_GRID = np.round(np.concatenate([np.arange(0.25, 3.0, 0.25), np.arange(3.0, 10.01, 0.5)]), 3)
@@ -41,25 +52,54 @@ class TrainSettings:
     #: The context-free expert reads the stream-trend block (`layout.TREND_FIELDS`) and, in `train_collection`, learns
     #: from every sample once more as if no one were in view (`expert_rows`; `train --stream-trend`).
     stream_trend: bool = False
+    #: Widths of the 1..MAX_DEPTH hidden ReLU layers.
+    hidden: tuple[int, ...] = HIDDEN
+    #: Mixture components M of the MDN head (1..MAX_COMPONENTS; 1: the paper's single Gaussian).
+    components: int = 1
+
+    def __post_init__(self) -> None:
+        self.hidden = tuple(self.hidden)
+        if not (1 <= len(self.hidden) <= MAX_DEPTH and all(isinstance(h, int) and h > 0 for h in self.hidden)):
+            raise ValueError(f'TrainSettings.hidden: 1..{MAX_DEPTH} positive integer widths, got {self.hidden!r}')
+        if not (isinstance(self.components, int) and 1 <= self.components <= MAX_COMPONENTS):
+            raise ValueError(f'TrainSettings.components: 1..{MAX_COMPONENTS}, got {self.components!r}')
 
 
 class MDN(nn.Module):
-    """Two fully connected layers (64, 32) with ReLU and an M = 1 diagonal Gaussian head over 5 outputs."""
+    """Fully connected ReLU layers (`hidden`, default 64 and 32 units) and an MDN head of `components` diagonal
+    Gaussians over 5 outputs: per component 5 means and 5 log-sds, then the M mixing logits if M > 1."""
 
-    def __init__(self, n_in: int) -> None:
+    def __init__(self, n_in: int, *, hidden: tuple[int, ...] = HIDDEN, components: int = 1) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(n_in, HIDDEN[0]), nn.ReLU(), nn.Linear(HIDDEN[0], HIDDEN[1]), nn.ReLU(),
-                                 nn.Linear(HIDDEN[1], 10))
+        layers, prev = [], n_in
+        for h in hidden:
+            layers += [nn.Linear(prev, h), nn.ReLU()]
+            prev = h
+        self.net = nn.Sequential(*layers, nn.Linear(prev, head_width(components)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
 
 
-def mdn_nll(out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Mean over samples of -log N(y; mu, diag sd^2), summed over the 5 outputs (normalised units)."""
-    mu, log_sd = out[:, :5], out[:, 5:].clamp(*LOG_SD_RANGE)
-    z = (y - mu) * torch.exp(-log_sd)
-    return (0.5 * z * z + log_sd + 0.5 * math.log(2 * math.pi)).sum(dim=1).mean()
+def mdn_nll(out: torch.Tensor, y: torch.Tensor, *, components: int = 1) -> torch.Tensor:
+    """Mean over samples of -log p(y) under the head's mixture of diagonal Gaussians (normalised units).
+
+    M = 1: -log N(y; mu, diag sd^2), the sum over the 5 outputs of 1-D Gaussian NLLs. M > 1:
+    -logsumexp_m (log pi_m + log N(y; mu_m, diag sd_m^2)), pi = softmax of the logits.
+    """
+    if out.shape[-1] != head_width(components):
+        raise ValueError(f'mdn_nll: M = {components} needs {head_width(components)} outputs, got {out.shape[-1]}')
+    if components == 1:
+        mu, log_sd = out[:, :5], out[:, 5:].clamp(*LOG_SD_RANGE)
+        z = (y - mu) * torch.exp(-log_sd)
+        return (0.5 * z * z + log_sd + 0.5 * math.log(2 * math.pi)).sum(dim=1).mean()
+    m = components
+    comp = out[:, :10 * m].reshape(-1, m, 10)
+    mu, log_sd = comp[:, :, :5], comp[:, :, 5:].clamp(*LOG_SD_RANGE)
+    z = (y[:, None, :] - mu) * torch.exp(-log_sd)
+    log_n = -(0.5 * z * z + log_sd + 0.5 * math.log(2 * math.pi)).sum(dim=2)  # (n, M)
+    log_pi = torch.log_softmax(out[:, 10 * m:], dim=1)
+    return -torch.logsumexp(log_pi + log_n, dim=1).mean()
 
 
 def residual(x: np.ndarray, dist: np.ndarray, over_cv: bool = True) -> np.ndarray:
@@ -73,9 +113,9 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
                settings: TrainSettings, progress=None) -> Expert:
     """Train expert `index` on raw feature rows (n, N_FEATURES) and distances (n, 5).
 
-    The weights of the epoch with the lowest validation NLL are kept (the last epoch
-    if there is no validation data); the card records the data, samples, epochs,
-    validation NLL [nats per sample, metres] and the time taken.
+    The weights of the epoch with the lowest validation NLL (of the full mixture) are kept
+    (the lowest training NLL if there is no validation data); the card records the data,
+    architecture, samples, epochs, validation NLL [nats per sample, metres] and the time taken.
     """
     spec = EXPERTS[index]
     if len(x) == 0:
@@ -98,7 +138,8 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
         xv, yv = prep(x_val[:, cols].astype(np.float64), residual(x_val, dist_val, settings.residual))
     torch.manual_seed(settings.seed + index)
     gen = torch.Generator().manual_seed(settings.seed + index)
-    model = MDN(len(cols))
+    m = settings.components
+    model = MDN(len(cols), hidden=settings.hidden, components=m)
     # fused Adam: the same update, about 20 % less per-step overhead at batch 32 on a CPU
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr, fused=True)
     n = len(xt)
@@ -109,16 +150,16 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
         perm = torch.randperm(n, generator=gen)
         xe, ye = xt[perm], yt[perm]  # one gather per epoch; batches are then cheap slices
         for lo in range(0, n, settings.batch):
-            loss = mdn_nll(model(xe[lo:lo + settings.batch]), ye[lo:lo + settings.batch])
+            loss = mdn_nll(model(xe[lo:lo + settings.batch]), ye[lo:lo + settings.batch], components=m)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
         model.eval()
         with torch.no_grad():
             if has_val:
-                v = float(mdn_nll(model(xv), yv)) + log_ys
+                v = float(mdn_nll(model(xv), yv, components=m)) + log_ys
             else:
-                v = float(mdn_nll(model(xt[:50000]), yt[:50000])) + log_ys
+                v = float(mdn_nll(model(xt[:50000]), yt[:50000], components=m)) + log_ys
         history.append(round(v, 4))
         if v < best:
             best, best_state = v, {k: t.clone() for k, t in model.state_dict().items()}
@@ -133,7 +174,9 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
         'expert': index, 'name': spec.name, 'family': 'change-lane' if spec.change else 'follow-lane',
         'front_agents': spec.n_front, 'side_agents': spec.n_side,
         'feature_layout': FEATURE_LAYOUT, 'input_names': [feature_names()[c] for c in cols],
-        'inputs': len(cols), 'architecture': f'{len(cols)}-64-32 ReLU, MDN M=1 diagonal over 5 distances',
+        'inputs': len(cols), 'hidden': list(settings.hidden), 'components': m,
+        'architecture': f'{"-".join(str(u) for u in (len(cols), *settings.hidden))} ReLU, MDN M={m} diagonal over '
+                        '5 distances',
         'target': 'distance travelled along the path at 1..5 s' + (', as residual over constant velocity'
                                                                    if settings.residual else ''),
         'residual_over_cv': bool(settings.residual), 'speed_level': bool(0 in cols), 'stream_trend': trend,
@@ -145,7 +188,7 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
         'train_seconds': round(time.perf_counter() - t0, 2),
     }
     return Expert(index, w, b, x_mean.astype(np.float32), x_std.astype(np.float32), y_mean.astype(np.float32),
-                  y_std.astype(np.float32), card)
+                  y_std.astype(np.float32), card, components=m)
 
 
 def fit_baselines(speed: np.ndarray, accel: np.ndarray, dist: np.ndarray, card: dict | None = None) -> Baselines:
