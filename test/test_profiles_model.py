@@ -629,3 +629,55 @@ def test_a_two_component_expert_beats_one_on_two_modes_and_round_trips_save_load
     mix_a, mix_b = model.density(inputs)[2], loaded.density(inputs)[2]
     for name in ('weight', 'mean', 'var'):
         np.testing.assert_array_equal(getattr(mix_a, name), getattr(mix_b, name))
+
+
+@pytest.mark.torch
+def test_the_mixture_nll_of_the_scoring_code_is_torchs_loss(mixture_expert):
+    """On the same rows: the joint NLL of `scoring` equals the training loss (the card's validation NLL), the
+    per-horizon NLL torch's 1-D mixture density, and `score` takes the mixture, not its moments."""
+    from torch.distributions import Categorical, MixtureSameFamily, Normal
+
+    from flash_ros.learning.samples import Samples
+    from flash_ros.learning.scoring import joint_mixture_nll, mixture_nll, predictions, score
+    e, (xv, dv) = mixture_expert
+    experts = [widen(e, i, 0) if i != 1 else e for i in range(N_EXPERTS)]
+    model = ProfileModel(experts, Baselines(np.ones(5), np.ones(5), 1.0))
+    n = len(xv)
+    inputs = ProfileInputs(xv, np.ones(n, np.int64), np.zeros(n, bool), np.ones(n, int), np.zeros(n, int))
+    mean, var, mix = model.density(inputs)
+    # torch: the network in float64 on the normalised inputs and residuals, the loss plus the units' log-Jacobian
+    cols = card_columns(1, e.card)
+    net = MDN(len(cols), hidden=e.hidden, components=2).double()
+    for layer, w, b in zip([m for m in net.net if isinstance(m, torch.nn.Linear)], e.weights, e.biases, strict=True):
+        layer.weight.data = torch.tensor(w.T, dtype=torch.float64)
+        layer.bias.data = torch.tensor(b, dtype=torch.float64)
+    z = torch.tensor((xv[:, cols].astype(np.float64) - e.x_mean) / e.x_std)
+    r = dv - xv[:, :1].astype(np.float64) * HORIZONS
+    yn = torch.tensor((r - e.y_mean) / e.y_std.astype(np.float64))
+    with torch.no_grad():
+        out = net(z)
+        loss = float(mdn_nll(out, yn, components=2)) + float(np.log(e.y_std.astype(np.float64)).sum())
+    assert np.all(mix.mean.sum(axis=1) != 0) and np.allclose((mix.weight[:, :, None] * mix.mean).sum(1), mean)
+    shifted = np.abs((mix.weight[:, :, None] * mix.mean).sum(1) - (xv[:, :1] * HORIZONS + e.y_mean + e.y_std * (
+        torch.softmax(out[:, 20:], 1).numpy()[:, :, None] * out[:, :20].reshape(n, 2, 10).numpy()[:, :, :5]).sum(1)))
+    assert shifted.max() < 1e-6  # the safety net moved no row here: the mixture is the network's
+    assert joint_mixture_nll(dv, mix).mean() == pytest.approx(loss, rel=1e-9)
+    assert joint_mixture_nll(dv, mix).mean() == pytest.approx(e.card['val_nll'], abs=2e-3)  # float32, 4 decimals
+    comp = out[:, :20].reshape(n, 2, 10)
+    ys, cv = torch.tensor(e.y_std, dtype=torch.float64), torch.tensor(xv[:, :1] * HORIZONS, dtype=torch.float64)
+    d_mu = cv[:, None, :] + torch.tensor(e.y_mean, dtype=torch.float64) + ys * comp[..., :5]
+    dens = MixtureSameFamily(Categorical(logits=out[:, 20:].unsqueeze(1).expand(n, 5, 2)),
+                             Normal(d_mu.transpose(1, 2), (ys * torch.exp(comp[..., 5:])).transpose(1, 2)))
+    want = -dens.log_prob(torch.tensor(dv)).numpy()
+    np.testing.assert_allclose(mixture_nll(dv, mix), want, rtol=1e-9)
+    # `score` of the expert: the mixture's NLL, lower here than the moment-matched Gaussian's
+    samples = Samples(inputs, dv, np.arange(n), np.zeros(n, int), np.full(n, 'x'), np.ones(n, np.int8))
+    sc = score(predictions(model, samples), dv)
+    np.testing.assert_allclose(sc.mnll('Flash MoE'), want.mean(axis=0), rtol=1e-9)
+    assert sc.mnll('Flash MoE').mean() < gaussian_nll(dv, mean, var).mean() - 0.2
+    # one component: exactly the Gaussian NLL
+    e0 = fit_expert(0, *_bimodal(1000, 2), xv[:200], dv[:200], TrainSettings(batch=256, epochs=1, seed=0))
+    m1 = ProfileModel([e0] + [widen(e0, i, 0) for i in range(1, N_EXPERTS)], model.baselines)
+    mean1, var1, mix1 = m1.density(inputs)
+    assert mix1.weight.shape == (n, 1)
+    np.testing.assert_array_equal(mixture_nll(dv, mix1), gaussian_nll(dv, mean1, var1))

@@ -70,7 +70,7 @@ def main(argv=None) -> int:
         # the 0-front expert alone, ignoring the recorded leader (every sample as if alone on the road)
         alone = test.inputs.take(np.arange(len(test)))
         alone.expert = np.zeros(len(test), np.int64)
-        pred['Flash 0-front expert only'] = model.predict(alone)
+        pred['Flash 0-front expert only'] = model.density(alone)
         # CV / DA with their variances fitted on the real training vehicles only (fairer on real data)
         own = fit_baselines(train.inputs.speed, train.inputs.accel, train.dist)
         own_pred = predictions(model, test, own)

@@ -7,9 +7,11 @@ the expert of the goal its vehicle actually took (see `profile_data`), so these
 figures isolate the motion-profile models from goal inference.
 
 - RMSE(h) = sqrt(mean over samples of (d_pred(h) - d_true(h))^2) [m].
-- MNLL(h) = mean over samples of -log N(d_true(h); mean(h), var(h)) [nats], the
-  1-D Gaussian of each method at horizon h (the MDN's own, CV/DA's fitted ones);
-  "MNLL" alone is the mean over the 5 horizons.
+- MNLL(h) = mean over samples of -log p(d_true(h)) [nats], p the density of each
+  method at horizon h: the expert's mixture (its marginal at h, `mixture_nll`; a
+  Gaussian for M = 1), CV/DA's fitted Gaussians; "MNLL" alone is the mean over the
+  5 horizons. `joint_mixture_nll` is an expert's NLL of all 5 distances at once, what
+  training minimises and the search compares on the validation split.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flash_ros.learning.samples import Samples
-from flash_ros.profiles.experts import Baselines, ProfileModel, cv_mean, da_mean, gaussian_nll
+from flash_ros.profiles.experts import Baselines, Mixture, ProfileModel, cv_mean, da_mean, gaussian_nll
 from flash_ros.profiles.layout import EXPERTS, MAX_FRONT, MAX_SIDE, N_FOLLOW
 
 METHODS = ('CV', 'DA', 'Flash MoE')
@@ -40,24 +42,52 @@ class Scores:
         return self.nll[method] / self.n if self.n else np.full(5, np.nan)
 
 
-def predictions(model: ProfileModel, samples: Samples, baselines: Baselines | None = None
-                ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Mean and variance (n, 5) of every method for the samples."""
+def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
+    top = a.max(axis=axis, keepdims=True)
+    return (top + np.log(np.exp(a - top).sum(axis=axis, keepdims=True))).squeeze(axis)
+
+
+def _log_weight(mix: Mixture) -> np.ndarray:
+    w = np.asarray(mix.weight, np.float64)
+    return np.where(w > 0, np.log(np.where(w > 0, w, 1.0)), -np.inf)  # log 0 = -inf without a warning
+
+
+def mixture_nll(y, mix: Mixture) -> np.ndarray:
+    """Per-horizon NLL (n, 5) of distances y under each row's mixture at that horizon [nats]:
+    -log sum_m w_m N(y_k; mean_mk, var_mk); for one component exactly `gaussian_nll`."""
+    lp = _log_weight(mix)[:, :, None] - gaussian_nll(np.asarray(y)[:, None, :], mix.mean, mix.var)
+    return -_logsumexp(lp, axis=1)
+
+
+def joint_mixture_nll(y, mix: Mixture) -> np.ndarray:
+    """NLL (n,) of the 5 distances y together under each row's mixture of diagonal Gaussians [nats]:
+    -log sum_m w_m prod_k N(y_k; mean_mk, var_mk), the MDN loss (`training.mdn_nll`) in metres."""
+    lp = _log_weight(mix) - gaussian_nll(np.asarray(y)[:, None, :], mix.mean, mix.var).sum(axis=2)
+    return -_logsumexp(lp, axis=1)
+
+
+def predictions(model: ProfileModel, samples: Samples, baselines: Baselines | None = None) -> dict[str, tuple]:
+    """Per method the mean and variance (n, 5) for the samples, and for the experts each row's mixture
+    (`Mixture`), whose density `score` takes."""
     b = baselines or model.baselines
     s, a = samples.inputs.speed, samples.inputs.accel
     cv = cv_mean(s)
     da = da_mean(s, a, b.da_tau)
     return {'CV': (cv, np.broadcast_to(b.cv_var, cv.shape)), 'DA': (da, np.broadcast_to(b.da_var, da.shape)),
-            'Flash MoE': model.predict(samples.inputs)}
+            'Flash MoE': model.density(samples.inputs)}
 
 
-def score(pred: dict[str, tuple[np.ndarray, np.ndarray]], dist: np.ndarray, mask: np.ndarray | None = None
-          ) -> Scores:
+def score(pred: dict[str, tuple], dist: np.ndarray, mask: np.ndarray | None = None) -> Scores:
+    """Squared errors of the means and NLL per horizon of each method: (mean, var) a Gaussian, (mean, var,
+    Mixture) that mixture."""
     mask = np.ones(len(dist), bool) if mask is None else mask
     sq, nll = {}, {}
-    for k, (m, v) in pred.items():
+    for k, (m, v, *mix) in pred.items():
         sq[k] = ((m[mask] - dist[mask]) ** 2).sum(axis=0)
-        nll[k] = gaussian_nll(dist[mask], m[mask], v[mask]).sum(axis=0)
+        if mix:
+            nll[k] = mixture_nll(dist[mask], mix[0].take(mask)).sum(axis=0)
+        else:
+            nll[k] = gaussian_nll(dist[mask], m[mask], v[mask]).sum(axis=0)
     return Scores(int(mask.sum()), sq, nll)
 
 
