@@ -251,7 +251,8 @@ def test_search_picks_each_experts_best_trial_and_writes_it_into_the_card():
             follow, chg = TrainSettings(512, 1, 1e-3, 0), TrainSettings(256, 1, 1e-3, 0)
         else:  # a draw from the search space, cut to 1 epoch and large batches to keep the test short
             f, c = sample_settings(draws, 0)
-            follow, chg = TrainSettings(1024, 1, f.lr, 0), TrainSettings(512, 1, c.lr, 0)
+            follow = TrainSettings(1024, 1, f.lr, 0, hidden=f.hidden, components=f.components)
+            chg = TrainSettings(512, 1, c.lr, 0, hidden=c.hidden, components=c.components)
         experts = train_collection(x, d, change, n_front, n_side, xv, dv, cv_, fv, sv, follow, chg, jobs=1,
                                    min_samples=50)
         trials.append({'trial': k, 'seed': 0, 'follow': follow, 'change': chg, 'experts': experts, 'seconds': 0.0})
@@ -263,9 +264,46 @@ def test_search_picks_each_experts_best_trial_and_writes_it_into_the_card():
         nll = [c['val_nll'] for c in s['candidates']]
         assert s['chosen_trial'] == int(np.argmin(nll))
         assert e is trials[s['chosen_trial']]['experts'][i]
-        assert s['candidates'][1]['lr'] == trials[1]['follow' if not EXPERTS[i].change else 'change'].lr
+        st = trials[1]['follow' if not EXPERTS[i].change else 'change']
+        assert s['candidates'][1]['lr'] == st.lr
+        assert s['candidates'][1]['hidden'] == list(st.hidden) and s['candidates'][1]['components'] == st.components
+        assert s['candidates'][0]['hidden'] == [64, 32] and s['candidates'][0]['components'] == 1
+        assert e.hidden == tuple(s['candidates'][s['chosen_trial']]['hidden'])
     # the draw differs from the defaults
     assert trials[1]['follow'].lr != trials[0]['follow'].lr
+
+
+@pytest.mark.torch
+def test_the_search_draws_widths_depths_and_components():
+    from flash_ros.learning.training import (
+        SEARCH_CHANGE_BATCH,
+        SEARCH_CHANGE_EPOCHS,
+        SEARCH_COMPONENTS,
+        SEARCH_DEPTHS,
+        SEARCH_FOLLOW_BATCH,
+        SEARCH_FOLLOW_EPOCHS,
+        SEARCH_LR,
+        SEARCH_WIDTHS,
+        sample_settings,
+    )
+    rng = np.random.default_rng(0)
+    draws = [sample_settings(rng, 3) for _ in range(200)]
+    for f, c in draws:
+        assert f.lr == c.lr and SEARCH_LR[0] <= f.lr <= SEARCH_LR[1] and f.seed == c.seed == 3
+        assert f.batch in SEARCH_FOLLOW_BATCH and f.epochs in SEARCH_FOLLOW_EPOCHS
+        assert c.batch in SEARCH_CHANGE_BATCH and c.epochs in SEARCH_CHANGE_EPOCHS
+        for st in (f, c):
+            assert len(st.hidden) in SEARCH_DEPTHS and set(st.hidden) <= set(SEARCH_WIDTHS)
+            assert st.components in SEARCH_COMPONENTS
+    every = [st for pair in draws for st in pair]
+    assert {len(st.hidden) for st in every} == set(SEARCH_DEPTHS)
+    assert {w for st in every for w in st.hidden} == set(SEARCH_WIDTHS)
+    assert {st.components for st in every} == set(SEARCH_COMPONENTS)
+    assert any(f.hidden != c.hidden for f, c in draws)  # drawn per family
+    with pytest.raises(ValueError, match=r'TrainSettings.hidden: 1..3 positive integer widths, got \(64, 64, 64, 64\)'):
+        TrainSettings(256, 1, hidden=(64, 64, 64, 64))
+    with pytest.raises(ValueError, match='TrainSettings.components: 1..3, got 0'):
+        TrainSettings(256, 1, components=0)
 
 
 @pytest.mark.torch

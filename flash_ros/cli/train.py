@@ -9,8 +9,10 @@ whole scenes) and the real US-101 subset (`--us101`: its follow-lane samples, ea
 its leader reconstructed from Space_Headway, as `ngsim_to_bag --leaders-from-headway` writes it).
 Training uses the protocol's train split, the validation NLL in each card its val split; the test
 split is left to `eval_profiles`. `--search N` is the paper's randomised hyper-parameter search: N
-trials (trial 0 = the given settings), each expert keeps its best trial on the validation split, and
-its card records every candidate (`search`); the summary reports the seeds and the time spent.
+trials (trial 0 = the given settings), each drawing learning rate, batch size, epochs, hidden layers
+and mixture components; each expert keeps its best trial on the validation split (the NLL of its
+mixture), its card records every candidate (`search`); the summary reports the trials' settings, the
+chosen trial per expert, the seeds and the time spent.
 """
 
 from __future__ import annotations

@@ -386,23 +386,33 @@ def widen(src: Expert, index: int, samples: int) -> Expert:
 
 # --------------------------------------------------------------------------- randomised search
 
-#: Search space of `train --search` (the paper tunes its hyper-parameters by randomised search): learning rate
-#: log-uniform, batch size and epochs per family from these sets. The architecture (64, 32) stays the paper's.
+#: Search space of `train --search` (the paper tunes its hyper-parameters by randomised search), drawn per family
+#: (follow-lane, change-lane) except the learning rate (log-uniform, shared): 1..3 hidden layers, each 32, 64 or 128
+#: units; 1..3 mixture components; batch size and epochs from these sets. The epochs and batch sizes keep a trial
+#: (20 experts, `--jobs 2`) to about 3 minutes on 2 cores even for the largest networks (3 x 128 units, M = 3:
+#: about 5 times the default's time per sample); trial 0 is the given settings (by default the shipped ones).
 SEARCH_LR = (3e-4, 3e-3)
-SEARCH_FOLLOW_BATCH = (256, 512, 1024, 2048)
-SEARCH_FOLLOW_EPOCHS = (6, 10, 14)
-SEARCH_CHANGE_BATCH = (16, 32, 64, 128)
-SEARCH_CHANGE_EPOCHS = (10, 20, 30)
+SEARCH_WIDTHS = (32, 64, 128)
+SEARCH_DEPTHS = (1, 2, 3)
+SEARCH_COMPONENTS = (1, 2, 3)
+SEARCH_FOLLOW_BATCH = (512, 1024, 2048)
+SEARCH_FOLLOW_EPOCHS = (3, 5, 7)
+SEARCH_CHANGE_BATCH = (32, 64, 128)
+SEARCH_CHANGE_EPOCHS = (10, 15, 20)
 
 
 def sample_settings(rng: np.random.Generator, seed: int) -> tuple[TrainSettings, TrainSettings]:
     """One random (follow, change) pair of settings from the search space."""
-    lr = float(np.exp(rng.uniform(np.log(SEARCH_LR[0]), np.log(SEARCH_LR[1]))))
-    follow = TrainSettings(int(rng.choice(SEARCH_FOLLOW_BATCH)), int(rng.choice(SEARCH_FOLLOW_EPOCHS)), round(lr, 6),
-                           seed)
-    change = TrainSettings(int(rng.choice(SEARCH_CHANGE_BATCH)), int(rng.choice(SEARCH_CHANGE_EPOCHS)), round(lr, 6),
-                           seed)
-    return follow, change
+    lr = round(float(np.exp(rng.uniform(np.log(SEARCH_LR[0]), np.log(SEARCH_LR[1])))), 6)
+
+    def draw(batches, epochs) -> TrainSettings:
+        depth = int(rng.choice(SEARCH_DEPTHS))
+        hidden = tuple(int(w) for w in rng.choice(SEARCH_WIDTHS, depth))
+        return TrainSettings(int(rng.choice(batches)), int(rng.choice(epochs)), lr, seed, hidden=hidden,
+                             components=int(rng.choice(SEARCH_COMPONENTS)))
+
+    follow = draw(SEARCH_FOLLOW_BATCH, SEARCH_FOLLOW_EPOCHS)
+    return follow, draw(SEARCH_CHANGE_BATCH, SEARCH_CHANGE_EPOCHS)
 
 
 def select_per_expert(trials: list[dict]) -> list[Expert]:
@@ -422,11 +432,12 @@ def select_per_expert(trials: list[dict]) -> list[Expert]:
             st = t['change'] if EXPERTS[i].change else t['follow']
             nll = e.card.get('val_nll', e.card.get('train_nll'))
             cands.append({'trial': t['trial'], 'seed': t['seed'], 'lr': st.lr, 'batch': st.batch, 'epochs': st.epochs,
-                          'val_nll': nll, 'best_epoch': e.card.get('best_epoch')})
+                          'hidden': list(st.hidden), 'components': st.components, 'val_nll': nll,
+                          'best_epoch': e.card.get('best_epoch')})
         best = min(range(len(trials)), key=lambda k: (math.inf if cands[k]['val_nll'] is None
                                                       else cands[k]['val_nll'], k))
         e = trials[best]['experts'][i]
-        e.card['search'] = {'method': 'randomised search, chosen per expert on the validation NLL',
+        e.card['search'] = {'method': 'randomised search, chosen per expert on the validation NLL (of its mixture)',
                             'trials': len(trials), 'chosen_trial': trials[best]['trial'], 'candidates': cands}
         chosen.append(e)
     return chosen
