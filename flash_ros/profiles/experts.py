@@ -282,10 +282,10 @@ def _pack(experts: list[Expert]) -> tuple[int, tuple]:
     """The kernel's view of a list of experts: the widest head, and the kernel's arguments.
 
     First-layer rows of all experts stacked with their feature columns (`ptr[e]:ptr[e + 1]` are expert e's); the
-    further hidden layers (`wm[e, j - 1]` is layer j), the heads and the decoding constants stacked per expert;
-    `depth[e]` hidden layers of `width[e, j]` units, `ncomp[e]` mixture components, `nhead[e]` outputs. Layers are
-    zero-padded to the widest (a padded unit is 0 after the ReLU and adds nothing; the kernel loops over each
-    expert's own units only).
+    further hidden layers (`wm[e, j - 1]` is layer j), the heads and the decoding constants stacked per expert.
+    `arch[e]` = depth, mixture components, head outputs, then the width of each hidden layer; `dec[e]` = y_mean (5),
+    y_std (5), cv (1: residual over CV). Layers are zero-padded to the widest (a padded unit is 0 after the ReLU and
+    adds nothing; the kernel loops over each expert's own units only). Few arrays: each costs the call a little.
     """
     k = len(experts)
     dmax = max(len(e.hidden) for e in experts)
@@ -309,11 +309,11 @@ def _pack(experts: list[Expert]) -> tuple[int, tuple]:
         for j, (w, bias) in enumerate(inner):
             wm[i, j, :w.shape[0], :w.shape[1]], bm[i, j, :bias.size] = w, bias
         wo[i, :w_out.shape[0], :w_out.shape[1]], bo[i, :b_out.size] = w_out, b_out
-    ncomp = np.array([e.components for e in experts], np.int64)
-    nhead = np.array([head_width(e.components) for e in experts], np.int64)
-    ym, ys = np.stack([e._ym for e in experts]), np.stack([e._ys for e in experts])
-    return nh, (ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, ncomp, nhead, ym, ys,
-                np.array([e._cv for e in experts]))
+    # per expert: depth, components, head outputs, then the hidden widths; the decoding constants y_mean, y_std, cv
+    arch = np.concatenate([np.array([[len(e.hidden), e.components, head_width(e.components)] for e in experts]),
+                           width], axis=1).astype(np.int64)
+    dec = np.array([[*e._ym, *e._ys, e._cv] for e in experts])
+    return nh, (ptr, cols, arch, w1, b1, wm, bm, wo, bo, dec)
 
 
 def _run(pack: tuple, x: np.ndarray, expert: np.ndarray, decode: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -335,10 +335,9 @@ _HI = 0.5 * MAX_ACCEL * HORIZONS ** 2
 
 
 @njit
-def _experts_kernel(x, expert, ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, ncomp, nhead, ym, ys, cv, decode,
-                    out, mean, var):
+def _experts_kernel(x, expert, ptr, cols, arch, w1, b1, wm, bm, wo, bo, dec, decode, out, mean, var):
     """Each row through its expert's MLP (its ReLU layers and the MDN head) into `out`; then, if `decode`, the
-    outputs (normalised residuals over CV; `cv` 0 where they are the distances) to mean and variance.
+    outputs (normalised residuals over CV; `dec[e, 10]` (cv) 0 where they are the distances) to mean and variance.
 
     The layers accumulate one input at a time over all units (vectorises without reassociation); inputs that are
     exactly 0 (absent features, units cut by the ReLU) are skipped. A row equal to the one before it (same expert,
@@ -348,8 +347,8 @@ def _experts_kernel(x, expert, ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, 
     (law of total variance); the mean inside the physical envelope (MAX_ACCEL, MAX_DECEL) and, since a vehicle does
     not reverse on a highway, non-decreasing.
     """
-    act = np.empty((width.shape[1], width.max()))  # act[j]: the output of hidden layer j
-    pi = np.empty(ncomp.max())
+    act = np.empty((arch.shape[1] - 3, arch[:, 3:].max()))  # act[j]: the output of hidden layer j
+    pi = np.empty(arch[:, 1].max())
     lo_sd, hi_sd = LOG_SD_RANGE
     nf, heads = x.shape[1], out.shape[1]
     for i in range(x.shape[0]):
@@ -365,7 +364,8 @@ def _experts_kernel(x, expert, ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, 
                 mean[i] = mean[i - 1]
                 var[i] = var[i - 1]
                 continue
-        n = width[e, 0]
+        depth, mc, nh = arch[e, 0], arch[e, 1], arch[e, 2]
+        n = arch[e, 3]
         for u in range(n):
             act[0, u] = 0.0
         for q in range(ptr[e], ptr[e + 1]):
@@ -375,8 +375,8 @@ def _experts_kernel(x, expert, ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, 
                     act[0, u] += v * w1[q, u]
         for u in range(n):
             act[0, u] = maximum(act[0, u] + b1[e, u], 0.0)
-        for j in range(1, depth[e]):
-            n_in, n = n, width[e, j]
+        for j in range(1, depth):
+            n_in, n = n, arch[e, 3 + j]
             for u in range(n):
                 act[j, u] = 0.0
             for q in range(n_in):
@@ -386,7 +386,7 @@ def _experts_kernel(x, expert, ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, 
                         act[j, u] += v * wm[e, j - 1, q, u]
             for u in range(n):
                 act[j, u] = maximum(act[j, u] + bm[e, j - 1, u], 0.0)
-        j, nh = depth[e] - 1, nhead[e]
+        j = depth - 1
         for u in range(nh, heads):
             out[i, u] = 0.0
         if nh == 10:  # M = 1: the loops below with a constant trip count, which LLVM unrolls (~10 % of a row)
@@ -412,14 +412,13 @@ def _experts_kernel(x, expert, ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, 
         if not decode:
             continue
         speed = maximum(np.float64(x[i, 0]), 0.0)
-        mc = ncomp[e]
         if mc == 1:
             run = 0.0
             for k in range(5):
-                d = _envelope(cv[e] * speed * HORIZONS[k] + ym[e, k] + ys[e, k] * out[i, k], speed, k)
+                d = _envelope(dec[e, 10] * speed * HORIZONS[k] + dec[e, k] + dec[e, 5 + k] * out[i, k], speed, k)
                 run = d if k == 0 else maximum(run, d)
                 mean[i, k] = run
-                sd = ys[e, k] * np.exp(clip(out[i, 5 + k], lo_sd, hi_sd))
+                sd = dec[e, 5 + k] * np.exp(clip(out[i, 5 + k], lo_sd, hi_sd))
                 var[i, k] = sd * sd
             continue
         top = out[i, 10 * mc]
@@ -441,10 +440,10 @@ def _experts_kernel(x, expert, ptr, cols, depth, width, w1, b1, wm, bm, wo, bo, 
                 sd = np.exp(clip(out[i, 10 * c + 5 + k], lo_sd, hi_sd))
                 dm = out[i, 10 * c + k] - mu
                 s2 += pi[c] * (sd * sd + dm * dm)
-            d = _envelope(cv[e] * speed * HORIZONS[k] + ym[e, k] + ys[e, k] * mu, speed, k)
+            d = _envelope(dec[e, 10] * speed * HORIZONS[k] + dec[e, k] + dec[e, 5 + k] * mu, speed, k)
             run = d if k == 0 else maximum(run, d)
             mean[i, k] = run
-            var[i, k] = ys[e, k] * ys[e, k] * s2
+            var[i, k] = dec[e, 5 + k] * dec[e, 5 + k] * s2
 
 
 @njit(inline='always')
