@@ -100,14 +100,15 @@ def ratios(mean: np.ndarray, s: Samples) -> np.ndarray:
 
 def score_model(model_dir: Path, sets: dict[str, Samples]) -> dict[str, dict]:
     """Expert-level scores of a model folder (samples routed to their experts, as eval_profiles)."""
-    from flash_ros.profiles.experts import ProfileModel, gaussian_nll
+    from flash_ros.learning.scoring import mixture_nll
+    from flash_ros.profiles.experts import ProfileModel
     model = ProfileModel.load(model_dir)
     out = {}
     for name, s in sets.items():
-        mean, var = model.predict(s.inputs)
+        mean, var, mix = model.density(s.inputs)  # a searched model's experts may be mixtures (M > 1)
         r = ratios(mean, s)
         out[name] = {'samples': len(s), 'ratio': [round(float(v), 4) for v in r], 'J': round(float(r.mean()), 4),
-                     'mnll': round(float(gaussian_nll(s.dist, mean, var).mean()), 4)}
+                     'mnll': round(float(mixture_nll(s.dist, mix).mean()), 4)}
     return out
 
 

@@ -198,7 +198,7 @@ def main(argv=None) -> int:
         if k and (spent >= args.search_budget or spent + trials[-1]['seconds'] > args.search_budget):
             print(f'train: search budget {args.search_budget:.0f} s reached after {k} trials', file=sys.stderr)
             break
-        if k:  # the draw sets lr, batch and epochs; what the networks learn and read stays as given
+        if k:  # the draw: lr, batch, epochs, architecture; what the networks learn and read stays as given
             follow, change = (replace(st, residual=over_cv, speed_level=level, stream_trend=args.stream_trend)
                               for st in sample_settings(rng, args.seed))
         t_k = time.perf_counter()
