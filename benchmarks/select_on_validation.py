@@ -44,10 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / 'benchmarks'))
 
-from flash_ros.data import kinematics, protocol  # noqa: E402
-from flash_ros.data.ngsim import read_ngsim  # noqa: E402
-from flash_ros.learning.samples import Samples, build_samples, load_sources  # noqa: E402
-from flash_ros.map.roadmap import RoadMap  # noqa: E402
+from flash_ros.data import kinematics  # noqa: E402
+from flash_ros.learning.samples import Samples, load_sources  # noqa: E402
 from flash_ros.motion import history  # noqa: E402
 from flash_ros.profiles.layout import HORIZONS  # noqa: E402
 
@@ -71,17 +69,10 @@ def log(msg: str) -> None:
 
 # --------------------------------------------------------------------------- validation sets
 
-def us101_val_alone(stride: int = 10) -> Samples:
+def us101_val_alone() -> Samples:
     """Follow-lane samples of the real US-101 subset's validation vehicles, each built with no other vehicle."""
-    rows = read_ngsim(US101, site='us101').rows
-    split = protocol.row_split_code(rows)
-    roadmap = RoadMap.for_site('us101')
-    parts = []
-    for v in np.unique(rows['vehicle']):
-        m = rows['vehicle'] == v
-        parts.append(build_samples(rows[m], roadmap, 'us101', None, follow_stride=stride, change_stride=stride,
-                                   follow_only=True, split_labels=split[m]))
-    return Samples.concat(parts).of_split('val')
+    from select_stream_trend import alone_val
+    return alone_val(US101)
 
 
 def replica_val_0front() -> Samples:
