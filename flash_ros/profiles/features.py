@@ -310,19 +310,29 @@ def _window(along_m, lo, hi, at, reach):
 
 
 @njit
+def _spread_order(x, y):
+    """(finite, on_x, order): whether every position is finite, whether the axis the agents spread most on is x
+    (also with a non-finite position or no agents), and the agents sorted on that axis (stable; agent order if
+    not every position is finite)."""
+    n = x.size
+    finite = True
+    for j in range(n):
+        if not (np.isfinite(x[j]) and np.isfinite(y[j])):
+            finite = False
+    on_x = not (finite and n) or x.max() - x.min() >= y.max() - y.min()
+    order = np.argsort(x if on_x else y, kind='mergesort') if finite else np.arange(n)
+    return finite, on_x, order
+
+
+@njit
 def _line_members(reach, lane, x, y):
     """The agents on each lane's line (lane j on line l: reach[l, j]): members[first[l]:first[l + 1]], sorted along
     the axis the frame spreads most on (`along_m`, their coordinate on it; `along`, every agent's), their x and y
     (gathered for the scans), and whether that order is usable as a window (every position finite; else agent
     order)."""
     n, n_l = lane.size, reach.shape[0]
-    window = True
-    for j in range(n):
-        if not (np.isfinite(x[j]) and np.isfinite(y[j])):
-            window = False
-    on_x = not (window and n) or x.max() - x.min() >= y.max() - y.min()
+    window, on_x, order = _spread_order(x, y)
     along = x if on_x else y
-    order = np.argsort(along, kind='mergesort') if window else np.arange(n)
     first = np.zeros(n_l + 1, np.int64)
     for j in range(n):
         if 0 <= lane[j] < n_l:
@@ -459,13 +469,8 @@ def _trend_kernel(agent, x, y, speed, mean_speed, has_mean, window, radius, out)
     sorted positions), all agents if a position is not finite; the gains are summed in the sorted order.
     """
     n = x.size
-    window_ok = True
-    for j in range(n):
-        if not (np.isfinite(x[j]) and np.isfinite(y[j])):
-            window_ok = False
-    on_x = not (window_ok and n) or x.max() - x.min() >= y.max() - y.min()
+    window_ok, on_x, order = _spread_order(x, y)
     along = x if on_x else y
-    order = np.argsort(along, kind='mergesort') if window_ok else np.arange(n)
     along_m = along[order]
     r2 = radius * radius
     near_in, near_out = r2 * (1.0 - 1e-9), r2 * (1.0 + 1e-9)
