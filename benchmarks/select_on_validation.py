@@ -1,6 +1,6 @@
 """Every trained or tuned setting of Flash, chosen on validation data alone.
 
-    .venv/bin/python benchmarks/select_on_validation.py [--stages start weight decisions trend search calibrate]
+    .venv/bin/python benchmarks/select_on_validation.py [--stages start weight decisions trend changes search calibrate]
         [--out out/selection] [--redo] [--search-trials 20]
 
 Validation data: the validation vehicles (protocol split `val`) of the real US-101 subset, and the
@@ -19,14 +19,18 @@ Stages, in this order (each one takes the choices of the stages before it); each
    undone alone, and the undoings that helped together; the context-free expert trained alone as
    `train` trains it (the other 19 experts do not depend on them), scored at the expert level.
 4. `trend`: the stream-trend input (`train --stream-trend`), with and without decision 2.
-5. `search`: `train --search N` with the data settings chosen above: each expert takes its trial
+5. `changes`: what the change-lane experts learn from and read: the speed level or not
+   (`train --change-without-speed-level`), the real subset's change-lane samples or not
+   (`--real-changes W`); the change experts trained alone as `train` trains them, scored on the real
+   US-101 val vehicles' change-lane samples (with their reconstructed leaders, as the bags replay them).
+6. `search`: `train --search N` with the data settings chosen above: each expert takes its trial
    by validation NLL; the table lists every trial's settings, validation NLL and RMSE.
-6. `calibrate`: the per-horizon covariance scale of the chosen model on the US-101 val vehicles.
+7. `calibrate`: the per-horizon covariance scale of the chosen model on the US-101 val vehicles.
 
-Objective of stages 2-4: J = the mean over 1-5 s of RMSE / CV's RMSE (distance along the path,
-same samples) on the real US-101 val vehicles, each alone: the only real traffic with a validation
-split. The replica's figure is printed beside it; a choice within 0.002 of the best J goes to the
-setting with fewer departures from the plain training.
+Objective of stages 2-4 (5: on the change-lane samples): J = the mean over 1-5 s of RMSE / CV's RMSE
+(distance along the path, same samples) on the real US-101 val vehicles, each alone: the only real
+traffic with a validation split. The replica's figure is printed beside it; a choice within 0.002 of
+the best J goes to the setting with fewer departures from the plain training.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ from flash_ros.profiles.layout import HORIZONS  # noqa: E402
 US101 = ROOT.parent / 'shared' / 'ngsim' / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
 REPLICA = ROOT / 'data' / 'replica'
 CACHE = ROOT / 'data' / 'profiles'
-STAGES = ('start', 'weight', 'decisions', 'trend', 'search', 'calibrate')
+STAGES = ('start', 'weight', 'decisions', 'trend', 'changes', 'search', 'calibrate')
 #: Ties: a J within this of the best goes to the setting with fewer departures.
 TIE = 0.002
 YAW_FRAMES = (3, 5, 10, 15, 20)
@@ -61,6 +65,8 @@ ACCEL_SPANS = (0.5, 1.0, 1.5, 2.0)
 REAL_WEIGHTS = (1, 3, 10, 30, 100, 300)
 #: The three decisions, as train options that undo them (docs/profiles.md, "Decisions").
 DECISIONS = {'speed_level': '--speed-level', 'stream_mean': '--keep-stream-mean', 'raw_only': '--smooth-frames'}
+#: Repeats of the real change-lane samples tried by stage 5 (about 1 % of the change-lane samples at 1).
+REAL_CHANGES = (10, 30)
 
 
 def log(msg: str) -> None:
@@ -80,6 +86,20 @@ def replica_val_0front() -> Samples:
     src = load_sources(REPLICA, None, CACHE, follow_stride=10, change_stride=5)
     s = Samples.concat([x.of_split('val') for x in src.values()])
     return s.take(~s.inputs.change & (s.inputs.n_front == 0))
+
+
+def us101_val_changes() -> Samples:
+    """Change-lane samples of the real US-101 subset's validation vehicles, with the reconstructed leaders."""
+    from flash_ros.learning.samples import samples_of_file
+    return samples_of_file(US101, leaders=True, follow_stride=10, change_stride=5, cache=CACHE, site='us101',
+                           changes=True).of_split('val')
+
+
+def replica_val_changes() -> Samples:
+    """The replica's validation change-lane samples."""
+    src = load_sources(REPLICA, None, CACHE, follow_stride=10, change_stride=5)
+    s = Samples.concat([x.of_split('val') for x in src.values()])
+    return s.take(s.inputs.change)
 
 
 def ratios(mean: np.ndarray, s: Samples) -> np.ndarray:
@@ -268,9 +288,63 @@ def stage_trend(args, chosen: dict) -> dict:
     return {'rows': rows, 'chosen': {'trend_flags': best['flags']}}
 
 
+def _change_variant(args, flags: list[str]) -> Path:
+    """A model folder: the shipped experts with the 16 change-lane experts trained alone as `train <flags>` trains
+    them (what they learn does not depend on the follow-lane family)."""
+    from flash_ros.cli import train as train_cli
+    from flash_ros.learning.training import train_collection
+    from flash_ros.profiles.experts import ProfileModel
+    folder = args.out / 'changes' / ('_'.join(f.lstrip('-') for f in flags) or 'plain')
+    if (folder / 'expert_19.npz').is_file() and not args.redo:
+        return folder
+    targs = train_cli.parse_args(['--replica', str(REPLICA), '--us101', str(US101), '--out', str(folder), *flags])
+    sources = load_sources(REPLICA, US101, CACHE, follow_stride=10, change_stride=5, smooth=targs.smooth_frames,
+                           real_changes=bool(targs.real_changes))
+    data = train_cli.training_data(targs, sources)
+    follow, change = train_cli.family_settings(targs)
+    ti, vi = data.train.inputs, data.val.inputs
+    t0 = time.perf_counter()
+    experts = train_collection(ti.x, data.train.dist, ti.change, ti.n_front, ti.n_side, vi.x, data.val.dist,
+                               vi.change, vi.n_front, vi.n_side, follow, change, jobs=args.jobs, offset=data.offset,
+                               offset_v=data.offset_v, context_free_only=data.smoothed,
+                               context_free_only_v=data.smoothed_v, family='change')
+    seconds = round(time.perf_counter() - t0, 1)
+    for e in experts:
+        e.card['trained_by'] = 'benchmarks/select_on_validation.py: the change-lane experts alone, as `train ' + \
+            ' '.join(flags) + '`'
+        e.card['family_train_wall_seconds'] = seconds
+    shipped = ProfileModel.load(ROOT / 'flash_ros' / 'models')
+    ProfileModel([*shipped.experts[:4], *experts], shipped.baselines, str(folder)).save(folder)
+    return folder
+
+
+def stage_changes(args, chosen: dict) -> dict:
+    """The change-lane experts with and without the speed level, with and without the real change-lane samples."""
+    from flash_ros.profiles.experts import ProfileModel
+    base = ['--real-weight', str(chosen['real_weight']), *chosen['flags'], *chosen.get('trend_flags', [])]
+    sets = {'US-101 val changes, leaders': us101_val_changes(), 'replica val changes': replica_val_changes()}
+    variants = {'as_trained': ([], 0), 'without_speed_level': (['--change-without-speed-level'], 1)}
+    for w in REAL_CHANGES:
+        variants[f'real_changes_{w}'] = (['--real-changes', str(w)], 1)
+        variants[f'real_changes_{w}+without_speed_level'] = (['--real-changes', str(w),
+                                                              '--change-without-speed-level'], 2)
+    rows = []
+    for tag, (flags, departures) in variants.items():
+        folder = _change_variant(args, base + flags)
+        scores = score_model(folder, sets)
+        cards = [e.card for e in ProfileModel.load(folder).experts[4:]]
+        rows.append({'variant': tag, 'flags': flags, 'departures': departures, **scores,
+                     'J': scores['US-101 val changes, leaders']['J'],
+                     'train_seconds': cards[0].get('family_train_wall_seconds')})
+        log(f'{tag}: J {rows[-1]["J"]}, replica changes J {scores["replica val changes"]["J"]}')
+    best = choose(rows)
+    return {'rows': rows, 'chosen': {'change_flags': best['flags']}, 'samples': {k: len(s) for k, s in sets.items()}}
+
+
 def stage_search(args, chosen: dict) -> dict:
     flags = ['--real-weight', str(chosen['real_weight']), *chosen['flags'], *chosen.get('trend_flags', []),
-             '--search', str(args.search_trials), '--search-budget', str(args.search_budget)]
+             *chosen.get('change_flags', []), '--search', str(args.search_trials),
+             '--search-budget', str(args.search_budget)]
     out = args.out / 'search' / 'models'
     summary = train(out, flags, jobs=args.jobs)
     scores = score_model(out, _sets())
@@ -287,7 +361,7 @@ def stage_calibrate(args, chosen: dict) -> dict:
 
 
 RUN = {'start': stage_start, 'weight': stage_weight, 'decisions': stage_decisions, 'trend': stage_trend,
-       'search': stage_search, 'calibrate': stage_calibrate}
+       'changes': stage_changes, 'search': stage_search, 'calibrate': stage_calibrate}
 
 
 def main(argv=None) -> int:

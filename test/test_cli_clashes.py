@@ -33,6 +33,11 @@ CLASHES = [
     (train, ['--replica', 'r', '--out', 'o', '--search', '0', '--search-seed', '3'], '--search-seed: steer'),
     (train, ['--replica', 'r', '--out', 'o', '--real-weight', '5', '--smooth-frames'],
      '--real-weight and --smooth-frames: weight and smooth the real US-101 samples, which only --us101 CSV reads'),
+    (train, ['--replica', 'r', '--out', 'o', '--real-changes', '3'],
+     '--real-changes: weight and smooth the real US-101 samples, which only --us101 CSV reads'),
+    (train, ['--us101', 'u.csv', '--out', 'o', '--speed-level', '--change-without-speed-level'],
+     '--speed-level --change-without-speed-level: the first has every expert read the speed level'),
+    (train, ['--us101', 'u.csv', '--out', 'o', '--real-changes', '-1'], '--real-changes -1: give a repeat count'),
     (draw_map, ['--site', 'us101', '--out', 'x.png', '--frame', '100'],
      '--frame: choose the vehicles drawn, which only --ngsim FILE gives'),
     (draw_map, ['--site', 'us101', '--out', 'x.png', '--horizon', '3'], '--horizon: choose the vehicles drawn'),
@@ -66,8 +71,8 @@ def test_evaluate_accepts_the_combinations_it_uses(argv):
 
 def test_train_and_replay_keep_their_defaults_when_not_named():
     args = train.parse_args(['--replica', 'r', '--out', 'o'])
-    assert (args.search_seed, args.search_budget, args.real_weight, args.smooth_frames) == (
-        0, 3600.0, train.REAL_WEIGHT, list(train.SMOOTH_FRAMES))
+    assert (args.search_seed, args.search_budget, args.real_weight, args.smooth_frames, args.real_changes) == (
+        0, 3600.0, train.REAL_WEIGHT, list(train.SMOOTH_FRAMES), 0)
     args = train.parse_args(['--us101', 'u.csv', '--out', 'o', '--smooth-frames', '--search', '2',
                              '--search-seed', '4'])
     assert (args.smooth_frames, args.search_seed) == ([], 4)

@@ -68,6 +68,53 @@ def test_train_records_the_context_free_decisions_and_their_ablations(shared_ngs
     assert np.isfinite(t.experts[0].predict(x)[0]).all()
 
 
+def test_train_teaches_the_change_experts_real_changes_without_the_speed_level(shared_ngsim, tmp_path):
+    us101 = shared_ngsim / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
+    common = ['--replica', str(shared_ngsim / 'replica'), '--us101', str(us101), '--cache', str(tmp_path / 'cache'),
+              '--follow-stride', '30', '--change-stride', '10', '--follow-epochs', '1', '--change-epochs', '1',
+              '--real-weight', '2', '--smooth-frames', '--jobs', '1']
+    assert train.main([*common, '--out', str(tmp_path / 'plain')]) == 0
+    assert train.main([*common, '--out', str(tmp_path / 'real'), '--real-changes', '3',
+                       '--change-without-speed-level']) == 0
+    plain, real = _cards(tmp_path / 'plain'), _cards(tmp_path / 'real')
+    own = [i for i in range(4, 20) if 'fallback_of' not in real[i]]
+    assert own and all(real[i]['speed_level'] is False and 'ego.speed' not in real[i]['input_names'] for i in own)
+    assert all(plain[i]['speed_level'] is True for i in own)
+    assert all(real[i]['speed_level'] is True for i in range(1, 4))  # the follow-lane family keeps it
+    source = real[0]['data']['sources']['changes:us101_subset_0750am-0805am']
+    assert source['samples'] == source['change_samples'] > 0 and real[0]['data']['real_changes'] == 3
+    assert 'changes:us101_subset_0750am-0805am' not in plain[0]['data']['sources']
+    # the real change-lane samples train the change experts only, three times over
+    assert [real[i]['train_samples'] for i in range(4)] == [plain[i]['train_samples'] for i in range(4)]
+    assert sum(real[i]['train_samples'] for i in own) > sum(plain[i]['train_samples'] for i in own)
+    x = np.zeros((1, N_FEATURES))
+    x[0, 0], x[0, 2] = 25.0, 2
+    model = ProfileModel.load(tmp_path / 'real')
+    assert model.experts[4].w1.shape[0] == len(real[4]['input_names'])
+    assert np.isfinite(model.experts[4].predict(x)[0]).all()
+
+
+def test_train_search_reports_every_trial_and_the_choice_per_expert(shared_ngsim, tmp_path, capsys):
+    common = ['--replica', str(shared_ngsim / 'replica'), '--cache', str(tmp_path / 'cache'), '--follow-stride', '30',
+              '--change-stride', '10', '--follow-epochs', '1', '--change-epochs', '1', '--jobs', '1']
+    assert train.main([*common, '--out', str(tmp_path / 'search'), '--search', '2', '--search-seed', '1']) == 0
+    summary = json.loads(capsys.readouterr().out)
+    trials = summary['search']['trials']
+    assert [t['trial'] for t in trials] == [0, 1]
+    assert trials[0]['follow']['hidden'] == [64, 32] and trials[0]['follow']['components'] == 1
+    for t in trials:
+        assert t['val_samples'] > 0 and np.isfinite(t['val_nll']) and len(t['val_rmse']) == 5
+        assert all(0 < v < 50 for v in t['val_rmse']) and t['val_rmse'] == sorted(t['val_rmse'])
+    cards = _cards(tmp_path / 'search')
+    for c in cards:
+        if 'fallback_of' in c:
+            continue
+        cands = c['search']['candidates']
+        assert len(cands) == 2 and c['search']['chosen_trial'] == min(range(2), key=lambda k: cands[k]['val_nll'])
+        assert len(c['val_rmse']) == 5
+    assert set(summary['search']['chosen']) == {c['name'] for c in cards}
+
+
 def test_train_takes_the_architecture_of_every_expert(capsys):
     args = train.parse_args(['--replica', 'r', '--out', 'o', '--hidden', '128', '32', '--components', '2'])
     assert args.hidden == [128, 32] and args.components == 2

@@ -28,7 +28,13 @@ import numpy as np
 from tqdm import tqdm
 
 from flash_ros.cli import given
-from flash_ros.learning.samples import Samples, add_source_arguments, is_smoothed_copy, sources_of_args
+from flash_ros.learning.samples import (
+    CHANGES_PREFIX,
+    Samples,
+    add_source_arguments,
+    is_smoothed_copy,
+    sources_of_args,
+)
 from flash_ros.profiles.experts import MAX_COMPONENTS, MAX_DEPTH
 from flash_ros.profiles.layout import EXPERTS, N_EXPERTS
 
@@ -81,6 +87,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--speed-level', action='store_true',
                    help='ablation: the context-free expert reads the speed level too (by default it reads the speed '
                         'gains only, docs/profiles.md "Decisions")')
+    p.add_argument('--change-without-speed-level', action='store_true',
+                   help='the change-lane experts read the speed gains but not the speed level (by default they read '
+                        'it; docs/profiles.md "Choices on validation")')
+    p.add_argument('--real-changes', type=int, default=None, metavar='W',
+                   help="the real US-101 subset's change-lane samples too, repeated W times (default 0: none; their "
+                        "side agents are the subset's vehicles only, the partial file misses the others)")
     p.add_argument('--keep-stream-mean', action='store_true',
                    help="ablation: the context-free expert learns each recording's mean residual too (by default "
                         'it is removed, docs/profiles.md "Decisions")')
@@ -95,7 +107,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f'--components {args.components}: supported 1 to {MAX_COMPONENTS}')
     refuse_clashes(p, args)
     defaults = {'search_seed': 0, 'search_budget': 3600.0, 'real_weight': REAL_WEIGHT,
-                'smooth_frames': list(SMOOTH_FRAMES)}
+                'smooth_frames': list(SMOOTH_FRAMES), 'real_changes': 0}
     for name, value in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, value)
@@ -106,7 +118,11 @@ def refuse_clashes(p: argparse.ArgumentParser, args: argparse.Namespace) -> None
     """argparse error (exit 2) for an option the other options would make `train` ignore."""
     if not args.search and (named := given(args, '--search-seed', '--search-budget')):
         p.error(f'{named}: steer the hyper-parameter search, which only --search N (N > 0) runs')
-    if args.us101 is None and (named := given(args, '--real-weight', '--smooth-frames')):
+    if args.real_changes is not None and args.real_changes < 0:
+        p.error(f'--real-changes {args.real_changes}: give a repeat count >= 0')
+    if args.speed_level and args.change_without_speed_level:
+        p.error('--speed-level --change-without-speed-level: the first has every expert read the speed level')
+    if args.us101 is None and (named := given(args, '--real-weight', '--smooth-frames', '--real-changes')):
         p.error(f'{named}: weight and smooth the real US-101 samples, which only --us101 CSV reads')
 
 
@@ -140,16 +156,46 @@ def training_data(args: argparse.Namespace, sources: dict[str, Samples]) -> Trai
         left = [SIDE_START + j * N_SIDE + SIDE_FIELDS.index('left') for j in range(MAX_SIDE)]
         train.inputs.x[:, left] = 0.0
         val.inputs.x[:, left] = 0.0
-    # the experts see the real samples `real_weight` times (see --real-weight)
+    # the experts see the real samples `real_weight` times (see --real-weight), the real change-lane samples
+    # `real_changes` times
     real = [k for k in sources if k.startswith('real')]
     if args.real_weight > 1 and real:
         extra = [sources[k].of_split('train') for k in real] * (args.real_weight - 1)
         train = Samples.concat([train] + extra)
+    changes = [k for k in sources if k.startswith(CHANGES_PREFIX)]
+    if changes and getattr(args, 'real_changes', 0) != 1:
+        train = Samples.concat([train.take(~np.isin(train.source, changes))]
+                               + [sources[k].of_split('train') for k in changes] * args.real_changes)
     # the smoothed copies teach the context-free expert, whose inputs are the vehicle's own motion, to read it on
     # smooth positions; the experts with a vehicle in view keep the real share chosen on validation
     copies = [k for k in sources if is_smoothed_copy(k)]
     return TrainingData(train, val, means, stream_offset(train.source, means), stream_offset(val.source, means),
                         np.isin(train.source, copies), np.isin(val.source, copies))
+
+
+def family_settings(args: argparse.Namespace):
+    """The (follow-lane, change-lane) `TrainSettings` of `parse_args` options."""
+    from flash_ros.learning.training import HIDDEN, TrainSettings
+
+    over_cv = args.target == 'residual'
+    level = True if args.speed_level else None
+    arch = {'hidden': tuple(args.hidden or HIDDEN), 'components': args.components}
+    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level,
+                           stream_trend=args.stream_trend, **arch)
+    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv,
+                           False if args.change_without_speed_level else level, stream_trend=args.stream_trend, **arch)
+    return follow, change
+
+
+def trial_scores(experts) -> dict:
+    """A search trial's validation figures: the NLL and the per-horizon RMSE [m] of its experts' validation rows,
+    pooled over the experts (weighted by their rows; copies of a smaller expert left out)."""
+    own = [e for e in experts if 'fallback_of' not in e.card and e.card.get('val_samples')]
+    n = np.array([e.card['val_samples'] for e in own], float)
+    nll = np.array([e.card['val_nll'] for e in own])
+    mse = np.array([np.square(e.card['val_rmse']) for e in own])
+    return {'val_samples': int(n.sum()), 'val_nll': round(float(n @ nll / n.sum()), 4),
+            'val_rmse': [round(float(v), 4) for v in np.sqrt(n @ mse / n.sum())]}
 
 
 def main(argv=None) -> int:
@@ -160,8 +206,6 @@ def main(argv=None) -> int:
     from dataclasses import replace
 
     from flash_ros.learning.training import (
-        HIDDEN,
-        TrainSettings,
         fit_baselines,
         sample_settings,
         select_per_expert,
@@ -182,13 +226,7 @@ def main(argv=None) -> int:
     baselines = fit_baselines(rec.inputs.speed, rec.inputs.accel, rec.dist, {'data': recorded, 'split': 'train'})
     print(f'train: {len(train)} training samples ({int(train.inputs.change.sum())} change-lane), '
           f'{len(val)} validation; data {t_data:.1f} s', file=sys.stderr)
-    over_cv = args.target == 'residual'
-    level = True if args.speed_level else None
-    arch = {'hidden': tuple(args.hidden or HIDDEN), 'components': args.components}
-    follow = TrainSettings(args.follow_batch, args.follow_epochs, args.lr, args.seed, over_cv, level,
-                           stream_trend=args.stream_trend, **arch)
-    change = TrainSettings(args.change_batch, args.change_epochs, args.lr, args.seed, over_cv, level,
-                           stream_trend=args.stream_trend, **arch)
+    follow, change = family_settings(args)
     t1 = time.perf_counter()
     ti, vi = train.inputs, val.inputs
     trials = []
@@ -199,8 +237,10 @@ def main(argv=None) -> int:
             print(f'train: search budget {args.search_budget:.0f} s reached after {k} trials', file=sys.stderr)
             break
         if k:  # the draw: lr, batch, epochs, architecture; what the networks learn and read stays as given
-            follow, change = (replace(st, residual=over_cv, speed_level=level, stream_trend=args.stream_trend)
-                              for st in sample_settings(rng, args.seed))
+            follow, change = (replace(drawn, residual=asked.residual, speed_level=asked.speed_level,
+                                      stream_trend=asked.stream_trend)
+                              for drawn, asked in zip(sample_settings(rng, args.seed), family_settings(args),
+                                                      strict=True))
         t_k = time.perf_counter()
         with tqdm(total=N_EXPERTS, desc=f'experts (trial {k})' if args.search else 'experts', unit='expert',
                   file=sys.stderr) as bar:
@@ -219,7 +259,8 @@ def main(argv=None) -> int:
     for e in experts:
         e.card['data'] = {'sources': per_source, 'split': 'train (protocol split_of by vehicle id, per file)',
                           'follow_stride': args.follow_stride, 'change_stride': args.change_stride,
-                          'real_weight': args.real_weight, 'smooth_frames': list(args.smooth_frames)}
+                          'real_weight': args.real_weight, 'smooth_frames': list(args.smooth_frames),
+                          'real_changes': args.real_changes}
         if EXPERTS[e.index].context_free:
             e.card['stream_mean_removed'] = {k: [round(float(v), 4) for v in mu] for k, mu in means.items()}
             if args.stream_trend:
@@ -241,7 +282,8 @@ def main(argv=None) -> int:
                'jobs': args.jobs, 'experts': {EXPERTS[e.index].name: e.card.get('val_nll') for e in experts}}
     if args.search:
         summary['search'] = {'trials': [{'trial': t['trial'], 'seconds': round(t['seconds'], 1),
-                                         'follow': vars(t['follow']), 'change': vars(t['change'])} for t in trials],
+                                         'follow': vars(t['follow']), 'change': vars(t['change']),
+                                         **trial_scores(t['experts'])} for t in trials],
                              'search_seed': args.search_seed, 'budget_seconds': args.search_budget,
                              'chosen': {EXPERTS[e.index].name: e.card['search']['chosen_trial'] for e in experts}}
     print(json.dumps(summary, indent=1))

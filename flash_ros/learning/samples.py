@@ -278,6 +278,10 @@ def source_label(stem: str, *, real: bool, smooth: int = 0) -> str:
     return ('real:' if real else 'replica:') + stem + (f':smooth{smooth}' if smooth else '')
 
 
+#: Key prefix of a partial real file's change-lane samples (`samples_of_file` with `changes`).
+CHANGES_PREFIX = 'changes:'
+
+
 def is_smoothed_copy(label: str) -> bool:
     """True for the label of a smoothed copy (`source_label` with `smooth`)."""
     return ':smooth' in label
@@ -285,7 +289,7 @@ def is_smoothed_copy(label: str) -> bool:
 
 def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_stride: int,
                     cache: Path | None = None, rebuild: bool = False, site: str | None = None,
-                    smooth: int = 0) -> Samples:
+                    smooth: int = 0, changes: bool = False) -> Samples:
     """Samples of every split of one NGSIM file, cached as npz under `cache`.
 
     `leaders` (a partial file such as the real US-101 subset): each vehicle's leader is
@@ -294,6 +298,8 @@ def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_str
     side vehicles of a lane change are missing from such a file). `smooth` > 0: the
     recording as a smoothing source would publish it, positions averaged over `smooth`
     centred frames (`kinematics.smoothed_positions`; training only), labelled `...:smooth<k>`.
+    `changes` (with `leaders`): the partial file's change-lane samples alone instead, labelled
+    `changes:<stem>`; their side agents are the file's vehicles only (`train --real-changes`).
     """
     from flash_ros.data.kinematics import smoothed_positions
     from flash_ros.data.leaders import with_leaders
@@ -303,7 +309,10 @@ def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_str
     path = Path(path)
     site = site or site_of(path)
     stem = path.name.split('.')[0]
+    if changes and (not leaders or smooth):
+        raise ValueError(f'{path}: change-lane samples alone are built for a partial file (leaders), unsmoothed')
     kind = ('leaders' if leaders else 'scene') + (f'_smooth{smooth}' if smooth else '')
+    kind += '_changes' if changes else ''
     tag = f'{stem}_v{SAMPLE_VERSION}_f{follow_stride}_c{change_stride}_{kind}.npz'
     cpath = Path(cache) / tag if cache else None
     if cpath is not None and cpath.is_file() and not rebuild:
@@ -313,9 +322,11 @@ def samples_of_file(path: Path, *, leaders: bool, follow_stride: int, change_str
     if leaders:
         tracks = with_leaders(tracks, path, roadmap)
     rows = smoothed_positions(tracks.rows, smooth) if smooth else tracks.rows
-    label = source_label(stem, real=leaders, smooth=smooth)
+    label = CHANGES_PREFIX + stem if changes else source_label(stem, real=leaders, smooth=smooth)
     out = build_samples(rows, roadmap, site, None, follow_stride=follow_stride, change_stride=change_stride,
-                        follow_only=leaders, source=label)
+                        follow_only=leaders and not changes, source=label)
+    if changes:
+        out = out.take(out.inputs.change)
     if cpath is not None:
         cpath.parent.mkdir(parents=True, exist_ok=True)
         out.save(cpath)
@@ -340,23 +351,30 @@ def add_source_arguments(parser) -> None:
 def sources_of_args(args, rebuild: bool = False) -> dict[str, Samples]:
     """`load_sources` with the options of `add_source_arguments` (and `--smooth-frames` where a tool has it)."""
     return load_sources(args.replica, args.us101, args.cache, follow_stride=args.follow_stride,
-                        change_stride=args.change_stride, rebuild=rebuild, smooth=getattr(args, 'smooth_frames', ()))
+                        change_stride=args.change_stride, rebuild=rebuild, smooth=getattr(args, 'smooth_frames', ()),
+                        real_changes=bool(getattr(args, 'real_changes', 0)))
 
 
 def load_sources(replica: Path | None, us101: Path | None, cache: Path | None, *, follow_stride: int,
-                 change_stride: int, rebuild: bool = False, smooth=()) -> dict[str, Samples]:
+                 change_stride: int, rebuild: bool = False, smooth=(),
+                 real_changes: bool = False) -> dict[str, Samples]:
     """Samples of all replica files (whole scenes) and of the real US-101 subset (with its reconstructed leaders);
-    `smooth`: the real subset once more for each of these centred smoothing windows [frames] (`samples_of_file`)."""
+    `smooth`: the real subset once more for each of these centred smoothing windows [frames]; `real_changes`: the
+    real subset's change-lane samples too, as their own source (`samples_of_file`)."""
     from tqdm import tqdm
 
     jobs = []
     if replica is not None:
-        jobs += [(source_label(p.name.split('.')[0], real=False), p, True, 0) for p in replica_files(replica)]
+        jobs += [(source_label(p.name.split('.')[0], real=False), p, True, 0, False) for p in replica_files(replica)]
     if us101 is not None:
         stem = Path(us101).name.split('.')[0]
-        jobs += [(source_label(stem, real=True, smooth=int(k)), Path(us101), False, int(k)) for k in (0, *smooth)]
+        jobs += [(source_label(stem, real=True, smooth=int(k)), Path(us101), False, int(k), False)
+                 for k in (0, *smooth)]
+        if real_changes:
+            jobs.append((CHANGES_PREFIX + stem, Path(us101), False, 0, True))
     out = {}
-    for key, path, nb, k in tqdm(jobs, desc='samples', unit='file'):
+    for key, path, nb, k, changes in tqdm(jobs, desc='samples', unit='file'):
         out[key] = samples_of_file(path, leaders=not nb, follow_stride=follow_stride, change_stride=change_stride,
-                                   cache=cache, rebuild=rebuild, site='us101' if not nb else None, smooth=k)
+                                   cache=cache, rebuild=rebuild, site='us101' if not nb else None, smooth=k,
+                                   changes=changes)
     return out

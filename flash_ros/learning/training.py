@@ -187,8 +187,12 @@ def fit_expert(index: int, x: np.ndarray, dist: np.ndarray, x_val: np.ndarray, d
         'nll_unit': 'nats per sample, sum over the 5 horizons, distances in metres',
         'train_seconds': round(time.perf_counter() - t0, 2),
     }
-    return Expert(index, w, b, x_mean.astype(np.float32), x_std.astype(np.float32), y_mean.astype(np.float32),
-                  y_std.astype(np.float32), card, components=m)
+    e = Expert(index, w, b, x_mean.astype(np.float32), x_std.astype(np.float32), y_mean.astype(np.float32),
+               y_std.astype(np.float32), card, components=m)
+    if has_val:  # the mean's error on the validation rows, per horizon [m] (the search table's RMSE)
+        mu_v, _ = e.predict(x_val)
+        card['val_rmse'] = [round(float(v), 4) for v in np.sqrt(((mu_v - dist_val) ** 2).mean(axis=0))]
+    return e
 
 
 def fit_baselines(speed: np.ndarray, accel: np.ndarray, dist: np.ndarray, card: dict | None = None) -> Baselines:
@@ -289,8 +293,10 @@ def _fit_task(args):
 def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_front_v, n_side_v,
                      follow: TrainSettings, change_settings: TrainSettings, jobs: int = 1, progress=None,
                      max_val: int = 20000, min_samples: int = 200, offset=None, offset_v=None,
-                     context_free_only=None, context_free_only_v=None) -> list[Expert]:
+                     context_free_only=None, context_free_only_v=None, family: str | None = None) -> list[Expert]:
     """Train all experts (largest first across `jobs` processes); returns them in index order.
+
+    `family` 'follow' or 'change': the experts of that family only (benchmarks that retrain one family).
 
     An expert with fewer than `min_samples` samples is not trained: it becomes a copy
     of the nearest expert with fewer agents that was (`widen`), and its card says so.
@@ -303,8 +309,11 @@ def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_f
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
+    if family not in (None, 'follow', 'change'):
+        raise ValueError(f"train_collection: family {family!r}: give 'follow', 'change' or None")
+    specs = [s for s in EXPERTS if family is None or s.change == (family == 'change')]
     tasks, sparse = [], []
-    for spec in EXPERTS:
+    for spec in specs:
         m = expert_mask(spec, change, n_front, n_side)
         mv = expert_mask(spec, change_v, n_front_v, n_side_v)
         if not spec.context_free:
@@ -343,7 +352,7 @@ def train_collection(x, dist, change, n_front, n_side, xv, dist_v, change_v, n_f
     for spec, count in sorted(sparse, key=lambda t: (t[0].n_front + t[0].n_side, t[0].index)):
         src = _fallback_source(spec, out)
         out[spec.index] = widen(out[src], spec.index, count)
-    return [out[i] for i in range(len(EXPERTS))]
+    return [out[s.index] for s in specs]
 
 
 def _fallback_source(spec, trained: dict[int, Expert]) -> int:
