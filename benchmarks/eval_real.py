@@ -9,7 +9,8 @@ Runs `evaluate` (protocol mode) on
 - the three real US-101 ego scenes, stride 1, the egos scored, every vehicle predicted together
   (`--targets ego`; positions smoothed at the source);
 writes each JSON (and its plots, plots_<set>/) under --out and prints one Markdown table (RMSE of the most
-likely trajectory at 1-5 s and RMSE@5s / CV@5s). CV is the wire velocity = the last-frame difference of the
+likely trajectory at 1-5 s and RMSE@5s / CV@5s), then the change-lane stratum of each set at 5 s.
+CV is the wire velocity = the last-frame difference of the
 recorded positions, i.e. the textbook CV (docs/evaluation.md).
 """
 
@@ -70,6 +71,15 @@ def main() -> int:
             r = m[meth]['rmse']
             first = f'{label} | {doc["windows"]:,}' if i == 0 else ' | '
             print(f'| {first} | {meth} | ' + ' | '.join(f'{v:.2f}' for v in r) + f' | {r[-1] / cv5:.3f} |')
+    print('\n| change-lane stratum | windows | Flash @5s | CV @5s | DA @5s | Flash / CV |')
+    print('|---|---|---|---|---|---|')
+    for label, doc in rows:
+        st = doc['strata']['change_lane']
+        if not st['windows']:
+            continue
+        r5 = {meth: st['methods'][meth]['rmse'][-1] for meth in ('flash', 'cv', 'da')}
+        print(f'| {label} | {st["windows"]:,} | {r5["flash"]:.2f} | {r5["cv"]:.2f} | {r5["da"]:.2f} | '
+              f'{r5["flash"] / r5["cv"]:.3f} |')
     return 0
 
 

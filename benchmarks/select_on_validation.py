@@ -65,8 +65,8 @@ ACCEL_SPANS = (0.5, 1.0, 1.5, 2.0)
 REAL_WEIGHTS = (1, 3, 10, 30, 100, 300)
 #: The three decisions, as train options that undo them (docs/profiles.md, "Decisions").
 DECISIONS = {'speed_level': '--speed-level', 'stream_mean': '--keep-stream-mean', 'raw_only': '--smooth-frames'}
-#: Repeats of the real change-lane samples tried by stage 5 (about 1 % of the change-lane samples at 1).
-REAL_CHANGES = (10, 30)
+#: Repeats of the real change-lane samples tried by stage 5 (1,330 training samples, 16,331 of the replica).
+REAL_CHANGES = (10, 30, 100)
 
 
 def log(msg: str) -> None:
@@ -318,11 +318,22 @@ def _change_variant(args, flags: list[str]) -> Path:
     return folder
 
 
+_CHANGE_SETS: dict[str, Samples] = {}
+
+
+def _change_sets() -> dict[str, Samples]:
+    """The validation sets of stage 5 (built once)."""
+    if not _CHANGE_SETS:
+        _CHANGE_SETS.update({'US-101 val changes, leaders': us101_val_changes(),
+                             'replica val changes': replica_val_changes()})
+    return _CHANGE_SETS
+
+
 def stage_changes(args, chosen: dict) -> dict:
     """The change-lane experts with and without the speed level, with and without the real change-lane samples."""
     from flash_ros.profiles.experts import ProfileModel
     base = ['--real-weight', str(chosen['real_weight']), *chosen['flags'], *chosen.get('trend_flags', [])]
-    sets = {'US-101 val changes, leaders': us101_val_changes(), 'replica val changes': replica_val_changes()}
+    sets = _change_sets()
     variants = {'as_trained': ([], 0), 'without_speed_level': (['--change-without-speed-level'], 1)}
     for w in REAL_CHANGES:
         variants[f'real_changes_{w}'] = (['--real-changes', str(w)], 1)
@@ -347,7 +358,7 @@ def stage_search(args, chosen: dict) -> dict:
              '--search-budget', str(args.search_budget)]
     out = args.out / 'search' / 'models'
     summary = train(out, flags, jobs=args.jobs)
-    scores = score_model(out, _sets())
+    scores = score_model(out, _sets() | _change_sets())
     return {'flags': flags, 'summary': summary, 'scores': scores, 'chosen': {'model_dir': str(out),
                                                                           'train_flags': flags}}
 
