@@ -152,6 +152,13 @@ def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
     if late.size:  # a DDS repair (dropped fragments re-sent) shows as an output hop of ~10 ms or more
         out['output hop p90'] = round(float(np.percentile(late, 90)), 2)
         out['output hop > 5 ms, share of frames'] = round(float(np.mean(late > 5.0)), 3)
+    first = min(sent, key=sent.get)  # the first frame apart: where its extra time goes
+    if first in at and first in received and len(at[first]) >= 3:
+        e = at[first]
+        marks = (sent[first], e['callback'], e['taken'], e['published'], received[first])
+        out['first frame'] = {k: round((b - a) * 1e3, 2) for k, a, b in zip(hops, marks[:-1], marks[1:], strict=True)}
+        out['first frame'].update({f'{name} wall / cpu': [round(v, 3) for v in rows[0]]
+                                   for name, rows in doc['stages'].items() if rows})
     skip = 10
     for name, rows in doc['stages'].items():
         a = np.array(rows[skip:] if len(rows) > 2 * skip else rows).reshape(-1, 2)

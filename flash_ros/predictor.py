@@ -36,7 +36,7 @@ import numpy as np
 
 from flash_ros import gates
 from flash_ros.config import PredictorConfig
-from flash_ros.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions
+from flash_ros.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions, empty_objects
 from flash_ros.jit import njit
 from flash_ros.motion import history, inference, trajectory
 from flash_ros.motion.trajectory import Trajectories, rollout, straight_rollout, time_grid
@@ -356,30 +356,34 @@ class Predictor:
         self.warm_error = self._warm_up()
         self.warm_seconds += time.perf_counter() - t_warm
 
+    def warm_frame(self, k: int = 0) -> Frame:
+        """Synthetic frame k of the warm-up: two vehicles on the map's longest lane, half a metre off its centre
+        line (the offset goals are exercised too), 20 m/s, 2 m further per frame, and one off the map (the
+        constant-velocity fallback); all at the origin without a map."""
+        objs = empty_objects(3)
+        objs['id'] = [1, 2, 3]
+        objs['length'], objs['width'], objs['class'] = 4.5, 1.8, 2
+        x, y, yaw = np.zeros(3), np.zeros(3), np.zeros(3)
+        if self.roadmap is not None and len(self.roadmap.lanes):
+            lane = int(np.argmax([ln.length for ln in self.roadmap.lanes]))
+            pts, _ = self.roadmap.centreline(lane)
+            i = np.minimum([len(pts) // 4, len(pts) // 4 + 15], len(pts) - 2)
+            d = pts[i + 1] - pts[i]
+            yaw[:2] = np.arctan2(d[:, 1], d[:, 0])
+            x[:2], y[:2] = pts[i, 0] - 0.5 * np.sin(yaw[:2]), pts[i, 1] + 0.5 * np.cos(yaw[:2])
+            x[2], y[2] = x[0] + 1e4, y[0] + 1e4
+        objs['x'] = x + self._origin[0] + 2.0 * k * np.cos(yaw)
+        objs['y'] = y + self._origin[1] + 2.0 * k * np.sin(yaw)
+        objs['yaw'], objs['vx'], objs['vy'] = yaw, 20.0 * np.cos(yaw), 20.0 * np.sin(yaw)
+        return Frame(stamp=0.1 * k, objects=objs)
+
     def _warm_up(self) -> str:
-        """Three synthetic frames (two vehicles on the map's longest lane, one off the map), then `reset`: the
-        one-off costs of a first frame (goal tables, lane lines, kernel dispatch on the real argument types) are
-        paid here, at start-up. Returns '' or why the warm-up failed (the predictor itself is unaffected)."""
-        from flash_ros.frame import empty_objects
+        """Three synthetic frames (`warm_frame`), then `reset`: the one-off costs of a first frame (goal tables, lane
+        lines, kernel dispatch on the real argument types) are paid here, at start-up. Returns '' or why the
+        warm-up failed (the predictor itself is unaffected)."""
         try:
-            objs = empty_objects(3)
-            objs['id'] = [1, 2, 3]
-            objs['length'], objs['width'], objs['class'] = 4.5, 1.8, 2
-            x, y, yaw = np.zeros(3), np.zeros(3), np.zeros(3)
-            if self.roadmap is not None and len(self.roadmap.lanes):
-                lane = int(np.argmax([ln.length for ln in self.roadmap.lanes]))
-                pts, _ = self.roadmap.centreline(lane)
-                i = np.minimum([len(pts) // 4, len(pts) // 4 + 15], len(pts) - 2)
-                d = pts[i + 1] - pts[i]
-                yaw[:2] = np.arctan2(d[:, 1], d[:, 0])
-                # half a metre off the centre line: the offset goals (their shifted paths) are exercised too
-                x[:2], y[:2] = pts[i, 0] - 0.5 * np.sin(yaw[:2]), pts[i, 1] + 0.5 * np.cos(yaw[:2])
-                x[2], y[2] = x[0] + 1e4, y[0] + 1e4  # off the map: the constant-velocity fallback
             for k in range(3):
-                objs['x'] = x + self._origin[0] + 2.0 * k * np.cos(yaw)
-                objs['y'] = y + self._origin[1] + 2.0 * k * np.sin(yaw)
-                objs['yaw'], objs['vx'], objs['vy'] = yaw, 20.0 * np.cos(yaw), 20.0 * np.sin(yaw)
-                self.step(Frame(stamp=0.1 * k, objects=objs))
+                self.step(self.warm_frame(k))
             return ''
         except Exception as exc:  # noqa: BLE001 - an optimisation only: the first real frame then pays instead
             return f'{type(exc).__name__}: {exc}'

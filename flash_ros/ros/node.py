@@ -705,6 +705,36 @@ class PredictorNode:
                 output_dt=self.cfg.output_dt, extras=self.extras if self.input_type == 'autoware' else None)))
         return out
 
+    def warm_io(self) -> float:
+        """Decode a synthetic frame of the input type and encode every output of its prediction, publishing
+        nothing: the first call of each (rosbags generates the deserializer, the writers derive their layouts) is
+        paid at start-up instead of by the first real frame (about 0.15 s). The node's counters, UUID table and
+        predictor state are left as they were. Returns the seconds spent."""
+        t0 = time.perf_counter()
+        frame = self.predictor.warm_frame(0)
+        frame.frame_id = self.map_frame
+        ids, extras = self.autoware.UuidIds(drop_after=self.cfg.drop_after), self.autoware.Extras()
+        if self.input_type == 'table':
+            frame = self.codec.decode_objects(self.codec.encode_objects(frame))
+        elif self.input_type == 'flash':
+            frame = self.typed.decode_tracked_objects(self.typed.encode_tracked_objects(frame))
+        else:
+            frame = self.autoware.decode_tracked(self.autoware.encode_tracked_objects(frame), ids, extras=extras)
+        try:
+            pred = self.predictor.step(frame)
+            pred.frame_id = frame.frame_id
+            stamp = (0, 0)
+            self._encode(pred, frame, stamp)
+            steps = self.typed.steps_of(pred.table)
+            if self.pub_autoware is not None:
+                self.autoware.encode_predicted_objects(pred, frame.objects, ids, header_stamp=stamp, steps=steps,
+                                                       output_dt=self.cfg.output_dt, extras=extras)
+            if self.publish_markers:
+                self.markers.encode_markers(pred, stamp)
+        finally:
+            self.predictor.reset()
+        return time.perf_counter() - t0
+
     def _reject(self, reason: str, message: str) -> bool:
         c = self.counters
         c.rejected += 1
@@ -779,6 +809,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_cmdline_types(node, args)
         predictor = load_predictor(cfg)
         app = PredictorNode(node, predictor, cfg, params)
+        io_seconds = app.warm_io()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         spinner = threading.Thread(target=executor.spin, name='executor', daemon=True)
@@ -786,7 +817,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         node.get_logger().info(
             f'ready: method={cfg.method} site={cfg.site} map={cfg.map_path or "bundled"} '
             f'model={cfg.model_dir or "bundled"} qos_depth={params["qos_depth"]} '
-            f'use_sim_time={node.get_parameter("use_sim_time").value} dds={dds} heap={heap}')
+            f'use_sim_time={node.get_parameter("use_sim_time").value} dds={dds} heap={heap} '
+            f'warm={predictor.warm_seconds + io_seconds:.2f}s')
         app.run(stop)
         return 0
     except _Stop:
