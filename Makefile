@@ -5,6 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 REPLICA_DIR ?= data/replica
 SHARED ?= ../shared/ngsim
+US101 ?= $(SHARED)/us101/us101_subset_0750am-0805am.csv.gz
 export PATH := $(CURDIR)/$(BIN):$(PATH)
 
 .PHONY: demo test test-noble lint build venv ros-tools autoware-msgs replica maps bags models bench clean
@@ -101,8 +102,11 @@ maps: venv
 bags: venv replica
 	$(BIN)/python -m flash_ros.cli.make_bundled_bags --shared $(SHARED) --replica $(REPLICA_DIR) --out bags
 
+# the settings benchmarks/select_on_validation.py chose (docs/profiles.md, "Choices on validation"); about 50 min
 models: venv replica
-	$(BIN)/python -m flash_ros.cli.train --replica $(REPLICA_DIR) --us101 $(SHARED)/us101/us101_subset_0750am-0805am.csv.gz --out flash_ros/models
+	$(BIN)/python -m flash_ros.cli.train --replica $(REPLICA_DIR) --us101 $(US101) --out flash_ros/models \
+	    --smooth-frames --stream-trend --real-changes 30 --search 20 --search-budget 5400
+	$(BIN)/python -m flash_ros.cli.calibrate $(US101) --model-dir flash_ros/models
 
 bench: build
 	@source install/setup.sh && for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -326,7 +326,8 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         'rss_mb_ready_end': [round(rss_ready, 1), round(rss_end, 1)],
         'node_exit': rc,
         'node_dds': _ready_field(log, 'dds').split(' heap=')[0],
-        'node_heap': _ready_field(log, 'heap'),
+        'node_heap': _ready_field(log, 'heap').split(' warm=')[0],
+        'node_warm': _ready_field(log, 'warm'),
     }
     if timers is not None:
         result['breakdown_ms'] = _breakdown(timers, sent, received, counted)
