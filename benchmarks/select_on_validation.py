@@ -24,7 +24,9 @@ Stages, in this order (each one takes the choices of the stages before it); each
    (`--real-changes W`); the change experts trained alone as `train` trains them, scored on the real
    US-101 val vehicles' change-lane samples (with their reconstructed leaders, as the bags replay them).
 6. `search`: `train --search N` with the data settings chosen above: each expert takes its trial
-   by validation NLL; the table lists every trial's settings, validation NLL and RMSE.
+   by validation NLL; the table (`--report`) lists every trial's settings, validation NLL and RMSE.
+   Then the searched collection against that of the given settings alone, by J on every US-101
+   val sample with its reconstructed leader (follow and change lane, routed to their experts).
 7. `calibrate`: the per-horizon covariance scale of the chosen model on the US-101 val vehicles.
 
 Objective of stages 2-4 (5: on the change-lane samples): J = the mean over 1-5 s of RMSE / CV's RMSE
@@ -352,15 +354,33 @@ def stage_changes(args, chosen: dict) -> dict:
     return {'rows': rows, 'chosen': {'change_flags': best['flags']}, 'samples': {k: len(s) for k, s in sets.items()}}
 
 
+def us101_val_leaders() -> Samples:
+    """Every sample of the real US-101 subset's validation vehicles with their reconstructed leaders (follow and
+    change lane, each routed to its expert): what the whole collection is judged on."""
+    from flash_ros.learning.samples import samples_of_file
+    follow = samples_of_file(US101, leaders=True, follow_stride=10, change_stride=5, cache=CACHE, site='us101')
+    return Samples.concat([follow.of_split('val'), us101_val_changes()])
+
+
 def stage_search(args, chosen: dict) -> dict:
-    flags = ['--real-weight', str(chosen['real_weight']), *chosen['flags'], *chosen.get('trend_flags', []),
-             *chosen.get('change_flags', []), '--search', str(args.search_trials),
-             '--search-budget', str(args.search_budget)]
-    out = args.out / 'search' / 'models'
-    summary = train(out, flags, jobs=args.jobs)
-    scores = score_model(out, _sets() | _change_sets())
-    return {'flags': flags, 'summary': summary, 'scores': scores, 'chosen': {'model_dir': str(out),
-                                                                          'train_flags': flags}}
+    """`train --search N` (each expert takes its trial by validation NLL), then the searched collection against
+    the collection of the given settings alone (trial 0), by J on every US-101 val sample with its leader: the
+    search optimises the likelihood, the tables score the mean."""
+    data = ['--real-weight', str(chosen['real_weight']), *chosen['flags'], *chosen.get('trend_flags', []),
+            *chosen.get('change_flags', [])]
+    flags = [*data, '--search', str(args.search_trials), '--search-budget', str(args.search_budget)]
+    sets = {'US-101 val, leaders': us101_val_leaders()} | _sets() | _change_sets()
+    rows = []
+    for tag, out, f, departures in (('search', args.out / 'search' / 'models', flags, 1),
+                                    ('given settings', args.out / 'search' / 'given', data, 0)):
+        summary = train(out, f, jobs=args.jobs)
+        scores = score_model(out, sets)
+        rows.append({'variant': tag, 'model_dir': str(out), 'train_flags': f, 'departures': departures,
+                     'summary': summary, 'scores': scores, 'J': scores['US-101 val, leaders']['J']})
+        log(f'{tag}: J {rows[-1]["J"]} ' + ', '.join(f'{k} {v["J"]}' for k, v in scores.items()))
+    best = choose(rows)
+    return {'rows': rows, 'summary': rows[0]['summary'], 'chosen': {'model_dir': best['model_dir'],
+                                                                    'train_flags': best['train_flags']}}
 
 
 def stage_calibrate(args, chosen: dict) -> dict:
@@ -369,6 +389,25 @@ def stage_calibrate(args, chosen: dict) -> dict:
     log('$ ' + ' '.join(cmd[1:]))
     subprocess.run(cmd, check=True, cwd=ROOT)
     return {'calibration': json.loads((model / 'calibration.json').read_text()), 'chosen': {}}
+
+
+def search_table(doc: dict) -> str:
+    """Markdown: every trial of the search stage (settings per family, pooled validation NLL and RMSE, time) and
+    how many experts chose it."""
+    search = doc['summary']['search']
+    chosen = list(search['chosen'].values())
+
+    def arch(st: dict) -> str:
+        return f'{"-".join(map(str, st["hidden"]))} M{st["components"]}, b{st["batch"]} e{st["epochs"]}'
+
+    lines = ['| trial | lr | follow-lane | change-lane | val NLL | val RMSE 1 / 3 / 5 s [m] | s | chosen by |',
+             '|---|---|---|---|---|---|---|---|']
+    for t in search['trials']:
+        r = t['val_rmse']
+        lines.append(f'| {t["trial"]} | {t["follow"]["lr"]:.2g} | {arch(t["follow"])} | {arch(t["change"])} | '
+                     f'{t["val_nll"]:.3f} | {r[0]:.2f} / {r[2]:.2f} / {r[4]:.2f} | {t["seconds"]:.0f} | '
+                     f'{chosen.count(t["trial"])} |')
+    return '\n'.join(lines)
 
 
 RUN = {'start': stage_start, 'weight': stage_weight, 'decisions': stage_decisions, 'trend': stage_trend,
@@ -383,7 +422,11 @@ def main(argv=None) -> int:
     p.add_argument('--search-trials', type=int, default=20)
     p.add_argument('--search-budget', type=float, default=5400.0, help='seconds (default 90 min)')
     p.add_argument('--jobs', type=int, default=2)
+    p.add_argument('--report', action='store_true', help="print the search stage's table (Markdown) and exit")
     args = p.parse_args(argv)
+    if args.report:
+        print(search_table(json.loads((args.out / 'search.json').read_text())))
+        return 0
     args.out.mkdir(parents=True, exist_ok=True)
     chosen: dict = {}
     for stage in STAGES:
