@@ -203,7 +203,13 @@ def main() -> int:
                     help='node runs in this order (table, typed; repeated paths are pooled). The default ABBA '
                          'order cancels the drift between runs (the second run in one process was about 5 ms '
                          'slower, whichever path it was)')
+    ap.add_argument('--probe-keep-heap', action='store_true',
+                    help="the probe (the subscriber) keeps its heap as the node does (`node.keep_heap`), as "
+                         'docs/node.md "Memory" advises a consumer of the full prediction set')
     args = ap.parse_args()
+    if args.probe_keep_heap:
+        from flash_ros.ros.node import keep_heap
+        print(f'probe: {keep_heap()}', file=sys.stderr)
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
@@ -328,6 +334,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         'node_dds': _ready_field(log, 'dds').split(' heap=')[0],
         'node_heap': _ready_field(log, 'heap').split(' warm=')[0],
         'node_warm': _ready_field(log, 'warm'),
+        'probe_keep_heap': bool(args.probe_keep_heap),
     }
     if timers is not None:
         result['breakdown_ms'] = _breakdown(timers, sent, received, counted)

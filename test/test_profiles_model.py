@@ -371,16 +371,42 @@ def test_a_model_of_another_feature_layout_is_refused(tmp_path):
         ProfileModel.load(tmp_path)
 
 
-def test_a_layout_2_card_reads_the_columns_it_was_trained_on():
-    """The shipped cards (feature layout 2, no `stream_trend`) read no stream-trend column; their experts load."""
-    card = json.loads((BUNDLED_DIR / 'expert_00.json').read_text())
-    assert card['feature_layout'] == 2 and 'stream_trend' not in card
+def test_a_layout_2_card_reads_the_columns_it_was_trained_on(tmp_path):
+    """A layout-2 card (no `stream_trend`) reads no stream-trend column and its expert loads: the shipped experts
+    written as layout 2 (the context-free one, which reads the trend, without its two trend inputs) predict as
+    the shipped ones wherever the trend is not read, whatever the trend block holds."""
+    import shutil
+    assert json.loads((BUNDLED_DIR / 'expert_00.json').read_text())['stream_trend'] is True
+    shutil.copytree(BUNDLED_DIR, tmp_path / 'm')
     for i in range(N_EXPERTS):
-        doc = json.loads((BUNDLED_DIR / f'expert_{i:02d}.json').read_text())
+        path = tmp_path / 'm' / f'expert_{i:02d}.json'
+        doc = json.loads(path.read_text())
+        if doc.pop('stream_trend'):
+            arrays = dict(np.load(path.with_suffix('.npz')))
+            for k in ('w1', 'x_mean', 'x_std'):
+                arrays[k] = arrays[k][:-len(TREND_COLUMNS)]
+            np.savez(path.with_suffix('.npz'), **arrays)
+            doc['input_names'] = doc['input_names'][:-len(TREND_COLUMNS)]
+        doc['feature_layout'] = 2
+        path.write_text(json.dumps(doc))
         cols = card_columns(i, doc)
         assert cols.max() < TREND_START and cols.size == len(doc['input_names']), f'expert {i}'
-    model = ProfileModel.load()
-    assert all(e._cols.max() < TREND_START for e in model.experts)
+    old, new = ProfileModel.load(tmp_path / 'm'), ProfileModel.load()
+    assert all(e._cols.max() < TREND_START for e in old.experts)
+    assert new.experts[0]._cols.max() > TREND_START
+    rng = np.random.default_rng(3)
+    n = 400
+    x = rng.normal(size=(n, N_FEATURES))
+    x[:, 0] = rng.uniform(5, 30, n)
+    x[:, TREND_START + 1] = 1.0
+    expert = rng.integers(0, N_EXPERTS, n)
+    inputs = ProfileInputs(x, expert, expert >= 4, np.zeros(n, int), np.zeros(n, int))
+    m_old, m_new = old.predict(inputs)[0], new.predict(inputs)[0]
+    keep = expert > 0
+    np.testing.assert_array_equal(m_old[keep], m_new[keep])
+    assert not np.allclose(m_old[~keep], m_new[~keep])  # the trend the layout-2 one cannot read
+    x[:, TREND_START:] = 0.0
+    np.testing.assert_array_equal(old.predict(inputs)[0][keep], m_old[keep])
     assert list(card_columns(0, {'speed_level': False, 'stream_trend': True})[-2:]) == list(TREND_COLUMNS)
 
 
