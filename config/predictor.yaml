@@ -60,6 +60,7 @@
       max_front: 3
       max_side: 3
       min_front_gap: -1.0
+      in_view: true         # false: every agent predicted as if alone (the isolated evaluation)
     gates:                  # plausibility gates at the door (docs/node.md, "Gates")
       max_speed: 90.0       # m/s: |v| above is rejected; jumps needing more start a fresh track
       max_accel: 30.0       # m/s^2: a history fit needing more starts a fresh track

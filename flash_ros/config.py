@@ -78,6 +78,8 @@ class FeatureConfig:
     max_side: int = _f(3, 0, 3, 'side agents considered')
     min_front_gap: float = _f(-1.0, -100.0, 0.0, 'a vehicle ahead whose bumper-to-bumper gap is below this [m] '
                               'overlaps the agent: not a front agent (ghost or mis-sized tracks; not in training)')
+    in_view: bool = _f(True, doc='the profiles see the other agents (front and side agents, the stream trend); false: '
+                       'every agent is predicted as if alone (the isolated evaluation, evaluate --isolate)')
 
 
 @dataclass

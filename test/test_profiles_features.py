@@ -219,6 +219,11 @@ def test_stream_trend_is_the_mean_2s_gain_of_the_other_vehicles_in_view():
         np.testing.assert_allclose(x[rows, TREND_START], gain, atol=1e-6, err_msg=f'agent {a}')
         np.testing.assert_array_equal(x[rows, TREND_START + 1], flag, err_msg=f'agent {a}')
         np.testing.assert_allclose(x[rows, N_EGO - 1], accel[a], atol=1e-6)  # its own gain, in the ego block
+    # in_view false (the isolated evaluation): every agent as if alone, no front, side or trend
+    alone = profile_inputs(agents, goals, roadmap, FeatureConfig(in_view=False))
+    np.testing.assert_array_equal(alone.x[:, TREND_START:TREND_START + 2], 0.0)
+    assert (alone.n_front == 0).all() and (alone.n_side == 0).all()
+    np.testing.assert_array_equal(alone.x[:, :N_EGO], x[:, :N_EGO])
 
 
 def test_no_one_in_view_gives_flag_and_value_0():

@@ -147,8 +147,7 @@ def agent_view(scene, pick: Pick, cfg: PredictorConfig | None = None, *, isolate
     c = copy.deepcopy(cfg or PredictorConfig())
     c.site = scene.site
     if isolated:
-        c.features.max_front = 0
-        c.features.max_side = 0
+        c.features.in_view = False
     pred = Predictor(c, roadmap=roadmap, model=model)
     lo = max(0, pick.pos - BEFORE)
     hi = min(len(scene.frames) - 1, max(pick.pos, pick.cross + AFTER) if pick.cross >= 0 else pick.pos)

@@ -956,7 +956,7 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
     `cfg.site` set to the scene's site.
 
     `isolate` predicts every vehicle without neighbours. `True` (fast): all vehicles of a frame
-    in one predictor with `features.max_front = features.max_side = 0`, so no vehicle sees
+    in one predictor with `features.in_view = false` (no front or side agents, no stream trend), so no vehicle sees
     another (goals, profiles, trajectories and the posterior are per agent otherwise);
     `'exact'`: one predictor run per vehicle on frames holding only it (slow; the test
     `test_eval_isolate.py` checks that both agree).
@@ -995,8 +995,7 @@ def evaluate_scenes(scenes: Sequence[Scene], *, methods: Sequence[str] = METHODS
             c = copy.deepcopy(cfg or PredictorConfig())
             c.site = scene.site
             if isolate is True:
-                c.features.max_front = 0
-                c.features.max_side = 0
+                c.features.in_view = False
             fac = default_factory(c, model=model)
         scene_tap = None if tap is None else _scene_tap(tap, i, scene, wins)
         s, t, k = run_methods(scene, wins, run_m, fac, mode=mode, isolate=isolate == 'exact', jobs=jobs,

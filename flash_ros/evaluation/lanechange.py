@@ -370,8 +370,7 @@ def recognition(scene, events: list[Event], ctx: ChangeRows, cfg, *, taus: np.nd
     c.site = scene.site
     c.method = 'flash'
     if isolate:
-        c.features.max_front = 0
-        c.features.max_side = 0
+        c.features.in_view = False
     pred = Predictor(c, roadmap=roadmap, model=model)
     taus = np.asarray(taus, np.float64)
     steps = np.rint(taus / FRAME_DT).astype(np.int64)

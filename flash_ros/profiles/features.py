@@ -271,7 +271,7 @@ def _select(agents: AgentState, goals, roadmap, cfg: FeatureConfig) -> tuple:
     lane = np.asarray(agents.lane, dtype=np.int64)
     x, y = np.asarray(agents.x, np.float64), np.asarray(agents.y, np.float64)
     yaw = np.asarray(agents.yaw, np.float64)
-    n_f, n_s = min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)
+    n_f, n_s = (min(cfg.max_front, MAX_FRONT), min(cfg.max_side, MAX_SIDE)) if cfg.in_view else (0, 0)
     kk = max(n_f, n_s, 1)
     change = np.empty(m, bool)
     idx, valid, lon, dist = np.zeros((2, m, kk), np.int64), np.zeros((2, m, kk), bool), np.empty((2, m, kk)), \
@@ -540,8 +540,9 @@ def profile_inputs(agents: AgentState, goals, roadmap, cfg: FeatureConfig | None
     has_mean = agents.mean_speed is not None
     mean_speed = np.ascontiguousarray(agents.mean_speed, np.float64) if has_mean else \
         np.zeros((1, len(MEAN_SPEED_WINDOWS)))
-    trend = np.zeros((len(agents), 2))
-    _trend_kernel(agent, f64[0], f64[1], f64[3], mean_speed, has_mean, TREND_WINDOW, float(cfg.radius), trend)
+    trend = np.zeros((len(agents), 2))  # without `in_view`: no one in view
+    if cfg.in_view:
+        _trend_kernel(agent, f64[0], f64[1], f64[3], mean_speed, has_mean, TREND_WINDOW, float(cfg.radius), trend)
     x = np.empty((m, N_FEATURES), np.float32)
     expert, n_front, n_side = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
     _rows_kernel(agent, np.asarray(goals.goal_type, np.int64), change, idx, valid, lon, dist, n_f, n_s, *f64,
