@@ -83,24 +83,40 @@ def us101_val_alone() -> Samples:
     return alone_val(US101)
 
 
+def _replica_val() -> Samples:
+    """Every validation sample of the six replica files."""
+    src = load_sources(REPLICA, None, CACHE, follow_stride=10, change_stride=5)
+    return Samples.concat([x.of_split('val') for x in src.values()])
+
+
+def _us101_leaders_val(*, changes: bool) -> Samples:
+    """The real US-101 subset's validation samples with the reconstructed leaders: its follow-lane samples, or
+    (`changes`) its change-lane samples."""
+    from flash_ros.learning.samples import samples_of_file
+    return samples_of_file(US101, leaders=True, follow_stride=10, change_stride=5, cache=CACHE, site='us101',
+                           changes=changes).of_split('val')
+
+
 def replica_val_0front() -> Samples:
     """The replica's validation follow-lane samples with no front agent (the context-free expert's)."""
-    src = load_sources(REPLICA, None, CACHE, follow_stride=10, change_stride=5)
-    s = Samples.concat([x.of_split('val') for x in src.values()])
+    s = _replica_val()
     return s.take(~s.inputs.change & (s.inputs.n_front == 0))
 
 
 def us101_val_changes() -> Samples:
     """Change-lane samples of the real US-101 subset's validation vehicles, with the reconstructed leaders."""
-    from flash_ros.learning.samples import samples_of_file
-    return samples_of_file(US101, leaders=True, follow_stride=10, change_stride=5, cache=CACHE, site='us101',
-                           changes=True).of_split('val')
+    return _us101_leaders_val(changes=True)
+
+
+def us101_val_leaders() -> Samples:
+    """Every sample of the real US-101 subset's validation vehicles with their reconstructed leaders (follow and
+    change lane, each routed to its expert): what the whole collection is judged on."""
+    return Samples.concat([_us101_leaders_val(changes=False), _us101_leaders_val(changes=True)])
 
 
 def replica_val_changes() -> Samples:
     """The replica's validation change-lane samples."""
-    src = load_sources(REPLICA, None, CACHE, follow_stride=10, change_stride=5)
-    s = Samples.concat([x.of_split('val') for x in src.values()])
+    s = _replica_val()
     return s.take(s.inputs.change)
 
 
@@ -352,14 +368,6 @@ def stage_changes(args, chosen: dict) -> dict:
         log(f'{tag}: J {rows[-1]["J"]}, replica changes J {scores["replica val changes"]["J"]}')
     best = choose(rows)
     return {'rows': rows, 'chosen': {'change_flags': best['flags']}, 'samples': {k: len(s) for k, s in sets.items()}}
-
-
-def us101_val_leaders() -> Samples:
-    """Every sample of the real US-101 subset's validation vehicles with their reconstructed leaders (follow and
-    change lane, each routed to its expert): what the whole collection is judged on."""
-    from flash_ros.learning.samples import samples_of_file
-    follow = samples_of_file(US101, leaders=True, follow_stride=10, change_stride=5, cache=CACHE, site='us101')
-    return Samples.concat([follow.of_split('val'), us101_val_changes()])
 
 
 def stage_search(args, chosen: dict) -> dict:
