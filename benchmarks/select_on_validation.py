@@ -51,7 +51,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / 'benchmarks'))
 
 from flash_ros.data import kinematics  # noqa: E402
-from flash_ros.learning.samples import Samples, load_sources  # noqa: E402
+from flash_ros.learning.samples import Samples, load_sources, sources_of_args  # noqa: E402
 from flash_ros.motion import history  # noqa: E402
 from flash_ros.profiles.layout import HORIZONS  # noqa: E402
 
@@ -315,9 +315,9 @@ def _change_variant(args, flags: list[str]) -> Path:
     folder = args.out / 'changes' / ('_'.join(f.lstrip('-') for f in flags) or 'plain')
     if (folder / 'expert_19.npz').is_file() and not args.redo:
         return folder
-    targs = train_cli.parse_args(['--replica', str(REPLICA), '--us101', str(US101), '--out', str(folder), *flags])
-    sources = load_sources(REPLICA, US101, CACHE, follow_stride=10, change_stride=5, smooth=targs.smooth_frames,
-                           real_changes=bool(targs.real_changes))
+    targs = train_cli.parse_args(['--replica', str(REPLICA), '--us101', str(US101), '--cache', str(CACHE),
+                                  '--out', str(folder), *flags])
+    sources = sources_of_args(targs)  # the sources `train` reads with these options
     data = train_cli.training_data(targs, sources)
     follow, change = train_cli.family_settings(targs)
     ti, vi = data.train.inputs, data.val.inputs
