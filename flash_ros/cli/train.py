@@ -163,7 +163,7 @@ def training_data(args: argparse.Namespace, sources: dict[str, Samples]) -> Trai
         extra = [sources[k].of_split('train') for k in real] * (args.real_weight - 1)
         train = Samples.concat([train] + extra)
     changes = [k for k in sources if k.startswith(CHANGES_PREFIX)]
-    if changes and getattr(args, 'real_changes', 0) != 1:
+    if changes and args.real_changes != 1:
         train = Samples.concat([train.take(~np.isin(train.source, changes))]
                                + [sources[k].of_split('train') for k in changes] * args.real_changes)
     # the smoothed copies teach the context-free expert, whose inputs are the vehicle's own motion, to read it on
