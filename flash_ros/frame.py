@@ -168,3 +168,67 @@ class AgentState:
 
     def take(self, index) -> AgentState:
         return AgentState(**{k: None if v is None else v[index] for k, v in self.__dict__.items()})
+
+
+@dataclass
+class TargetPaths:
+    """m target paths of P uniformly spaced points each, read in place from shared point tables.
+
+    Point j of path i is `points[row[i] + j] + shift[i] * normals[normal_row[i] + j]` where row[i] >= 0 (a run
+    of a route table, shifted sideways for FOLLOW_OFFSET goals), else `own[-1 - row[i], j]` (a path of its own).
+    Its curvature at point j is `kappa[kappa_row[i] + j]` (None: not known). A frame's paths are never copied
+    whole: the rollout reads the points it visits (`dense` builds the (m, P, 2) array, for plots and tests).
+    """
+
+    points: np.ndarray  # (N, 2) float64 (shared: never written to)
+    normals: np.ndarray  # (N', 2) float64 unit normals of the shift
+    own: np.ndarray  # (b, P, 2) float64 paths of their own
+    row: np.ndarray  # (m,) int64
+    normal_row: np.ndarray  # (m,) int64
+    shift: np.ndarray  # (m,) float64, 0 for an unshifted run
+    n_points: int  # P
+    kappa: np.ndarray | None = None  # (K,) float64
+    kappa_row: np.ndarray | None = None  # (m,) int64
+
+    def __len__(self) -> int:
+        return len(self.row)
+
+    @staticmethod
+    def of_arrays(path: np.ndarray, kappa: np.ndarray | None = None) -> TargetPaths:
+        """Paths (m, P, 2) and their curvature (m, P) given as arrays: every path is its own."""
+        path = np.ascontiguousarray(path, np.float64)
+        m, p = path.shape[0], path.shape[1]
+        kap = None if kappa is None else np.ascontiguousarray(kappa, np.float64).reshape(-1)
+        zero = np.zeros(m, np.int64)
+        return TargetPaths(points=np.zeros((1, 2)), normals=np.zeros((1, 2)), own=path,
+                           row=-1 - np.arange(m, dtype=np.int64), normal_row=zero, shift=np.zeros(m), n_points=p,
+                           kappa=kap, kappa_row=None if kap is None else np.arange(m, dtype=np.int64) * p)
+
+    def take(self, index) -> TargetPaths:
+        """The paths at `index` (the tables are shared, not copied)."""
+        return TargetPaths(self.points, self.normals, self.own, self.row[index], self.normal_row[index],
+                           self.shift[index], self.n_points, self.kappa,
+                           None if self.kappa_row is None else self.kappa_row[index])
+
+    def dense(self) -> np.ndarray:
+        """(m, P, 2) points, equal bit for bit to what the rollout reads."""
+        j = np.arange(self.n_points)
+        out = np.empty((len(self), self.n_points, 2))
+        run = self.row >= 0
+        r = self.row[run]
+        out[run] = self.points[r[:, None] + j]
+        moved = self.shift[run] != 0.0
+        if moved.any():
+            sub = out[run]
+            sub[moved] = sub[moved] + self.shift[run][moved, None, None] * self.normals[
+                self.normal_row[run][moved, None] + j]
+            out[run] = sub
+        if not run.all():
+            out[~run] = self.own[-1 - self.row[~run]]
+        return out
+
+    def dense_kappa(self) -> np.ndarray | None:
+        """(m, P) curvature (None: not known)."""
+        if self.kappa is None:
+            return None
+        return self.kappa[self.kappa_row[:, None] + np.arange(self.n_points)]

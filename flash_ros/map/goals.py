@@ -36,10 +36,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import as_strided
 
 from flash_ros.config import GoalConfig
-from flash_ros.frame import CURVATURE_CHORD, AgentState, GoalType
+from flash_ros.frame import CURVATURE_CHORD, AgentState, GoalType, TargetPaths
 from flash_ros.jit import maximum, njit
 from flash_ros.map.roadmap import RoadMap
 
@@ -64,20 +63,31 @@ class GoalSet:
     goal_id: np.ndarray  # (m,) uint32, stable across frames for the same agent
     goal_type: np.ndarray  # (m,) uint8 GoalType
     lane: np.ndarray  # (m,) int64 target lane index
-    path: np.ndarray  # (m, P, 2) float64 target path from the agent's projection
+    paths: TargetPaths  # target paths from the agent's projection, with the route's curvature (left > 0)
     offset: np.ndarray  # (m,) float64 lateral offset applied to the path (FOLLOW_OFFSET), else 0
-    kappa: np.ndarray | None = None  # (m, P) signed curvature of the route at each path point (left > 0)
 
     def __len__(self) -> int:
         return len(self.agent)
 
+    @property
+    def path(self) -> np.ndarray:
+        """(m, P, 2) target paths (built on each access: the predictor reads `paths` in place)."""
+        return self.paths.dense()
+
+    @property
+    def kappa(self) -> np.ndarray | None:
+        """(m, P) signed curvature of the route at each path point (built on each access)."""
+        return self.paths.dense_kappa()
+
     def take(self, index) -> GoalSet:
-        return GoalSet(**{k: None if v is None else v[index] for k, v in self.__dict__.items()})
+        return GoalSet(agent=self.agent[index], goal_id=self.goal_id[index], goal_type=self.goal_type[index],
+                       lane=self.lane[index], paths=self.paths.take(index), offset=self.offset[index])
 
 
 def empty_goalset(n_points: int) -> GoalSet:
-    return GoalSet(np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8), np.zeros(0, np.int64),
-                   np.zeros((0, n_points, 2)), np.zeros(0), np.zeros((0, n_points)))
+    z = np.zeros(0, np.int64)
+    return GoalSet(z, np.zeros(0, np.uint32), np.zeros(0, np.uint8), z,
+                   TargetPaths.of_arrays(np.zeros((0, n_points, 2)), np.zeros((0, n_points))), np.zeros(0))
 
 
 # --------------------------------------------------------------------- routes
@@ -360,7 +370,7 @@ def _expand_templates(lane, x, y, tmpl_start, tmpl_count, by_id, use_by_id):
 @njit
 def _window_rows(s0, route, h, q, k, n_points, pre_margin, fine_row, start):
     """Rows of the route tables where each path starts: the fine sample nearest the projection s0 (finite) from
-    -pre_margin, as fine_row (a row of `fine_windows`) and start (the coarse sample: `normals`, `kappa_windows`)."""
+    -pre_margin, as fine_row (path point j is fine[fine_row + j]) and start (the coarse sample: `normals`, `kappa`)."""
     last = (k - n_points) * q
     for r in range(s0.size):
         u = (maximum(s0[r], -pre_margin) + pre_margin) / h  # in samples of `spacing` from the route table start
@@ -376,24 +386,25 @@ def warm_kernels() -> None:
     zero = np.zeros(1, np.int64)
     _expand_templates(zero, np.zeros(1), np.zeros(1), zero, one, zero, True)
     _window_rows(np.zeros(1), zero, 1.0, 2, 10, 3, PRE_MARGIN, np.empty(1, np.int64), np.empty(1, np.int64))
-    path = np.zeros((1, 3, 2))
-    _shift_rows(path, zero, np.zeros((3, 2)), zero, np.ones(1), 1.0, np.zeros(1, np.bool_))
+    _bent_rows(np.zeros((3, 2)), zero, np.zeros((3, 2)), zero, np.ones(1), zero, 3, 1.0, np.zeros(1, np.bool_))
 
 
 @njit
-def _shift_rows(path, rows, normals, start, offset, h, bent):
-    """path[rows[r]] += offset[r] * normals[start[r] : start[r] + P], in place; bent[r]: a step of the shifted
-    path differs from h by more than 1e-3 h."""
-    p = path.shape[1]
+def _bent_rows(fine, fine_row, normals, start, offset, rows, n_points, h, bent):
+    """bent[r]: a step of path rows[r] shifted by offset x its route's normals (point q: fine[fine_row + q] +
+    normals[start + q] * offset) differs from h by more than 1e-3 h (a bend or kink on the way)."""
     for r in range(rows.size):
-        row, b, off = rows[r], start[r], offset[r]
-        for q in range(p):
-            path[row, q, 0] = path[row, q, 0] + normals[b + q, 0] * off
-            path[row, q, 1] = path[row, q, 1] + normals[b + q, 1] * off
-            if q > 0:
-                step = np.hypot(path[row, q, 0] - path[row, q - 1, 0], path[row, q, 1] - path[row, q - 1, 1])
-                if abs(step - h) > 1e-3 * h:
-                    bent[r] = True
+        i = rows[r]
+        a, b, off = fine_row[i], start[i], offset[i]
+        px = fine[a, 0] + normals[b, 0] * off
+        py = fine[a, 1] + normals[b, 1] * off
+        for q in range(1, n_points):
+            x = fine[a + q, 0] + normals[b + q, 0] * off
+            y = fine[a + q, 1] + normals[b + q, 1] * off
+            if abs(np.hypot(x - px, y - py) - h) > 1e-3 * h:
+                bent[r] = True
+                break
+            px, py = x, y
 
 
 def chord_curvature(pts: np.ndarray, h: float) -> np.ndarray:
@@ -422,10 +433,8 @@ class _Tables:
     t_route: np.ndarray  # (T,) row of `samples`
     t_by_id: np.ndarray  # (T,) template indices with each lane's templates in goal-id order
     fine: np.ndarray  # (R * Q * K, 2): row (r * Q + p) * K + i is route r at arc -PRE_MARGIN + (i + p / Q) spacing
-    fine_windows: np.ndarray  # contiguous windows: fine_windows[j] = fine[j : j + P]
     normals: np.ndarray  # (R * K, 2) left unit normals every `spacing` metres
-    normal_windows: np.ndarray  # normal_windows[i] = normals[i : i + P]
-    kappa_windows: np.ndarray  # (R * K - P + 1, P): route curvature every `spacing` m, windows as normals
+    kappa: np.ndarray  # (R * K,) route curvature every `spacing` m, rows as normals
     k: int  # samples per route at `spacing`
     q: int  # fine samples per `spacing`
     n_points: int  # P
@@ -544,22 +553,14 @@ def build_tables(rm: RoadMap, cfg: GoalConfig) -> _Tables:
     cols = list(zip(*rows, strict=True))
     fine = fine.reshape(-1, 2)
     normals = normals.reshape(-1, 2)
-    item = fine.itemsize
-    fine_windows = as_strided(fine, shape=(len(fine) - (n_points - 1), n_points, 2),
-                              strides=(2 * item, 2 * item, item), writeable=False)
-    normal_windows = as_strided(normals, shape=(len(normals) - (n_points - 1), n_points, 2),
-                                strides=(2 * item, 2 * item, item), writeable=False)
     kappa = kappa.reshape(-1)
-    kappa_windows = as_strided(kappa, shape=(len(kappa) - (n_points - 1), n_points), strides=(item, item),
-                               writeable=False)
     t_id = np.array(cols[2], np.uint32)
     return _Tables(
         tmpl_start=np.array(starts, np.int64), tmpl_count=np.array(counts, np.int64),
         t_type=np.array(cols[1], np.uint8), t_id=t_id, t_lane=np.array(cols[3], np.int64),
         t_start_lane=np.array(cols[4], np.int64), t_offset=np.array(cols[5], bool),
         t_route=np.array(cols[6], np.int64), t_by_id=np.lexsort((t_id, np.array(cols[0], np.int64))),
-        fine=fine, fine_windows=fine_windows, normals=normals,
-        normal_windows=normal_windows, kappa_windows=kappa_windows, k=k, q=q, n_points=n_points, spacing=h)
+        fine=fine, normals=normals, kappa=kappa, k=k, q=q, n_points=n_points, spacing=h)
 
 
 def tables_for(rm: RoadMap, cfg: GoalConfig) -> _Tables:
@@ -610,15 +611,21 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
     # arithmetic over the (m, P, 2) block (fresh large temporaries cost more than the copy itself).
     fine_row, start = np.empty(route.size, np.int64), np.empty(route.size, np.int64)
     _window_rows(s0, route, float(h), int(q), int(k), int(n_points), PRE_MARGIN, fine_row, start)
-    path = t.fine_windows[fine_row]
+    shift = offset.copy()
+    own = np.zeros((0, n_points, 2))
     rows = np.flatnonzero(offset)
     if rows.size:
-        # shifted in place by offset x the route's normals (compiled); only paths whose steps are then not
-        # uniform (a bend or kink on the way) are re-sampled
+        # shifted by offset x the route's normals where the rollout reads them; only paths whose steps are then
+        # not uniform (a bend or kink on the way) are re-sampled, as paths of their own
         bent = np.zeros(rows.size, bool)
-        _shift_rows(path, rows, t.normals, start[rows], offset[rows], h, bent)
+        _bent_rows(t.fine, fine_row, t.normals, start, offset, rows, n_points, h, bent)
         if bent.any():
             sel = rows[bent]
-            path[sel] = resample_uniform(path[sel], h)
-    return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], path=path,
-                   offset=offset, kappa=t.kappa_windows[start])
+            dense = TargetPaths(t.fine, t.normals, own, fine_row[sel], start[sel], offset[sel], n_points).dense()
+            own = resample_uniform(dense, h)
+            fine_row[sel] = -1 - np.arange(sel.size)
+            shift[sel] = 0.0
+    paths = TargetPaths(points=t.fine, normals=t.normals, own=own, row=fine_row, normal_row=start, shift=shift,
+                        n_points=n_points, kappa=t.kappa, kappa_row=start)
+    return GoalSet(agent=agent, goal_id=t.t_id[tmpl], goal_type=t.t_type[tmpl], lane=t.t_lane[tmpl], paths=paths,
+                   offset=offset)

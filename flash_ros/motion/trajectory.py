@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flash_ros.config import TrajectoryConfig
-from flash_ros.frame import CURVATURE_CHORD, AgentState
+from flash_ros.frame import CURVATURE_CHORD, AgentState, TargetPaths
 from flash_ros.jit import clip as _clip
 from flash_ros.jit import maximum as _max
 from flash_ros.jit import minimum as _min
@@ -256,6 +256,58 @@ def _path_spacing(path, spacing):
     return status
 
 
+@njit(inline='always')
+def _point(pts, nrm, own, row, nrow, shift, i, j):
+    """Point j of path i of a TargetPaths (see flash_ros.frame.TargetPaths), as (x, y). One return: numba inlines
+    a many-return function into slow code (14x on a gather loop); a shift of 0 adds exactly 0 to a finite point."""
+    r = row[i]
+    if r < 0:
+        px, py = own[-1 - r, j, 0], own[-1 - r, j, 1]
+    else:
+        sh = shift[i]
+        b = nrow[i] + j
+        px = pts[r + j, 0] + nrm[b, 0] * sh
+        py = pts[r + j, 1] + nrm[b, 1] * sh
+    return px, py
+
+
+@njit
+def _table_spacing(pts, nrm, own, row, nrow, shift, n_points, spacing):
+    """_path_spacing of the paths of a TargetPaths: 1 if a first two or last point is not finite, 2 if a measured
+    segment is shorter than 1e-9, else 0; spacing[i] as _path_spacing's."""
+    m = row.size
+    for i in range(m):
+        for j in (0, 1, n_points - 1):
+            px, py = _point(pts, nrm, own, row, nrow, shift, i, j)
+            if not (np.isfinite(px) and np.isfinite(py)):
+                return 1
+    n = min(n_points, 11) - 1
+    seg = np.empty(n)
+    status = 0
+    for i in range(m):
+        px, py = _point(pts, nrm, own, row, nrow, shift, i, 0)
+        for j in range(n):
+            qx, qy = _point(pts, nrm, own, row, nrow, shift, i, j + 1)
+            seg[j] = np.hypot(qx - px, qy - py)
+            if seg[j] <= 1e-9:
+                status = 2
+            px, py = qx, qy
+        spacing[i] = pairwise_sum(seg) / n
+    return status
+
+
+def _paths_spacing(paths: TargetPaths) -> np.ndarray:
+    """Point spacing (m,) of paths read in place (all finite, no repeated points, else TrajectoryError)."""
+    spacing = np.empty(len(paths))
+    status = _table_spacing(paths.points, paths.normals, paths.own, paths.row, paths.normal_row, paths.shift,
+                            paths.n_points, spacing)
+    if status == 1:
+        raise TrajectoryError('rollout: a target path has a non-finite point')
+    if status == 2:
+        raise TrajectoryError('rollout: path has repeated points (zero-length segment)')
+    return spacing
+
+
 def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarray, accel: np.ndarray,
                   length: np.ndarray, path: np.ndarray, mean: np.ndarray, var: np.ndarray,
                   cfg: TrajectoryConfig, *, tan_steer0: np.ndarray | None = None,
@@ -279,8 +331,10 @@ def rollout_pairs(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, speed: np.ndarr
     if path.shape[0] != m:
         raise TrajectoryError(f'rollout: {path.shape[0]} paths for {m} pairs')
     path, spacing = _prepare_paths(path)
-    return _rollout_prepared(x, y, yaw, speed, accel, _wheelbase(length, cfg), path, spacing, mean, var, cfg,
-                             tan_steer0, kappa, grid)
+    if kappa is not None and np.shape(kappa) != path.shape[:2]:
+        raise TrajectoryError(f'rollout: kappa must be (m, P) = {path.shape[:2]}, got {np.shape(kappa)}')
+    return _rollout_prepared(x, y, yaw, speed, accel, _wheelbase(length, cfg), TargetPaths.of_arrays(path, kappa),
+                             spacing, mean, var, cfg, tan_steer0, grid)
 
 
 def _wheelbase(length: np.ndarray, cfg: TrajectoryConfig) -> np.ndarray:
@@ -288,21 +342,22 @@ def _wheelbase(length: np.ndarray, cfg: TrajectoryConfig) -> np.ndarray:
     return cfg.wheelbase_ratio * np.maximum(np.asarray(length, dtype=np.float64), MIN_LENGTH)
 
 
-def _rollout_prepared(x, y, yaw, speed, accel, wheelbase, path, spacing, mean, var, cfg: TrajectoryConfig,
-                      tan_steer0, kappa, grid: _Grid) -> Trajectories:
-    """rollout_pairs on prepared paths (_prepare_paths) and wheelbases (_wheelbase): the profile's knots here,
-    the integration compiled."""
+def _rollout_prepared(x, y, yaw, speed, accel, wheelbase, paths: TargetPaths, spacing, mean, var,
+                      cfg: TrajectoryConfig, tan_steer0, grid: _Grid) -> Trajectories:
+    """rollout_pairs on finite paths (TargetPaths, read in place; their curvature, if known, gives `road_lat`) of
+    known spacing and on wheelbases (_wheelbase): the profile's knots here, the integration compiled."""
     m, n = len(x), len(grid.t)
     f64 = np.float64
     v0 = np.maximum(np.asarray(speed, dtype=f64), 0.0)
     v_ref = speed_reference(v0, mean, grid.t, grid.speed_w)
     var_lon = variance_along(var, grid.t, grid.var_w)
     tan0 = np.zeros(m) if tan_steer0 is None else np.asarray(tan_steer0, f64)
-    with_road = kappa is not None
-    kap = np.ascontiguousarray(kappa, dtype=f64) if with_road else np.zeros((m, 1))
+    with_road = paths.kappa is not None
+    kap, krow = (paths.kappa, paths.kappa_row) if with_road else (np.zeros(1), np.zeros(m, np.int64))
     out = np.empty((12, m, n))
     _pursuit_kernel(np.asarray(x, f64), np.asarray(y, f64), np.asarray(yaw, f64), v0, np.asarray(accel, f64),
-                    wheelbase, path, 1.0 / spacing, v_ref[:, grid.target], var_lon, grid.var_lat, tan0, kap, spacing,
+                    wheelbase, paths.points, paths.normals, paths.own, paths.row, paths.normal_row, paths.shift,
+                    int(paths.n_points), 1.0 / spacing, v_ref[:, grid.target], var_lon, grid.var_lat, tan0, kap, krow, spacing,
                     grid.dts, with_road, bool(cfg.paper_exact), float(cfg.dt), float(cfg.lookahead),
                     float(cfg.lookahead_time), float(cfg.k_steer), float(cfg.k_speed), float(cfg.max_accel),
                     float(cfg.max_jerk), float(np.tan(cfg.max_steer)), float(cfg.rear_ratio), out)
@@ -324,8 +379,8 @@ _BLOCK = 32
 
 
 @njit
-def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon, var_lat, tan0, kappa, spacing,
-                    dts, with_road, paper, dt, ld, ld_time, k_steer, k_speed, max_accel, max_jerk, max_tan,
+def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, shift, n_points, inv_h, v_tgt,
+                    var_lon, var_lat, tan0, kappa, krow, spacing, dts, with_road, paper, dt, ld, ld_time, k_steer, k_speed, max_accel, max_jerk, max_tan,
                     rear_ratio, out):
     """The pure-pursuit integration of every pair over the T steps (see the module doc).
 
@@ -337,7 +392,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
     tan_slip, cov_xx, cov_xy, cov_yy, road_lat.
     """
     m, n = v_tgt.shape
-    last_seg = float(path.shape[1] - 2)
+    last_seg = float(n_points - 2)
     dj = max_jerk * dt
     half_dt = 0.5 * dt
     o_x, o_y, o_c, o_s, o_t = out[0], out[1], out[2], out[5], out[6]  # the rear-axle states' rows
@@ -372,8 +427,9 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
         hr, hi = np.cos(yaw[i]), np.sin(yaw[i])
         qr[i] = x[i] - l_r * hr
         qi[i] = y[i] - l_r * hi
-        p0r, p0i = path[i, 0, 0], path[i, 0, 1]
-        s0r, s0i = path[i, 1, 0] - p0r, path[i, 1, 1] - p0i
+        p0r, p0i = _point(pts, nrm, own, row, nrow, shift, i, 0)
+        p1r, p1i = _point(pts, nrm, own, row, nrow, shift, i, 1)
+        s0r, s0i = p1r - p0r, p1i - p0i
         # progress along the path in points: the projection of the rear axle on the first segment's line
         f[i] = ((qr[i] - p0r) * s0r + (qi[i] - p0i) * s0i) * inv_h[i] * inv_h[i]
         hcr[i], hci[i] = hr, -hi
@@ -427,9 +483,10 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
             for e in range(nb):  # the gather of the goal point's segment
                 i = b0 + e
                 j = j_b[e]
-                pr0, pi0 = path[i, j, 0], path[i, j, 1]
+                pr0, pi0 = _point(pts, nrm, own, row, nrow, shift, i, j)
+                pr1, pi1 = _point(pts, nrm, own, row, nrow, shift, i, j + 1)
                 pr_b[e], pi_b[e] = pr0, pi0
-                sr_b[e], si_b[e] = path[i, j + 1, 0] - pr0, path[i, j + 1, 1] - pi0
+                sr_b[e], si_b[e] = pr1 - pr0, pi1 - pi0
             for e in range(nb):
                 i = b0 + e
                 q_r, q_i, c_r, c_i = qr[i], qi[i], hcr[i], hci[i]
@@ -462,8 +519,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
                 qr[i], qi[i], hcr[i], hci[i] = q_r, q_i, c_r, c_i
                 o_x[i, k + 1], o_y[i, k + 1], o_c[i, k + 1], o_s[i, k + 1] = q_r, q_i, c_r, c_i
     # centre, heading, speeds, lateral terms and covariance from the rear-axle states
-    n_k = kappa.shape[1]
-    last = n_k - 1
+    last = n_points - 1
     for i in range(m):
         wb = wheelbase[i]
         iw = inv_wb[i]
@@ -493,7 +549,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
         # demand v^2 kappa(s) at the distance travelled (paths start at the agent; one loop, the chains overlap)
         out[2, i, 0] = y0
         if with_road:
-            out[11, i, 0] = out[3, i, 0] * out[3, i, 0] * kappa[i, 0]
+            out[11, i, 0] = out[3, i, 0] * out[3, i, 0] * kappa[krow[i]]
         else:
             out[11, i] = 0.0
         sp_prev = out[3, i, 0]
@@ -503,7 +559,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, path, inv_h, v_tgt, var_lon
             if with_road:
                 sp = out[3, i, k]
                 s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
-                out[11, i, k] = sp * sp * kappa[i, _rint_index(s_along * inv_h[i], last)]
+                out[11, i, k] = sp * sp * kappa[krow[i] + _rint_index(s_along * inv_h[i], last)]
                 sp_prev = sp
 
 
@@ -577,33 +633,36 @@ def road_lateral_demand(traj: Trajectories, kappa: np.ndarray, spacing: np.ndarr
 
 
 def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:
-    """Trajectories of every goal of `goals` (a GoalSet: `.agent` index into agents, `.path`, `.kappa`), each
-    starting from the agent's current steering (initial_tan_steer), with the road's own lateral demand in
-    `road_lat`. Without `goals.kappa` the curvature is measured on the paths (path_curvature)."""
+    """Trajectories of every goal of `goals` (a GoalSet: `.agent` index into agents, `.paths` the TargetPaths, read
+    in place), each starting from the agent's current steering (initial_tan_steer), with the road's own lateral
+    demand in `road_lat`. Without the paths' curvature it is measured on them (path_curvature)."""
     idx = np.asarray(goals.agent, dtype=np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= len(agents)):
         raise TrajectoryError(f'rollout: goal agent index out of range [0, {len(agents)})')
-    path = np.asarray(goals.path)
-    if idx.size == 0:
-        return rollout_pairs(*([np.zeros(0)] * 6), path, mean, var, cfg)
-    kappa = getattr(goals, 'kappa', None)
+    paths: TargetPaths = goals.paths
     m = idx.size
+    if m == 0:
+        return rollout_pairs(*([np.zeros(0)] * 6), np.zeros((0, paths.n_points, 2)), mean, var, cfg)
     mean = np.asarray(mean, dtype=np.float64)
     var = np.asarray(var, dtype=np.float64)
-    if mean.shape != (m, len(PROFILE_TIMES)) or var.shape != mean.shape or path.shape[0] != m:
-        raise TrajectoryError(f'rollout: {path.shape[0]} paths, mean {mean.shape}, var {var.shape} for {m} pairs')
-    raw = path
-    path, spacing = _prepare_paths(path)
-    if kappa is None:
-        kappa = path_curvature(raw, spacing, np.arange(path.shape[1])[None, :] * spacing[:, None])
+    if mean.shape != (m, len(PROFILE_TIMES)) or var.shape != mean.shape or len(paths) != m:
+        raise TrajectoryError(f'rollout: {len(paths)} paths, mean {mean.shape}, var {var.shape} for {m} pairs')
+    if paths.n_points < 2:
+        raise TrajectoryError(f'rollout: paths need >= 2 points, got {paths.n_points}')
+    spacing = _paths_spacing(paths)
+    if paths.kappa is None:
+        dense = paths.dense()
+        paths = TargetPaths.of_arrays(dense, path_curvature(dense, spacing, np.arange(paths.n_points)[None, :]
+                                                            * spacing[:, None]))
     # the start state of every pair: only the fields the rollout reads are gathered
     speed = np.asarray(agents.speed, np.float64)[idx]
     wheelbase = _wheelbase(np.asarray(agents.length)[idx], cfg)
     yaw_rate = getattr(agents, 'yaw_rate', None)
-    tan0 = initial_tan_steer(kappa[:, 0], wheelbase, speed, None if yaw_rate is None else np.asarray(yaw_rate)[idx])
+    tan0 = initial_tan_steer(paths.kappa[paths.kappa_row], wheelbase, speed,
+                             None if yaw_rate is None else np.asarray(yaw_rate)[idx])
     return _rollout_prepared(np.asarray(agents.x)[idx], np.asarray(agents.y)[idx], np.asarray(agents.yaw)[idx],
-                             speed, np.asarray(agents.accel)[idx], wheelbase, path, spacing, mean, var, cfg, tan0,
-                             kappa, _grid(cfg))
+                             speed, np.asarray(agents.accel)[idx], wheelbase, paths, spacing, mean, var, cfg, tan0,
+                             _grid(cfg))
 
 
 def warm_kernels() -> None:
@@ -616,6 +675,7 @@ def warm_kernels() -> None:
                       np.tile(np.arange(1.0, 6.0) * 5, (2, 1)), np.ones((2, 5)), cfg, kappa=np.zeros((2, 30)))
         rollout_pairs(np.zeros(2), np.zeros(2), np.zeros(2), np.full(2, 5.0), np.zeros(2), np.full(2, 4.5), path,
                       np.tile(np.arange(1.0, 6.0) * 5, (2, 1)), np.ones((2, 5)), cfg)
+    _paths_spacing(TargetPaths.of_arrays(path))
 
 
 def straight_rollout(agents: AgentState, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:
