@@ -567,14 +567,11 @@ class Predictor:
         mean, var = self.model.predict(inputs)
         t_prof = time.perf_counter() - tp
         t_goals = tp - tg
-        traj = rollout(agents, gs, mean, var, self.cfg.trajectory)
-        if self._cov_factor is not None:
-            for name in ('cov_xx', 'cov_xy', 'cov_yy'):
-                getattr(traj, name)[:] *= self._cov_factor
+        traj = rollout(agents, gs, mean, var, self.cfg.trajectory, cov_scale=self._cov_factor)
         g_agent = np.asarray(gs.agent, np.int64)
         g_id = np.asarray(gs.goal_id, np.uint32)
         g_type = np.asarray(gs.goal_type, np.uint8)
-        finite = _finite_rows(traj)
+        finite = traj.finite  # the rollout's check, after the covariance scale
         if not finite.all():  # guard: a non-finite trajectory is dropped here, so it reaches neither output nor state
             self.last_dropped += int((~finite).sum())
             traj, g_agent, g_id, g_type = traj.take(finite), g_agent[finite], g_id[finite], g_type[finite]

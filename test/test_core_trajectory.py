@@ -1,13 +1,22 @@
 """Pure-pursuit rollout: limits (hypothesis), path following, covariance, baselines."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flash_ros.config import TrajectoryConfig
-from flash_ros.frame import AgentState
-from flash_ros.motion.trajectory import TrajectoryError, rollout_pairs, straight_rollout, time_grid
+from flash_ros.frame import AgentState, TargetPaths
+from flash_ros.motion.trajectory import (
+    Trajectories,
+    TrajectoryError,
+    rollout,
+    rollout_pairs,
+    straight_rollout,
+    time_grid,
+)
 
 CFG = TrajectoryConfig()
 
@@ -180,3 +189,59 @@ def test_position_integrates_the_acceleration_term():
     step = np.diff(tr.x[0])
     np.testing.assert_allclose(step, 0.5 * (v[:-1] + v[1:]) * CFG.dt, rtol=1e-9, atol=1e-12)
     assert np.abs(step - v[:-1] * CFG.dt).max() > 1e-3
+
+
+def _agents(m, speed):
+    z = np.zeros(m)
+    return AgentState(id=np.arange(m, dtype=np.uint32), x=z + 0.3, y=z - 0.2, yaw=z + 0.01, speed=z + speed,
+                      accel=z, length=z + 4.5, width=z + 1.8, cls=np.zeros(m, np.uint8), lane=np.zeros(m, np.int64))
+
+
+def _curved_table(n=600, h=1.0):
+    """One route table of a 300 m radius arc, its left normals and curvature, as the goal tables hold them."""
+    a = np.arange(n) * h / 300.0
+    pts = np.stack([300.0 * np.sin(a), 300.0 * (1.0 - np.cos(a))], 1)
+    nrm = np.stack([-np.sin(a), np.cos(a)], 1)
+    return pts, nrm, np.full(n, 1.0 / 300.0)
+
+
+def test_paths_read_in_place_equal_the_same_paths_as_arrays():
+    """A plain run, a shifted run and a path of its own, read from the tables, give the rollout the arrays do."""
+    pts, nrm, kap = _curved_table()
+    p = 221
+    own = straight_paths(1, [0.5], n_pts=p)
+    paths = TargetPaths(points=pts, normals=nrm, own=own, row=np.array([3, 40, -1]), normal_row=np.array([3, 40, 0]),
+                        shift=np.array([0.0, -1.5, 0.0]), n_points=p, kappa=kap, kappa_row=np.array([3, 40, 0]))
+    dense = paths.dense()
+    np.testing.assert_array_equal(dense[1], pts[40:40 + p] + (-1.5) * nrm[40:40 + p])
+    np.testing.assert_array_equal(dense[2], own[0])
+    mean, var = 25.0 * np.tile(np.arange(1.0, 6.0), (3, 1)), np.ones((3, 5))
+    agents = _agents(3, 25.0)
+    in_place = rollout(agents, SimpleNamespace(agent=np.arange(3), paths=paths), mean, var, CFG)
+    as_arrays = TargetPaths.of_arrays(dense, paths.dense_kappa())
+    arrays = rollout(agents, SimpleNamespace(agent=np.arange(3), paths=as_arrays), mean, var, CFG)
+    for name in Trajectories.FIELDS:
+        np.testing.assert_array_equal(getattr(in_place, name), getattr(arrays, name), err_msg=name)
+    assert in_place.road_lat[0, 1:].min() > 0.0  # the arc's curvature reached the rollout
+
+
+def test_rollout_checks_its_rows_and_scales_the_covariances():
+    """`finite` marks the row with a non-finite profile only; `excess` is max |lat_acc - road_lat|; `cov_scale`
+    multiplies the covariances step by step and nothing else."""
+    pts, nrm, kap = _curved_table()
+    paths = TargetPaths(points=pts, normals=nrm, own=np.zeros((0, 221, 2)), row=np.array([0, 10, 20]),
+                        normal_row=np.array([0, 10, 20]), shift=np.array([0.0, 1.0, -2.0]), n_points=221, kappa=kap,
+                        kappa_row=np.array([0, 10, 20]))
+    goals = SimpleNamespace(agent=np.arange(3), paths=paths)
+    mean, var = 20.0 * np.tile(np.arange(1.0, 6.0), (3, 1)), np.ones((3, 5))
+    mean[1, 3] = np.nan
+    agents = _agents(3, 20.0)
+    plain = rollout(agents, goals, mean, var, CFG)
+    scale = np.linspace(0.5, 2.0, len(plain.t))
+    scaled = rollout(agents, goals, mean, var, CFG, cov_scale=scale)
+    np.testing.assert_array_equal(plain.finite, [True, False, True])
+    ok = plain.finite
+    np.testing.assert_array_equal(plain.excess[ok], np.abs(plain.lat_acc - plain.road_lat).max(axis=1)[ok])
+    for name in ('cov_xx', 'cov_xy', 'cov_yy'):
+        np.testing.assert_array_equal(getattr(scaled, name)[ok], getattr(plain, name)[ok] * scale)
+    np.testing.assert_array_equal(scaled.x[ok], plain.x[ok])

@@ -75,6 +75,10 @@ class Trajectories:
     cov_yy: np.ndarray
     #: lateral acceleration that following the target path's own curvature demands, v^2 kappa (0 off the map)
     road_lat: np.ndarray | None = None
+    #: (m,) set by the rollout: every value of the row that is published or stored (x, y, yaw, speed, tan_slip,
+    #: lat_acc, cov) is finite; and max over the horizon of |lat_acc - road_lat| (None: not computed)
+    finite: np.ndarray | None = None
+    excess: np.ndarray | None = None
 
     FIELDS = ('x', 'y', 'yaw', 'speed', 'accel', 'lat_acc', 'tan_steer', 'tan_slip', 'cov_xx', 'cov_xy', 'cov_yy',
               'road_lat')
@@ -108,19 +112,25 @@ class Trajectories:
     def max_excess_lat_acc(self) -> np.ndarray:
         """max over the horizon of |lateral acceleration - what following the road demands|, (m,): the
         inference's bias term (a goal pays for its manoeuvre, not for the road's curves)."""
+        if self.excess is not None:
+            return self.excess
         return np.abs(self.lat_acc - self.road_lat).max(axis=1) if self.lat_acc.size else np.zeros(len(self))
 
     def take(self, index) -> Trajectories:
-        return Trajectories(self.t, *(getattr(self, k)[index] for k in self.FIELDS))
+        checks = (None if getattr(self, k) is None else getattr(self, k)[index] for k in ('finite', 'excess'))
+        return Trajectories(self.t, *(getattr(self, k)[index] for k in self.FIELDS), *checks)
 
     @staticmethod
     def concatenate(parts: list[Trajectories]) -> Trajectories:
-        return Trajectories(parts[0].t, *(np.concatenate([getattr(p, k) for p in parts]) for k in Trajectories.FIELDS))
+        extra = [None if any(getattr(p, k) is None for p in parts) else np.concatenate([getattr(p, k) for p in parts])
+                 for k in ('finite', 'excess')]
+        return Trajectories(parts[0].t, *(np.concatenate([getattr(p, k) for p in parts]) for k in Trajectories.FIELDS),
+                            *extra)
 
     @staticmethod
     def empty(t: np.ndarray) -> Trajectories:
         z = np.zeros((0, len(t)))
-        return Trajectories(t, *([z] * len(Trajectories.FIELDS)))
+        return Trajectories(t, *([z] * len(Trajectories.FIELDS)), finite=np.zeros(0, bool), excess=np.zeros(0))
 
 
 def time_grid(cfg: TrajectoryConfig) -> np.ndarray:
@@ -343,26 +353,29 @@ def _wheelbase(length: np.ndarray, cfg: TrajectoryConfig) -> np.ndarray:
 
 
 def _rollout_prepared(x, y, yaw, speed, accel, wheelbase, paths: TargetPaths, spacing, mean, var,
-                      cfg: TrajectoryConfig, tan_steer0, grid: _Grid) -> Trajectories:
+                      cfg: TrajectoryConfig, tan_steer0, grid: _Grid, cov_scale=None) -> Trajectories:
     """rollout_pairs on finite paths (TargetPaths, read in place; their curvature, if known, gives `road_lat`) of
-    known spacing and on wheelbases (_wheelbase): the profile's knots here, the integration compiled."""
+    known spacing and on wheelbases (_wheelbase): the profile's knots here, the integration compiled. `cov_scale`
+    (T+1,): a factor of the covariances at each step (None: 1)."""
     m, n = len(x), len(grid.t)
     f64 = np.float64
     v0 = np.maximum(np.asarray(speed, dtype=f64), 0.0)
-    v_ref = speed_reference(v0, mean, grid.t, grid.speed_w)
+    v_tgt = speed_reference(v0, mean, grid.t, grid.speed_w)[:, grid.target]
     var_lon = variance_along(var, grid.t, grid.var_w)
     tan0 = np.zeros(m) if tan_steer0 is None else np.asarray(tan_steer0, f64)
     with_road = paths.kappa is not None
     kap, krow = (paths.kappa, paths.kappa_row) if with_road else (np.zeros(1), np.zeros(m, np.int64))
+    scale = np.ones(n) if cov_scale is None else np.ascontiguousarray(cov_scale, f64)
     out = np.empty((12, m, n))
+    finite, excess = np.empty(m, np.bool_), np.empty(m)
     _pursuit_kernel(np.asarray(x, f64), np.asarray(y, f64), np.asarray(yaw, f64), v0, np.asarray(accel, f64),
                     wheelbase, paths.points, paths.normals, paths.own, paths.row, paths.normal_row, paths.shift,
-                    int(paths.n_points), 1.0 / spacing, v_ref[:, grid.target], var_lon, grid.var_lat, tan0, kap, krow, spacing,
-                    grid.dts, with_road, bool(cfg.paper_exact), float(cfg.dt), float(cfg.lookahead),
+                    int(paths.n_points), 1.0 / spacing, v_tgt, var_lon, grid.var_lat, scale, tan0, kap, krow,
+                    spacing, grid.dts, with_road, bool(cfg.paper_exact), float(cfg.dt), float(cfg.lookahead),
                     float(cfg.lookahead_time), float(cfg.k_steer), float(cfg.k_speed), float(cfg.max_accel),
-                    float(cfg.max_jerk), float(np.tan(cfg.max_steer)), float(cfg.rear_ratio), out)
+                    float(cfg.max_jerk), float(np.tan(cfg.max_steer)), float(cfg.rear_ratio), out, finite, excess)
     # x, y, yaw, speed, accel, lat_acc, tan_steer, tan_slip, cov_xx, cov_xy, cov_yy, road_lat
-    return Trajectories(grid.t, *out)
+    return Trajectories(grid.t, *out, finite=finite, excess=excess)
 
 
 @njit(inline='always')
@@ -380,8 +393,8 @@ _BLOCK = 32
 
 @njit
 def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, shift, n_points, inv_h, v_tgt,
-                    var_lon, var_lat, tan0, kappa, krow, spacing, dts, with_road, paper, dt, ld, ld_time, k_steer, k_speed, max_accel, max_jerk, max_tan,
-                    rear_ratio, out):
+                    var_lon, var_lat, cov_scale, tan0, kappa, krow, spacing, dts, with_road, paper, dt, ld, ld_time,
+                    k_steer, k_speed, max_accel, max_jerk, max_tan, rear_ratio, out, finite, excess):
     """The pure-pursuit integration of every pair over the T steps (see the module doc).
 
     Step-major with the pairs inside (the pairs are independent, so the CPU overlaps them; a pair's own
@@ -542,9 +555,10 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
             c2 = c * c
             s2 = 1.0 - c2
             vl, vt = var_lon[i, k], var_lat[k]
-            out[8, i, k] = c2 * vl + s2 * vt
-            out[9, i, k] = c * s * (vl - vt)
-            out[10, i, k] = s2 * vl + c2 * vt
+            cs = cov_scale[k]
+            out[8, i, k] = (c2 * vl + s2 * vt) * cs
+            out[9, i, k] = (c * s * (vl - vt)) * cs
+            out[10, i, k] = (s2 * vl + c2 * vt) * cs
         # the running sums: heading increments in time order (np.cumsum's sums) and the road's own lateral
         # demand v^2 kappa(s) at the distance travelled (paths start at the agent; one loop, the chains overlap)
         out[2, i, 0] = y0
@@ -561,6 +575,19 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
                 s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
                 out[11, i, k] = sp * sp * kappa[krow[i] + _rint_index(s_along * inv_h[i], last)]
                 sp_prev = sp
+        # the row's checks: v - v is 0 for a finite v and NaN otherwise, and a NaN propagates through the sum;
+        # the largest |lateral acceleration beyond the road's own| (a NaN propagates)
+        acc = 0.0
+        top = 0.0
+        for k in range(n):
+            acc += (((out[0, i, k] - out[0, i, k]) + (out[1, i, k] - out[1, i, k]))
+                    + ((out[2, i, k] - out[2, i, k]) + (out[3, i, k] - out[3, i, k]))) \
+                + (((out[7, i, k] - out[7, i, k]) + (out[5, i, k] - out[5, i, k]))
+                   + ((out[8, i, k] - out[8, i, k]) + (out[9, i, k] - out[9, i, k]))
+                   + (out[10, i, k] - out[10, i, k]))
+            top = _max(top, abs(out[5, i, k] - out[11, i, k]))
+        finite[i] = acc == 0.0
+        excess[i] = top
 
 
 def _covariance(c: np.ndarray, s: np.ndarray, var_lon: np.ndarray,
@@ -632,10 +659,12 @@ def road_lateral_demand(traj: Trajectories, kappa: np.ndarray, spacing: np.ndarr
     return traj.speed * traj.speed * kappa.reshape(-1)[idx]
 
 
-def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:
+def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig, *,
+            cov_scale: np.ndarray | None = None) -> Trajectories:
     """Trajectories of every goal of `goals` (a GoalSet: `.agent` index into agents, `.paths` the TargetPaths, read
     in place), each starting from the agent's current steering (initial_tan_steer), with the road's own lateral
-    demand in `road_lat`. Without the paths' curvature it is measured on them (path_curvature)."""
+    demand in `road_lat`, the covariances times `cov_scale` (T+1,) if given, and `finite` / `excess` set. Without
+    the paths' curvature it is measured on them (path_curvature)."""
     idx = np.asarray(goals.agent, dtype=np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= len(agents)):
         raise TrajectoryError(f'rollout: goal agent index out of range [0, {len(agents)})')
@@ -662,7 +691,7 @@ def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: T
                              None if yaw_rate is None else np.asarray(yaw_rate)[idx])
     return _rollout_prepared(np.asarray(agents.x)[idx], np.asarray(agents.y)[idx], np.asarray(agents.yaw)[idx],
                              speed, np.asarray(agents.accel)[idx], wheelbase, paths, spacing, mean, var, cfg, tan0,
-                             _grid(cfg))
+                             _grid(cfg), cov_scale)
 
 
 def warm_kernels() -> None:

@@ -339,10 +339,11 @@ def _experts_kernel(x, expert, ptr, cols, arch, w1, b1, wm, bm, wo, bo, dec, dec
     """Each row through its expert's MLP (its ReLU layers and the MDN head) into `out`; then, if `decode`, the
     outputs (normalised residuals over CV; `dec[e, 10]` (cv) 0 where they are the distances) to mean and variance.
 
-    The layers accumulate one input at a time over all units (vectorises without reassociation); inputs that are
-    exactly 0 (absent features, units cut by the ReLU) are skipped. A row equal to the one before it (same expert,
-    same features: an agent's goals that share their lane and neighbours, ~20 % of a frame's rows) copies its
-    results. Decoding: per component sd = y_std exp(clip(s, LOG_SD_RANGE)); with M > 1 components of weights
+    The layers accumulate one input at a time over all units (vectorises without reassociation); features that are
+    exactly 0 (absent neighbours) are skipped, hidden units cut by the ReLU are not (adding their exact 0 is ~20 %
+    faster than the unpredictable branch around it, and gives the same bits). A row equal to the one before it
+    (same expert, same features: an agent's goals that share their lane and neighbours, ~20 % of a frame's rows)
+    copies its results. Decoding: per component sd = y_std exp(clip(s, LOG_SD_RANGE)); with M > 1 components of weights
     pi = softmax(logits) the mixture's mean sum pi_m mu_m and variance sum pi_m (sd_m^2 + (mu_m - mean)^2)
     (law of total variance); the mean inside the physical envelope (MAX_ACCEL, MAX_DECEL) and, since a vehicle does
     not reverse on a highway, non-decreasing.
@@ -381,9 +382,8 @@ def _experts_kernel(x, expert, ptr, cols, arch, w1, b1, wm, bm, wo, bo, dec, dec
                 act[j, u] = 0.0
             for q in range(n_in):
                 v = act[j - 1, q]
-                if v != 0.0:
-                    for u in range(n):
-                        act[j, u] += v * wm[e, j - 1, q, u]
+                for u in range(n):
+                    act[j, u] += v * wm[e, j - 1, q, u]
             for u in range(n):
                 act[j, u] = maximum(act[j, u] + bm[e, j - 1, u], 0.0)
         j = depth - 1
@@ -394,9 +394,8 @@ def _experts_kernel(x, expert, ptr, cols, arch, w1, b1, wm, bm, wo, bo, dec, dec
                 out[i, u] = 0.0
             for q in range(n):
                 v = act[j, q]
-                if v != 0.0:
-                    for u in range(10):
-                        out[i, u] += v * wo[e, q, u]
+                for u in range(10):
+                    out[i, u] += v * wo[e, q, u]
             for u in range(10):
                 out[i, u] += bo[e, u]
         else:
@@ -404,9 +403,8 @@ def _experts_kernel(x, expert, ptr, cols, arch, w1, b1, wm, bm, wo, bo, dec, dec
                 out[i, u] = 0.0
             for q in range(n):
                 v = act[j, q]
-                if v != 0.0:
-                    for u in range(nh):
-                        out[i, u] += v * wo[e, q, u]
+                for u in range(nh):
+                    out[i, u] += v * wo[e, q, u]
             for u in range(nh):
                 out[i, u] += bo[e, u]
         if not decode:
