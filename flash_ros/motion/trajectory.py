@@ -386,8 +386,9 @@ def _rint_index(x, last):
     return min(max(int(np.rint(x)), 0), last)  # rint: the CPU's round-half-even, branch-free
 
 
-#: Pairs integrated together (step-major inside a block): enough independent chains for the CPU to overlap,
-#: few enough that the block's output rows stay in the L1/L2 cache between steps (32: ~5% faster than 16 or 64).
+#: Pairs integrated together (step-major inside a block): enough independent chains for the CPU to overlap and
+#: vectorise, few enough that the block's buffers stay in the L1/L2 cache (the kernel at 32 pairs: 7 % faster
+#: than at 16 or 64, 13 % than at 128, on a 500-agent frame).
 _BLOCK = 32
 
 
@@ -449,20 +450,24 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
         out[0, i, 0], out[1, i, 0], out[2, i, 0], out[5, i, 0] = qr[i], qi[i], hcr[i], hci[i]
         b0 = np.inf if paper else _min(max_accel * wb * (1.0 / _max(v[i, 0] * v[i, 0], 1e-6)), max_tan)
         tan_d[i] = _clip(tan0[i], -b0, b0)  # the start state steers as the agent does now
-    # per block of pairs and step, three short loops over the block's pairs: each iteration is independent
-    # and short, so the CPU overlaps many pairs (one long loop body per pair-step ran at its dependency
-    # chain's latency); the block's rows stay in the L1 cache
+    # per block of pairs, step-major: at each step short loops over the block's pairs, on block-local buffers laid
+    # out [step, pair] (contiguous over the pairs, so every loop but the path gather vectorises; the scalar
+    # version with the outputs' [pair, step] strides ran about twice as long); the buffers stay in the L1/L2 cache
     lo_b, hi_b = np.empty(_BLOCK), np.empty(_BLOCK)
     frac_b, j_b = np.empty(_BLOCK), np.empty(_BLOCK, np.int64)
     pr_b, pi_b, sr_b, si_b = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
-    # per block, the step terms that depend on the speed only, one pair at a time along its steps (independent
-    # iterations: the divisions overlap): lookahead in points, pursuit gain k_steer L / l_d, steering bound and
-    # steering step
-    blk = np.empty((4, _BLOCK, n))
-    ldp_b, kol_b, bnd_b, st_b = blk[0], blk[1], blk[2], blk[3]
+    s_qr, s_qi, s_cr, s_ci, s_f, s_td = (np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK),
+                                         np.empty(_BLOCK), np.empty(_BLOCK))
+    s_ih, s_nu = np.empty(_BLOCK), np.empty(_BLOCK)
+    # the step terms that depend on the speed only (lookahead in points, pursuit gain k_steer L / l_d, steering
+    # bound and step), the step lengths, and the rear-axle states the block produces (x, y, conj heading, tan)
+    blk = np.empty((5, n, _BLOCK))
+    ldp_b, kol_b, bnd_b, st_b, ds_b = blk[0], blk[1], blk[2], blk[3], blk[4]
+    res = np.empty((5, n, _BLOCK))
+    rx_b, ry_b, rc_b, rs_b, rt_b = res[0], res[1], res[2], res[3], res[4]
     for b0 in range(0, m, _BLOCK):
         nb = min(_BLOCK, m - b0)
-        for e in range(nb):
+        for e in range(nb):  # one pair along its steps (independent iterations: the divisions overlap)
             i = b0 + e
             wb = wheelbase[i]
             k_wb = k_steer * wb
@@ -475,19 +480,21 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
                     inv_v2 = 1.0 / _max(vk * vk, 1e-6)
                     bnd = _min(max_accel * wb * inv_v2, max_tan)
                     st = dj * wb * inv_v2
-                ldp_b[e, k] = ld_k * inv_h[i]
-                kol_b[e, k] = k_wb / ld_k
-                bnd_b[e, k] = bnd
-                st_b[e, k] = st
+                ldp_b[k, e] = ld_k * inv_h[i]
+                kol_b[k, e] = k_wb / ld_k
+                bnd_b[k, e] = bnd
+                st_b[k, e] = st
+                ds_b[k, e] = ds[i, k]
+            s_qr[e], s_qi[e], s_cr[e], s_ci[e] = qr[i], qi[i], hcr[i], hci[i]
+            s_f[e], s_td[e], s_ih[e], s_nu[e] = f[i], tan_d[i], inv_h[i], nu_c[i]
         for k in range(n):
             for e in range(nb):
-                i = b0 + e
-                bnd, st, ld_pts = bnd_b[e, k], st_b[e, k], ldp_b[e, k]
-                td = tan_d[i]
+                bnd, st = bnd_b[k, e], st_b[k, e]
+                td = s_td[e]
                 lo_b[e] = _max(td - st, -bnd)
                 hi_b[e] = _min(td + st, bnd)
                 # pure pursuit: goal point l_d ahead of the projection, in the body frame
-                g = f[i] + ld_pts
+                g = s_f[e] + ldp_b[k, e]
                 if not g >= 0.0:  # fmax(g, 0): a NaN pair indexes point 0 and stays NaN, never out of range
                     g = 0.0
                 j = int(_min(g, last_seg))  # trunc (g >= 0), the segment index
@@ -501,36 +508,43 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
                 pr_b[e], pi_b[e] = pr0, pi0
                 sr_b[e], si_b[e] = pr1 - pr0, pi1 - pi0
             for e in range(nb):
-                i = b0 + e
-                q_r, q_i, c_r, c_i = qr[i], qi[i], hcr[i], hci[i]
-                sr, si, frac = sr_b[e], si_b[e], frac_b[e]
-                tr = (frac * sr + pr_b[e]) - q_r  # g - i > 1: extrapolated past the path's end
-                ti = (frac * si + pi_b[e]) - q_i
+                c_r, c_i = s_cr[e], s_ci[e]
+                frac = frac_b[e]
+                tr = (frac * sr_b[e] + pr_b[e]) - s_qr[e]  # g - i > 1: extrapolated past the path's end
+                ti = (frac * si_b[e] + pi_b[e]) - s_qi[e]
                 wr = tr * c_r - ti * c_i
                 wi = tr * c_i + ti * c_r
-                cmd = kol_b[e, k] * wi / np.sqrt(wr * wr + wi * wi)  # tan(steer) = L k_steer sin(err) / l_d
+                cmd = kol_b[k, e] * wi / np.sqrt(wr * wr + wi * wi)  # tan(steer) = L k_steer sin(err) / l_d
                 td = _clip(cmd, lo_b[e], hi_b[e])
-                tan_d[i] = td
-                o_t[i, k] = td
-                if k == n - 1:
-                    continue
+                s_td[e] = td
+                rt_b[k, e] = td
+            if k == n - 1:
+                break
+            for e in range(nb):
                 # bicycle step along the mid-step heading; u is minus the half-step angle, so the series gives
                 # conj(rot): (1 - u2 (1/2 - u2/24)) + i u (1 - u2/6)
-                d = ds[i, k]
-                u = d * nu_c[i] * td
+                c_r, c_i = s_cr[e], s_ci[e]
+                d = ds_b[k, e]
+                u = d * s_nu[e] * s_td[e]
                 u2 = u * u
                 rr = 1.0 - (0.5 - u2 * (1.0 / 24.0)) * u2
                 ri = u * (1.0 - u2 * (1.0 / 6.0))
                 mr = c_r * rr - c_i * ri  # conj of the mid-step heading
                 mi = c_r * ri + c_i * rr
-                q_r = q_r + d * mr
-                q_i = q_i + d * (-mi)
+                q_r = s_qr[e] + d * mr
+                q_i = s_qi[e] + d * (-mi)
                 c_r, c_i = mr * rr - mi * ri, mr * ri + mi * rr
                 # progress: speed along the path direction at the goal point
-                ih = inv_h[i]
-                f[i] = f[i] + ((d * ih) * ih) * (mr * sr - mi * si)
-                qr[i], qi[i], hcr[i], hci[i] = q_r, q_i, c_r, c_i
-                o_x[i, k + 1], o_y[i, k + 1], o_c[i, k + 1], o_s[i, k + 1] = q_r, q_i, c_r, c_i
+                ih = s_ih[e]
+                s_f[e] = s_f[e] + ((d * ih) * ih) * (mr * sr_b[e] - mi * si_b[e])
+                s_qr[e], s_qi[e], s_cr[e], s_ci[e] = q_r, q_i, c_r, c_i
+                rx_b[k + 1, e], ry_b[k + 1, e], rc_b[k + 1, e], rs_b[k + 1, e] = q_r, q_i, c_r, c_i
+        for e in range(nb):  # the block's states into the outputs' [pair, step] rows
+            i = b0 + e
+            o_t[i, 0] = rt_b[0, e]
+            for k in range(1, n):
+                o_x[i, k], o_y[i, k], o_c[i, k], o_s[i, k], o_t[i, k] = (rx_b[k, e], ry_b[k, e], rc_b[k, e],
+                                                                         rs_b[k, e], rt_b[k, e])
     # centre, heading, speeds, lateral terms and covariance from the rear-axle states
     last = n_points - 1
     for i in range(m):
