@@ -3,8 +3,9 @@
 Goals of an agent depend only on its lane and where it is along it, and the map
 is static, so every lane's goal *templates* (type, stable id, the route its
 path follows) are worked out once per map and config by walking the lane graph;
-a frame then only needs, per agent, a table lookup, one Frenet projection and a
-gather of precomputed route samples. No Python loop runs over agents or goals.
+a frame then only needs, per agent, a table lookup, one Frenet projection and the
+row where each path starts in the precomputed route samples (the paths are read in
+place, frame.TargetPaths). No Python loop runs over agents or goals.
 
 Goal kinds (flash_ros.frame.GoalType):
 - FOLLOW_LANE: the current lane and its successors (the through successor at a
@@ -393,7 +394,7 @@ def warm_kernels() -> None:
 def _bent_rows(fine, fine_row, normals, start, offset, rows, n_points, h, bent):
     """bent[r]: a step of path rows[r] shifted by offset x its route's normals (point q: fine[fine_row + q] +
     normals[start + q] * offset) differs from h by more than 1e-3 h (a bend or kink on the way). The step's length
-    is sqrt(dx^2 + dy^2), within an ulp of hypot's and 3x faster here."""
+    is sqrt(dx^2 + dy^2), within an ulp of hypot's and cheaper."""
     for r in range(rows.size):
         i = rows[r]
         a, b, off = fine_row[i], start[i], offset[i]
@@ -609,8 +610,8 @@ def extract_goals(roadmap: RoadMap, agents: AgentState, cfg: GoalConfig, by_id: 
     offset = np.where(is_off, d0, 0.0)
     h, k, q, n_points = t.spacing, t.k, t.q, t.n_points
     route = t.t_route[tmpl]
-    # Each path is every q-th fine sample from the one nearest the projection: one row-copy gather, no
-    # arithmetic over the (m, P, 2) block (fresh large temporaries cost more than the copy itself).
+    # Each path is the run of P fine samples (every q-th along the arc, phase-major rows) from the one nearest
+    # the projection, read in place (TargetPaths): no per-frame copy of the (m, P, 2) block.
     fine_row, start = np.empty(route.size, np.int64), np.empty(route.size, np.int64)
     _window_rows(s0, route, float(h), int(q), int(k), int(n_points), PRE_MARGIN, fine_row, start)
     shift = offset.copy()
