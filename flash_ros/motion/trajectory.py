@@ -451,8 +451,8 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
         b0 = np.inf if paper else _min(max_accel * wb * (1.0 / _max(v[i, 0] * v[i, 0], 1e-6)), max_tan)
         tan_d[i] = _clip(tan0[i], -b0, b0)  # the start state steers as the agent does now
     # per block of pairs, step-major: at each step short loops over the block's pairs, on block-local buffers laid
-    # out [step, pair] (contiguous over the pairs, so every loop but the path gather vectorises; the scalar
-    # version with the outputs' [pair, step] strides ran about twice as long); the buffers stay in the L1/L2 cache
+    # out [step, pair] (contiguous over the pairs, so every loop but the path gather vectorises; on the outputs'
+    # [pair, step] strides the kernel ran 17-20 % longer); the buffers stay in the L1/L2 cache
     lo_b, hi_b = np.empty(_BLOCK), np.empty(_BLOCK)
     frac_b, j_b = np.empty(_BLOCK), np.empty(_BLOCK, np.int64)
     pr_b, pi_b, sr_b, si_b = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
