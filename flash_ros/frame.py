@@ -215,16 +215,10 @@ class TargetPaths:
         j = np.arange(self.n_points)
         out = np.empty((len(self), self.n_points, 2))
         run = self.row >= 0
-        r = self.row[run]
-        out[run] = self.points[r[:, None] + j]
-        moved = self.shift[run] != 0.0
-        if moved.any():
-            sub = out[run]
-            sub[moved] = sub[moved] + self.shift[run][moved, None, None] * self.normals[
-                self.normal_row[run][moved, None] + j]
-            out[run] = sub
-        if not run.all():
-            out[~run] = self.own[-1 - self.row[~run]]
+        out[run] = self.points[self.row[run][:, None] + j]
+        moved = np.flatnonzero(run & (self.shift != 0.0))
+        out[moved] += self.shift[moved, None, None] * self.normals[self.normal_row[moved][:, None] + j]
+        out[~run] = self.own[-1 - self.row[~run]]
         return out
 
     def dense_kappa(self) -> np.ndarray | None:

@@ -39,7 +39,7 @@ from flash_ros.config import PredictorConfig
 from flash_ros.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, GoalType, Predictions, empty_objects
 from flash_ros.jit import njit
 from flash_ros.motion import history, inference, trajectory
-from flash_ros.motion.trajectory import Trajectories, rollout, straight_rollout, time_grid
+from flash_ros.motion.trajectory import Trajectories, finite_rows, rollout, straight_rollout, time_grid
 
 #: Goal id of the single baseline goal (CV/DA, and the Flash fallback off the map).
 CV_GOAL_ID = np.uint32(0xFFFFFFFF)
@@ -89,29 +89,6 @@ class _Agents:
 
     def take(self, index) -> _Agents:
         return _Agents(self.ids[index], self.last_seen[index], self.ht[index], self.hx[index], self.hy[index])
-
-
-def _finite_rows(traj: Trajectories) -> np.ndarray:
-    """(m,) bool: every published and stored value of the pair's trajectory is finite (compiled, one pass)."""
-    ok = np.empty(len(traj), np.bool_)
-    _finite_kernel(traj.x, traj.y, traj.yaw, traj.speed, traj.tan_slip, traj.lat_acc, traj.cov_xx, traj.cov_xy,
-                   traj.cov_yy, ok)
-    return ok
-
-
-@njit
-def _finite_kernel(x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy, ok):
-    """ok[p]: every value of row p of the nine (m, T+1) arrays is finite (the fields that reach the output table
-    or the stored state). v - v is 0 for a finite v and NaN otherwise, and a NaN propagates through the sum:
-    branch-free, independent subtractions per step."""
-    for p in range(x.shape[0]):
-        acc = 0.0
-        for k in range(x.shape[1]):
-            acc += (((x[p, k] - x[p, k]) + (y[p, k] - y[p, k])) + ((yaw[p, k] - yaw[p, k])
-                    + (speed[p, k] - speed[p, k]))) + (((tan_slip[p, k] - tan_slip[p, k])
-                    + (lat_acc[p, k] - lat_acc[p, k])) + ((cxx[p, k] - cxx[p, k]) + (cxy[p, k] - cxy[p, k]))
-                    + (cyy[p, k] - cyy[p, k]))
-        ok[p] = acc == 0.0
 
 
 @njit
@@ -258,8 +235,7 @@ def _keep_pairs(o_keys, o_prob, o_stamp, o_x, o_y, o_yaw, o_slip, ids, keys, pro
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the state, finite-row and output-table kernels on one agent."""
-    _finite_rows(Trajectories.empty(np.zeros(3)))
+    """Compile (or load from the cache) the state and output-table kernels on one agent."""
     h, u4, no = np.zeros((1, history.HISTORY_LEN)), np.zeros(1, np.uint32), np.zeros(1, np.bool_)
     _join_histories(u4, h, h, h, u4, np.zeros(1), np.zeros(1), 0.0, h.copy(), h.copy(), h.copy(), np.zeros(1, np.int64),
                     no.copy())
@@ -550,14 +526,14 @@ class Predictor:
         return straight_rollout(agents, mean, var, self.cfg.trajectory)
 
     def _trajectories(self, agents: AgentState):
-        """(goal agent index, goal id, goal type, Trajectories, finite rows (_finite_rows), goal time, profile time)
+        """(goal agent index, goal id, goal type, Trajectories, finite rows (finite_rows), goal time, profile time)
         of all pairs."""
         n = len(agents)
         if self.cfg.method != 'flash' or n == 0:
             self.last_fallback = 0
             traj = self._baseline(agents) if n else Trajectories.empty(self._t)
             return (np.arange(n), np.full(n, CV_GOAL_ID, np.uint32), np.full(n, GoalType.FOLLOW_LANE, np.uint8),
-                    traj, _finite_rows(traj), 0.0, 0.0)
+                    traj, finite_rows(traj), 0.0, 0.0)
         from flash_ros.map import goals
         from flash_ros.profiles import features
         tg = time.perf_counter()
@@ -571,7 +547,7 @@ class Predictor:
         g_agent = np.asarray(gs.agent, np.int64)
         g_id = np.asarray(gs.goal_id, np.uint32)
         g_type = np.asarray(gs.goal_type, np.uint8)
-        finite = traj.finite  # the rollout's check, after the covariance scale
+        finite = finite_rows(traj)  # the rollout's own check, after the covariance scale
         if not finite.all():  # guard: a non-finite trajectory is dropped here, so it reaches neither output nor state
             self.last_dropped += int((~finite).sum())
             traj, g_agent, g_id, g_type = traj.take(finite), g_agent[finite], g_id[finite], g_type[finite]
@@ -583,7 +559,7 @@ class Predictor:
             idx = np.flatnonzero(off)
             cv = self._baseline(agents.take(idx))
             traj = Trajectories.concatenate([traj, cv])
-            finite = np.concatenate([finite, _finite_rows(cv)])
+            finite = np.concatenate([finite, finite_rows(cv)])
             g_agent = np.concatenate([g_agent, idx])
             g_id = np.concatenate([g_id, np.full(idx.size, CV_GOAL_ID, np.uint32)])
             g_type = np.concatenate([g_type, np.full(idx.size, GoalType.FOLLOW_LANE, np.uint8)])
@@ -618,7 +594,7 @@ class Predictor:
         """The output guard: a pair with any non-finite number (trajectory or posterior) is dropped and counted
         (`last_dropped`); an agent left with no pair gets the CV fallback with probability 1 (`last_guarded`; its
         CV mode marks it as off the map in the typed output), or, if even that is not finite, no prediction.
-        `finite`: _finite_rows(traj), known from `_trajectories`."""
+        `finite`: finite_rows(traj), known from `_trajectories`."""
         ok = finite & np.isfinite(prob)
         self.last_guarded = 0
         if ok.all():
@@ -632,7 +608,7 @@ class Predictor:
         idx = np.flatnonzero(left)
         if idx.size:
             cv = self._baseline(agents.take(idx))
-            fine = _finite_rows(cv)
+            fine = finite_rows(cv)
             idx, cv = idx[fine], cv.take(fine)
             self.last_guarded = int(idx.size)
             traj = Trajectories.concatenate([traj, cv])

@@ -19,9 +19,9 @@ from flash_ros.ros import bag as bagio
 
 ROOT = Path(__file__).resolve().parents[1]
 KERNELS = (trajectory._pursuit_kernel, features._neighbour_kernel, features._box_kernel, history._fit_kernel,
-           history._mean_speed_kernel, predictor._fill_table, predictor._finite_kernel, predictor._join_histories,
+           history._mean_speed_kernel, predictor._fill_table, trajectory._finite_kernel, predictor._join_histories,
            predictor._merge_agents, roadmap._lane_at_kernel, goals._bent_rows, gates._row_reasons,
-           trajectory._path_spacing, inference._update_kernel, inference._segments_kernel, inference._carry_kernel,
+           trajectory._spacing_kernel, inference._update_kernel, inference._segments_kernel, inference._carry_kernel,
            inference._score_kernel, inference._loglik_kernel, predictor._keep_pairs,
            roadmap._frenet_kernel, gates._jump_kernel, goals._expand_templates, goals._window_rows,
            experts._experts_kernel, features._rows_kernel, features._trend_kernel)

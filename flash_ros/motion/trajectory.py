@@ -221,13 +221,12 @@ def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     The spacing is the mean length of the first segments (paths are uniformly
     resampled, see goals.GoalSet); only the first ones are measured to keep this
-    O(m) rather than O(m P) per frame (compiled: `_path_spacing`).
+    O(m) rather than O(m P) per frame (compiled: `_spacing_kernel`).
     """
     path = np.ascontiguousarray(path, dtype=np.float64)
     if path.ndim != 3 or path.shape[2] != 2 or path.shape[1] < 2:
         raise TrajectoryError(f'rollout: path must be (m, P>=2, 2), got {path.shape}')
-    spacing = np.empty(path.shape[0])
-    status = _path_spacing(path, spacing)
+    status, spacing = _spacing_status(TargetPaths.of_arrays(path))
     if status == 1:  # a NaN end or start: trailing padding, extended (else an error)
         valid = np.isfinite(path).all(axis=2)
         n_valid = valid.sum(axis=1)
@@ -238,32 +237,10 @@ def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         extra = np.arange(path.shape[1]) - (n_valid[:, None] - 1)  # steps past the last valid point
         ext = last[:, None, :] + extra[..., None] * (last - prev)[:, None, :]
         path = np.where(valid[..., None], path, ext)
-        status = _path_spacing(path, spacing)
+        status, spacing = _spacing_status(TargetPaths.of_arrays(path))
     if status == 2:
         raise TrajectoryError('rollout: path has repeated points (zero-length segment)')
     return path, spacing
-
-
-@njit
-def _path_spacing(path, spacing):
-    """spacing[i]: mean length of the first (up to 10) segments of path i, summed in numpy's pairwise order
-    (np.mean's). Returns 1 if a path's first two or last point is not finite (nothing computed), 2 if a
-    measured segment has length <= 1e-9 (a repeated point), else 0."""
-    m, p = path.shape[0], path.shape[1]
-    for i in range(m):
-        for j in (0, 1, p - 1):
-            if not (np.isfinite(path[i, j, 0]) and np.isfinite(path[i, j, 1])):
-                return 1
-    n = min(p, 11) - 1
-    seg = np.empty(n)
-    status = 0
-    for i in range(m):
-        for j in range(n):
-            seg[j] = np.hypot(path[i, j + 1, 0] - path[i, j, 0], path[i, j + 1, 1] - path[i, j, 1])
-            if seg[j] <= 1e-9:
-                status = 2
-        spacing[i] = pairwise_sum(seg) / n
-    return status
 
 
 @njit(inline='always')
@@ -282,9 +259,10 @@ def _point(pts, nrm, own, row, nrow, shift, i, j):
 
 
 @njit
-def _table_spacing(pts, nrm, own, row, nrow, shift, n_points, spacing):
-    """_path_spacing of the paths of a TargetPaths: 1 if a first two or last point is not finite, 2 if a measured
-    segment is shorter than 1e-9, else 0; spacing[i] as _path_spacing's."""
+def _spacing_kernel(pts, nrm, own, row, nrow, shift, n_points, spacing):
+    """spacing[i]: mean length of the first (up to 10) segments of path i of a TargetPaths, summed in numpy's
+    pairwise order (np.mean's). Returns 1 if a path's first two or last point is not finite (nothing computed), 2
+    if a measured segment has length <= 1e-9 (a repeated point), else 0."""
     m = row.size
     for i in range(m):
         for j in (0, 1, n_points - 1):
@@ -306,11 +284,17 @@ def _table_spacing(pts, nrm, own, row, nrow, shift, n_points, spacing):
     return status
 
 
+def _spacing_status(paths: TargetPaths) -> tuple[int, np.ndarray]:
+    """(`_spacing_kernel`'s status, the point spacing (m,)) of paths."""
+    spacing = np.empty(len(paths))
+    status = _spacing_kernel(paths.points, paths.normals, paths.own, paths.row, paths.normal_row, paths.shift,
+                             paths.n_points, spacing)
+    return status, spacing
+
+
 def _paths_spacing(paths: TargetPaths) -> np.ndarray:
     """Point spacing (m,) of paths read in place (all finite, no repeated points, else TrajectoryError)."""
-    spacing = np.empty(len(paths))
-    status = _table_spacing(paths.points, paths.normals, paths.own, paths.row, paths.normal_row, paths.shift,
-                            paths.n_points, spacing)
+    status, spacing = _spacing_status(paths)
     if status == 1:
         raise TrajectoryError('rollout: a target path has a non-finite point')
     if status == 2:
@@ -589,19 +573,46 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
                 s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
                 out[11, i, k] = sp * sp * kappa[krow[i] + _rint_index(s_along * inv_h[i], last)]
                 sp_prev = sp
-        # the row's checks: v - v is 0 for a finite v and NaN otherwise, and a NaN propagates through the sum;
-        # the largest |lateral acceleration beyond the road's own| (a NaN propagates)
+        # the row's checks (finite_rows') and the largest |lateral acceleration beyond the road's own| (a NaN
+        # propagates)
         acc = 0.0
         top = 0.0
         for k in range(n):
-            acc += (((out[0, i, k] - out[0, i, k]) + (out[1, i, k] - out[1, i, k]))
-                    + ((out[2, i, k] - out[2, i, k]) + (out[3, i, k] - out[3, i, k]))) \
-                + (((out[7, i, k] - out[7, i, k]) + (out[5, i, k] - out[5, i, k]))
-                   + ((out[8, i, k] - out[8, i, k]) + (out[9, i, k] - out[9, i, k]))
-                   + (out[10, i, k] - out[10, i, k]))
+            acc += _nan_unless_finite(out[0, i, k], out[1, i, k], out[2, i, k], out[3, i, k], out[7, i, k],
+                                      out[5, i, k], out[8, i, k], out[9, i, k], out[10, i, k])
             top = _max(top, abs(out[5, i, k] - out[11, i, k]))
         finite[i] = acc == 0.0
         excess[i] = top
+
+
+@njit(inline='always')
+def _nan_unless_finite(x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy):
+    """0.0 if the nine values are finite, else NaN: v - v is 0 for a finite v and NaN otherwise, and a NaN
+    propagates through the sum (branch-free, independent subtractions)."""
+    return ((((x - x) + (y - y)) + ((yaw - yaw) + (speed - speed)))
+            + (((tan_slip - tan_slip) + (lat_acc - lat_acc)) + ((cxx - cxx) + (cxy - cxy)) + (cyy - cyy)))
+
+
+@njit
+def _finite_kernel(x, y, yaw, speed, tan_slip, lat_acc, cxx, cxy, cyy, ok):
+    """ok[p]: every value of row p of the nine (m, T+1) arrays is finite."""
+    for p in range(x.shape[0]):
+        acc = 0.0
+        for k in range(x.shape[1]):
+            acc += _nan_unless_finite(x[p, k], y[p, k], yaw[p, k], speed[p, k], tan_slip[p, k], lat_acc[p, k],
+                                      cxx[p, k], cxy[p, k], cyy[p, k])
+        ok[p] = acc == 0.0
+
+
+def finite_rows(traj: Trajectories) -> np.ndarray:
+    """(m,) bool: every published or stored value of each row (x, y, yaw, speed, tan_slip, lat_acc and the
+    covariances) is finite: the rollout's own check where it made the rows, else one compiled pass."""
+    if traj.finite is not None:
+        return traj.finite
+    ok = np.empty(len(traj), np.bool_)
+    _finite_kernel(traj.x, traj.y, traj.yaw, traj.speed, traj.tan_slip, traj.lat_acc, traj.cov_xx, traj.cov_xy,
+                   traj.cov_yy, ok)
+    return ok
 
 
 def _covariance(c: np.ndarray, s: np.ndarray, var_lon: np.ndarray,
@@ -709,7 +720,7 @@ def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: T
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the rollout kernel on a two-pair problem."""
+    """Compile (or load from the cache) the rollout, spacing and finite-row kernels on a two-pair problem."""
     from flash_ros.config import TrajectoryConfig as _Cfg
     path = np.stack([np.stack([np.arange(30.0), np.zeros(30)], 1), np.stack([np.arange(30.0), np.ones(30)], 1)])
     for paper in (False, True):
@@ -719,6 +730,8 @@ def warm_kernels() -> None:
         rollout_pairs(np.zeros(2), np.zeros(2), np.zeros(2), np.full(2, 5.0), np.zeros(2), np.full(2, 4.5), path,
                       np.tile(np.arange(1.0, 6.0) * 5, (2, 1)), np.ones((2, 5)), cfg)
     _paths_spacing(TargetPaths.of_arrays(path))
+    z = np.zeros((1, 3))
+    _finite_kernel(z, z, z, z, z, z, z, z, z, np.empty(1, np.bool_))
 
 
 def straight_rollout(agents: AgentState, mean: np.ndarray, var: np.ndarray, cfg: TrajectoryConfig) -> Trajectories:
