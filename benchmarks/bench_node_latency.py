@@ -8,13 +8,21 @@ per path). Targets: typed median <= 25 ms, and within 3 ms of the table path's m
 Starts `lib/flash_ros/predictor` (found through the ament index, as `ros2 run` would; run
 `source install/setup.sh` first, or `make bench`) with the installed params file, then
 publishes real NGSIM frames (bags/i80_real_scene, the first --agents vehicles by id of every
-frame) at --rate Hz over DDS from this process, and records when each prediction message
-arrives (matched by header stamp). Latency = arrival - publish, both on this process's
-monotonic clock, so it includes decode, Predictor.step, encode, two DDS hops of the tables
-and the probe's executor. Passes are separated by a time gap > max_gap (the predictor resets).
+frame) at --rate Hz over DDS from this process (the tracker's part), while a second process
+of this script, the receiver (the planner's part), records when each prediction message
+arrives (matched by header stamp). Latency = arrival - publish on the machine-wide monotonic
+clock, so it includes decode, Predictor.step, encode, two DDS hops of the tables and the
+receiver's executor. Passes are separated by a time gap > max_gap (the predictor resets).
+
+Sender and receiver are two processes, as the tracker and the planner of a stack are. The node
+runs pinned to the last core, the sender and the receiver to the others (`--no-pin`: wherever
+the kernel puts them; then the receiver's DDS thread often wakes on the node's core in the
+middle of its publish: publish 4.3-4.5 ms wall for 0.75 ms CPU, measured). The receiver's
+malloc is glibc's default unless --probe-keep-heap: prediction messages of varying size
+(1.2-1.4 MB) then often land in freshly mapped pages, which is most of the output hop.
 
     python benchmarks/bench_node_latency.py [--agents 150] [--rate 10] [--passes 3] [--markers] [--breakdown]
-        [--param publish_modes:=most_likely]
+        [--param publish_modes:=most_likely] [--probe-keep-heap] [--no-pin]
 
 --breakdown runs the same node code (flash_ros.ros.node.main, from the install) through a wrapper in
 this file that times each stage of the frame (wall and main-thread CPU time) and records, on
@@ -33,7 +41,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -56,6 +63,8 @@ MARKERS = '/predictor/output/markers'
 PROCESSING = '/predictor/debug/processing_time_ms'
 OBJECTS = '/predictor/output/objects'
 #: Node parameters and the topic the probe times, per path.
+#: The cores this process may run on at its start (each node run re-pins from these).
+CORES = sorted(os.sched_getaffinity(0))
 PATHS = {'table': (('publish_objects:=false',), PREDICTIONS), 'typed': (('publish_table:=false',), OBJECTS)}
 
 
@@ -131,6 +140,50 @@ def _timed_node() -> int:
     return node_mod.main(['predictor'] + sys.argv[2:])
 
 
+# --------------------------------------------------------------------------- the receiver process
+
+def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
+    """Subscribe the node's outputs until SIGINT; JSON of arrival times (machine-wide monotonic) to `out`."""
+    if keep:
+        from flash_ros.ros.node import keep_heap
+        print(f'receiver: {keep_heap()}', file=sys.stderr)
+    import rclpy
+    from flash_msgs.msg import PredictedAgents
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+    from std_msgs.msg import Float64
+    from visualization_msgs.msg import MarkerArray
+
+    rclpy.init()  # rclpy's own SIGINT handler: it shuts the context down, and spin returns
+    node = rclpy.create_node(f'bench_node_latency_receiver_{topic_kind}')
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    received: list[tuple[list[int], float]] = []
+    processing: list[float] = []
+    n_markers = [0]
+
+    def on_pred(raw: bytes) -> None:
+        received.append((list(header_stamp(raw)), time.monotonic()))
+
+    def on_markers(raw: bytes) -> None:
+        n_markers[0] += 1
+
+    node.create_subscription(PointCloud2 if topic_kind == 'table' else PredictedAgents, PATHS[topic_kind][1],
+                             on_pred, qos, raw=True)
+    node.create_subscription(Float64, PROCESSING, lambda m: processing.append(m.data), qos)
+    if markers:
+        node.create_subscription(MarkerArray, MARKERS, on_markers, qos, raw=True)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    with open(out, 'w') as fh:
+        json.dump({'received': received, 'processing': processing, 'markers': n_markers[0]}, fh)
+    return 0
+
+
 def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
     """Median of each stage (wall / main-thread CPU) and of each hop between the probe and the node, in ms."""
     doc = json.loads(timers.read_text())
@@ -204,12 +257,11 @@ def main() -> int:
                          'order cancels the drift between runs (the second run in one process was about 5 ms '
                          'slower, whichever path it was)')
     ap.add_argument('--probe-keep-heap', action='store_true',
-                    help="the probe (the subscriber) keeps its heap as the node does (`node.keep_heap`), as "
+                    help="the receiver keeps its heap as the node does (`node.keep_heap`), as "
                          'docs/node.md "Memory" advises a consumer of the full prediction set')
+    ap.add_argument('--no-pin', action='store_true',
+                    help='do not pin the node to the last core and the sender and receiver to the others')
     args = ap.parse_args()
-    if args.probe_keep_heap:
-        from flash_ros.ros.node import keep_heap
-        print(f'probe: {keep_heap()}', file=sys.stderr)
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
@@ -237,61 +289,47 @@ def main() -> int:
     summary['targets (150 agents)']['first answered frame within 100 ms'] = all(
         r['first_frame_latency_ms'] is not None and r['first_frame_latency_ms'] <= 100.0 for r in results)
     print(json.dumps({'runs': results, 'summary': summary}, indent=2))
-    ok = all(r['lost'] == 0 and r['node_exit'] == 0 for r in results)
+    ok = all(r['lost'] == 0 and r['node_exit'] == 0 and r['receiver_exit'] == 0 for r in results)
     return 0 if ok else 1
 
 
 def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     """One node run on one output path; the result document of that path."""
     import rclpy
-    from flash_msgs.msg import PredictedAgents
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import PointCloud2
-    from std_msgs.msg import Float64
-    from visualization_msgs.msg import MarkerArray
 
     timers = log_dir / f'timers-{path}.json' if args.breakdown else None
     extra, topic = PATHS[path]
     extra = tuple(extra) + tuple(args.param)
-    proc, log, startup_s = _start_node(log_dir, args.site, args.qos_depth, args.method, timers, extra)
+    cores = CORES
+    pin = not args.no_pin and len(cores) > 1
+    if pin:  # the node (started from here) inherits the last core; sender and receiver take the others
+        os.sched_setaffinity(0, {cores[-1]})
+    try:
+        proc, log, startup_s = _start_node(log_dir, args.site, args.qos_depth, args.method, timers, extra)
+    finally:
+        if pin:
+            os.sched_setaffinity(0, set(cores[:-1]))
     rss_ready = installed_node.status_mb(proc.pid, default=float('nan'))
+    arrivals = log_dir / f'received-{path}-{proc.pid}.json'
+    receiver = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), '--receiver', path, str(arrivals),
+                                 str(int(args.markers)), str(int(args.probe_keep_heap))])
     load_before = os.getloadavg()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'bench_node_latency_{path}')
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     sent: dict[tuple[int, int], float] = {}
-    received: dict[tuple[int, int], float] = {}
-    processing: list[float] = []
-    n_markers = [0]
-    lock = threading.Lock()
-
-    def on_pred(raw: bytes) -> None:
-        t = time.monotonic()
-        with lock:
-            received[header_stamp(raw)] = t
-
-    def on_markers(raw: bytes) -> None:
-        n_markers[0] += 1
-
     pub = node.create_publisher(PointCloud2, INPUT, qos)
-    node.create_subscription(PointCloud2 if path == 'table' else PredictedAgents, topic, on_pred, qos, raw=True)
-    node.create_subscription(Float64, PROCESSING, lambda m: processing.append(m.data), qos)
-    if args.markers:
-        node.create_subscription(MarkerArray, MARKERS, on_markers, qos, raw=True)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    stamps = [header_stamp(m) for m in messages]
     try:
         end = time.monotonic() + 30
-        while pub.get_subscription_count() == 0 or node.count_publishers(topic) == 0:
+        while pub.get_subscription_count() == 0 or node.count_subscribers(topic) == 0:
             if time.monotonic() > end:
-                raise SystemExit('bench: node not connected')
+                raise SystemExit('bench: node or receiver not connected')
             time.sleep(0.02)
         time.sleep(1.0)
-        stamps = [header_stamp(m) for m in messages]
         t0 = time.monotonic() + 0.2
         for k, raw in enumerate(messages):
             due = t0 + k / args.rate
@@ -299,18 +337,20 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
                 time.sleep(delay)
             sent[stamps[k]] = time.monotonic()
             pub.publish(raw)
-        end = time.monotonic() + 60
-        while len(received) < len(messages) and time.monotonic() < end:
-            time.sleep(0.05)
+        time.sleep(1.0)  # the last answers
     finally:
         load_after = os.getloadavg()
         rss_end = installed_node.status_mb(proc.pid, default=float('nan')) if proc.poll() is None else float('nan')
+        receiver.send_signal(signal.SIGINT)
+        receiver_rc = receiver.wait(timeout=20)
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=10)
-        executor.shutdown(timeout_sec=2)
-        spinner.join(timeout=2)  # before rclpy is shut down (else the C++ side may abort at exit)
         node.destroy_node()
         rclpy.try_shutdown()
+    doc = json.loads(arrivals.read_text()) if receiver_rc == 0 else {'received': [], 'processing': [], 'markers': 0}
+    received = {tuple(s): t for s, t in doc['received']}
+    processing = doc['processing']
+    n_markers = [doc['markers']]
 
     counted = stamps[args.warmup:]
     lat = np.array([(received[s] - sent[s]) * 1e3 for s in counted if s in received])
@@ -330,7 +370,8 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         'first_frame_latency_ms': round((received[stamps[0]] - sent[stamps[0]]) * 1e3, 2) if stamps[0] in received
         else None,
         'rss_mb_ready_end': [round(rss_ready, 1), round(rss_end, 1)],
-        'node_exit': rc,
+        'node_exit': rc, 'receiver_exit': receiver_rc,
+        'pinned': f'node on core {cores[-1]}, sender and receiver on {sorted(set(cores[:-1]))}' if pin else 'no',
         'node_dds': _ready_field(log, 'dds').split(' heap=')[0],
         'node_heap': _ready_field(log, 'heap').split(' warm=')[0],
         'node_warm': _ready_field(log, 'warm'),
@@ -343,4 +384,6 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
 
 
 if __name__ == '__main__':
+    if sys.argv[1:2] == ['--receiver']:
+        sys.exit(_receiver(sys.argv[2], sys.argv[3], sys.argv[4] == '1', sys.argv[5] == '1'))
     sys.exit(_timed_node() if sys.argv[1:2] == ['--timed-node'] else main())

@@ -9,6 +9,7 @@ them to the same bytes, and compare every field with the prediction table.
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -372,3 +373,30 @@ def test_tracked_objects_decode_exact_and_padded():
     msg = deserialize_message(raw, TrackedObjects)
     assert [o.id for o in msg.objects] == [5, 6, 7] and msg.objects[0].x == 4.2e6 + 0.001
     assert np.array_equal(typed.decode_tracked_objects(serialize_message(msg)).objects, objs)
+
+
+def test_inbox_holds_the_callback_only_for_a_frame_an_idle_main_thread_takes():
+    import threading
+
+    from flash_ros.ros.node import HOLD_MIN_IDLE, Inbox
+
+    box = Inbox('latest')
+    assert box.put(b'a') is False  # the main thread is not waiting: queued, no hold
+    assert box.get(0.0) == b'a'
+    got: list[bytes | None] = []
+    main = threading.Thread(target=lambda: got.append(box.get(5.0)))
+    main.start()
+    time.sleep(HOLD_MIN_IDLE * 4)  # the main thread is idle in get
+    assert box.put(b'b') is True
+    main.join(5.0)
+    assert got == [b'b']
+    assert box.hold(0.01) is False  # not answered yet: the callback would still wait
+    box.served()
+    assert box.hold(0.0) is True
+    # a main thread that has only just come back for more is behind its input: no hold
+    assert box.get(0.0) is None
+    assert box.put(b'c') is False
+    # policy all never holds
+    every = Inbox('all')
+    assert every.get(HOLD_MIN_IDLE * 4) is None
+    assert every.put(b'd') is False

@@ -68,6 +68,12 @@ COUNTERS_TOPIC = '~/debug/counters'
 #: input_queue: all keeps at most this many frames waiting; beyond it the oldest is dropped and
 #: counted (the node is then permanently slower than its input).
 BACKLOG_LIMIT = 1000
+#: input_queue latest: the executor thread waits at most this long [s] in the input callback for the main thread
+#: to answer a frame it was idle for (`Inbox.hold`); a longer frame lets timers and services run again.
+HOLD_LIMIT = 0.1
+#: ... and only if the main thread had been idle this long [s]: one that has just answered a frame is behind its
+#: input, and the executor thread must go on taking frames so that the newest is answered next.
+HOLD_MIN_IDLE = 0.005
 INPUT_TYPES = ('table', 'flash', 'autoware')
 INPUT_QUEUES = ('latest', 'all')
 #: Warn when the node clock and the input stamps disagree by more than this [s].
@@ -274,7 +280,13 @@ class Counters:
 class Inbox:
     """The frames waiting for the main thread, under the input_queue policy (thread safe).
 
-    `dropped` and `arrived` only grow (the diagnostics take differences)."""
+    `dropped` and `arrived` only grow (the diagnostics take differences). Policy latest: a frame
+    the main thread was idle for (HOLD_MIN_IDLE or longer) is answered while the executor thread
+    waits in its callback (`hold`, until `served`); otherwise the executor's own Python after the
+    callback (about 0.7 ms a frame, measured) holds the GIL when the main thread wants to start,
+    and that time is in every frame's latency. Frames that come while the main thread is busy or
+    has only just finished are queued without waiting, so a node behind its input still takes
+    every frame and answers the newest. Policy all never holds (the executor keeps draining DDS)."""
 
     def __init__(self, policy: str) -> None:
         self.latest = policy == 'latest'
@@ -282,21 +294,43 @@ class Inbox:
         self.cond = threading.Condition()
         self.dropped = 0
         self.arrived = 0
+        self._idle_since: float | None = None  # when the main thread began to wait in `get`
+        self._served = threading.Event()
+        self._served.set()
 
-    def put(self, raw: bytes) -> None:
+    def put(self, raw: bytes) -> bool:
+        """Queue a frame; True if the main thread was idle for it (then `hold` may wait for its answer)."""
         with self.cond:
             self.arrived += 1
             if self.items and (self.latest or len(self.items) >= BACKLOG_LIMIT):
                 self.items.popleft()
                 self.dropped += 1
             self.items.append(raw)
+            since = self._idle_since
+            hold = self.latest and since is not None and time.monotonic() - since >= HOLD_MIN_IDLE
+            if hold:
+                self._served.clear()
             self.cond.notify()
+            return hold
 
     def get(self, timeout: float) -> bytes | None:
         with self.cond:
             if not self.items:
+                if self._idle_since is None:  # idle from the first empty get after a frame
+                    self._idle_since = time.monotonic()
                 self.cond.wait(timeout)
-            return self.items.popleft() if self.items else None
+            if not self.items:
+                return None
+            self._idle_since = None
+            return self.items.popleft()
+
+    def served(self) -> None:
+        """The main thread is done with the frame it took (called after each): a held callback returns."""
+        self._served.set()
+
+    def hold(self, timeout: float = HOLD_LIMIT) -> bool:
+        """Wait (executor thread) until the main thread has answered what it was idle for; False on timeout."""
+        return self._served.wait(timeout)
 
     def empty(self) -> bool:
         return not self.items
@@ -548,9 +582,10 @@ class PredictorNode:
         self.diag_timer = node.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
         self._publish_counters()
 
-    # executor thread: keep it short, the main thread does the work
+    # executor thread: queue, and wait while the main thread answers a frame it was idle for (see Inbox)
     def _on_objects(self, raw: bytes) -> None:
-        self.inbox.put(raw)
+        if self.inbox.put(raw):
+            self.inbox.hold()
 
     def publish_diagnostics(self) -> None:
         """Grade the window since the last call and publish it on /diagnostics (executor thread, 1 Hz)."""
@@ -568,7 +603,10 @@ class PredictorNode:
         while not stop.is_set():
             raw = self.inbox.get(timeout=0.1)
             if raw is not None:
-                self.process(raw)
+                try:
+                    self.process(raw)
+                finally:
+                    self.inbox.served()
 
     def _decode(self, raw: bytes, stats: dict):
         if self.input_type == 'table':
