@@ -12,7 +12,9 @@ frame) at --rate Hz over DDS from this process (the tracker's part), while a sec
 of this script, the receiver (the planner's part), records when each prediction message
 arrives (matched by header stamp). Latency = arrival - publish on the machine-wide monotonic
 clock, so it includes decode, Predictor.step, encode, two DDS hops of the tables and the
-receiver's executor. Passes are separated by a time gap > max_gap (the predictor resets).
+receiver's executor. Passes are separated by a time gap > max_gap (the predictor resets). The node
+runs with its shipped input_queue (latest, as live): frames it drops behind a slow one are reported
+(`dropped_by_node`); a frame neither answered nor dropped is lost, and fails the run.
 
 Sender and receiver are two processes, as the tracker and the planner of a stack are. The node
 runs pinned to the last core, the sender and the receiver to the others (`--no-pin`: wherever
@@ -37,6 +39,7 @@ import argparse
 import json
 import os
 import platform
+import select
 import signal
 import subprocess
 import sys
@@ -168,14 +171,17 @@ def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
     def on_markers(raw: bytes) -> None:
         n_markers[0] += 1
 
-    node.create_subscription(PointCloud2 if topic_kind == 'table' else PredictedAgents, PATHS[topic_kind][1],
-                             on_pred, qos, raw=True)
+    sub = node.create_subscription(PointCloud2 if topic_kind == 'table' else PredictedAgents, PATHS[topic_kind][1],
+                                   on_pred, qos, raw=True)
     node.create_subscription(Float64, PROCESSING, lambda m: processing.append(m.data), qos)
     if markers:
         node.create_subscription(MarkerArray, MARKERS, on_markers, qos, raw=True)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
+        while sub.get_publisher_count() == 0:  # matched with the node's publisher: then the sender may start
+            executor.spin_once(timeout_sec=0.05)
+        print('ready', flush=True)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -220,6 +226,14 @@ def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
     return out
 
 
+def _exit_counters(log: Path) -> dict:
+    """The node's counters as it logged them when it stopped ({} if it did not)."""
+    for line in log.read_text(errors='replace').splitlines():
+        if 'stopping on signal; counters ' in line:
+            return json.loads(line.split('counters ', 1)[1])
+    return {}
+
+
 def _ready_field(log: Path, name: str) -> str:
     """What the node's ready line says after `name=` (to the line's end), or 'not logged'."""
     return next((line.split(f'{name}=', 1)[1].strip() for line in log.read_text(errors='replace').splitlines()
@@ -229,7 +243,7 @@ def _ready_field(log: Path, name: str) -> str:
 def _start_node(log_dir: Path, site: str, qos_depth: int, method: str,
                 timers: Path | None = None, extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen, Path, float]:
     """The node process, its log, and the seconds from its start to its 'ready:' line."""
-    params = [f'site:={site}', f'qos_depth:={qos_depth}', f'method:={method}', 'input_queue:=all', *extra]
+    params = [f'site:={site}', f'qos_depth:={qos_depth}', f'method:={method}', *extra]
     if timers is None:
         return installed_node.start(log_dir, params)
     # the same node code, through the timers of _timed_node
@@ -290,6 +304,8 @@ def main() -> int:
         r['first_frame_latency_ms'] is not None and r['first_frame_latency_ms'] <= 100.0 for r in results)
     print(json.dumps({'runs': results, 'summary': summary}, indent=2))
     ok = all(r['lost'] == 0 and r['node_exit'] == 0 and r['receiver_exit'] == 0 for r in results)
+    if not ok:
+        print('bench: a frame was lost (neither answered nor dropped by the node), or a process failed', file=sys.stderr)
     return 0 if ok else 1
 
 
@@ -300,7 +316,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import PointCloud2
 
-    timers = log_dir / f'timers-{path}.json' if args.breakdown else None
+    timers = log_dir / f'timers-{path}-{len(list(log_dir.glob("timers-*")))}.json' if args.breakdown else None
     extra, topic = PATHS[path]
     extra = tuple(extra) + tuple(args.param)
     cores = CORES
@@ -315,7 +331,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     rss_ready = installed_node.status_mb(proc.pid, default=float('nan'))
     arrivals = log_dir / f'received-{path}-{proc.pid}.json'
     receiver = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), '--receiver', path, str(arrivals),
-                                 str(int(args.markers)), str(int(args.probe_keep_heap))])
+                                 str(int(args.markers)), str(int(args.probe_keep_heap))], stdout=subprocess.PIPE)
     load_before = os.getloadavg()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'bench_node_latency_{path}')
@@ -324,10 +340,12 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     pub = node.create_publisher(PointCloud2, INPUT, qos)
     stamps = [header_stamp(m) for m in messages]
     try:
+        if not select.select([receiver.stdout], [], [], 30)[0] or receiver.stdout.readline().strip() != b'ready':
+            raise SystemExit('bench: the receiver did not match the node\'s publisher')
         end = time.monotonic() + 30
-        while pub.get_subscription_count() == 0 or node.count_subscribers(topic) == 0:
+        while pub.get_subscription_count() == 0:
             if time.monotonic() > end:
-                raise SystemExit('bench: node or receiver not connected')
+                raise SystemExit('bench: node not connected')
             time.sleep(0.02)
         time.sleep(1.0)
         t0 = time.monotonic() + 0.2
@@ -354,12 +372,16 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
 
     counted = stamps[args.warmup:]
     lat = np.array([(received[s] - sent[s]) * 1e3 for s in counted if s in received])
+    counters = _exit_counters(log)
+    dropped = int(counters.get('dropped_queue', 0))
     proc_ms = np.array(processing[args.warmup:])
     result = {
         'path': path, 'topic': topic,
         'data': f'real NGSIM, {args.bag.name}, first {args.agents} vehicles by id per frame ({n_agents[0]} sent)',
         'method': args.method, 'rate_hz': args.rate, 'frames_sent': len(messages), 'frames_counted': len(counted),
-        'answered': len(received), 'lost': len(counted) - lat.size, 'markers_subscribed': args.markers,
+        'answered': len(received), 'dropped_by_node': dropped,
+        # the latest policy drops a frame that waited behind a slow one (counted): that is the policy, not a loss
+        'lost': len(messages) - len(received) - dropped, 'markers_subscribed': args.markers,
         'markers_received': n_markers[0],
         'latency_ms': {'median': float(np.median(lat)), 'p90': float(np.percentile(lat, 90)),
                        'p99': float(np.percentile(lat, 99)), 'max': float(lat.max())},
