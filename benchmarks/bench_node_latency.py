@@ -305,7 +305,8 @@ def main() -> int:
     print(json.dumps({'runs': results, 'summary': summary}, indent=2))
     ok = all(r['lost'] == 0 and r['node_exit'] == 0 and r['receiver_exit'] == 0 for r in results)
     if not ok:
-        print('bench: a frame was lost (neither answered nor dropped by the node), or a process failed', file=sys.stderr)
+        print('bench: a frame was lost (neither answered nor dropped by the node), or a process failed',
+              file=sys.stderr)
     return 0 if ok else 1
 
 
@@ -396,7 +397,8 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         'pinned': f'node on core {cores[-1]}, sender and receiver on {sorted(set(cores[:-1]))}' if pin else 'no',
         'node_dds': _ready_field(log, 'dds').split(' heap=')[0],
         'node_heap': _ready_field(log, 'heap').split(' warm=')[0],
-        'node_warm': _ready_field(log, 'warm'),
+        'node_warm': _ready_field(log, 'warm').split(' gc=')[0],
+        'node_gc': _ready_field(log, 'gc'),
         'probe_keep_heap': bool(args.probe_keep_heap),
     }
     if timers is not None:

@@ -83,6 +83,8 @@ def test_installed_node_reports_its_profile(tmp_path: Path, monkeypatch):
         node.wait_ready()
         ready = next(line for line in node.log().splitlines() if 'ready:' in line)
         assert f'dds=shm segment {SHM_SEGMENT_SIZE >> 20} MiB' in ready
+        frozen = int(ready.split(' gc=')[1].split()[0])  # the start-up objects are out of the collector's passes
+        assert frozen > 10_000, ready
         assert node.signal() == 0
     finally:
         node.close()

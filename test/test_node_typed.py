@@ -400,3 +400,14 @@ def test_inbox_holds_the_callback_only_for_a_frame_an_idle_main_thread_takes():
     every = Inbox('all')
     assert every.get(HOLD_MIN_IDLE * 4) is None
     assert every.put(b'd') is False
+
+
+@pytest.mark.ros
+def test_typed_writer_is_compiled_at_warm_up_not_in_a_frame(predicted):
+    typed.warm_kernels()
+    compiled = len(typed._place.signatures)
+    assert compiled >= 1
+    pred, state, objs = predicted[:3]
+    k = typed.steps_of(pred.table)
+    typed.encode_predicted_agents(pred, state, objs, header_stamp=(1, 0), steps=k, output_dt=0.1)
+    assert len(typed._place.signatures) == compiled

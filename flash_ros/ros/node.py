@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import gc
 import json
 import os
 import signal
@@ -172,6 +173,18 @@ def keep_heap(environ=os.environ) -> str:
     ok = mallopt(M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD) == 1 and mallopt(M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD) == 1
     return (f'heap kept (mmap {HEAP_MMAP_THRESHOLD >> 20} MiB, trim {HEAP_TRIM_THRESHOLD >> 20} MiB)' if ok
             else 'malloc defaults (mallopt refused)')
+
+
+def freeze_start_up() -> str:
+    """Collect once, then leave every object alive after start-up out of the cyclic collector's passes.
+
+    Start-up leaves about 200 k objects (numba's kernels, rosbags' types, the model); a full collection
+    walks them all, about 105 ms on the 2-core VM, and it comes in the middle of some frame every few
+    minutes. Frozen (`gc.freeze`), they are never walked again; what frames allocate is collected as
+    before. Returns what was done, for the log."""
+    gc.collect()
+    gc.freeze()
+    return f'{gc.get_freeze_count()} start-up objects frozen'
 
 
 class StartupError(RuntimeError):
@@ -848,6 +861,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         predictor = load_predictor(cfg)
         app = PredictorNode(node, predictor, cfg, params)
         io_seconds = app.warm_io()
+        frozen = freeze_start_up()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         spinner = threading.Thread(target=executor.spin, name='executor', daemon=True)
@@ -856,7 +870,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f'ready: method={cfg.method} site={cfg.site} map={cfg.map_path or "bundled"} '
             f'model={cfg.model_dir or "bundled"} qos_depth={params["qos_depth"]} '
             f'use_sim_time={node.get_parameter("use_sim_time").value} dds={dds} heap={heap} '
-            f'warm={predictor.warm_seconds + io_seconds:.2f}s')
+            f'warm={predictor.warm_seconds + io_seconds:.2f}s gc={frozen}')
         app.run(stop)
         return 0
     except _Stop:

@@ -3,9 +3,10 @@
 Why not rclpy message objects: a frame of 150 agents has about 900 modes of 50 points each,
 and building that many rclpy message objects costs tens of milliseconds. The CDR layout of
 every record (agent block, mode with k points, tracked object) is derived from the package's
-own .msg files (flash_ros.ros.cdr, flash_ros.ros.interfaces), so the bytes of all modes are one
-numpy record array filled by vectorised field assignments and joined once. Checked against
-rclpy's deserializer (test_node_typed.py).
+own .msg files (flash_ros.ros.cdr, flash_ros.ros.interfaces): the agent blocks and the modes'
+headers are numpy record arrays filled by vectorised field assignments, and one compiled pass
+(`_place`) writes them and every point, straight from the table's rows, into the message's
+buffer. Checked against rclpy's deserializer (test_node_typed.py).
 
 Message design (interfaces/flash_msgs/msg, docs/node.md): per agent its state and one mode
 per goal, most probable first; each mode has goal type, goal id, destination lane, posterior,
@@ -15,12 +16,12 @@ covariance and t. A planner reads `modes[0]`, a safety layer every mode.
 
 from __future__ import annotations
 
-import math
 from functools import lru_cache
 
 import numpy as np
 
 from flash_ros.frame import OBJECT_DTYPE, PREDICTION_DTYPE, AgentState, Frame, Predictions
+from flash_ros.jit import njit
 from flash_ros.ros import cdr
 from flash_ros.ros.codec import CodecError, stamp_to_ns
 
@@ -78,6 +79,50 @@ def mode_dtype(k: int) -> np.dtype:
     if k < 1:
         raise ValueError(f'a mode needs at least one point, got {k}')
     return _block(PREDICTED_MODE, {'points': k})
+
+
+@lru_cache(maxsize=256)
+def _mode_head(k: int) -> tuple[np.dtype, int]:
+    """PredictedMode's fields before its points (up to and with the point count), and where the points start."""
+    dt = mode_dtype(k)
+    names = [n for n in dt.names if n != 'points']
+    at = dt.fields['points'][1]
+    pt, (_, _, block) = point_dtype(), _point_blocks()
+    # what `_place` writes of a point: x .. cov_yy from its start (8-byte words, then 4 bytes), t after them
+    fits = (pt.fields['x'][1] == 0 and block % 8 == 4 and pt.fields['t'][1] == block and pt.itemsize == block + 4
+            and pt.itemsize % 8 == 0 and at % 8 == 0 and dt.itemsize == at + k * pt.itemsize)
+    if not fits:
+        raise cdr.LayoutError(f'{PREDICTED_MODE} / {TRAJECTORY_POINT}: not a header followed by {k} points of '
+                              'x .. cov_yy and t without gaps')
+    head = np.dtype({'names': names, 'formats': [dt.fields[n][0] for n in names],
+                     'offsets': [dt.fields[n][1] for n in names], 'itemsize': at})
+    return head, at
+
+
+@njit
+def _place(words, agents, agent_at, heads, mode_at, src_words, src_tail, src_t, order, k, tail_at, t_at, psize):
+    """Write the message body as 8-byte words (`words[w]` = bytes 8w .. 8w + 7 from the CDR origin, so every
+    8-aligned field is one aligned word; the 4-byte fields go through `words.view(uint32)`-like halves):
+    agent blocks and mode headers (uint64 rows) at their word offsets, then the points of mode j from pair
+    order[j] of the table: each point's x .. cov_yy as `src_words` (8-byte words) and `src_tail` (the last
+    4 bytes), and t from the first pair's row (every pair has the same times)."""
+    half = words.view(np.uint32)
+    for a in range(agents.shape[0]):
+        for b in range(agents.shape[1]):
+            words[agent_at[a] + b] = agents[a, b]
+    nw = src_words.shape[1]
+    for j in range(order.size):
+        d0 = mode_at[j]
+        for b in range(heads.shape[1]):
+            words[d0 + b] = heads[j, b]
+        d0 += heads.shape[1]
+        r0 = order[j] * k
+        for i in range(k):
+            d = d0 + i * psize
+            for b in range(nw):
+                words[d + b] = src_words[r0 + i, b]
+            half[2 * d + tail_at] = src_tail[r0 + i]
+            half[2 * d + t_at] = src_t[i]
 
 
 @lru_cache(maxsize=256)
@@ -179,32 +224,56 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
     table = np.ascontiguousarray(table, dtype=PREDICTION_DTYPE)
     order = mode_order(table, k)
     first = table.reshape(m, k)[:, 0][order]
-    modes = np.zeros(m, mode_dtype(k))
-    modes['goal_type'] = first['goal_type']
-    modes['goal_id'] = first['goal']
-    modes['destination_lane'] = destination_lane(first['goal'])
-    modes['probability'] = first['probability']
-    modes['time_step']['sec'], modes['time_step']['nanosec'] = _duration(output_dt)
-    modes['#points'] = k
-    points = modes['points']
-    src_block, dst_block, _ = _point_blocks()
-    points.view(dst_block)['b'] = table.view(src_block)['b'].reshape(m, k)[order]
-    points['t'] = table['t'][:k][None, :]
+    head_dtype, points_at = _mode_head(k)
+    heads = np.zeros(m, head_dtype)
+    heads['goal_type'] = first['goal_type']
+    heads['goal_id'] = first['goal']
+    heads['destination_lane'] = destination_lane(first['goal'])
+    heads['probability'] = first['probability']
+    heads['time_step']['sec'], heads['time_step']['nanosec'] = _duration(output_dt)
+    heads['#points'] = k
     agent_of = np.searchsorted(ids, first['id'])
     counts = np.bincount(agent_of, minlength=n)
     agents['#modes'] = counts
     if fallback_off_map:
         off_map = (first['goal'] == CV_GOAL) & (counts[agent_of] == 1)
         st['off_map'][agent_of[off_map]] = 1
-    # each agent's block goes in front of its modes (contiguous, agents in id order): one insert of the agent
-    # words into the mode words, no per-agent slices (the word is the largest that divides both block sizes)
-    size, asize = modes.dtype.itemsize, agents.dtype.itemsize
-    word = math.gcd(size, asize, 8)
-    unit = np.dtype(f'u{word}')
-    per_agent = asize // word
-    before = (np.cumsum(counts) - counts) * (size // word)  # word offset in the modes where agent a's block goes
-    body = np.insert(modes.view(unit).reshape(-1), np.repeat(before, per_agent), agents.view(unit).reshape(-1))
-    return b''.join(blocks) + body.tobytes()
+    # each agent's block goes in front of its modes (contiguous, agents in id order); the body is written as
+    # 8-byte words of a buffer whose CDR origin (after the 4-byte encapsulation) is 8-aligned in memory
+    prefix = b''.join(blocks)
+    size, asize = mode_dtype(k).itemsize, agents.dtype.itemsize
+    body_at = len(prefix) - 4  # the body's offset from the CDR origin (a multiple of 8)
+    raw = np.empty(4 + len(prefix) + n * asize + m * size, np.uint8)  # 4 bytes ahead: the origin at raw[8]
+    buf = raw[4:]
+    buf[:len(prefix)] = np.frombuffer(prefix, np.uint8)
+    words = raw[8:].view(np.uint64)
+    before = np.cumsum(counts) - counts  # modes ahead of agent a
+    agent_at = (body_at + np.arange(n) * asize + before * size) // 8
+    mode_at = (body_at + (agent_of + 1) * asize + np.arange(m) * size) // 8
+    block = _point_blocks()[2]
+    _place(words, agents.view(np.uint64).reshape(n, asize // 8), agent_at, heads.view(np.uint64).reshape(m, -1),
+           mode_at, *_point_sources(table), order.astype(np.int64), k, (block - 4) // 4, block // 4,
+           point_dtype().itemsize // 8)
+    return buf.tobytes()
+
+
+def _point_sources(table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Views of a contiguous PREDICTION_DTYPE table's rows for `_place` (unaligned, no copy): x .. cov_yy as
+    8-byte words, its last 4 bytes, and t."""
+    row, x_at, t_at = PREDICTION_DTYPE.itemsize, PREDICTION_DTYPE.fields['x'][1], PREDICTION_DTYPE.fields['t'][1]
+    block, n = _point_blocks()[2], table.size
+    flat = table.view(np.uint8).reshape(-1)
+    return (np.ndarray((n, block // 8), np.uint64, flat, x_at, (row, 8)),
+            np.ndarray((n,), np.uint32, flat, x_at + block - 4, (row,)),
+            np.ndarray((n,), np.uint32, flat, t_at, (row,)))
+
+
+def warm_kernels() -> None:
+    """Compile or load `_place` with the argument types of a real frame (`make build` calls it with the predictor's
+    `warm`, so that neither the first start nor the first frame compiles it; the node's `warm_io` runs it too)."""
+    words, rows, at = np.zeros(8, np.uint64), np.zeros((1, 1), np.uint64), np.zeros(1, np.int64)
+    _place(words, rows, at, rows, at, *_point_sources(np.zeros(2, PREDICTION_DTYPE)), np.zeros(0, np.int64), 1,
+           0, 1, 1)
 
 
 # --------------------------------------------------------------------------- tracked objects
