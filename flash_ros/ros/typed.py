@@ -243,7 +243,8 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
     prefix = b''.join(blocks)
     size, asize = mode_dtype(k).itemsize, agents.dtype.itemsize
     body_at = len(prefix) - 4  # the body's offset from the CDR origin (a multiple of 8)
-    raw = np.empty(4 + len(prefix) + n * asize + m * size, np.uint8)  # 4 bytes ahead: the origin at raw[8]
+    total = 4 + len(prefix) + n * asize + m * size  # 4 bytes ahead of the message: its CDR origin at raw[8]
+    raw = np.empty((total + 7) // 8, np.uint64).view(np.uint8)[:total]  # 8-aligned: so is raw[8]
     buf = raw[4:]
     buf[:len(prefix)] = np.frombuffer(prefix, np.uint8)
     words = raw[8:].view(np.uint64)
