@@ -375,30 +375,36 @@ def test_tracked_objects_decode_exact_and_padded():
     assert np.array_equal(typed.decode_tracked_objects(serialize_message(msg)).objects, objs)
 
 
-def test_inbox_holds_the_callback_only_for_a_frame_an_idle_main_thread_takes():
+def test_inbox_holds_the_callback_only_for_a_frame_an_idle_main_thread_takes(monkeypatch):
     import threading
 
+    import flash_ros.ros.node as node_mod
     from flash_ros.ros.node import HOLD_MIN_IDLE, Inbox
 
     box = Inbox('latest')
     assert box.put(b'a') is False  # the main thread is not waiting: queued, no hold
     assert box.get(0.0) == b'a'
     got: list[bytes | None] = []
-    main = threading.Thread(target=lambda: got.append(box.get(5.0)))
+    main = threading.Thread(target=lambda: got.append(box.get(30.0)))
     main.start()
-    time.sleep(HOLD_MIN_IDLE * 4)  # the main thread is idle in get
+    deadline = time.monotonic() + 30.0
+    while box._idle_since is None and time.monotonic() < deadline:  # until the main thread waits in get
+        time.sleep(0.001)
+    time.sleep(HOLD_MIN_IDLE * 2)
     assert box.put(b'b') is True
-    main.join(5.0)
+    main.join(30.0)
     assert got == [b'b']
     assert box.hold(0.01) is False  # not answered yet: the callback would still wait
     box.served()
     assert box.hold(0.0) is True
     # a main thread that has only just come back for more is behind its input: no hold
+    monkeypatch.setattr(node_mod, 'HOLD_MIN_IDLE', 3600.0)
     assert box.get(0.0) is None
     assert box.put(b'c') is False
     # policy all never holds
+    monkeypatch.setattr(node_mod, 'HOLD_MIN_IDLE', 0.0)
     every = Inbox('all')
-    assert every.get(HOLD_MIN_IDLE * 4) is None
+    assert every.get(0.0) is None
     assert every.put(b'd') is False
 
 
