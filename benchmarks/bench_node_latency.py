@@ -19,7 +19,7 @@ runs with its shipped input_queue (latest, as live): frames it drops behind a sl
 Sender and receiver are two processes, as the tracker and the planner of a stack are. The node
 runs pinned to the last core, the sender and the receiver to the others (`--no-pin`: wherever
 the kernel puts them; then the receiver's DDS thread often wakes on the node's core in the
-middle of its publish: publish 4.3-4.5 ms wall for 0.75 ms CPU, measured). The receiver's
+middle of its publish: publish 4.2-5.1 ms wall for 0.9-1.1 ms CPU, measured). The receiver's
 malloc is glibc's default unless --probe-keep-heap: prediction messages of varying size
 (1.2-1.4 MB) then often land in freshly mapped pages, which is most of the output hop.
 
@@ -320,15 +320,14 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     timers = log_dir / f'timers-{path}-{len(list(log_dir.glob("timers-*")))}.json' if args.breakdown else None
     extra, topic = PATHS[path]
     extra = tuple(extra) + tuple(args.param)
-    cores = CORES
-    pin = not args.no_pin and len(cores) > 1
+    pin = not args.no_pin and len(CORES) > 1
     if pin:  # the node (started from here) inherits the last core; sender and receiver take the others
-        os.sched_setaffinity(0, {cores[-1]})
+        os.sched_setaffinity(0, {CORES[-1]})
     try:
         proc, log, startup_s = _start_node(log_dir, args.site, args.qos_depth, args.method, timers, extra)
     finally:
         if pin:
-            os.sched_setaffinity(0, set(cores[:-1]))
+            os.sched_setaffinity(0, set(CORES[:-1]))
     rss_ready = installed_node.status_mb(proc.pid, default=float('nan'))
     arrivals = log_dir / f'received-{path}-{proc.pid}.json'
     receiver = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), '--receiver', path, str(arrivals),
@@ -369,7 +368,6 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     doc = json.loads(arrivals.read_text()) if receiver_rc == 0 else {'received': [], 'processing': [], 'markers': 0}
     received = {tuple(s): t for s, t in doc['received']}
     processing = doc['processing']
-    n_markers = [doc['markers']]
 
     counted = stamps[args.warmup:]
     lat = np.array([(received[s] - sent[s]) * 1e3 for s in counted if s in received])
@@ -383,7 +381,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         'answered': len(received), 'dropped_by_node': dropped,
         # the latest policy drops a frame that waited behind a slow one (counted): that is the policy, not a loss
         'lost': len(messages) - len(received) - dropped, 'markers_subscribed': args.markers,
-        'markers_received': n_markers[0],
+        'markers_received': doc['markers'],
         'latency_ms': {'median': float(np.median(lat)), 'p90': float(np.percentile(lat, 90)),
                        'p99': float(np.percentile(lat, 99)), 'max': float(lat.max())},
         'node_processing_ms': {'median': float(np.median(proc_ms)), 'p99': float(np.percentile(proc_ms, 99))},
@@ -394,7 +392,7 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         else None,
         'rss_mb_ready_end': [round(rss_ready, 1), round(rss_end, 1)],
         'node_exit': rc, 'receiver_exit': receiver_rc,
-        'pinned': f'node on core {cores[-1]}, sender and receiver on {sorted(set(cores[:-1]))}' if pin else 'no',
+        'pinned': f'node on core {CORES[-1]}, sender and receiver on {CORES[:-1]}' if pin else 'no',
         'node_dds': _ready_field(log, 'dds').split(' heap=')[0],
         'node_heap': _ready_field(log, 'heap').split(' warm=')[0],
         'node_warm': _ready_field(log, 'warm').split(' gc=')[0],

@@ -87,13 +87,8 @@ def _mode_head(k: int) -> tuple[np.dtype, int]:
     dt = mode_dtype(k)
     names = [n for n in dt.names if n != 'points']
     at = dt.fields['points'][1]
-    pt, (_, _, block) = point_dtype(), _point_blocks()
-    # what `_place` writes of a point: x .. cov_yy from its start (8-byte words, then 4 bytes), t after them
-    fits = (pt.fields['x'][1] == 0 and block % 8 == 4 and pt.fields['t'][1] == block and pt.itemsize == block + 4
-            and pt.itemsize % 8 == 0 and at % 8 == 0 and dt.itemsize == at + k * pt.itemsize)
-    if not fits:
-        raise cdr.LayoutError(f'{PREDICTED_MODE} / {TRAJECTORY_POINT}: not a header followed by {k} points of '
-                              'x .. cov_yy and t without gaps')
+    if at % 8 or dt.itemsize != at + k * point_dtype().itemsize:  # `_place` writes the header as 8-byte words
+        raise cdr.LayoutError(f'{PREDICTED_MODE}: not a header of 8-byte words followed by {k} points')
     head = np.dtype({'names': names, 'formats': [dt.fields[n][0] for n in names],
                      'offsets': [dt.fields[n][1] for n in names], 'itemsize': at})
     return head, at
@@ -139,11 +134,12 @@ def _block(msgtype: str, lengths: dict) -> np.dtype:
 
 
 @lru_cache(maxsize=1)
-def _point_blocks() -> tuple[np.dtype, np.dtype, int]:
-    """PREDICTION_DTYPE's x .. (last field before t) and TrajectoryPoint's, when they are the same bytes.
+def _point_layout() -> tuple[int, int, int, int]:
+    """How `_place` copies a point, checked: PREDICTION_DTYPE's x .. cov_yy and TrajectoryPoint's are the same
+    bytes (one block per point instead of seven field copies), and a point is that block then t.
 
-    Both lay out x, y, yaw, speed, cov_xx, cov_xy, cov_yy the same way: one block copy per point
-    instead of seven field copies. Returns (source view, destination view, block length)."""
+    Returns (block length in bytes, the block's last 4 bytes and t as 4-byte indices into the point, the
+    point's size in 8-byte words)."""
     pt = point_dtype()
     names = [n for n in pt.names if n != 't']
     x_src, x_dst = PREDICTION_DTYPE.fields['x'][1], pt.fields['x'][1]
@@ -151,10 +147,11 @@ def _point_blocks() -> tuple[np.dtype, np.dtype, int]:
                and PREDICTION_DTYPE.fields[n][1] - x_src == pt.fields[n][1] - x_dst for n in names)
     if not same:
         raise cdr.LayoutError('PREDICTION_DTYPE and flash_msgs/TrajectoryPoint are out of step (x .. cov_yy)')
-    size = max(pt.fields[n][1] + pt.fields[n][0].itemsize for n in names) - x_dst
-    src = np.dtype({'names': ['b'], 'formats': [f'V{size}'], 'offsets': [x_src], 'itemsize': PREDICTION_DTYPE.itemsize})
-    dst = np.dtype({'names': ['b'], 'formats': [f'V{size}'], 'offsets': [x_dst], 'itemsize': pt.itemsize})
-    return src, dst, size
+    block = max(pt.fields[n][1] + pt.fields[n][0].itemsize for n in names) - x_dst
+    # 8-byte words of x .. cov_yy from the point's start, then its last 4 bytes, then t: the whole point
+    if not (x_dst == 0 and block % 8 == 4 and pt.fields['t'][1] == block and pt.itemsize == block + 4):
+        raise cdr.LayoutError(f'{TRAJECTORY_POINT}: not x .. cov_yy from its start, then t, without gaps')
+    return block, (block - 4) // 4, block // 4, pt.itemsize // 8
 
 
 def destination_lane(goal_id: np.ndarray) -> np.ndarray:
@@ -251,10 +248,9 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
     before = np.cumsum(counts) - counts  # modes ahead of agent a
     agent_at = (body_at + np.arange(n) * asize + before * size) // 8
     mode_at = (body_at + (agent_of + 1) * asize + np.arange(m) * size) // 8
-    block = _point_blocks()[2]
+    _, tail_at, t_at, point_words = _point_layout()
     _place(words, agents.view(np.uint64).reshape(n, asize // 8), agent_at, heads.view(np.uint64).reshape(m, -1),
-           mode_at, *_point_sources(table), order.astype(np.int64), k, (block - 4) // 4, block // 4,
-           point_dtype().itemsize // 8)
+           mode_at, *_point_sources(table), order.astype(np.int64, copy=False), k, tail_at, t_at, point_words)
     return buf.tobytes()
 
 
@@ -262,7 +258,7 @@ def _point_sources(table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """Views of a contiguous PREDICTION_DTYPE table's rows for `_place` (unaligned, no copy): x .. cov_yy as
     8-byte words, its last 4 bytes, and t."""
     row, x_at, t_at = PREDICTION_DTYPE.itemsize, PREDICTION_DTYPE.fields['x'][1], PREDICTION_DTYPE.fields['t'][1]
-    block, n = _point_blocks()[2], table.size
+    block, n = _point_layout()[0], table.size
     flat = table.view(np.uint8).reshape(-1)
     return (np.ndarray((n, block // 8), np.uint64, flat, x_at, (row, 8)),
             np.ndarray((n,), np.uint32, flat, x_at + block - 4, (row,)),
