@@ -172,3 +172,28 @@ def test_latest_drops_under_overload_and_answers_the_newest(session, frames):
     stamps = [header_stamp(r) for r in probe.objects[n_obj:]]
     assert stamps == sorted(stamps)  # answered in order, a subset of the burst
     _wait_levels(probe, since, lambda lv: lv['queue drops'] >= diagnostics.WARN, 5, 'queue drops')
+
+
+def test_input_thread_runs_the_subscriptions_qos_events(session, frames):
+    """The input subscription and its QoS events are waited on by the node's input thread, not the executor
+    (node.read_input): a best-effort publisher on the input still gets rclpy's incompatible-QoS warning, and the
+    node, its executor and its input thread go on (a reliable frame after it is answered)."""
+    from node_support import INPUT
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    node, probe = session
+    best_effort = probe.node.create_publisher(PointCloud2, INPUT, QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    try:
+        end = time.monotonic() + 20
+        while 'offering incompatible QoS' not in node.log() and time.monotonic() < end:
+            time.sleep(0.05)
+        warning = next((line for line in node.log().splitlines() if 'offering incompatible QoS' in line), '')
+        assert 'input/objects' in warning and 'RELIABILITY' in warning, node.log()[-2000:]
+    finally:
+        probe.node.destroy_publisher(best_effort)
+    n_obj = len(probe.objects)
+    probe.send(codec.encode_objects(frames[90]))
+    probe.wait_for(lambda: len(probe.objects) > n_obj, 10, 'the frame after the best-effort publisher')
+    assert node.alive()

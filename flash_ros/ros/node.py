@@ -16,8 +16,10 @@ Topics (relative to the node, default name `predictor`; docs/node.md):
 Design, and why:
 - Raw CDR in and out (flash_ros.ros.codec, flash_ros.ros.typed, flash_ros.ros.autoware): one
   definition of each wire format, vectorised, and no per-row Python to build ROS messages.
-- The subscription callback only queues the bytes (executor thread); the main thread decodes,
-  predicts and publishes. `input_queue: latest` keeps only the newest waiting frame (a live
+- The input subscription is waited on by its own thread (`read_input`: an rcl wait set with that
+  subscription and its QoS events alone, not the executor's Python per message), which only
+  queues the bytes; the main thread decodes, predicts and publishes; the executor serves
+  parameters and timers. `input_queue: latest` keeps only the newest waiting frame (a live
   stack wants the freshest answer; what is dropped is counted), `all` answers every frame in
   order (replay, evaluation). SIGINT / SIGTERM stop the node promptly at any moment.
 - A frame that fails (undecodable, another frame id than `map_frame`, older than
@@ -69,11 +71,11 @@ COUNTERS_TOPIC = '~/debug/counters'
 #: input_queue: all keeps at most this many frames waiting; beyond it the oldest is dropped and
 #: counted (the node is then permanently slower than its input).
 BACKLOG_LIMIT = 1000
-#: input_queue latest: the executor thread waits at most this long [s] in the input callback for the main thread
-#: to answer a frame it was idle for (`Inbox.hold`); a longer frame lets timers and services run again.
+#: input_queue latest: the input thread waits at most this long [s] after queueing a frame the main thread was idle
+#: for, until it is answered (`Inbox.hold`); then it takes the next message.
 HOLD_LIMIT = 0.1
 #: ... and only if the main thread had been idle this long [s]: one that has just answered a frame is behind its
-#: input, and the executor thread must go on taking frames so that the newest is answered next.
+#: input, and the input thread must go on taking frames so that the newest is answered next.
 HOLD_MIN_IDLE = 0.005
 INPUT_TYPES = ('table', 'flash', 'autoware')
 INPUT_QUEUES = ('latest', 'all')
@@ -81,6 +83,8 @@ INPUT_QUEUES = ('latest', 'all')
 AGE_WARNING = 5.0
 #: Minimum seconds between two log lines of the same kind of problem.
 LOG_THROTTLE = 2.0
+#: The input thread's longest wait [ns] before it looks at the stop flag again.
+INPUT_WAIT_NS = 100_000_000
 
 #: Node-only parameters: (default, description, integer range or None).
 NODE_PARAM_SPECS: dict[str, tuple[Any, str, tuple[int, int] | None]] = {
@@ -294,12 +298,12 @@ class Inbox:
     """The frames waiting for the main thread, under the input_queue policy (thread safe).
 
     `dropped` and `arrived` only grow (the diagnostics take differences). Policy latest: a frame
-    the main thread was idle for (HOLD_MIN_IDLE or longer) is answered while the executor thread
-    waits in its callback (`hold`, until `served`); otherwise the executor's own Python after the
-    callback (about 0.7 ms a frame, measured) holds the GIL when the main thread wants to start,
-    and that time is in every frame's latency. Frames that come while the main thread is busy or
-    has only just finished are queued without waiting, so a node behind its input still takes
-    every frame and answers the newest. Policy all never holds (the executor keeps draining DDS)."""
+    the main thread was idle for (HOLD_MIN_IDLE or longer) is answered while the input thread
+    waits (`hold`, until `served`), so that its own Python on the way back to its wait does not
+    hold the GIL when the main thread wants to start (with rclpy's executor taking the input,
+    about 0.7 ms a frame, measured). Frames that come while the main thread is busy or has only
+    just finished are queued without waiting, so a node behind its input still takes every frame
+    and answers the newest. Policy all never holds (the input thread keeps draining DDS)."""
 
     def __init__(self, policy: str) -> None:
         self.latest = policy == 'latest'
@@ -342,7 +346,7 @@ class Inbox:
         self._served.set()
 
     def hold(self, timeout: float = HOLD_LIMIT) -> bool:
-        """Wait (executor thread) until the main thread has answered what it was idle for; False on timeout."""
+        """Wait (input thread) until the main thread has answered what it was idle for; False on timeout."""
         return self._served.wait(timeout)
 
     def empty(self) -> bool:
@@ -529,7 +533,7 @@ def check_node_params(params: dict[str, Any]) -> None:
 
 
 class PredictorNode:
-    """rclpy plumbing around a Predictor: queue in the executor thread, process in `run`."""
+    """rclpy plumbing around a Predictor: queue in the input thread (`read_input`), process in `run`."""
 
     def __init__(self, node, predictor, cfg: PredictorConfig, params: dict[str, Any]) -> None:
         from flash_msgs.msg import PredictedAgents
@@ -560,6 +564,7 @@ class PredictorNode:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
         self.counters = Counters()
         self.inbox = Inbox(params['input_queue'])
+        self.input_error = ''  # why `read_input` stopped, if it did before the node was stopped
         self._last_stamp: float | None = None
         self._lock = threading.Lock()
         self.window = diagnostics.Window()
@@ -591,14 +596,51 @@ class PredictorNode:
             in_type = FlashTrackedObjects
         else:
             in_type = PointCloud2
-        self.sub = node.create_subscription(in_type, INPUT_TOPIC, self._on_objects, reliable, raw=True)
+        self.sub = node.create_subscription(in_type, INPUT_TOPIC, self._on_objects, reliable, raw=True,
+                                            callback_group=_input_group())
         self.diag_timer = node.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
         self._publish_counters()
 
-    # executor thread: queue, and wait while the main thread answers a frame it was idle for (see Inbox)
+    # input thread: queue, and wait while the main thread answers a frame it was idle for (see Inbox)
     def _on_objects(self, raw: bytes) -> None:
         if self.inbox.put(raw):
             self.inbox.hold()
+
+    def read_input(self, stop: threading.Event) -> None:
+        """The input thread: wait for the input subscription alone, take each message raw into `_on_objects`, and
+        run its QoS event callbacks (rclpy's incompatible-QoS warning), until `stop` is set.
+
+        An rcl wait set of that one subscription (rclpy's own `wait_for_message` waits the same way) instead of
+        the executor: rclpy's executor runs about 0.3 ms of Python per message before the callback (a 7 kB
+        message: 0.46 against 0.15 ms from publish to the callback, measured), more in a node with services
+        and timers, and every frame waited for it. Its callback group (`_input_group`) keeps the executor off
+        the subscription and its events: with its events in the executor's wait set, rmw_fastrtps woke the
+        executor instead of this thread (3.9 ms publish to callback, measured)."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        sub, events = self.sub, list(self.sub.event_handlers)
+        try:
+            waits = _rclpy.WaitSet(1, 0, 0, 0, 0, len(events), self.node.context.handle)
+            while not stop.is_set():
+                with sub.handle:
+                    waits.clear_entities()
+                    waits.add_subscription(sub.handle)
+                    for event in events:
+                        event.add_to_wait_set(waits)
+                    waits.wait(INPUT_WAIT_NS)
+                    taken = (sub.handle.take_message(sub.msg_type, True)
+                             if sub.handle.pointer in waits.get_ready_entities('subscription') else None)
+                    happened = [(e, e.take_data()) for e in events if e.is_ready(waits)]
+                if taken is not None:
+                    self._on_objects(taken[0])
+                for event, data in happened:
+                    if data:
+                        event.callback(data)
+        except Exception as exc:  # rcl failed under us: a node that takes no input must not look alive
+            if not stop.is_set():
+                self.input_error = f'{type(exc).__name__}: {exc}'
+                self.log.fatal(f'the input thread stopped: {self.input_error}; the node exits')
+                stop.set()
 
     def publish_diagnostics(self) -> None:
         """Grade the window since the last call and publish it on /diagnostics (executor thread, 1 Hz)."""
@@ -808,6 +850,24 @@ class PredictorNode:
 
 # --------------------------------------------------------------------------- main
 
+def _input_group():
+    """The callback group of the input subscription and its QoS event handlers: the executor runs none of them
+    (`read_input` waits for them all)."""
+    from rclpy.callback_groups import CallbackGroup
+
+    class InputGroup(CallbackGroup):
+        def can_execute(self, entity) -> bool:
+            return False
+
+        def beginning_execution(self, entity) -> bool:
+            return False
+
+        def ending_execution(self, entity) -> None:
+            pass
+
+    return InputGroup()
+
+
 def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog='predictor',
@@ -836,7 +896,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sys.unraisablehook = quiet_stop
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    node = executor = spinner = app = None
+    node = executor = spinner = reader = app = None
     dds = ''
     rclpy = None
     heap = keep_heap()
@@ -866,13 +926,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         executor.add_node(node)
         spinner = threading.Thread(target=executor.spin, name='executor', daemon=True)
         spinner.start()
+        reader = threading.Thread(target=app.read_input, args=(stop,), name='input', daemon=True)
+        reader.start()
         node.get_logger().info(
             f'ready: method={cfg.method} site={cfg.site} map={cfg.map_path or "bundled"} '
             f'model={cfg.model_dir or "bundled"} qos_depth={params["qos_depth"]} '
             f'use_sim_time={node.get_parameter("use_sim_time").value} dds={dds} heap={heap} '
             f'warm={predictor.warm_seconds + io_seconds:.2f}s gc={frozen}')
         app.run(stop)
-        return 0
+        return 1 if app.input_error else 0
     except _Stop:
         if app is not None:
             node.get_logger().info(f'stopping on signal; counters {app.counters.to_json()}')
@@ -887,6 +949,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second signal must not interrupt the clean-up
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        stop.set()
+        if reader is not None:  # out of its wait set before the subscription goes
+            reader.join(timeout=1.0)
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         if node is not None:
