@@ -223,3 +223,31 @@ def test_dds_padded_and_big_endian_cdr_decode():
     assert np.array_equal(decode_objects(bytes(big)).objects, decode_objects(data).objects)
     with pytest.raises(CodecError, match='not a valid sensor_msgs/msg/PointCloud2'):
         decode_objects(data[:-10])
+
+
+@pytest.mark.parametrize('n', [0, 1, 5, 250])
+@pytest.mark.parametrize('frame_id', ['map', '', 'odom_frame'])
+def test_own_layout_is_read_directly_and_as_the_generic_decoder_reads_it(n, frame_id):
+    """encode_table's own layout (the node's, the converter's and the bags' messages) is read without the generic
+    deserializer (`_own_layout`), to the same rows, stamp, frame id and counts; anything else is not, and still
+    decodes (or is rejected) on the generic path."""
+    obj = random_objects(n, seed=n)
+    if n >= 5:
+        obj['x'][2], obj['id'][4] = np.nan, obj['id'][0]  # a non-finite and a repeated row: dropped, counted
+    data = encode_objects(Frame(1118846985.2 + n, obj, frame_id))
+    generic_stats, fast_stats = {}, {}
+    generic = codec.decode_objects_msg(codec.deserialize(data, codec.POINTCLOUD2), stats=generic_stats)
+    for raw in (data, data + b'\0' * (-len(data) % 4)):  # as sent, and padded by DDS to a multiple of 4
+        assert codec._own_layout(raw, OBJECT_DTYPE) is not None
+        fast = decode_objects(raw, stats=fast_stats)
+        assert (fast.stamp, fast.frame_id, fast_stats) == (generic.stamp, generic.frame_id, generic_stats)
+        assert fast.objects.dtype == generic.objects.dtype and fast.objects.tobytes() == generic.objects.tobytes()
+    others = [data[:-1], data + b'\0' * 4, data[:-1] + b'\0', data + b'\1',
+              bytes(codec.TYPESTORE.serialize_cdr(codec.objects_msg(Frame(1.0, obj, frame_id)), codec.POINTCLOUD2,
+                                                  little_endian=False))]
+    msg = codec.objects_msg(Frame(1.0, obj, frame_id))
+    msg.fields = msg.fields[::-1]  # the same fields in another order: a valid table in another layout
+    others.append(codec.serialize(msg, codec.POINTCLOUD2))
+    for raw in others:
+        assert codec._own_layout(raw, OBJECT_DTYPE) is None
+    assert np.array_equal(decode_objects(others[-1]).objects, generic.objects)

@@ -305,6 +305,43 @@ def encode_objects(frame: Frame) -> bytes:
     return encode_table(np.asarray(frame.objects, dtype=OBJECT_DTYPE), frame.stamp, frame.frame_id)
 
 
+def _own_layout(data: bytes | memoryview, dt: np.dtype) -> tuple[np.ndarray, dict[str, Any]] | None:
+    """(rows copied out, header) of a PointCloud2 byte for byte in `encode_table`'s layout of `dt` (what the
+    node, the converter and the bags send); None for any other message, which the generic path then decodes or
+    rejects, naming the problem. Reads the frame id, rebuilds `_prefix`'s record with the message's stamp and
+    counts and compares it, the suffix and the length: rosbags' deserializer, the field list and the conversion
+    are skipped (about 0.05 of the 0.10 ms of a 150-object frame, and more in a node that idled before it)."""
+    raw = memoryview(data).cast('B')
+    total = len(raw)
+    if total < 20 or raw[:2] != cdr.ENCAPSULATION[:2]:  # little-endian CDR (the options may count DDS padding)
+        return None
+    (n_chars,) = struct.unpack_from('<I', raw, 12)  # header.frame_id's length, NUL included
+    if not 0 < n_chars <= total - 16:
+        return None
+    try:
+        frame_id = bytes(raw[16:15 + n_chars]).decode()
+    except UnicodeDecodeError:
+        return None
+    template, cut = _prefix(dt, frame_id)
+    if total < 4 + template.itemsize:
+        return None
+    got = np.frombuffer(raw, template.dtype, count=1, offset=4)
+    head = bytearray(template.tobytes())
+    rec = np.frombuffer(head, template.dtype, count=1)
+    for name in ('width', 'row_step', '#data'):
+        rec[name] = got[name]
+    rec['header']['stamp'] = got['header']['stamp']
+    n, size = int(got['width'][0]), int(got['#data'][0])
+    suffix = _suffix((cut + size) % 8)
+    end = 4 + cut + size + len(suffix)
+    if (raw[4:4 + cut] != memoryview(head)[:cut] or size != n * dt.itemsize or int(got['row_step'][0]) != size
+            or raw[end - len(suffix):end] != suffix or not 0 <= total - end <= 3 or any(raw[end:])):
+        return None  # (up to 3 zero bytes may follow: DDS pads a payload to a multiple of 4)
+    rows = np.frombuffer(raw, dt, count=n, offset=4 + cut).copy()
+    stamp = got['header']['stamp'][0]
+    return rows, {'stamp': ns_to_stamp(int(stamp['sec']), int(stamp['nanosec'])), 'frame_id': frame_id}
+
+
 def decode_objects_msg(msg, *, stats: dict | None = None, what: str = 'objects') -> Frame:
     """PointCloud2 message object -> Frame; see `decode_objects`."""
     view, head = _view(msg, what)
@@ -322,7 +359,11 @@ def decode_objects(data: bytes | memoryview, *, stats: dict | None = None, what:
     float, a negative id, or an id already seen in the message (the first is kept); if
     `stats` is a dict it receives received / nonfinite / bad_id / duplicates / rejected counts.
     """
-    return decode_objects_msg(deserialize(data, POINTCLOUD2, what), stats=stats, what=what)
+    own = _own_layout(data, OBJECT_DTYPE)
+    if own is None:
+        return decode_objects_msg(deserialize(data, POINTCLOUD2, what), stats=stats, what=what)
+    rows, head = own
+    return Frame(stamp=head['stamp'], objects=_clean(rows, rows, 'id', stats), frame_id=head['frame_id'])
 
 
 # --------------------------------------------------------------------------- predictions
