@@ -98,13 +98,16 @@ def _timed_node() -> int:
     stages: dict[str, list[tuple[float, float]]] = {name: [] for name in STAGES + ('process',)}
     events: list[tuple[str, list[int], float]] = []  # (what, stamp, time.monotonic())
 
+    in_frame = False  # inside `process`: the start-up's warm_io calls the same stages and is not recorded
+
     def timed(fn, name):
         def call(*args, **kwargs):
             w0, c0 = time.perf_counter(), time.thread_time()
             try:
                 return fn(*args, **kwargs)
             finally:
-                stages[name].append(((time.perf_counter() - w0) * 1e3, (time.thread_time() - c0) * 1e3))
+                if in_frame:
+                    stages[name].append(((time.perf_counter() - w0) * 1e3, (time.thread_time() - c0) * 1e3))
         return call
 
     init, on_objects, process = (node_mod.PredictorNode.__init__, node_mod.PredictorNode._on_objects,
@@ -129,8 +132,13 @@ def _timed_node() -> int:
         on_objects(self, raw)
 
     def new_process(self, raw):
+        nonlocal in_frame
         events.append(('taken', list(header_stamp(raw)), time.monotonic()))
-        return timed(process, 'process')(self, raw)
+        in_frame = True
+        try:
+            return timed(process, 'process')(self, raw)
+        finally:
+            in_frame = False
 
     node_mod.PredictorNode.__init__ = new_init
     node_mod.PredictorNode._on_objects = new_on_objects

@@ -807,8 +807,10 @@ class PredictorNode:
         frame = self.predictor.warm_frame(0)
         frame.frame_id = self.map_frame
         ids, extras = self.autoware.UuidIds(drop_after=self.cfg.drop_after), self.autoware.Extras()
-        if self.input_type == 'table':
-            frame = self.codec.decode_objects(self.codec.encode_objects(frame))
+        if self.input_type == 'table':  # our own layout (codec._own_layout), and the generic path of any other
+            raw = self.codec.encode_objects(frame)
+            self.codec.decode_objects_msg(self.codec.deserialize(raw, self.codec.POINTCLOUD2))
+            frame = self.codec.decode_objects(raw)
         elif self.input_type == 'flash':
             frame = self.typed.decode_tracked_objects(self.typed.encode_tracked_objects(frame))
         else:
