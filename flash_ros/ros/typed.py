@@ -172,9 +172,10 @@ def steps_of(table: np.ndarray) -> int:
 
 
 def mode_order(table: np.ndarray, k: int) -> np.ndarray:
-    """Indices of the (agent, goal) pairs of a (id, goal, t)-ordered table: by id, most probable first, then goal id."""
-    grid = table.reshape(-1, k)
-    return np.lexsort((grid['goal'][:, 0], -grid['probability'][:, 0].astype(np.float64), grid['id'][:, 0]))
+    """Indices of the (agent, goal) pairs of a (id, goal, t)-ordered table: by id, most probable first, then goal id
+    (the table's own order: lexsort is stable)."""
+    pair_rows = table.reshape(-1, k)[:, 0]
+    return np.lexsort((-pair_rows['probability'].astype(np.float64), pair_rows['id']))
 
 
 def _duration(seconds: float) -> tuple[int, int]:
@@ -203,11 +204,10 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
         pos = order[np.minimum(np.searchsorted(objs['id'], ids, sorter=order), objs.size - 1)]
         if not np.array_equal(objs['id'][pos], ids):
             raise ValueError('encode_predicted_agents: the state has ids that are not in the frame')
-        src = objs[pos]
         for name, attr in _STATE_FROM_STATE.items():
             st[name] = ids if name == 'id' else getattr(state, attr)
-        for name in _STATE_FROM_OBJECTS:
-            st[name] = src[name]
+        for name in _STATE_FROM_OBJECTS:  # field by field: numpy's gather of whole records is ~5x slower
+            st[name] = objs[name][pos]
     head = cdr.header_record(ts, PREDICTED_AGENTS, stamp=header_stamp, frame_id=pred.frame_id, seq='agents', n=n)
     blocks = [cdr.ENCAPSULATION, head.tobytes()]
     if n:
@@ -220,7 +220,8 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
         return b''.join(blocks)
     table = np.ascontiguousarray(table, dtype=PREDICTION_DTYPE)
     order = mode_order(table, k)
-    first = table.reshape(m, k)[:, 0][order]
+    pair_rows = table.reshape(m, k)[:, 0]
+    first = {name: pair_rows[name][order] for name in ('id', 'goal', 'goal_type', 'probability')}  # see above
     head_dtype, points_at = _mode_head(k)
     heads = np.zeros(m, head_dtype)
     heads['goal_type'] = first['goal_type']
