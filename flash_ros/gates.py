@@ -95,7 +95,8 @@ def admit(objects: np.ndarray, limits: GateConfig, extent: tuple[np.ndarray, np.
         order = order[nearest]
     for code, c in enumerate(np.bincount(reason, minlength=_ADMITTED + 1)[:_ADMITTED].tolist()):
         counts[REASONS[code]] = c
-    out = objs[order]  # a copy
+    # a copy; all rows in, in order (the usual frame): one memcpy, not numpy's record gather (~10x slower)
+    out = objs.copy() if order.size == n and ascending else objs[order]
     if wrap:  # only the rows outside [-pi, pi): a yaw in range keeps its exact value
         yaw = out['yaw']
         bad = (yaw < -np.pi) | (yaw >= np.pi)
