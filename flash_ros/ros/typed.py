@@ -16,6 +16,7 @@ covariance and t. A planner reads `modes[0]`, a safety layer every mode.
 
 from __future__ import annotations
 
+import sys
 from functools import lru_cache
 
 import numpy as np
@@ -94,18 +95,22 @@ def _mode_head(k: int) -> tuple[np.dtype, int]:
     return head, at
 
 
+#: x .. cov_yy of a point in 8-byte words before its last word (cov_yy, t): `_point_layout` checks it
+POINT_HEAD_WORDS = 4
+
+
 @njit
-def _place(words, agents, agent_at, heads, mode_at, src_words, src_tail, src_t, order, k, tail_at, t_at, psize):
+def _place(words, agents, agent_at, heads, mode_at, src_words, src_tail, src_t, order, k):
     """Write the message body as 8-byte words (`words[w]` = bytes 8w .. 8w + 7 from the CDR origin, so every
-    8-aligned field is one aligned word; the 4-byte fields go through `words.view(uint32)`-like halves):
-    agent blocks and mode headers (uint64 rows) at their word offsets, then the points of mode j from pair
-    order[j] of the table: each point's x .. cov_yy as `src_words` (8-byte words) and `src_tail` (the last
-    4 bytes), and t from the first pair's row (every pair has the same times)."""
-    half = words.view(np.uint32)
+    8-aligned field is one aligned word): agent blocks and mode headers (uint64 rows) at their word offsets,
+    then the points of mode j from pair order[j] of the table: each point's x .. cov_xy as `src_words`
+    (POINT_HEAD_WORDS words, a constant trip count: unrolled), then one word of its cov_yy (`src_tail`) and t
+    (from the first pair's row: every pair has the same times), little-endian."""
     for a in range(agents.shape[0]):
         for b in range(agents.shape[1]):
             words[agent_at[a] + b] = agents[a, b]
-    nw = src_words.shape[1]
+    psize = POINT_HEAD_WORDS + 1
+    high = np.uint64(32)
     for j in range(order.size):
         d0 = mode_at[j]
         for b in range(heads.shape[1]):
@@ -113,11 +118,10 @@ def _place(words, agents, agent_at, heads, mode_at, src_words, src_tail, src_t, 
         d0 += heads.shape[1]
         r0 = order[j] * k
         for i in range(k):
-            d = d0 + i * psize
-            for b in range(nw):
-                words[d + b] = src_words[r0 + i, b]
-            half[2 * d + tail_at] = src_tail[r0 + i]
-            half[2 * d + t_at] = src_t[i]
+            d, r = d0 + i * psize, r0 + i
+            for b in range(POINT_HEAD_WORDS):
+                words[d + b] = src_words[r, b]
+            words[d + POINT_HEAD_WORDS] = np.uint64(src_tail[r]) | (np.uint64(src_t[i]) << high)
 
 
 @lru_cache(maxsize=256)
@@ -134,12 +138,10 @@ def _block(msgtype: str, lengths: dict) -> np.dtype:
 
 
 @lru_cache(maxsize=1)
-def _point_layout() -> tuple[int, int, int, int]:
+def _point_layout() -> int:
     """How `_place` copies a point, checked: PREDICTION_DTYPE's x .. cov_yy and TrajectoryPoint's are the same
-    bytes (one block per point instead of seven field copies), and a point is that block then t.
-
-    Returns (block length in bytes, the block's last 4 bytes and t as 4-byte indices into the point, the
-    point's size in 8-byte words)."""
+    bytes (one block per point instead of seven field copies), a point is that block then t, POINT_HEAD_WORDS
+    words then (cov_yy, t) in one, and the host little-endian (as the CDR). Returns the block length in bytes."""
     pt = point_dtype()
     names = [n for n in pt.names if n != 't']
     x_src, x_dst = PREDICTION_DTYPE.fields['x'][1], pt.fields['x'][1]
@@ -149,9 +151,11 @@ def _point_layout() -> tuple[int, int, int, int]:
         raise cdr.LayoutError('PREDICTION_DTYPE and flash_msgs/TrajectoryPoint are out of step (x .. cov_yy)')
     block = max(pt.fields[n][1] + pt.fields[n][0].itemsize for n in names) - x_dst
     # 8-byte words of x .. cov_yy from the point's start, then its last 4 bytes, then t: the whole point
-    if not (x_dst == 0 and block % 8 == 4 and pt.fields['t'][1] == block and pt.itemsize == block + 4):
-        raise cdr.LayoutError(f'{TRAJECTORY_POINT}: not x .. cov_yy from its start, then t, without gaps')
-    return block, (block - 4) // 4, block // 4, pt.itemsize // 8
+    if not (x_dst == 0 and block == 8 * POINT_HEAD_WORDS + 4 and pt.fields['t'][1] == block
+            and pt.itemsize == block + 4 and sys.byteorder == 'little'):
+        raise cdr.LayoutError(f'{TRAJECTORY_POINT}: not x .. cov_yy ({8 * POINT_HEAD_WORDS + 4} bytes) from its '
+                              f'start, then t, without gaps, on a little-endian host')
+    return block
 
 
 def destination_lane(goal_id: np.ndarray) -> np.ndarray:
@@ -249,9 +253,8 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
     before = np.cumsum(counts) - counts  # modes ahead of agent a
     agent_at = (body_at + np.arange(n) * asize + before * size) // 8
     mode_at = (body_at + (agent_of + 1) * asize + np.arange(m) * size) // 8
-    _, tail_at, t_at, point_words = _point_layout()
     _place(words, agents.view(np.uint64).reshape(n, asize // 8), agent_at, heads.view(np.uint64).reshape(m, -1),
-           mode_at, *_point_sources(table), order.astype(np.int64, copy=False), k, tail_at, t_at, point_words)
+           mode_at, *_point_sources(table), order.astype(np.int64, copy=False), k)
     return buf.tobytes()
 
 
@@ -259,7 +262,7 @@ def _point_sources(table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """Views of a contiguous PREDICTION_DTYPE table's rows for `_place` (unaligned, no copy): x .. cov_yy as
     8-byte words, its last 4 bytes, and t."""
     row, x_at, t_at = PREDICTION_DTYPE.itemsize, PREDICTION_DTYPE.fields['x'][1], PREDICTION_DTYPE.fields['t'][1]
-    block, n = _point_layout()[0], table.size
+    block, n = _point_layout(), table.size
     flat = table.view(np.uint8).reshape(-1)
     return (np.ndarray((n, block // 8), np.uint64, flat, x_at, (row, 8)),
             np.ndarray((n,), np.uint32, flat, x_at + block - 4, (row,)),
@@ -270,8 +273,7 @@ def warm_kernels() -> None:
     """Compile or load `_place` with the argument types of a real frame (`make build` calls it with the predictor's
     `warm`, so that neither the first start nor the first frame compiles it; the node's `warm_io` runs it too)."""
     words, rows, at = np.zeros(8, np.uint64), np.zeros((1, 1), np.uint64), np.zeros(1, np.int64)
-    _place(words, rows, at, rows, at, *_point_sources(np.zeros(2, PREDICTION_DTYPE)), np.zeros(0, np.int64), 1,
-           0, 1, 1)
+    _place(words, rows, at, rows, at, *_point_sources(np.zeros(2, PREDICTION_DTYPE)), np.zeros(0, np.int64), 1)
 
 
 # --------------------------------------------------------------------------- tracked objects
