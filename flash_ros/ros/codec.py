@@ -14,7 +14,9 @@ The node, the converter, the replayer and the evaluator all go through this modu
 wire format has exactly one definition. `decode_*` are defensive (a node must survive any
 sender): structural problems raise `CodecError`; compatible field types (float64 x, int32 id,
 big endian, padding, extra fields) are converted; rows with non-finite values or repeated ids
-are dropped and counted in the optional `stats` dict.
+are dropped and counted in the optional `stats` dict. A message byte for byte in this module's
+own layout (what the node, the converter and the bags send) is read without rosbags' deserializer
+(`_own_layout`); anything else takes the generic path.
 """
 
 from __future__ import annotations
