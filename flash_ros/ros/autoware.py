@@ -376,16 +376,18 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
     kp = k + 1
     head = _header_record(PREDICTED_OBJECTS, header_stamp, pred.frame_id, n)
     if m:
-        grid = table.reshape(m, k)[mode_order(table, k)]
-        first = grid[:, 0]
-        starts = np.searchsorted(first['id'], objs['id'], side='left')
-        ends = np.searchsorted(first['id'], objs['id'], side='right')
-        agent_of = np.searchsorted(objs['id'], first['id'])
+        # the pairs in mode order, field by field (numpy's gather of whole 53-byte records is ~5x slower)
+        order = mode_order(table, k)
+        grid = table.reshape(m, k)
+        first_id = grid['id'][order, 0]
+        starts = np.searchsorted(first_id, objs['id'], side='left')
+        ends = np.searchsorted(first_id, objs['id'], side='right')
+        agent_of = np.searchsorted(objs['id'], first_id)
         px, py, pyaw = (np.empty((m, kp)) for _ in range(3))
         px[:, 0], py[:, 0], pyaw[:, 0] = objs['x'][agent_of], objs['y'][agent_of], objs['yaw'][agent_of]
-        px[:, 1:], py[:, 1:], pyaw[:, 1:] = grid['x'], grid['y'], grid['yaw']
+        px[:, 1:], py[:, 1:], pyaw[:, 1:] = grid['x'][order], grid['y'][order], grid['yaw'][order]
         pz = objs['z'][agent_of].astype(np.float64)
-        confidence = first['probability'].astype(np.float32)
+        confidence = grid['probability'][order, 0].astype(np.float32)
     else:
         starts = ends = np.zeros(n, np.int64)
     ns = int(round(output_dt * 1e9))
@@ -414,9 +416,13 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
     # layouts and offsets, object by object; then one vectorised fill per layout
     counts = (ends - starts).tolist()
     groups: dict[np.dtype, list[int]] = {}
+    layouts: dict[tuple[int, int, int, int], np.dtype] = {}
     pos = head.itemsize
     for a in range(n):
-        dt = _object_dtype(ts, pos % 8, len(classes[a]), counts[a], kp, len(footprints[a]))
+        key = (pos % 8, len(classes[a]), counts[a], len(footprints[a]))
+        dt = layouts.get(key)
+        if dt is None:
+            dt = layouts[key] = _object_dtype(ts, key[0], key[1], key[2], kp, key[3])
         pos += dt.itemsize
         groups.setdefault(dt, []).append(a)
     parts: list = [head.tobytes()] + [b''] * n
