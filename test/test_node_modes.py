@@ -93,3 +93,35 @@ def test_node_rejects_an_unknown_publish_modes(node_factory):
     params = {name: spec[0] for name, spec in node_mod.NODE_PARAM_SPECS.items()}
     with pytest.raises(node_mod.StartupError, match='publish_modes'):
         node_mod.check_node_params(dict(params, publish_modes='best'))
+
+
+@pytest.mark.ros
+def test_each_frame_encodes_only_the_outputs_someone_reads(node_factory, scene):
+    """process() encodes (and publishes) only the enabled outputs with a subscriber: nobody reads -> nothing
+    encoded; a subscriber on ~/output/objects -> that one alone; warm_io and the tests encode every one."""
+    import time
+
+    import rclpy
+    from flash_msgs.msg import PredictedAgents
+
+    make, _ = node_factory
+    app = make()
+    frames = list(bagio.read_frames(ROOT / 'bags' / 'i80_real_scene'))[:3]
+    for f in frames[:-1]:
+        app.predictor.step(f)
+    frame = Frame(frames[-1].stamp, frames[-1].objects, frames[-1].frame_id)
+    pred = app.predictor.step(frame)
+    stamp = (int(frame.stamp), 0)
+    assert app._encode(pred, frame, stamp, subscribed_only=True) == []
+    assert [pub for pub, _ in app._encode(pred, frame, stamp)] == [app.pub_objects, app.pub_predictions]
+    reader = rclpy.create_node('modes_reader', context=app.node.context)
+    try:
+        reader.create_subscription(PredictedAgents, app.pub_objects.topic_name, lambda _: None, 10, raw=True)
+        end = time.monotonic() + 10
+        while app.pub_objects.get_subscription_count() == 0 and time.monotonic() < end:
+            time.sleep(0.01)
+        outputs = app._encode(pred, frame, stamp, subscribed_only=True)
+        assert [pub for pub, _ in outputs] == [app.pub_objects]
+        assert outputs[0][1] == dict(app._encode(pred, frame, stamp))[app.pub_objects]
+    finally:
+        reader.destroy_node()

@@ -258,7 +258,7 @@ class Counters:
     """What the node did with its input; published as JSON on ~/debug/counters and logged at exit."""
 
     received: int = 0  # messages taken from the input queue (each is then answered or rejected)
-    answered: int = 0  # frames answered (every enabled output published)
+    answered: int = 0  # frames answered (every enabled output that has a subscriber published)
     rejected: int = 0  # frames skipped (the sum of the rejected_* reasons)
     rejected_decode: int = 0  # not a message of input_type (missing / mistyped fields, bad layout, bad CDR)
     rejected_frame_id: int = 0  # header.frame_id is not map_frame
@@ -710,7 +710,7 @@ class PredictorNode:
         try:
             pred = self.predictor.step(frame)
             pred.frame_id = frame.frame_id
-            outputs = self._encode(pred, frame, stamp)
+            outputs = self._encode(pred, frame, stamp, subscribed_only=True)
         except Exception as exc:  # a bug or an unforeseen input must not take the node down
             self.predictor.reset()
             where = traceback.extract_tb(exc.__traceback__)[-1]
@@ -780,17 +780,24 @@ class PredictorNode:
                              f'docs/node.md, "Gates")', throttle_duration_sec=LOG_THROTTLE)
         return out
 
-    def _encode(self, pred, frame, stamp: tuple[int, int]) -> list[tuple[Any, bytes]]:
-        """The enabled outputs of one frame as (publisher, CDR bytes); all encoded before any is published."""
+    def _encode(self, pred, frame, stamp: tuple[int, int], *, subscribed_only: bool = False
+                ) -> list[tuple[Any, bytes]]:
+        """The enabled outputs of one frame as (publisher, CDR bytes); all encoded before any is published.
+        `subscribed_only` (every frame): only those with a subscriber, as the Autoware output always (a stack
+        reads one of the three; a frame's unread outputs cost about 1.5 ms of encoding and publishing)."""
         out = []
         steps = self.typed.steps_of(pred.table)
         if self.keep_modes is not None:  # smaller messages: only the most probable modes of each agent
             pred = replace(pred, table=top_modes(pred.table, steps, self.keep_modes))
-        if self.publish_objects:
+
+        def wanted(pub) -> bool:
+            return not subscribed_only or pub.get_subscription_count() > 0
+
+        if self.publish_objects and wanted(self.pub_objects):
             out.append((self.pub_objects, self.typed.encode_predicted_agents(
                 pred, self.predictor.last_agents, self.predictor.last_objects, header_stamp=stamp, steps=steps,
                 output_dt=self.cfg.output_dt, fallback_off_map=self.cfg.method == 'flash')))
-        if self.publish_table:
+        if self.publish_table and wanted(self.pub_predictions):
             out.append((self.pub_predictions, self.codec.encode_predictions(pred, header_stamp=stamp)))
         if self.pub_autoware is not None and self.pub_autoware.get_subscription_count():  # built only when wanted
             out.append((self.pub_autoware, self.autoware.encode_predicted_objects(
