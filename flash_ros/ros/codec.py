@@ -307,12 +307,30 @@ def encode_objects(frame: Frame) -> bytes:
     return encode_table(np.asarray(frame.objects, dtype=OBJECT_DTYPE), frame.stamp, frame.frame_id)
 
 
+@functools.lru_cache(maxsize=16)
+def _own_prefix(dt: np.dtype, frame_id: str) -> tuple[bytes, int, tuple[tuple[int, int], ...], dict[str, int]]:
+    """`_prefix`'s record as bytes, its length, the byte ranges that are the same in every message of (dt,
+    frame_id), and the offsets of the ones that are not (stamp, width, row_step, data count)."""
+    template, cut = _prefix(dt, frame_id)
+    rec = template.dtype
+    at = {'stamp': cdr.offset_of(rec, 'header.stamp'), 'width': cdr.offset_of(rec, 'width'),
+          'row_step': cdr.offset_of(rec, 'row_step'), 'count': cdr.offset_of(rec, '#data')}
+    variable = sorted([(at['stamp'], at['stamp'] + 8)] + [(at[k], at[k] + 4) for k in ('width', 'row_step', 'count')])
+    fixed, pos = [], 0
+    for start, end in variable:
+        if start > pos:
+            fixed.append((pos, start))
+        pos = end
+    return template.tobytes()[:cut], cut, tuple(fixed), at
+
+
 def _own_layout(data: bytes | memoryview, dt: np.dtype) -> tuple[np.ndarray, dict[str, Any]] | None:
     """(rows copied out, header) of a PointCloud2 byte for byte in `encode_table`'s layout of `dt` (what the
     node, the converter and the bags send); None for any other message, which the generic path then decodes or
-    rejects, naming the problem. Reads the frame id, rebuilds `_prefix`'s record with the message's stamp and
-    counts and compares it, the suffix and the length: rosbags' deserializer, the field list and the conversion
-    are skipped (about 0.05 of the 0.10 ms of a 150-object frame, and more in a node that idled before it)."""
+    rejects, naming the problem. Reads the frame id, compares the bytes every such message shares
+    (`_own_prefix`), the counts, the suffix and the length: rosbags' deserializer, the field list and the
+    conversion are skipped (about 0.05 of the 0.10 ms of a 150-object frame, and more in a node that idled
+    before it)."""
     raw = memoryview(data).cast('B')
     total = len(raw)
     if total < 20 or raw[:2] != cdr.ENCAPSULATION[:2]:  # little-endian CDR (the options may count DDS padding)
@@ -324,24 +342,19 @@ def _own_layout(data: bytes | memoryview, dt: np.dtype) -> tuple[np.ndarray, dic
         frame_id = bytes(raw[16:15 + n_chars]).decode()
     except UnicodeDecodeError:
         return None
-    template, cut = _prefix(dt, frame_id)
-    if total < 4 + template.itemsize:
+    head, cut, fixed, at = _own_prefix(dt, frame_id)
+    body = raw[4:]
+    if total < 4 + cut or any(body[a:b] != head[a:b] for a, b in fixed):
         return None
-    got = np.frombuffer(raw, template.dtype, count=1, offset=4)
-    head = bytearray(template.tobytes())
-    rec = np.frombuffer(head, template.dtype, count=1)
-    for name in ('width', 'row_step', '#data'):
-        rec[name] = got[name]
-    rec['header']['stamp'] = got['header']['stamp']
-    n, size = int(got['width'][0]), int(got['#data'][0])
+    sec, nanosec = struct.unpack_from('<iI', body, at['stamp'])
+    (n,), (row_step,), (size,) = (struct.unpack_from('<I', body, at[k]) for k in ('width', 'row_step', 'count'))
     suffix = _suffix((cut + size) % 8)
     end = 4 + cut + size + len(suffix)
-    if (raw[4:4 + cut] != memoryview(head)[:cut] or size != n * dt.itemsize or int(got['row_step'][0]) != size
-            or raw[end - len(suffix):end] != suffix or not 0 <= total - end <= 3 or any(raw[end:])):
+    if (size != n * dt.itemsize or row_step != size or raw[end - len(suffix):end] != suffix
+            or not 0 <= total - end <= 3 or any(raw[end:])):
         return None  # (up to 3 zero bytes may follow: DDS pads a payload to a multiple of 4)
     rows = np.frombuffer(raw, dt, count=n, offset=4 + cut).copy()
-    stamp = got['header']['stamp'][0]
-    return rows, {'stamp': ns_to_stamp(int(stamp['sec']), int(stamp['nanosec'])), 'frame_id': frame_id}
+    return rows, {'stamp': ns_to_stamp(sec, nanosec), 'frame_id': frame_id}
 
 
 def decode_objects_msg(msg, *, stats: dict | None = None, what: str = 'objects') -> Frame:
