@@ -95,7 +95,8 @@ def _mode_head(k: int) -> tuple[np.dtype, int]:
     return head, at
 
 
-#: x .. cov_yy of a point in 8-byte words before its last word (cov_yy, t): `_point_layout` checks it
+#: 8-byte words of a point before its last one (cov_yy, t): x, y, (yaw, speed), (cov_xx, cov_xy); `_point_layout`
+#: checks it
 POINT_HEAD_WORDS = 4
 
 
