@@ -83,16 +83,16 @@ def mode_dtype(k: int) -> np.dtype:
 
 
 @lru_cache(maxsize=256)
-def _mode_head(k: int) -> tuple[np.dtype, int]:
-    """PredictedMode's fields before its points (up to and with the point count), and where the points start."""
+def _mode_head(k: int) -> np.dtype:
+    """PredictedMode's fields before its points (up to and with the point count); its itemsize is where the
+    points start."""
     dt = mode_dtype(k)
     names = [n for n in dt.names if n != 'points']
     at = dt.fields['points'][1]
     if at % 8 or dt.itemsize != at + k * point_dtype().itemsize:  # `_place` writes the header as 8-byte words
         raise cdr.LayoutError(f'{PREDICTED_MODE}: not a header of 8-byte words followed by {k} points')
-    head = np.dtype({'names': names, 'formats': [dt.fields[n][0] for n in names],
+    return np.dtype({'names': names, 'formats': [dt.fields[n][0] for n in names],
                      'offsets': [dt.fields[n][1] for n in names], 'itemsize': at})
-    return head, at
 
 
 #: 8-byte words of a point before its last one (cov_yy, t): x, y, (yaw, speed), (cov_xx, cov_xy); `_point_layout`
@@ -227,8 +227,7 @@ def encode_predicted_agents(pred: Predictions, state: AgentState, objects: np.nd
     order = mode_order(table, k)
     pair_rows = table.reshape(m, k)[:, 0]
     first = {name: pair_rows[name][order] for name in ('id', 'goal', 'goal_type', 'probability')}  # see above
-    head_dtype, points_at = _mode_head(k)
-    heads = np.zeros(m, head_dtype)
+    heads = np.zeros(m, _mode_head(k))
     heads['goal_type'] = first['goal_type']
     heads['goal_id'] = first['goal']
     heads['destination_lane'] = destination_lane(first['goal'])
