@@ -155,6 +155,13 @@ def header_stamp_offset() -> int:
     return 4 + cdr.offset_of(cdr.record_dtype(TYPESTORE, 'std_msgs/msg/Header', lengths={'frame_id': 0}), 'stamp')
 
 
+@functools.lru_cache(maxsize=1)
+def header_frame_id_offset() -> int:
+    """Byte offset of header.frame_id's length in a message that starts with a std_msgs/Header (after the
+    encapsulation); the string's bytes follow it."""
+    return 4 + cdr.offset_of(cdr.record_dtype(TYPESTORE, 'std_msgs/msg/Header', lengths={'frame_id': 0}), '#frame_id')
+
+
 def encode_table(table: np.ndarray, stamp: float, frame_id: str = MAP_FRAME,
                  header_stamp: tuple[int, int] | None = None) -> bytes:
     """CDR bytes of `table_msg(table, stamp, frame_id)`, built directly (vectorised data, cached field list).
@@ -332,14 +339,14 @@ def _own_layout(data: bytes | memoryview, dt: np.dtype) -> tuple[np.ndarray, dic
     conversion are skipped (about 0.05 of the 0.10 ms of a 150-object frame, and more in a node that idled
     before it)."""
     raw = memoryview(data).cast('B')
-    total = len(raw)
-    if total < 20 or raw[:2] != cdr.ENCAPSULATION[:2]:  # little-endian CDR (the options may count DDS padding)
+    total, at_id = len(raw), header_frame_id_offset()
+    if total < at_id + 4 or raw[:2] != cdr.ENCAPSULATION[:2]:  # little-endian CDR (options may count DDS padding)
         return None
-    (n_chars,) = struct.unpack_from('<I', raw, 12)  # header.frame_id's length, NUL included
-    if not 0 < n_chars <= total - 16:
+    (n_chars,) = struct.unpack_from('<I', raw, at_id)  # header.frame_id's length, NUL included
+    if not 0 < n_chars <= total - at_id - 4:
         return None
     try:
-        frame_id = bytes(raw[16:15 + n_chars]).decode()
+        frame_id = bytes(raw[at_id + 4:at_id + 3 + n_chars]).decode()
     except UnicodeDecodeError:
         return None
     head, cut, fixed, at = _own_prefix(dt, frame_id)
