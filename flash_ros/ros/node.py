@@ -83,6 +83,8 @@ INPUT_QUEUES = ('latest', 'all')
 AGE_WARNING = 5.0
 #: Minimum seconds between two log lines of the same kind of problem.
 LOG_THROTTLE = 2.0
+#: use_sim_time: the longest a frame waits [s] for the first /clock message (`PredictorNode._clock_ns`).
+SIM_CLOCK_WAIT = 1.0
 #: The input thread's longest wait [ns] before it looks at the stop flag again.
 INPUT_WAIT_NS = 100_000_000
 
@@ -686,7 +688,7 @@ class PredictorNode:
             return self._reject('frame_id', f'frame {c.received} (stamp {frame.stamp:.3f}) is in frame '
                                 f'{frame.frame_id!r}, the map is in {self.map_frame!r} (parameter map_frame): '
                                 f'not predicted')
-        now = self.node.get_clock().now().nanoseconds
+        now = self._clock_ns()
         age_ms = (now - (stamp[0] * 1_000_000_000 + stamp[1])) * 1e-6
         if self.max_input_age > 0 and age_ms > self.max_input_age * 1e3:
             return self._reject('stale', f'frame {c.received} (stamp {frame.stamp:.3f}) is {age_ms / 1e3:.3f} s old, '
@@ -754,6 +756,19 @@ class PredictorNode:
             self.pub_markers.publish(self.markers.encode_markers(pred, stamp))
         self._publish_counters()
         return True
+
+    def _clock_ns(self) -> int:
+        """The node clock [ns]. With use_sim_time it reads 0 until the first /clock message, which the executor
+        takes while the input thread takes the frames: a replay's first frame can overtake the /clock published
+        before it, so a frame that finds the clock not started waits for it (at most SIM_CLOCK_WAIT s)."""
+        clock = self.node.get_clock()
+        now = clock.now().nanoseconds
+        if now == 0 and self.node.get_parameter('use_sim_time').value:
+            end = time.monotonic() + SIM_CLOCK_WAIT
+            while now == 0 and time.monotonic() < end:
+                time.sleep(0.001)
+                now = clock.now().nanoseconds
+        return now
 
     def _count_gates(self, stats: dict[str, int], stamp: float) -> dict[str, int]:
         """Add the predictor's gate and guard counts of the last step to the counters; {gate_<reason>: rows}."""
