@@ -86,7 +86,7 @@ def _frames(bag: Path, agents: int, passes: int, gap: float) -> list[bytes]:
 # --------------------------------------------------------------------------- --breakdown: the timed node
 
 TIMERS_ENV = 'FLASH_BENCH_TIMERS'
-STAGES = ('decode', 'step', 'encode', 'publish')
+STAGES = ('decode', 'predict', 'encode', 'publish', 'commit')
 
 
 def _timed_node() -> int:
@@ -114,7 +114,10 @@ def _timed_node() -> int:
                                  node_mod.PredictorNode.process)
 
     def new_init(self, node, predictor, cfg, params):
-        predictor.step = timed(predictor.step, 'step')
+        predictor.predict = timed(predictor.predict, 'predict')  # the node's step: predict, publish, commit
+        commit, timed_commit = predictor.commit, timed(predictor.commit, 'commit')
+        # the node's commit after publishing (predict's own first call finds nothing pending)
+        predictor.commit = lambda: timed_commit() if predictor._pending is not None else commit()
         init(self, node, predictor, cfg, params)
         self.codec.decode_objects = timed(self.codec.decode_objects, 'decode')  # the node process's module
         self.codec.encode_predictions = timed(self.codec.encode_predictions, 'encode')

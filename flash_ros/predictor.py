@@ -372,6 +372,8 @@ class Predictor:
         self._agents = _Agents.empty()
         self._pairs = _Pairs.empty(self._keep)
         self._stamp: float | None = None
+        #: what `commit` keeps: (keys, prob, traj, renew, stamp, agents) of the last `predict`, None once kept
+        self._pending: tuple | None = None
         self.last_reset = ''
         self.last_fallback = 0
         self.last_agents: AgentState | None = None
@@ -388,6 +390,7 @@ class Predictor:
 
     def posterior(self, agent_id: int) -> dict[int, float]:
         """Goal id -> posterior of one agent after the last step (for inspection and tests)."""
+        self.commit()
         agent = inference.key_agent(self._pairs.keys)
         sel = agent == np.uint32(agent_id)
         goals = (self._pairs.keys[sel] & np.uint64(0xFFFFFFFF)).astype(np.uint32)
@@ -395,7 +398,21 @@ class Predictor:
 
     # ------------------------------------------------------------------ step
     def step(self, frame: Frame) -> Predictions:
-        """Predict every agent of `frame`; see the module docstring for the state rules."""
+        """Predict every agent of `frame` and keep the state for the next frame (`predict`, then `commit`); see
+        the module docstring for the state rules. Its timings include the commit."""
+        pred = self.predict(frame)
+        t0 = time.perf_counter()
+        self.commit()
+        ms = (time.perf_counter() - t0) * 1e3
+        pred.timings_ms['inference'] += ms
+        pred.timings_ms['total'] += ms
+        return pred
+
+    def predict(self, frame: Frame) -> Predictions:
+        """`step` without keeping the pairs' posteriors and trajectories for the next frame: `commit` does that.
+        The node calls `commit` once it has published, so that the frame's latency does not carry it; a commit
+        still pending is made first, so `predict` alone is `step` (one frame later)."""
+        self.commit()
         t0 = time.perf_counter()
         stamp = float(frame.stamp)
         if not np.isfinite(stamp):
@@ -439,8 +456,7 @@ class Predictor:
         keys, goal_agent, goal_id, goal_type, prob, renew, traj = self._guard(
             agents, keys, goal_agent, goal_id, goal_type, prob, renew, traj, finite)
         table = self._table(agents, goal_agent, goal_id, goal_type, prob, traj)
-        self._remember(keys, prob, traj, renew, stamp, agents)
-        self._stamp = stamp
+        self._pending = (keys, prob, traj, renew, stamp, agents)
         #: (pair keys, Trajectories at 10 Hz) of the last step, for plots and debugging
         self.last_trajectories = (keys, traj)
         t_end = time.perf_counter()
@@ -450,6 +466,15 @@ class Predictor:
         timings = {'data': data * ms, 'profiles': t_prof * ms, 'inference': (total - data - t_prof) * ms,
                    'total': total * ms}
         return Predictions(stamp=stamp, table=table, frame_id=frame.frame_id, timings_ms=timings)
+
+    def commit(self) -> None:
+        """Keep the last `predict`'s pairs (posteriors, trajectories) and stamp for the next frame; nothing if
+        there is nothing pending."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            keys, prob, traj, renew, stamp, agents = pending
+            self._remember(keys, prob, traj, renew, stamp, agents)
+            self._stamp = stamp
 
     # ------------------------------------------------------------------ parts
     def _fresh_tracks(self, ids: np.ndarray, x: np.ndarray, y: np.ndarray, stamp: float):

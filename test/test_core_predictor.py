@@ -134,6 +134,25 @@ def test_same_frames_give_bit_identical_tables(us101_rows):
     assert tc.tobytes() == tb.tobytes()
 
 
+def test_predict_then_commit_is_step(us101_rows):
+    """The node's split (predict, publish, commit) predicts what step does, frame by frame; a commit left out is
+    made by the next predict, and posterior() reads the committed state."""
+    fr = list(itertools.islice(frames(us101_rows), 25))
+    a, b, c = (Predictor(PredictorConfig(site='us101')) for _ in range(3))
+    for i, f in enumerate(fr):
+        ta = a.step(f).table
+        tb = b.predict(f).table
+        assert b._pending is not None
+        b.commit()
+        assert b._pending is None
+        tc = c.predict(f).table  # never committed explicitly
+        assert ta.tobytes() == tb.tobytes() == tc.tobytes(), f'frame {i}'
+    agent = int(fr[-1].objects['id'][0])
+    assert a.posterior(agent) == b.posterior(agent) == c.posterior(agent) and len(a.posterior(agent)) > 1
+    c.reset()  # a pending commit is dropped with the state
+    assert c._pending is None and c.n_agents == 0
+
+
 def test_bad_config_is_rejected():
     cfg = PredictorConfig(method='cv')
     cfg.output_dt = 0.05

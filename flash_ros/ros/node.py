@@ -710,17 +710,19 @@ class PredictorNode:
             c.repeated_stamps += 1
         self._last_stamp = frame.stamp
         try:
-            pred = self.predictor.step(frame)
+            pred = self.predictor.predict(frame)  # its state for the next frame is kept once published (commit)
             pred.frame_id = frame.frame_id
             outputs = self._encode(pred, frame, stamp, subscribed_only=True)
         except Exception as exc:  # a bug or an unforeseen input must not take the node down
-            self.predictor.reset()
-            where = traceback.extract_tb(exc.__traceback__)[-1]
-            return self._reject('predict', f'frame {c.received} (stamp {frame.stamp:.3f}, {frame.objects.size} '
-                                f'objects) failed in the predictor at {Path(where.filename).name}:{where.lineno}, '
-                                f'state reset: {type(exc).__name__}: {exc}')
+            return self._predict_failed(exc, frame)
         for pub, data in outputs:
             pub.publish(data)
+        try:
+            self.predictor.commit()
+        except Exception as exc:  # noqa: BLE001 - as above; this frame is answered, the next one starts afresh
+            self.predictor.reset()
+            c.last_error = f'keeping the predictor state after frame {c.received} failed: {type(exc).__name__}: {exc}'
+            self.log.error(f'{c.last_error}; state reset', throttle_duration_sec=LOG_THROTTLE)
         c.answered += 1
         gated = self._count_gates(stats, frame.stamp)
         off = int(getattr(self.predictor, 'last_fallback', 0)) if self.cfg.method == 'flash' else 0
@@ -756,6 +758,14 @@ class PredictorNode:
             self.pub_markers.publish(self.markers.encode_markers(pred, stamp))
         self._publish_counters()
         return True
+
+    def _predict_failed(self, exc: Exception, frame) -> bool:
+        """The predictor raised on `frame`: its state is reset, the frame counted as rejected (reason predict)."""
+        self.predictor.reset()
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        return self._reject('predict', f'frame {self.counters.received} (stamp {frame.stamp:.3f}, '
+                            f'{frame.objects.size} objects) failed in the predictor at {Path(where.filename).name}:'
+                            f'{where.lineno}, state reset: {type(exc).__name__}: {exc}')
 
     def _clock_ns(self) -> int:
         """The node clock [ns]. With use_sim_time it reads 0 until the first /clock message, which the executor
