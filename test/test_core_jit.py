@@ -24,7 +24,7 @@ KERNELS = (trajectory._pursuit_kernel, features._neighbour_kernel, features._box
            trajectory._spacing_kernel, inference._update_kernel, inference._segments_kernel, inference._carry_kernel,
            inference._score_kernel, inference._loglik_kernel, predictor._keep_pairs,
            roadmap._frenet_kernel, gates._jump_kernel, goals._expand_templates, goals._window_rows,
-           experts._experts_kernel, features._rows_kernel, features._trend_kernel)
+           experts._experts_kernel, features._rows_kernel, features._trend_kernel, trajectory._variance_kernel)
 
 
 def test_no_kernel_compiles_in_the_first_steps_of_a_real_scene():

@@ -245,3 +245,22 @@ def test_rollout_checks_its_rows_and_scales_the_covariances():
     for name in ('cov_xx', 'cov_xy', 'cov_yy'):
         np.testing.assert_array_equal(getattr(scaled, name)[ok], getattr(plain, name)[ok] * scale)
     np.testing.assert_array_equal(scaled.x[ok], plain.x[ok])
+
+
+def test_two_knot_plans_interpolate_as_np_interp():
+    """The rollout's speed targets and variances come from two-knot plans (`_Grid`): the same values as np.interp
+    of the knots at the grid's times (held outside), for any knot values; the variance floored at 0."""
+    from flash_ros.motion.trajectory import VARIANCE_KNOTS, _two_knot_plan, variance_along
+
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 6.05, 0.1)  # past the last knot too
+    for knots in (VARIANCE_KNOTS, np.array([0.0, 0.5, 1.5, 2.5, 3.5, 4.5])):
+        lo, wa, wb = _two_knot_plan(t, knots)
+        values = rng.normal(size=(50, knots.size))
+        got = wa * values[:, lo] + wb * values[:, lo + 1]
+        want = np.stack([np.interp(t, knots, v) for v in values])
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    var = rng.uniform(-0.5, 4.0, size=(20, 5))  # a negative variance is floored at 0
+    want = np.maximum(np.stack([np.interp(t, VARIANCE_KNOTS, np.r_[0.0, v]) for v in var]), 0.0)
+    np.testing.assert_allclose(variance_along(var, t), want, rtol=0, atol=1e-12)
+    assert (variance_along(var, t)[:, 0] == 0.0).all()

@@ -151,15 +151,29 @@ def _interp_matrix(t: np.ndarray, knots: np.ndarray) -> np.ndarray:
     return _interp_matrix_cached(tuple(np.asarray(t, float).tolist()), tuple(np.asarray(knots, float).tolist()))
 
 
+#: Knot times [s] of the speed reference: the current speed at 0, each profile second's mean speed at its middle.
+SPEED_KNOTS = np.concatenate([[0.0], PROFILE_TIMES - 0.5])
+#: Knot times [s] of the variance along the path: 0 at t = 0, the profile's variances at 1..5 s.
+VARIANCE_KNOTS = np.concatenate([[0.0], PROFILE_TIMES])
+
+
+def _two_knot_plan(t: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, wa, wb), (len(t),) each: np.interp of knot values at t is wa v[lo] + wb v[lo + 1] (held outside the
+    knots: a weight of 1 on the end knot and 0 on its neighbour), the weights np.interp gives the unit vectors."""
+    w = _interp_matrix(t, knots)  # (len(t), K): at most two non-zero weights per row, on neighbouring knots
+    lo = np.minimum(np.argmax(w != 0.0, axis=1), len(knots) - 2)
+    rows = np.arange(len(t))
+    return lo.astype(np.int64), w[rows, lo].copy(), w[rows, lo + 1].copy()
+
+
 @dataclass(frozen=True)
 class _Grid:
     """Per-config constants of a rollout (computed once per distinct config values, `_grid`; shared: never
     written to)."""
 
     t: np.ndarray  # (T+1,) time grid
-    speed_w: np.ndarray  # (6, T+1) interpolation weights of the speed knots at 0, 0.5, ..., 4.5 s, transposed
-    var_w: np.ndarray  # (6, T+1) interpolation weights of the variance knots at 0, 1, ..., 5 s, transposed
-    target: np.ndarray  # (T+1,) step of the speed target: tau steps ahead, the last one held
+    speed_plan: tuple  # `_two_knot_plan` of the speed knots (SPEED_KNOTS) at each step's target time
+    var_plan: tuple  # `_two_knot_plan` of the variance knots (VARIANCE_KNOTS) at each step
     var_lat: np.ndarray  # (T+1,) lateral variance (lateral_sigma0 + lateral_sigma_rate t)^2
     dts: np.ndarray  # (T,) step lengths of the grid
 
@@ -169,11 +183,9 @@ def _grid_cached(horizon: float, dt: float, tau: int, sigma0: float, sigma_rate:
     t = np.arange(int(round(horizon / dt)) + 1) * dt
     n = len(t)
     sd_lat = sigma0 + sigma_rate * t
-    # the transposed views numpy's matmul was always given (the same BLAS call, so the same sums)
-    grid = _Grid(t=t, speed_w=_interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES - 0.5])).T,
-                 var_w=_interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES])).T,
-                 target=np.minimum(np.arange(n) + tau, n - 1), var_lat=sd_lat * sd_lat, dts=np.diff(t))
-    return grid
+    target = np.minimum(np.arange(n) + tau, n - 1)  # the speed target: tau steps ahead, the last one held
+    return _Grid(t=t, speed_plan=_two_knot_plan(t[target], SPEED_KNOTS), var_plan=_two_knot_plan(t, VARIANCE_KNOTS),
+                 var_lat=sd_lat * sd_lat, dts=np.diff(t))
 
 
 def _grid(cfg: TrajectoryConfig) -> _Grid:
@@ -182,38 +194,41 @@ def _grid(cfg: TrajectoryConfig) -> _Grid:
                         float(cfg.lateral_sigma_rate))
 
 
-def speed_reference(speed0: np.ndarray, mean: np.ndarray, t: np.ndarray, weights: np.ndarray | None = None
-                    ) -> np.ndarray:
-    """Speed targets on the 10 Hz grid from 1 Hz profile distances, (m, T+1).
-
-    The profile gives distances d_1..d_5 at 1..5 s. Their differences are the mean
-    speeds of each second, placed at the middle of the second (0.5, 1.5, ... 4.5 s);
-    the current speed anchors t = 0. Speeds are linearly interpolated between these
-    knots and the last one is held, so the integral of the reference reproduces the
-    profile's distances closely while starting from the observed speed. `weights`: the
-    (6, T+1) interpolation weights on `t` (`_Grid.speed_w`), None = computed here.
-    """
-    m = mean.shape[0]
-    knots_v = np.empty((m, len(PROFILE_TIMES) + 1))
-    knots_v[:, 0] = speed0
-    knots_v[:, 1] = mean[:, 0]  # d_1 - 0
-    np.subtract(mean[:, 1:], mean[:, :-1], out=knots_v[:, 2:])
-    np.maximum(knots_v[:, 1:], 0.0, out=knots_v[:, 1:])  # (m, 5) mean speed of each second
-    if weights is None:
-        weights = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES - 0.5])).T
-    return knots_v @ weights
+@njit(inline='always')
+def _speed_knots(v0, mean, i, kv):
+    """kv (6,): the speed reference's knot values of pair i. The profile gives distances d_1..d_5 at 1..5 s;
+    their differences are the mean speeds of each second (placed at its middle, SPEED_KNOTS), floored at 0;
+    the current speed v0 anchors t = 0. Interpolated between the knots and held after the last, the reference
+    integrates to about the profile's distances while it starts from the observed speed."""
+    kv[0] = v0[i]
+    kv[1] = _max(mean[i, 0], 0.0)
+    for j in range(1, 5):
+        kv[j + 1] = _max(mean[i, j] - mean[i, j - 1], 0.0)
 
 
-def variance_along(var: np.ndarray, t: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """Variance of distance along the path on the grid, (m, T+1): 0 at t=0, linear between the 1 Hz knots.
-    `weights`: the (6, T+1) interpolation weights on `t` (`_Grid.var_w`), None = computed here."""
-    if weights is None:
-        weights = _interp_matrix(t, np.concatenate([[0.0], PROFILE_TIMES])).T
-    knots = np.empty((var.shape[0], len(PROFILE_TIMES) + 1))
-    knots[:, 0] = 0.0
-    knots[:, 1:] = var
-    out = knots @ weights
-    return np.maximum(out, 0.0, out=out)
+@njit(inline='always')
+def _variance_at(var, i, lo, wa, wb, k):
+    """Variance of the distance along the path of pair i at step k: 0 at t = 0, linear between the profile's
+    variances at 1..5 s (VARIANCE_KNOTS, `_Grid.var_plan`), floored at 0."""
+    j = lo[k]
+    left = 0.0 if j == 0 else var[i, j - 1]
+    return _max(wa[k] * left + wb[k] * var[i, j], 0.0)
+
+
+@njit
+def _variance_kernel(var, lo, wa, wb, out):
+    """out (m, T+1): `_variance_at` of every pair and step."""
+    for i in range(var.shape[0]):
+        for k in range(lo.size):
+            out[i, k] = _variance_at(var, i, lo, wa, wb, k)
+
+
+def variance_along(var: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Variance of distance along the path on the grid t, (m, T+1) (`_variance_at`, as the rollout's kernel)."""
+    var = np.ascontiguousarray(var, np.float64)
+    out = np.empty((var.shape[0], len(t)))
+    _variance_kernel(var, *_two_knot_plan(np.asarray(t, np.float64), VARIANCE_KNOTS), out)
+    return out
 
 
 def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -344,8 +359,6 @@ def _rollout_prepared(x, y, yaw, speed, accel, wheelbase, paths: TargetPaths, sp
     m, n = len(x), len(grid.t)
     f64 = np.float64
     v0 = np.maximum(np.asarray(speed, dtype=f64), 0.0)
-    v_tgt = speed_reference(v0, mean, grid.t, grid.speed_w)[:, grid.target]
-    var_lon = variance_along(var, grid.t, grid.var_w)
     tan0 = np.zeros(m) if tan_steer0 is None else np.asarray(tan_steer0, f64)
     with_road = paths.kappa is not None
     kap, krow = (paths.kappa, paths.kappa_row) if with_road else (np.zeros(1), np.zeros(m, np.int64))
@@ -354,8 +367,9 @@ def _rollout_prepared(x, y, yaw, speed, accel, wheelbase, paths: TargetPaths, sp
     finite, excess = np.empty(m, np.bool_), np.empty(m)
     _pursuit_kernel(np.asarray(x, f64), np.asarray(y, f64), np.asarray(yaw, f64), v0, np.asarray(accel, f64),
                     wheelbase, paths.points, paths.normals, paths.own, paths.row, paths.normal_row, paths.shift,
-                    int(paths.n_points), 1.0 / spacing, v_tgt, var_lon, grid.var_lat, scale, tan0, kap, krow,
-                    spacing, grid.dts, with_road, bool(cfg.paper_exact), float(cfg.dt), float(cfg.lookahead),
+                    int(paths.n_points), 1.0 / spacing, np.ascontiguousarray(mean, f64), np.ascontiguousarray(var, f64),
+                    *grid.speed_plan, *grid.var_plan, grid.var_lat, scale, tan0, kap, krow, spacing, grid.dts,
+                    with_road, bool(cfg.paper_exact), float(cfg.dt), float(cfg.lookahead),
                     float(cfg.lookahead_time), float(cfg.k_steer), float(cfg.k_speed), float(cfg.max_accel),
                     float(cfg.max_jerk), float(np.tan(cfg.max_steer)), float(cfg.rear_ratio), out, finite, excess)
     # x, y, yaw, speed, accel, lat_acc, tan_steer, tan_slip, cov_xx, cov_xy, cov_yy, road_lat
@@ -377,8 +391,9 @@ _BLOCK = 32
 
 
 @njit
-def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, shift, n_points, inv_h, v_tgt,
-                    var_lon, var_lat, cov_scale, tan0, kappa, krow, spacing, dts, with_road, paper, dt, ld, ld_time,
+def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, shift, n_points, inv_h, mean, var,
+                    s_lo, s_wa, s_wb, v_lo, v_wa, v_wb, var_lat, cov_scale, tan0, kappa, krow, spacing, dts, with_road,
+                    paper, dt, ld, ld_time,
                     k_steer, k_speed, max_accel, max_jerk, max_tan, rear_ratio, out, finite, excess):
     """The pure-pursuit integration of every pair over the T steps (see the module doc).
 
@@ -389,7 +404,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
     or ds k_steer / l_d in paper mode). Outputs (12, m, T+1): x, y, yaw, speed, accel, lat_acc, tan_steer,
     tan_slip, cov_xx, cov_xy, cov_yy, road_lat.
     """
-    m, n = v_tgt.shape
+    m, n = v0.size, var_lat.size
     last_seg = float(n_points - 2)
     dj = max_jerk * dt
     half_dt = 0.5 * dt
@@ -401,14 +416,21 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
     f, tan_d = np.empty(m), np.empty(m)
     inv_wb = 1.0 / wheelbase
     nu_c = -0.5 * inv_wb  # minus the half-step heading change per unit distance and unit tan(steer)
-    # longitudinal loop: P control towards the target tau steps ahead, jerk- then accel-limited
+    # the speed target of each step, the reference speed (`_speed_knots`) tau steps ahead (`_Grid.speed_plan`), in
+    # ds until the step lengths replace it
+    kv = np.empty(6)
     for i in range(m):
         v[i, 0] = v0[i]
         a[i, 0] = _clip(accel[i], -max_accel, max_accel)
+        _speed_knots(v0, mean, i, kv)
+        for k in range(n - 1):
+            j = s_lo[k]
+            ds[i, k] = s_wa[k] * kv[j] + s_wb[k] * kv[j + 1]
+    # longitudinal loop: P control towards the target, jerk- then accel-limited
     for b0 in range(0, m, _BLOCK):  # step-major inside blocks of pairs (the rows stay in the L1 cache)
         for k in range(n - 1):
             for i in range(b0, min(b0 + _BLOCK, m)):
-                tmp = (v_tgt[i, k] - v[i, k]) * k_speed
+                tmp = (ds[i, k] - v[i, k]) * k_speed
                 an = _clip(tmp, a[i, k] - dj, a[i, k] + dj)
                 an = _clip(an, -max_accel, max_accel)
                 a[i, k + 1] = an
@@ -552,7 +574,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
             out[7, i, k] = slip
             c2 = c * c
             s2 = 1.0 - c2
-            vl, vt = var_lon[i, k], var_lat[k]
+            vl, vt = _variance_at(var, i, v_lo, v_wa, v_wb, k), var_lat[k]
             cs = cov_scale[k]
             out[8, i, k] = (c2 * vl + s2 * vt) * cs
             out[9, i, k] = (c * s * (vl - vt)) * cs
@@ -720,7 +742,7 @@ def rollout(agents: AgentState, goals, mean: np.ndarray, var: np.ndarray, cfg: T
 
 
 def warm_kernels() -> None:
-    """Compile (or load from the cache) the rollout, spacing and finite-row kernels on a two-pair problem."""
+    """Compile (or load from the cache) the rollout, spacing, variance and finite-row kernels on a two-pair problem."""
     from flash_ros.config import TrajectoryConfig as _Cfg
     path = np.stack([np.stack([np.arange(30.0), np.zeros(30)], 1), np.stack([np.arange(30.0), np.ones(30)], 1)])
     for paper in (False, True):
@@ -730,6 +752,7 @@ def warm_kernels() -> None:
         rollout_pairs(np.zeros(2), np.zeros(2), np.zeros(2), np.full(2, 5.0), np.zeros(2), np.full(2, 4.5), path,
                       np.tile(np.arange(1.0, 6.0) * 5, (2, 1)), np.ones((2, 5)), cfg)
     _paths_spacing(TargetPaths.of_arrays(path))
+    variance_along(np.ones((1, 5)), np.arange(3.0))
     z = np.zeros((1, 3))
     _finite_kernel(z, z, z, z, z, z, z, z, z, np.empty(1, np.bool_))
 
