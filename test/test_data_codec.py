@@ -106,6 +106,28 @@ def test_nonfinite_negative_and_duplicate_rows_are_dropped_and_counted():
     assert out['id'].tolist() == [1, 3] and st['bad_id'] == 1
 
 
+@pytest.mark.parametrize('field', [f for f in OBJECT_DTYPE.names if OBJECT_DTYPE.fields[f][0].kind == 'f'])
+@pytest.mark.parametrize('bad', [np.nan, np.inf, -np.inf])
+def test_object_tables_compiled_check_catches_every_field(field, bad):
+    """The object decoders' compiled pass (`_objects_clean`) passes a clean table whole and hands any row with a
+    non-finite float in any field, or a repeated id, to the counting path: the same rows and counts as numpy."""
+    obj = random_objects(40)
+    assert codec._objects_clean(obj)
+    st = {}
+    assert codec._clean(obj, obj, 'id', st) is obj and st['rejected'] == 0
+    bad_rows = obj.copy()
+    bad_rows[field][[3, 17]] = bad
+    assert not codec._objects_clean(bad_rows)
+    st = {}
+    out = decode_objects(encode_objects(Frame(0.0, bad_rows)), stats=st).objects
+    assert st['nonfinite'] == 2 and st['rejected'] == 2
+    assert np.array_equal(out, np.delete(obj, [3, 17]))
+    twice = obj.copy()
+    twice['id'][30] = twice['id'][0]
+    assert not codec._objects_clean(twice)
+    assert decode_objects(encode_objects(Frame(0.0, twice)), stats=st).objects.size == 39 and st['duplicates'] == 1
+
+
 def _msg(objects=None):
     return codec.objects_msg(Frame(1.0, random_objects(4) if objects is None else objects))
 

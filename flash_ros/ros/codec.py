@@ -29,6 +29,7 @@ import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
 from flash_ros.frame import MAP_FRAME, OBJECT_DTYPE, PREDICTION_DTYPE, Frame, Predictions
+from flash_ros.jit import njit
 from flash_ros.ros import cdr
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -257,13 +258,43 @@ def _float_fields(dt: np.dtype) -> tuple[str, ...]:
     return tuple(n for n in dt.names if dt.fields[n][0].kind == 'f')
 
 
+@njit
+def _objects_clean(rows) -> bool:
+    """Every OBJECT_DTYPE row has finite floats and its own id (`_clean`'s checks of an object table in one pass:
+    v - v is 0 for a finite v, else NaN)."""
+    n = rows.size
+    ids = np.empty(n, np.uint32)
+    for i in range(n):
+        r = rows[i]
+        small = (r.z - r.z) + (r.yaw - r.yaw) + (r.vx - r.vx) + (r.vy - r.vy) + (r.length - r.length) + \
+            (r.width - r.width)
+        if (r.x - r.x) + (r.y - r.y) + np.float64(small) != 0.0:
+            return False
+        ids[i] = r.id
+    ids.sort()
+    for i in range(1, n):
+        if ids[i] == ids[i - 1]:
+            return False
+    return True
+
+
+def warm_kernels() -> None:
+    """Compile or load `_objects_clean` for the decoder's rows (`make build`; the node's `warm_io` decodes too)."""
+    _objects_clean(np.zeros(2, OBJECT_DTYPE))
+
+
 def _clean(view: np.ndarray, out: np.ndarray, key: str | None, stats: dict | None) -> np.ndarray:
     """Drop rows with non-finite floats, negative integer ids, or (if `key`) repeated keys (keep the first).
 
     Finiteness is checked after the conversion to float32, so a float64 beyond float32's range
-    (which would become inf) is rejected too.
+    (which would become inf) is rejected too. An object table (OBJECT_DTYPE, unsigned ids) is first checked
+    in one compiled pass (`_objects_clean`): a clean one is returned as it is, without numpy's dozen calls.
     """
     n = out.size
+    if key == 'id' and out.dtype == OBJECT_DTYPE and view.dtype[key].kind == 'u' and _objects_clean(out):
+        if stats is not None:
+            stats.update(received=int(n), nonfinite=0, bad_id=0, duplicates=0, rejected=0)
+        return out
     ok = np.ones(n, bool)
     for name in _float_fields(out.dtype):
         ok &= np.isfinite(out[name])
