@@ -417,3 +417,83 @@ def test_typed_writer_is_compiled_at_warm_up_not_in_a_frame(predicted):
     k = typed.steps_of(pred.table)
     typed.encode_predicted_agents(pred, state, objs, header_stamp=(1, 0), steps=k, output_dt=0.1)
     assert len(typed._place.signatures) == compiled
+
+
+def _real_tracked(n: int, *, n_cls: int = 1, n_points: int = 0, seed: int = 0, mixed: bool = False) -> bytes:
+    """A TrackedObjects of the real package (its rclpy types, serialized by rclpy): random poses, twists,
+    covariances, classes and shapes; object 3 is a pedestrian, object 5 has a NaN x, object 7 repeats object 1's
+    UUID; with `mixed`, object 0 has one more footprint point than the others."""
+    from autoware_perception_msgs.msg import ObjectClassification, Shape, TrackedObject, TrackedObjects
+    from geometry_msgs.msg import Point32
+    from rclpy.serialization import serialize_message
+
+    rng = np.random.default_rng(seed)
+    msg = TrackedObjects()
+    msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id = 1234, 500_000_000, 'map'
+    labels = [autoware.CAR, autoware.TRUCK, autoware.BUS, autoware.MOTORCYCLE, autoware.BICYCLE]
+    for i in range(n):
+        o = TrackedObject()
+        o.object_id.uuid = (rng.integers(0, 256, 16) if i != 7 else msg.objects[1].object_id.uuid).astype(np.uint8)
+        o.existence_probability = float(rng.uniform(0.5, 1.0))
+        o.classification = [ObjectClassification(label=autoware.PEDESTRIAN if i == 3 else int(rng.choice(labels)),
+                                                 probability=float(p)) for p in rng.uniform(0.1, 1.0, n_cls)]
+        k = o.kinematics
+        p = k.pose_with_covariance.pose
+        p.position.x, p.position.y, p.position.z = (float('nan') if i == 5 else float(rng.uniform(0, 500)),
+                                                    float(rng.uniform(-50, 50)), float(rng.uniform(-1, 1)))
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        p.orientation.z, p.orientation.w = np.sin(yaw / 2), np.cos(yaw / 2)
+        k.pose_with_covariance.covariance = rng.normal(size=36)
+        k.orientation_availability = int(rng.integers(0, 3))
+        t = k.twist_with_covariance
+        t.twist.linear.x, t.twist.linear.y, t.twist.angular.z = (float(v) for v in rng.normal(10, 3, 3))
+        t.covariance = rng.normal(size=36)
+        a = k.acceleration_with_covariance
+        a.accel.linear.x, a.accel.angular.z = float(rng.normal()), float(rng.normal())
+        a.covariance = rng.normal(size=36)
+        pts = n_points + (1 if mixed and i == 0 else 0)
+        o.shape.type = Shape.POLYGON if pts else int(rng.choice([Shape.BOUNDING_BOX, Shape.CYLINDER]))
+        o.shape.footprint.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in rng.normal(0, 2, (pts, 2))]
+        o.shape.dimensions.x, o.shape.dimensions.y, o.shape.dimensions.z = (float(v) for v in rng.uniform(1, 10, 3))
+        msg.objects.append(o)
+    return serialize_message(msg)
+
+
+def _generic(raw: bytes, stats: dict, extras: autoware.Extras):
+    msg = codec.TYPESTORE.deserialize_cdr(raw, autoware.TRACKED_OBJECTS)
+    with np.errstate(all='ignore'):
+        return autoware.tracked_to_frame(msg, autoware.UuidIds(drop_after=1.0), stats=stats, extras=extras)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('n_cls, n_points, mixed', [(1, 0, False), (2, 4, False), (0, 0, False), (3, 5, True)])
+def test_tracked_objects_read_as_records_equal_the_generic_decoder(n_cls, n_points, mixed):
+    """Real Autoware messages whose objects share a layout are read as records (`_tracked_fast`, 5x faster):
+    the same rows, stamp, frame id, counts and extras (every value) as rosbags' objects through
+    `tracked_to_frame`; a message of mixed layouts is left to the generic decoder, with the same result."""
+    autoware.register(codec.TYPESTORE)
+    raw = _real_tracked(40, n_cls=n_cls, n_points=n_points, seed=n_cls + n_points, mixed=mixed)
+    want_stats, want_extras = {}, autoware.Extras()
+    want = _generic(raw, want_stats, want_extras)
+    fast_stats, fast_extras = {}, autoware.Extras()
+    fast = autoware._tracked_fast(raw, autoware.UuidIds(drop_after=1.0), fast_stats, fast_extras, 'test')
+    assert (fast is None) == mixed
+    got_stats, got_extras = {}, autoware.Extras()
+    got = autoware.decode_tracked(raw, autoware.UuidIds(drop_after=1.0), stats=got_stats, extras=got_extras)
+    assert want_stats['not_predicted'] >= 1 and want_stats['nonfinite'] == 1 and want_stats['duplicates'] == 1 \
+        or n_cls == 0
+    for frame, stats, extras in [(got, got_stats, got_extras)] + ([] if mixed else [(fast, fast_stats, fast_extras)]):
+        assert frame.objects.tobytes() == want.objects.tobytes() and frame.objects.size == want.objects.size
+        assert (frame.stamp, frame.frame_id) == (want.stamp, want.frame_id) and stats == want_stats
+        assert list(extras.existence.items()) == list(want_extras.existence.items())
+        assert list(extras.classification.items()) == list(want_extras.classification.items())
+        for name in ('shape', 'pose_cov', 'twist', 'accel'):
+            a, b = getattr(extras, name), getattr(want_extras, name)
+            assert list(a) == list(b)
+            for key in b:
+                va, vb = (a[key], b[key]) if name != 'shape' else (a[key][1:], b[key][1:])
+                if name == 'shape':
+                    assert a[key][0] == b[key][0]
+                for x, y in zip(va if name == 'shape' else [va], vb if name == 'shape' else [vb], strict=True):
+                    assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y)
+    assert want.objects.size > 0 or n_cls == 0

@@ -209,6 +209,39 @@ class Extras:
     accel: dict[int, np.ndarray] = field(default_factory=dict)  # 6 + 36
 
 
+def _rows(n, pos, q, tw, avail, labels, stype, dims, ext, all_ids, stats):
+    """(OBJECT_DTYPE rows of the predictable objects, which of the n objects they are, every object's id) from
+    the per-object arrays of a TrackedObjects (both decoders: `tracked_to_frame`, `_tracked_fast`)."""
+    cls_code = classify(labels)
+    yaw_q = quaternion_yaw(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
+    vx, vy = twist_to_map(tw[:, 0], tw[:, 1], yaw_q)
+    yaw = heading(yaw_q, vx, vy, avail)
+    length, width = shape_size(stype, dims[:, 0], dims[:, 1], ext)
+    full = np.zeros(n, OBJECT_DTYPE)
+    full['id'] = all_ids
+    full['x'], full['y'] = pos[:, 0], pos[:, 1]
+    full['z'] = np.where(np.isfinite(pos[:, 2]), pos[:, 2], 0.0)  # a height is not needed to predict
+    full['yaw'], full['vx'], full['vy'] = yaw, vx, vy
+    full['length'], full['width'] = length, width
+    full['class'] = np.maximum(cls_code, 0)
+    finite = np.ones(n, bool)
+    for name in ('x', 'y', 'yaw', 'vx', 'vy', 'length', 'width'):  # after the cast: 1e39 is inf in float32
+        finite &= np.isfinite(full[name])
+    keep = (cls_code >= 0) & finite
+    _, first = np.unique(all_ids, return_index=True)
+    unique = np.zeros(n, bool)
+    unique[first] = True  # a UUID repeated in the message: the first object is kept
+    duplicates = keep & ~unique
+    keep &= unique
+    out = full[keep]
+    if stats is not None:
+        not_predicted = int(np.count_nonzero(cls_code < 0))
+        nonfinite = int(np.count_nonzero((cls_code >= 0) & ~finite))
+        stats.update(received=n, not_predicted=not_predicted, nonfinite=nonfinite,
+                     duplicates=int(np.count_nonzero(duplicates)), rejected=n - int(keep.sum()))
+    return out, keep, all_ids
+
+
 def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Extras | None = None) -> Frame:
     """A deserialized TrackedObjects (rosbags or rclpy object) -> Frame of the predictable objects.
 
@@ -247,34 +280,7 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
         uuids.append(bytes(bytearray(o.object_id.uuid)))
         if len(uuids[-1]) != 16:
             raise CodecError(f'TrackedObjects: object {i} has a UUID of {len(uuids[-1])} bytes, expected 16')
-    cls_code = classify(labels)
-    yaw_q = quaternion_yaw(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
-    vx, vy = twist_to_map(tw[:, 0], tw[:, 1], yaw_q)
-    yaw = heading(yaw_q, vx, vy, avail)
-    length, width = shape_size(stype, dims[:, 0], dims[:, 1], ext)
-    all_ids = ids.assign(uuids, stamp)
-    full = np.zeros(n, OBJECT_DTYPE)
-    full['id'] = all_ids
-    full['x'], full['y'] = pos[:, 0], pos[:, 1]
-    full['z'] = np.where(np.isfinite(pos[:, 2]), pos[:, 2], 0.0)  # a height is not needed to predict
-    full['yaw'], full['vx'], full['vy'] = yaw, vx, vy
-    full['length'], full['width'] = length, width
-    full['class'] = np.maximum(cls_code, 0)
-    finite = np.ones(n, bool)
-    for name in ('x', 'y', 'yaw', 'vx', 'vy', 'length', 'width'):  # after the cast: 1e39 is inf in float32
-        finite &= np.isfinite(full[name])
-    keep = (cls_code >= 0) & finite
-    _, first = np.unique(all_ids, return_index=True)
-    unique = np.zeros(n, bool)
-    unique[first] = True  # a UUID repeated in the message: the first object is kept
-    duplicates = keep & ~unique
-    keep &= unique
-    out = full[keep]
-    if stats is not None:
-        not_predicted = int(np.count_nonzero(cls_code < 0))
-        nonfinite = int(np.count_nonzero((cls_code >= 0) & ~finite))
-        stats.update(received=n, not_predicted=not_predicted, nonfinite=nonfinite,
-                     duplicates=int(np.count_nonzero(duplicates)), rejected=n - int(keep.sum()))
+    out, keep, all_ids = _rows(n, pos, q, tw, avail, labels, stype, dims, ext, ids.assign(uuids, stamp), stats)
     if extras is not None:
         extras.__init__()
         for i in np.flatnonzero(keep).tolist():
@@ -297,12 +303,118 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
     return Frame(stamp=stamp, objects=out, frame_id=msg.header.frame_id)
 
 
+@lru_cache(maxsize=64)
+def _tracked_layout(phase: int, n_cls: int, n_points: int) -> tuple[np.dtype, np.dtype]:
+    """(first, later) record dtypes of a TrackedObject sequence from `phase` whose objects all have n_cls
+    classifications and n_points footprint points (from the package's .msg files, `cdr.sequence_dtypes`)."""
+    return cdr.sequence_dtypes(typestore(), TRACKED_OBJECT, phase=phase,
+                               lengths={'classification': n_cls, 'shape.footprint.points': n_points})
+
+
+def _tracked_fast(data, ids: UuidIds, stats: dict | None, extras: Extras | None, what: str) -> Frame | None:
+    """`decode_tracked` of a TrackedObjects whose objects share one record layout (the same numbers of
+    classifications and footprint points: a tracker's usual output), read as numpy records of the package's
+    layout, without deserializing an object per object; None for any other message (mixed layouts, a non-finite
+    classification probability or footprint point, a length that does not fit), which the generic decoder reads.
+    Same rows, counts and extras as the generic decoder (test_node_autoware)."""
+    ts = typestore()
+    raw = memoryview(data).cast('B')
+    stamp, frame_id, n, pos = cdr.read_header(ts, TRACKED_OBJECTS, raw, seq='objects', what=what)
+    if n == 0 or pos + 4 > len(raw):
+        return None
+    probe = cdr.record_dtype(ts, TRACKED_OBJECT, phase=(pos - 4) % 8, lengths={'classification': 0,
+                                                                                 'shape.footprint.points': 0})
+    at = pos + cdr.offset_of(probe, '#classification')
+    if at + 4 > len(raw):
+        return None
+    n_cls = int(np.frombuffer(raw, '<u4', count=1, offset=at)[0])
+    probe = cdr.record_dtype(ts, TRACKED_OBJECT, phase=(pos - 4) % 8, lengths={'classification': min(n_cls, 64),
+                                                                                 'shape.footprint.points': 0})
+    at = pos + cdr.offset_of(probe, 'shape.footprint.#points')
+    if n_cls > 64 or at + 4 > len(raw):
+        return None
+    n_points = int(np.frombuffer(raw, '<u4', count=1, offset=at)[0])
+    if n_points > 64:
+        return None
+    try:
+        first, later = _tracked_layout((pos - 4) % 8, n_cls, n_points)
+    except cdr.LayoutError:
+        return None
+    end = pos + first.itemsize + (n - 1) * later.itemsize
+    if not end <= len(raw) <= end + 3:
+        return None
+    head = np.frombuffer(raw, first, count=1, offset=pos)
+    tail = np.frombuffer(raw, later, count=n - 1, offset=pos + first.itemsize)
+
+    def get(path: str) -> np.ndarray:
+        a, b = head, tail
+        for name in path.split('.'):
+            a, b = a[name], b[name]
+        return np.concatenate([a, b])
+
+    if not ((get('#classification') == n_cls).all() and (get('shape.footprint.#points') == n_points).all()):
+        return None
+    prob = get('classification.probability').reshape(n, n_cls) if n_cls else np.zeros((n, 0), np.float32)
+    if n_points:
+        points = get('shape.footprint.points').reshape(n, n_points)
+        fp = np.stack([points['x'], points['y'], points['z']], axis=-1)
+    else:
+        fp = np.zeros((n, 0, 3), np.float32)
+    if not (np.isfinite(prob).all() and np.isfinite(fp).all()):
+        return None  # Python's max and min (the generic decoder's) and numpy's differ on NaN
+    label = get('classification.label').reshape(n, n_cls) if n_cls else np.zeros((n, 0), np.uint8)
+    labels = (label[np.arange(n), np.argmax(prob, axis=1)].astype(np.int64) if n_cls
+              else np.full(n, constant('UNKNOWN'), np.int64))
+    pose = 'kinematics.pose_with_covariance.pose.'
+    xyz = np.stack([get(pose + 'position.' + c) for c in 'xyz'], axis=1)
+    q = np.stack([get(pose + 'orientation.' + c) for c in 'xyzw'], axis=1)
+    lin = 'kinematics.twist_with_covariance.twist.linear.'
+    tw = np.stack([get(lin + 'x'), get(lin + 'y')], axis=1)
+    stype = get('shape.type').astype(np.int64)
+    dims3 = np.stack([get('shape.dimensions.' + c) for c in 'xyz'], axis=1)
+    ext = np.zeros((n, 2))
+    polygon = np.flatnonzero(stype == constant('POLYGON')) if n_points else np.zeros(0, np.int64)
+    if polygon.size:
+        f = fp[polygon, :, :2].astype(np.float64)
+        ext[polygon] = f.max(axis=1) - f.min(axis=1)
+    uuid = get('object_id.uuid').reshape(n, 16).tobytes()
+    uuids = [uuid[16 * i:16 * i + 16] for i in range(n)]
+    with np.errstate(all='ignore'):
+        out, keep, all_ids = _rows(n, xyz, q, tw, get('kinematics.orientation_availability'), labels, stype,
+                                   dims3[:, :2], ext, ids.assign(uuids, stamp), stats)
+    if extras is not None:
+        extras.__init__()
+        sel = np.flatnonzero(keep)
+        keys = all_ids[sel].tolist()
+        extras.existence.update(zip(keys, get('existence_probability')[sel].tolist(), strict=True))
+        pairs = zip(label[sel].tolist(), prob[sel].tolist(), strict=True)
+        extras.classification.update(zip(keys, ([(int(a), float(b)) for a, b in zip(la, pr, strict=True)]
+                                                for la, pr in pairs), strict=True))
+        kept_fp, kept_dims, kept_type = fp[sel].copy(), dims3[sel], stype[sel].tolist()
+        extras.shape.update(zip(keys, zip(kept_type, kept_fp, kept_dims, strict=True), strict=True))
+        extras.pose_cov.update(zip(keys, get('kinematics.pose_with_covariance.covariance').reshape(n, 36)[sel],
+                                   strict=True))
+        for store, part, vec in ((extras.twist, 'twist_with_covariance', 'twist'),
+                                 (extras.accel, 'acceleration_with_covariance', 'accel')):
+            six = [get(f'kinematics.{part}.{vec}.{kind}.{c}') for kind in ('linear', 'angular') for c in 'xyz']
+            rows = np.concatenate([np.stack(six, axis=1), get(f'kinematics.{part}.covariance').reshape(n, 36)], axis=1)
+            store.update(zip(keys, rows[sel], strict=True))
+    return Frame(stamp=stamp, objects=out, frame_id=frame_id)
+
+
 def decode_tracked(data: bytes | memoryview, ids: UuidIds, *, stats: dict | None = None,
                    extras: Extras | None = None, what: str = 'TrackedObjects') -> Frame:
-    """CDR bytes of a TrackedObjects -> Frame; raises CodecError (only) for anything unusable."""
+    """CDR bytes of a TrackedObjects -> Frame; raises CodecError (only) for anything unusable. A message whose
+    objects share one layout is read as records (`_tracked_fast`); any other by rosbags' deserializer."""
     from flash_ros.ros import codec
 
     register(codec.TYPESTORE)
+    try:
+        fast = _tracked_fast(data, ids, stats, extras, what)
+    except Exception:  # noqa: BLE001 - any message the records do not fit: the generic decoder accepts or names it
+        fast = None
+    if fast is not None:
+        return fast
     try:
         msg = codec.TYPESTORE.deserialize_cdr(data, TRACKED_OBJECTS)
     except Exception as exc:  # rosbags raises several types for malformed CDR
