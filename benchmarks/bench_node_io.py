@@ -5,6 +5,9 @@ vehicles by id, then times, on the last --frames frames (each call --repeat time
 the median over frames), on one pinned core with the node's heap setting (`keep_heap`):
   decode    codec.decode_objects of the frame's PointCloud2 (our own layout: `codec._own_layout`) and
             of the same table in another field order (the generic path)
+  decode_autoware  autoware.decode_tracked of the frame as a TrackedObjects (~/input/objects with
+            input_type autoware; its objects share a layout: read as records) with the extras the
+            Autoware output copies back, and the generic path (rosbags' objects, `tracked_to_frame`)
   table     codec.encode_predictions (~/output/predictions)
   typed     typed.encode_predicted_agents (~/output/objects)
   autoware  autoware.encode_predicted_objects (~/output/predicted_objects)
@@ -54,9 +57,17 @@ def _calls(frame: Frame, pred, predictor, cfg, ids) -> dict[str, Callable[[], ob
     other = codec.serialize(msg, codec.POINTCLOUD2)
     steps = typed.steps_of(pred.table)
     stamp = (int(frame.stamp), 0)
+    tracked = autoware.encode_tracked_objects(frame)
+
+    def generic():
+        with np.errstate(all='ignore'):
+            return autoware.tracked_to_frame(codec.TYPESTORE.deserialize_cdr(tracked, autoware.TRACKED_OBJECTS),
+                                             ids, extras=autoware.Extras())
     return {
         'decode': lambda: codec.decode_objects(raw),
         'decode_generic': lambda: codec.decode_objects(other),
+        'decode_autoware': lambda: autoware.decode_tracked(tracked, ids, extras=autoware.Extras()),
+        'decode_autoware_generic': generic,
         'table': lambda: codec.encode_predictions(pred, header_stamp=stamp),
         'typed': lambda: typed.encode_predicted_agents(pred, predictor.last_agents, predictor.last_objects,
                                                        header_stamp=stamp, steps=steps, output_dt=cfg.output_dt),
@@ -81,7 +92,8 @@ def main() -> int:
     frames = [Frame(f.stamp, np.sort(f.objects, order='id')[:args.agents], f.frame_id)
               for f in bagio.read_frames(args.bag)]
     ids = autoware.UuidIds(drop_after=cfg.drop_after)
-    times: dict[str, list[float]] = {k: [] for k in ('decode', 'decode_generic', 'table', 'typed', 'autoware')}
+    times: dict[str, list[float]] = {k: [] for k in ('decode', 'decode_generic', 'decode_autoware',
+                                                     'decode_autoware_generic', 'table', 'typed', 'autoware')}
     sizes: dict[str, int] = {}
     for i, frame in enumerate(frames):
         pred = predictor.step(frame)

@@ -3,7 +3,9 @@
 Two paths side by side, each in its own node runs on the same frames: `table` (the node publishes
 only the PointCloud2 prediction table, ~/output/predictions) and `typed` (only the
 flash_msgs/PredictedAgents on ~/output/objects), in the order table, typed, typed, table (pooled
-per path). Targets: typed median <= 25 ms, and within 3 ms of the table path's median.
+per path). Targets: typed median <= 25 ms, and within 3 ms of the table path's median. A third,
+`autoware` (`--paths autoware`), is an Autoware stack's: the same frames sent as
+autoware_perception_msgs/TrackedObjects (input_type autoware), PredictedObjects received.
 
 Starts `lib/flash_ros/predictor` (found through the ament index, as `ros2 run` would; run
 `source install/setup.sh` first, or `make bench`) with the installed params file, then
@@ -68,7 +70,17 @@ OBJECTS = '/predictor/output/objects'
 #: Node parameters and the topic the probe times, per path.
 #: The cores this process may run on at its start (each node run re-pins from these).
 CORES = sorted(os.sched_getaffinity(0))
-PATHS = {'table': (('publish_objects:=false',), PREDICTIONS), 'typed': (('publish_table:=false',), OBJECTS)}
+AUTOWARE_OUT = '/predictor/output/predicted_objects'
+PATHS = {'table': (('publish_objects:=false',), PREDICTIONS), 'typed': (('publish_table:=false',), OBJECTS),
+         # an Autoware stack: TrackedObjects in (input_type autoware), PredictedObjects out
+         'autoware': (('input_type:=autoware', 'publish_objects:=false', 'publish_table:=false'), AUTOWARE_OUT)}
+
+
+def _as_tracked(messages: list[bytes]) -> list[bytes]:
+    """The same frames as autoware_perception_msgs/TrackedObjects (the `autoware` path's input)."""
+    from flash_ros.ros import autoware
+
+    return [autoware.encode_tracked_objects(codec.decode_objects(m)) for m in messages]
 
 
 def _frames(bag: Path, agents: int, passes: int, gap: float) -> list[bytes]:
@@ -122,7 +134,11 @@ def _timed_node() -> int:
         self.codec.decode_objects = timed(self.codec.decode_objects, 'decode')  # the node process's module
         self.codec.encode_predictions = timed(self.codec.encode_predictions, 'encode')
         self.typed.encode_predicted_agents = timed(self.typed.encode_predicted_agents, 'encode')
-        for pub in (self.pub_predictions, self.pub_objects):
+        self.autoware.decode_tracked = timed(self.autoware.decode_tracked, 'decode')
+        self.autoware.encode_predicted_objects = timed(self.autoware.encode_predicted_objects, 'encode')
+        for pub in (self.pub_predictions, self.pub_objects, self.pub_autoware):
+            if pub is None:
+                continue
             publish = timed(pub.publish, 'publish')
 
             def publish_and_mark(raw, publish=publish):
@@ -182,8 +198,11 @@ def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
     def on_markers(raw: bytes) -> None:
         n_markers[0] += 1
 
-    sub = node.create_subscription(PointCloud2 if topic_kind == 'table' else PredictedAgents, PATHS[topic_kind][1],
-                                   on_pred, qos, raw=True)
+    if topic_kind == 'autoware':
+        from autoware_perception_msgs.msg import PredictedObjects as out_type
+    else:
+        out_type = PointCloud2 if topic_kind == 'table' else PredictedAgents
+    sub = node.create_subscription(out_type, PATHS[topic_kind][1], on_pred, qos, raw=True)
     node.create_subscription(Float64, PROCESSING, lambda m: processing.append(m.data), qos)
     if markers:
         node.create_subscription(MarkerArray, MARKERS, on_markers, qos, raw=True)
@@ -278,8 +297,8 @@ def main() -> int:
     ap.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
                     help='extra node parameter, e.g. publish_modes:=most_likely (repeatable)')
     ap.add_argument('--paths', default='table,typed,typed,table',
-                    help='node runs in this order (table, typed; repeated paths are pooled). The default ABBA '
-                         'order cancels the drift between runs (the second run in one process was about 5 ms '
+                    help='node runs in this order (table, typed, autoware; repeated paths are pooled). The default '
+                         'ABBA order cancels the drift between runs (the second run in one process was about 5 ms '
                          'slower, whichever path it was)')
     ap.add_argument('--probe-keep-heap', action='store_true',
                     help="the receiver keeps its heap as the node does (`node.keep_heap`), as "
@@ -348,7 +367,11 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
     node = rclpy.create_node(f'bench_node_latency_{path}')
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     sent: dict[tuple[int, int], float] = {}
-    pub = node.create_publisher(PointCloud2, INPUT, qos)
+    if path == 'autoware':
+        from autoware_perception_msgs.msg import TrackedObjects
+        pub, messages = node.create_publisher(TrackedObjects, INPUT, qos), _as_tracked(messages)
+    else:
+        pub = node.create_publisher(PointCloud2, INPUT, qos)
     stamps = [header_stamp(m) for m in messages]
     try:
         if not select.select([receiver.stdout], [], [], 30)[0] or receiver.stdout.readline().strip() != b'ready':
