@@ -208,13 +208,29 @@ def test_period_selection_and_id_conflicts(tmp_path):
                               str(src)]) == 1
 
 
+def _assert_same_rows_but_last_bits(a: np.ndarray, b: np.ndarray) -> None:
+    """Equal rows, floats allowed a few ulps apart (numpy 1.26's float64 arctan2 differs from 2.x's in the
+    last bit on AVX-512 machines: the heading, then the centre y half a length behind the front)."""
+    assert a.dtype == b.dtype and a.shape == b.shape
+    for name in a.dtype.names:
+        if a.dtype[name].kind == 'f':
+            np.testing.assert_allclose(a[name], b[name], rtol=4 * np.finfo(a.dtype[name]).eps, atol=1e-12,
+                                       err_msg=name)
+        else:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
 def test_bundled_real_scene_bag_is_what_the_converter_makes(i80_bag, repo_root):
     """bags/i80_real_scene must be regenerated (make bags) whenever the reader or the codec changes."""
     bundled = repo_root / 'bags' / 'i80_real_scene'
     fresh = [m.data for m in bagio.read_raw(i80_bag, ['/objects'])]
     shipped = [m.data for m in bagio.read_raw(bundled, ['/objects'])]
     assert len(shipped) == len(fresh) == 101
-    assert shipped == fresh
+    if shipped != fresh:  # the bag was made with numpy 2.x; another numpy rounds float64 arctan2 elsewhere
+        assert [len(m) for m in shipped] == [len(m) for m in fresh]
+        for a, b in zip(bagio.read_frames(bundled), bagio.read_frames(i80_bag), strict=True):
+            assert (a.stamp, a.frame_id) == (b.stamp, b.frame_id)
+            _assert_same_rows_but_last_bits(a.objects, b.objects)
     meta = bagio.read_metadata(bundled)
     assert meta['data'] == 'real NGSIM' and meta['site'] == 'i80'
     for name in ('us101_replica_test_60s', 'i80_replica_test_60s'):
