@@ -41,6 +41,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import select
 import signal
 import subprocess
@@ -192,8 +193,14 @@ def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
     processing: list[float] = []
     n_markers = [0]
 
+    faults: list[int] = []  # minor page faults of this process since the previous prediction message
+    last = [resource.getrusage(resource.RUSAGE_SELF).ru_minflt]
+
     def on_pred(raw: bytes) -> None:
         received.append((list(header_stamp(raw)), time.monotonic()))
+        f = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        faults.append(f - last[0])
+        last[0] = f
 
     def on_markers(raw: bytes) -> None:
         n_markers[0] += 1
@@ -216,7 +223,7 @@ def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     with open(out, 'w') as fh:
-        json.dump({'received': received, 'processing': processing, 'markers': n_markers[0]}, fh)
+        json.dump({'received': received, 'processing': processing, 'markers': n_markers[0], 'faults': faults}, fh)
     return 0
 
 
@@ -432,6 +439,8 @@ def _run(args, messages, n_agents, log_dir, path: str) -> dict:
         'node_warm': _ready_field(log, 'warm').split(' gc=')[0],
         'node_gc': _ready_field(log, 'gc'),
         'probe_keep_heap': bool(args.probe_keep_heap),
+        # minor page faults the receiver took per prediction message (after the warm-up frames)
+        'receiver_faults_per_message': float(np.median(doc.get('faults', [])[args.warmup:] or [float('nan')])),
     }
     if timers is not None:
         result['breakdown_ms'] = _breakdown(timers, sent, received, counted)
