@@ -3,7 +3,7 @@ the paper's Table IV (data processing, motion profile prediction, Bayesian infer
 pure pursuit).
 
     .venv/bin/python benchmarks/bench_core_step.py [--agents 10 50 150 500 1000] [--steps 50] [--method flash]
-        [--plot docs/img/core_scaling.png] [--gap 0.1]
+        [--plot docs/img/core_scaling.png] [--gap 0.1] [--repeat 5]
 
 Data: the committed *simulated replica* I-80 sample (../shared/ngsim/replica, 1 min, about
 130-200 vehicles per frame). For N agents a fixed set of N vehicles is followed through
@@ -14,7 +14,8 @@ pinned to one core and BLAS to one thread. Prints a Markdown table: the phase co
 medians of `Predictions.timings_ms` (wall clock), `wall min` the fastest step, `CPU time`
 the median process CPU time of a step (less sensitive to other jobs on a shared machine).
 `--gap S` sleeps S seconds before each step, as a node at 10 Hz idles between frames (default 0: steps
-back to back, the caches warm from the step before).
+back to back, the caches warm from the step before). `--repeat K` runs the counts K times in turn and
+also prints, per count, the run of median CPU time with the range (the plot draws those, with the range).
 """
 
 from __future__ import annotations
@@ -99,6 +100,8 @@ def main(argv=None) -> None:
     ap.add_argument('--shared', type=Path, default=ROOT.parent / 'shared' / 'ngsim')
     ap.add_argument('--plot', type=Path, help='also draw ms against agents, per phase, into this PNG')
     ap.add_argument('--gap', type=float, default=0.0, metavar='S', help='idle seconds before each step (default 0)')
+    ap.add_argument('--repeat', type=int, default=1, metavar='K',
+                    help='run the agent counts K times in turn; then also their median run, with the CPU range')
     args = ap.parse_args(argv)
     if hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -111,15 +114,31 @@ def main(argv=None) -> None:
     print('| agents | goal pairs | data processing | motion profiles | inference + pure pursuit | total | '
           'total per agent | wall min | CPU time |')
     print('|---|---|---|---|---|---|---|---|---|')
+    runs: dict[int, list[dict]] = {n: [] for n in args.agents}
+    for _ in range(max(args.repeat, 1)):  # in turn, so that a slow minute of the machine hits every count
+        for n in args.agents:
+            r = run(n, args.steps, args.method, all_frames, args.gap)
+            runs[n].append(r)
+            print(_row(r), flush=True)
     results = []
-    for n in args.agents:
-        r = run(n, args.steps, args.method, all_frames, args.gap)
-        results.append(r)
-        print(f"| {r['agents']:.0f} | {r['pairs']:.0f} | {r['data']:.2f} | {r['profiles']:.2f} | "
-              f"{r['inference']:.2f} | {r['total']:.2f} | {r['total'] / r['agents']:.3f} | {r['wall_min']:.2f} | "
-              f"{r['cpu']:.2f} |", flush=True)
+    for n in args.agents:  # per count the run of median CPU time, with the range over the runs
+        by_cpu = sorted(runs[n], key=lambda r: r['cpu'])
+        med = dict(by_cpu[(len(by_cpu) - 1) // 2])
+        med['cpu_range'] = (by_cpu[0]['cpu'], by_cpu[-1]['cpu'])
+        results.append(med)
+    if args.repeat > 1:
+        print(f'\nmedian run of {args.repeat} per count (CPU time range over the runs):')
+        for r in results:
+            print(_row(r)[:-2] + f" ({r['cpu_range'][0]:.2f}-{r['cpu_range'][1]:.2f}) |")
     if args.plot:
-        plot(results, args.plot, f'load average {load:.1f}')
+        runs_note = f', median of {args.repeat} runs' if args.repeat > 1 else ''
+        plot(results, args.plot, f'load average {load:.1f}{runs_note}')
+
+
+def _row(r: dict) -> str:
+    return (f"| {r['agents']:.0f} | {r['pairs']:.0f} | {r['data']:.2f} | {r['profiles']:.2f} | "
+            f"{r['inference']:.2f} | {r['total']:.2f} | {r['total'] / r['agents']:.3f} | {r['wall_min']:.2f} | "
+            f"{r['cpu']:.2f} |")
 
 
 def plot(results: list[dict], out: Path, note: str) -> None:
@@ -137,6 +156,11 @@ def plot(results: list[dict], out: Path, note: str) -> None:
         ax.fill_between(agents, bottom, bottom + val, step=None, alpha=0.6, label=label)
         bottom = bottom + val
     ax.plot(agents, [r['cpu'] for r in results], 'k.-', label='CPU time per step (median)')
+    if any(r['cpu_range'][0] != r['cpu_range'][1] for r in results):  # more than one run
+        lo, hi = np.array([r['cpu_range'] for r in results]).T
+        cpu = np.array([r['cpu'] for r in results])
+        ax.errorbar(agents, cpu, yerr=[cpu - lo, hi - cpu], fmt='none', ecolor='k', capsize=3, lw=0.8,
+                    label='range over the runs')
     for n, target in ((10, 1.5), (150, 4.0), (500, 12.0)):
         ax.plot([n], [target], 'rx')
     ax.plot([], [], 'rx', label='targets')
