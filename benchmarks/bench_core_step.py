@@ -129,16 +129,16 @@ def main(argv=None) -> None:
     if args.repeat > 1:
         print(f'\nmedian run of {args.repeat} per count (CPU time range over the runs):')
         for r in results:
-            print(_row(r)[:-2] + f" ({r['cpu_range'][0]:.2f}-{r['cpu_range'][1]:.2f}) |")
+            print(_row(r, f" ({r['cpu_range'][0]:.2f}-{r['cpu_range'][1]:.2f})"))
     if args.plot:
         runs_note = f', median of {args.repeat} runs' if args.repeat > 1 else ''
         plot(results, args.plot, f'load average {load:.1f}{runs_note}')
 
 
-def _row(r: dict) -> str:
+def _row(r: dict, cpu_note: str = '') -> str:
     return (f"| {r['agents']:.0f} | {r['pairs']:.0f} | {r['data']:.2f} | {r['profiles']:.2f} | "
             f"{r['inference']:.2f} | {r['total']:.2f} | {r['total'] / r['agents']:.3f} | {r['wall_min']:.2f} | "
-            f"{r['cpu']:.2f} |")
+            f"{r['cpu']:.2f}{cpu_note} |")
 
 
 def plot(results: list[dict], out: Path, note: str) -> None:

@@ -25,6 +25,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -77,19 +78,18 @@ def _receiver(n: int, keep: bool) -> int:
     return 0
 
 
-def _messages(n: int, size: int, vary: float, seed: int = 0) -> list:
-    """n PointCloud2 tables of 53-byte rows (the prediction table's), sizes uniform in size * (1 +- vary)."""
+def _messages(n: int, size: int, vary: float, seed: int = 0) -> Iterator:
+    """n PointCloud2 tables of 53-byte rows (the prediction table's), sizes uniform in size * (1 +- vary), made one
+    at a time (between two publishes, in the sender's idle 0.1 s)."""
     from sensor_msgs.msg import PointCloud2
 
     rng = random.Random(seed)
-    out = []
     for _ in range(n):
         msg = PointCloud2(height=1, point_step=53, is_dense=True)
         msg.width = int(size * (1.0 + vary * (2.0 * rng.random() - 1.0))) // 53
         msg.row_step = 53 * msg.width
         msg.data = bytes(msg.row_step)
-        out.append(msg)
-    return out
+        yield msg
 
 
 def _run(n: int, size: int, vary: float, keep_receiver: bool) -> dict:

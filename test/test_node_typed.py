@@ -491,9 +491,11 @@ def test_tracked_objects_read_as_records_equal_the_generic_decoder(n_cls, n_poin
             a, b = getattr(extras, name), getattr(want_extras, name)
             assert list(a) == list(b)
             for key in b:
-                va, vb = (a[key], b[key]) if name != 'shape' else (a[key][1:], b[key][1:])
-                if name == 'shape':
+                if name == 'shape':  # (type, footprint, dimensions)
                     assert a[key][0] == b[key][0]
-                for x, y in zip(va if name == 'shape' else [va], vb if name == 'shape' else [vb], strict=True):
+                    arrays = zip(a[key][1:], b[key][1:], strict=True)
+                else:
+                    arrays = [(a[key], b[key])]
+                for x, y in arrays:
                     assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y)
     assert want.objects.size > 0 or n_cls == 0
