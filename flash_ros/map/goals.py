@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flash_ros.config import GoalConfig
-from flash_ros.frame import CURVATURE_CHORD, AgentState, GoalType, TargetPaths
+from flash_ros.frame import CURVATURE_CHORD, AgentState, GoalType, TargetPaths, path_point
 from flash_ros.jit import maximum, njit
 from flash_ros.map.roadmap import RoadMap
 
@@ -388,21 +388,20 @@ def warm_kernels() -> None:
     _expand_templates(zero, np.zeros(1), np.zeros(1), zero, one, zero, True)
     _window_rows(np.zeros(1), zero, 1.0, 2, 10, 3, PRE_MARGIN, np.empty(1, np.int64), np.empty(1, np.int64))
     _bent_rows(np.zeros((3, 2)), zero, np.zeros((3, 2)), zero, np.ones(1), zero, 3, 1.0, np.zeros(1, np.bool_))
+    TargetPaths(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((0, 3, 2)), zero, zero, np.ones(1), 3).dense()
 
 
 @njit
 def _bent_rows(fine, fine_row, normals, start, offset, rows, n_points, h, bent):
     """bent[r]: a step of path rows[r] shifted by offset x its route's normals (point q: fine[fine_row + q] +
-    normals[start + q] * offset) differs from h by more than 1e-3 h (a bend or kink on the way). The step's length
-    is sqrt(dx^2 + dy^2), within an ulp of hypot's and cheaper."""
+    normals[start + q] * offset, `path_point`) differs from h by more than 1e-3 h (a bend or kink on the way). The
+    step's length is sqrt(dx^2 + dy^2), within an ulp of hypot's and cheaper."""
+    own = np.zeros((1, 1, 2))  # every row is a run of the route table
     for r in range(rows.size):
         i = rows[r]
-        a, b, off = fine_row[i], start[i], offset[i]
-        px = fine[a, 0] + normals[b, 0] * off
-        py = fine[a, 1] + normals[b, 1] * off
+        px, py = path_point(fine, normals, own, fine_row, start, offset, i, 0)
         for q in range(1, n_points):
-            x = fine[a + q, 0] + normals[b + q, 0] * off
-            y = fine[a + q, 1] + normals[b + q, 1] * off
+            x, y = path_point(fine, normals, own, fine_row, start, offset, i, q)
             dx, dy = x - px, y - py
             if abs(np.sqrt(dx * dx + dy * dy) - h) > 1e-3 * h:
                 bent[r] = True

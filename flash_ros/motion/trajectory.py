@@ -26,6 +26,7 @@ import numpy as np
 
 from flash_ros.config import TrajectoryConfig
 from flash_ros.frame import CURVATURE_CHORD, AgentState, TargetPaths
+from flash_ros.frame import path_point as _point
 from flash_ros.jit import clip as _clip
 from flash_ros.jit import maximum as _max
 from flash_ros.jit import minimum as _min
@@ -256,21 +257,6 @@ def _prepare_paths(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if status == 2:
         raise TrajectoryError('rollout: path has repeated points (zero-length segment)')
     return path, spacing
-
-
-@njit(inline='always')
-def _point(pts, nrm, own, row, nrow, shift, i, j):
-    """Point j of path i of a TargetPaths (see flash_ros.frame.TargetPaths), as (x, y). One return: numba inlines
-    a many-return function into slow code (14x on a gather loop); a shift of 0 adds exactly 0 to a finite point."""
-    r = row[i]
-    if r < 0:
-        px, py = own[-1 - r, j, 0], own[-1 - r, j, 1]
-    else:
-        sh = shift[i]
-        b = nrow[i] + j
-        px = pts[r + j, 0] + nrm[b, 0] * sh
-        py = pts[r + j, 1] + nrm[b, 1] * sh
-    return px, py
 
 
 @njit
