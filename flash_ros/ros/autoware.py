@@ -26,6 +26,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 from functools import cache, lru_cache
+from operator import attrgetter
 
 import numpy as np
 
@@ -251,56 +252,66 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
     stamp = ns_to_stamp(msg.header.stamp.sec, msg.header.stamp.nanosec)
     objs = list(msg.objects)
     n = len(objs)
-    q = np.zeros((n, 4))
-    pos = np.zeros((n, 3))
-    tw = np.zeros((n, 2))
-    avail = np.zeros(n, np.int64)
-    labels = np.zeros(n, np.int64)
-    stype = np.zeros(n, np.int64)
-    dims = np.zeros((n, 2))
+    classes = [[(int(c.label), float(c.probability)) for c in o.classification] for o in objs]
+    # the most probable label (Python's max: the first of equals, NaN as it compares)
+    labels = np.array([max(cls, key=lambda c: c[1])[0] if cls else constant('UNKNOWN') for cls in classes],
+                      np.int64)
+    footprints = [np.array([[pt.x, pt.y, pt.z] for pt in o.shape.footprint.points], np.float32).reshape(-1, 3)
+                  for o in objs]
     ext = np.zeros((n, 2))
-    uuids = []
     for i, o in enumerate(objs):
-        k = o.kinematics
-        p = k.pose_with_covariance.pose
-        pos[i] = (p.position.x, p.position.y, p.position.z)
-        q[i] = (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
-        lin = k.twist_with_covariance.twist.linear
-        tw[i] = (lin.x, lin.y)
-        avail[i] = k.orientation_availability
-        cls = list(o.classification)
-        labels[i] = max(cls, key=lambda c: c.probability).label if cls else constant('UNKNOWN')
-        sh = o.shape
-        stype[i] = sh.type
-        dims[i] = (sh.dimensions.x, sh.dimensions.y)
-        if sh.type == constant('POLYGON') and len(sh.footprint.points):
-            fx = [pt.x for pt in sh.footprint.points]
-            fy = [pt.y for pt in sh.footprint.points]
+        if o.shape.type == constant('POLYGON') and len(o.shape.footprint.points):
+            fx = [pt.x for pt in o.shape.footprint.points]
+            fy = [pt.y for pt in o.shape.footprint.points]
             ext[i] = (max(fx) - min(fx), max(fy) - min(fy))
-        uuids.append(bytes(bytearray(o.object_id.uuid)))
-        if len(uuids[-1]) != 16:
-            raise CodecError(f'TrackedObjects: object {i} has a UUID of {len(uuids[-1])} bytes, expected 16')
-    out, keep, all_ids = _rows(n, pos, q, tw, avail, labels, stype, dims, ext, ids.assign(uuids, stamp), stats)
+    uuids = [bytes(bytearray(o.object_id.uuid)) for o in objs]
+    for i, u in enumerate(uuids):
+        if len(u) != 16:
+            raise CodecError(f'TrackedObjects: object {i} has a UUID of {len(u)} bytes, expected 16')
+
+    def get(path: str) -> np.ndarray:
+        read = attrgetter(path)
+        return np.array([read(o) for o in objs], np.float64)
+
+    return _objects_frame(get, n, stamp, msg.header.frame_id, uuids, labels, ext, classes, footprints, ids, stats,
+                          extras)
+
+
+def _objects_frame(get, n: int, stamp: float, frame_id: str, uuids: list[bytes], labels: np.ndarray,
+                   ext: np.ndarray, classes, footprints, ids: UuidIds, stats: dict | None,
+                   extras: Extras | None) -> Frame:
+    """The Frame of a TrackedObjects' n objects, and the extras of the kept ones, from what either decoder reads:
+    `get(path)`, the (n,) or (n, k) values of a field path of TrackedObject; per object its most probable label,
+    footprint extent (x, y), and, for the extras, its (label, probability) pairs and footprint points (p, 3)
+    float32 (`classes`, `footprints`, indexable by object)."""
+    pose = 'kinematics.pose_with_covariance.pose.'
+    lin = 'kinematics.twist_with_covariance.twist.linear.'
+    xyz = np.stack([get(pose + 'position.' + c) for c in 'xyz'], axis=1).reshape(n, 3)
+    q = np.stack([get(pose + 'orientation.' + c) for c in 'xyzw'], axis=1).reshape(n, 4)
+    tw = np.stack([get(lin + 'x'), get(lin + 'y')], axis=1).reshape(n, 2)
+    stype = get('shape.type').astype(np.int64)
+    dims3 = np.stack([get('shape.dimensions.' + c) for c in 'xyz'], axis=1).reshape(n, 3).astype(np.float64)
+    with np.errstate(all='ignore'):  # inf / NaN inputs are rejected row by row, not warned about
+        out, keep, all_ids = _rows(n, xyz, q, tw, get('kinematics.orientation_availability').astype(np.int64),
+                                   labels, stype, dims3[:, :2], ext, ids.assign(uuids, stamp), stats)
     if extras is not None:
         extras.__init__()
-        for i in np.flatnonzero(keep).tolist():
-            o, key = objs[i], int(all_ids[i])
-            k = o.kinematics
-            extras.existence[key] = float(o.existence_probability)
-            extras.classification[key] = [(int(c.label), float(c.probability)) for c in o.classification]
-            fp = np.array([[pt.x, pt.y, pt.z] for pt in o.shape.footprint.points], np.float32).reshape(-1, 3)
-            d = o.shape.dimensions
-            extras.shape[key] = (int(o.shape.type), fp, np.array([d.x, d.y, d.z]))
-            extras.pose_cov[key] = np.asarray(k.pose_with_covariance.covariance, np.float64)
-            t = k.twist_with_covariance
-            extras.twist[key] = np.r_[t.twist.linear.x, t.twist.linear.y, t.twist.linear.z,
-                                      t.twist.angular.x, t.twist.angular.y, t.twist.angular.z,
-                                      np.asarray(t.covariance, np.float64)]
-            a = k.acceleration_with_covariance
-            extras.accel[key] = np.r_[a.accel.linear.x, a.accel.linear.y, a.accel.linear.z,
-                                      a.accel.angular.x, a.accel.angular.y, a.accel.angular.z,
-                                      np.asarray(a.covariance, np.float64)]
-    return Frame(stamp=stamp, objects=out, frame_id=msg.header.frame_id)
+        sel = np.flatnonzero(keep)
+        kept = sel.tolist()
+        keys = all_ids[sel].tolist()
+        extras.existence.update(zip(keys, get('existence_probability')[sel].tolist(), strict=True))
+        extras.classification.update(zip(keys, (classes[i] for i in kept), strict=True))
+        shapes = zip(stype[sel].tolist(), (footprints[i].copy() for i in kept), dims3[sel], strict=True)
+        extras.shape.update(zip(keys, shapes, strict=True))
+        extras.pose_cov.update(zip(keys, get('kinematics.pose_with_covariance.covariance').reshape(n, 36)[sel],
+                                   strict=True))
+        for store, part, vec in ((extras.twist, 'twist_with_covariance', 'twist'),
+                                 (extras.accel, 'acceleration_with_covariance', 'accel')):
+            six = [get(f'kinematics.{part}.{vec}.{kind}.{c}') for kind in ('linear', 'angular') for c in 'xyz']
+            rows = np.concatenate([np.stack(six, axis=1).reshape(n, 6),
+                                   get(f'kinematics.{part}.covariance').reshape(n, 36)], axis=1)
+            store.update(zip(keys, rows[sel].astype(np.float64), strict=True))
+    return Frame(stamp=stamp, objects=out, frame_id=frame_id)
 
 
 @lru_cache(maxsize=64)
@@ -365,41 +376,16 @@ def _tracked_fast(data, ids: UuidIds, stats: dict | None, extras: Extras | None,
     label = get('classification.label').reshape(n, n_cls) if n_cls else np.zeros((n, 0), np.uint8)
     labels = (label[np.arange(n), np.argmax(prob, axis=1)].astype(np.int64) if n_cls
               else np.full(n, constant('UNKNOWN'), np.int64))
-    pose = 'kinematics.pose_with_covariance.pose.'
-    xyz = np.stack([get(pose + 'position.' + c) for c in 'xyz'], axis=1)
-    q = np.stack([get(pose + 'orientation.' + c) for c in 'xyzw'], axis=1)
-    lin = 'kinematics.twist_with_covariance.twist.linear.'
-    tw = np.stack([get(lin + 'x'), get(lin + 'y')], axis=1)
-    stype = get('shape.type').astype(np.int64)
-    dims3 = np.stack([get('shape.dimensions.' + c) for c in 'xyz'], axis=1)
     ext = np.zeros((n, 2))
-    polygon = np.flatnonzero(stype == constant('POLYGON')) if n_points else np.zeros(0, np.int64)
+    polygon = np.flatnonzero(get('shape.type') == constant('POLYGON')) if n_points else np.zeros(0, np.int64)
     if polygon.size:
         f = fp[polygon, :, :2].astype(np.float64)
         ext[polygon] = f.max(axis=1) - f.min(axis=1)
     uuid = get('object_id.uuid').reshape(n, 16).tobytes()
     uuids = [uuid[16 * i:16 * i + 16] for i in range(n)]
-    with np.errstate(all='ignore'):
-        out, keep, all_ids = _rows(n, xyz, q, tw, get('kinematics.orientation_availability'), labels, stype,
-                                   dims3[:, :2], ext, ids.assign(uuids, stamp), stats)
-    if extras is not None:
-        extras.__init__()
-        sel = np.flatnonzero(keep)
-        keys = all_ids[sel].tolist()
-        extras.existence.update(zip(keys, get('existence_probability')[sel].tolist(), strict=True))
-        pairs = zip(label[sel].tolist(), prob[sel].tolist(), strict=True)
-        extras.classification.update(zip(keys, ([(int(a), float(b)) for a, b in zip(la, pr, strict=True)]
-                                                for la, pr in pairs), strict=True))
-        kept_fp, kept_dims, kept_type = fp[sel].copy(), dims3[sel], stype[sel].tolist()
-        extras.shape.update(zip(keys, zip(kept_type, kept_fp, kept_dims, strict=True), strict=True))
-        extras.pose_cov.update(zip(keys, get('kinematics.pose_with_covariance.covariance').reshape(n, 36)[sel],
-                                   strict=True))
-        for store, part, vec in ((extras.twist, 'twist_with_covariance', 'twist'),
-                                 (extras.accel, 'acceleration_with_covariance', 'accel')):
-            six = [get(f'kinematics.{part}.{vec}.{kind}.{c}') for kind in ('linear', 'angular') for c in 'xyz']
-            rows = np.concatenate([np.stack(six, axis=1), get(f'kinematics.{part}.covariance').reshape(n, 36)], axis=1)
-            store.update(zip(keys, rows[sel], strict=True))
-    return Frame(stamp=stamp, objects=out, frame_id=frame_id)
+    classes = None if extras is None else [[(int(a), float(b)) for a, b in zip(la, pr, strict=True)]
+                                           for la, pr in zip(label.tolist(), prob.tolist(), strict=True)]
+    return _objects_frame(get, n, stamp, frame_id, uuids, labels, ext, classes, fp, ids, stats, extras)
 
 
 def decode_tracked(data: bytes | memoryview, ids: UuidIds, *, stats: dict | None = None,
