@@ -35,6 +35,8 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from machine import speed_probe  # noqa: E402  (benchmarks/)
+
 from flash_ros.config import PredictorConfig  # noqa: E402
 from flash_ros.data.ngsim import frames, read_ngsim  # noqa: E402
 from flash_ros.frame import Frame  # noqa: E402
@@ -110,7 +112,7 @@ def main(argv=None) -> None:
     load = os.getloadavg()[0]
     print(f'method {args.method}, data: simulated replica {SAMPLE}, 1 core pinned, load average {load:.1f} '
           f'on {os.cpu_count()} cores, {args.steps} timed steps, {args.gap:g} s idle before each '
-          '(median ms; wall min = fastest step)')
+          f'(median ms; wall min = fastest step); machine probe {speed_probe():.2f} ms (benchmarks/machine.py)')
     print('| agents | goal pairs | data processing | motion profiles | inference + pure pursuit | total | '
           'total per agent | wall min | CPU time |')
     print('|---|---|---|---|---|---|---|---|---|')
@@ -130,6 +132,7 @@ def main(argv=None) -> None:
         print(f'\nmedian run of {args.repeat} per count (CPU time range over the runs):')
         for r in results:
             print(_row(r, f" ({r['cpu_range'][0]:.2f}-{r['cpu_range'][1]:.2f})"))
+    print(f'machine probe after: {speed_probe():.2f} ms')
     if args.plot:
         runs_note = f', median of {args.repeat} runs' if args.repeat > 1 else ''
         plot(results, args.plot, f'load average {load:.1f}{runs_note}')

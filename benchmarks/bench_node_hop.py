@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import random
-import resource
 import struct
 import subprocess
 import sys
@@ -32,13 +31,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from machine import minor_faults  # noqa: E402  (benchmarks/: imports nothing of flash_ros)
+
 TOPIC = '/bench_node_hop'
 QOS_DEPTH = 100
 CORES = sorted(os.sched_getaffinity(0))
-
-
-def _faults() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
 def _receiver(n: int, keep: bool) -> int:
@@ -57,12 +54,12 @@ def _receiver(n: int, keep: bool) -> int:
     rclpy.init()
     node = rclpy.create_node('bench_node_hop_receiver')
     got: list[tuple[int, int, int]] = []
-    last = [_faults()]
+    last = [minor_faults()]
 
     def on_message(raw: bytes) -> None:
         t = time.monotonic_ns()
         sec, nsec = struct.unpack_from('<iI', raw, 4)  # little-endian CDR: the header stamp after 4 bytes
-        f = _faults()
+        f = minor_faults()
         got.append((sec * 1_000_000_000 + nsec, t, f - last[0]))
         last[0] = f
 

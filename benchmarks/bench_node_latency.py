@@ -41,7 +41,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import select
 import signal
 import subprocess
@@ -57,6 +56,7 @@ if sys.argv[1:2] != ['--timed-node']:  # the timed node imports flash_ros from t
     sys.path.insert(0, str(ROOT))
 
 import installed_node  # noqa: E402  (benchmarks/)
+from machine import minor_faults, speed_probe  # noqa: E402  (benchmarks/)
 
 from flash_ros.frame import Frame  # noqa: E402
 from flash_ros.ros import bag as bagio  # noqa: E402
@@ -194,11 +194,11 @@ def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
     n_markers = [0]
 
     faults: list[int] = []  # minor page faults of this process since the previous prediction message
-    last = [resource.getrusage(resource.RUSAGE_SELF).ru_minflt]
+    last = [minor_faults()]
 
     def on_pred(raw: bytes) -> None:
         received.append((list(header_stamp(raw)), time.monotonic()))
-        f = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        f = minor_faults()
         faults.append(f - last[0])
         last[0] = f
 
@@ -225,6 +225,16 @@ def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
     with open(out, 'w') as fh:
         json.dump({'received': received, 'processing': processing, 'markers': n_markers[0], 'faults': faults}, fh)
     return 0
+
+
+def _probe_on_node_core() -> float:
+    """`machine.speed_probe` on the core the node is pinned to (the last one), this process's pinning kept."""
+    cores = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {max(cores)})
+    try:
+        return speed_probe()
+    finally:
+        os.sched_setaffinity(0, cores)
 
 
 def _breakdown(timers: Path, sent: dict, received: dict, counted: list) -> dict:
@@ -321,13 +331,16 @@ def main() -> int:
     messages = _frames(args.bag, args.agents, args.passes, gap=5.0)
     n_agents = [codec.decode_objects(m).objects.size for m in messages[:5]]
 
+    probe = [_probe_on_node_core()]
     results = [_run(args, messages, n_agents, log_dir, path) for path in args.paths.split(',')]
+    probe.append(_probe_on_node_core())
     pooled: dict[str, list[float]] = {}
     for r in results:
         pooled.setdefault(r['path'], []).extend(r.pop('_latencies'))
     summary = {p: {'runs': sum(r['path'] == p for r in results), 'median': round(float(np.median(v)), 2),
                    'p90': round(float(np.percentile(v, 90)), 2), 'p99': round(float(np.percentile(v, 99)), 2)}
                for p, v in pooled.items()}
+    summary['machine_probe_ms (before, after)'] = [round(v, 3) for v in probe]  # benchmarks/machine.py
     summary['startup_to_ready_s'] = [r['startup_to_ready_s'] for r in results]
     summary['first_frame_latency_ms'] = [r['first_frame_latency_ms'] for r in results]
     if 'table' in pooled and 'typed' in pooled:
