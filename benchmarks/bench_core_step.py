@@ -112,7 +112,7 @@ def main(argv=None) -> None:
     load = os.getloadavg()[0]
     print(f'method {args.method}, data: simulated replica {SAMPLE}, 1 core pinned, load average {load:.1f} '
           f'on {os.cpu_count()} cores, {args.steps} timed steps, {args.gap:g} s idle before each '
-          f'(median ms; wall min = fastest step); machine probe {speed_probe():.2f} ms (benchmarks/machine.py)')
+          f'(median ms; wall min = fastest step); machine probe {_probe()} (benchmarks/machine.py)')
     print('| agents | goal pairs | data processing | motion profiles | inference + pure pursuit | total | '
           'total per agent | wall min | CPU time |')
     print('|---|---|---|---|---|---|---|---|---|')
@@ -132,10 +132,15 @@ def main(argv=None) -> None:
         print(f'\nmedian run of {args.repeat} per count (CPU time range over the runs):')
         for r in results:
             print(_row(r, f" ({r['cpu_range'][0]:.2f}-{r['cpu_range'][1]:.2f})"))
-    print(f'machine probe after: {speed_probe():.2f} ms')
+    print(f'machine probe after: {_probe()}')
     if args.plot:
         runs_note = f', median of {args.repeat} runs' if args.repeat > 1 else ''
         plot(results, args.plot, f'load average {load:.1f}{runs_note}')
+
+
+def _probe() -> str:
+    core, memory = speed_probe()
+    return f'core {core:.2f} ms, memory {memory:.2f} ms'
 
 
 def _row(r: dict, cpu_note: str = '') -> str:

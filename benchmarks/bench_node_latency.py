@@ -227,7 +227,7 @@ def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
     return 0
 
 
-def _probe_on_node_core() -> float:
+def _probe_on_node_core() -> tuple[float, float]:
     """`machine.speed_probe` on the core the node is pinned to (the last one), this process's pinning kept."""
     cores = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {max(cores)})
@@ -340,7 +340,7 @@ def main() -> int:
     summary = {p: {'runs': sum(r['path'] == p for r in results), 'median': round(float(np.median(v)), 2),
                    'p90': round(float(np.percentile(v, 90)), 2), 'p99': round(float(np.percentile(v, 99)), 2)}
                for p, v in pooled.items()}
-    summary['machine_probe_ms (before, after)'] = [round(v, 3) for v in probe]  # benchmarks/machine.py
+    summary['machine_probe_ms (core, memory; before, after)'] = [[round(v, 3) for v in p] for p in probe]
     summary['startup_to_ready_s'] = [r['startup_to_ready_s'] for r in results]
     summary['first_frame_latency_ms'] = [r['first_frame_latency_ms'] for r in results]
     if 'table' in pooled and 'typed' in pooled:

@@ -1,10 +1,9 @@
 """What the benchmarks say about the machine itself: a speed probe of the core, and a process's page faults.
 
-- `speed_probe()`: ms of a fixed compiled workload (floating-point work on a 4 KB array, one dependency chain
-  and independent updates) on the calling thread: the same code on the same machine takes the same time
-  unless the machine runs slower. On the project's 2-core VM it takes 0.6-0.7 ms in fast minutes and up to
-  0.85 in slow ones, while the code under test slows by the same factor (docs/BENCHMARKS.md, "The machine");
-  printed beside a benchmark's figures, it tells a slow minute from a slower change.
+- `speed_probe()`: ms of two fixed compiled workloads on the calling thread, one in the L1 cache (the core) and
+  one streaming 32 MB (the memory system): the same code on the same machine takes the same time unless the
+  machine runs slower. Printed beside a benchmark's figures, it tells a slow minute of the VM from a slower
+  change (docs/BENCHMARKS.md, "The machine").
 - `minor_faults()`: this process's minor page faults so far (getrusage): a receiver that faults on every
   message is paying for its allocator, not for the sender.
 """
@@ -30,10 +29,10 @@ def _probe_kernel():
     from flash_ros.jit import njit
 
     @njit
-    def kernel(a, passes):
+    def kernel(a, passes, stride):
         s = 0.0
         for _ in range(passes):
-            for i in range(a.size):
+            for i in range(0, a.size, stride):
                 s += a[i] * 1.0000001 + 0.5
                 a[i] = s * 1e-9
         return s
@@ -41,20 +40,24 @@ def _probe_kernel():
     return kernel
 
 
-def speed_probe(repeats: int = 7) -> float:
-    """Median ms of the probe workload (floating point on a 4 KB array: the L1 cache, so the core's speed and not
-    the memory's) over `repeats` runs, compiled first."""
+def speed_probe(repeats: int = 7) -> tuple[float, float]:
+    """Median ms of the two probe workloads over `repeats` runs each (compiled first): (core, memory). Core: floating
+    point on a 4 KB array (in the L1 cache: the core's speed); memory: the same work on every 8th element of 32 MB
+    (one cache line each, beyond the L2 and the VM's share of the L3: the memory system's speed)."""
     import numpy as np
 
     kernel = _probe_kernel()
-    a = np.linspace(0.0, 1.0, 512)
-    kernel(a, 1)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        kernel(a, _PROBE_PASSES)
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)) * 1e3
+    out = []
+    for size, passes, stride in ((512, _PROBE_PASSES, 1), (4 * 1024 * 1024, 4, 8)):
+        a = np.linspace(0.0, 1.0, size)
+        kernel(a, 1, stride)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            kernel(a, passes, stride)
+            times.append(time.perf_counter() - t0)
+        out.append(float(np.median(times)) * 1e3)
+    return out[0], out[1]
 
 
 def minor_faults() -> int:
