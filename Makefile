@@ -104,10 +104,9 @@ maps: venv
 bags: venv replica
 	$(BIN)/python -m flash_ros.cli.make_bundled_bags --shared $(SHARED) --replica $(REPLICA_DIR) --out bags
 
-# the settings benchmarks/select_on_validation.py chose (docs/profiles.md, "Choices on validation")
+# train's defaults: the settings benchmarks/select_on_validation.py chose (docs/profiles.md, "Choices on validation")
 models: venv replica
-	$(BIN)/python -m flash_ros.cli.train --replica $(REPLICA_DIR) --us101 $(US101) --out flash_ros/models \
-	    --smooth-frames --stream-trend --real-changes 30
+	$(BIN)/python -m flash_ros.cli.train --replica $(REPLICA_DIR) --us101 $(US101) --out flash_ros/models
 	$(BIN)/python -m flash_ros.cli.calibrate $(US101) --model-dir flash_ros/models
 
 bench: build

@@ -50,6 +50,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / 'benchmarks'))
 
+from select_stream_trend import SELECTION_BASE  # noqa: E402  (benchmarks/)
+
 from flash_ros.data import kinematics  # noqa: E402
 from flash_ros.learning.samples import Samples, load_sources, sources_of_args  # noqa: E402
 from flash_ros.motion import history  # noqa: E402
@@ -154,7 +156,7 @@ def train(out: Path, flags: list[str], *, jobs: int = 2) -> dict:
     if summary.is_file() and (out / 'expert_19.npz').is_file():
         return json.loads(summary.read_text())
     cmd = [sys.executable, '-m', 'flash_ros.cli.train', '--replica', str(REPLICA), '--us101', str(US101),
-           '--out', str(out), '--jobs', str(jobs), *flags]
+           '--out', str(out), '--jobs', str(jobs), *SELECTION_BASE, *flags]
     log('$ ' + ' '.join(cmd[1:]))
     t0 = time.perf_counter()
     res = subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.PIPE, text=True)
@@ -316,7 +318,7 @@ def _change_variant(args, flags: list[str]) -> Path:
     if (folder / 'expert_19.npz').is_file() and not args.redo:
         return folder
     targs = train_cli.parse_args(['--replica', str(REPLICA), '--us101', str(US101), '--cache', str(CACHE),
-                                  '--out', str(folder), *flags])
+                                  '--out', str(folder), *SELECTION_BASE, *flags])
     sources = sources_of_args(targs)  # the sources `train` reads with these options
     data = train_cli.training_data(targs, sources)
     follow, change = train_cli.family_settings(targs)

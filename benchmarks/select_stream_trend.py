@@ -55,6 +55,10 @@ from flash_ros.profiles.layout import EXPERTS, ProfileInputs  # noqa: E402
 
 US101 = ROOT.parent / 'shared' / 'ngsim' / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
 MODELS = ROOT / 'flash_ros' / 'models'
+#: The `train` settings the selection started from, given before every variant's flags so that these mean what
+#: they meant when the choices were made (train's defaults then; its defaults now are the settings chosen): no
+#: stream trend, no real change-lane samples, the real subset also smoothed over SMOOTH_FRAMES.
+SELECTION_BASE = ['--no-stream-trend', '--real-changes', '0', '--smooth-frames', *map(str, train_cli.SMOOTH_FRAMES)]
 VARIANTS = {'shipped': None, 'trend': ['--stream-trend'], 'trend+mean': ['--stream-trend', '--keep-stream-mean'],
             'mean': ['--keep-stream-mean'], 'retrained': []}
 DEFAULT_VARIANTS = ('shipped', 'retrained', 'trend', 'trend+mean', 'mean')
@@ -64,7 +68,8 @@ def train_context_free(flags: list[str], sources: dict[str, Samples], replica: P
     """The context-free expert as `train <flags>` trains it on `sources` (the rows `train_collection` gives it)."""
     from flash_ros.learning.training import TrainSettings, expert_mask, expert_rows, fit_expert, train_collection
 
-    args = train_cli.parse_args(['--replica', str(replica), '--us101', str(us101), '--out', '-', *flags])
+    args = train_cli.parse_args(['--replica', str(replica), '--us101', str(us101), '--out', '-', *SELECTION_BASE,
+                                 *flags])
     data = train_cli.training_data(args, sources)
     spec = EXPERTS[0]
     ti, vi = data.train.inputs, data.val.inputs

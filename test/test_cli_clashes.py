@@ -72,7 +72,8 @@ def test_evaluate_accepts_the_combinations_it_uses(argv):
 def test_train_and_replay_keep_their_defaults_when_not_named():
     args = train.parse_args(['--replica', 'r', '--out', 'o'])
     assert (args.search_seed, args.search_budget, args.real_weight, args.smooth_frames, args.real_changes) == (
-        0, 3600.0, train.REAL_WEIGHT, list(train.SMOOTH_FRAMES), 0)
+        0, 3600.0, train.REAL_WEIGHT, [], train.REAL_CHANGES)
+    assert args.stream_trend is True
     args = train.parse_args(['--us101', 'u.csv', '--out', 'o', '--smooth-frames', '--search', '2',
                              '--search-seed', '4'])
     assert (args.smooth_frames, args.search_seed) == ([], 4)

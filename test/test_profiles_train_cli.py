@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from flash_ros.cli import train
+from flash_ros.frame import MODELS_DIR
 from flash_ros.profiles.experts import ProfileModel
 from flash_ros.profiles.layout import N_FEATURES
 
@@ -16,11 +17,33 @@ def _cards(folder):
     return [json.loads((folder / f'expert_{i:02d}.json').read_text()) for i in range(20)]
 
 
+def test_train_defaults_are_the_shipped_experts_settings():
+    """`train` given only its sources and folder (as `make models` runs it) trains with the settings the shipped
+    experts' cards record: data, weights, strides, decisions, architecture and optimiser, per family."""
+    args = train.parse_args(['--replica', 'data/replica', '--us101', 'us101.csv.gz', '--out', 'models'])
+    cards = _cards(MODELS_DIR)
+    data = cards[0]['data']
+    assert all(c['data'] == data for c in cards)
+    assert (args.real_weight, args.smooth_frames, args.real_changes) == (
+        data['real_weight'], data['smooth_frames'], data['real_changes'])
+    assert (args.follow_stride, args.change_stride) == (data['follow_stride'], data['change_stride'])
+    follow, change = train.family_settings(args)
+    for i, c in enumerate(cards):
+        s = follow if c['family'] == 'follow-lane' else change
+        assert (s.batch, s.epochs, s.lr, list(s.hidden), s.components) == (
+            c['batch'], c['epochs'], c['lr'], c['hidden'], c['components']), c['name']
+        assert s.residual is c['residual_over_cv'] and args.seed + i == c['seed'], c['name']
+    # the decisions of the context-free expert (no speed level, the stream trend read) and of the others
+    assert s.speed_level is None and cards[0]['speed_level'] is False and all(c['speed_level'] for c in cards[1:])
+    assert follow.stream_trend is True and cards[0]['stream_trend'] is True
+    assert not any(c['stream_trend'] for c in cards[1:])
+
+
 def test_train_records_the_context_free_decisions_and_their_ablations(shared_ngsim, tmp_path):
     us101 = shared_ngsim / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
     common = ['--replica', str(shared_ngsim / 'replica'), '--us101', str(us101), '--cache', str(tmp_path / 'cache'),
               '--follow-stride', '30', '--change-stride', '10', '--follow-epochs', '1', '--change-epochs', '1',
-              '--real-weight', '2', '--jobs', '1']
+              '--real-weight', '2', '--jobs', '1', '--no-stream-trend', '--real-changes', '0']
     assert train.main([*common, '--out', str(tmp_path / 'shipped'), '--smooth-frames', '21']) == 0
     cards = _cards(tmp_path / 'shipped')
     c0 = cards[0]
@@ -72,7 +95,7 @@ def test_train_teaches_the_change_experts_real_changes_without_the_speed_level(s
     us101 = shared_ngsim / 'us101' / 'us101_subset_0750am-0805am.csv.gz'
     common = ['--replica', str(shared_ngsim / 'replica'), '--us101', str(us101), '--cache', str(tmp_path / 'cache'),
               '--follow-stride', '30', '--change-stride', '10', '--follow-epochs', '1', '--change-epochs', '1',
-              '--real-weight', '2', '--smooth-frames', '--jobs', '1']
+              '--real-weight', '2', '--smooth-frames', '--jobs', '1', '--real-changes', '0']
     assert train.main([*common, '--out', str(tmp_path / 'plain')]) == 0
     assert train.main([*common, '--out', str(tmp_path / 'real'), '--real-changes', '3',
                        '--change-without-speed-level']) == 0

@@ -3,6 +3,9 @@
     python -m flash_ros.cli.train --replica data/replica \\
         --us101 ../shared/ngsim/us101/us101_subset_0750am-0805am.csv.gz --out flash_ros/models
 
+Its defaults are the shipped experts' settings, chosen on validation (docs/profiles.md, "Choices on
+validation"), so this command makes them again (`make models`, then `calibrate`).
+
 Samples are cached per file in `--cache` (data/profiles), so a second run only trains.
 Sources: every `trajectories-*.txt.gz` (or `sample-*.txt.gz`) in `--replica` (simulated,
 whole scenes) and the real US-101 subset (`--us101`: its follow-lane samples, each vehicle with
@@ -41,10 +44,12 @@ from flash_ros.profiles.layout import EXPERTS, N_EXPERTS
 #: Repeats of the real US-101 training samples. They are 1.5 % of the follow-lane samples (7,917 of 519,344) and
 #: the only real traffic; the simulated drivers' speed profiles do not transfer to it (docs/profiles.md).
 REAL_WEIGHT = 100
-#: Centred smoothing windows [frames] of the extra copies of the real subset: the two smoothings that real
-#: recordings here carry at the source (the I-80 scene's 7-frame average, the ego scenes' ~+-1 s), so that the
-#: experts know real motion both as raw detections and as a smoothing source or tracker shows it (docs/profiles.md).
+#: Centred smoothing windows [frames] that `--smooth-frames` was tried with (the extra copies of the real subset:
+#: the two smoothings real recordings here carry at the source, the I-80 scene's 7-frame average and the ego
+#: scenes' ~+-1 s); validation rejected them, so the default is none (docs/profiles.md).
 SMOOTH_FRAMES = (7, 21)
+#: Repeats of the real US-101 subset's change-lane training samples (x 30: chosen on validation).
+REAL_CHANGES = 30
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -82,8 +87,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         'the real validation vehicles, docs/profiles.md)')
     p.add_argument('--smooth-frames', type=int, nargs='*', default=None, metavar='K',
                    help='add the real subset once more per centred smoothing window of K frames (odd), weighted as '
-                        f'the real samples, for the context-free expert (default {list(SMOOTH_FRAMES)}; none: no '
-                        'smoothed copies)')
+                        'the real samples, for the context-free expert (default: none, the shipped experts; tried: '
+                        f'{" ".join(map(str, SMOOTH_FRAMES))})')
     p.add_argument('--speed-level', action='store_true',
                    help='ablation: the context-free expert reads the speed level too (by default it reads the speed '
                         'gains only, docs/profiles.md "Decisions")')
@@ -91,15 +96,16 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help='the change-lane experts read the speed gains but not the speed level (by default they read '
                         'it; docs/profiles.md "Choices on validation")')
     p.add_argument('--real-changes', type=int, default=None, metavar='W',
-                   help="the real US-101 subset's change-lane samples too, repeated W times (default 0: none; their "
-                        "side agents are the subset's vehicles only, the partial file misses the others)")
+                   help="the real US-101 subset's change-lane samples too, repeated W times (default "
+                        f"{REAL_CHANGES}: chosen on validation; 0: none; their side agents are the subset's vehicles "
+                        'only, the partial file misses the others)')
     p.add_argument('--keep-stream-mean', action='store_true',
                    help="ablation: the context-free expert learns each recording's mean residual too (by default "
                         'it is removed, docs/profiles.md "Decisions")')
-    p.add_argument('--stream-trend', action='store_true',
+    p.add_argument('--stream-trend', action=argparse.BooleanOptionalAction, default=True,
                    help='the context-free expert reads the stream trend (the mean 2-s speed gain of the vehicles in '
                         'view and whether there are any, layout.TREND_FIELDS) and learns from every sample once more '
-                        'as if no one were in view (default off: docs/profiles.md "Decisions")')
+                        'as if no one were in view (default on: chosen on validation, docs/profiles.md)')
     args = p.parse_args(argv)
     if args.hidden is not None and not (1 <= len(args.hidden) <= MAX_DEPTH and min(args.hidden) > 0):
         p.error(f'--hidden {" ".join(map(str, args.hidden))}: give 1 to {MAX_DEPTH} positive widths')
@@ -107,7 +113,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f'--components {args.components}: supported 1 to {MAX_COMPONENTS}')
     refuse_clashes(p, args)
     defaults = {'search_seed': 0, 'search_budget': 3600.0, 'real_weight': REAL_WEIGHT,
-                'smooth_frames': list(SMOOTH_FRAMES), 'real_changes': 0}
+                'smooth_frames': [], 'real_changes': REAL_CHANGES}
     for name, value in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, value)
