@@ -14,8 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from flash_ros.jit import njit
-
 #: Frame id of the project's map frame (metres, REP-103, x along travel).
 MAP_FRAME = 'map'
 
@@ -178,7 +176,8 @@ class TargetPaths:
 
     Point j of path i is `points[row[i] + j] + shift[i] * normals[normal_row[i] + j]` where row[i] >= 0 (a run
     of a route table, shifted sideways for FOLLOW_OFFSET goals), else `own[-1 - row[i], j]` (a path of its own).
-    Its curvature at point j is `kappa[kappa_row[i] + j]` (None: not known). A frame's paths are never copied
+    Its curvature at point j is `kappa[kappa_row[i] + j]` (None: not known); kernels read a point with
+    `flash_ros.jit.path_point`. A frame's paths are never copied
     whole: the rollout reads the points it visits (`dense` builds the (m, P, 2) array, for plots and tests).
     """
 
@@ -213,9 +212,11 @@ class TargetPaths:
                            None if self.kappa_row is None else self.kappa_row[index])
 
     def dense(self) -> np.ndarray:
-        """(m, P, 2) points, what the rollout reads (`path_point`)."""
+        """(m, P, 2) points, what the rollout reads (`flash_ros.jit.path_point`)."""
+        from flash_ros.jit import dense_paths  # numba, imported where it is used: reading a frame needs none
+
         out = np.empty((len(self), self.n_points, 2))
-        _dense_kernel(self.points, self.normals, self.own, self.row, self.normal_row, self.shift, out)
+        dense_paths(self.points, self.normals, self.own, self.row, self.normal_row, self.shift, out)
         return out
 
     def dense_kappa(self) -> np.ndarray | None:
@@ -224,27 +225,3 @@ class TargetPaths:
             return None
         return self.kappa[self.kappa_row[:, None] + np.arange(self.n_points)]
 
-
-@njit(inline='always')
-def path_point(pts, nrm, own, row, nrow, shift, i, j):
-    """Point j of path i of a TargetPaths given as its arrays (points, normals, own, row, normal_row, shift), as
-    (x, y): the one formula of a shifted path point (the rollout, the goals' bend test, `TargetPaths.dense`). One
-    return: numba inlines a many-return function into slow code (14x on a gather loop); a shift of 0 adds exactly
-    0 to a finite point."""
-    r = row[i]
-    if r < 0:
-        px, py = own[-1 - r, j, 0], own[-1 - r, j, 1]
-    else:
-        sh = shift[i]
-        b = nrow[i] + j
-        px = pts[r + j, 0] + nrm[b, 0] * sh
-        py = pts[r + j, 1] + nrm[b, 1] * sh
-    return px, py
-
-
-@njit
-def _dense_kernel(pts, nrm, own, row, nrow, shift, out):
-    """out (m, P, 2): every point of every path (`path_point`)."""
-    for i in range(out.shape[0]):
-        for j in range(out.shape[1]):
-            out[i, j, 0], out[i, j, 1] = path_point(pts, nrm, own, row, nrow, shift, i, j)

@@ -104,3 +104,28 @@ def pairwise_sum(a):
         res += a[j]
         j += 1
     return res
+
+
+@njit(inline='always')
+def path_point(pts, nrm, own, row, nrow, shift, i, j):
+    """Point j of path i of a TargetPaths given as its arrays (points, normals, own, row, normal_row, shift), as
+    (x, y): the one formula of a shifted path point (the rollout, the goals' bend test, `TargetPaths.dense`). One
+    return: numba inlines a many-return function into slow code (14x on a gather loop); a shift of 0 adds exactly
+    0 to a finite point."""
+    r = row[i]
+    if r < 0:
+        px, py = own[-1 - r, j, 0], own[-1 - r, j, 1]
+    else:
+        sh = shift[i]
+        b = nrow[i] + j
+        px = pts[r + j, 0] + nrm[b, 0] * sh
+        py = pts[r + j, 1] + nrm[b, 1] * sh
+    return px, py
+
+
+@njit
+def dense_paths(pts, nrm, own, row, nrow, shift, out):
+    """out (m, P, 2): every point of every path (`path_point`)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j, 0], out[i, j, 1] = path_point(pts, nrm, own, row, nrow, shift, i, j)

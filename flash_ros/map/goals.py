@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from flash_ros.config import GoalConfig
-from flash_ros.frame import CURVATURE_CHORD, AgentState, GoalType, TargetPaths, path_point
-from flash_ros.jit import maximum, njit
+from flash_ros.frame import CURVATURE_CHORD, AgentState, GoalType, TargetPaths
+from flash_ros.jit import maximum, njit, path_point
 from flash_ros.map.roadmap import RoadMap
 
 #: Length over which a merge or a downstream lane change blends between centre lines [m] (about 3.5 s at 17 m/s).

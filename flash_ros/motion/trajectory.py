@@ -26,11 +26,11 @@ import numpy as np
 
 from flash_ros.config import TrajectoryConfig
 from flash_ros.frame import CURVATURE_CHORD, AgentState, TargetPaths
-from flash_ros.frame import path_point as _point
 from flash_ros.jit import clip as _clip
 from flash_ros.jit import maximum as _max
 from flash_ros.jit import minimum as _min
 from flash_ros.jit import njit, pairwise_sum
+from flash_ros.jit import path_point as _point
 
 #: Profile knot times [s] of the motion-profile models (distances at 1..5 s).
 PROFILE_TIMES = np.arange(1.0, 6.0)
