@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from machine import minor_faults  # noqa: E402  (benchmarks/: imports nothing of flash_ros)
+from machine import fault_counter  # noqa: E402  (benchmarks/: imports nothing of flash_ros)
 
 TOPIC = '/bench_node_hop'
 QOS_DEPTH = 100
@@ -54,14 +54,12 @@ def _receiver(n: int, keep: bool) -> int:
     rclpy.init()
     node = rclpy.create_node('bench_node_hop_receiver')
     got: list[tuple[int, int, int]] = []
-    last = [minor_faults()]
+    faults = fault_counter()
 
     def on_message(raw: bytes) -> None:
         t = time.monotonic_ns()
         sec, nsec = struct.unpack_from('<iI', raw, 4)  # little-endian CDR: the header stamp after 4 bytes
-        f = minor_faults()
-        got.append((sec * 1_000_000_000 + nsec, t, f - last[0]))
-        last[0] = f
+        got.append((sec * 1_000_000_000 + nsec, t, faults()))
 
     qos = QoSProfile(depth=QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(PointCloud2, TOPIC, on_message, qos, raw=True)

@@ -56,7 +56,7 @@ if sys.argv[1:2] != ['--timed-node']:  # the timed node imports flash_ros from t
     sys.path.insert(0, str(ROOT))
 
 import installed_node  # noqa: E402  (benchmarks/)
-from machine import minor_faults, speed_probe  # noqa: E402  (benchmarks/)
+from machine import fault_counter, speed_probe  # noqa: E402  (benchmarks/)
 
 from flash_ros.frame import Frame  # noqa: E402
 from flash_ros.ros import bag as bagio  # noqa: E402
@@ -194,13 +194,11 @@ def _receiver(topic_kind: str, out: str, markers: bool, keep: bool) -> int:
     n_markers = [0]
 
     faults: list[int] = []  # minor page faults of this process since the previous prediction message
-    last = [minor_faults()]
+    faults_since_last = fault_counter()
 
     def on_pred(raw: bytes) -> None:
         received.append((list(header_stamp(raw)), time.monotonic()))
-        f = minor_faults()
-        faults.append(f - last[0])
-        last[0] = f
+        faults.append(faults_since_last())
 
     def on_markers(raw: bytes) -> None:
         n_markers[0] += 1

@@ -4,8 +4,8 @@
   one streaming 32 MB (the memory system): the same code on the same machine takes the same time unless the
   machine runs slower. Printed beside a benchmark's figures, it tells a slow minute of the VM from a slower
   change (docs/BENCHMARKS.md, "The machine").
-- `minor_faults()`: this process's minor page faults so far (getrusage): a receiver that faults on every
-  message is paying for its allocator, not for the sender.
+- `fault_counter()`: a function giving this process's minor page faults (getrusage) since its previous call: a
+  receiver that faults on every message is paying for its allocator, not for the sender.
 """
 
 from __future__ import annotations
@@ -60,6 +60,15 @@ def speed_probe(repeats: int = 7) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def minor_faults() -> int:
-    """Minor page faults of this process so far."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+def fault_counter():
+    """A function returning this process's minor page faults since its previous call (the first call: since
+    `fault_counter` was called)."""
+    last = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+    def since_last() -> int:
+        nonlocal last
+        now = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        count, last = now - last, now
+        return count
+
+    return since_last

@@ -177,8 +177,8 @@ class TargetPaths:
     Point j of path i is `points[row[i] + j] + shift[i] * normals[normal_row[i] + j]` where row[i] >= 0 (a run
     of a route table, shifted sideways for FOLLOW_OFFSET goals), else `own[-1 - row[i], j]` (a path of its own).
     Its curvature at point j is `kappa[kappa_row[i] + j]` (None: not known); kernels read a point with
-    `flash_ros.jit.path_point`. A frame's paths are never copied
-    whole: the rollout reads the points it visits (`dense` builds the (m, P, 2) array, for plots and tests).
+    `flash_ros.jit.path_point`. A frame's paths are never copied whole: the rollout reads the points it visits
+    (`dense` builds the (m, P, 2) array, for plots and tests).
     """
 
     points: np.ndarray  # (N, 2) float64 (shared: never written to)
@@ -224,4 +224,3 @@ class TargetPaths:
         if self.kappa is None:
             return None
         return self.kappa[self.kappa_row[:, None] + np.arange(self.n_points)]
-

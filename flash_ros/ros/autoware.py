@@ -290,7 +290,7 @@ def _objects_frame(get, n: int, stamp: float, frame_id: str, uuids: list[bytes],
     q = np.stack([get(pose + 'orientation.' + c) for c in 'xyzw'], axis=1).reshape(n, 4)
     tw = np.stack([get(lin + 'x'), get(lin + 'y')], axis=1).reshape(n, 2)
     stype = get('shape.type').astype(np.int64)
-    dims3 = np.stack([get('shape.dimensions.' + c) for c in 'xyz'], axis=1).reshape(n, 3).astype(np.float64)
+    dims3 = np.stack([get('shape.dimensions.' + c) for c in 'xyz'], axis=1).reshape(n, 3)
     with np.errstate(all='ignore'):  # inf / NaN inputs are rejected row by row, not warned about
         out, keep, all_ids = _rows(n, xyz, q, tw, get('kinematics.orientation_availability').astype(np.int64),
                                    labels, stype, dims3[:, :2], ext, ids.assign(uuids, stamp), stats)
@@ -310,7 +310,7 @@ def _objects_frame(get, n: int, stamp: float, frame_id: str, uuids: list[bytes],
             six = [get(f'kinematics.{part}.{vec}.{kind}.{c}') for kind in ('linear', 'angular') for c in 'xyz']
             rows = np.concatenate([np.stack(six, axis=1).reshape(n, 6),
                                    get(f'kinematics.{part}.covariance').reshape(n, 36)], axis=1)
-            store.update(zip(keys, rows[sel].astype(np.float64), strict=True))
+            store.update(zip(keys, rows[sel], strict=True))
     return Frame(stamp=stamp, objects=out, frame_id=frame_id)
 
 
