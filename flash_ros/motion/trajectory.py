@@ -208,20 +208,30 @@ def _speed_knots(v0, mean, i, kv):
 
 
 @njit(inline='always')
-def _variance_at(var, i, lo, wa, wb, k):
-    """Variance of the distance along the path of pair i at step k: 0 at t = 0, linear between the profile's
-    variances at 1..5 s (VARIANCE_KNOTS, `_Grid.var_plan`), floored at 0."""
+def _variance_knots(var, i, kvv):
+    """kvv (6,): the knot values (VARIANCE_KNOTS) of pair i's variance of the distance along the path: 0 at t = 0,
+    then the profile's variances at 1..5 s."""
+    kvv[0] = 0.0
+    for j in range(5):
+        kvv[j + 1] = var[i, j]
+
+
+@njit(inline='always')
+def _variance_at(kvv, lo, wa, wb, k):
+    """The variance at step k from its knot values (`_variance_knots`): linear between them (`_Grid.var_plan`),
+    floored at 0."""
     j = lo[k]
-    left = 0.0 if j == 0 else var[i, j - 1]
-    return _max(wa[k] * left + wb[k] * var[i, j], 0.0)
+    return _max(wa[k] * kvv[j] + wb[k] * kvv[j + 1], 0.0)
 
 
 @njit
 def _variance_kernel(var, lo, wa, wb, out):
     """out (m, T+1): `_variance_at` of every pair and step."""
+    kvv = np.empty(6)
     for i in range(var.shape[0]):
+        _variance_knots(var, i, kvv)
         for k in range(lo.size):
-            out[i, k] = _variance_at(var, i, lo, wa, wb, k)
+            out[i, k] = _variance_at(kvv, lo, wa, wb, k)
 
 
 def variance_along(var: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -397,35 +407,10 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
     o_x, o_y, o_c, o_s, o_t = out[0], out[1], out[2], out[5], out[6]  # the rear-axle states' rows
     v = out[3]  # rear-axle speed and acceleration, (m, T+1), turned into the outputs at the end
     a = out[4]
-    ds = np.empty((m, n))
     qr, qi, hcr, hci = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     f, tan_d = np.empty(m), np.empty(m)
     inv_wb = 1.0 / wheelbase
     nu_c = -0.5 * inv_wb  # minus the half-step heading change per unit distance and unit tan(steer)
-    # the speed target of each step, the reference speed (`_speed_knots`) tau steps ahead (`_Grid.speed_plan`), in
-    # ds until the step lengths replace it
-    kv = np.empty(6)
-    for i in range(m):
-        v[i, 0] = v0[i]
-        a[i, 0] = _clip(accel[i], -max_accel, max_accel)
-        _speed_knots(v0, mean, i, kv)
-        for k in range(n - 1):
-            j = s_lo[k]
-            ds[i, k] = s_wa[k] * kv[j] + s_wb[k] * kv[j + 1]
-    # longitudinal loop: P control towards the target, jerk- then accel-limited
-    for b0 in range(0, m, _BLOCK):  # step-major inside blocks of pairs (the rows stay in the L1 cache)
-        for k in range(n - 1):
-            for i in range(b0, min(b0 + _BLOCK, m)):
-                tmp = (ds[i, k] - v[i, k]) * k_speed
-                an = _clip(tmp, a[i, k] - dj, a[i, k] + dj)
-                an = _clip(an, -max_accel, max_accel)
-                a[i, k + 1] = an
-                v[i, k + 1] = _max(an * dt + v[i, k], 0.0)  # a standing vehicle stays put
-    # distance of each step with the acceleration term: (v_k + v_k+1) dt / 2; the last column only steers
-    for i in range(m):
-        for k in range(n - 1):
-            ds[i, k] = (v[i, k] + v[i, k + 1]) * half_dt
-        ds[i, n - 1] = v[i, n - 1] * dt
     # lateral loop at the rear axle; the observed yaw is taken as the body heading at t=0
     for i in range(m):
         wb = wheelbase[i]
@@ -440,7 +425,7 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
         f[i] = ((qr[i] - p0r) * s0r + (qi[i] - p0i) * s0i) * inv_h[i] * inv_h[i]
         hcr[i], hci[i] = hr, -hi
         out[0, i, 0], out[1, i, 0], out[2, i, 0], out[5, i, 0] = qr[i], qi[i], hcr[i], hci[i]
-        b0 = np.inf if paper else _min(max_accel * wb * (1.0 / _max(v[i, 0] * v[i, 0], 1e-6)), max_tan)
+        b0 = np.inf if paper else _min(max_accel * wb * (1.0 / _max(v0[i] * v0[i], 1e-6)), max_tan)
         tan_d[i] = _clip(tan0[i], -b0, b0)  # the start state steers as the agent does now
     # per block of pairs, step-major: at each step short loops over the block's pairs, on block-local buffers laid
     # out [step, pair] (contiguous over the pairs, so every loop but the path gather vectorises; on the outputs'
@@ -452,19 +437,40 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
                                          np.empty(_BLOCK), np.empty(_BLOCK))
     s_ih, s_nu = np.empty(_BLOCK), np.empty(_BLOCK)
     # the step terms that depend on the speed only (lookahead in points, pursuit gain k_steer L / l_d, steering
-    # bound and step), the step lengths, and the rear-axle states the block produces (x, y, conj heading, tan)
-    blk = np.empty((5, n, _BLOCK))
-    ldp_b, kol_b, bnd_b, st_b, ds_b = blk[0], blk[1], blk[2], blk[3], blk[4]
+    # bound and step), the step lengths, the speed and acceleration, and the rear-axle states the block produces
+    # (x, y, conj heading, tan); the state of each pair at the current step (s_*), its speed knots (kv_b)
+    blk = np.empty((7, n, _BLOCK))
+    ldp_b, kol_b, bnd_b, st_b, ds_b, v_b, a_b = blk[0], blk[1], blk[2], blk[3], blk[4], blk[5], blk[6]
     res = np.empty((5, n, _BLOCK))
     rx_b, ry_b, rc_b, rs_b, rt_b = res[0], res[1], res[2], res[3], res[4]
+    kv = np.empty(6)
+    kv_b = np.empty((6, _BLOCK))
+    s_v, s_a, s_wl, s_kwb = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
     for b0 in range(0, m, _BLOCK):
         nb = min(_BLOCK, m - b0)
-        for e in range(nb):  # one pair along its steps (independent iterations: the divisions overlap)
+        for e in range(nb):  # the block's start states
             i = b0 + e
-            wb = wheelbase[i]
-            k_wb = k_steer * wb
-            for k in range(n):
-                vk = v[i, k]
+            _speed_knots(v0, mean, i, kv)
+            for j in range(6):
+                kv_b[j, e] = kv[j]
+            s_v[e] = v0[i]
+            s_a[e] = _clip(accel[i], -max_accel, max_accel)
+            s_wl[e] = wheelbase[i]
+            s_kwb[e] = k_steer * wheelbase[i]
+            s_qr[e], s_qi[e], s_cr[e], s_ci[e] = qr[i], qi[i], hcr[i], hci[i]
+            s_f[e], s_td[e], s_ih[e], s_nu[e] = f[i], tan_d[i], inv_h[i], nu_c[i]
+        # the longitudinal loop (P control towards the speed target, the reference speed tau steps ahead
+        # (`_Grid.speed_plan`), jerk- then accel-limited) and the step terms that depend on the speed only
+        # (vectorised over the block's pairs: one division per step and pair, not a pass of its own)
+        for k in range(n):
+            jk = s_lo[k]
+            w_a, w_b = s_wa[k], s_wb[k]
+            for e in range(nb):
+                vk = s_v[e]
+                ak = s_a[e]
+                v_b[k, e] = vk
+                a_b[k, e] = ak
+                wb = s_wl[e]
                 if paper:  # the paper's fixed l_d and no lateral limits
                     ld_k, bnd, st = ld, np.inf, np.inf
                 else:  # l_d = max(lookahead, lookahead_time v); |v^2 kappa| <= max_accel, |d(v^2 kappa)/dt| <= max_jerk
@@ -472,13 +478,20 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
                     inv_v2 = 1.0 / _max(vk * vk, 1e-6)
                     bnd = _min(max_accel * wb * inv_v2, max_tan)
                     st = dj * wb * inv_v2
-                ldp_b[k, e] = ld_k * inv_h[i]
-                kol_b[k, e] = k_wb / ld_k
+                ldp_b[k, e] = ld_k * s_ih[e]
+                kol_b[k, e] = s_kwb[e] / ld_k
                 bnd_b[k, e] = bnd
                 st_b[k, e] = st
-                ds_b[k, e] = ds[i, k]
-            s_qr[e], s_qi[e], s_cr[e], s_ci[e] = qr[i], qi[i], hcr[i], hci[i]
-            s_f[e], s_td[e], s_ih[e], s_nu[e] = f[i], tan_d[i], inv_h[i], nu_c[i]
+                tgt = w_a * kv_b[jk, e] + w_b * kv_b[jk + 1, e]
+                tmp = (tgt - vk) * k_speed
+                an = _clip(tmp, ak - dj, ak + dj)
+                an = _clip(an, -max_accel, max_accel)
+                vn = _max(an * dt + vk, 0.0)  # a standing vehicle stays put
+                # distance of each step with the acceleration term: (v_k + v_k+1) dt / 2; the last column only
+                # steers
+                ds_b[k, e] = (vk + vn) * half_dt if k < n - 1 else vk * dt
+                s_a[e] = an
+                s_v[e] = vn
         for k in range(n):
             for e in range(nb):
                 bnd, st = bnd_b[k, e], st_b[k, e]
@@ -534,11 +547,15 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
         for e in range(nb):  # the block's states into the outputs' [pair, step] rows
             i = b0 + e
             o_t[i, 0] = rt_b[0, e]
+            for k in range(n):
+                v[i, k], a[i, k] = v_b[k, e], a_b[k, e]
             for k in range(1, n):
                 o_x[i, k], o_y[i, k], o_c[i, k], o_s[i, k], o_t[i, k] = (rx_b[k, e], ry_b[k, e], rc_b[k, e],
                                                                          rs_b[k, e], rt_b[k, e])
     # centre, heading, speeds, lateral terms and covariance from the rear-axle states
     last = n_points - 1
+    kvv = np.empty(6)
+    vrow, drow = np.empty(n), np.empty(n)
     for i in range(m):
         wb = wheelbase[i]
         iw = inv_wb[i]
@@ -548,23 +565,30 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
         yaw_sum = 0.0
         s_along = 0.0
         sp_prev = 0.0
+        _variance_knots(var, i, kvv)
+        for k in range(n):  # (a gather: apart from the vectorised loop below)
+            vrow[k] = _variance_at(kvv, v_lo, v_wa, v_wb, k)
+        for k in range(n - 1):  # the rear axle's step lengths, before the centre's speed replaces its speed
+            drow[k] = (v[i, k] + v[i, k + 1]) * half_dt
+        r_x, r_y, r_c, r_s, r_t, r_v = out[0, i], out[1, i], out[2, i], out[5, i], out[6, i], v[i]
+        r_sp, r_sl, c_xx, c_xy, c_yy = out[3, i], out[7, i], out[8, i], out[9, i], out[10, i]
         for k in range(n):  # independent steps (vectorised)
-            c, s = out[2, i, k], -out[5, i, k]  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
-            tn = out[6, i, k]
-            vk = v[i, k]
-            out[0, i, k] = out[0, i, k] + l_r * c
-            out[1, i, k] = out[1, i, k] + l_r * s
+            c, s = r_c[k], -r_s[k]  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
+            tn = r_t[k]
+            vk = r_v[k]
+            r_x[k] = r_x[k] + l_r * c
+            r_y[k] = r_y[k] + l_r * s
             slip = lr_wb * tn
-            out[3, i, k] = np.sqrt(slip * slip + 1.0) * vk  # the centre moves faster than the rear axle in a turn
-            out[5, i, k] = vk * vk * tn * iw
-            out[7, i, k] = slip
+            r_sp[k] = np.sqrt(slip * slip + 1.0) * vk  # the centre moves faster than the rear axle in a turn
+            r_s[k] = vk * vk * tn * iw
+            r_sl[k] = slip
             c2 = c * c
             s2 = 1.0 - c2
-            vl, vt = _variance_at(var, i, v_lo, v_wa, v_wb, k), var_lat[k]
+            vl, vt = vrow[k], var_lat[k]
             cs = cov_scale[k]
-            out[8, i, k] = (c2 * vl + s2 * vt) * cs
-            out[9, i, k] = (c * s * (vl - vt)) * cs
-            out[10, i, k] = (s2 * vl + c2 * vt) * cs
+            c_xx[k] = (c2 * vl + s2 * vt) * cs
+            c_xy[k] = (c * s * (vl - vt)) * cs
+            c_yy[k] = (s2 * vl + c2 * vt) * cs
         # the running sums: heading increments in time order (np.cumsum's sums) and the road's own lateral
         # demand v^2 kappa(s) at the distance travelled (paths start at the agent; one loop, the chains overlap)
         out[2, i, 0] = y0
@@ -573,19 +597,19 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
         else:
             out[11, i] = 0.0
         sp_prev = out[3, i, 0]
+        # with the row's checks (finite_rows') and the largest |lateral acceleration beyond the road's own| (a NaN
+        # propagates), which overlap the sums' chains
+        acc = _nan_unless_finite(out[0, i, 0], out[1, i, 0], out[2, i, 0], out[3, i, 0], out[7, i, 0],
+                                 out[5, i, 0], out[8, i, 0], out[9, i, 0], out[10, i, 0])
+        top = _max(0.0, abs(out[5, i, 0] - out[11, i, 0]))
         for k in range(1, n):
-            yaw_sum = yaw_sum + ds[i, k - 1] * out[6, i, k - 1] * iw
+            yaw_sum = yaw_sum + drow[k - 1] * out[6, i, k - 1] * iw
             out[2, i, k] = yaw_sum + y0
             if with_road:
                 sp = out[3, i, k]
                 s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
                 out[11, i, k] = sp * sp * kappa[krow[i] + _rint_index(s_along * inv_h[i], last)]
                 sp_prev = sp
-        # the row's checks (finite_rows') and the largest |lateral acceleration beyond the road's own| (a NaN
-        # propagates)
-        acc = 0.0
-        top = 0.0
-        for k in range(n):
             acc += _nan_unless_finite(out[0, i, k], out[1, i, k], out[2, i, k], out[3, i, k], out[7, i, k],
                                       out[5, i, k], out[8, i, k], out[9, i, k], out[10, i, k])
             top = _max(top, abs(out[5, i, k] - out[11, i, k]))
