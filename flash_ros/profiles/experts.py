@@ -11,12 +11,11 @@ target near zero mean for every speed, so a 64-32 network trained for a few epoc
 does not spend its capacity learning `v k`. With M > 1 a row's profile is the mixture's
 mean and variance per horizon (law of total variance).
 
-Inference is numpy and one compiled kernel, not torch: at 10-500 rows a forward pass is a
-few tiny matrix products, where torch's (and numpy's) per-call dispatch dominates (see
+Inference is one compiled kernel, not torch: at 10-500 rows a forward pass is a few small
+matrix products, where torch's (and numpy's) per-call dispatch dominates (see
 benchmarks/bench_profiles_inference.py), and the node then never imports torch. The input
-normalisation is folded into each expert's first layer at load time; the first layer reads
-only the expert's own columns. `_experts_kernel` runs every row through its expert and
-decodes it in one call (no per-expert batches, no gathers).
+normalisation is folded into each expert's first layer at load time. `_experts_kernel` groups
+the rows by expert, runs each group's layers as BLAS products and decodes every row, in one call.
 
 Files of a model folder (all flat, so setup.py's `models/*` ships them):
 `expert_XX.npz` (weights `w1`, `b1`, ... per layer, the head last; normalisation; `hidden`
@@ -339,76 +338,74 @@ def _experts_kernel(x, expert, ptr, cols, arch, w1, b1, wm, bm, wo, bo, dec, dec
     """Each row through its expert's MLP (its ReLU layers and the MDN head) into `out`; then, if `decode`, the
     outputs (normalised residuals over CV; `dec[e, 10]` (cv) 0 where they are the distances) to mean and variance.
 
-    The layers accumulate one input at a time over all units (vectorises without reassociation); features that are
-    exactly 0 (absent neighbours) are skipped, hidden units cut by the ReLU are not (adding their exact 0 is ~20 %
-    faster than the unpredictable branch around it, and gives the same bits). A row equal to the one before it
-    (same expert, same features: an agent's goals that share their lane and neighbours, ~20 % of a frame's rows)
-    copies its results. Decoding: per component sd = y_std exp(clip(s, LOG_SD_RANGE)); with M > 1 components of weights
-    pi = softmax(logits) the mixture's mean sum pi_m mu_m and variance sum pi_m (sd_m^2 + (mu_m - mean)^2)
-    (law of total variance); the mean inside the physical envelope (MAX_ACCEL, MAX_DECEL) and, since a vehicle does
-    not reverse on a highway, non-decreasing.
+    The rows of each expert go through its layers together, each layer one matrix product (numba's np.dot: BLAS
+    dgemm, scipy's; ~2x the kernel that accumulated one input at a time per row, which was bound by its
+    accumulators' round trips through memory); the first layer reads only the expert's own columns. A row equal
+    to the one before it (same expert, same features: an agent's goals that share their lane and neighbours, ~20 %
+    of a frame's rows) copies its results. Decoding: per component sd = y_std exp(clip(s, LOG_SD_RANGE)); with
+    M > 1 components of weights pi = softmax(logits) the mixture's mean sum pi_m mu_m and variance
+    sum pi_m (sd_m^2 + (mu_m - mean)^2) (law of total variance); the mean inside the physical envelope (MAX_ACCEL,
+    MAX_DECEL) and, since a vehicle does not reverse on a highway, non-decreasing.
     """
-    act = np.empty((arch.shape[1] - 3, arch[:, 3:].max()))  # act[j]: the output of hidden layer j
-    pi = np.empty(arch[:, 1].max())
-    lo_sd, hi_sd = LOG_SD_RANGE
-    nf, heads = x.shape[1], out.shape[1]
-    for i in range(x.shape[0]):
-        e = expert[i]
-        if i > 0 and e == expert[i - 1]:
-            same = True
+    m, nf, heads = x.shape[0], x.shape[1], out.shape[1]
+    # a row equal to the one before it (same expert, same features) copies its results
+    first = np.empty(m, np.bool_)
+    for i in range(m):
+        same = i > 0 and expert[i] == expert[i - 1]
+        if same:
             for c in range(nf):
                 if x[i, c] != x[i - 1, c]:
                     same = False
                     break
-            if same:
-                out[i] = out[i - 1]
-                mean[i] = mean[i - 1]
-                var[i] = var[i - 1]
-                continue
-        depth, mc, nh = arch[e, 0], arch[e, 1], arch[e, 2]
+        first[i] = not same
+    order = np.argsort(expert, kind='mergesort')
+    rows = order[first[order]]
+    # the networks, one expert at a time: its rows' layers as matrix products (BLAS)
+    p = 0
+    while p < rows.size:
+        e = expert[rows[p]]
+        q1 = p + 1
+        while q1 < rows.size and expert[rows[q1]] == e:
+            q1 += 1
+        nr = q1 - p
+        depth, nh = arch[e, 0], arch[e, 2]
         n = arch[e, 3]
-        for u in range(n):
-            act[0, u] = 0.0
-        for q in range(ptr[e], ptr[e + 1]):
-            v = np.float64(x[i, cols[q]])
-            if v != 0.0:
-                for u in range(n):
-                    act[0, u] += v * w1[q, u]
-        for u in range(n):
-            act[0, u] = maximum(act[0, u] + b1[e, u], 0.0)
+        c0, c1 = ptr[e], ptr[e + 1]
+        xe = np.empty((nr, c1 - c0))
+        for r in range(nr):
+            i = rows[p + r]
+            for q in range(c0, c1):
+                xe[r, q - c0] = x[i, cols[q]]
+        h = np.dot(xe, np.ascontiguousarray(w1[c0:c1, :n]))
+        for r in range(nr):
+            for u in range(n):
+                h[r, u] = maximum(h[r, u] + b1[e, u], 0.0)
         for j in range(1, depth):
             n_in, n = n, arch[e, 3 + j]
-            for u in range(n):
-                act[j, u] = 0.0
-            for q in range(n_in):
-                v = act[j - 1, q]
+            h = np.dot(h, np.ascontiguousarray(wm[e, j - 1, :n_in, :n]))
+            for r in range(nr):
                 for u in range(n):
-                    act[j, u] += v * wm[e, j - 1, q, u]
-            for u in range(n):
-                act[j, u] = maximum(act[j, u] + bm[e, j - 1, u], 0.0)
-        j = depth - 1
-        for u in range(nh, heads):
-            out[i, u] = 0.0
-        if nh == 10:  # M = 1: the loops below with a constant trip count, which LLVM unrolls (~10 % of a row)
-            for u in range(10):
-                out[i, u] = 0.0
-            for q in range(n):
-                v = act[j, q]
-                for u in range(10):
-                    out[i, u] += v * wo[e, q, u]
-            for u in range(10):
-                out[i, u] += bo[e, u]
-        else:
+                    h[r, u] = maximum(h[r, u] + bm[e, j - 1, u], 0.0)
+        o = np.dot(h, np.ascontiguousarray(wo[e, :n, :nh]))
+        for r in range(nr):
+            i = rows[p + r]
             for u in range(nh):
+                out[i, u] = o[r, u] + bo[e, u]
+            for u in range(nh, heads):
                 out[i, u] = 0.0
-            for q in range(n):
-                v = act[j, q]
-                for u in range(nh):
-                    out[i, u] += v * wo[e, q, u]
-            for u in range(nh):
-                out[i, u] += bo[e, u]
+        p = q1
+    pi = np.empty(arch[:, 1].max())
+    lo_sd, hi_sd = LOG_SD_RANGE
+    for i in range(m):  # decoding, row by row
+        if not first[i]:
+            out[i] = out[i - 1]
+            mean[i] = mean[i - 1]
+            var[i] = var[i - 1]
+            continue
         if not decode:
             continue
+        e = expert[i]
+        mc = arch[e, 1]
         speed = maximum(np.float64(x[i, 0]), 0.0)
         if mc == 1:
             run = 0.0
