@@ -217,25 +217,24 @@ def _variance_knots(var, i, kvv):
 
 
 @njit(inline='always')
-def _variance_at(kvv, lo, wa, wb, k):
-    """The variance at step k from its knot values (`_variance_knots`): linear between them (`_Grid.var_plan`),
-    floored at 0."""
-    j = lo[k]
-    return _max(wa[k] * kvv[j] + wb[k] * kvv[j + 1], 0.0)
+def _variance_between(wa, wb, left, right):
+    """The variance at a step from the values of its two knots (`_variance_knots`) and their weights
+    (`_Grid.var_plan`): linear between them, floored at 0."""
+    return _max(wa * left + wb * right, 0.0)
 
 
 @njit
 def _variance_kernel(var, lo, wa, wb, out):
-    """out (m, T+1): `_variance_at` of every pair and step."""
+    """out (m, T+1): the variance of every pair and step (`_variance_between`)."""
     kvv = np.empty(6)
     for i in range(var.shape[0]):
         _variance_knots(var, i, kvv)
         for k in range(lo.size):
-            out[i, k] = _variance_at(kvv, lo, wa, wb, k)
+            out[i, k] = _variance_between(wa[k], wb[k], kvv[lo[k]], kvv[lo[k] + 1])
 
 
 def variance_along(var: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Variance of distance along the path on the grid t, (m, T+1) (`_variance_at`, as the rollout's kernel)."""
+    """Variance of distance along the path on the grid t, (m, T+1) (`_variance_between`, as the rollout's kernel)."""
     var = np.ascontiguousarray(var, np.float64)
     out = np.empty((var.shape[0], len(t)))
     _variance_kernel(var, *_two_knot_plan(np.asarray(t, np.float64), VARIANCE_KNOTS), out)
@@ -394,19 +393,18 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
     """The pure-pursuit integration of every pair over the T steps (see the module doc).
 
     Step-major with the pairs inside (the pairs are independent, so the CPU overlaps them; a pair's own
-    steps form one long dependency chain). Complex quantities are carried as (real, imaginary) pairs;
-    the loop carries the conjugate heading hc (the pursuit angle needs g * conj(h), the progress
-    Re(conj(h_mid) * seg)); the half-step rotation is its 4th-order series (|dtheta| <= ds tan(max_steer) / L,
-    or ds k_steer / l_d in paper mode). Outputs (12, m, T+1): x, y, yaw, speed, accel, lat_acc, tan_steer,
+    steps form one long dependency chain), per block of _BLOCK pairs: the longitudinal loop with the terms that
+    depend on the speed, the pursuit steps, then the outputs from the rear-axle states, all on block-local
+    [step, pair] buffers, copied into the outputs' [pair, step] rows at the end. Complex quantities are carried as
+    (real, imaginary) pairs; the loop carries the conjugate heading hc (the pursuit angle needs g * conj(h), the
+    progress Re(conj(h_mid) * seg)); the half-step rotation is its 4th-order series (|dtheta| <= ds tan(max_steer)
+    / L, or ds k_steer / l_d in paper mode). Outputs (12, m, T+1): x, y, yaw, speed, accel, lat_acc, tan_steer,
     tan_slip, cov_xx, cov_xy, cov_yy, road_lat.
     """
     m, n = v0.size, var_lat.size
     last_seg = float(n_points - 2)
     dj = max_jerk * dt
     half_dt = 0.5 * dt
-    o_x, o_y, o_c, o_s, o_t = out[0], out[1], out[2], out[5], out[6]  # the rear-axle states' rows
-    v = out[3]  # rear-axle speed and acceleration, (m, T+1), turned into the outputs at the end
-    a = out[4]
     qr, qi, hcr, hci = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     f, tan_d = np.empty(m), np.empty(m)
     inv_wb = 1.0 / wheelbase
@@ -424,7 +422,6 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
         # progress along the path in points: the projection of the rear axle on the first segment's line
         f[i] = ((qr[i] - p0r) * s0r + (qi[i] - p0i) * s0i) * inv_h[i] * inv_h[i]
         hcr[i], hci[i] = hr, -hi
-        out[0, i, 0], out[1, i, 0], out[2, i, 0], out[5, i, 0] = qr[i], qi[i], hcr[i], hci[i]
         b0 = np.inf if paper else _min(max_accel * wb * (1.0 / _max(v0[i] * v0[i], 1e-6)), max_tan)
         tan_d[i] = _clip(tan0[i], -b0, b0)  # the start state steers as the agent does now
     # per block of pairs, step-major: at each step short loops over the block's pairs, on block-local buffers laid
@@ -437,15 +434,24 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
                                          np.empty(_BLOCK), np.empty(_BLOCK))
     s_ih, s_nu = np.empty(_BLOCK), np.empty(_BLOCK)
     # the step terms that depend on the speed only (lookahead in points, pursuit gain k_steer L / l_d, steering
-    # bound and step), the step lengths, the speed and acceleration, and the rear-axle states the block produces
-    # (x, y, conj heading, tan); the state of each pair at the current step (s_*), its speed knots (kv_b)
-    blk = np.empty((7, n, _BLOCK))
-    ldp_b, kol_b, bnd_b, st_b, ds_b, v_b, a_b = blk[0], blk[1], blk[2], blk[3], blk[4], blk[5], blk[6]
-    res = np.empty((5, n, _BLOCK))
-    rx_b, ry_b, rc_b, rs_b, rt_b = res[0], res[1], res[2], res[3], res[4]
-    kv = np.empty(6)
-    kv_b = np.empty((6, _BLOCK))
+    # bound and step), the step lengths, the rear-axle speed and states (x, y, conj heading)
+    blk = np.empty((6, n, _BLOCK))
+    ldp_b, kol_b, bnd_b, st_b, ds_b, v_b = blk[0], blk[1], blk[2], blk[3], blk[4], blk[5]
+    res = np.empty((4, n, _BLOCK))
+    rx_b, ry_b, rc_b, rs_b = res[0], res[1], res[2], res[3]
+    # the block's outputs, [row, step, pair] in `Trajectories`' row order (the acceleration and tan(steer) are
+    # states of the steps)
+    fo = np.empty((12, n, _BLOCK))
+    f_x, f_y, f_yaw, f_v, a_b, f_lat, rt_b, f_slip = fo[0], fo[1], fo[2], fo[3], fo[4], fo[5], fo[6], fo[7]
+    f_cxx, f_cxy, f_cyy, f_road = fo[8], fo[9], fo[10], fo[11]
+    # per pair: the speed and variance knots, the speed, acceleration and wheelbase terms, the running sums (a_*)
+    kv, kvv = np.empty(6), np.empty(6)
+    kv_b, kvar_b = np.empty((6, _BLOCK)), np.empty((6, _BLOCK))
     s_v, s_a, s_wl, s_kwb = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    p_lr, p_lrw, p_iw, p_y0 = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    p_sp, p_kr = np.empty(_BLOCK), np.empty(_BLOCK, np.int64)
+    a_yaw, a_s, a_fin, a_top = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    last = n_points - 1
     for b0 in range(0, m, _BLOCK):
         nb = min(_BLOCK, m - b0)
         for e in range(nb):  # the block's start states
@@ -459,6 +465,15 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
             s_kwb[e] = k_steer * wheelbase[i]
             s_qr[e], s_qi[e], s_cr[e], s_ci[e] = qr[i], qi[i], hcr[i], hci[i]
             s_f[e], s_td[e], s_ih[e], s_nu[e] = f[i], tan_d[i], inv_h[i], nu_c[i]
+            rx_b[0, e], ry_b[0, e], rc_b[0, e], rs_b[0, e] = qr[i], qi[i], hcr[i], hci[i]
+            p_lr[e] = rear_ratio * wheelbase[i]
+            p_lrw[e] = p_lr[e] * inv_wb[i]
+            p_iw[e] = inv_wb[i]
+            p_y0[e] = yaw[i]
+            p_kr[e] = krow[i] if with_road else 0
+            _variance_knots(var, i, kvv)
+            for j in range(6):
+                kvar_b[j, e] = kvv[j]
         # the longitudinal loop (P control towards the speed target, the reference speed tau steps ahead
         # (`_Grid.speed_plan`), jerk- then accel-limited) and the step terms that depend on the speed only
         # (vectorised over the block's pairs: one division per step and pair, not a pass of its own)
@@ -544,77 +559,64 @@ def _pursuit_kernel(x, y, yaw, v0, accel, wheelbase, pts, nrm, own, row, nrow, s
                 s_f[e] = s_f[e] + ((d * ih) * ih) * (mr * sr_b[e] - mi * si_b[e])
                 s_qr[e], s_qi[e], s_cr[e], s_ci[e] = q_r, q_i, c_r, c_i
                 rx_b[k + 1, e], ry_b[k + 1, e], rc_b[k + 1, e], rs_b[k + 1, e] = q_r, q_i, c_r, c_i
-        for e in range(nb):  # the block's states into the outputs' [pair, step] rows
-            i = b0 + e
-            o_t[i, 0] = rt_b[0, e]
-            for k in range(n):
-                v[i, k], a[i, k] = v_b[k, e], a_b[k, e]
-            for k in range(1, n):
-                o_x[i, k], o_y[i, k], o_c[i, k], o_s[i, k], o_t[i, k] = (rx_b[k, e], ry_b[k, e], rc_b[k, e],
-                                                                         rs_b[k, e], rt_b[k, e])
-    # centre, heading, speeds, lateral terms and covariance from the rear-axle states
-    last = n_points - 1
-    kvv = np.empty(6)
-    vrow, drow = np.empty(n), np.empty(n)
-    for i in range(m):
-        wb = wheelbase[i]
-        iw = inv_wb[i]
-        l_r = rear_ratio * wb
-        lr_wb = l_r * iw
-        y0 = yaw[i]
-        yaw_sum = 0.0
-        s_along = 0.0
-        sp_prev = 0.0
-        _variance_knots(var, i, kvv)
-        for k in range(n):  # (a gather: apart from the vectorised loop below)
-            vrow[k] = _variance_at(kvv, v_lo, v_wa, v_wb, k)
-        for k in range(n - 1):  # the rear axle's step lengths, before the centre's speed replaces its speed
-            drow[k] = (v[i, k] + v[i, k + 1]) * half_dt
-        r_x, r_y, r_c, r_s, r_t, r_v = out[0, i], out[1, i], out[2, i], out[5, i], out[6, i], v[i]
-        r_sp, r_sl, c_xx, c_xy, c_yy = out[3, i], out[7, i], out[8, i], out[9, i], out[10, i]
-        for k in range(n):  # independent steps (vectorised)
-            c, s = r_c[k], -r_s[k]  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
-            tn = r_t[k]
-            vk = r_v[k]
-            r_x[k] = r_x[k] + l_r * c
-            r_y[k] = r_y[k] + l_r * s
-            slip = lr_wb * tn
-            r_sp[k] = np.sqrt(slip * slip + 1.0) * vk  # the centre moves faster than the rear axle in a turn
-            r_s[k] = vk * vk * tn * iw
-            r_sl[k] = slip
-            c2 = c * c
-            s2 = 1.0 - c2
-            vl, vt = vrow[k], var_lat[k]
-            cs = cov_scale[k]
-            c_xx[k] = (c2 * vl + s2 * vt) * cs
-            c_xy[k] = (c * s * (vl - vt)) * cs
-            c_yy[k] = (s2 * vl + c2 * vt) * cs
-        # the running sums: heading increments in time order (np.cumsum's sums) and the road's own lateral
-        # demand v^2 kappa(s) at the distance travelled (paths start at the agent; one loop, the chains overlap)
-        out[2, i, 0] = y0
-        if with_road:
-            out[11, i, 0] = out[3, i, 0] * out[3, i, 0] * kappa[krow[i]]
-        else:
-            out[11, i] = 0.0
-        sp_prev = out[3, i, 0]
-        # with the row's checks (finite_rows') and the largest |lateral acceleration beyond the road's own| (a NaN
-        # propagates), which overlap the sums' chains
-        acc = _nan_unless_finite(out[0, i, 0], out[1, i, 0], out[2, i, 0], out[3, i, 0], out[7, i, 0],
-                                 out[5, i, 0], out[8, i, 0], out[9, i, 0], out[10, i, 0])
-        top = _max(0.0, abs(out[5, i, 0] - out[11, i, 0]))
-        for k in range(1, n):
-            yaw_sum = yaw_sum + drow[k - 1] * out[6, i, k - 1] * iw
-            out[2, i, k] = yaw_sum + y0
-            if with_road:
-                sp = out[3, i, k]
-                s_along = s_along + 0.5 * (sp + sp_prev) * dts[k - 1]
-                out[11, i, k] = sp * sp * kappa[krow[i] + _rint_index(s_along * inv_h[i], last)]
-                sp_prev = sp
-            acc += _nan_unless_finite(out[0, i, k], out[1, i, k], out[2, i, k], out[3, i, k], out[7, i, k],
-                                      out[5, i, k], out[8, i, k], out[9, i, k], out[10, i, k])
-            top = _max(top, abs(out[5, i, k] - out[11, i, k]))
-        finite[i] = acc == 0.0
-        excess[i] = top
+        # centre, heading, speeds, lateral terms, covariance, the road's own lateral demand and the checks from the
+        # block's rear-axle states, step-major over its pairs (vectorised but for the curvature gather)
+        for k in range(n):
+            jv, wa_k, wb_k = v_lo[k], v_wa[k], v_wb[k]
+            vt, cs = var_lat[k], cov_scale[k]
+            # (short loops: each touches few arrays, so that the vectoriser's overlap checks stay few)
+            for e in range(nb):
+                f_x[k, e] = rx_b[k, e] + p_lr[e] * rc_b[k, e]
+                f_y[k, e] = ry_b[k, e] + p_lr[e] * -rs_b[k, e]
+            for e in range(nb):
+                tn = rt_b[k, e]
+                vk = v_b[k, e]
+                slip = p_lrw[e] * tn
+                f_v[k, e] = np.sqrt(slip * slip + 1.0) * vk  # the centre moves faster than the rear axle in a turn
+                f_lat[k, e] = vk * vk * tn * p_iw[e]
+                f_slip[k, e] = slip
+            for e in range(nb):
+                c, s = rc_b[k, e], -rs_b[k, e]  # |h| stays 1 to ~1e-9: the series' error is O(u^6) per step
+                c2 = c * c
+                s2 = 1.0 - c2
+                vl = _variance_between(wa_k, wb_k, kvar_b[jv, e], kvar_b[jv + 1, e])
+                f_cxx[k, e] = (c2 * vl + s2 * vt) * cs
+                f_cxy[k, e] = (c * s * (vl - vt)) * cs
+                f_cyy[k, e] = (s2 * vl + c2 * vt) * cs
+            # the running sums: heading increments in time order (np.cumsum's sums), the distance travelled
+            if k == 0:
+                for e in range(nb):
+                    f_yaw[0, e] = p_y0[e]
+                    a_yaw[e] = 0.0
+                    a_s[e] = 0.0
+                    p_sp[e] = f_v[0, e]
+                    j_b[e] = p_kr[e]
+            else:
+                for e in range(nb):
+                    a_yaw[e] = a_yaw[e] + ds_b[k - 1, e] * rt_b[k - 1, e] * p_iw[e]
+                    f_yaw[k, e] = a_yaw[e] + p_y0[e]
+                dt_k = dts[k - 1]
+                for e in range(nb):
+                    sp = f_v[k, e]
+                    a_s[e] = a_s[e] + 0.5 * (sp + p_sp[e]) * dt_k
+                    p_sp[e] = sp
+                    j_b[e] = p_kr[e] + _rint_index(a_s[e] * s_ih[e], last)
+            for e in range(nb):  # the road's own lateral demand v^2 kappa(s) (paths start at the agent)
+                f_road[k, e] = f_v[k, e] * f_v[k, e] * kappa[j_b[e]] if with_road else 0.0
+            for e in range(nb):  # the row's checks (finite_rows') and the largest |lateral acceleration beyond
+                fin = _nan_unless_finite(f_x[k, e], f_y[k, e], f_yaw[k, e], f_v[k, e], f_slip[k, e],  # the road's|
+                                         f_lat[k, e], f_cxx[k, e], f_cxy[k, e], f_cyy[k, e])
+                exc = abs(f_lat[k, e] - f_road[k, e])
+                a_fin[e] = fin if k == 0 else a_fin[e] + fin
+                a_top[e] = _max(0.0 if k == 0 else a_top[e], exc)  # (a NaN propagates)
+        for r in range(12):  # into the outputs' [pair, step] rows, one row at a time (its block stays in L1)
+            o_r, f_r = out[r], fo[r]
+            for e in range(nb):
+                for k in range(n):
+                    o_r[b0 + e, k] = f_r[k, e]
+        for e in range(nb):
+            finite[b0 + e] = a_fin[e] == 0.0
+            excess[b0 + e] = a_top[e]
 
 
 @njit(inline='always')
