@@ -1,16 +1,20 @@
 """cProfile of `Predictor.step` at N agents (the bench_core_step scene), by phase and by function.
 
-    .venv/bin/python benchmarks/profile_core_step.py [--agents 500] [--steps 20] [--top 25]
+    .venv/bin/python benchmarks/profile_core_step.py [--agents 500] [--steps 20] [--top 25] [--kernels]
 
 Runs bench_core_step's scene (simulated replica I-80 sample, N vehicles, 30 warm-up steps), then
 profiles --steps steps on one pinned core. Prints the phases (cumulative time of the functions
-that make up each, per step) and the functions with the most own time.
+that make up each, per step) and the functions with the most own time. `--kernels` profiles without
+cProfile instead: every compiled kernel the step calls is wrapped by a timer (wall time of the pinned
+core, the mean per step), the rest is Python and numpy between them.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import cProfile
+import importlib
 import os
 import pstats
 import sys
@@ -48,11 +52,51 @@ PHASES = {
 }
 
 
+#: the modules whose compiled kernels `--kernels` times
+KERNEL_MODULES = ('predictor', 'gates', 'map.goals', 'map.roadmap', 'profiles.features', 'profiles.experts',
+                  'motion.trajectory', 'motion.inference', 'motion.history')
+
+
+def time_kernels(pred: Predictor, seq: list[Frame]) -> None:
+    """Step through `seq` with every module-level numba dispatcher of KERNEL_MODULES wrapped by a timer."""
+    import numba
+
+    spent = collections.defaultdict(float)
+
+    def timed(fn, label):
+        def run(*a, **k):
+            t = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[label] += time.perf_counter() - t
+        return run
+
+    for name in KERNEL_MODULES:
+        mod = importlib.import_module(f'flash_ros.{name}')
+        for attr, obj in list(vars(mod).items()):
+            if isinstance(obj, numba.core.registry.CPUDispatcher) and obj.targetoptions.get('inline') != 'always':
+                setattr(mod, attr, timed(obj, f'{name.split(".")[-1]}.{attr}'))
+    steps = []
+    for fr in seq:
+        t = time.perf_counter()
+        pred.step(fr)
+        steps.append(time.perf_counter() - t)
+    n = len(seq)
+    step, kern = 1e3 * float(np.mean(steps)), 1e3 * sum(spent.values()) / n
+    print(f'`Predictor.step`: {step:.2f} ms per step (mean of {n}); compiled kernels {kern:.2f}, Python and numpy '
+          f'between them {step - kern:.2f}\n')
+    print('| kernel | ms per step |\n|---|---|')
+    for label, t in sorted(spent.items(), key=lambda kv: -kv[1]):
+        print(f'| `{label}` | {1e3 * t / n:.3f} |')
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--agents', type=int, default=500)
     ap.add_argument('--steps', type=int, default=20)
     ap.add_argument('--top', type=int, default=25)
+    ap.add_argument('--kernels', action='store_true', help='time each compiled kernel instead of cProfile')
     ap.add_argument('--shared', type=Path, default=ROOT.parent / 'shared' / 'ngsim')
     args = ap.parse_args(argv)
     if hasattr(os, 'sched_setaffinity'):
@@ -66,6 +110,11 @@ def main(argv=None) -> None:
     pred = Predictor(PredictorConfig(site='i80'))
     for fr in seq[:WARMUP]:
         pred.step(fr)
+    if args.kernels:
+        print(f'{args.agents} agents, {seq[-1].objects.size} in the last frame, {args.steps} steps, load average '
+              f'{os.getloadavg()[0]:.1f}\n')
+        time_kernels(pred, seq[WARMUP:])
+        return
     prof = cProfile.Profile(time.process_time)
     prof.enable()
     for fr in seq[WARMUP:]:
