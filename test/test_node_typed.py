@@ -9,6 +9,7 @@ them to the same bytes, and compare every field with the prediction table.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter
 from pathlib import Path
@@ -485,17 +486,8 @@ def test_tracked_objects_read_as_records_equal_the_generic_decoder(n_cls, n_poin
     for frame, stats, extras in [(got, got_stats, got_extras)] + ([] if mixed else [(fast, fast_stats, fast_extras)]):
         assert frame.objects.tobytes() == want.objects.tobytes() and frame.objects.size == want.objects.size
         assert (frame.stamp, frame.frame_id) == (want.stamp, want.frame_id) and stats == want_stats
-        assert list(extras.existence.items()) == list(want_extras.existence.items())
-        assert list(extras.classification.items()) == list(want_extras.classification.items())
-        for name in ('shape', 'pose_cov', 'twist', 'accel'):
-            a, b = getattr(extras, name), getattr(want_extras, name)
-            assert list(a) == list(b)
-            for key in b:
-                if name == 'shape':  # (type, footprint, dimensions)
-                    assert a[key][0] == b[key][0]
-                    arrays = zip(a[key][1:], b[key][1:], strict=True)
-                else:
-                    arrays = [(a[key], b[key])]
-                for x, y in arrays:
-                    assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y)
+        assert len(extras) == want.objects.size and np.all(np.diff(extras.ids.astype(np.int64)) > 0)
+        for name in (f.name for f in dataclasses.fields(autoware.Extras)):
+            x, y = getattr(extras, name), getattr(want_extras, name)
+            assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), name
     assert want.objects.size > 0 or n_cls == 0

@@ -29,7 +29,7 @@ def test_warm_io_leaves_counters_ids_and_the_predictor_as_they_were(frames, inpu
         seconds = warmed.warm_io()
         assert seconds > 0
         assert warmed.counters.to_json() == counters
-        assert warmed.uuid_ids.ids == {} and warmed.extras.existence == {}
+        assert warmed.uuid_ids.ids == {} and len(warmed.extras) == 0
         assert warmed.predictor.last_agents is None and warmed._last_stamp is None
         for f in frames:
             frame = Frame(f.stamp, f.objects, f.frame_id)

@@ -195,19 +195,50 @@ class UuidIds:
         """The UUID of an id (for the output); an id not from a UUID gets its little-endian bytes, zero padded."""
         return self.uuids.get(int(object_id)) or struct.pack('<I', int(object_id)) + bytes(12)
 
+    def uuid_rows(self, object_ids: np.ndarray) -> np.ndarray:
+        """`uuid` of each id, as (n, 16) uint8 rows."""
+        keys = np.asarray(object_ids, np.uint32)
+        out = np.zeros((keys.size, 16), np.uint8)
+        out[:, :4] = keys.astype('<u4').view(np.uint8).reshape(-1, 4)
+        known = [self.uuids.get(key) for key in keys.tolist()]
+        at = [i for i, u in enumerate(known) if u is not None]
+        if at:
+            out[at] = np.frombuffer(b''.join([known[i] for i in at]), np.uint8).reshape(-1, 16)
+        return out
+
 
 # --------------------------------------------------------------------------- TrackedObjects -> Frame
 
+def _empty(*shape, dtype=np.float64):
+    return field(default_factory=lambda: np.zeros(shape, dtype))
+
+
 @dataclass
 class Extras:
-    """Per object of the last input frame, what PredictedObjects copies back (keyed by id)."""
+    """What PredictedObjects copies back of the kept objects of the last TrackedObjects: one row per object, in
+    ascending id (`ids`); classifications and footprint points padded, with their counts per row."""
 
-    existence: dict[int, float] = field(default_factory=dict)
-    classification: dict[int, list[tuple[int, float]]] = field(default_factory=dict)
-    shape: dict[int, tuple[int, np.ndarray, np.ndarray]] = field(default_factory=dict)  # type, footprint (k, 3), dims
-    pose_cov: dict[int, np.ndarray] = field(default_factory=dict)
-    twist: dict[int, np.ndarray] = field(default_factory=dict)  # 6 + 36
-    accel: dict[int, np.ndarray] = field(default_factory=dict)  # 6 + 36
+    ids: np.ndarray = _empty(0, dtype=np.uint32)
+    existence: np.ndarray = _empty(0)
+    classes: np.ndarray = _empty(0, 0, 2)  # (label, probability) pairs
+    n_cls: np.ndarray = _empty(0, dtype=np.int64)
+    shape_type: np.ndarray = _empty(0, dtype=np.uint8)
+    footprint: np.ndarray = _empty(0, 0, 3, dtype=np.float32)  # points (x, y, z)
+    n_points: np.ndarray = _empty(0, dtype=np.int64)
+    dims: np.ndarray = _empty(0, 3)
+    pose_cov: np.ndarray = _empty(0, 36)
+    twist: np.ndarray = _empty(0, 42)  # linear, angular, then the 36 covariances
+    accel: np.ndarray = _empty(0, 42)
+
+    def __len__(self) -> int:
+        return int(self.ids.size)
+
+    def rows_of(self, object_ids: np.ndarray) -> np.ndarray:
+        """The row of each id, -1 for an id without extras."""
+        object_ids = np.asarray(object_ids, np.uint32)
+        at = np.minimum(np.searchsorted(self.ids, object_ids), max(self.ids.size - 1, 0))
+        found = (self.ids[at] == object_ids) if self.ids.size else np.zeros(object_ids.size, bool)
+        return np.where(found, at, -1)
 
 
 def _rows(n, pos, q, tw, avail, labels, stype, dims, ext, all_ids, stats):
@@ -258,6 +289,13 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
                       np.int64)
     footprints = [np.array([[pt.x, pt.y, pt.z] for pt in o.shape.footprint.points], np.float32).reshape(-1, 3)
                   for o in objs]
+    n_cls = np.array([len(c) for c in classes], np.int64)
+    n_points = np.array([len(f) for f in footprints], np.int64)
+    cls = np.zeros((n, int(n_cls.max(initial=0)), 2))
+    fp = np.zeros((n, int(n_points.max(initial=0)), 3), np.float32)
+    for i in range(n):
+        cls[i, :n_cls[i]] = np.reshape(classes[i], (-1, 2))
+        fp[i, :n_points[i]] = footprints[i]
     ext = np.zeros((n, 2))
     for i, o in enumerate(objs):
         if o.shape.type == constant('POLYGON') and len(o.shape.footprint.points):
@@ -273,17 +311,17 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
         read = attrgetter(path)
         return np.array([read(o) for o in objs], np.float64)
 
-    return _objects_frame(get, n, stamp, msg.header.frame_id, uuids, labels, ext, classes, footprints, ids, stats,
-                          extras)
+    return _objects_frame(get, n, stamp, msg.header.frame_id, uuids, labels, ext, (cls, n_cls), (fp, n_points), ids,
+                          stats, extras)
 
 
 def _objects_frame(get, n: int, stamp: float, frame_id: str, uuids: list[bytes], labels: np.ndarray,
-                   ext: np.ndarray, classes, footprints, ids: UuidIds, stats: dict | None,
+                   ext: np.ndarray, classes: tuple | None, footprints: tuple, ids: UuidIds, stats: dict | None,
                    extras: Extras | None) -> Frame:
     """The Frame of a TrackedObjects' n objects, and the extras of the kept ones, from what either decoder reads:
     `get(path)`, the (n,) or (n, k) values of a field path of TrackedObject; per object its most probable label,
-    footprint extent (x, y), and, for the extras, its (label, probability) pairs and footprint points (p, 3)
-    float32 (`classes`, `footprints`, indexable by object)."""
+    footprint extent (x, y), and, for the extras, its (label, probability) pairs and footprint points, each as
+    (padded rows, count per row): `classes` (n, c, 2) float64, `footprints` (n, p, 3) float32."""
     pose = 'kinematics.pose_with_covariance.pose.'
     lin = 'kinematics.twist_with_covariance.twist.linear.'
     xyz = np.stack([get(pose + 'position.' + c) for c in 'xyz'], axis=1).reshape(n, 3)
@@ -295,22 +333,21 @@ def _objects_frame(get, n: int, stamp: float, frame_id: str, uuids: list[bytes],
         out, keep, all_ids = _rows(n, xyz, q, tw, get('kinematics.orientation_availability').astype(np.int64),
                                    labels, stype, dims3[:, :2], ext, ids.assign(uuids, stamp), stats)
     if extras is not None:
-        extras.__init__()
         sel = np.flatnonzero(keep)
-        kept = sel.tolist()
-        keys = all_ids[sel].tolist()
-        extras.existence.update(zip(keys, get('existence_probability')[sel].tolist(), strict=True))
-        extras.classification.update(zip(keys, (classes[i] for i in kept), strict=True))
-        shapes = zip(stype[sel].tolist(), (footprints[i].copy() for i in kept), dims3[sel], strict=True)
-        extras.shape.update(zip(keys, shapes, strict=True))
-        extras.pose_cov.update(zip(keys, get('kinematics.pose_with_covariance.covariance').reshape(n, 36)[sel],
-                                   strict=True))
-        for store, part, vec in ((extras.twist, 'twist_with_covariance', 'twist'),
-                                 (extras.accel, 'acceleration_with_covariance', 'accel')):
+        sel = sel[np.argsort(all_ids[sel], kind='stable')]
+
+        def motion(part: str, vec: str) -> np.ndarray:
             six = [get(f'kinematics.{part}.{vec}.{kind}.{c}') for kind in ('linear', 'angular') for c in 'xyz']
-            rows = np.concatenate([np.stack(six, axis=1).reshape(n, 6),
-                                   get(f'kinematics.{part}.covariance').reshape(n, 36)], axis=1)
-            store.update(zip(keys, rows[sel], strict=True))
+            return np.concatenate([np.stack(six, axis=1).reshape(n, 6),
+                                   get(f'kinematics.{part}.covariance').reshape(n, 36)], axis=1)[sel]
+
+        extras.__init__(ids=all_ids[sel].astype(np.uint32),
+                        existence=get('existence_probability')[sel].astype(np.float64),
+                        classes=classes[0][sel], n_cls=classes[1][sel], shape_type=stype[sel].astype(np.uint8),
+                        footprint=footprints[0][sel], n_points=footprints[1][sel], dims=dims3[sel],
+                        pose_cov=get('kinematics.pose_with_covariance.covariance').reshape(n, 36)[sel],
+                        twist=motion('twist_with_covariance', 'twist'),
+                        accel=motion('acceleration_with_covariance', 'accel'))
     return Frame(stamp=stamp, objects=out, frame_id=frame_id)
 
 
@@ -383,9 +420,9 @@ def _tracked_fast(data, ids: UuidIds, stats: dict | None, extras: Extras | None,
         ext[polygon] = f.max(axis=1) - f.min(axis=1)
     uuid = get('object_id.uuid').reshape(n, 16).tobytes()
     uuids = [uuid[16 * i:16 * i + 16] for i in range(n)]
-    classes = None if extras is None else [[(int(a), float(b)) for a, b in zip(la, pr, strict=True)]
-                                           for la, pr in zip(label.tolist(), prob.tolist(), strict=True)]
-    return _objects_frame(get, n, stamp, frame_id, uuids, labels, ext, classes, fp, ids, stats, extras)
+    classes = (np.stack([label, prob], axis=-1).astype(np.float64), np.full(n, n_cls, np.int64))
+    return _objects_frame(get, n, stamp, frame_id, uuids, labels, ext, classes, (fp, np.full(n, n_points, np.int64)),
+                          ids, stats, extras)
 
 
 def decode_tracked(data: bytes | memoryview, ids: UuidIds, *, stats: dict | None = None,
@@ -431,9 +468,6 @@ def _set_vector6(view, linear_angular: np.ndarray) -> None:
     """linear.x .. angular.z of a Twist / Accel record view from 6 values."""
     for i, (part, axis) in enumerate((p, a) for p in ('linear', 'angular') for a in 'xyz'):
         view[part][axis] = linear_angular[i]
-
-
-_NO_POINTS = np.zeros((0, 3), np.float32)
 
 
 @lru_cache(maxsize=1)
@@ -489,38 +523,38 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
     else:
         starts = ends = np.zeros(n, np.int64)
     ns = int(round(output_dt * 1e9))
-    ex = extras or Extras()
-    keys = objs['id'].tolist()
-    # per object, what the input gave (extras) or the defaults from the table row
-    existence = np.array([ex.existence.get(key, 1.0) for key in keys], np.float32)
-    labels = _class_labels()[np.minimum(objs['class'], _class_labels().size - 1)].tolist()
-    classes = [ex.classification.get(key) or [(label, 1.0)] for key, label in zip(keys, labels, strict=True)]
+    # per object, what the input gave (extras, by id) or the defaults from the table row
+    ex = extras if extras is not None else Extras()
+    row = ex.rows_of(objs['id'])
+    has = row >= 0
+    got = row[has]
+    existence = np.ones(n, np.float32)
+    existence[has] = ex.existence[got]
+    label = _class_labels()[np.minimum(objs['class'], _class_labels().size - 1)]
+    own_cls = np.zeros(n, bool)
+    own_cls[has] = ex.n_cls[got] > 0  # an input object without classifications gets its class's label
+    n_cls = np.ones(n, np.int64)
+    n_cls[own_cls] = ex.n_cls[row[own_cls]]
     pose_cov, twist, accel = np.zeros((n, 36)), np.zeros((n, 42)), np.zeros((n, 42))
     twist[:, 0] = np.hypot(objs['vx'].astype(np.float64), objs['vy'].astype(np.float64))
-    for store, out in ((ex.pose_cov, pose_cov), (ex.twist, twist), (ex.accel, accel)):
-        if store:
-            for a, key in enumerate(keys):
-                value = store.get(key)
-                if value is not None:
-                    out[a] = value
+    pose_cov[has], twist[has], accel[has] = ex.pose_cov[got], ex.twist[got], ex.accel[got]
     dims = np.stack([objs['length'], objs['width'], np.full(n, DEFAULT_HEIGHT)], axis=1).astype(np.float64)
+    dims[has] = ex.dims[got]
     shape_type = np.full(n, constant('BOUNDING_BOX'), np.uint8)
-    footprints = [_NO_POINTS] * n
-    if ex.shape:
-        for a, key in enumerate(keys):
-            shape = ex.shape.get(key)
-            if shape is not None:
-                shape_type[a], footprints[a], dims[a] = shape
+    shape_type[has] = ex.shape_type[got]
+    n_points = np.zeros(n, np.int64)
+    n_points[has] = ex.n_points[got]
+    uuid = ids.uuid_rows(objs['id'])
     # layouts and offsets, object by object; then one vectorised fill per layout
     counts = (ends - starts).tolist()
     groups: dict[np.dtype, list[int]] = {}
     layouts: dict[tuple[int, int, int, int], np.dtype] = {}
     pos = head.itemsize
-    for a in range(n):
-        key = (pos % 8, len(classes[a]), counts[a], len(footprints[a]))
+    for a, (c, paths, points) in enumerate(zip(n_cls.tolist(), counts, n_points.tolist(), strict=True)):
+        key = (pos % 8, c, paths, points)
         dt = layouts.get(key)
         if dt is None:
-            dt = layouts[key] = _object_dtype(ts, key[0], key[1], key[2], kp, key[3])
+            dt = layouts[key] = _object_dtype(ts, *key[:3], kp, key[3])
         pos += dt.itemsize
         groups.setdefault(dt, []).append(a)
     parts: list = [head.tobytes()] + [b''] * n
@@ -528,11 +562,16 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
         idx = np.array(members)
         o = objs[idx]
         rec = np.zeros(idx.size, dt)
-        rec['object_id']['uuid'] = np.frombuffer(b''.join(ids.uuid(keys[a]) for a in members), np.uint8).reshape(-1, 16)
+        rec['object_id']['uuid'] = uuid[idx]
         rec['existence_probability'] = existence[idx]
-        n_cls = len(classes[members[0]])
-        rec['#classification'] = n_cls
-        cls = np.array([classes[a] for a in members], np.float64).reshape(idx.size, n_cls, 2)
+        c = int(n_cls[idx[0]])
+        rec['#classification'] = c
+        cls = np.zeros((idx.size, c, 2))
+        mine = own_cls[idx]
+        if mine.any():
+            cls[mine] = ex.classes[row[idx[mine]], :c]
+        if c == 1:
+            cls[~mine, 0] = np.stack([label[idx[~mine]], np.ones(int((~mine).sum()))], axis=-1)
         rec['classification']['label'], rec['classification']['probability'] = cls[:, :, 0], cls[:, :, 1]
         kin = rec['kinematics']
         pose = kin['initial_pose_with_covariance']
@@ -555,10 +594,10 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
             paths['confidence'] = confidence[rows]
         sh = rec['shape']
         sh['type'] = shape_type[idx]
-        n_points = len(footprints[members[0]])
-        sh['footprint']['#points'] = n_points
-        if n_points:
-            fp = np.stack([footprints[a] for a in members])
+        points = int(n_points[idx[0]])
+        sh['footprint']['#points'] = points
+        if points:
+            fp = ex.footprint[row[idx], :points]
             pts = sh['footprint']['points']
             pts['x'], pts['y'], pts['z'] = fp[:, :, 0], fp[:, :, 1], fp[:, :, 2]
         d = dims[idx]
