@@ -491,3 +491,34 @@ def test_tracked_objects_read_as_records_equal_the_generic_decoder(n_cls, n_poin
             x, y = getattr(extras, name), getattr(want_extras, name)
             assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), name
     assert want.objects.size > 0 or n_cls == 0
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('n_cls, n_points, mixed', [(2, 4, False), (3, 5, True)])
+def test_predicted_objects_carry_each_input_objects_extras_by_uuid(n_cls, n_points, mixed):
+    """Every PredictedObject (read by rclpy) carries its own TrackedObject's existence, classifications, shape,
+    pose covariance, twist and acceleration, matched by UUID: on records (one layout) and on the generic path."""
+    from autoware_perception_msgs.msg import PredictedObjects, TrackedObjects
+    from rclpy.serialization import deserialize_message
+
+    raw = _real_tracked(40, n_cls=n_cls, n_points=n_points, seed=7, mixed=mixed)
+    ids, extras = autoware.UuidIds(drop_after=1.0), autoware.Extras()
+    frame = autoware.decode_tracked(raw, ids, extras=extras)
+    out = autoware.encode_predicted_objects(Predictor(PredictorConfig(method='cv')).step(frame), frame.objects, ids,
+                                            header_stamp=(1234, 500_000_000), steps=50, output_dt=0.1, extras=extras)
+    inputs = {}
+    for o in deserialize_message(raw, TrackedObjects).objects:
+        inputs.setdefault(bytes(o.object_id.uuid), o)  # a repeated UUID: the first object is the one kept
+    back = deserialize_message(out, PredictedObjects).objects
+    assert len(back) == frame.objects.size > 30
+    for p in back:
+        o = inputs[bytes(p.object_id.uuid)]
+        assert p.existence_probability == o.existence_probability
+        assert [(c.label, c.probability) for c in p.classification] == [(c.label, c.probability)
+                                                                      for c in o.classification]
+        assert (p.shape.type, p.shape.dimensions, p.shape.footprint.points) == (o.shape.type, o.shape.dimensions,
+                                                                                 o.shape.footprint.points)
+        pk, ok = p.kinematics, o.kinematics
+        assert np.array_equal(pk.initial_pose_with_covariance.covariance, ok.pose_with_covariance.covariance)
+        assert pk.initial_twist_with_covariance == ok.twist_with_covariance
+        assert pk.initial_acceleration_with_covariance == ok.acceleration_with_covariance
