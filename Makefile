@@ -86,8 +86,8 @@ build: venv ros-tools autoware-msgs
 	@# the installed package's compiled kernels into the numba cache now (a cold cache costs the node's first
 	@# start about 40 s); -P: import the installed copy, not this checkout (the cache is per source file)
 	@source install/setup.sh && $(BIN)/python -P -c 'import time; t0 = time.perf_counter(); \
-	  from flash_ros.predictor import warm; from flash_ros.ros import codec, typed; warm(); typed.warm_kernels(); \
-	  codec.warm_kernels(); \
+	  from flash_ros.predictor import warm; from flash_ros.ros import autoware, codec, typed; warm(); \
+	  typed.warm_kernels(); codec.warm_kernels(); autoware.warm_kernels(); \
 	  print(f"build: the kernels of the installed flash_ros are compiled or cached ({time.perf_counter() - t0:.1f} s)")'
 
 # The six 15-minute replica files (simulated, not NGSIM): about 2 min on 2 cores.

@@ -410,7 +410,7 @@ def test_inbox_holds_the_callback_only_for_a_frame_an_idle_main_thread_takes(mon
 
 
 @pytest.mark.ros
-def test_typed_writer_is_compiled_at_warm_up_not_in_a_frame(predicted):
+def test_writers_are_compiled_at_warm_up_not_in_a_frame(predicted):
     typed.warm_kernels()
     compiled = len(typed._place.signatures)
     assert compiled >= 1
@@ -418,6 +418,12 @@ def test_typed_writer_is_compiled_at_warm_up_not_in_a_frame(predicted):
     k = typed.steps_of(pred.table)
     typed.encode_predicted_agents(pred, state, objs, header_stamp=(1, 0), steps=k, output_dt=0.1)
     assert len(typed._place.signatures) == compiled
+    autoware.warm_kernels()
+    compiled = len(autoware._half_turn.signatures)
+    assert compiled >= 1
+    autoware.encode_predicted_objects(pred, objs, autoware.UuidIds(drop_after=1.0), header_stamp=(1, 0), steps=k,
+                                      output_dt=0.1)
+    assert len(autoware._half_turn.signatures) == compiled
 
 
 def _real_tracked(n: int, *, n_cls: int = 1, n_points: int = 0, seed: int = 0, mixed: bool = False) -> bytes:

@@ -23,6 +23,7 @@ Conversions (each a pure function of arrays, vectorised):
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field
 from functools import cache, lru_cache
@@ -31,6 +32,7 @@ from operator import attrgetter
 import numpy as np
 
 from flash_ros.frame import OBJECT_DTYPE, Frame, ObjectClass, Predictions
+from flash_ros.jit import njit
 from flash_ros.ros import cdr
 from flash_ros.ros.codec import OBJECT_DEFAULTS, CodecError, ns_to_stamp
 
@@ -457,11 +459,28 @@ def _header_record(msgtype: str, stamp: tuple[int, int], frame_id: str, n: int) 
     return cdr.header_record(typestore(), msgtype, stamp=stamp, frame_id=frame_id, seq='objects', n=n)
 
 
+@njit
+def _half_turn(yaw):
+    """sin and cos of yaw / 2 (libm's, value by value: numpy's float64 sin and cos took 2-4x as long on the
+    writer's poses, and float32 ones would round the quaternion)."""
+    s, c = np.empty(yaw.size), np.empty(yaw.size)
+    for i in range(yaw.size):
+        h = yaw[i] / 2.0
+        s[i], c[i] = math.sin(h), math.cos(h)
+    return s, c
+
+
+def warm_kernels() -> None:
+    """Compile or load `_half_turn` (`make build`; the node's `warm_io` encodes a PredictedObjects too)."""
+    _half_turn(np.zeros(1))
+
+
 def _set_pose(view, x, y, z, yaw) -> None:
     """geometry_msgs/Pose fields of a record view from positions and yaw (rotation about z only)."""
     view['position']['x'], view['position']['y'], view['position']['z'] = x, y, z
-    half = np.asarray(yaw, np.float64) / 2.0
-    view['orientation']['z'], view['orientation']['w'] = np.sin(half), np.cos(half)
+    yaw = np.ascontiguousarray(yaw, np.float64)
+    s, c = _half_turn(yaw.reshape(-1))
+    view['orientation']['z'], view['orientation']['w'] = s.reshape(yaw.shape), c.reshape(yaw.shape)
 
 
 def _set_vector6(view, linear_angular: np.ndarray) -> None:
