@@ -24,7 +24,6 @@ Conversions (each a pure function of arrays, vectorised):
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 from functools import cache, lru_cache
 from operator import attrgetter
@@ -194,11 +193,12 @@ class UuidIds:
         return out
 
     def uuid(self, object_id: int) -> bytes:
-        """The UUID of an id (for the output); an id not from a UUID gets its little-endian bytes, zero padded."""
-        return self.uuids.get(int(object_id)) or struct.pack('<I', int(object_id)) + bytes(12)
+        """The UUID of an id (for the output): `uuid_rows` of one id."""
+        return self.uuid_rows([object_id])[0].tobytes()
 
     def uuid_rows(self, object_ids: np.ndarray) -> np.ndarray:
-        """`uuid` of each id, as (n, 16) uint8 rows."""
+        """The UUID of each id (for the output), as (n, 16) uint8 rows; an id not from a UUID gets its little-endian
+        bytes, zero padded."""
         keys = np.asarray(object_ids, np.uint32)
         out = np.zeros((keys.size, 16), np.uint8)
         out[:, :4] = keys.astype('<u4').view(np.uint8).reshape(-1, 4)
@@ -238,8 +238,9 @@ class Extras:
     def rows_of(self, object_ids: np.ndarray) -> np.ndarray:
         """The row of each id, -1 for an id without extras."""
         object_ids = np.asarray(object_ids, np.uint32)
-        at = np.minimum(np.searchsorted(self.ids, object_ids), max(self.ids.size - 1, 0))
-        found = (self.ids[at] == object_ids) if self.ids.size else np.zeros(object_ids.size, bool)
+        at = np.searchsorted(self.ids, object_ids)
+        found = at < self.ids.size
+        found[found] = self.ids[at[found]] == object_ids[found]
         return np.where(found, at, -1)
 
 
@@ -318,7 +319,7 @@ def tracked_to_frame(msg, ids: UuidIds, *, stats: dict | None = None, extras: Ex
 
 
 def _objects_frame(get, n: int, stamp: float, frame_id: str, uuids: list[bytes], labels: np.ndarray,
-                   ext: np.ndarray, classes: tuple | None, footprints: tuple, ids: UuidIds, stats: dict | None,
+                   ext: np.ndarray, classes: tuple, footprints: tuple, ids: UuidIds, stats: dict | None,
                    extras: Extras | None) -> Frame:
     """The Frame of a TrackedObjects' n objects, and the extras of the kept ones, from what either decoder reads:
     `get(path)`, the (n,) or (n, k) values of a field path of TrackedObject; per object its most probable label,
@@ -589,8 +590,8 @@ def encode_predicted_objects(pred: Predictions, objects: np.ndarray, ids: UuidId
         mine = own_cls[idx]
         if mine.any():
             cls[mine] = ex.classes[row[idx[mine]], :c]
-        if c == 1:
-            cls[~mine, 0] = np.stack([label[idx[~mine]], np.ones(int((~mine).sum()))], axis=-1)
+        if c == 1:  # the defaults: the class's label, probability 1
+            cls[~mine, 0, 0], cls[~mine, 0, 1] = label[idx[~mine]], 1.0
         rec['classification']['label'], rec['classification']['probability'] = cls[:, :, 0], cls[:, :, 1]
         kin = rec['kinematics']
         pose = kin['initial_pose_with_covariance']
